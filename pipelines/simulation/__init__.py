@@ -1,0 +1,1 @@
+"""The digital twin: hexapod, calibration plane, sensors, tracker, CMM → dataset folders."""
