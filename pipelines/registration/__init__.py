@@ -1,0 +1,8 @@
+"""CPCS → WCS registration from datum holes measured by a laser tracker (METHOD.md §5).
+
+numpy only: never imports polars or prefect, never touches files.
+"""
+
+from pipelines.registration.station import Registration, register_station, to_wcs
+
+__all__ = ["Registration", "register_station", "to_wcs"]

@@ -1,0 +1,154 @@
+"""Registration of one station, CPCS → WCS, from datum holes (METHOD.md §5, paper Section 4).
+
+The datum holes of the calibration end effector are known in CPCS; at each sensor's station the
+laser tracker measures them in WCS. A rigid transform (R_w, T_w) without scale is fitted by
+weighted least squares over the holes, and the calibrated O and t are carried into WCS.
+"""
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from pipelines.geometry.rigid import RigidTransform, check_points, fit_rigid
+
+UM_PER_MM = 1000.0
+
+
+@dataclass(frozen=True)
+class Registration:
+    """The CPCS → WCS transform of one station and its fit residuals.
+
+    Attributes
+    ----------
+    cpcs2wcs : RigidTransform
+        x^W = R_w x^CP + T_w [mm].
+    hole_ids : tuple of str, length n
+        The datum holes used, in the order of the residual rows.
+    residuals_um : array, shape (n, 3)
+        Measured WCS position minus transformed CPCS position, per hole, WCS components [µm].
+    residual_norm_um : array, shape (n,)
+        ‖residual‖ per hole [µm].
+    rms_um : float
+        sqrt(mean(residual_norm_um²)): the RMS of the 3-D residual norms, unweighted, over the
+        n holes (no correction for the 6 fitted degrees of freedom) [µm].
+    """
+
+    cpcs2wcs: RigidTransform
+    hole_ids: tuple[str, ...]
+    residuals_um: NDArray[np.float64]
+    residual_norm_um: NDArray[np.float64]
+    rms_um: float
+
+    @property
+    def n_holes(self) -> int:
+        """Number of datum holes in the fit."""
+        return len(self.hole_ids)
+
+
+def check_uncertainties(u_mm: ArrayLike, n_holes: int) -> NDArray[np.float64]:
+    """Standard uncertainties u per hole, shape (n,) (a scalar is broadcast), positive, finite."""
+    u = np.asarray(u_mm, dtype=np.float64)
+    if u.ndim == 0:
+        u = np.full(n_holes, float(u))
+    if u.shape != (n_holes,):
+        raise ValueError(f"u_mm must be a number or have shape ({n_holes},), got {u.shape}")
+    bad = ~(np.isfinite(u) & (u > 0))
+    if np.any(bad):
+        index = int(np.flatnonzero(bad)[0])
+        raise ValueError(
+            f"u_mm must be positive and finite, got {float(u[index])!r} at index {index}"
+        )
+    return u
+
+
+def register_station(
+    holes_cpcs_mm: ArrayLike,
+    holes_wcs_mm: ArrayLike,
+    *,
+    hole_ids: Sequence[str],
+    u_mm: ArrayLike | None = None,
+) -> Registration:
+    """Fit the CPCS → WCS rigid transform of one station from its datum holes.
+
+    Parameters
+    ----------
+    holes_cpcs_mm : array, shape (n, 3)
+        Datum holes in CPCS, row i is ``hole_ids[i]`` [mm].
+    holes_wcs_mm : array, shape (n, 3)
+        The same holes measured by the laser tracker in WCS, same row order [mm].
+    hole_ids : sequence of str, length n
+        Unique hole names, kept for the residual table.
+    u_mm : float or array, shape (n,), optional
+        Standard uncertainty of each tracker point [mm]; weights are 1/u² (METHOD.md §5).
+        None weighs all holes equally.
+
+    Returns
+    -------
+    Registration
+
+    Raises
+    ------
+    DegenerateGeometryError
+        Fewer than 3 holes, or collinear holes.
+    ValueError
+        Mismatched shapes or hole ids, duplicate ids, non-finite coordinates, bad u.
+    """
+    holes_cpcs = check_points(holes_cpcs_mm, "holes_cpcs_mm")
+    holes_wcs = check_points(holes_wcs_mm, "holes_wcs_mm")
+    if holes_cpcs.shape != holes_wcs.shape:
+        raise ValueError(
+            "holes_cpcs_mm and holes_wcs_mm must have the same shape, got "
+            f"{holes_cpcs.shape} and {holes_wcs.shape}"
+        )
+    ids = tuple(str(hole) for hole in hole_ids)
+    if len(ids) != holes_cpcs.shape[0]:
+        raise ValueError(f"hole_ids must have {holes_cpcs.shape[0]} entries, got {len(ids)}")
+    duplicates = sorted({hole for hole in ids if ids.count(hole) > 1})
+    if duplicates:
+        raise ValueError(f"hole_ids must be unique, got duplicates {duplicates}")
+    weights = None
+    if u_mm is not None:
+        weights = 1.0 / check_uncertainties(u_mm, holes_cpcs.shape[0]) ** 2  # w = 1/u² (§5)
+
+    cpcs2wcs = fit_rigid(holes_cpcs, holes_wcs, weights=weights)
+    residuals_um = (holes_wcs - cpcs2wcs.apply_points(holes_cpcs)) * UM_PER_MM
+    norms_um = np.linalg.norm(residuals_um, axis=1)
+    return Registration(
+        cpcs2wcs=cpcs2wcs,
+        hole_ids=ids,
+        residuals_um=residuals_um,
+        residual_norm_um=norms_um,
+        rms_um=float(np.sqrt(np.mean(norms_um**2))),
+    )
+
+
+def to_wcs(
+    origin_cpcs_mm: ArrayLike, direction_cpcs: ArrayLike, registration: Registration
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Carry a sensor's calibrated (O, t) from CPCS into WCS (METHOD.md §5).
+
+    Parameters
+    ----------
+    origin_cpcs_mm : array, shape (3,)
+        Probe base point O^CP [mm].
+    direction_cpcs : array, shape (3,)
+        Unit displacement vector t^CP [-].
+    registration : Registration
+        The station's CPCS → WCS registration.
+
+    Returns
+    -------
+    origin_wcs_mm : array, shape (3,)
+        O^W = R_w O^CP + T_w [mm].
+    direction_wcs : array, shape (3,)
+        t^W = R_w t^CP [-] (a rotation keeps ‖t‖ = 1; no renormalisation).
+    """
+    origin = np.asarray(origin_cpcs_mm, dtype=np.float64)
+    direction = np.asarray(direction_cpcs, dtype=np.float64)
+    for name, value in (("origin_cpcs_mm", origin), ("direction_cpcs", direction)):
+        if value.shape != (3,) or not np.all(np.isfinite(value)):
+            raise ValueError(f"{name} must be 3 finite numbers, got {value.tolist()!r}")
+    transform = registration.cpcs2wcs
+    return transform.apply_points(origin), transform.apply_directions(direction)
