@@ -1,0 +1,72 @@
+"""sensors.csv: the sensor registry (DATASET.md).
+
+One row per sensor. ``range_min_mm``/``range_max_mm`` are the measurable window [mm] (METHOD.md §4:
+readings outside it are excluded); the nominal O/t columns are an optional starting guess in CPCS.
+"""
+
+import dataframely as dy
+import polars as pl
+
+from schemas._spec import TableSpec, finite_float, identifier
+
+UNITS = {
+    "sensor_id": "id",
+    "positioner": "-",
+    "range_min_mm": "mm",
+    "range_max_mm": "mm",
+    "o_x_mm": "mm",
+    "o_y_mm": "mm",
+    "o_z_mm": "mm",
+    "t_x": "-",
+    "t_y": "-",
+    "t_z": "-",
+}
+
+NOMINAL_COLUMNS = ("o_x_mm", "o_y_mm", "o_z_mm", "t_x", "t_y", "t_z")
+
+
+class SensorsSchema(dy.Schema):
+    """Columns after ingest; the nominal O/t columns are null where not given."""
+
+    sensor_id = identifier()
+    positioner = dy.String(nullable=True)
+    range_min_mm = finite_float()
+    range_max_mm = finite_float()
+    o_x_mm = dy.Float64(nullable=True)
+    o_y_mm = dy.Float64(nullable=True)
+    o_z_mm = dy.Float64(nullable=True)
+    t_x = dy.Float64(nullable=True)
+    t_y = dy.Float64(nullable=True)
+    t_z = dy.Float64(nullable=True)
+
+    @dy.rule()
+    def range_order(cls) -> pl.Expr:
+        """The window is not empty."""
+        return pl.col("range_min_mm") < pl.col("range_max_mm")
+
+    @dy.rule()
+    def nominal_complete(cls) -> pl.Expr:
+        """Nominal O/t are given for all six columns or for none, and are finite."""
+        given = pl.sum_horizontal(pl.col(c).is_not_null().cast(pl.Int32) for c in NOMINAL_COLUMNS)
+        finite = pl.all_horizontal(pl.col(c).is_finite().fill_null(True) for c in NOMINAL_COLUMNS)
+        return ((given == 0) | (given == len(NOMINAL_COLUMNS))) & finite
+
+    @dy.rule()
+    def nominal_direction_nonzero(cls) -> pl.Expr:
+        """A nominal t, when given, is not the zero vector."""
+        norm2 = pl.col("t_x") ** 2 + pl.col("t_y") ** 2 + pl.col("t_z") ** 2
+        return norm2.is_null() | (norm2 > 0)
+
+
+SPEC = TableSpec(
+    stem="sensors",
+    schema=SensorsSchema,
+    units=UNITS,
+    optional={"positioner": "", **dict.fromkeys(NOMINAL_COLUMNS)},
+    key=("sensor_id",),
+    rule_names={
+        "range_order": "range_min_mm >= range_max_mm",
+        "nominal_complete": "nominal o_*/t_* incomplete or not finite",
+        "nominal_direction_nonzero": "nominal t is zero",
+    },
+)
