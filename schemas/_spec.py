@@ -68,7 +68,7 @@ class TableSpec:
         return {name: col.dtype for name, col in self.schema.columns().items()}
 
     @property
-    def required_time_columns(self) -> list[str]:
+    def required_file_columns(self) -> list[str]:
         """File columns that must be present (names as in the file)."""
         inverse = {v: k for k, v in self.time_columns.items()}
         return [inverse.get(c, c) for c in self.columns if inverse.get(c, c) not in self.optional]
