@@ -1,0 +1,197 @@
+"""One sensor's calibration: range filter → observability → start → Levenberg–Marquardt."""
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from pipelines.calibration.constraint import ConstraintSystem, expansion, scaled_spectrum
+from pipelines.calibration.observability import MAX_CONDITION, check_system
+from pipelines.calibration.result import CalibrationResult, Method
+from pipelines.calibration.solver import SolverOutcome, SolverSettings, solve
+from pipelines.calibration.start import linear_start
+from pipelines.calibration.weights import histogram_weights
+from pipelines.errors import CalibrationError, ObservabilityError
+
+MIN_SAMPLES = 6
+"""Samples needed after the range filter: 5 DOF plus one degree of freedom for σ²."""
+UNIT_TOLERANCE = 1e-6
+"""Largest accepted | ‖n_i‖ − 1 | of a plane normal [-]."""
+
+
+def calibrate(
+    normals: ArrayLike,
+    offsets_mm: ArrayLike,
+    delta_mm: ArrayLike,
+    *,
+    method: Method = "weighted",
+    range_mm: tuple[float, float] = (-math.inf, math.inf),
+    bins: int = 20,
+    epsilon_mm: float | None = None,
+    seed: tuple[ArrayLike, ArrayLike] | None = None,
+    settings: SolverSettings | None = None,
+) -> CalibrationResult:
+    """Calibrate O and t of one sensor from the planes of its poses and its readings.
+
+    Parameters
+    ----------
+    normals : array, shape (n, 3)
+        Unit plane normals n_i in CPCS per sample [-] (pose_planes).
+    offsets_mm : array, shape (n,)
+        Plane offsets d_i [mm].
+    delta_mm : array, shape (n,)
+        Readings δ_i [mm].
+    method : {"weighted", "unweighted"}
+        Dead-band weighted fit (Eqs. 18–22) or ordinary least squares (ε = 0).
+    range_mm : (float, float)
+        Measurable window [range_min_mm, range_max_mm]; samples outside are dropped [mm].
+    bins : int
+        K of Eq. 18.
+    epsilon_mm : float, optional
+        ε of Eq. 19 [mm]; None means the RMS of the unweighted residuals of the same samples
+        (METHOD.md §4). Ignored by "unweighted".
+    seed : (origin_mm (3,), direction (3,)), optional
+        Nominal start instead of the linear solution of Eq. 15.
+    settings : SolverSettings, optional
+        Stopping rules of the Levenberg–Marquardt iteration (defaults of SolverSettings).
+
+    Returns
+    -------
+    CalibrationResult
+
+    Raises
+    ------
+    CalibrationError
+        Too few samples inside the range, or the optimiser did not converge (with its reason).
+    ObservabilityError
+        The poses cannot determine O and t (what is missing is in the message).
+    """
+    settings = SolverSettings() if settings is None else settings
+    if method not in ("weighted", "unweighted"):
+        raise ValueError(f"method must be 'weighted' or 'unweighted', got {method!r}")
+    normal_array, offsets, delta = _check_samples(normals, offsets_mm, delta_mm)
+    low_mm, high_mm = float(range_mm[0]), float(range_mm[1])
+    if not low_mm <= high_mm:
+        raise ValueError(f"range_mm must be (min, max) with min ≤ max, got {range_mm!r}")
+    if epsilon_mm is not None and not (math.isfinite(epsilon_mm) and epsilon_mm >= 0.0):
+        raise ValueError(f"epsilon_mm must be a finite number ≥ 0 or None, got {epsilon_mm!r}")
+    inside = (delta >= low_mm) & (delta <= high_mm)  # the paper's filter module, §4.4
+    n_used = int(np.count_nonzero(inside))
+    if n_used < MIN_SAMPLES:
+        raise CalibrationError(
+            f"{n_used} of {delta.size} samples inside the range [{low_mm:g}, {high_mm:g}] mm: "
+            f"at least {MIN_SAMPLES} are needed"
+        )
+    if n_used < delta.size:
+        normal_array, offsets, delta = normal_array[inside], offsets[inside], delta[inside]
+    system = ConstraintSystem.build(normal_array, offsets, delta)
+    check_system(system)
+    histogram = histogram_weights(delta, bins)
+    origin0, direction0 = linear_start(system) if seed is None else _check_seed(seed)
+    unweighted = _finished(solve(system, origin0, direction0, None, settings))
+    if method == "unweighted":
+        outcome, epsilon, weights = unweighted, 0.0, np.ones(n_used)
+    else:
+        residuals = system.residuals_mm(unweighted.origin_mm, unweighted.direction)
+        epsilon = float(np.sqrt(np.mean(residuals**2))) if epsilon_mm is None else epsilon_mm
+        weights = histogram.weights
+        if epsilon == 0.0:  # Eq. 19 with ε = 0 is ordinary least squares
+            outcome = unweighted
+        else:
+            outcome = _finished(solve(system, unweighted.origin_mm, unweighted.direction,
+                                      weights * epsilon, settings))  # b_i = λ_i ε, Eq. 19
+    return _result(system, outcome, method, epsilon, weights, histogram.edges_mm,
+                   histogram.counts, n_samples=inside.size)
+
+
+def _check_samples(
+    normals: ArrayLike, offsets_mm: ArrayLike, delta_mm: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    normal_array = np.asarray(normals, dtype=np.float64)
+    offsets = np.asarray(offsets_mm, dtype=np.float64)
+    delta = np.asarray(delta_mm, dtype=np.float64)
+    if normal_array.ndim != 2 or normal_array.shape[1] != 3:
+        raise ValueError(f"normals must have shape (n, 3), got {normal_array.shape}")
+    n = normal_array.shape[0]
+    for name, values in (("offsets_mm", offsets), ("delta_mm", delta)):
+        if values.shape != (n,):
+            raise ValueError(f"{name} must have shape ({n},), got {values.shape}")
+    for name, values in (("normals", normal_array), ("offsets_mm", offsets), ("delta_mm", delta)):
+        bad = int(np.count_nonzero(~np.isfinite(values).reshape(n, -1).all(axis=1)))
+        if bad:
+            raise ValueError(f"{name} has {bad} samples with NaN or infinite values")
+    worst = float(np.max(np.abs(np.linalg.norm(normal_array, axis=1) - 1.0), initial=0.0))
+    if worst > UNIT_TOLERANCE:
+        raise ValueError(f"normals must be unit vectors: | ‖n‖ − 1 | reaches {worst:.3g}")
+    return normal_array, offsets, delta
+
+
+def _check_seed(
+    seed: tuple[ArrayLike, ArrayLike],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    origin = np.asarray(seed[0], dtype=np.float64)
+    direction = np.asarray(seed[1], dtype=np.float64)
+    if origin.shape != (3,) or direction.shape != (3,):
+        raise ValueError(
+            f"seed must be (origin_mm (3,), direction (3,)), got shapes {origin.shape}, "
+            f"{direction.shape}"
+        )
+    norm = float(np.linalg.norm(direction))
+    if not (np.all(np.isfinite(origin)) and math.isfinite(norm) and norm > 0.0):
+        raise ValueError(f"seed must be finite with a non-zero direction, got {seed!r}")
+    return origin, direction / norm
+
+
+def _finished(outcome: SolverOutcome) -> SolverOutcome:
+    if not outcome.converged:
+        raise CalibrationError(f"optimizer exited unsuccessfully: {outcome.message}")
+    return outcome
+
+
+def _result(
+    system: ConstraintSystem,
+    outcome: SolverOutcome,
+    method: Method,
+    epsilon_mm: float,
+    weights: NDArray[np.float64],
+    edges_mm: NDArray[np.float64],
+    counts: NDArray[np.int64],
+    *,
+    n_samples: int,
+) -> CalibrationResult:
+    residuals_mm = system.residuals_mm(outcome.origin_mm, outcome.direction)
+    jacobian_map = expansion(outcome.direction)
+    hessian = jacobian_map.T @ system.moment_matrix() @ jacobian_map  # JᵀJ of f, 5 × 5
+    rank, condition = scaled_spectrum(hessian)
+    if rank < 5 or condition > MAX_CONDITION:
+        raise ObservabilityError(
+            f"the 5-DOF Jacobian at the solution has rank {rank} of 5, condition number "
+            f"{condition:.3g} (columns scaled to unit norm; limit {MAX_CONDITION:.0e})"
+        )
+    variance_mm2 = float(residuals_mm @ residuals_mm) / (system.n_samples - 5)  # σ²
+    scale = 1.0 / np.sqrt(np.diag(hessian))
+    inverse = np.linalg.inv(hessian * np.outer(scale, scale)) * np.outer(scale, scale)
+    covariance = variance_mm2 * (jacobian_map @ inverse @ jacobian_map.T)  # (O, t), 6 × 6
+    residuals_um = residuals_mm * 1e3
+    return CalibrationResult(
+        method=method,
+        origin_mm=outcome.origin_mm.copy(),
+        direction=outcome.direction.copy(),
+        epsilon_mm=float(epsilon_mm),
+        delta_mm=system.delta_mm.copy(),
+        weights=np.array(weights, dtype=np.float64),
+        bin_edges_mm=edges_mm,
+        bin_counts=counts,
+        residuals_um=residuals_um,
+        residual_rms_um=float(np.sqrt(np.mean(residuals_um**2))),
+        n_samples=n_samples,
+        n_filtered=n_samples - system.n_samples,
+        iterations=outcome.iterations,
+        converged=outcome.converged,
+        message=outcome.message,
+        jacobian_rank=rank,
+        condition_number=condition,
+        covariance=covariance,
+    )
+
+

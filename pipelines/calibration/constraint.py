@@ -1,0 +1,146 @@
+"""The point-to-surface constraint of Eq. 15 for many samples, and its normal equations.
+
+f_i(O, t) = n_i · (O + δ_i t) + d_i  [mm]                                    (Eq. 15)
+
+f is linear in s = (O, t): f = A s + d with row i of A equal to [n_i, δ_i n_i]. The only
+non-linearity is ‖t‖ = 1; the five degrees of freedom are O (3) and a tangent-plane step u (2)
+of t: t(u) = normalise(t + B u), B an orthonormal basis of t's tangent plane, so that
+
+    ∂f_i/∂O = n_i,      ∂f_i/∂u = δ_i n_iᵀ B     (at u = 0).
+
+Every normal-equation matrix is assembled from 6 × 6 moment matrices Σ w_i a_i a_iᵀ, computed
+as one matrix product with the cached products n_j n_k, so no per-sample Python runs and no
+(n, 5) Jacobian is ever stored.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+# Index pairs (j, k), j ≤ k, of the cached normal products n_j n_k.
+_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+_SYMMETRIC = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
+
+
+@dataclass(frozen=True)
+class ConstraintSystem:
+    """Eq. 15 for n samples with the per-sample products cached.
+
+    Attributes
+    ----------
+    normals : array, shape (n, 3)
+        Unit plane normals n_i in CPCS [-].
+    offsets_mm : array, shape (n,)
+        Plane offsets d_i [mm].
+    delta_mm : array, shape (n,)
+        Readings δ_i [mm].
+    normal_products : array, shape (n, 6)
+        n_j n_k for (j, k) in (xx, xy, xz, yy, yz, zz) [-].
+    powers : array, shape (n, 3)
+        (1, δ_i, δ_i²) [1, mm, mm²].
+    """
+
+    normals: NDArray[np.float64]
+    offsets_mm: NDArray[np.float64]
+    delta_mm: NDArray[np.float64]
+    normal_products: NDArray[np.float64]
+    powers: NDArray[np.float64]
+
+    @classmethod
+    def build(
+        cls,
+        normals: NDArray[np.float64],
+        offsets_mm: NDArray[np.float64],
+        delta_mm: NDArray[np.float64],
+    ) -> "ConstraintSystem":
+        """Cache the products; inputs must already be checked (shapes (n,3), (n,), (n,))."""
+        products = np.empty((normals.shape[0], 6))
+        for column, (j, k) in enumerate(_PAIRS):  # six columns, not a loop over samples
+            np.multiply(normals[:, j], normals[:, k], out=products[:, column])
+        powers = np.empty((delta_mm.shape[0], 3))
+        powers[:, 0] = 1.0
+        powers[:, 1] = delta_mm
+        np.multiply(delta_mm, delta_mm, out=powers[:, 2])
+        return cls(normals, offsets_mm, delta_mm, products, powers)
+
+    @property
+    def n_samples(self) -> int:
+        """Number of samples n."""
+        return int(self.delta_mm.shape[0])
+
+    def residuals_mm(
+        self, origin_mm: NDArray[np.float64], direction: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """f_i = n_i · O + δ_i n_i · t + d_i, shape (n,) [mm] (Eq. 15)."""
+        projected = self.normals @ np.column_stack([origin_mm, direction])  # (n, 2)
+        return projected[:, 0] + self.offsets_mm + self.delta_mm * projected[:, 1]
+
+    def moment_matrix(self, mask: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+        """AᵀWA = Σ w_i a_i a_iᵀ with a_i = [n_i, δ_i n_i], shape (6, 6).
+
+        Parameters
+        ----------
+        mask : array, shape (n,), optional
+            w_i (1 for samples that count, 0 otherwise); None means all samples.
+        """
+        weighted = self.powers if mask is None else self.powers * mask[:, np.newaxis]
+        sums = self.normal_products.T @ weighted  # (6, 3): Σ w δ^p n_j n_k
+        blocks = [sums[_SYMMETRIC, p] for p in range(3)]  # S_p = Σ w δ^p n nᵀ
+        return np.block([[blocks[0], blocks[1]], [blocks[1], blocks[2]]])
+
+    def moment_vector(self, values: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Aᵀv = [Σ v_i n_i, Σ v_i δ_i n_i], shape (6,), for v of shape (n,)."""
+        return np.concatenate([values @ self.normals, (values * self.delta_mm) @ self.normals])
+
+
+def tangent_basis(direction: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Orthonormal basis B of the plane perpendicular to a unit vector t, shape (3, 2).
+
+    The first column is the coordinate axis least aligned with t, made orthogonal to t; the second
+    is t × b₁. (t, b₁, b₂) is right-handed.
+    """
+    axis = np.zeros(3)
+    axis[int(np.argmin(np.abs(direction)))] = 1.0
+    first = axis - (axis @ direction) * direction
+    first /= np.linalg.norm(first)
+    return np.column_stack([first, np.cross(direction, first)])
+
+
+def expansion(direction: NDArray[np.float64]) -> NDArray[np.float64]:
+    """E = blockdiag(I₃, B): maps the 5-DOF step (ΔO, u) to (ΔO, Δt), shape (6, 5)."""
+    jacobian_map = np.zeros((6, 5))
+    jacobian_map[:3, :3] = np.eye(3)
+    jacobian_map[3:, 3:] = tangent_basis(direction)
+    return jacobian_map
+
+
+def scaled_spectrum(gram: NDArray[np.float64]) -> tuple[int, float]:
+    """Numerical rank and condition number of J from its Gram matrix JᵀJ, columns scaled.
+
+    Columns are scaled to unit norm (JᵀJ becomes a correlation matrix) so that millimetres,
+    millimetres² and unit vectors compare. Singular values σ = √eig(JᵀJ); a column of zeros, or
+    σ_k below 1e-7 σ_max (the Gram matrix resolves σ ratios to about √eps), does not count.
+
+    Returns
+    -------
+    rank : int
+    condition_number : float
+        σ_max / σ_min of the scaled J (inf when rank deficient).
+    """
+    diagonal = np.diag(gram).copy()
+    size = diagonal.shape[0]
+    nonzero = diagonal > 0.0
+    scale = np.where(nonzero, 1.0 / np.sqrt(np.where(nonzero, diagonal, 1.0)), 0.0)
+    scaled = gram * scale[:, np.newaxis] * scale[np.newaxis, :]
+    eigenvalues = np.clip(np.linalg.eigvalsh(scaled), 0.0, None)
+    singular = np.sqrt(eigenvalues)
+    largest = float(singular.max()) if size else 0.0
+    if largest == 0.0:
+        return 0, float("inf")
+    rank = int(np.count_nonzero(singular > RANK_RTOL * largest))
+    condition = largest / float(singular.min()) if rank == size else float("inf")
+    return rank, condition
+
+
+RANK_RTOL = 1e-7

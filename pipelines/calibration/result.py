@@ -1,0 +1,98 @@
+"""The complete, typed result of one sensor calibration (docs/INTERNAL_API.md "calibration")."""
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+Method = Literal["weighted", "unweighted"]
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    """O and t of one sensor in CPCS, with everything needed to explain and trace them.
+
+    Arrays are read-only.
+
+    Attributes
+    ----------
+    method : {"weighted", "unweighted"}
+        Dead-band weighted fit (Eqs. 18–22) or ordinary least squares (ε = 0).
+    origin_mm : array, shape (3,)
+        Probe base point O in CPCS [mm].
+    direction : array, shape (3,)
+        Unit displacement vector t in CPCS [-].
+    epsilon_mm : float
+        ε used [mm] (0 for unweighted).
+    delta_mm : array, shape (n_used,)
+        The readings that were fitted (inside the range) [mm].
+    weights : array, shape (n_used,)
+        λ_i of Eq. 18 for weighted; 1 for unweighted (every sample counts fully) [-].
+    bin_edges_mm : array, shape (K + 1,)
+        Histogram bin edges of the fitted readings [mm] (both methods).
+    bin_counts : array of int, shape (K,)
+        Samples per bin.
+    residuals_um : array, shape (n_used,)
+        f_i = n_i · (O + δ_i t) + d_i at the solution [µm] (Eq. 15; signed point-to-plane
+        distance, not the dead-band g_i).
+    residual_rms_um : float
+        RMS of residuals_um [µm].
+    n_samples : int
+        Samples given, before the range filter.
+    n_filtered : int
+        Samples removed by the range filter (n_used = n_samples − n_filtered).
+    iterations : int
+        Levenberg–Marquardt iterations of the final fit (for weighted, the dead-band stage).
+    converged : bool
+        Whether a stopping rule other than the iteration limit ended the fit.
+    message : str
+        Why the optimiser stopped.
+    jacobian_rank : int
+        Numerical rank of the column-scaled 5-DOF Jacobian of f at the solution (5 when full).
+    condition_number : float
+        Its condition number σ_max / σ_min [-].
+    covariance : array, shape (6, 6)
+        Covariance of (O, t) [mm², mm, -]: σ² (JᵀJ)⁻¹ of the 5-DOF problem (J of f over every
+        fitted sample, σ² = Σ f_i² / (n_used − 5)), mapped through blockdiag(I, B).
+    """
+
+    method: Method
+    origin_mm: NDArray[np.float64]
+    direction: NDArray[np.float64]
+    epsilon_mm: float
+    delta_mm: NDArray[np.float64]
+    weights: NDArray[np.float64]
+    bin_edges_mm: NDArray[np.float64]
+    bin_counts: NDArray[np.int64]
+    residuals_um: NDArray[np.float64]
+    residual_rms_um: float
+    n_samples: int
+    n_filtered: int
+    iterations: int
+    converged: bool
+    message: str
+    jacobian_rank: int
+    condition_number: float
+    covariance: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        for value in vars(self).values():
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+
+    @property
+    def n_used(self) -> int:
+        """Samples that were fitted."""
+        return int(self.delta_mm.shape[0])
+
+    @property
+    def sd_origin_um(self) -> NDArray[np.float64]:
+        """Standard deviation of O per CPCS axis, shape (3,) [µm]."""
+        return np.asarray(np.sqrt(np.diag(self.covariance)[:3]) * 1e3)
+
+    @property
+    def sd_direction_deg(self) -> float:
+        """Angular standard deviation of t [deg]: √(trace of its covariance), the RMS angle
+        between the estimated and the true direction (small-angle, both tangent axes)."""
+        return float(np.degrees(np.sqrt(np.trace(self.covariance[3:, 3:]))))

@@ -1,0 +1,151 @@
+"""Levenberg–Marquardt for the dead-band objective of Eqs. 19–22 over the five DOF of (O, t).
+
+g_i = max(|f_i| − b_i, 0) with b_i = λ_i ε                                     (Eq. 19)
+G = ½ Σ g_i²                                                                   (Eq. 21)
+(O, t)* = argmin G                                                              (Eq. 22)
+
+The signed dead-band residual r_i = sign(f_i) g_i = f_i − clip(f_i, −b_i, b_i) has the derivative
+∂f_i where |f_i| > b_i and 0 inside the band, so the Gauss–Newton matrix is the moment matrix of
+the active samples. b = 0 (unweighted) is ordinary least squares on f with every sample active.
+t is kept on the unit sphere: t ← normalise(t + B u), B re-based on t at every iteration.
+Damping is Marquardt's, μ·diag(JᵀJ) (MINPACK-style running maximum of the diagonal), updated by
+Nielsen's rule.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipelines.calibration.constraint import ConstraintSystem, expansion
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """Stopping rules of the Levenberg–Marquardt iteration.
+
+    Attributes
+    ----------
+    max_iterations : int
+        Iterations allowed before giving up.
+    gradient_tol : float
+        Stop when max_j |J_jᵀ r| / (‖J_j‖ ‖r‖) ≤ this (cosine between r and each column) [-].
+    step_tol : float
+        Stop when ‖ΔO‖ ≤ step_tol (1 mm + ‖O‖) and ‖u‖ ≤ step_tol [rad].
+    cost_tol : float
+        Stop when an accepted step's actual and predicted relative decrease of G are ≤ this.
+    """
+
+    max_iterations: int = 200
+    gradient_tol: float = 1e-10
+    step_tol: float = 1e-12
+    cost_tol: float = 1e-15
+
+
+@dataclass(frozen=True)
+class SolverOutcome:
+    """Where the iteration stopped and why."""
+
+    origin_mm: NDArray[np.float64]
+    direction: NDArray[np.float64]
+    cost_mm2: float
+    iterations: int
+    converged: bool
+    message: str
+
+
+def dead_band(
+    residuals_mm: NDArray[np.float64], band_mm: NDArray[np.float64] | None
+) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """Signed dead-band residuals r = sign(f) max(|f| − b, 0) and the active mask (Eq. 19).
+
+    Returns the mask as float (1 active, 0 inside the band), or None when every sample is active
+    (b is None: ordinary least squares).
+    """
+    if band_mm is None:
+        return residuals_mm, None
+    signed = residuals_mm - np.clip(residuals_mm, -band_mm, band_mm)
+    return signed, (np.abs(residuals_mm) > band_mm).astype(np.float64)
+
+
+def solve(
+    system: ConstraintSystem,
+    origin_mm: NDArray[np.float64],
+    direction: NDArray[np.float64],
+    band_mm: NDArray[np.float64] | None = None,
+    settings: SolverSettings = SolverSettings(),
+) -> SolverOutcome:
+    """Minimise G = ½ Σ g_i² (Eq. 21) from a start (O, t) by Levenberg–Marquardt (Eq. 22).
+
+    Parameters
+    ----------
+    system : ConstraintSystem
+        Eq. 15 for the samples.
+    origin_mm, direction : array, shape (3,)
+        Start; direction is normalised.
+    band_mm : array, shape (n,), optional
+        Dead band b_i = λ_i ε [mm]; None for ordinary least squares (ε = 0).
+    settings : SolverSettings
+        Stopping rules.
+    """
+    origin = np.asarray(origin_mm, dtype=np.float64).copy()
+    t = np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction)
+    full_moments = system.moment_matrix() if band_mm is None else None
+    signed, mask = dead_band(system.residuals_mm(origin, t), band_mm)
+    cost = 0.5 * float(signed @ signed)
+    damping = -1.0
+    growth = 2.0
+    diagonal_max = np.zeros(5)
+    for iteration in range(1, settings.max_iterations + 1):
+        if cost == 0.0:
+            return SolverOutcome(origin, t, cost, iteration - 1, True,
+                                 "every residual is inside its dead band (G = 0)")
+        jacobian_map = expansion(t)
+        moments = full_moments if full_moments is not None else system.moment_matrix(mask)
+        hessian = jacobian_map.T @ moments @ jacobian_map  # JᵀJ, 5 × 5
+        gradient = jacobian_map.T @ system.moment_vector(signed)  # Jᵀr, 5
+        column_norms = np.sqrt(np.diag(hessian))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cosines = np.where(column_norms > 0, np.abs(gradient) / column_norms, 0.0)
+        if float(cosines.max()) <= settings.gradient_tol * np.sqrt(2.0 * cost):
+            return SolverOutcome(origin, t, cost, iteration - 1, True,
+                                 "gradient is orthogonal to the residuals (gradient_tol)")
+        diagonal_max = np.maximum(diagonal_max, np.diag(hessian))
+        scaling = np.where(diagonal_max > 0, diagonal_max, 1.0)
+        if damping < 0:
+            damping = 1e-3
+        while True:
+            step = np.linalg.solve(hessian + damping * np.diag(scaling), -gradient)
+            new_origin = origin + step[:3]
+            new_t = t + jacobian_map[3:, 3:] @ step[3:]
+            new_t /= np.linalg.norm(new_t)
+            new_signed, new_mask = dead_band(system.residuals_mm(new_origin, new_t), band_mm)
+            new_cost = 0.5 * float(new_signed @ new_signed)
+            predicted = -(float(gradient @ step) + 0.5 * float(step @ hessian @ step))
+            actual = cost - new_cost
+            small = (np.linalg.norm(step[:3]) <= settings.step_tol * (1.0 + np.linalg.norm(origin))
+                     and np.linalg.norm(step[3:]) <= settings.step_tol)
+            if actual > 0.0 and predicted > 0.0:
+                ratio = actual / predicted
+                damping *= max(1.0 / 3.0, 1.0 - (2.0 * ratio - 1.0) ** 3)  # Nielsen
+                growth = 2.0
+                origin, t, signed, mask, cost = new_origin, new_t, new_signed, new_mask, new_cost
+                if small:
+                    return SolverOutcome(origin, t, cost, iteration, True,
+                                         "step is below step_tol")
+                if actual <= settings.cost_tol * (cost + actual) and predicted <= (
+                    settings.cost_tol * (cost + actual)
+                ):
+                    return SolverOutcome(origin, t, cost, iteration, True,
+                                         "relative decrease of G is below cost_tol")
+                break
+            if small:
+                return SolverOutcome(origin, t, cost, iteration, True,
+                                     "no further decrease of G at step_tol")
+            damping *= growth
+            growth *= 2.0
+            if not np.isfinite(damping) or damping > 1e300:
+                return SolverOutcome(origin, t, cost, iteration, False,
+                                     "damping overflow: no step decreases G")
+    return SolverOutcome(origin, t, cost, settings.max_iterations, False,
+                         f"maximum number of iterations ({settings.max_iterations}) reached")

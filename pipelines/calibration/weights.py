@@ -1,0 +1,56 @@
+"""Histogram weights λ_i of Eq. 18 (METHOD.md §4)."""
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+
+@dataclass(frozen=True)
+class HistogramWeights:
+    """The sample distribution of one calibration run and the weight of every sample.
+
+    Attributes
+    ----------
+    weights : array, shape (n,)
+        λ_i = c_k / max(c) for the bin k holding sample i [-], in (0, 1].
+    edges_mm : array, shape (K + 1,)
+        Bin edges over [min δ, max δ] [mm] (numpy.histogram; the last bin is closed).
+    counts : array of int, shape (K,)
+        c_k, the number of samples per bin.
+    """
+
+    weights: NDArray[np.float64]
+    edges_mm: NDArray[np.float64]
+    counts: NDArray[np.int64]
+
+
+def histogram_weights(delta_mm: ArrayLike, bins: int = 20) -> HistogramWeights:
+    """Eq. 18: K equal-width bins over [min δ, max δ], λ_i = c_k / max(c).
+
+    Parameters
+    ----------
+    delta_mm : array, shape (n,)
+        Readings δ_i of one run [mm], finite, n ≥ 1.
+    bins : int
+        K, the number of bins (20 as in the paper's Fig. 7).
+
+    Returns
+    -------
+    HistogramWeights
+        Bins are half-open [e_k, e_k+1) except the last, exactly as numpy.histogram counts them.
+    """
+    delta = np.asarray(delta_mm, dtype=np.float64)
+    if delta.ndim != 1 or delta.size == 0:
+        raise ValueError(f"delta_mm must be a non-empty 1-D array, got shape {delta.shape}")
+    if not np.all(np.isfinite(delta)):
+        raise ValueError("delta_mm contains NaN or infinite readings")
+    if isinstance(bins, bool) or not isinstance(bins, int | np.integer) or bins < 1:
+        raise ValueError(f"bins must be a positive integer, got {bins!r}")
+    edges = np.histogram_bin_edges(delta, bins=int(bins), range=(delta.min(), delta.max()))
+    # Bin index of every sample; the last edge belongs to the last bin (numpy.histogram rule).
+    index = np.searchsorted(edges, delta, side="right") - 1
+    np.clip(index, 0, int(bins) - 1, out=index)
+    counts = np.bincount(index, minlength=int(bins)).astype(np.int64)
+    weights = counts[index] / counts.max()  # Eq. 18: λ_i = c_k / max(c)
+    return HistogramWeights(weights=weights, edges_mm=edges, counts=counts)
