@@ -1,0 +1,14 @@
+"""Reading streams → 3-D microdisplacements and per-stage summaries (METHOD.md §6).
+
+numpy only: never imports polars or prefect, never touches files.
+"""
+
+from pipelines.monitoring.stages import (
+    MonitoringResult,
+    Stage,
+    StageSummary,
+    displacements_um,
+    summarise_monitoring,
+)
+
+__all__ = ["MonitoringResult", "Stage", "StageSummary", "displacements_um", "summarise_monitoring"]
