@@ -1,0 +1,406 @@
+"""The stages of one run on a dataset, as plain functions (no Prefect).
+
+``pipelines.flows.dataset`` wraps these in Prefect tasks; ``process_dataset_plain`` there calls them
+in sequence. Each per-sensor stage returns its result or a :class:`Failure` carrying the reason, so
+one bad sensor fails alone and every other sensor is still processed.
+"""
+
+from __future__ import annotations
+
+import logging
+import traceback
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import TypeVar
+
+import numpy as np
+import polars as pl
+from numpy.typing import NDArray
+
+from pipelines.accuracy import (
+    BoxStats,
+    Repeatability,
+    box_stats,
+    holdout_errors_um,
+    projection_errors_um,
+    repeatability,
+)
+from pipelines.calibration import CalibrationResult, calibrate, pose_planes
+from pipelines.errors import MicrodispError
+from pipelines.geometry import Plane
+from pipelines.iotools import Dataset
+from pipelines.monitoring import MonitoringResult, displacements_um, summarise_monitoring
+from pipelines.registration import Registration, register_station, to_wcs
+from pipelines.settings import DEFAULT_BINS, RunSettings
+
+log = logging.getLogger("microdisp")
+
+METHODS = ("weighted", "unweighted")
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class Failure:
+    """Why a stage could not produce its result for one sensor."""
+
+    sensor_id: str
+    stage: str
+    message: str
+
+
+@dataclass(frozen=True)
+class ResolvedSettings:
+    """Settings after dataset.toml and defaults have filled every ``None`` of RunSettings."""
+
+    bins: int
+    epsilon_mm: float | None
+    pivot_mm: tuple[float, float, float]
+    baseline_stage: str | None
+    run: RunSettings
+
+    def as_dict(self) -> dict[str, object]:
+        out = self.run.as_dict()
+        out.update(
+            bins=self.bins,
+            epsilon_mm=self.epsilon_mm,
+            pivot_mm=list(self.pivot_mm),
+            baseline_stage=self.baseline_stage,
+        )
+        return out
+
+
+def resolve_settings(dataset: Dataset, settings: RunSettings | None) -> ResolvedSettings:
+    """Fill the settings a run was not told from the manifest, then from the defaults."""
+    run = settings or RunSettings()
+    manifest = dataset.manifest
+    pivot = run.pivot_mm if run.pivot_mm is not None else tuple(manifest.pivot_mm)
+    return ResolvedSettings(
+        bins=run.bins or manifest.bins or DEFAULT_BINS,
+        epsilon_mm=run.epsilon_mm if run.epsilon_mm is not None else manifest.epsilon_mm,
+        pivot_mm=(float(pivot[0]), float(pivot[1]), float(pivot[2])),
+        baseline_stage=run.baseline_stage or manifest.baseline_stage,
+        run=run,
+    )
+
+
+def guarded(sensor_id: str, stage: str, work: Callable[[], T]) -> T | Failure:
+    """Run one sensor's stage; a deliberate error or a bug becomes a Failure, never a crash."""
+    try:
+        return work()
+    except MicrodispError as error:
+        return Failure(sensor_id, stage, str(error))
+    except Exception as error:  # a bug must not take the other sensors down with it
+        log.error("internal error in %s of %s:\n%s", stage, sensor_id, traceback.format_exc())
+        return Failure(sensor_id, stage, f"internal error: {type(error).__name__}: {error}")
+
+
+# --- calibration ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CalibrationJob:
+    sensor_id: str
+    repeat: int
+    method: str
+
+
+def calibration_jobs(dataset: Dataset) -> list[CalibrationJob]:
+    """One job per sensor × repeat × method, in sensor order. Sensors with no poses get repeat 0."""
+    repeats = (
+        dataset.poses.group_by("sensor_id")
+        .agg(pl.col("repeat").unique().sort())
+        .to_dict(as_series=False)
+    )
+    by_sensor = dict(zip(repeats["sensor_id"], repeats["repeat"], strict=True))
+    return [
+        CalibrationJob(sensor_id, int(repeat), method)
+        for sensor_id in dataset.sensors
+        for repeat in by_sensor.get(sensor_id, [0])
+        for method in METHODS
+    ]
+
+
+def sensor_planes(
+    dataset: Dataset, sensor_id: str, repeat: int, pivot_mm: Sequence[float]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Plane at every pose of one calibration run (Eq. 13 with the pivot) and the readings."""
+    run = dataset.poses.filter(
+        (pl.col("sensor_id") == sensor_id) & (pl.col("repeat") == repeat)
+    ).sort("sample")
+    if run.height == 0:
+        raise CalibrationDataError(
+            f"sensor {sensor_id} has no usable calibration samples in repeat {repeat}"
+            + quarantine_hint(dataset, sensor_id)
+        )
+    normals, offsets = pose_planes(
+        dataset.plane_for(sensor_id),
+        run.select("alpha_deg", "beta_deg", "gamma_deg").to_numpy(),
+        run.select("l_mm", "m_mm", "n_mm").to_numpy(),
+        pivot_mm,
+    )
+    return normals, offsets, run["delta_mm"].to_numpy()
+
+
+class CalibrationDataError(MicrodispError, ValueError):
+    """A sensor's remaining data cannot support a calibration."""
+
+
+def quarantine_hint(dataset: Dataset, sensor_id: str) -> str:
+    """' (N rows quarantined: rule a, rule b)' when ingest excluded rows of this sensor."""
+    rules = [
+        f"{q.rows.filter(pl.col('sensor_id') == sensor_id).height} × {q.rule}"
+        for q in dataset.quarantine
+        if "sensor_id" in q.rows.columns
+        and q.rows.filter(pl.col("sensor_id") == sensor_id).height > 0
+    ]
+    return f" (quarantined: {', '.join(rules)})" if rules else ""
+
+
+def calibrate_job(
+    dataset: Dataset, job: CalibrationJob, settings: ResolvedSettings
+) -> CalibrationResult | Failure:
+    """Calibrate one sensor × repeat × method (METHOD.md §3–4)."""
+
+    def work() -> CalibrationResult:
+        spec = dataset.sensors[job.sensor_id]
+        normals, offsets, delta = sensor_planes(dataset, job.sensor_id, job.repeat, settings.pivot_mm)
+        seed = None
+        if spec.nominal_origin_mm is not None and spec.nominal_direction is not None:
+            seed = (spec.nominal_origin_mm, spec.nominal_direction)
+        return calibrate(
+            normals,
+            offsets,
+            delta,
+            method=job.method,
+            range_mm=(spec.range_min_mm, spec.range_max_mm),
+            bins=settings.bins,
+            epsilon_mm=settings.epsilon_mm if job.method == "weighted" else None,
+            seed=seed,
+        )
+
+    return guarded(job.sensor_id, f"calibration (repeat {job.repeat}, {job.method})", work)
+
+
+# --- registration --------------------------------------------------------------------------------
+
+
+def register_sensor(dataset: Dataset, sensor_id: str) -> Registration | Failure | None:
+    """CPCS → WCS for one sensor's station (METHOD.md §5); None when the dataset has no tracker data."""
+    if dataset.holes_cpcs is None or dataset.holes_wcs is None:
+        return None
+
+    def work() -> Registration:
+        tracker = dataset.holes_wcs.filter(pl.col("sensor_id") == sensor_id)  # type: ignore[union-attr]
+        joined = tracker.join(dataset.holes_cpcs, on="hole_id", suffix="_cpcs")  # type: ignore[arg-type]
+        if joined.height < tracker.height:
+            missing = sorted(set(tracker["hole_id"]) - set(joined["hole_id"]))
+            log.warning("station %s: holes %s are not in calibration/datum_holes.csv", sensor_id, missing)
+        u = joined["u_mm"].to_numpy() if "u_mm" in joined.columns else None
+        if u is not None and not np.all(np.isfinite(u)):
+            u = None
+        try:
+            return register_station(
+                joined.select("x_mm_cpcs", "y_mm_cpcs", "z_mm_cpcs").to_numpy(),
+                joined.select("x_mm", "y_mm", "z_mm").to_numpy(),
+                hole_ids=[str(h) for h in joined["hole_id"]],
+                u_mm=u,
+            )
+        except MicrodispError as error:
+            raise RegistrationDataError(
+                f"station {sensor_id}: {error} (tracker/datum_holes.csv has {joined.height} "
+                "usable holes for it; at least 3 non-collinear are needed)"
+            ) from error
+
+    return guarded(sensor_id, "registration", work)
+
+
+class RegistrationDataError(MicrodispError, ValueError):
+    """A station's datum holes cannot determine its CPCS → WCS transform."""
+
+
+# --- final parameters, accuracy, repeatability ---------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SensorParameters:
+    """A sensor's calibrated parameters for one method: the mean over its repeats (Table 2)."""
+
+    sensor_id: str
+    method: str
+    repeatability: Repeatability
+    origin_cpcs_mm: NDArray[np.float64]
+    direction_cpcs: NDArray[np.float64]
+    origin_wcs_mm: NDArray[np.float64] | None
+    direction_wcs: NDArray[np.float64] | None
+
+
+def sensor_parameters(
+    sensor_id: str,
+    method: str,
+    results: Sequence[CalibrationResult],
+    registration: Registration | None,
+) -> SensorParameters:
+    """Mean O and t over the repeats, in CPCS and, when registered, WCS."""
+    rep = repeatability(
+        np.array([r.origin_mm for r in results]), np.array([r.direction for r in results])
+    )
+    origin_wcs = direction_wcs = None
+    if registration is not None:
+        origin_wcs, direction_wcs = to_wcs(rep.origin_mean_mm, rep.direction_mean, registration)
+    return SensorParameters(
+        sensor_id, method, rep, rep.origin_mean_mm, rep.direction_mean, origin_wcs, direction_wcs
+    )
+
+
+@dataclass(frozen=True)
+class AccuracyOutcome:
+    sensor_id: str
+    method: str
+    source: str  # "validation" (CMM planes) or "holdout" (k-fold on the calibration samples)
+    errors_um: NDArray[np.float64]
+    stats: BoxStats
+
+
+def assess_accuracy(
+    dataset: Dataset,
+    params: SensorParameters,
+    settings: ResolvedSettings,
+) -> AccuracyOutcome | Failure:
+    """Signed projection errors on CMM validation planes, or k-fold hold-out (METHOD.md §7)."""
+
+    def work() -> AccuracyOutcome:
+        readings = validation_readings(dataset, params.sensor_id)
+        if readings is not None:
+            normals, offsets, delta = readings
+            errors = projection_errors_um(
+                params.origin_cpcs_mm, params.direction_cpcs, delta, normals, offsets
+            )
+            source = "validation"
+        else:
+            spec = dataset.sensors[params.sensor_id]
+            repeats = sorted(
+                set(dataset.poses.filter(pl.col("sensor_id") == params.sensor_id)["repeat"])
+            )
+            parts = []
+            for repeat in repeats:
+                normals, offsets, delta = sensor_planes(
+                    dataset, params.sensor_id, int(repeat), settings.pivot_mm
+                )
+                inside = (delta >= spec.range_min_mm) & (delta <= spec.range_max_mm)
+                parts.append(
+                    holdout_errors_um(
+                        normals[inside],
+                        offsets[inside],
+                        delta[inside],
+                        method=params.method,
+                        folds=settings.run.holdout_folds,
+                        seed=int(repeat),
+                        bins=settings.bins,
+                        epsilon_mm=settings.epsilon_mm if params.method == "weighted" else None,
+                    )
+                )
+            errors = np.concatenate(parts)
+            source = "holdout"
+        return AccuracyOutcome(params.sensor_id, params.method, source, errors, box_stats(errors))
+
+    result = guarded(params.sensor_id, f"accuracy ({params.method})", work)
+    return result
+
+
+def validation_readings(
+    dataset: Dataset, sensor_id: str
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None:
+    """Per validation reading, its CMM plane (unit normal, offset) and δ; None without data."""
+    if dataset.validation_planes is None or dataset.validation_readings is None:
+        return None
+    joined = dataset.validation_readings.filter(pl.col("sensor_id") == sensor_id).join(
+        dataset.validation_planes.filter(pl.col("sensor_id") == sensor_id),
+        on=["sensor_id", "pose_id"],
+    )
+    if joined.height == 0:
+        return None
+    raw = joined.select("nx", "ny", "nz").to_numpy()
+    norm = np.linalg.norm(raw, axis=1)
+    return raw / norm[:, None], joined["d_mm"].to_numpy() / norm, joined["delta_mm"].to_numpy()
+
+
+# --- monitoring ----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MonitoringOutcome:
+    sensor_id: str
+    frame: str
+    result: MonitoringResult
+    time_s: NDArray[np.float64]
+    offset_um: NDArray[np.float64]
+    displacement_um: NDArray[np.float64]
+
+
+def monitor_sensor(
+    dataset: Dataset, params: SensorParameters, settings: ResolvedSettings
+) -> MonitoringOutcome | Failure | None:
+    """3-D displacements D = (δ − δ_ref) t^W and the stage summary (METHOD.md §6)."""
+    if dataset.monitoring_distances is None or not dataset.stages:
+        return None
+    stream = dataset.monitoring_distances.filter(pl.col("sensor_id") == params.sensor_id).sort(
+        "time_s"
+    )
+    if stream.height == 0:
+        return None
+
+    def work() -> MonitoringOutcome:
+        frame = "wcs" if params.direction_wcs is not None else "cpcs"
+        direction = params.direction_wcs if params.direction_wcs is not None else params.direction_cpcs
+        time_s = stream["time_s"].to_numpy()
+        delta = stream["delta_mm"].to_numpy()
+        result = summarise_monitoring(
+            time_s,
+            delta,
+            dataset.stages or (),
+            direction,
+            baseline_stage=settings.baseline_stage,
+            settled_fraction=settings.run.settled_fraction,
+        )
+        offset_um = (delta - result.delta_ref_mm) * 1e3
+        return MonitoringOutcome(
+            params.sensor_id,
+            frame,
+            result,
+            time_s,
+            offset_um,
+            displacements_um(delta, result.delta_ref_mm, direction),
+        )
+
+    return guarded(params.sensor_id, "monitoring", work)
+
+
+# --- the whole run's outcome ---------------------------------------------------------------------
+
+
+@dataclass
+class RunRecord:
+    """Everything one run produced, gathered stage by stage (mutable while the run goes on)."""
+
+    calibrations: dict[tuple[str, int, str], CalibrationResult] = field(default_factory=dict)
+    registrations: dict[str, Registration] = field(default_factory=dict)
+    parameters: dict[tuple[str, str], SensorParameters] = field(default_factory=dict)
+    accuracy: dict[tuple[str, str], AccuracyOutcome] = field(default_factory=dict)
+    monitoring: dict[str, MonitoringOutcome] = field(default_factory=dict)
+    failures: dict[str, list[Failure]] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+    def fail(self, failure: Failure) -> None:
+        self.failures.setdefault(failure.sensor_id, []).append(failure)
+
+    def results_for(self, sensor_id: str, method: str) -> list[CalibrationResult]:
+        """The successful repeats of one sensor and method, in repeat order."""
+        return [
+            result
+            for (sid, _, m), result in sorted(self.calibrations.items(), key=lambda kv: kv[0][1])
+            if sid == sensor_id and m == method
+        ]
+
+    def calibrated(self, sensor_id: str) -> bool:
+        """A sensor is usable when at least one repeat succeeded for every method."""
+        return all(self.results_for(sensor_id, method) for method in METHODS)

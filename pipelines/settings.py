@@ -1,0 +1,52 @@
+"""Run settings: what a run may be told, and how the dataset manifest and defaults fill the rest."""
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+DEFAULT_BINS = 20  # K of Eq. 18, as in the paper's Fig. 7
+DEFAULT_SETTLED_FRACTION = 0.25  # final part of a stage whose median gives "D (Aft.)" (METHOD.md §6)
+DEFAULT_TOLERANCE_UM = 76.0  # tooling-inspection requirement quoted by the paper
+DEFAULT_HOLDOUT_FOLDS = 5
+DEFAULT_TRACKER_MPE_UM = (15.0, 6.0)  # laser tracker MPE ±(15 µm + 6 µm/m)
+DEFAULT_WORKING_RANGE_M = 7.0  # the paper's production-site range: 15 + 6 · 7 = 57 µm
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """Settings of one run. ``None`` means: take it from dataset.toml, else the default.
+
+    Attributes
+    ----------
+    bins : int | None
+        K of Eq. 18 [-].
+    epsilon_mm : float | None
+        ε of Eq. 19 [mm]; None = RMS of the unweighted residuals of the same run (METHOD.md §4).
+    pivot_mm : tuple[float, float, float] | None
+        Hexapod rotation centre in CPCS [mm].
+    baseline_stage : str | None
+        Monitoring stage whose median reading is δ_ref; None = the first stage in time.
+    settled_fraction : float
+        Final fraction of each stage used for "D (Aft.)" [-].
+    tolerance_um : float
+        Accuracy requirement the report checks against [µm].
+    holdout_folds : int
+        k of the k-fold hold-out used when a sensor has no validation planes [-].
+    tracker_mpe_um : tuple[float, float]
+        Laser-tracker MPE (constant [µm], per metre [µm/m]).
+    working_range_m : float
+        Range over which the tracker's MPE is evaluated for the error budget [m].
+    """
+
+    bins: int | None = None
+    epsilon_mm: float | None = None
+    pivot_mm: tuple[float, float, float] | None = None
+    baseline_stage: str | None = None
+    settled_fraction: float = DEFAULT_SETTLED_FRACTION
+    tolerance_um: float = DEFAULT_TOLERANCE_UM
+    holdout_folds: int = DEFAULT_HOLDOUT_FOLDS
+    tracker_mpe_um: tuple[float, float] = DEFAULT_TRACKER_MPE_UM
+    working_range_m: float = DEFAULT_WORKING_RANGE_M
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready view (tuples become lists)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}

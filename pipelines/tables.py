@@ -1,0 +1,336 @@
+"""Turn a run's in-memory results into the tables of DATASET.md's results contract.
+
+Every table is built with its full header even when it has no rows, so a results file whose input is
+absent is still written with its header (DATASET.md).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import polars as pl
+
+from pipelines.iotools import Dataset
+from pipelines.pipeline import METHODS, RunRecord
+
+UM_PER_MM = 1e3
+
+CALIBRATION_SCHEMA = {
+    "sensor_id": pl.String,
+    "repeat": pl.Int64,
+    "method": pl.String,
+    "frame": pl.String,
+    "o_x_mm": pl.Float64,
+    "o_y_mm": pl.Float64,
+    "o_z_mm": pl.Float64,
+    "t_x": pl.Float64,
+    "t_y": pl.Float64,
+    "t_z": pl.Float64,
+    "residual_rms_um": pl.Float64,
+    "n_samples": pl.Int64,
+    "epsilon_um": pl.Float64,
+    "n_filtered": pl.Int64,
+    "iterations": pl.Int64,
+    "converged": pl.Boolean,
+}
+ACCURACY_SCHEMA = {
+    "sensor_id": pl.String,
+    "method": pl.String,
+    "n": pl.Int64,
+    "min_um": pl.Float64,
+    "q1_um": pl.Float64,
+    "median_um": pl.Float64,
+    "q3_um": pl.Float64,
+    "max_um": pl.Float64,
+    "rms_um": pl.Float64,
+    "source": pl.String,
+}
+REPEATABILITY_SCHEMA = {
+    "sensor_id": pl.String,
+    "method": pl.String,
+    "n_repeats": pl.Int64,
+    "o_x_mm": pl.Float64,
+    "o_y_mm": pl.Float64,
+    "o_z_mm": pl.Float64,
+    "t_x": pl.Float64,
+    "t_y": pl.Float64,
+    "t_z": pl.Float64,
+    "sd_o_x_um": pl.Float64,
+    "sd_o_y_um": pl.Float64,
+    "sd_o_z_um": pl.Float64,
+    "sd_t_deg": pl.Float64,
+}
+MONITORING_SCHEMA = {
+    "sensor_id": pl.String,
+    "positioner": pl.String,
+    "stage": pl.String,
+    "d_min_um": pl.Float64,
+    "d_max_um": pl.Float64,
+    "dx_um": pl.Float64,
+    "dy_um": pl.Float64,
+    "dz_um": pl.Float64,
+    "frame": pl.String,
+    "n_samples": pl.Int64,
+}
+SAMPLES_SCHEMA = {
+    "sensor_id": pl.String,
+    "repeat": pl.Int64,
+    "method": pl.String,
+    "delta_mm": pl.Float64,
+    "weight": pl.Float64,
+    "residual_um": pl.Float64,
+}
+BINS_SCHEMA = {
+    "sensor_id": pl.String,
+    "repeat": pl.Int64,
+    "bin": pl.Int64,
+    "lo_mm": pl.Float64,
+    "hi_mm": pl.Float64,
+    "count": pl.Int64,
+    "weight": pl.Float64,
+}
+REGISTRATION_SCHEMA = {
+    "sensor_id": pl.String,
+    "hole_id": pl.String,
+    "dx_um": pl.Float64,
+    "dy_um": pl.Float64,
+    "dz_um": pl.Float64,
+    "residual_um": pl.Float64,
+}
+ACCURACY_ERRORS_SCHEMA = {
+    "sensor_id": pl.String,
+    "method": pl.String,
+    "source": pl.String,
+    "error_um": pl.Float64,
+}
+SERIES_SCHEMA = {
+    "sensor_id": pl.String,
+    "positioner": pl.String,
+    "time_s": pl.Float64,
+    "offset_um": pl.Float64,
+    "dx_um": pl.Float64,
+    "dy_um": pl.Float64,
+    "dz_um": pl.Float64,
+}
+STAGES_SCHEMA = {"stage": pl.String, "start_s": pl.Float64, "end_s": pl.Float64}
+UNCERTAINTY_SCHEMA = {
+    "sensor_id": pl.String,
+    "repeat": pl.Int64,
+    "method": pl.String,
+    "sd_o_x_um": pl.Float64,
+    "sd_o_y_um": pl.Float64,
+    "sd_o_z_um": pl.Float64,
+    "sd_t_deg": pl.Float64,
+}
+
+
+def frame_of(rows: list[dict[str, object]], schema: dict[str, pl.DataType | type]) -> pl.DataFrame:
+    return pl.DataFrame(rows, schema=schema, orient="row") if rows else pl.DataFrame(schema=schema)
+
+
+def calibration_table(record: RunRecord) -> pl.DataFrame:
+    """One row per sensor × repeat × method × frame (DATASET.md)."""
+    rows: list[dict[str, object]] = []
+    for (sensor_id, repeat, method), result in sorted(record.calibrations.items()):
+        frames = [("cpcs", result.origin_mm, result.direction)]
+        registration = record.registrations.get(sensor_id)
+        if registration is not None:
+            frames.append(
+                (
+                    "wcs",
+                    registration.cpcs2wcs.apply_points(result.origin_mm[None, :])[0],
+                    registration.cpcs2wcs.apply_directions(result.direction[None, :])[0],
+                )
+            )
+        for frame, origin, direction in frames:
+            rows.append(
+                {
+                    "sensor_id": sensor_id,
+                    "repeat": repeat,
+                    "method": method,
+                    "frame": frame,
+                    "o_x_mm": float(origin[0]),
+                    "o_y_mm": float(origin[1]),
+                    "o_z_mm": float(origin[2]),
+                    "t_x": float(direction[0]),
+                    "t_y": float(direction[1]),
+                    "t_z": float(direction[2]),
+                    "residual_rms_um": result.residual_rms_um,
+                    "n_samples": result.n_samples,
+                    "epsilon_um": result.epsilon_mm * UM_PER_MM,
+                    "n_filtered": result.n_filtered,
+                    "iterations": result.iterations,
+                    "converged": result.converged,
+                }
+            )
+    return frame_of(rows, CALIBRATION_SCHEMA)
+
+
+def accuracy_table(record: RunRecord) -> pl.DataFrame:
+    rows: list[dict[str, object]] = []
+    for (sensor_id, method), outcome in sorted(record.accuracy.items()):
+        s = outcome.stats
+        rows.append(
+            {
+                "sensor_id": sensor_id,
+                "method": method,
+                "n": s.n,
+                "min_um": s.min_um,
+                "q1_um": s.q1_um,
+                "median_um": s.median_um,
+                "q3_um": s.q3_um,
+                "max_um": s.max_um,
+                "rms_um": s.rms_um,
+                "source": outcome.source,
+            }
+        )
+    return frame_of(rows, ACCURACY_SCHEMA)
+
+
+def repeatability_table(record: RunRecord) -> pl.DataFrame:
+    """Table 2 of the paper, in CPCS (where the calibration is done)."""
+    rows: list[dict[str, object]] = []
+    for (sensor_id, method), params in sorted(record.parameters.items()):
+        rep = params.repeatability
+        rows.append(
+            {
+                "sensor_id": sensor_id,
+                "method": method,
+                "n_repeats": rep.n_repeats,
+                "o_x_mm": float(rep.origin_mean_mm[0]),
+                "o_y_mm": float(rep.origin_mean_mm[1]),
+                "o_z_mm": float(rep.origin_mean_mm[2]),
+                "t_x": float(rep.direction_mean[0]),
+                "t_y": float(rep.direction_mean[1]),
+                "t_z": float(rep.direction_mean[2]),
+                "sd_o_x_um": float(rep.sd_origin_um[0]),
+                "sd_o_y_um": float(rep.sd_origin_um[1]),
+                "sd_o_z_um": float(rep.sd_origin_um[2]),
+                "sd_t_deg": float(rep.sd_direction_deg),
+            }
+        )
+    return frame_of(rows, REPEATABILITY_SCHEMA)
+
+
+def monitoring_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
+    """Table 4 of the paper: per sensor and stage, d (Dur.) and D (Aft.)."""
+    rows: list[dict[str, object]] = []
+    for sensor_id, outcome in record.monitoring.items():
+        for stage in outcome.result.stages:
+            rows.append(
+                {
+                    "sensor_id": sensor_id,
+                    "positioner": dataset.sensors[sensor_id].positioner,
+                    "stage": stage.stage,
+                    "d_min_um": stage.d_min_um,
+                    "d_max_um": stage.d_max_um,
+                    "dx_um": float(stage.displacement_um[0]),
+                    "dy_um": float(stage.displacement_um[1]),
+                    "dz_um": float(stage.displacement_um[2]),
+                    "frame": outcome.frame,
+                    "n_samples": stage.n_samples,
+                }
+            )
+    return frame_of(rows, MONITORING_SCHEMA)
+
+
+def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame]:
+    """Per-sample detail for the report and the registry, keyed by path inside the results folder."""
+    samples, bins, uncertainty = [], [], []
+    for (sensor_id, repeat, method), result in sorted(record.calibrations.items()):
+        n = result.n_samples
+        samples.append(
+            pl.DataFrame(
+                {
+                    "sensor_id": [sensor_id] * n,
+                    "repeat": np.full(n, repeat, dtype=np.int64),
+                    "method": [method] * n,
+                    "delta_mm": result.delta_mm,
+                    "weight": result.weights,
+                    "residual_um": result.residuals_um,
+                },
+                schema=SAMPLES_SCHEMA,
+            )
+        )
+        sd_o = result.sd_origin_um
+        uncertainty.append(
+            {
+                "sensor_id": sensor_id,
+                "repeat": repeat,
+                "method": method,
+                "sd_o_x_um": float(sd_o[0]),
+                "sd_o_y_um": float(sd_o[1]),
+                "sd_o_z_um": float(sd_o[2]),
+                "sd_t_deg": float(result.sd_direction_deg),
+            }
+        )
+        if method == METHODS[0]:
+            counts = np.asarray(result.bin_counts)
+            edges = np.asarray(result.bin_edges_mm)
+            peak = max(int(counts.max()), 1) if counts.size else 1
+            bins.extend(
+                {
+                    "sensor_id": sensor_id,
+                    "repeat": repeat,
+                    "bin": k,
+                    "lo_mm": float(edges[k]),
+                    "hi_mm": float(edges[k + 1]),
+                    "count": int(counts[k]),
+                    "weight": float(counts[k]) / peak,  # λ of Eq. 18
+                }
+                for k in range(counts.size)
+            )
+    registration = [
+        {
+            "sensor_id": sensor_id,
+            "hole_id": hole_id,
+            "dx_um": float(res[0]),
+            "dy_um": float(res[1]),
+            "dz_um": float(res[2]),
+            "residual_um": float(norm),
+        }
+        for sensor_id, reg in record.registrations.items()
+        for hole_id, res, norm in zip(reg.hole_ids, reg.residuals_um, reg.residual_norm_um, strict=True)
+    ]
+    errors = [
+        pl.DataFrame(
+            {
+                "sensor_id": [sensor_id] * outcome.errors_um.size,
+                "method": [method] * outcome.errors_um.size,
+                "source": [outcome.source] * outcome.errors_um.size,
+                "error_um": outcome.errors_um,
+            },
+            schema=ACCURACY_ERRORS_SCHEMA,
+        )
+        for (sensor_id, method), outcome in sorted(record.accuracy.items())
+    ]
+    series = [
+        pl.DataFrame(
+            {
+                "sensor_id": [sensor_id] * outcome.time_s.size,
+                "positioner": [dataset.sensors[sensor_id].positioner] * outcome.time_s.size,
+                "time_s": outcome.time_s,
+                "offset_um": outcome.offset_um,
+                "dx_um": outcome.displacement_um[:, 0],
+                "dy_um": outcome.displacement_um[:, 1],
+                "dz_um": outcome.displacement_um[:, 2],
+            },
+            schema=SERIES_SCHEMA,
+        )
+        for sensor_id, outcome in record.monitoring.items()
+    ]
+    stages = [
+        {"stage": s.name, "start_s": s.start_s, "end_s": s.end_s} for s in (dataset.stages or ())
+    ]
+    return {
+        "details/samples.parquet": concat(samples, SAMPLES_SCHEMA),
+        "details/bins.csv": frame_of(bins, BINS_SCHEMA),
+        "details/registration.csv": frame_of(registration, REGISTRATION_SCHEMA),
+        "details/accuracy_errors.parquet": concat(errors, ACCURACY_ERRORS_SCHEMA),
+        "details/monitoring_series.parquet": concat(series, SERIES_SCHEMA),
+        "details/stages.csv": frame_of(stages, STAGES_SCHEMA),
+        "details/uncertainty.csv": frame_of(uncertainty, UNCERTAINTY_SCHEMA),
+    }
+
+
+def concat(frames: list[pl.DataFrame], schema: dict[str, pl.DataType | type]) -> pl.DataFrame:
+    return pl.concat(frames) if frames else pl.DataFrame(schema=schema)
