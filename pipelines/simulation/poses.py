@@ -13,7 +13,7 @@ def paper_pose_grid(
     translation_step_mm: float = 0.1,
     translation_limit_mm: float = 1.0,
 ) -> NDArray[np.float64]:
-    """The paper's design: tilts in 0.3° steps within ±0.6°, normal moves in 0.1 mm steps within ±1 mm.
+    """The paper's design: tilts in 0.3° steps within ±0.6°, normal moves in 0.1 mm steps, ±1 mm.
 
     α and β run over the rotation grid, n over the translation grid; γ, l and m stay 0 (they do not
     change the reading of a flat plane when the pivot lies on the rotation axes). With the defaults
@@ -44,5 +44,5 @@ def random_pose_design(
 
 
 def _symmetric_grid(step: float, limit: float) -> NDArray[np.float64]:
-    count = int(round(limit / step))
+    count = round(limit / step)
     return step * np.arange(-count, count + 1, dtype=np.float64)
