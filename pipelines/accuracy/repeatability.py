@@ -6,12 +6,14 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from pipelines.geometry.rigid import readonly_array
+
 UM_PER_MM = 1000.0
 
 
 @dataclass(frozen=True)
 class Repeatability:
-    """Mean and spread of r calibrations of one sensor.
+    """Mean and spread of r calibrations of one sensor (arrays read-only).
 
     Attributes
     ----------
@@ -33,6 +35,10 @@ class Repeatability:
     direction_mean: NDArray[np.float64]
     sd_origin_um: NDArray[np.float64]
     sd_direction_deg: float
+
+    def __post_init__(self) -> None:
+        for name in ("origin_mean_mm", "direction_mean", "sd_origin_um"):
+            object.__setattr__(self, name, readonly_array(getattr(self, name)))
 
 
 def repeatability(origins_mm: ArrayLike, directions: ArrayLike) -> Repeatability:

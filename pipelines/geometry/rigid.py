@@ -51,8 +51,9 @@ def check_rotation(rotation: ArrayLike) -> NDArray[np.float64]:
     return matrix
 
 
-def _readonly(array: NDArray[np.float64]) -> NDArray[np.float64]:
-    array = np.array(array, dtype=np.float64, copy=True)
+def readonly_array(values: ArrayLike) -> NDArray[np.float64]:
+    """A float64 copy that cannot be written to (for arrays held by frozen results)."""
+    array = np.array(values, dtype=np.float64, copy=True)
     array.setflags(write=False)
     return array
 
@@ -80,8 +81,8 @@ class RigidTransform:
                 f"translation_mm must be 3 finite numbers, got {translation.tolist()!r} "
                 f"of shape {translation.shape}"
             )
-        object.__setattr__(self, "rotation", _readonly(rotation))
-        object.__setattr__(self, "translation_mm", _readonly(translation))
+        object.__setattr__(self, "rotation", readonly_array(rotation))
+        object.__setattr__(self, "translation_mm", readonly_array(translation))
 
     @classmethod
     def identity(cls) -> "RigidTransform":

@@ -14,6 +14,8 @@ from itertools import pairwise
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from pipelines.geometry.rigid import readonly_array
+
 UM_PER_MM = 1000.0
 
 #: ‖t‖ must be 1 within this tolerance [-]; t comes normalised from the calibration.
@@ -40,7 +42,7 @@ class Stage:
 
 @dataclass(frozen=True)
 class StageSummary:
-    """Summary of one stage (Table 4).
+    """Summary of one stage (Table 4); displacement_um is read-only.
 
     Attributes
     ----------
@@ -65,6 +67,9 @@ class StageSummary:
     offset_after_um: float
     displacement_um: NDArray[np.float64]
     n_settled: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "displacement_um", readonly_array(self.displacement_um))
 
 
 @dataclass(frozen=True)

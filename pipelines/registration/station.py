@@ -11,14 +11,14 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pipelines.geometry.rigid import RigidTransform, check_points, fit_rigid
+from pipelines.geometry.rigid import RigidTransform, check_points, fit_rigid, readonly_array
 
 UM_PER_MM = 1000.0
 
 
 @dataclass(frozen=True)
 class Registration:
-    """The CPCS → WCS transform of one station and its fit residuals.
+    """The CPCS → WCS transform of one station and its fit residuals (arrays read-only).
 
     Attributes
     ----------
@@ -40,6 +40,10 @@ class Registration:
     residuals_um: NDArray[np.float64]
     residual_norm_um: NDArray[np.float64]
     rms_um: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "residuals_um", readonly_array(self.residuals_um))
+        object.__setattr__(self, "residual_norm_um", readonly_array(self.residual_norm_um))
 
     @property
     def n_holes(self) -> int:

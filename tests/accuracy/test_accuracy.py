@@ -196,6 +196,7 @@ def test_repeatability_known_spread() -> None:
     )
     rep = repeatability(origins, directions)
     assert rep.n_repeats == 4
+    assert not rep.sd_origin_um.flags.writeable
     np.testing.assert_allclose(rep.direction_mean, [0.0, 0.0, 1.0], atol=1e-15)
     assert rep.sd_direction_deg == pytest.approx(0.05 * math.sqrt(4.0 / 3.0), abs=ATOL_SD_DEG)
     np.testing.assert_allclose(rep.origin_mean_mm, [1.0, 2.0, 3.0], atol=1e-12)

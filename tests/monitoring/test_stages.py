@@ -123,6 +123,7 @@ def test_boundaries_half_open_and_last_stage_closed() -> None:
     assert b.offset_after_um == pytest.approx(1.0)  # settled window [3, 4]: 1.001, 1.003
     assert b.n_settled == 2
     np.testing.assert_allclose(b.displacement_um, [0.0, 0.0, 1.0], atol=1e-9)
+    assert not b.displacement_um.flags.writeable
 
 
 def test_unsorted_stream_is_sorted_first() -> None:

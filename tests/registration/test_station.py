@@ -76,6 +76,8 @@ def test_noise_free_registration_is_exact() -> None:
     assert registration.residuals_um.shape == (6, 3)
     np.testing.assert_allclose(registration.residuals_um, 0.0, atol=ATOL_EXACT_UM)
     assert registration.rms_um < ATOL_EXACT_UM
+    assert registration.n_holes == 6
+    assert not registration.residuals_um.flags.writeable  # frozen result, arrays read-only
 
     origin_wcs, direction_wcs = to_wcs(ORIGIN_CPCS_MM, DIRECTION_CPCS, registration)
     expected_origin = truth.rotation @ ORIGIN_CPCS_MM + truth.translation_mm  # O^W = R O + T
