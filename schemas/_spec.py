@@ -32,7 +32,7 @@ class TableSpec:
         Columns, dtypes and row rules of the table *after* ingest normalisation.
     units : Mapping[str, str]
         Column → unit (``mm``, ``deg``, ``s``, ``-`` for dimensionless, ``id`` for identifiers).
-    optional : Mapping[str, object]
+    optional : Mapping[str, int | float | str | None]
         Optional file columns and the value they take when absent (``None`` = null).
     key : tuple[str, ...]
         Columns whose combination must be unique; duplicates after the first are quarantined.
@@ -47,7 +47,7 @@ class TableSpec:
     stem: str
     schema: type[dy.Schema]
     units: Mapping[str, str]
-    optional: Mapping[str, object] = field(default_factory=dict)
+    optional: Mapping[str, int | float | str | None] = field(default_factory=dict)
     key: tuple[str, ...] = ()
     rule_names: Mapping[str, str] = field(default_factory=dict)
     time_columns: Mapping[str, str] = field(default_factory=dict)

@@ -1,0 +1,490 @@
+"""read_dataset: a dataset folder (DATASET.md) → a validated, typed :class:`Dataset`.
+
+Structural faults raise :class:`~pipelines.errors.InputError`; bad rows are excluded and kept in
+:attr:`Dataset.quarantine`. Cross-table rules applied here, in this order after each table's own
+row rules (:mod:`schemas`): unknown sensor_id → duplicate key (first occurrence kept) → readings
+outside the sensor's window [range_min_mm, range_max_mm] (METHOD.md §4, the paper's filter module).
+Because that window is applied at ingest, the calibration receives only in-range poses.
+"""
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+from numpy.typing import NDArray
+
+import schemas
+from pipelines.errors import InputError
+from pipelines.geometry import Plane
+from pipelines.iotools.files import (
+    MANIFEST,
+    POINT_CLOUD,
+    InputFiles,
+    combine_hashes,
+    resolve_input_files,
+    sha256_hex,
+)
+from pipelines.iotools.manifest import Manifest, parse_manifest
+from pipelines.iotools.planes import (
+    PlaneSource,
+    planes_from_cloud,
+    planes_from_coefficients,
+    planes_from_points,
+)
+from pipelines.iotools.tables import LINE, QuarantinedRows, Table, TimeKind, read_table, split_rows
+from pipelines.monitoring import Stage
+
+UNKNOWN_SENSOR = "unknown sensor_id"
+QUARANTINED_SENSOR = "sensor_id quarantined in sensors.csv"
+OUT_OF_RANGE = "delta_mm outside the sensor's range"
+UNKNOWN_HOLE = "hole_id not in calibration/datum_holes.csv"
+NO_VALIDATION_PLANE = "no validation plane for (sensor_id, pose_id)"
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """One row of sensors.csv.
+
+    Attributes
+    ----------
+    sensor_id : str
+    positioner : str
+        What the sensor watches ("SP 1"); "" when not given.
+    range_min_mm, range_max_mm : float
+        The measurable window [mm].
+    nominal_origin_mm : array, shape (3,), or None
+        Nominal O in CPCS [mm] (a starting guess), when given.
+    nominal_direction : array, shape (3,), or None
+        Nominal t in CPCS, normalised to ‖t‖ = 1, when given.
+    line : int
+        Its line in sensors.csv.
+    """
+
+    sensor_id: str
+    positioner: str
+    range_min_mm: float
+    range_max_mm: float
+    nominal_origin_mm: NDArray[np.float64] | None = None
+    nominal_direction: NDArray[np.float64] | None = None
+    line: int = 0
+
+    @property
+    def range_mm(self) -> tuple[float, float]:
+        """(range_min_mm, range_max_mm) [mm]."""
+        return (self.range_min_mm, self.range_max_mm)
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """A dataset folder, read and validated.
+
+    Attributes
+    ----------
+    root : Path
+        The dataset folder.
+    manifest : Manifest
+        dataset.toml with defaults filled in.
+    sensors : dict[str, SensorSpec]
+        Valid rows of sensors.csv in file order. A sensor whose data was all quarantined is still
+        here.
+    poses : pl.DataFrame
+        Valid calibration samples: sensor_id, repeat, sample, alpha_deg, beta_deg, gamma_deg
+        [deg], l_mm, m_mm, n_mm, delta_mm [mm], extra file columns, line.
+    planes : dict[str | None, Plane]
+        The calibration plane at pose 0 in CPCS (‖n‖ = 1), per station, or under ``None`` for
+        all stations. Use :meth:`plane_for`.
+    holes_cpcs : pl.DataFrame or None
+        hole_id, x_mm, y_mm, z_mm (CPCS), line.
+    holes_wcs : pl.DataFrame or None
+        sensor_id, hole_id, x_mm, y_mm, z_mm (WCS), u_mm (null where not given), line. Every
+        hole_id is in holes_cpcs.
+    validation_planes : pl.DataFrame or None
+        sensor_id, pose_id, nx, ny, nz (‖n‖ = 1), d_mm, line.
+    validation_readings : pl.DataFrame or None
+        sensor_id, pose_id, delta_mm, line; each (sensor_id, pose_id) has a validation plane.
+    monitoring_distances : pl.DataFrame or None
+        sensor_id, time_s [s], delta_mm [mm], line.
+    stages : tuple[Stage, ...] or None
+        Assembly stages in order, times in the same seconds as ``time_s``.
+    quarantine : tuple[QuarantinedRows, ...]
+        Excluded rows per table and rule.
+    warnings : tuple[str, ...]
+        Notes for run.json (unknown manifest keys, ignored files, ...).
+    files : dict[str, str]
+        Relative path → SHA-256 hex of every input file read.
+    content_hash : str
+        ``"sha256:<hex>"`` over ``files`` (see :mod:`pipelines.iotools.files`).
+    time_kind : {"seconds", "iso"} or None
+        How the monitoring files wrote time.
+    plane_sources : dict[str | None, PlaneSource]
+        Where each plane came from (file, rows used, fit residual RMS).
+    plane_errors : dict[str, str]
+        Station → why it has no plane (too few or collinear points, ...).
+    """
+
+    root: Path
+    manifest: Manifest
+    sensors: dict[str, SensorSpec]
+    poses: pl.DataFrame
+    planes: dict[str | None, Plane]
+    holes_cpcs: pl.DataFrame | None = None
+    holes_wcs: pl.DataFrame | None = None
+    validation_planes: pl.DataFrame | None = None
+    validation_readings: pl.DataFrame | None = None
+    monitoring_distances: pl.DataFrame | None = None
+    stages: tuple[Stage, ...] | None = None
+    quarantine: tuple[QuarantinedRows, ...] = ()
+    warnings: tuple[str, ...] = ()
+    files: dict[str, str] = field(default_factory=dict)
+    content_hash: str = ""
+    time_kind: TimeKind | None = None
+    plane_sources: dict[str | None, PlaneSource] = field(default_factory=dict)
+    plane_errors: dict[str, str] = field(default_factory=dict)
+
+    def plane_for(self, sensor_id: str) -> Plane:
+        """The calibration plane at pose 0 for one sensor's station.
+
+        Raises
+        ------
+        InputError
+            The station has no valid plane (the message says why).
+        """
+        if sensor_id in self.planes:
+            return self.planes[sensor_id]
+        if sensor_id in self.plane_errors:
+            source = next(iter(self.plane_sources.values()), None)
+            raise InputError(
+                f"no calibration plane for sensor {sensor_id}: {self.plane_errors[sensor_id]}",
+                file=source.file if source else None,
+            )
+        if None in self.planes:
+            return self.planes[None]
+        files = sorted({s.file for s in self.plane_sources.values()})
+        raise InputError(
+            f"no calibration plane for sensor {sensor_id}",
+            file=files[0] if files else None,
+        )
+
+    def quarantined(self, table: str | None = None) -> dict[str, int]:
+        """Rule → number of excluded rows, for one table (relative path) or all."""
+        counts: dict[str, int] = {}
+        for entry in self.quarantine:
+            if table is None or entry.table == table:
+                counts[entry.rule] = counts.get(entry.rule, 0) + entry.count
+        return counts
+
+
+class _Reader:
+    """Reads the files of one dataset once each, remembering their hashes."""
+
+    def __init__(self, files: InputFiles) -> None:
+        self.inputs = files
+        self.files: dict[str, str] = {}
+
+    def has(self, key: str) -> bool:
+        return key in self.inputs.paths
+
+    def relpath(self, key: str) -> str:
+        return self.inputs.relpath(key)
+
+    def read(self, key: str) -> bytes:
+        path = self.inputs.paths[key]
+        rel = self.relpath(key)
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise InputError(f"cannot read the file ({exc.strerror})", file=rel) from None
+        self.files[rel] = sha256_hex(data)
+        return data
+
+    def table(self, stem: str) -> Table | None:
+        if not self.has(stem):
+            return None
+        return read_table(self.read(stem), self.relpath(stem), schemas.TABLES[stem])
+
+
+def _required(reader: _Reader, stem: str, what: str) -> Table:
+    table = reader.table(stem)
+    if table is None:
+        raise InputError(f"required file is missing ({what})", file=f"{stem}.csv")
+    return table
+
+
+def _check(
+    frame: pl.DataFrame, bad: pl.Expr, rule: str, relpath: str, out: list[QuarantinedRows]
+) -> pl.DataFrame:
+    """Quarantine the rows where ``bad`` holds under ``rule``."""
+    rules = frame.select(pl.when(bad).then(pl.lit(rule)).alias("r"))["r"]
+    valid, excluded = split_rows(frame, rules, relpath)
+    out.extend(excluded)
+    return valid
+
+
+def _check_sensor_ids(
+    frame: pl.DataFrame,
+    relpath: str,
+    sensors: dict[str, SensorSpec],
+    listed: frozenset[str],
+    out: list[QuarantinedRows],
+) -> pl.DataFrame:
+    ids = pl.col("sensor_id")
+    frame = _check(frame, ~ids.is_in(list(listed)), UNKNOWN_SENSOR, relpath, out)
+    return _check(frame, ~ids.is_in(list(sensors)), QUARANTINED_SENSOR, relpath, out)
+
+
+def _check_range(
+    frame: pl.DataFrame, relpath: str, sensors: dict[str, SensorSpec], out: list[QuarantinedRows]
+) -> pl.DataFrame:
+    ids = list(sensors)
+    lows = [s.range_min_mm for s in sensors.values()]
+    highs = [s.range_max_mm for s in sensors.values()]
+    low = pl.col("sensor_id").replace_strict(ids, lows, default=None, return_dtype=pl.Float64)
+    high = pl.col("sensor_id").replace_strict(ids, highs, default=None, return_dtype=pl.Float64)
+    outside = (pl.col("delta_mm") < low) | (pl.col("delta_mm") > high)
+    return _check(frame, outside.fill_null(False), OUT_OF_RANGE, relpath, out)
+
+
+def _dedupe(
+    frame: pl.DataFrame, key: tuple[str, ...], relpath: str, out: list[QuarantinedRows]
+) -> pl.DataFrame:
+    from pipelines.iotools.tables import drop_duplicates
+
+    valid, excluded = drop_duplicates(frame, key, relpath)
+    out.extend(excluded)
+    return valid
+
+
+def _sensor_specs(frame: pl.DataFrame) -> dict[str, SensorSpec]:
+    nominal = frame.select(schemas.sensors.NOMINAL_COLUMNS).to_numpy().astype(np.float64)
+    specs: dict[str, SensorSpec] = {}
+    # One SensorSpec per sensor: the registry is small (a loop per sensor, not per sample).
+    for index, row in enumerate(frame.iter_rows(named=True)):
+        values = nominal[index]
+        given = bool(np.all(np.isfinite(values)))
+        direction = values[3:] / np.linalg.norm(values[3:]) if given else None
+        specs[row["sensor_id"]] = SensorSpec(
+            sensor_id=row["sensor_id"],
+            positioner=row["positioner"] or "",
+            range_min_mm=float(row["range_min_mm"]),
+            range_max_mm=float(row["range_max_mm"]),
+            nominal_origin_mm=values[:3].copy() if given else None,
+            nominal_direction=direction,
+            line=int(row[LINE]),
+        )
+    return specs
+
+
+def _stages(table: Table) -> tuple[Stage, ...]:
+    """Stages are structural: any bad row, duplicate or overlap is an InputError."""
+    if table.quarantine:
+        first = min(table.quarantine, key=lambda q: int(q.rows[LINE].min()))  # type: ignore[arg-type]
+        raise InputError(first.rule, file=table.relpath, line=int(first.rows[LINE].min()))  # type: ignore[arg-type]
+    frame = table.frame
+    if frame.is_empty():
+        raise InputError("no stages: the file has a header but no rows", file=table.relpath)
+    names = frame["stage"].to_list()
+    starts = frame["start_s"].to_numpy()
+    ends = frame["end_s"].to_numpy()
+    lines = frame[LINE].to_list()
+    overlap = np.flatnonzero(starts[1:] < ends[:-1])
+    if overlap.size:
+        i = int(overlap[0]) + 1
+        raise InputError(
+            f"stage '{names[i]}' starts before stage '{names[i - 1]}' ends "
+            "(stages must be in assembly order and not overlap)",
+            file=table.relpath,
+            column="start",
+            line=lines[i],
+        )
+    return tuple(
+        Stage(name=str(n), start_s=float(s), end_s=float(e))
+        for n, s, e in zip(names, starts, ends, strict=True)
+    )
+
+
+def read_dataset(path: str | Path) -> Dataset:
+    """Read, validate and normalise a dataset folder (DATASET.md).
+
+    Parameters
+    ----------
+    path : str or Path
+        The dataset folder.
+
+    Returns
+    -------
+    Dataset
+
+    Raises
+    ------
+    InputError
+        A required file is missing, or a file is unreadable or structurally wrong; the message
+        names the file (relative to the dataset), the column and the line where there is one.
+    """
+    root = Path(path)
+    if not root.is_dir():
+        raise InputError(f"dataset folder not found: {root}")
+    reader = _Reader(resolve_input_files(root))
+    warnings: list[str] = list(reader.inputs.ignored)
+    quarantine: list[QuarantinedRows] = []
+
+    if not reader.has(MANIFEST):
+        raise InputError("required file is missing (the manifest)", file=MANIFEST)
+    manifest, manifest_warnings = parse_manifest(reader.read(MANIFEST))
+    warnings += manifest_warnings
+
+    def collect(table: Table) -> pl.DataFrame:
+        quarantine.extend(table.quarantine)
+        warnings.extend(table.warnings)
+        return table.frame
+
+    sensors_table = _required(reader, "sensors", "the sensor registry")
+    sensors = _sensor_specs(collect(sensors_table))
+    listed = sensors_table.raw_ids
+
+    poses_table = _required(reader, "calibration/poses", "the pose–distance log")
+    rel = poses_table.relpath
+    poses = collect(poses_table)
+    # The table's own rules have run; read_table dropped duplicates among rows valid so far.
+    poses = _check_sensor_ids(poses, rel, sensors, listed, quarantine)
+    poses = _check_range(poses, rel, sensors, quarantine)
+
+    planes, sources, plane_errors = _read_planes(reader, sensors, listed, quarantine, warnings)
+
+    holes_cpcs = holes_wcs = None
+    cpcs_table = reader.table("calibration/datum_holes")
+    wcs_table = reader.table("tracker/datum_holes")
+    if cpcs_table is not None and wcs_table is not None:
+        holes_cpcs = collect(cpcs_table)
+        holes_wcs = collect(wcs_table)
+        rel = wcs_table.relpath
+        holes_wcs = _check_sensor_ids(holes_wcs, rel, sensors, listed, quarantine)
+        known = holes_cpcs["hole_id"].to_list()
+        holes_wcs = _check(
+            holes_wcs, ~pl.col("hole_id").is_in(known), UNKNOWN_HOLE, rel, quarantine
+        )
+    elif cpcs_table is not None or wcs_table is not None:
+        given = (cpcs_table or wcs_table).relpath  # type: ignore[union-attr]
+        other = "tracker/datum_holes.csv" if wcs_table is None else "calibration/datum_holes.csv"
+        warnings.append(f"{given} is given without {other}: results stay in CPCS")
+
+    validation_planes = validation_readings = None
+    vp_table = reader.table("validation/planes")
+    vr_table = reader.table("validation/readings")
+    if vp_table is not None and vr_table is not None:
+        rel = vp_table.relpath
+        validation_planes = _check_sensor_ids(collect(vp_table), rel, sensors, listed, quarantine)
+        norm = (pl.col("nx") ** 2 + pl.col("ny") ** 2 + pl.col("nz") ** 2).sqrt()
+        validation_planes = validation_planes.with_columns(
+            pl.col("nx") / norm, pl.col("ny") / norm, pl.col("nz") / norm, pl.col("d_mm") / norm
+        )
+        rel = vr_table.relpath
+        validation_readings = _check_sensor_ids(collect(vr_table), rel, sensors, listed, quarantine)
+        has_plane = pl.struct("sensor_id", "pose_id").is_in(
+            validation_planes.select(pl.struct("sensor_id", "pose_id")).to_series().implode()
+        )
+        validation_readings = _check(
+            validation_readings, ~has_plane, NO_VALIDATION_PLANE, rel, quarantine
+        )
+        validation_readings = _check_range(validation_readings, rel, sensors, quarantine)
+    elif vp_table is not None or vr_table is not None:
+        given = (vp_table or vr_table).relpath  # type: ignore[union-attr]
+        warnings.append(f"{given} is given without its partner in validation/: no accuracy test")
+
+    distances = stages = None
+    time_kind: TimeKind | None = None
+    d_table = reader.table("monitoring/distances")
+    s_table = reader.table("monitoring/stages")
+    if d_table is not None:
+        rel = d_table.relpath
+        distances = _check_sensor_ids(collect(d_table), rel, sensors, listed, quarantine)
+        distances = _check_range(distances, rel, sensors, quarantine)
+        time_kind = d_table.time_kind
+    if s_table is not None:
+        warnings.extend(s_table.warnings)
+        stages = _stages(s_table)
+        if (
+            d_table is not None
+            and s_table.time_kind
+            and d_table.time_kind
+            and s_table.time_kind != d_table.time_kind
+        ):
+            kinds = {"iso": "ISO-8601 timestamps", "seconds": "seconds"}
+            raise InputError(
+                f"stages use {kinds[s_table.time_kind]} but {d_table.relpath} uses "
+                f"{kinds[d_table.time_kind]}: both must use the same time type",
+                file=s_table.relpath,
+                column="start",
+            )
+        time_kind = time_kind or s_table.time_kind
+        names = [s.name for s in stages]
+        if manifest.baseline_stage is not None and manifest.baseline_stage not in names:
+            warnings.append(
+                f"{MANIFEST}: [monitoring] baseline_stage '{manifest.baseline_stage}' is not a "
+                f"stage of {s_table.relpath} (stages: {', '.join(names)})"
+            )
+    if (d_table is None) != (s_table is None):
+        given = (d_table or s_table).relpath  # type: ignore[union-attr]
+        warnings.append(f"{given} is given without its partner in monitoring/: no stage summary")
+
+    return Dataset(
+        root=root,
+        manifest=manifest,
+        sensors=sensors,
+        poses=poses,
+        planes=planes,
+        holes_cpcs=holes_cpcs,
+        holes_wcs=holes_wcs,
+        validation_planes=validation_planes,
+        validation_readings=validation_readings,
+        monitoring_distances=distances,
+        stages=stages,
+        quarantine=tuple(quarantine),
+        warnings=tuple(warnings),
+        files=dict(sorted(reader.files.items())),
+        content_hash=combine_hashes(reader.files),
+        time_kind=time_kind,
+        plane_sources=sources,
+        plane_errors=plane_errors,
+    )
+
+
+def _read_planes(
+    reader: _Reader,
+    sensors: dict[str, SensorSpec],
+    listed: frozenset[str],
+    quarantine: list[QuarantinedRows],
+    warnings: list[str],
+) -> tuple[dict[str | None, Plane], dict[str | None, PlaneSource], dict[str, str]]:
+    """The calibration plane(s) from plane.csv, plane_points.csv or a point cloud."""
+    for stem, build in (
+        ("calibration/plane", planes_from_coefficients),
+        ("calibration/plane_points", planes_from_points),
+    ):
+        table = reader.table(stem)
+        if table is None:
+            continue
+        quarantine.extend(table.quarantine)
+        warnings.extend(table.warnings)
+        frame = table.frame
+        if "sensor_id" in frame.columns and frame["sensor_id"].null_count() < frame.height:
+            frame = _check(
+                frame,
+                pl.col("sensor_id").is_null(),
+                "sensor_id is missing",
+                table.relpath,
+                quarantine,
+            )
+            frame = _check_sensor_ids(frame, table.relpath, sensors, listed, quarantine)
+        return build(frame, table.relpath, table.quarantine)
+    if reader.has(POINT_CLOUD):
+        data = reader.read(POINT_CLOUD)  # hashed; open3d reads the path itself
+        del data
+        return planes_from_cloud(
+            reader.inputs.paths[POINT_CLOUD], reader.relpath(POINT_CLOUD), warnings
+        )
+    raise InputError(
+        "required file is missing (the calibration plane: calibration/plane.csv, "
+        "calibration/plane_points.csv or calibration/plane_points.ply|pcd|xyz)",
+        file="calibration/plane.csv",
+    )

@@ -1,0 +1,136 @@
+"""dataset.toml: the manifest of a dataset (DATASET.md). Read with tomllib; unknown keys warn."""
+
+import math
+import re
+import tomllib
+from dataclasses import dataclass
+from typing import Any
+
+from pipelines.errors import InputError
+from schemas import ID_PATTERN, ID_PATTERN_TEXT
+
+FILE = "dataset.toml"
+DEFAULT_BINS = 20
+DEFAULT_PIVOT_MM = (0.0, 0.0, 0.0)
+
+#: Known sections and their keys.
+KNOWN_KEYS: dict[str, tuple[str, ...]] = {
+    "dataset": ("id", "description"),
+    "hexapod": ("pivot_mm",),
+    "calibration": ("bins", "epsilon_mm"),
+    "monitoring": ("baseline_stage",),
+}
+
+
+@dataclass(frozen=True)
+class Manifest:
+    """The settings a dataset carries, defaults filled in.
+
+    Attributes
+    ----------
+    dataset_id : str
+        Names the results folder; matches [A-Za-z0-9._-]+.
+    description : str
+        Free text ("" when absent).
+    pivot_mm : tuple[float, float, float]
+        Hexapod rotation centre c in CPCS [mm] (METHOD.md §2); default (0, 0, 0).
+    bins : int
+        K of Eq. 18 (≥ 1); default 20.
+    epsilon_mm : float or None
+        ε of Eq. 19 [mm] (≥ 0); None = the RMS of the unweighted residuals (METHOD.md §4).
+    baseline_stage : str or None
+        The monitoring baseline stage; None = the first stage in time.
+    """
+
+    dataset_id: str
+    description: str = ""
+    pivot_mm: tuple[float, float, float] = DEFAULT_PIVOT_MM
+    bins: int = DEFAULT_BINS
+    epsilon_mm: float | None = None
+    baseline_stage: str | None = None
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _fail(message: str) -> InputError:
+    return InputError(message, file=FILE)
+
+
+def _section(document: dict[str, Any], name: str) -> dict[str, Any]:
+    value = document.get(name, {})
+    if not isinstance(value, dict):
+        raise _fail(f"[{name}] must be a table, got {value!r}")
+    return value
+
+
+def parse_manifest(data: bytes) -> tuple[Manifest, list[str]]:
+    """Parse dataset.toml bytes into a :class:`Manifest` and warnings (unknown keys).
+
+    Raises
+    ------
+    InputError
+        Unparsable TOML (with its line), a missing or malformed ``[dataset] id``, or a setting
+        of the wrong type or range.
+    """
+    try:
+        document = tomllib.loads(data.decode("utf-8-sig"))
+    except UnicodeDecodeError:
+        raise _fail("not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as exc:
+        found = re.search(r"\(at line (\d+), column \d+\)", str(exc))
+        line = int(found.group(1)) if found else None
+        reason = re.sub(r"\s*\(at line \d+, column \d+\)", "", str(exc))
+        raise InputError(f"not valid TOML: {reason}", file=FILE, line=line) from None
+
+    warnings = [
+        f"{FILE}: unknown section [{name}] ignored" for name in document if name not in KNOWN_KEYS
+    ]
+    for name, keys in KNOWN_KEYS.items():
+        section = _section(document, name)
+        warnings += [
+            f"{FILE}: unknown key [{name}] {key} ignored" for key in section if key not in keys
+        ]
+
+    dataset = _section(document, "dataset")
+    if "id" not in dataset:
+        raise _fail("[dataset] id is required")
+    dataset_id = dataset["id"]
+    if not isinstance(dataset_id, str) or not re.fullmatch(ID_PATTERN, dataset_id):
+        raise _fail(f"[dataset] id must match {ID_PATTERN_TEXT}, got {dataset_id!r}")
+    description = dataset.get("description", "")
+    if not isinstance(description, str):
+        raise _fail(f"[dataset] description must be text, got {description!r}")
+
+    pivot = _section(document, "hexapod").get("pivot_mm", list(DEFAULT_PIVOT_MM))
+    if (
+        not isinstance(pivot, list)
+        or len(pivot) != 3
+        or not all(_is_number(v) and math.isfinite(v) for v in pivot)
+    ):
+        raise _fail(f"[hexapod] pivot_mm must be 3 finite numbers [mm], got {pivot!r}")
+
+    calibration = _section(document, "calibration")
+    bins = calibration.get("bins", DEFAULT_BINS)
+    if not isinstance(bins, int) or isinstance(bins, bool) or bins < 1:
+        raise _fail(f"[calibration] bins must be an integer ≥ 1, got {bins!r}")
+    epsilon = calibration.get("epsilon_mm")
+    if epsilon is not None and not (
+        _is_number(epsilon) and math.isfinite(epsilon) and epsilon >= 0
+    ):
+        raise _fail(f"[calibration] epsilon_mm must be a number ≥ 0 [mm], got {epsilon!r}")
+
+    baseline = _section(document, "monitoring").get("baseline_stage")
+    if baseline is not None and (not isinstance(baseline, str) or not baseline):
+        raise _fail(f"[monitoring] baseline_stage must be a stage name, got {baseline!r}")
+
+    manifest = Manifest(
+        dataset_id=dataset_id,
+        description=description,
+        pivot_mm=(float(pivot[0]), float(pivot[1]), float(pivot[2])),
+        bins=bins,
+        epsilon_mm=None if epsilon is None else float(epsilon),
+        baseline_stage=baseline,
+    )
+    return manifest, warnings
