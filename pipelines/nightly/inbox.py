@@ -1,0 +1,258 @@
+"""Find dataset folders in an inbox and decide which are ready to process.
+
+A dataset folder is a folder with ``dataset.toml`` directly inside (DATASET.md). Readiness rules
+(docs/operations.md):
+
+- ``settle`` (default): the manifest parses and names a valid id, the required files exist, and
+  no file in the folder changed size or modification time across the settle interval.
+- ``marker``: a ``READY`` file exists in the folder and the manifest parses.
+
+The content hash that identifies a delivery is :func:`pipelines.iotools.dataset_content_hash`
+when that function exists, else :func:`fallback_content_hash` (sha256 over every file but the
+READY marker and hidden files).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import importlib
+import os
+import re
+import time
+import tomllib
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+from pipelines.nightly.settings import READY_MARKER, NightlySettings
+
+MANIFEST = "dataset.toml"
+DATASET_ID_PATTERN = re.compile(r"[A-Za-z0-9._-]+")
+
+# DATASET.md: required tables, each as CSV or Parquet; the plane as plane.* or plane_points.*.
+_REQUIRED_TABLES: tuple[tuple[str, ...], ...] = (
+    ("sensors",),
+    ("calibration/poses",),
+    ("calibration/plane", "calibration/plane_points"),
+)
+
+Snapshot = Mapping[str, tuple[int, int]]
+"""relative path → (size in bytes, mtime in ns) of every file of a folder."""
+
+
+class NotReadyError(Exception):
+    """A dataset folder is not (yet) ready; the message says why."""
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One dataset folder found in the inbox and what the readiness check said.
+
+    Attributes
+    ----------
+    path
+        The dataset folder (absolute).
+    ready
+        True when the folder passed the readiness rule.
+    reason
+        Why it is not ready (empty when ready).
+    dataset_id
+        ``[dataset] id`` of the manifest, when it parsed.
+    content_hash
+        ``"sha256:<hex>"`` over its input files, when ready.
+    """
+
+    path: Path
+    ready: bool
+    reason: str = ""
+    dataset_id: str | None = None
+    content_hash: str | None = None
+
+
+def find_dataset_dirs(inbox: Path, *, exclude: Iterable[Path] = ()) -> list[Path]:
+    """List the dataset folders under ``inbox``, sorted by path.
+
+    A dataset folder is one with ``dataset.toml`` directly inside; the walk does not descend
+    into a dataset folder, nor into hidden folders or the folders in ``exclude`` (e.g. the
+    output folder when it lies inside the inbox).
+
+    Parameters
+    ----------
+    inbox
+        Folder to search.
+    exclude
+        Folders to skip entirely.
+
+    Returns
+    -------
+    list of Path
+        Absolute dataset folders in sorted order.
+    """
+    excluded = {Path(p).resolve() for p in exclude}
+    found: list[Path] = []
+    for root, dirs, files in os.walk(Path(inbox).resolve()):
+        here = Path(root)
+        if MANIFEST in files:
+            found.append(here)
+            dirs[:] = []
+            continue
+        dirs[:] = sorted(
+            d for d in dirs if not d.startswith(".") and (here / d).resolve() not in excluded
+        )
+    return sorted(found)
+
+
+def take_snapshot(folder: Path) -> dict[str, tuple[int, int]]:
+    """Return relative path → (size [B], mtime [ns]) for every regular file under ``folder``."""
+    snap: dict[str, tuple[int, int]] = {}
+    for root, _dirs, files in os.walk(folder):
+        for name in files:
+            path = Path(root) / name
+            try:
+                stat = path.stat()
+            except FileNotFoundError:  # removed between listing and stat: it is changing
+                snap[path.relative_to(folder).as_posix()] = (-1, -1)
+                continue
+            snap[path.relative_to(folder).as_posix()] = (stat.st_size, stat.st_mtime_ns)
+    return snap
+
+
+def changed_files(before: Snapshot, after: Snapshot) -> list[str]:
+    """Relative paths that appeared, vanished or changed size/mtime between two snapshots."""
+    return sorted(name for name in set(before) | set(after) if before.get(name) != after.get(name))
+
+
+def read_dataset_id(folder: Path) -> str:
+    """Parse ``dataset.toml`` and return its ``[dataset] id``.
+
+    Raises
+    ------
+    NotReadyError
+        When the manifest is missing, does not parse, or has no valid id.
+    """
+    manifest = folder / MANIFEST
+    try:
+        text = manifest.read_text(encoding="utf-8")
+        data = tomllib.loads(text)
+    except FileNotFoundError as exc:
+        raise NotReadyError(f"{MANIFEST} is missing") from exc
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise NotReadyError(f"{MANIFEST} does not parse: {exc}") from exc
+    section = data.get("dataset")
+    dataset_id = section.get("id") if isinstance(section, dict) else None
+    if not isinstance(dataset_id, str) or not DATASET_ID_PATTERN.fullmatch(dataset_id):
+        raise NotReadyError(
+            f"{MANIFEST} has no valid [dataset] id ([A-Za-z0-9._-]+), got {dataset_id!r}"
+        )
+    return dataset_id
+
+
+def missing_required_files(folder: Path) -> list[str]:
+    """Required tables of DATASET.md that are absent (as ``stem.csv|parquet``)."""
+    missing: list[str] = []
+    for alternatives in _REQUIRED_TABLES:
+        if not any(
+            (folder / f"{stem}{ext}").is_file()
+            for stem in alternatives
+            for ext in (".csv", ".parquet")
+        ):
+            missing.append(" or ".join(f"{stem}.csv" for stem in alternatives))
+    return missing
+
+
+def fallback_content_hash(folder: Path) -> str:
+    """sha256 over every file of ``folder`` (relative path and content), READY and hidden excluded.
+
+    Returns
+    -------
+    str
+        ``"sha256:<hex>"``.
+    """
+    digest = hashlib.sha256()
+    for rel in sorted(take_snapshot(folder)):
+        parts = Path(rel).parts
+        if rel == READY_MARKER or any(part.startswith(".") for part in parts):
+            continue
+        file_digest = hashlib.sha256()
+        with (folder / rel).open("rb") as handle:
+            for block in iter(lambda: handle.read(1 << 20), b""):
+                file_digest.update(block)
+        digest.update(f"{Path(rel).as_posix()}\0{file_digest.hexdigest()}\n".encode())
+    return f"sha256:{digest.hexdigest()}"
+
+
+def content_hash_function() -> Callable[[Path], str]:
+    """The content-hash function in use: iotools' when it exists, else the local fallback."""
+    try:
+        iotools = importlib.import_module("pipelines.iotools")
+    except ImportError:  # pragma: no cover - iotools is part of the package
+        return fallback_content_hash
+    function = getattr(iotools, "dataset_content_hash", None)
+    if callable(function):
+        return lambda path: str(function(path))
+    return fallback_content_hash
+
+
+def assess(
+    folders: Iterable[Path],
+    settings: NightlySettings,
+    *,
+    sleep: Callable[[float], None] = time.sleep,
+    content_hash: Callable[[Path], str] | None = None,
+) -> list[Candidate]:
+    """Apply the readiness rule to dataset folders and hash the ready ones.
+
+    With the settle rule, every folder is snapshotted, one wait of ``settings.settle_seconds``
+    covers all of them, and a second snapshot must match the first.
+
+    Parameters
+    ----------
+    folders
+        Dataset folders (from :func:`find_dataset_dirs`).
+    settings
+        Readiness rule and settle interval.
+    sleep
+        The wait function (injectable for tests).
+    content_hash
+        Hash function; default :func:`content_hash_function`.
+
+    Returns
+    -------
+    list of Candidate
+        One per folder, in the given order.
+    """
+    folders = list(folders)
+    hasher = content_hash or content_hash_function()
+    before: dict[Path, dict[str, tuple[int, int]]] = {}
+    if settings.readiness == "settle" and folders:
+        before = {folder: take_snapshot(folder) for folder in folders}
+        sleep(settings.settle_seconds)
+    candidates: list[Candidate] = []
+    for folder in folders:
+        dataset_id: str | None = None
+        with contextlib.suppress(NotReadyError, OSError):
+            dataset_id = read_dataset_id(folder)  # for the report, even when not ready
+        try:
+            if settings.readiness == "marker" and not (folder / READY_MARKER).is_file():
+                raise NotReadyError(f"no {READY_MARKER} marker yet")
+            if settings.readiness == "settle":
+                changed = changed_files(before[folder], take_snapshot(folder))
+                if changed:
+                    raise NotReadyError(
+                        f"still being written: {len(changed)} file(s) changed within "
+                        f"{settings.settle_seconds:g} s (e.g. {changed[0]})"
+                    )
+            dataset_id = read_dataset_id(folder)
+            missing = missing_required_files(folder)
+            if missing:
+                raise NotReadyError(f"incomplete: missing {', '.join(missing)}")
+            digest = hasher(folder)
+        except NotReadyError as exc:
+            candidates.append(Candidate(folder, False, str(exc), dataset_id))
+            continue
+        except OSError as exc:
+            candidates.append(Candidate(folder, False, f"unreadable: {exc}", dataset_id))
+            continue
+        candidates.append(Candidate(folder, True, "", dataset_id, digest))
+    return candidates

@@ -1,0 +1,329 @@
+"""Read a results folder into registry rows; write drift.csv and details/history.csv.
+
+The results folder (docs/INTERNAL_API.md "The results folder") is the system of record: this
+module reads its public files (calibration.csv, repeatability.csv, accuracy.csv, run.json) and
+writes the nightly-only files beside them, each atomically (temporary file, then rename).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+
+from pipelines.nightly.drift import Drift, ParameterSet, Thresholds
+from pipelines.nightly.registry import HistoryRecord, SensorRecord
+
+DRIFT_COLUMNS: tuple[str, ...] = (
+    "sensor_id",
+    "method",
+    "frame",
+    "reference",
+    "n_history",
+    "shift_o_um",
+    "shift_o_x_um",
+    "shift_o_y_um",
+    "shift_o_z_um",
+    "shift_t_deg",
+    "threshold_o_um",
+    "threshold_t_deg",
+    "flagged",
+)
+HISTORY_COLUMNS: tuple[str, ...] = (
+    "run_id",
+    "finished_at",
+    "sensor_id",
+    "method",
+    "frame",
+    "o_x_mm",
+    "o_y_mm",
+    "o_z_mm",
+    "t_x",
+    "t_y",
+    "t_z",
+)
+BASIS_COLUMNS: tuple[str, ...] = (
+    "sensor_id",
+    "method",
+    "frame",
+    "n_runs_pooled",
+    "dof",
+    "pooled_sd_o_x_um",
+    "pooled_sd_o_y_um",
+    "pooled_sd_o_z_um",
+    "pooled_sd_o_3d_um",
+    "pooled_sd_t_deg",
+    "k",
+    "floor_o_um",
+    "floor_t_deg",
+    "threshold_o_um",
+    "threshold_t_deg",
+    "basis",
+)
+
+_PARAMS = ("o_x_mm", "o_y_mm", "o_z_mm", "t_x", "t_y", "t_z")
+
+
+def _read_csv(path: Path) -> pl.DataFrame | None:
+    if not path.is_file():
+        return None
+    return pl.read_csv(path, schema_overrides={"sensor_id": pl.String}, infer_schema_length=None)
+
+
+def _float(value: Any) -> float | None:
+    if value is None:
+        return None
+    number = float(value)
+    return None if math.isnan(number) else number
+
+
+def read_run_json(results_dir: Path) -> dict[str, Any]:
+    """Return run.json of a results folder ({} when absent)."""
+    path = results_dir / "run.json"
+    if not path.is_file():
+        return {}
+    data = json.loads(path.read_text(encoding="utf-8"))
+    return data if isinstance(data, dict) else {}
+
+
+def read_sensor_records(results_dir: Path) -> list[SensorRecord]:
+    """Summarise a results folder per sensor × method × frame (means over repeats).
+
+    O is the mean of the repeats [mm], t the mean renormalised, the residual RMS the root mean
+    square over repeats [µm]. Repeatability SDs come from repeatability.csv (per sensor ×
+    method; the 3-D SD and the angular SD do not depend on the frame), accuracy from
+    accuracy.csv. A sensor that run.json marks ``failed`` gets one row with its message.
+
+    Parameters
+    ----------
+    results_dir
+        ``<out>/<dataset id>/``.
+
+    Returns
+    -------
+    list of SensorRecord
+        Sorted by sensor, method, frame; failed sensors last.
+    """
+    run = read_run_json(results_dir)
+    status_by_sensor: dict[str, Mapping[str, Any]] = {
+        str(k): v for k, v in (run.get("sensors") or {}).items() if isinstance(v, Mapping)
+    }
+    records: list[SensorRecord] = []
+    calibration = _read_csv(results_dir / "calibration.csv")
+    repeat_sd: dict[tuple[str, str], dict[str, Any]] = {}
+    repeatability = _read_csv(results_dir / "repeatability.csv")
+    if repeatability is not None:
+        for row in repeatability.iter_rows(named=True):
+            repeat_sd[(str(row["sensor_id"]), str(row["method"]))] = row
+    accuracy_by: dict[tuple[str, str], dict[str, Any]] = {}
+    accuracy = _read_csv(results_dir / "accuracy.csv")
+    if accuracy is not None:
+        for row in accuracy.iter_rows(named=True):
+            accuracy_by[(str(row["sensor_id"]), str(row["method"]))] = row
+    seen: set[str] = set()
+    if calibration is not None and calibration.height:
+        summary = (
+            calibration.group_by("sensor_id", "method", "frame")
+            .agg(
+                *(pl.col(c).cast(pl.Float64).mean() for c in _PARAMS),
+                pl.col("repeat").n_unique().alias("n_repeats"),
+                (pl.col("residual_rms_um").cast(pl.Float64) ** 2).mean().sqrt(),
+            )
+            .sort("sensor_id", "method", "frame")
+        )
+        for row in summary.iter_rows(named=True):
+            sensor_id, method = str(row["sensor_id"]), str(row["method"])
+            if status_by_sensor.get(sensor_id, {}).get("status", "ok") != "ok":
+                continue
+            seen.add(sensor_id)
+            direction = np.array([row["t_x"], row["t_y"], row["t_z"]], dtype=np.float64)
+            direction = direction / np.linalg.norm(direction)
+            sd = repeat_sd.get((sensor_id, method), {})
+            acc = accuracy_by.get((sensor_id, method), {})
+            records.append(
+                SensorRecord(
+                    sensor_id=sensor_id,
+                    method=method,
+                    frame=str(row["frame"]),
+                    o_x_mm=_float(row["o_x_mm"]),
+                    o_y_mm=_float(row["o_y_mm"]),
+                    o_z_mm=_float(row["o_z_mm"]),
+                    t_x=float(direction[0]),
+                    t_y=float(direction[1]),
+                    t_z=float(direction[2]),
+                    n_repeats=int(row["n_repeats"]),
+                    residual_rms_um=_float(row["residual_rms_um"]),
+                    sd_o_x_um=_float(sd.get("sd_o_x_um")),
+                    sd_o_y_um=_float(sd.get("sd_o_y_um")),
+                    sd_o_z_um=_float(sd.get("sd_o_z_um")),
+                    sd_t_deg=_float(sd.get("sd_t_deg")),
+                    accuracy_rms_um=_float(acc.get("rms_um")),
+                    accuracy_min_um=_float(acc.get("min_um")),
+                    accuracy_max_um=_float(acc.get("max_um")),
+                    status="ok",
+                    message=str(status_by_sensor.get(sensor_id, {}).get("message", "")),
+                )
+            )
+    for sensor_id, info in sorted(status_by_sensor.items()):
+        if sensor_id not in seen and info.get("status", "ok") != "ok":
+            records.append(
+                SensorRecord(
+                    sensor_id, None, None, status="failed", message=str(info.get("message", ""))
+                )
+            )
+    return records
+
+
+def _nan(value: float | None) -> float:
+    return math.nan if value is None else float(value)
+
+
+def parameter_set(record: SensorRecord) -> ParameterSet:
+    """The drift view of an ``ok`` sensor record."""
+    return ParameterSet(
+        origin_mm=np.array([_nan(record.o_x_mm), _nan(record.o_y_mm), _nan(record.o_z_mm)]),
+        direction=np.array([_nan(record.t_x), _nan(record.t_y), _nan(record.t_z)]),
+        sd_origin_um=np.array(
+            [_nan(record.sd_o_x_um), _nan(record.sd_o_y_um), _nan(record.sd_o_z_um)]
+        ),
+        sd_direction_deg=_nan(record.sd_t_deg),
+        n_repeats=int(record.n_repeats or 0),
+    )
+
+
+def drift_rows(
+    record: SensorRecord, drifts: Sequence[Drift], thresholds: Thresholds
+) -> list[dict[str, Any]]:
+    """Rows of drift.csv for one sensor × method × frame."""
+    return [
+        {
+            "sensor_id": record.sensor_id,
+            "method": record.method,
+            "frame": record.frame,
+            "reference": d.reference,
+            "n_history": d.n_history,
+            "shift_o_um": d.shift_o_um,
+            "shift_o_x_um": float(d.shift_o_xyz_um[0]),
+            "shift_o_y_um": float(d.shift_o_xyz_um[1]),
+            "shift_o_z_um": float(d.shift_o_xyz_um[2]),
+            "shift_t_deg": d.shift_t_deg,
+            "threshold_o_um": thresholds.threshold_o_um,
+            "threshold_t_deg": thresholds.threshold_t_deg,
+            "flagged": d.flagged,
+        }
+        for d in drifts
+    ]
+
+
+def basis_row(
+    record: SensorRecord,
+    thresholds: Thresholds,
+    *,
+    k: float,
+    floor_o_um: float,
+    floor_t_deg: float,
+) -> dict[str, Any]:
+    """Row of details/drift_basis.csv: how the thresholds of one key were obtained."""
+    from_sd = thresholds.dof > 0 and (
+        thresholds.threshold_o_um > floor_o_um or thresholds.threshold_t_deg > floor_t_deg
+    )
+    return {
+        "sensor_id": record.sensor_id,
+        "method": record.method,
+        "frame": record.frame,
+        "n_runs_pooled": thresholds.n_runs,
+        "dof": thresholds.dof,
+        "pooled_sd_o_x_um": float(thresholds.pooled_sd_o_um[0]),
+        "pooled_sd_o_y_um": float(thresholds.pooled_sd_o_um[1]),
+        "pooled_sd_o_z_um": float(thresholds.pooled_sd_o_um[2]),
+        "pooled_sd_o_3d_um": thresholds.pooled_sd_o_3d_um,
+        "pooled_sd_t_deg": thresholds.pooled_sd_t_deg,
+        "k": k,
+        "floor_o_um": floor_o_um,
+        "floor_t_deg": floor_t_deg,
+        "threshold_o_um": thresholds.threshold_o_um,
+        "threshold_t_deg": thresholds.threshold_t_deg,
+        "basis": (
+            "no repeatability available: floors"
+            if thresholds.dof == 0
+            else ("k x pooled repeatability SD" if from_sd else "floors (above k x pooled SD)")
+        ),
+    }
+
+
+def history_rows(
+    history: Sequence[HistoryRecord], tonight: SensorRecord, *, run_id: str, finished_at: str
+) -> list[dict[str, Any]]:
+    """Rows of details/history.csv: earlier runs, oldest first, then tonight's as the last row."""
+    entries: list[tuple[str, str, SensorRecord]] = [
+        (h.run_id, h.finished_at, h.sensor) for h in history
+    ]
+    entries.append((run_id, finished_at, tonight))
+    return [
+        {
+            "run_id": entry_run_id,
+            "finished_at": entry_finished_at,
+            "sensor_id": sensor.sensor_id,
+            "method": sensor.method,
+            "frame": sensor.frame,
+            **{c: getattr(sensor, c) for c in _PARAMS},
+        }
+        for entry_run_id, entry_finished_at, sensor in entries
+    ]
+
+
+_SCHEMAS: dict[str, dict[str, type[pl.DataType]]] = {
+    "drift": {
+        **dict.fromkeys(DRIFT_COLUMNS, pl.Float64),
+        "sensor_id": pl.String,
+        "method": pl.String,
+        "frame": pl.String,
+        "reference": pl.String,
+        "n_history": pl.Int64,
+        "flagged": pl.Boolean,
+    },
+    "history": {
+        **dict.fromkeys(HISTORY_COLUMNS, pl.Float64),
+        "run_id": pl.String,
+        "finished_at": pl.String,
+        "sensor_id": pl.String,
+        "method": pl.String,
+        "frame": pl.String,
+    },
+    "basis": {
+        **dict.fromkeys(BASIS_COLUMNS, pl.Float64),
+        "sensor_id": pl.String,
+        "method": pl.String,
+        "frame": pl.String,
+        "n_runs_pooled": pl.Int64,
+        "dof": pl.Int64,
+        "basis": pl.String,
+    },
+}
+
+
+def write_csv_atomic(rows: Sequence[Mapping[str, Any]], path: Path, kind: str) -> Path:
+    """Write ``rows`` as CSV (header even when empty) via a temporary file and a rename.
+
+    Parameters
+    ----------
+    rows
+        Dicts with the columns of ``kind``.
+    path
+        Destination.
+    kind
+        ``"drift"``, ``"history"`` or ``"basis"`` (fixes columns and dtypes).
+    """
+    schema = _SCHEMAS[kind]
+    frame = pl.DataFrame([dict(r) for r in rows], schema=schema, orient="row")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    frame.write_csv(tmp)
+    os.replace(tmp, path)
+    return path

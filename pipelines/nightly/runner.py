@@ -1,0 +1,500 @@
+"""One nightly run over an inbox: scan, decide, process, index, drift.
+
+The per-dataset pipeline is injected as ``process`` (same signature as
+``pipelines.flows.dataset.process_dataset``), so this module neither imports Prefect nor needs
+the pipeline for its tests. Only one nightly run may use an output folder at a time
+(``<out>/nightly.lock``, an advisory lock the kernel releases if the process dies).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import importlib
+import os
+import secrets
+import shutil
+import sys
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, Protocol
+
+from pipelines import __version__
+from pipelines.nightly import drift, inbox, plan, results
+from pipelines.nightly.registry import Registry, SensorRecord
+from pipelines.nightly.settings import NightlySettings
+
+LOCK_NAME = "nightly.lock"
+SUPERSEDED_DIR = ".superseded"
+
+
+class Outcome(Protocol):
+    """What a per-dataset ``process`` callable returns (``RunOutcome``'s fields)."""
+
+    @property
+    def dataset_id(self) -> str: ...
+    @property
+    def results_dir(self) -> Path | None: ...
+    @property
+    def exit_code(self) -> int: ...
+    @property
+    def content_hash(self) -> str | None: ...
+    @property
+    def message(self) -> str: ...
+
+
+ProcessFn = Callable[..., Outcome]
+"""``process(dataset_dir, out_dir, *, settings=None) -> Outcome``."""
+
+
+class NightlyLockedError(RuntimeError):
+    """Another nightly run holds the output folder's lock."""
+
+
+@dataclass(frozen=True)
+class DatasetReport:
+    """What tonight's run did with one dataset folder.
+
+    Attributes
+    ----------
+    path
+        The dataset folder.
+    dataset_id
+        Its id (None when the manifest did not parse).
+    action
+        ``process``, ``skip``, ``pending`` or ``conflict``.
+    reason
+        Why tonight's run took that action (``new content``, ``forced``, ``already processed``,
+        ``still being written: ...``).
+    status
+        Registry status after processing (``done``/``failed``/``interrupted``), else ``""``.
+    exit_code
+        The per-dataset exit code (0/2/1) when processed, else None.
+    results_dir
+        Its results folder when processed.
+    flagged
+        ``sensor/method/frame/reference`` keys whose drift exceeded a threshold.
+    message
+        How processing ended (the pipeline's message, warnings, drift flags).
+    """
+
+    path: Path
+    dataset_id: str | None
+    action: str
+    reason: str
+    status: str = ""
+    exit_code: int | None = None
+    results_dir: Path | None = None
+    flagged: tuple[str, ...] = ()
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class NightlySummary:
+    """The outcome of one nightly run."""
+
+    run_id: str
+    started_at: str
+    finished_at: str
+    out_dir: Path
+    datasets: tuple[DatasetReport, ...]
+    interrupted: tuple[str, ...] = field(default=())
+
+    def by_action(self, action: str) -> list[DatasetReport]:
+        """The dataset reports with ``action``."""
+        return [d for d in self.datasets if d.action == action]
+
+    @property
+    def exit_code(self) -> int:
+        """0 when every processed dataset succeeded; 2 when one failed, had failed sensors, or
+        conflicted (pending folders are normal and do not count)."""
+        bad = any(d.action == "conflict" for d in self.datasets) or any(
+            d.action == "process" and (d.exit_code != 0 or d.status != "done")
+            for d in self.datasets
+        )
+        return 2 if bad else 0
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (stored in the registry's runs.summary_json)."""
+        return {
+            "run_id": self.run_id,
+            "started_at": self.started_at,
+            "finished_at": self.finished_at,
+            "exit_code": self.exit_code,
+            "interrupted_before": list(self.interrupted),
+            "datasets": [
+                {
+                    "path": str(d.path),
+                    "dataset_id": d.dataset_id,
+                    "action": d.action,
+                    "reason": d.reason,
+                    "status": d.status,
+                    "exit_code": d.exit_code,
+                    "results_dir": None if d.results_dir is None else str(d.results_dir),
+                    "flagged": list(d.flagged),
+                    "message": d.message,
+                }
+                for d in self.datasets
+            ],
+        }
+
+
+def utc_now() -> str:
+    """Current UTC time, ISO-8601 with microseconds (sorts as text)."""
+    return datetime.now(UTC).isoformat(timespec="microseconds")
+
+
+def new_run_id() -> str:
+    """A sortable unique run id: ``YYYYmmddTHHMMSSZ-<6 hex>``."""
+    return f"{datetime.now(UTC):%Y%m%dT%H%M%SZ}-{secrets.token_hex(3)}"
+
+
+def default_process() -> ProcessFn:
+    """``pipelines.flows.dataset.process_dataset_plain``: the per-dataset pipeline, no Prefect."""
+    module = importlib.import_module("pipelines.flows.dataset")
+    function: ProcessFn = module.process_dataset_plain
+    return function
+
+
+def load_process(spec: str) -> ProcessFn:
+    """Load a process callable from ``"package.module:function"``."""
+    module_name, sep, attr = spec.partition(":")
+    if not sep or not module_name or not attr:
+        raise ValueError(f"process must be 'package.module:function', got {spec!r}")
+    function = getattr(importlib.import_module(module_name), attr)
+    if not callable(function):
+        raise TypeError(f"{spec!r} is not callable")
+    return function  # type: ignore[no-any-return]
+
+
+@contextlib.contextmanager
+def nightly_lock(out_dir: Path) -> Iterator[Path]:
+    """Hold ``<out>/nightly.lock`` exclusively; raise :class:`NightlyLockedError` if taken."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / LOCK_NAME
+    with path.open("a+") as handle:
+        try:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError as exc:
+            raise NightlyLockedError(
+                f"another nightly run is using {out_dir} (lock {path} is held)"
+            ) from exc
+        try:
+            handle.seek(0)
+            handle.truncate()
+            handle.write(f"{os.getpid()}\n")
+            handle.flush()
+            yield path
+        finally:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
+
+
+def _supersede(out_dir: Path, results_dir: Path, registry: Registry) -> Path | None:
+    """Copy an existing results folder to ``<out>/.superseded/<id>/<stamp>-<hash>/``."""
+    if not results_dir.is_dir():
+        return None
+    old_hash = str(results.read_run_json(results_dir).get("dataset", {}).get("content_hash", ""))
+    tag = old_hash.removeprefix("sha256:")[:12] or "unknown"
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S%fZ")
+    target = out_dir / SUPERSEDED_DIR / results_dir.name / f"{stamp}-{tag}"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copytree(results_dir, target)
+    registry.move_results(str(results_dir), str(target))
+    return target
+
+
+def _render_report(results_dir: Path) -> str:
+    """Re-render the report if ``pipelines.reporting.render_report`` exists; return a warning."""
+    try:
+        reporting = importlib.import_module("pipelines.reporting")
+    except ImportError as exc:  # pragma: no cover - part of the package
+        return f"report not re-rendered: {exc}"
+    render = getattr(reporting, "render_report", None)
+    if render is None:
+        return ""
+    try:
+        render(results_dir)
+    except Exception as exc:  # a report failure must not lose the registry record
+        return f"report not re-rendered: {type(exc).__name__}: {exc}"
+    return ""
+
+
+def _drift(
+    registry: Registry,
+    records: list[SensorRecord],
+    *,
+    dataset_id: str,
+    run_id: str,
+    finished_at: str,
+    results_dir: Path,
+    settings: NightlySettings,
+) -> tuple[str, ...]:
+    """Compute and write drift.csv, details/history.csv, details/drift_basis.csv."""
+    drift_out: list[dict[str, Any]] = []
+    history_out: list[dict[str, Any]] = []
+    basis_out: list[dict[str, Any]] = []
+    flagged: list[str] = []
+    for record in records:
+        if record.status != "ok" or record.method not in settings.drift_methods:
+            continue
+        assert record.method is not None and record.frame is not None  # ok rows carry both
+        history = registry.history(
+            record.sensor_id,
+            record.method,
+            record.frame,
+            exclude_dataset_id=dataset_id,
+            limit=max(settings.history_rows, settings.median_window),
+        )
+        earlier = [results.parameter_set(h.sensor) for h in history]
+        drifts, thresholds = drift.compare(results.parameter_set(record), earlier, settings)
+        drift_out += results.drift_rows(record, drifts, thresholds)
+        basis_out.append(
+            results.basis_row(
+                record,
+                thresholds,
+                k=settings.drift_k,
+                floor_o_um=settings.floor_o_um,
+                floor_t_deg=settings.floor_t_deg,
+            )
+        )
+        history_out += results.history_rows(
+            history[-settings.history_rows :], record, run_id=run_id, finished_at=finished_at
+        )
+        flagged += [
+            f"{record.sensor_id}/{record.method}/{record.frame}/{d.reference}"
+            for d in drifts
+            if d.flagged
+        ]
+    results.write_csv_atomic(drift_out, results_dir / "drift.csv", "drift")
+    results.write_csv_atomic(history_out, results_dir / "details" / "history.csv", "history")
+    results.write_csv_atomic(basis_out, results_dir / "details" / "drift_basis.csv", "basis")
+    return tuple(flagged)
+
+
+def _process_one(
+    decision: plan.Decision,
+    *,
+    registry: Registry,
+    run_id: str,
+    out_dir: Path,
+    process: ProcessFn,
+    settings: NightlySettings,
+    content_hash: Callable[[Path], str],
+    log: Callable[[str], None],
+) -> DatasetReport:
+    candidate = decision.candidate
+    assert candidate.dataset_id is not None and candidate.content_hash is not None
+    dataset_id = candidate.dataset_id
+    superseded = _supersede(out_dir, out_dir / dataset_id, registry)
+    if superseded is not None:
+        log(f"{dataset_id}: earlier results kept in {superseded}")
+    row = registry.start_dataset(
+        run_id,
+        dataset_id=dataset_id,
+        content_hash=candidate.content_hash,
+        path=str(candidate.path),
+        started_at=utc_now(),
+    )
+    try:
+        outcome = process(candidate.path, out_dir, settings=None)
+    except Exception as exc:  # keep going past a dataset that fails
+        message = f"{type(exc).__name__}: {exc}"
+        registry.finish_dataset(
+            row,
+            status="failed",
+            exit_code=1,
+            results_dir=None,
+            message=message,
+            finished_at=utc_now(),
+        )
+        log(f"{dataset_id}: failed: {message}")
+        return DatasetReport(
+            candidate.path, dataset_id, "process", decision.reason, "failed", 1, message=message
+        )
+    results_dir = None if outcome.results_dir is None else Path(outcome.results_dir)
+    try:
+        changed = content_hash(candidate.path) != candidate.content_hash
+    except OSError:
+        changed = True
+    if changed:
+        message = "inputs changed while processing; it will be processed again next run"
+        registry.finish_dataset(
+            row,
+            status="interrupted",
+            exit_code=outcome.exit_code,
+            results_dir=None if results_dir is None else str(results_dir),
+            message=message,
+            finished_at=utc_now(),
+        )
+        log(f"{dataset_id}: {message}")
+        return DatasetReport(
+            candidate.path,
+            dataset_id,
+            "process",
+            decision.reason,
+            "interrupted",
+            outcome.exit_code,
+            results_dir,
+            message=message,
+        )
+    if outcome.exit_code == 1 or results_dir is None or not results_dir.is_dir():
+        message = outcome.message or "nothing could be done"
+        registry.finish_dataset(
+            row,
+            status="failed",
+            exit_code=outcome.exit_code,
+            results_dir=None if results_dir is None else str(results_dir),
+            message=message,
+            finished_at=utc_now(),
+        )
+        log(f"{dataset_id}: failed (exit {outcome.exit_code}): {message}")
+        return DatasetReport(
+            candidate.path,
+            dataset_id,
+            "process",
+            decision.reason,
+            "failed",
+            outcome.exit_code,
+            results_dir,
+            message=message,
+        )
+    records = results.read_sensor_records(results_dir)
+    finished_at = utc_now()
+    flagged = _drift(
+        registry,
+        records,
+        dataset_id=dataset_id,
+        run_id=run_id,
+        finished_at=finished_at,
+        results_dir=results_dir,
+        settings=settings,
+    )
+    notes = [outcome.message] if outcome.message else []
+    warning = _render_report(results_dir)
+    if warning:
+        notes.append(warning)
+    if flagged:
+        notes.append(f"drift flagged: {', '.join(flagged)}")
+    message = "; ".join(notes)
+    registry.finish_dataset(
+        row,
+        status="done",
+        exit_code=outcome.exit_code,
+        results_dir=str(results_dir),
+        message=message,
+        finished_at=finished_at,
+        sensors=records,
+    )
+    log(
+        f"{dataset_id}: done (exit {outcome.exit_code}) -> {results_dir}"
+        + (f"; DRIFT {', '.join(flagged)}" if flagged else "")
+    )
+    return DatasetReport(
+        candidate.path,
+        dataset_id,
+        "process",
+        decision.reason,
+        "done",
+        outcome.exit_code,
+        results_dir,
+        flagged,
+        message,
+    )
+
+
+def run_nightly(
+    inbox_dir: Path,
+    out_dir: Path,
+    *,
+    settings: NightlySettings | None = None,
+    process: ProcessFn | None = None,
+    log: Callable[[str], None] | None = None,
+    sleep: Callable[[float], None] | None = None,
+) -> NightlySummary:
+    """Process every ready, not yet processed dataset of ``inbox_dir`` into ``out_dir``.
+
+    Parameters
+    ----------
+    inbox_dir
+        Folder searched (recursively) for dataset folders.
+    out_dir
+        Output folder: results folders ``<out>/<dataset id>/``, ``registry.sqlite``,
+        ``nightly.lock``, ``.superseded/``.
+    settings
+        Readiness, force, history and drift settings; default :class:`NightlySettings`.
+    process
+        Per-dataset pipeline; default :func:`default_process`.
+    log
+        Receives one line per event; default: stderr.
+    sleep
+        Wait function of the settle rule (tests inject a fake); default ``time.sleep``.
+
+    Returns
+    -------
+    NightlySummary
+
+    Raises
+    ------
+    NightlyLockedError
+        When another nightly run holds ``out_dir``.
+    FileNotFoundError
+        When ``inbox_dir`` is not a folder.
+    """
+    settings = settings or NightlySettings()
+    emit = log or (lambda line: print(line, file=sys.stderr))
+    inbox_dir, out_dir = Path(inbox_dir).resolve(), Path(out_dir).resolve()
+    if not inbox_dir.is_dir():
+        raise FileNotFoundError(f"inbox {inbox_dir} is not a folder")
+    process_fn = process or default_process()
+    hasher = inbox.content_hash_function()
+    with nightly_lock(out_dir), Registry.open(out_dir) as registry:
+        run_id, started_at = new_run_id(), utc_now()
+        interrupted = registry.mark_interrupted(current_run_id=run_id, at=started_at)
+        for row in interrupted:
+            emit(f"{row.dataset_id}: interrupted in run {row.run_id}; it will be retried")
+        registry.begin_run(
+            run_id,
+            started_at=started_at,
+            software_version=__version__,
+            settings=settings.as_dict(),
+            inbox=str(inbox_dir),
+        )
+        folders = inbox.find_dataset_dirs(inbox_dir, exclude=[out_dir])
+        assess_kwargs: dict[str, Any] = {"content_hash": hasher}
+        if sleep is not None:
+            assess_kwargs["sleep"] = sleep
+        candidates = inbox.assess(folders, settings, **assess_kwargs)
+        decisions = plan.decide(candidates, registry.outcomes_by_hash(), settings)
+        reports: list[DatasetReport] = []
+        for decision in decisions:
+            c = decision.candidate
+            if decision.action != "process":
+                emit(f"{c.dataset_id or c.path}: {decision.action}: {decision.reason}")
+                reports.append(
+                    DatasetReport(c.path, c.dataset_id, decision.action, decision.reason)
+                )
+                continue
+            reports.append(
+                _process_one(
+                    decision,
+                    registry=registry,
+                    run_id=run_id,
+                    out_dir=out_dir,
+                    process=process_fn,
+                    settings=settings,
+                    content_hash=hasher,
+                    log=emit,
+                )
+            )
+        summary = NightlySummary(
+            run_id=run_id,
+            started_at=started_at,
+            finished_at=utc_now(),
+            out_dir=out_dir,
+            datasets=tuple(reports),
+            interrupted=tuple(row.dataset_id for row in interrupted),
+        )
+        registry.finish_run(run_id, finished_at=summary.finished_at, summary=summary.as_dict())
+    return summary
