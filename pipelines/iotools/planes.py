@@ -113,7 +113,7 @@ def planes_from_points(
     errors: dict[str, str] = {}
     groups = [(None, frame)] if shared else frame.group_by("sensor_id", maintain_order=True)
     for key, group in groups:
-        station = None if key is None else str(key[0])  # type: ignore[index]
+        station = None if key is None else str(key[0])
         points = group.select("x_mm", "y_mm", "z_mm").to_numpy().astype(np.float64)
         try:
             planes[station], sources[station] = _fit(points, relpath, station)

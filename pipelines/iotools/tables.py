@@ -359,10 +359,11 @@ def duplicate_rule(key: Sequence[str]) -> str:
 def drop_duplicates(
     frame: pl.DataFrame, key: Sequence[str], relpath: str
 ) -> tuple[pl.DataFrame, list[QuarantinedRows]]:
-    """Keep the first row of every key; quarantine the later ones."""
+    """Keep the first row of every key; quarantine the later ones (rows with a null key stay)."""
     if not key or frame.is_empty():
         return frame, []
-    later = ~pl.struct(list(key)).is_first_distinct()
+    keyed = pl.all_horizontal(pl.col(list(key)).is_not_null())  # a null key is no key
+    later = keyed & ~pl.struct(list(key)).is_first_distinct()
     rules = frame.select(pl.when(later).then(pl.lit(duplicate_rule(key))).alias("r"))["r"]
     return split_rows(frame, rules, relpath)
 
@@ -427,7 +428,7 @@ def read_table(data: bytes, relpath: str, spec: TableSpec) -> Table:
         else:
             columns.append(cast_column(raw, source, dtypes[name], relpath).alias(name))
     extras = [
-        c for c in raw.columns if c not in spec.columns and c not in inverse_time and c != LINE
+        c for c in raw.columns if c not in spec.columns and c not in spec.time_columns and c != LINE
     ]
     frame = pl.DataFrame(columns).with_columns(raw.select([*extras, LINE]))
     raw_ids = (

@@ -67,8 +67,7 @@ def base_files() -> dict[str, str]:
         + "\n",
         "validation/planes.csv": "sensor_id,pose_id,nx,ny,nz,d_mm\n"
         "S1,V1,0,0,1,-28.1\nS2,V1,0,0,1,-27.9\n",
-        "validation/readings.csv": "sensor_id,pose_id,delta_mm\nS1,V1,1.9\nS1,V1,1.91\n"
-        "S2,V1,3.1\n",
+        "validation/readings.csv": "sensor_id,pose_id,delta_mm\nS1,V1,1.9\nS1,V1,1.91\nS2,V1,3.1\n",
         "monitoring/distances.csv": "sensor_id,time,delta_mm\n"
         "S1,0.0,2.0\nS1,1.0,2.001\nS1,2.0,2.002\nS1,3.0,2.003\n"
         "S2,0.0,3.0\nS2,1.0,3.0\nS2,2.0,2.999\nS2,3.0,2.998\n",
@@ -109,3 +108,20 @@ def make_dataset(tmp_path: Path) -> MakeDataset:
         return write_files(root, files)
 
     return make
+
+
+class Kit:
+    """The helpers above, for tests (conftest is not importable under --import-mode=importlib)."""
+
+    POSE_HEADER = POSE_HEADER
+    TRUTH = TRUTH
+    PLANE0 = PLANE0
+    base_files = staticmethod(base_files)
+    pose_rows = staticmethod(pose_rows)
+    write_files = staticmethod(write_files)
+
+
+@pytest.fixture
+def kit() -> type[Kit]:
+    """Helpers to build dataset files: ``kit.base_files()``, ``kit.pose_rows("S1")``, ..."""
+    return Kit
