@@ -121,9 +121,11 @@ def _check_pose_count(
 def _check_tilts(normals: NDArray[np.float64]) -> None:
     mean = normals.mean(axis=0)
     mean /= np.linalg.norm(mean)
-    centred = normals - mean
-    # Principal directions of the normals' change: eigen-decomposition of their 3 × 3 scatter.
-    eigenvalues, vectors = np.linalg.eigh(centred.T @ centred / normals.shape[0])
+    # Change of the normals within the tangent plane of their mean: a tilt about one axis moves
+    # them along a great circle, whose second-order bend lies along the mean and is projected out.
+    tangential = normals - np.outer(normals @ mean, mean)
+    tangential -= tangential.mean(axis=0)
+    eigenvalues, vectors = np.linalg.eigh(tangential.T @ tangential / normals.shape[0])
     spread_rad = np.sqrt(np.clip(eigenvalues[::-1], 0.0, None))  # RMS tilt, largest first
     if spread_rad[0] < MIN_TILT_RAD:
         raise ObservabilityError(
@@ -135,8 +137,8 @@ def _check_tilts(normals: NDArray[np.float64]) -> None:
         axis = _display(np.cross(mean, changing))
         missing = _display(changing)
         raise ObservabilityError(
-            f"poses tilt the plane about one axis only ({_format(axis)}): O along that axis is "
-            f"unobservable; add tilts about {_format(missing)} (spread "
+            f"poses tilt the plane about one axis only, {_format(axis)}: O along that axis is "
+            f"unobservable; add tilts about {_format(missing)} (second tilt spread "
             f"{spread_rad[1] * 1e6:.3g} µrad RMS)"
         )
 
@@ -152,7 +154,7 @@ def _check_readings(delta: NDArray[np.float64]) -> None:
 
 def _check_normal_motion(normals: NDArray[np.float64], offsets: NDArray[np.float64]) -> None:
     # Best common point q of all planes: least squares of n_i · q + d_i = 0.
-    point_mm = np.linalg.solve(normals.T @ normals, -(offsets @ normals))
+    point_mm = np.linalg.lstsq(normals.T @ normals, -(offsets @ normals), rcond=None)[0]
     rms_mm = float(np.sqrt(np.mean((normals @ point_mm + offsets) ** 2)))
     if rms_mm < MIN_NORMAL_MOTION_MM:
         raise ObservabilityError(

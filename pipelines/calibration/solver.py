@@ -6,7 +6,8 @@ G = ½ Σ g_i²                                                                 
 
 The signed dead-band residual r_i = sign(f_i) g_i = f_i − clip(f_i, −b_i, b_i) has the derivative
 ∂f_i where |f_i| > b_i and 0 inside the band, so the Gauss–Newton matrix is the moment matrix of
-the active samples. b = 0 (unweighted) is ordinary least squares on f with every sample active.
+the active samples; the model Hessian adds the exact curvature of the unit-sphere retraction.
+b = 0 (unweighted) is ordinary least squares on f with every sample active.
 t is kept on the unit sphere: t ← normalise(t + B u), B re-based on t at every iteration.
 Damping is Marquardt's, μ·diag(JᵀJ) (MINPACK-style running maximum of the diagonal), updated by
 Nielsen's rule.
@@ -91,7 +92,8 @@ def solve(
     origin = np.asarray(origin_mm, dtype=np.float64).copy()
     t = np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction)
     full_moments = system.moment_matrix() if band_mm is None else None
-    signed, mask = dead_band(system.residuals_mm(origin, t), band_mm)
+    residuals = system.residuals_mm(origin, t)
+    signed, mask = dead_band(residuals, band_mm)
     cost = 0.5 * float(signed @ signed)
     damping = -1.0
     growth = 2.0
@@ -102,15 +104,21 @@ def solve(
                                  "every residual is inside its dead band (G = 0)")
         jacobian_map = expansion(t)
         moments = full_moments if full_moments is not None else system.moment_matrix(mask)
-        hessian = jacobian_map.T @ moments @ jacobian_map  # JᵀJ, 5 × 5
+        gauss_newton = jacobian_map.T @ moments @ jacobian_map  # JᵀJ, 5 × 5
         gradient = jacobian_map.T @ system.moment_vector(signed)  # Jᵀr, 5
-        column_norms = np.sqrt(np.diag(hessian))
+        # Curvature of the retraction t(u) = normalise(t + B u): ∂²t/∂u² = −t I, so
+        # Σ r_i ∂²f_i/∂u² = −(Σ r_i δ_i n_i · t) I. f is linear in (O, t): this is the only
+        # second-order term, and with it the iteration converges quadratically even along
+        # weakly determined directions of t (it is the Lagrange multiplier of ‖t‖ = 1).
+        hessian = gauss_newton.copy()
+        hessian[3:, 3:] -= float((signed * system.delta_mm) @ (system.normals @ t)) * np.eye(2)
+        column_norms = np.sqrt(np.diag(gauss_newton))
         with np.errstate(divide="ignore", invalid="ignore"):
             cosines = np.where(column_norms > 0, np.abs(gradient) / column_norms, 0.0)
         if float(cosines.max()) <= settings.gradient_tol * np.sqrt(2.0 * cost):
             return SolverOutcome(origin, t, cost, iteration - 1, True,
                                  "gradient is orthogonal to the residuals (gradient_tol)")
-        diagonal_max = np.maximum(diagonal_max, np.diag(hessian))
+        diagonal_max = np.maximum(diagonal_max, np.diag(gauss_newton))
         scaling = np.where(diagonal_max > 0, diagonal_max, 1.0)
         if damping < 0:
             damping = 1e-3
@@ -119,17 +127,21 @@ def solve(
             new_origin = origin + step[:3]
             new_t = t + jacobian_map[3:, 3:] @ step[3:]
             new_t /= np.linalg.norm(new_t)
-            new_signed, new_mask = dead_band(system.residuals_mm(new_origin, new_t), band_mm)
+            # f updated by its exact change (no cancellation against d), and the decrease of G
+            # as ½ Σ (r − r')(r + r'), so that decreases near round-off still count.
+            new_residuals = residuals + system.residual_change_mm(step[:3], new_t - t)
+            new_signed, new_mask = dead_band(new_residuals, band_mm)
             new_cost = 0.5 * float(new_signed @ new_signed)
             predicted = -(float(gradient @ step) + 0.5 * float(step @ hessian @ step))
-            actual = cost - new_cost
+            actual = 0.5 * float((signed - new_signed) @ (signed + new_signed))
             small = (np.linalg.norm(step[:3]) <= settings.step_tol * (1.0 + np.linalg.norm(origin))
                      and np.linalg.norm(step[3:]) <= settings.step_tol)
             if actual > 0.0 and predicted > 0.0:
                 ratio = actual / predicted
                 damping *= max(1.0 / 3.0, 1.0 - (2.0 * ratio - 1.0) ** 3)  # Nielsen
                 growth = 2.0
-                origin, t, signed, mask, cost = new_origin, new_t, new_signed, new_mask, new_cost
+                origin, t, residuals = new_origin, new_t, new_residuals
+                signed, mask, cost = new_signed, new_mask, new_cost
                 if small:
                     return SolverOutcome(origin, t, cost, iteration, True,
                                          "step is below step_tol")
