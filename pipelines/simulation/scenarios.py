@@ -87,6 +87,8 @@ class Scenario:
         Number of poses per repeat for the random design.
     repeats : int
         Calibration runs per sensor (the paper: 100).
+    samples_per_pose : int
+        Readings logged per commanded pose (DAQ oversampling; independent probe noise each).
     pivot_mm : tuple of float
         Hexapod rotation centre c in CPCS [mm] (METHOD.md §2).
     probe_range_mm : tuple of float
@@ -122,6 +124,7 @@ class Scenario:
     design: PoseDesign = "paper-grid"
     n_random_poses: int = 400
     repeats: int = 3
+    samples_per_pose: int = 1
     pivot_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
     probe_range_mm: tuple[float, float] = (0.0, 4.0)
     usable_range_mm: tuple[float, float] = (0.4, 3.6)

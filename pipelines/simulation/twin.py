@@ -116,6 +116,11 @@ def simulate(scenario: Scenario, seed: int) -> SimulatedDataset:
         holes, the flatness model, the tracker position and every noise setting, the seed and
         the scenario name.
     """
+    if scenario.repeats < 1 or scenario.samples_per_pose < 1:
+        raise ValueError(
+            f"repeats and samples_per_pose must be ≥ 1, got {scenario.repeats} and "
+            f"{scenario.samples_per_pose}"
+        )
     if scenario.n_datum_holes < 3 or scenario.n_datum_holes > len(DATUM_HOLES_CPCS_MM):
         raise ValueError(
             f"n_datum_holes must be 3 … {len(DATUM_HOLES_CPCS_MM)}, got {scenario.n_datum_holes}"
@@ -260,14 +265,20 @@ def _calibration_table(
     """Pose–distance log of one sensor over all repeats (commanded poses, probe readings)."""
     design = _commanded_design(scenario, rng)
     repeats, n_poses, _ = design.shape
-    commanded = design.reshape(-1, 6)
+    poses = design.reshape(-1, 6)
     angles_rad, translations_mm = actual_poses(
-        commanded[:, :3],
-        commanded[:, 3:],
+        poses[:, :3],
+        poses[:, 3:],
         rng,
         rotation_sigma_urad=scenario.errors.pose_rotation_sigma_urad,
         translation_sigma_um=scenario.errors.pose_translation_sigma_um,
     )
+    # Oversampling: every reading at a pose sees the same actual pose, its own probe noise.
+    per_pose = scenario.samples_per_pose
+    commanded = np.repeat(poses, per_pose, axis=0)
+    angles_rad = np.repeat(angles_rad, per_pose, axis=0)
+    translations_mm = np.repeat(translations_mm, per_pose, axis=0)
+    n_samples = n_poses * per_pose
     true_delta = surface_readings_mm(
         sensor.origin_cpcs_mm,
         sensor.direction_cpcs,
@@ -281,8 +292,8 @@ def _calibration_table(
     return pl.DataFrame(
         {
             "sensor_id": [sensor.sensor_id] * commanded.shape[0],
-            "repeat": np.repeat(np.arange(repeats, dtype=np.int64), n_poses),
-            "sample": np.tile(np.arange(n_poses, dtype=np.int64), repeats),
+            "repeat": np.repeat(np.arange(repeats, dtype=np.int64), n_samples),
+            "sample": np.tile(np.arange(n_samples, dtype=np.int64), repeats),
             "alpha_deg": commanded[:, 0],
             "beta_deg": commanded[:, 1],
             "gamma_deg": commanded[:, 2],

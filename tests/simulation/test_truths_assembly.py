@@ -26,14 +26,16 @@ ATOL_OFFSET_UM = 1e-9
         ((1.0, 2.0, 3.0), (-1.0, -2.0, -3.0)),
     ],
 )
-def test_aligning_rotation_is_a_rotation_taking_source_to_target(source, target):
+def test_aligning_rotation_is_a_rotation_taking_source_to_target(
+    source: tuple[float, float, float], target: tuple[float, float, float]
+) -> None:
     rotation = aligning_rotation(source, target)
     np.testing.assert_allclose(rotation @ unit(source), unit(target), atol=ATOL_ROTATION)
     np.testing.assert_allclose(rotation.T @ rotation, np.eye(3), atol=ATOL_ROTATION)
     assert np.linalg.det(rotation) == pytest.approx(1.0, abs=ATOL_ROTATION)
 
 
-def test_station_transform_spin_keeps_the_beam_and_moves_the_rest():
+def test_station_transform_spin_keeps_the_beam_and_moves_the_rest() -> None:
     o_cp, t_cp = np.array([18.0, -132.0, 131.8]), unit([0.0, 0.307, -0.949])
     o_w, t_w = np.array([-1680.845, -748.645, 123.805]), unit([-0.028, 0.910, -0.414])
     r1, tr1 = station_transform(o_cp, t_cp, o_w, t_w, 0.0)
@@ -44,12 +46,12 @@ def test_station_transform_spin_keeps_the_beam_and_moves_the_rest():
     assert np.linalg.norm(r1 - r2) > 0.5
 
 
-def test_unit_refuses_a_zero_vector():
+def test_unit_refuses_a_zero_vector() -> None:
     with pytest.raises(ValueError, match="cannot normalise a zero vector"):
         unit([0.0, 0.0, 0.0])
 
 
-def test_table4_offsets_and_amplitudes():
+def test_table4_offsets_and_amplitudes() -> None:
     t_sp1 = unit([-0.028, 0.910, -0.414])
     settled = settled_offsets_um(0, t_sp1)
     assert settled.shape == (len(STAGES),) and settled[0] == 0.0
@@ -59,7 +61,7 @@ def test_table4_offsets_and_amplitudes():
     assert amplitudes[4] == pytest.approx(0.5 * (77.5 + 82.4))  # Lower panel −82.4…77.5 µm
 
 
-def test_offset_series_vibrates_during_and_settles_after_each_stage():
+def test_offset_series_vibrates_during_and_settles_after_each_stage() -> None:
     timeline = make_timeline(duration_s=100.0, gap_s=10.0, period_s=0.25)
     settled = np.array([0.0, 2.0, -1.5, 3.0, 0.5, 1.0])
     amplitudes = np.array([0.0, 50.0, 20.0, 30.0, 60.0, 40.0])

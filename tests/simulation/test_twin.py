@@ -5,8 +5,9 @@ from dataclasses import replace
 import numpy as np
 import polars as pl
 import pytest
+from numpy.typing import NDArray
 
-from pipelines.simulation import NO_ERRORS, SCENARIOS, simulate
+from pipelines.simulation import NO_ERRORS, SCENARIOS, SimulatedDataset, simulate
 from pipelines.simulation.assembly import STAGES
 
 ATOL_PLANE_CONSTRAINT_MM = 1e-12  # exact readings satisfy Eq. 15 to rounding
@@ -18,7 +19,7 @@ ATOL_VALIDATION_PLANE_MM = 1e-9  # noise-free CMM planes are the true transporte
 REQUIRED_SCENARIOS = ("demo", "noise-free", "noise-only", "paper", "pivot")
 
 
-def _rotation_eq6(angles_deg: np.ndarray) -> np.ndarray:
+def _rotation_eq6(angles_deg: NDArray[np.float64]) -> NDArray[np.float64]:
     """Rx(α) Ry(β) Rz(γ) built from elementary matrices, independent of geometry.rotation."""
     out = []
     for a, b, g in np.deg2rad(angles_deg):
@@ -30,16 +31,16 @@ def _rotation_eq6(angles_deg: np.ndarray) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def noise_free():
+def noise_free() -> SimulatedDataset:
     return simulate(SCENARIOS["noise-free"], 7)
 
 
 @pytest.fixture(scope="module")
-def pivot_noise_free():
+def pivot_noise_free() -> SimulatedDataset:
     return simulate(replace(SCENARIOS["pivot"], errors=NO_ERRORS), 3)
 
 
-def test_required_scenarios_exist():
+def test_required_scenarios_exist() -> None:
     for name in REQUIRED_SCENARIOS:
         assert SCENARIOS[name].name == name
     assert SCENARIOS["pivot"].pivot_mm != (0.0, 0.0, 0.0)
@@ -49,7 +50,9 @@ def test_required_scenarios_exist():
 
 
 @pytest.mark.parametrize("fixture", ["noise_free", "pivot_noise_free"])
-def test_noise_free_readings_satisfy_plane_constraint(fixture, request):
+def test_noise_free_readings_satisfy_plane_constraint(
+    fixture: str, request: pytest.FixtureRequest
+) -> None:
     sim = request.getfixturevalue(fixture)
     poses = sim.tables["calibration/poses.csv"]
     pivot = np.array(sim.truth["pivot_mm"])
@@ -68,7 +71,7 @@ def test_noise_free_readings_satisfy_plane_constraint(fixture, request):
         np.testing.assert_allclose(residual, 0.0, atol=ATOL_PLANE_CONSTRAINT_MM)
 
 
-def test_pose_zero_reads_mid_range(noise_free):
+def test_pose_zero_reads_mid_range(noise_free: SimulatedDataset) -> None:
     poses = noise_free.tables["calibration/poses.csv"]
     zero = poses.filter(
         (pl.col("alpha_deg") == 0) & (pl.col("beta_deg") == 0) & (pl.col("n_mm") == 0)
@@ -77,7 +80,7 @@ def test_pose_zero_reads_mid_range(noise_free):
     np.testing.assert_allclose(zero["delta_mm"].to_numpy(), 2.0, atol=1e-12)
 
 
-def test_station_transforms_carry_cpcs_onto_wcs(noise_free):
+def test_station_transforms_carry_cpcs_onto_wcs(noise_free: SimulatedDataset) -> None:
     for truth in noise_free.truth["sensors"].values():
         rotation = np.array(truth["cpcs2wcs"]["rotation"])
         translation = np.array(truth["cpcs2wcs"]["translation_mm"])
@@ -94,7 +97,7 @@ def test_station_transforms_carry_cpcs_onto_wcs(noise_free):
         assert np.linalg.norm(truth["direction_cpcs"]) == pytest.approx(1.0, abs=1e-15)
 
 
-def test_wcs_truths_are_the_papers_table3(noise_free):
+def test_wcs_truths_are_the_papers_table3(noise_free: SimulatedDataset) -> None:
     sp1 = noise_free.truth["sensors"]["SP1"]
     assert sp1["positioner"] == "SP 1"
     np.testing.assert_allclose(sp1["origin_wcs_mm"], [-1680.845, -748.645, 123.805], atol=0)
@@ -103,7 +106,9 @@ def test_wcs_truths_are_the_papers_table3(noise_free):
     assert list(noise_free.truth["sensors"]) == ["SP1", "AP1", "AP2", "HP1", "HP2", "SP2"]
 
 
-def test_noise_free_tracker_holes_are_the_transformed_cpcs_holes(noise_free):
+def test_noise_free_tracker_holes_are_the_transformed_cpcs_holes(
+    noise_free: SimulatedDataset,
+) -> None:
     holes = noise_free.tables["calibration/datum_holes.csv"]
     tracker = noise_free.tables["tracker/datum_holes.csv"]
     cpcs = holes.select("x_mm", "y_mm", "z_mm").to_numpy()
@@ -119,7 +124,7 @@ def test_noise_free_tracker_holes_are_the_transformed_cpcs_holes(noise_free):
     assert holes.height == 5
 
 
-def test_noise_free_validation_is_exact(noise_free):
+def test_noise_free_validation_is_exact(noise_free: SimulatedDataset) -> None:
     planes = noise_free.tables["validation/planes.csv"]
     readings = noise_free.tables["validation/readings.csv"].join(
         planes, on=["sensor_id", "pose_id"]
@@ -136,7 +141,7 @@ def test_noise_free_validation_is_exact(noise_free):
         assert np.all((delta > 0.6) & (delta < 3.4))  # inside the usable window with margin
 
 
-def test_monitoring_truth_is_offset_times_wcs_direction():
+def test_monitoring_truth_is_offset_times_wcs_direction() -> None:
     sim = simulate(SCENARIOS["demo"], 11)
     for truth in sim.truth["sensors"].values():
         stages = truth["monitoring"]["stages"]
@@ -154,7 +159,7 @@ def test_monitoring_truth_is_offset_times_wcs_direction():
     assert sp1["monitoring"]["stages"]["Spar"]["settled_offset_um"] == pytest.approx(expected)
 
 
-def test_noise_free_monitoring_readings_follow_the_offsets(noise_free):
+def test_noise_free_monitoring_readings_follow_the_offsets(noise_free: SimulatedDataset) -> None:
     distances = noise_free.tables["monitoring/distances.csv"]
     stages = noise_free.tables["monitoring/stages.csv"]
     for sensor_id, truth in noise_free.truth["sensors"].items():
@@ -171,7 +176,7 @@ def test_noise_free_monitoring_readings_follow_the_offsets(noise_free):
             )
 
 
-def test_iso_time_option_writes_iso_timestamps():
+def test_iso_time_option_writes_iso_timestamps() -> None:
     sim = simulate(replace(SCENARIOS["demo"], time_format="iso", repeats=1), 1)
     stages = sim.tables["monitoring/stages.csv"]
     assert stages["start"].to_list()[:2] == ["2021-06-01T08:00:00.000Z", "2021-06-01T08:01:35.000Z"]
@@ -181,7 +186,7 @@ def test_iso_time_option_writes_iso_timestamps():
     assert parsed.null_count() == 0
 
 
-def test_same_seed_same_tables_different_seed_different_data():
+def test_same_seed_same_tables_different_seed_different_data() -> None:
     a = simulate(SCENARIOS["demo"], 5)
     b = simulate(SCENARIOS["demo"], 5)
     c = simulate(SCENARIOS["demo"], 6)
@@ -197,10 +202,37 @@ def test_same_seed_same_tables_different_seed_different_data():
     )
 
 
-def test_demo_is_modest():
+def test_demo_is_modest() -> None:
     sim = simulate(SCENARIOS["demo"], 2021)
     poses = sim.tables["calibration/poses.csv"]
     per_run = poses.group_by("sensor_id", "repeat").len()["len"]
-    assert per_run.max() <= 3000
+    assert int(per_run.max()) <= 3000  # type: ignore[arg-type]
     assert poses.select("sensor_id", "repeat").unique().height == 6 * 3
     assert poses.select("sensor_id", "repeat", "sample").unique().height == poses.height
+
+
+def test_oversampling_repeats_the_pose_with_fresh_probe_noise() -> None:
+    exact = simulate(replace(SCENARIOS["noise-free"], samples_per_pose=2), 8)
+    delta = exact.tables["calibration/poses.csv"]["delta_mm"].to_numpy()
+    assert np.array_equal(delta[0::2], delta[1::2])
+    sigma_um = 2.0
+    noisy = simulate(
+        replace(
+            SCENARIOS["noise-free"],
+            samples_per_pose=2,
+            errors=replace(NO_ERRORS, sensor_sigma_um=sigma_um),
+        ),
+        8,
+    )
+    poses = noisy.tables["calibration/poses.csv"]
+    assert poses.height == 6 * 525 * 2  # six sensors, the 525-pose grid, two readings each
+    pairs_um = 1000.0 * np.diff(poses["delta_mm"].to_numpy().reshape(-1, 2), axis=1)
+    # The difference of two independent readings has SD σ√2 (3150 pairs: SE ≈ 1.3 %).
+    assert np.std(pairs_um, ddof=1) == pytest.approx(sigma_um * np.sqrt(2), rel=0.06)
+
+
+def test_scenario_settings_are_checked() -> None:
+    with pytest.raises(ValueError, match="n_datum_holes must be 3 … 8, got 2"):
+        simulate(replace(SCENARIOS["demo"], n_datum_holes=2), 1)
+    with pytest.raises(ValueError, match="repeats and samples_per_pose must be ≥ 1, got 0 and 1"):
+        simulate(replace(SCENARIOS["demo"], repeats=0), 1)

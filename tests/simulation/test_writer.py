@@ -9,7 +9,7 @@ import numpy as np
 import polars as pl
 import pytest
 
-from pipelines.simulation import SCENARIOS, simulate, truth_path, write_dataset
+from pipelines.simulation import SCENARIOS, SimulatedDataset, simulate, truth_path, write_dataset
 from pipelines.simulation.__main__ import DEMO_FOLDER, DEMO_SCENARIO, DEMO_SEED, main
 from pipelines.simulation.writer import toml_text
 
@@ -40,11 +40,13 @@ def _files(folder: Path) -> dict[str, bytes]:
 
 
 @pytest.fixture(scope="module")
-def demo_sim():
+def demo_sim() -> SimulatedDataset:
     return simulate(SCENARIOS["demo"], 2021)
 
 
-def test_every_layout_file_exists_with_exactly_the_contract_columns(demo_sim, tmp_path):
+def test_every_layout_file_exists_with_exactly_the_contract_columns(
+    demo_sim: SimulatedDataset, tmp_path: Path
+) -> None:
     folder = write_dataset(demo_sim, tmp_path / "lab")
     assert sorted(_files(folder)) == sorted(["dataset.toml", *DATASET_COLUMNS])
     for relpath, columns in DATASET_COLUMNS.items():
@@ -52,7 +54,9 @@ def test_every_layout_file_exists_with_exactly_the_contract_columns(demo_sim, tm
         assert header.split(",") == columns, relpath
 
 
-def test_manifest_is_valid_toml_with_the_contract_keys(demo_sim, tmp_path):
+def test_manifest_is_valid_toml_with_the_contract_keys(
+    demo_sim: SimulatedDataset, tmp_path: Path
+) -> None:
     folder = write_dataset(demo_sim, tmp_path / "lab")
     manifest = tomllib.loads((folder / "dataset.toml").read_text(encoding="utf-8"))
     assert manifest["dataset"]["id"] == "demo"
@@ -62,7 +66,7 @@ def test_manifest_is_valid_toml_with_the_contract_keys(demo_sim, tmp_path):
     assert manifest["monitoring"]["baseline_stage"] == "Prewrite"
 
 
-def test_toml_text_escapes_strings_and_refuses_what_it_cannot_write():
+def test_toml_text_escapes_strings_and_refuses_what_it_cannot_write() -> None:
     text = toml_text({"dataset": {"id": "x", "description": 'quote " and \\ and µ'}})
     assert tomllib.loads(text)["dataset"]["description"] == 'quote " and \\ and µ'
     with pytest.raises(ValueError, match="must be finite, got nan"):
@@ -71,7 +75,9 @@ def test_toml_text_escapes_strings_and_refuses_what_it_cannot_write():
         toml_text({"a": {"b": {"c": 1}}})
 
 
-def test_truth_is_beside_the_folder_never_inside(demo_sim, tmp_path):
+def test_truth_is_beside_the_folder_never_inside(
+    demo_sim: SimulatedDataset, tmp_path: Path
+) -> None:
     folder = write_dataset(demo_sim, tmp_path / "lab")
     truth_file = tmp_path / "lab.truth.json"
     assert truth_path(folder) == truth_file.resolve()
@@ -85,14 +91,14 @@ def test_truth_is_beside_the_folder_never_inside(demo_sim, tmp_path):
     )
 
 
-def test_csv_round_trips_full_float_precision(demo_sim, tmp_path):
+def test_csv_round_trips_full_float_precision(demo_sim: SimulatedDataset, tmp_path: Path) -> None:
     folder = write_dataset(demo_sim, tmp_path / "lab")
     read = pl.read_csv(folder / "calibration/poses.csv")
     expected = demo_sim.tables["calibration/poses.csv"]["delta_mm"].to_numpy()
     assert np.array_equal(read["delta_mm"].to_numpy(), expected)
 
 
-def test_same_seed_gives_byte_identical_files(tmp_path):
+def test_same_seed_gives_byte_identical_files(tmp_path: Path) -> None:
     write_dataset(simulate(SCENARIOS["demo"], 99), tmp_path / "a")
     write_dataset(simulate(SCENARIOS["demo"], 99), tmp_path / "b")
     write_dataset(simulate(SCENARIOS["demo"], 100), tmp_path / "c")
@@ -102,7 +108,7 @@ def test_same_seed_gives_byte_identical_files(tmp_path):
     assert a["calibration/poses.csv"] != c["calibration/poses.csv"]
 
 
-def test_refuses_a_non_empty_folder_unless_told(demo_sim, tmp_path):
+def test_refuses_a_non_empty_folder_unless_told(demo_sim: SimulatedDataset, tmp_path: Path) -> None:
     folder = tmp_path / "lab"
     folder.mkdir()
     (folder / "notes.txt").write_text("keep me", encoding="utf-8")
@@ -112,7 +118,7 @@ def test_refuses_a_non_empty_folder_unless_told(demo_sim, tmp_path):
     assert (folder / "notes.txt").read_text(encoding="utf-8") == "keep me"
 
 
-def test_overwrite_removes_stale_layout_files(demo_sim, tmp_path):
+def test_overwrite_removes_stale_layout_files(demo_sim: SimulatedDataset, tmp_path: Path) -> None:
     folder = write_dataset(demo_sim, tmp_path / "lab")
     points = simulate(SCENARIOS["plane-points"], 2021)
     write_dataset(points, folder, overwrite=True)
@@ -121,7 +127,7 @@ def test_overwrite_removes_stale_layout_files(demo_sim, tmp_path):
     assert "calibration/plane_points.csv" in names and "calibration/plane.csv" not in names
 
 
-def test_parquet_poses_and_plane_points_options(tmp_path):
+def test_parquet_poses_and_plane_points_options(tmp_path: Path) -> None:
     sim = simulate(replace(SCENARIOS["plane-points"], repeats=1), 4)
     folder = write_dataset(sim, tmp_path / "pts")
     poses = pl.read_parquet(folder / "calibration/poses.parquet")
@@ -129,14 +135,14 @@ def test_parquet_poses_and_plane_points_options(tmp_path):
     assert poses.equals(sim.tables["calibration/poses.parquet"])
     points = pl.read_csv(folder / "calibration/plane_points.csv")
     assert points.columns == ["sensor_id", "x_mm", "y_mm", "z_mm"]
-    assert points.group_by("sensor_id").len()["len"].min() >= 3
+    assert int(points.group_by("sensor_id").len()["len"].min()) >= 3  # type: ignore[arg-type]
     again = write_dataset(
         simulate(replace(SCENARIOS["plane-points"], repeats=1), 4), tmp_path / "pts2"
     )
     assert _files(folder) == _files(again)
 
 
-def test_committed_demo_has_not_drifted_from_the_code(tmp_path):
+def test_committed_demo_has_not_drifted_from_the_code(tmp_path: Path) -> None:
     """data/demo is what `python -m pipelines.simulation` writes (demo, seed 2021)."""
     assert (
         main([str(tmp_path / "demo"), "--scenario", DEMO_SCENARIO, "--seed", str(DEMO_SEED)]) == 0
