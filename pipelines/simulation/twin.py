@@ -351,20 +351,22 @@ def _hole_tables(
         tracker_position_wcs_mm=scenario.tracker_position_wcs_mm,
         mpe_um=scenario.errors.tracker_mpe_um,
     )
+    tracker = pl.DataFrame(
+        {
+            "sensor_id": [s.sensor_id for s in sensors for _ in hole_ids],
+            "hole_id": hole_ids * len(sensors),
+            "x_mm": measured[:, 0],
+            "y_mm": measured[:, 1],
+            "z_mm": measured[:, 2],
+        }
+    )
+    if np.all(sigma > 0.0):  # an exact (noise-free) tracker has no uncertainty to state
+        tracker = tracker.with_columns(pl.Series("u_mm", sigma))
     return {
         "calibration/datum_holes.csv": pl.DataFrame(
             {"hole_id": hole_ids, "x_mm": cpcs[:, 0], "y_mm": cpcs[:, 1], "z_mm": cpcs[:, 2]}
         ),
-        "tracker/datum_holes.csv": pl.DataFrame(
-            {
-                "sensor_id": [s.sensor_id for s in sensors for _ in hole_ids],
-                "hole_id": hole_ids * len(sensors),
-                "x_mm": measured[:, 0],
-                "y_mm": measured[:, 1],
-                "z_mm": measured[:, 2],
-                "u_mm": sigma,
-            }
-        ),
+        "tracker/datum_holes.csv": tracker,
     }
 
 

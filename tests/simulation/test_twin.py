@@ -122,6 +122,23 @@ def test_noise_free_tracker_holes_are_the_transformed_cpcs_holes(
             rows.select("x_mm", "y_mm", "z_mm").to_numpy(), expected, atol=ATOL_STATION_MM
         )
     assert holes.height == 5
+    assert "u_mm" not in tracker.columns  # optional column; an exact tracker states none
+
+
+def test_tracker_uncertainty_column_is_the_mpe_sigma() -> None:
+    sim = simulate(SCENARIOS["demo"], 12)
+    tracker = sim.tables["tracker/datum_holes.csv"]
+    position = np.array(SCENARIOS["demo"].tracker_position_wcs_mm)
+    true_wcs = []
+    for row in tracker.iter_rows(named=True):
+        truth = sim.truth["sensors"][row["sensor_id"]]
+        hole = np.array(sim.truth["datum_holes_cpcs_mm"][row["hole_id"]])
+        true_wcs.append(
+            np.array(truth["cpcs2wcs"]["rotation"]) @ hole + truth["cpcs2wcs"]["translation_mm"]
+        )
+    distance_m = np.linalg.norm(np.array(true_wcs) - position, axis=1) / 1000.0
+    expected_mm = (15.0 + 6.0 * distance_m) / 2.0 / 1000.0  # σ = MPE / 2
+    np.testing.assert_allclose(tracker["u_mm"].to_numpy(), expected_mm, rtol=1e-12)
 
 
 def test_noise_free_validation_is_exact(noise_free: SimulatedDataset) -> None:
