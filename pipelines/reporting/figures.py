@@ -1,0 +1,482 @@
+"""Report figures: matplotlib (no pyplot, no global backend) → inline vector SVG.
+
+Each ``*_figure`` function takes tables of the results folder and returns a
+:class:`matplotlib.figure.Figure` (so tests can inspect its artists) or ``None`` when there is
+nothing to draw. Artists that stand for a method carry ``gid = "method:<name>"``.
+:func:`to_svg` serialises a figure to an ``<svg>`` element ready to inline.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import re
+from collections.abc import Callable
+from contextlib import AbstractContextManager
+from typing import Any
+
+import matplotlib as mpl
+import numpy as np
+import polars as pl
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from numpy.typing import ArrayLike
+
+from pipelines.reporting.style import (
+    RC_PARAMS,
+    SERIES_COLORS,
+    SERIES_LINESTYLES,
+    method_style,
+    mpl_text,
+)
+
+FIGURE_WIDTH_IN = 7.0
+MAX_POINTS_PER_METHOD = 120  # residual scatter: per sensor and method
+MAX_POINTS_PER_SERIES = 1200  # monitoring: min-max envelope points per sensor
+
+
+def _style(extra: dict[str, Any] | None = None) -> AbstractContextManager[None]:
+    """matplotlib settings of every report figure (scoped: no global state is changed)."""
+    params: Any = {**RC_PARAMS, **(extra or {})}
+    return mpl.rc_context(params)
+
+
+def _grid(n_panels: int, ncols: int, row_height_in: float) -> tuple[Figure, list[Axes]]:
+    ncols = max(1, min(ncols, n_panels))
+    nrows = math.ceil(n_panels / ncols)
+    figure = Figure(figsize=(FIGURE_WIDTH_IN, 0.4 + row_height_in * nrows), layout="constrained")
+    axes = figure.subplots(nrows, ncols, squeeze=False).ravel().tolist()
+    for extra in axes[n_panels:]:
+        extra.set_visible(False)
+    return figure, axes[:n_panels]
+
+
+_LONG_DECIMAL = re.compile(r"-?\d+\.\d{3,}")
+
+
+def _compact(svg: str) -> str:
+    """Round coordinates to 0.01 pt (3.5 µm on paper): a third smaller, visually identical."""
+
+    def shorten(match: re.Match[str]) -> str:
+        text = f"{float(match.group()):.2f}".rstrip("0").rstrip(".")
+        return "0" if text in ("-0", "") else text
+
+    return _LONG_DECIMAL.sub(shorten, svg)
+
+
+def to_svg(figure: Figure, name: str) -> str:
+    """Serialise a figure to an inline ``<svg>`` element (no XML prolog, stable ids).
+
+    Parameters
+    ----------
+    figure : Figure
+        The figure.
+    name : str
+        Unique name of the figure in the report; salts the SVG ids so two inlined figures never
+        share an id.
+
+    Returns
+    -------
+    str
+        The ``<svg …>…</svg>`` text.
+    """
+    buffer = io.StringIO()
+    with _style({"svg.hashsalt": f"microdisp-{name}"}):
+        figure.savefig(buffer, format="svg", metadata={"Date": None})
+    text = _compact(buffer.getvalue())
+    text = text[text.index("<svg") :]
+    return re.sub(r"<svg ", f'<svg role="img" aria-labelledby="{name}-caption" ', text, count=1)
+
+
+def reading_distribution_figure(bins: pl.DataFrame, sensors: list[str]) -> Figure | None:
+    """The paper's Fig. 7: counts per reading bin, one panel per sensor, λ on the right axis.
+
+    Bars are the first repeat's counts; with repeats, whiskers span min–max over repeats.
+
+    Parameters
+    ----------
+    bins : polars.DataFrame
+        details/bins.csv: sensor_id, repeat, bin, lo_mm, hi_mm, count, weight.
+    sensors : list of str
+        Sensors to draw, in report order.
+
+    Returns
+    -------
+    Figure or None
+        None when no sensor has bins.
+    """
+    present = [s for s in sensors if bins.filter(pl.col("sensor_id") == s).height > 0]
+    if not present:
+        return None
+    with _style():
+        figure, axes = _grid(len(present), 2, 1.55)
+        for ax, sensor in zip(axes, present, strict=True):
+            rows = bins.filter(pl.col("sensor_id") == sensor).sort("repeat", "bin")
+            first = rows.filter(pl.col("repeat") == rows["repeat"].min())
+            lo_mm = first["lo_mm"].to_numpy()
+            hi_mm = first["hi_mm"].to_numpy()
+            counts = first["count"].to_numpy().astype(float)
+            ax.bar(
+                lo_mm,
+                counts,
+                width=hi_mm - lo_mm,
+                align="edge",
+                color="#bdbdbd",
+                edgecolor="#333333",
+                linewidth=0.4,
+                hatch="////",
+                label="counts, first repeat",
+            )
+            spread = (
+                rows.group_by("bin")
+                .agg(pl.col("count").min().alias("lo"), pl.col("count").max().alias("hi"))
+                .sort("bin")
+            )
+            if rows["repeat"].n_unique() > 1:
+                centres = (lo_mm + hi_mm) / 2.0
+                lows = spread["lo"].to_numpy().astype(float)
+                highs = spread["hi"].to_numpy().astype(float)
+                ax.errorbar(
+                    centres,
+                    (lows + highs) / 2,
+                    yerr=(highs - lows) / 2,
+                    fmt="none",
+                    ecolor="#000000",
+                    elinewidth=0.6,
+                    capsize=1.5,
+                    label="min–max over repeats",
+                )
+            peak = max(float(counts.max()), 1.0)
+            forward, inverse = _count_weight_scale(peak)
+            right = ax.secondary_yaxis("right", functions=(forward, inverse))
+            right.set_ylabel("weight λ = c/max c", fontsize=6.5)
+            ax.set_title(mpl_text(sensor))
+            ax.set_xlabel("reading δ (mm)")
+            ax.set_ylabel("samples per bin")
+        axes[0].legend(loc="upper left", frameon=True)
+    return figure
+
+
+def _count_weight_scale(peak: float) -> tuple[Callable[[ArrayLike], ArrayLike], ...]:
+    """Forward/inverse maps count ↔ weight λ = c / max(c) (Eq. 18) for the secondary axis."""
+
+    def to_weight(count: ArrayLike) -> ArrayLike:
+        return np.asarray(count, dtype=float) / peak
+
+    def to_count(weight: ArrayLike) -> ArrayLike:
+        return np.asarray(weight, dtype=float) * peak
+
+    return to_weight, to_count
+
+
+def _subsample(frame: pl.DataFrame, limit: int, seed: int) -> pl.DataFrame:
+    if frame.height <= limit:
+        return frame
+    rng = np.random.default_rng(seed)
+    keep = np.sort(rng.choice(frame.height, size=limit, replace=False))
+    return frame[keep]
+
+
+def residual_figure(
+    samples: pl.DataFrame, sensors: list[str], epsilon_um: dict[str, float]
+) -> tuple[Figure | None, int, int]:
+    """Residual against reading, weighted vs unweighted, first repeat, one panel per sensor.
+
+    Parameters
+    ----------
+    samples : polars.DataFrame
+        details/samples.parquet: sensor_id, repeat, method, delta_mm, weight, residual_um.
+    sensors : list of str
+        Sensors to draw, in report order.
+    epsilon_um : dict
+        ε of the weighted fit per sensor [µm], drawn as ±ε reference lines.
+
+    Returns
+    -------
+    (Figure or None, int, int)
+        The figure, the number of points plotted and the number of points available.
+    """
+    present = [s for s in sensors if samples.filter(pl.col("sensor_id") == s).height > 0]
+    if not present:
+        return None, 0, 0
+    methods = samples["method"].unique(maintain_order=True).to_list()
+    plotted = available = 0
+    with _style():
+        figure, axes = _grid(len(present), 2, 1.6)
+        for index, (ax, sensor) in enumerate(zip(axes, present, strict=True)):
+            rows = samples.filter(pl.col("sensor_id") == sensor)
+            rows = rows.filter(pl.col("repeat") == rows["repeat"].min())
+            for method in methods:
+                points = rows.filter(pl.col("method") == method)
+                available += points.height
+                points = _subsample(points, MAX_POINTS_PER_METHOD, seed=index)
+                plotted += points.height
+                style = method_style(method, methods)
+                (line,) = ax.plot(
+                    points["delta_mm"].to_numpy(),
+                    points["residual_um"].to_numpy(),
+                    linestyle="none",
+                    marker=style.marker,
+                    markersize=2.2,
+                    markeredgewidth=0.4,
+                    color=style.color,
+                    markerfacecolor="none" if method != "weighted" else style.color,
+                    label=mpl_text(method),
+                )
+                line.set_gid(f"method:{method}")
+            eps = epsilon_um.get(sensor)
+            if eps is not None and math.isfinite(eps) and eps > 0:
+                for sign in (1.0, -1.0):
+                    ax.axhline(
+                        sign * eps,
+                        color="#000000",
+                        linestyle=":",
+                        linewidth=0.7,
+                        label="±ε (weighted)" if sign > 0 else None,
+                    )
+            ax.set_title(mpl_text(sensor))
+            ax.set_xlabel("reading δ (mm)")
+            ax.set_ylabel("residual f (µm)")
+        axes[0].legend(loc="upper left", frameon=True, markerscale=2.0)
+    return figure, plotted, available
+
+
+def accuracy_figure(accuracy: pl.DataFrame, sensors: list[str]) -> Figure | None:
+    """The paper's Fig. 9: box plots of the accuracy errors per sensor and method.
+
+    Boxes are drawn from accuracy.csv itself (Q1, median, Q3; whiskers at min and max), so the
+    figure and the table show the same numbers.
+
+    Parameters
+    ----------
+    accuracy : polars.DataFrame
+        accuracy.csv: sensor_id, method, n, min_um, q1_um, median_um, q3_um, max_um, rms_um.
+    sensors : list of str
+        Sensors to draw, in report order.
+
+    Returns
+    -------
+    Figure or None
+        None when accuracy.csv has no rows.
+    """
+    present = [s for s in sensors if accuracy.filter(pl.col("sensor_id") == s).height > 0]
+    if not present:
+        return None
+    methods = accuracy["method"].unique(maintain_order=True).to_list()
+    width = 0.8 / len(methods)
+    with _style():
+        figure = Figure(figsize=(FIGURE_WIDTH_IN, 3.0), layout="constrained")
+        ax = figure.subplots()
+        for m_index, method in enumerate(methods):
+            style = method_style(method, methods)
+            stats, positions = [], []
+            for s_index, sensor in enumerate(present):
+                row = accuracy.filter(
+                    (pl.col("sensor_id") == sensor) & (pl.col("method") == method)
+                )
+                if row.height == 0:
+                    continue
+                stats.append(
+                    {
+                        "med": row["median_um"][0],
+                        "q1": row["q1_um"][0],
+                        "q3": row["q3_um"][0],
+                        "whislo": row["min_um"][0],
+                        "whishi": row["max_um"][0],
+                        "fliers": [],
+                        "label": "",
+                    }
+                )
+                positions.append(s_index + (m_index - (len(methods) - 1) / 2) * width)
+            drawn = ax.bxp(
+                stats,
+                positions=positions,
+                widths=width * 0.85,
+                patch_artist=True,
+                showfliers=False,
+                manage_ticks=False,
+                boxprops={
+                    "facecolor": style.facecolor,
+                    "edgecolor": style.color,
+                    "hatch": style.hatch,
+                    "linewidth": 0.8,
+                },
+                medianprops={"color": "#000000", "linestyle": style.linestyle, "linewidth": 1.1},
+                whiskerprops={"color": style.color, "linestyle": style.linestyle},
+                capprops={"color": style.color},
+            )
+            for artist in [*drawn["boxes"], *drawn["medians"], *drawn["whiskers"]]:
+                artist.set_gid(f"method:{method}")
+            drawn["boxes"][0].set_label(mpl_text(method))
+        ax.axhline(0.0, color="#000000", linewidth=0.5)
+        ax.set_xticks(range(len(present)), [mpl_text(s) for s in present])
+        ax.set_xlim(-0.6, len(present) - 0.4)
+        ax.set_ylabel("projection error e (µm)")
+        ax.set_xlabel("sensor (box: Q1–median–Q3, whiskers: min and max)")
+        ax.legend(loc="upper right", frameon=True)
+    return figure
+
+
+def _envelope(time_s: np.ndarray, value: np.ndarray, limit: int) -> tuple[np.ndarray, np.ndarray]:
+    """Decimate a series to about ``limit`` points keeping each bucket's min and max."""
+    if time_s.size <= limit:
+        return time_s, value
+    buckets = np.array_split(np.arange(time_s.size), limit // 2)
+    keep: list[int] = []
+    for bucket in buckets:
+        low, high = bucket[np.argmin(value[bucket])], bucket[np.argmax(value[bucket])]
+        keep.extend(sorted({int(low), int(high)}))
+    index = np.array(keep)
+    return time_s[index], value[index]
+
+
+def time_unit(span_s: float) -> tuple[str, float]:
+    """The time unit for an axis spanning ``span_s`` seconds: (symbol, seconds per unit)."""
+    if span_s > 3 * 3600.0:
+        return "h", 3600.0
+    if span_s > 180.0:
+        return "min", 60.0
+    return "s", 1.0
+
+
+def monitoring_figure(
+    series: pl.DataFrame, stages: pl.DataFrame | None, sensors: list[str]
+) -> tuple[Figure | None, int, int]:
+    """The paper's Fig. 12: offset δ − δ_ref per positioner over time, stages shaded.
+
+    Parameters
+    ----------
+    series : polars.DataFrame
+        details/monitoring_series.parquet: sensor_id, positioner, time_s, offset_um, ….
+    stages : polars.DataFrame or None
+        details/stages.csv: stage, start_s, end_s.
+    sensors : list of str
+        Sensors in report order; panels follow the first appearance of each positioner.
+
+    Returns
+    -------
+    (Figure or None, int, int)
+        The figure, the points plotted and the points available.
+    """
+    ordered = [s for s in sensors if series.filter(pl.col("sensor_id") == s).height > 0]
+    if not ordered:
+        return None, 0, 0
+    positioners: list[str] = []
+    for sensor in ordered:
+        name = series.filter(pl.col("sensor_id") == sensor)["positioner"][0]
+        if name not in positioners:
+            positioners.append(name)
+    times_s = series["time_s"].to_numpy()
+    origin_s = float(times_s.min())
+    if stages is not None and stages.height > 0:
+        origin_s = min(origin_s, float(stages["start_s"].to_numpy().min()))
+    unit, scale = time_unit(float(times_s.max()) - origin_s)
+    plotted = available = 0
+    with _style():
+        n_cols = 1 if len(positioners) <= 6 else 2
+        figure, axes = _grid(len(positioners), n_cols, 1.05)
+        for ax, positioner in zip(axes, positioners, strict=True):
+            if stages is not None:
+                _shade_stages(ax, stages, origin_s, scale, label=ax is axes[0])
+            members = [
+                s
+                for s in ordered
+                if series.filter(pl.col("sensor_id") == s)["positioner"][0] == positioner
+            ]
+            for index, sensor in enumerate(members):
+                rows = series.filter(pl.col("sensor_id") == sensor).sort("time_s")
+                time_s, offset_um = _envelope(
+                    rows["time_s"].to_numpy(), rows["offset_um"].to_numpy(), MAX_POINTS_PER_SERIES
+                )
+                available += rows.height
+                plotted += time_s.size
+                ax.plot(
+                    (time_s - origin_s) / scale,
+                    offset_um,
+                    color=SERIES_COLORS[index % len(SERIES_COLORS)],
+                    linestyle=SERIES_LINESTYLES[index % len(SERIES_LINESTYLES)],
+                    linewidth=0.6,
+                    label=mpl_text(sensor),
+                )
+            ax.set_ylabel(f"{mpl_text(positioner)}\noffset (µm)", fontsize=6.5)
+            ax.legend(loc="lower left", frameon=True, fontsize=6.0, handlelength=2.5)
+        axes[-1].set_xlabel(f"elapsed time ({unit})")
+    return figure, plotted, available
+
+
+def _shade_stages(
+    ax: Axes, stages: pl.DataFrame, origin_s: float, scale: float, label: bool
+) -> None:
+    """Alternate grey and white bands per stage, boundaries as thin lines, names on panel one.
+
+    A hatched band would cost a large SVG pattern; grey/white alternation plus boundary lines and
+    names stays legible in greyscale.
+    """
+    for index, row in enumerate(stages.iter_rows(named=True)):
+        start = (row["start_s"] - origin_s) / scale
+        end = (row["end_s"] - origin_s) / scale
+        shaded = index % 2 == 0
+        ax.axvspan(
+            start, end, facecolor="#e3e3e3" if shaded else "#ffffff", linewidth=0.0, zorder=0
+        )
+        ax.axvline(start, color="#777777", linewidth=0.4, zorder=0.5)
+        if label:
+            ax.text(
+                (start + end) / 2,
+                1.02,
+                mpl_text(str(row["stage"])),
+                ha="center",
+                va="bottom",
+                fontsize=6.5,
+                transform=ax.get_xaxis_transform(),
+                clip_on=False,
+            )
+
+
+def drift_figure(
+    history: pl.DataFrame, sensors: list[str], method: str, frame: str
+) -> Figure | None:
+    """Trend of O per sensor over the nightly history: O − median(O) per axis, in µm.
+
+    Parameters
+    ----------
+    history : polars.DataFrame
+        details/history.csv: run_id, finished_at, sensor_id, method, frame, o_x_mm, ….
+    sensors : list of str
+        Sensors in report order.
+    method, frame : str
+        Which rows to draw (the report shows the weighted method in the run's frame).
+
+    Returns
+    -------
+    Figure or None
+        None when the history has no matching rows.
+    """
+    rows = history.filter((pl.col("method") == method) & (pl.col("frame") == frame))
+    present = [s for s in sensors if rows.filter(pl.col("sensor_id") == s).height > 0]
+    if not present:
+        return None
+    markers = {"o_x_mm": ("o", "-"), "o_y_mm": ("s", "--"), "o_z_mm": ("^", ":")}
+    with _style():
+        figure, axes = _grid(len(present), 2, 1.45)
+        for ax, sensor in zip(axes, present, strict=True):
+            own = rows.filter(pl.col("sensor_id") == sensor).sort("finished_at")
+            runs = np.arange(own.height)
+            for (column, (marker, linestyle)), color in zip(
+                markers.items(), SERIES_COLORS, strict=False
+            ):
+                values_mm = own[column].to_numpy()
+                ax.plot(
+                    runs,
+                    (values_mm - np.median(values_mm)) * 1000.0,
+                    marker=marker,
+                    linestyle=linestyle,
+                    color=color,
+                    markersize=2.5,
+                    label=column[2].upper() if column[2] != "_" else column,
+                )
+            ax.set_title(mpl_text(sensor))
+            ax.set_xlabel("run (oldest first)")
+            ax.set_ylabel("O − median (µm)")
+        axes[0].legend(title="axis", loc="upper left", frameon=True)
+    return figure

@@ -1,0 +1,168 @@
+"""Render a results folder to report.html and report.pdf (one template tree for both)."""
+
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from jinja2 import Environment, PackageLoader, StrictUndefined
+
+from pipelines import __version__
+from pipelines.reporting.blocks import Section
+from pipelines.reporting.facts import Facts, gather_facts
+from pipelines.reporting.loader import load_results
+from pipelines.reporting.sections_checks import (
+    accuracy_section,
+    budget_section,
+    registration_section,
+)
+from pipelines.reporting.sections_fit import (
+    distribution_section,
+    repeatability_section,
+    residual_section,
+    summary_section,
+)
+from pipelines.reporting.sections_monitoring import drift_section, monitoring_section
+from pipelines.reporting.sections_run import problems_section, report_notes, title_block
+
+HTML_NAME = "report.html"
+PDF_NAME = "report.pdf"
+
+
+@dataclass(frozen=True)
+class ReportPaths:
+    """Where the report was written.
+
+    Attributes
+    ----------
+    html : Path
+        ``<results_dir>/report.html`` (standalone: CSS and SVG figures inline, no JavaScript).
+    pdf : Path
+        ``<results_dir>/report.pdf`` (A4, from the same HTML).
+    """
+
+    html: Path
+    pdf: Path
+
+
+def _environment() -> Environment:
+    return Environment(
+        loader=PackageLoader("pipelines.reporting", "templates"),
+        autoescape=True,  # every text from the input files is escaped, .css includes too
+        undefined=StrictUndefined,
+        trim_blocks=False,
+        keep_trailing_newline=True,
+    )
+
+
+def build_sections(facts: Facts) -> list[Section]:
+    """The report's sections in order (History and drift only for nightly folders)."""
+    sections = [
+        summary_section(facts),
+        distribution_section(facts),
+        residual_section(facts),
+        accuracy_section(facts),
+        repeatability_section(facts),
+        registration_section(facts),
+        monitoring_section(facts),
+        budget_section(facts),
+    ]
+    drift = drift_section(facts)
+    if drift is not None:
+        sections.append(drift)
+    sections.append(problems_section(facts, report_notes(facts)))
+    return sections
+
+
+def build_html(results_dir: Path, *, tolerance_um: float | None = None) -> str:
+    """Build the report HTML of a results folder without writing anything.
+
+    Parameters
+    ----------
+    results_dir : Path
+        The results folder ``<out>/<dataset id>/``.
+    tolerance_um : float or None
+        Tolerance ± [µm] overriding run.json settings.tolerance_um (default ±76 µm).
+
+    Returns
+    -------
+    str
+        The standalone HTML document.
+    """
+    facts = gather_facts(load_results(Path(results_dir)), tolerance_um)
+    template = _environment().get_template("report.html.j2")
+    return template.render(
+        title=title_block(facts),
+        sections=build_sections(facts),
+        generator=f"microdisp {__version__}",
+        created=str(facts.run.get("finished_at") or ""),
+    )
+
+
+def _write_atomic_text(path: Path, text: str) -> None:
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "w", encoding="utf-8") as stream:
+            stream.write(text)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def write_pdf(html: str, pdf_path: Path, base_dir: Path) -> None:
+    """Lay out the HTML with WeasyPrint (print stylesheet, A4) and write the PDF atomically.
+
+    Parameters
+    ----------
+    html : str
+        The report HTML.
+    pdf_path : Path
+        Target file.
+    base_dir : Path
+        Base for relative URLs (the results folder).
+    """
+    from weasyprint import HTML  # imported lazily: it loads Pango
+
+    logging.getLogger("fontTools").setLevel(logging.WARNING)
+    handle, temporary = tempfile.mkstemp(
+        dir=pdf_path.parent, prefix=f".{pdf_path.name}.", suffix=".tmp"
+    )
+    os.close(handle)
+    try:
+        HTML(string=html, base_url=str(base_dir.resolve()) + "/").write_pdf(temporary)
+        os.replace(temporary, pdf_path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def render_report(results_dir: Path, *, tolerance_um: float | None = None) -> ReportPaths:
+    """Write report.html and report.pdf into a results folder, reading only its files.
+
+    Parameters
+    ----------
+    results_dir : Path
+        The results folder ``<out>/<dataset id>/`` (docs/INTERNAL_API.md, "The results folder").
+    tolerance_um : float or None
+        Tolerance ± [µm] overriding run.json settings.tolerance_um (default ±76 µm).
+
+    Returns
+    -------
+    ReportPaths
+        The two files written.
+
+    Raises
+    ------
+    pipelines.errors.InputError
+        When the folder is missing or one of its files cannot be parsed.
+    """
+    root = Path(results_dir)
+    html = build_html(root, tolerance_um=tolerance_um)
+    paths = ReportPaths(html=root / HTML_NAME, pdf=root / PDF_NAME)
+    _write_atomic_text(paths.html, html)
+    write_pdf(html, paths.pdf, root)
+    return paths

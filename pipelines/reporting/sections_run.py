@@ -1,0 +1,214 @@
+"""The title block (1) and the problems section (10): what run.json says about the run."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import polars as pl
+
+from pipelines.reporting.blocks import Block, Cell, Items, Paragraph, Section, Table, num
+from pipelines.reporting.facts import Facts, as_dict
+from pipelines.reporting.formatting import fmt, fmt_q, fmt_vector
+from pipelines.reporting.sections_fit import epsilon_by_sensor
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The at-a-glance verdict of the title block."""
+
+    calibrated: int
+    total: int
+    failed: tuple[str, ...]
+    worst_text: str
+    passes: bool | None  # None: no accuracy figure
+
+
+@dataclass(frozen=True)
+class TitleBlock:
+    """Identity of the run, its settings and the verdict."""
+
+    dataset_id: str
+    description: str
+    rows: tuple[tuple[str, str], ...]
+    settings: tuple[tuple[str, str], ...]
+    verdict: Verdict
+
+
+def _epsilon_setting(facts: Facts) -> str:
+    epsilon_mm = facts.settings.get("epsilon_mm")
+    per_sensor = epsilon_by_sensor(facts)
+    values = ", ".join(f"{s} {fmt_q(v, 'um')}" for s, v in per_sensor.items())
+    if epsilon_mm is None:
+        head = "default: RMS of the unweighted residuals of each run (METHOD.md §4)"
+    else:
+        head = f"set: {fmt_q(float(epsilon_mm), 'mm')} = {fmt_q(1000.0 * float(epsilon_mm), 'um')}"
+    return f"{head}; used (first repeat): {values}" if values else head
+
+
+def title_block(facts: Facts) -> TitleBlock:
+    """Section 1: dataset, run time, software, content hash, settings and verdict."""
+    run = facts.run
+    dataset = as_dict(run.get("dataset"))
+    software = as_dict(run.get("software"))
+    settings = facts.settings
+    soft = " ".join(str(software[k]) for k in ("name", "version") if software.get(k))
+    libs = ", ".join(f"{k} {software[k]}" for k in ("python", "numpy", "scipy") if software.get(k))
+    rows = (
+        ("Dataset", facts.dataset_id),
+        ("Run", f"{run.get('started_at', '—')} → {run.get('finished_at', '—')} (UTC)"),
+        ("Software", f"{soft or 'unknown'}" + (f" ({libs})" if libs else "")),
+        ("Input content hash", str(dataset.get("content_hash") or "— (run.json absent)")),
+        ("Results frame", facts.frame.upper()),
+        ("Results folder", str(facts.tables.root)),
+    )
+    pivot = settings.get("pivot_mm")
+    settings_rows = (
+        ("Histogram bins K (Eq. 18)", fmt(settings.get("bins"), "count")),
+        ("Dead band ε (Eq. 19)", _epsilon_setting(facts)),
+        (
+            "Hexapod pivot c (CPCS)",
+            f"{fmt_vector(list(pivot), 'mm')} mm"
+            if isinstance(pivot, list)
+            else "— (not recorded)",
+        ),
+        ("Tolerance", f"±{fmt_q(facts.tolerance_um, 'um')} ({facts.tolerance_source})"),
+        (
+            "Tracker MPE",
+            f"{fmt_q(facts.tracker_mpe_um[0], 'um')} + "
+            f"{fmt(facts.tracker_mpe_um[1], 'um')} µm/m over "
+            f"{fmt_q(facts.working_range_m, 'm')}",
+        ),
+        ("Monitoring baseline stage", str(settings.get("baseline_stage") or "first stage in time")),
+        ("Settled fraction of a stage", fmt(settings.get("settled_fraction"), "ratio")),
+        ("Hold-out folds", fmt(settings.get("holdout_folds"), "count")),
+    )
+    worst = facts.worst
+    if worst is None:
+        worst_text = "no accuracy figure (accuracy.csv has no weighted rows)"
+        passes = None
+    else:
+        passes = worst.error_um <= facts.tolerance_um
+        worst_text = (
+            f"worst accuracy error (weighted): {fmt_q(worst.error_um, 'um')} at "
+            f"{worst.sensor_id}, against ±{fmt_q(facts.tolerance_um, 'um')}"
+        )
+    verdict = Verdict(
+        calibrated=len(facts.ok_sensors),
+        total=len(facts.sensors),
+        failed=tuple(s.sensor_id for s in facts.failed_sensors),
+        worst_text=worst_text,
+        passes=passes,
+    )
+    return TitleBlock(
+        facts.dataset_id, str(dataset.get("description") or ""), rows, settings_rows, verdict
+    )
+
+
+def _quarantine_table(facts: Facts) -> Table | None:
+    entries = [as_dict(e) for e in facts.run.get("quarantine") or ()]
+    if not entries:
+        return None
+    groups = []
+    for entry in entries:
+        file = str(entry.get("file") or "")
+        rows = facts.tables.quarantine.get(file)
+        lines = "—"
+        if rows is not None and "line" in rows.columns and rows.height:
+            numbers = [str(v) for v in rows["line"].to_list()[:12]]
+            lines = ", ".join(numbers) + (" …" if rows.height > 12 else "")
+        groups.append(
+            (
+                (
+                    Cell(str(entry.get("table", "")), header=True),
+                    Cell(str(entry.get("rule", ""))),
+                    num(fmt(entry.get("rows"), "count")),
+                    Cell(lines),
+                    Cell(file or "—"),
+                ),
+            )
+        )
+    return Table(
+        "Rows excluded before processing, per input table and rule (run.json quarantine; "
+        "line numbers are 1-based, header = 1).",
+        ("Input table", "Rule", "Rows", "Lines", "File in results folder"),
+        tuple(groups),
+        "table-quarantine",
+    )
+
+
+def problems_section(facts: Facts, notes: list[str]) -> Section:
+    """Section 10: failed sensors, quarantined rows, warnings (run.json and the report's own)."""
+    blocks: list[Block] = []
+    failed = facts.failed_sensors
+    if failed:
+        blocks.append(
+            Table(
+                "Sensors that did not calibrate; their results are absent from every table.",
+                ("Sensor", "Positioner", "Status", "Reason"),
+                tuple(
+                    (
+                        (
+                            Cell(s.sensor_id, header=True),
+                            Cell(s.positioner or "—"),
+                            Cell(s.status, "fail"),
+                            Cell(s.message or "no message recorded"),
+                        ),
+                    )
+                    for s in failed
+                ),
+                "table-failed",
+            )
+        )
+    quarantine = _quarantine_table(facts)
+    if quarantine is not None:
+        blocks.append(quarantine)
+    warnings = [str(w) for w in facts.run.get("warnings") or ()]
+    warnings += [f"{s.sensor_id}: {w}" for s in facts.sensors for w in s.warnings]
+    if warnings:
+        blocks.append(Paragraph("Warnings recorded by the run (run.json):"))
+        blocks.append(Items(tuple(warnings)))
+    if notes:
+        blocks.append(Paragraph("Notes from the report itself:"))
+        blocks.append(Items(tuple(notes)))
+    if not blocks:
+        return Section(
+            "problems",
+            "Problems",
+            empty_reason=(
+                "None: every sensor calibrated, no input rows were quarantined and the run recorded "
+                "no warnings."
+            ),
+        )
+    return Section("problems", "Problems", tuple(blocks))
+
+
+def report_notes(facts: Facts) -> list[str]:
+    """Facts about the folder the reader should know: absent files, mismatched ids."""
+    notes = []
+    if not facts.run:
+        notes.append("run.json is absent: run identity, settings and statuses are unknown.")
+    tables = facts.tables
+    for name, frame in (
+        ("calibration.csv", tables.calibration),
+        ("accuracy.csv", tables.accuracy),
+        ("repeatability.csv", tables.repeatability),
+        ("monitoring.csv", tables.monitoring),
+    ):
+        if frame is None:
+            notes.append(f"{name} is absent from the results folder.")
+    if tables.calibration is not None:
+        ok = set(facts.ok_sensors)
+        stray = sorted(
+            set(
+                tables.calibration.filter(~pl.col("sensor_id").is_in(list(ok)))[
+                    "sensor_id"
+                ].to_list()
+            )
+        )
+        if stray:
+            notes.append(
+                "calibration.csv has rows for sensors not marked ok in run.json: "
+                + ", ".join(stray)
+                + "."
+            )
+    return notes
