@@ -43,7 +43,7 @@ POSE_HEADER = "sensor_id,repeat,sample,alpha_deg,beta_deg,gamma_deg,l_mm,m_mm,n_
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v)
+    return np.asarray(v / np.linalg.norm(v), dtype=np.float64)
 
 
 def _readings(sid: str, design: np.ndarray, rng: np.random.Generator) -> np.ndarray:
