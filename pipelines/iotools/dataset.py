@@ -1,10 +1,10 @@
 """read_dataset: a dataset folder (DATASET.md) → a validated, typed :class:`Dataset`.
 
 Structural faults raise :class:`~pipelines.errors.InputError`; bad rows are excluded and kept in
-:attr:`Dataset.quarantine`. Cross-table rules applied here, in this order after each table's own
-row rules (:mod:`schemas`): unknown sensor_id → duplicate key (first occurrence kept) → readings
-outside the sensor's window [range_min_mm, range_max_mm] (METHOD.md §4, the paper's filter module).
-Because that window is applied at ingest, the calibration receives only in-range poses.
+:attr:`Dataset.quarantine`. Row checks, in order: the table's own rules (:mod:`schemas`) →
+duplicate key (first occurrence kept) → unknown sensor_id → readings outside the sensor's window
+[range_min_mm, range_max_mm] (METHOD.md §4, the paper's filter module). Because that window is
+applied at ingest, the calibration receives only in-range poses.
 """
 
 from dataclasses import dataclass, field
