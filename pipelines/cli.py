@@ -29,6 +29,9 @@ PREFECT_DEFAULTS = {
     "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
     "DO_NOT_TRACK": "1",
     "PREFECT_LOGGING_LEVEL": "WARNING",
+    # The ephemeral server logs tracebacks when its event services are cancelled at exit; they
+    # concern Prefect's own bookkeeping, never microdisp's results.
+    "PREFECT_LOGGING_SERVER_LEVEL": "CRITICAL",
 }
 
 

@@ -25,7 +25,7 @@ from pipelines.accuracy import (
     projection_errors_um,
     repeatability,
 )
-from pipelines.calibration import CalibrationResult, calibrate, pose_planes
+from pipelines.calibration import CalibrationResult, Method, calibrate, pose_planes
 from pipelines.errors import MicrodispError
 from pipelines.geometry import Plane
 from pipelines.iotools import Dataset
@@ -35,7 +35,7 @@ from pipelines.settings import DEFAULT_BINS, RunSettings
 
 log = logging.getLogger("microdisp")
 
-METHODS = ("weighted", "unweighted")
+METHODS: tuple[Method, Method] = ("weighted", "unweighted")
 T = TypeVar("T")
 
 
@@ -101,7 +101,7 @@ def guarded(sensor_id: str, stage: str, work: Callable[[], T]) -> T | Failure:
 class CalibrationJob:
     sensor_id: str
     repeat: int
-    method: str
+    method: Method
 
 
 def calibration_jobs(dataset: Dataset) -> list[CalibrationJob]:
@@ -226,7 +226,7 @@ class SensorParameters:
     """A sensor's calibrated parameters for one method: the mean over its repeats (Table 2)."""
 
     sensor_id: str
-    method: str
+    method: Method
     repeatability: Repeatability
     origin_cpcs_mm: NDArray[np.float64]
     direction_cpcs: NDArray[np.float64]
@@ -236,7 +236,7 @@ class SensorParameters:
 
 def sensor_parameters(
     sensor_id: str,
-    method: str,
+    method: Method,
     results: Sequence[CalibrationResult],
     registration: Registration | None,
 ) -> SensorParameters:

@@ -56,6 +56,7 @@ from pipelines.tables import (
     calibration_table,
     detail_tables,
     monitoring_table,
+    removed_before_fit,
     repeatability_table,
 )
 
@@ -249,9 +250,9 @@ def run_dataset(
     with timings.stage("write", progress, 1), atomic_results_dir(
         Path(out_dir), dataset.manifest.dataset_id
     ) as tmp:
-        write_results(tmp, dataset, record, resolved)
+        quarantine = write_results(tmp, dataset, record)
         write_json(
-            run_json(dataset, record, resolved, status, exit_code, timings, started),
+            run_json(dataset, record, resolved, status, exit_code, timings, started, quarantine),
             tmp / "run.json",
         )
         if render is not None:
@@ -263,7 +264,7 @@ def run_dataset(
                     record.warnings.append(f"report not rendered: {type(error).__name__}: {error}")
             # run.json again so that it holds the report's timing and any report warning
             write_json(
-                run_json(dataset, record, resolved, status, exit_code, timings, started),
+                run_json(dataset, record, resolved, status, exit_code, timings, started, quarantine),
                 tmp / "run.json",
             )
     results_dir = Path(out_dir) / dataset.manifest.dataset_id
@@ -328,17 +329,18 @@ def sensor_status(dataset: Dataset, record: RunRecord) -> dict[str, str]:
     }
 
 
-def write_results(
-    folder: Path, dataset: Dataset, record: RunRecord, settings: ResolvedSettings
-) -> None:
-    """The results tables of DATASET.md, the details for the report, and the quarantine."""
-    write_table(calibration_table(record), folder / "calibration.csv", parquet=True)
+def write_results(folder: Path, dataset: Dataset, record: RunRecord) -> list[dict[str, Any]]:
+    """The results tables of DATASET.md, the details for the report, and the quarantine.
+
+    Returns the quarantine entries for run.json.
+    """
+    write_table(calibration_table(record, dataset), folder / "calibration.csv", parquet=True)
     write_table(accuracy_table(record), folder / "accuracy.csv")
     write_table(repeatability_table(record), folder / "repeatability.csv")
     write_table(monitoring_table(record, dataset), folder / "monitoring.csv")
     for relative, table in detail_tables(record, dataset).items():
         write_table(table, folder / relative)
-    write_quarantine(dataset, folder)
+    return write_quarantine(dataset, folder)
 
 
 def run_json(
@@ -349,9 +351,11 @@ def run_json(
     exit_code: int,
     timings: Timings,
     started: datetime,
+    quarantine: list[dict[str, Any]],
 ) -> dict[str, Any]:
     """The run record (DATASET.md: run.json), schema in docs/INTERNAL_API.md."""
     sensors: dict[str, Any] = {}
+    removed = removed_before_fit(dataset)
     for sid, spec in dataset.sensors.items():
         failures = [f"{f.stage}: {f.message}" for f in record.failures.get(sid, [])]
         entry: dict[str, Any] = {
@@ -364,7 +368,9 @@ def run_json(
         if weighted:
             entry["epsilon_um"] = float(np.mean([r.epsilon_mm for r in weighted]) * 1e3)
             entry["n_samples"] = int(sum(r.n_samples for r in weighted))
-            entry["n_filtered"] = int(sum(r.n_filtered for r in weighted))
+            entry["n_filtered"] = int(sum(r.n_filtered for r in weighted)) + sum(
+                n for (s, _), n in removed.items() if s == sid
+            )
             entry["converged"] = all(r.converged for r in record_results(record, sid))
         if sid in record.registrations:
             entry["registration_rms_um"] = float(record.registrations[sid].rms_um)
@@ -395,15 +401,7 @@ def run_json(
         "settings": settings.as_dict(),
         "frame": "wcs" if record.registrations else "cpcs",
         "sensors": sensors,
-        "quarantine": [
-            {
-                "table": q.table,
-                "rule": q.rule,
-                "rows": q.rows.height,
-                "file": f"quarantine/{q.file_name}",
-            }
-            for q in dataset.quarantine
-        ],
+        "quarantine": quarantine,
         "warnings": record.warnings,
         "timings_s": dict(timings.seconds),
         "exit_code": exit_code,

@@ -127,8 +127,35 @@ def frame_of(rows: list[dict[str, object]], schema: dict[str, pl.DataType | type
     return pl.DataFrame(rows, schema=schema, orient="row") if rows else pl.DataFrame(schema=schema)
 
 
-def calibration_table(record: RunRecord) -> pl.DataFrame:
-    """One row per sensor × repeat × method × frame (DATASET.md)."""
+def removed_before_fit(dataset: Dataset) -> dict[tuple[str, int], int]:
+    """Calibration samples that ingest quarantined, per (sensor_id, repeat), over every rule."""
+    frames = [
+        q.rows.select(
+            pl.col("sensor_id").cast(pl.String),
+            (pl.col("repeat") if "repeat" in q.rows.columns else pl.lit(0))
+            .cast(pl.Int64, strict=False)
+            .fill_null(0)
+            .alias("repeat"),
+        )
+        for q in dataset.quarantine
+        if q.table == "calibration/poses.csv" and "sensor_id" in q.rows.columns
+    ]
+    if not frames:
+        return {}
+    counts = pl.concat(frames).drop_nulls("sensor_id").group_by("sensor_id", "repeat").len()
+    return {
+        (sid, int(rep)): int(n)
+        for sid, rep, n in counts.iter_rows()
+    }
+
+
+def calibration_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
+    """One row per sensor × repeat × method × frame (DATASET.md).
+
+    ``n_filtered`` counts the samples of that run removed before the fit: quarantined by ingest
+    (outside the sensor's range, NaN, duplicates, ...) or range-filtered by the calibration itself.
+    """
+    removed = removed_before_fit(dataset)
     rows: list[dict[str, object]] = []
     for (sensor_id, repeat, method), result in sorted(record.calibrations.items()):
         frames = [("cpcs", result.origin_mm, result.direction)]
@@ -157,7 +184,7 @@ def calibration_table(record: RunRecord) -> pl.DataFrame:
                     "residual_rms_um": result.residual_rms_um,
                     "n_samples": result.n_samples,
                     "epsilon_um": result.epsilon_mm * UM_PER_MM,
-                    "n_filtered": result.n_filtered,
+                    "n_filtered": result.n_filtered + removed.get((sensor_id, repeat), 0),
                     "iterations": result.iterations,
                     "converged": result.converged,
                 }
@@ -220,7 +247,7 @@ def monitoring_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
                 {
                     "sensor_id": sensor_id,
                     "positioner": dataset.sensors[sensor_id].positioner,
-                    "stage": stage.stage,
+                    "stage": stage.stage.name,
                     "d_min_um": stage.d_min_um,
                     "d_max_um": stage.d_max_um,
                     "dx_um": float(stage.displacement_um[0]),
