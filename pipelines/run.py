@@ -171,7 +171,6 @@ def run_dataset(
         try:
             dataset = read_dataset(Path(dataset_dir))
         except InputError as error:
-            log.error("%s", error)
             return RunOutcome(
                 dataset_id=Path(dataset_dir).name,
                 results_dir=None,
@@ -233,7 +232,10 @@ def run_dataset(
             else:
                 record.fail(outcome)
 
-    weighted = [p for p in params_list if p.method == METHODS[0]]
+    # A sensor whose station could not be registered is not monitored: its displacements would
+    # be in CPCS beside the others' WCS ones.
+    unregistered = {f.sensor_id for fs in record.failures.values() for f in fs if f.stage == "registration"}
+    weighted = [p for p in params_list if p.method == METHODS[0] and p.sensor_id not in unregistered]
     with timings.stage("monitoring", progress, len(weighted)):
         for outcome in executor.map(
             "monitoring", lambda p: monitor_sensor(dataset, p, resolved), weighted, progress

@@ -1,0 +1,168 @@
+"""A run on each dataset of the broken corpus (tests/data/broken/README.md): the defect is reported
+with its reason, and nothing else is lost — every other sensor is processed and written."""
+
+import json
+from pathlib import Path
+
+import polars as pl
+import pytest
+
+from pipelines.run import EXIT_NOTHING_DONE, EXIT_OK, EXIT_SOME_FAILED, RunOutcome, run_dataset
+
+CORPUS = Path(__file__).parent / "data" / "broken"
+
+
+def run(case: str, out: Path) -> RunOutcome:
+    return run_dataset(CORPUS / case, out)
+
+
+def run_record(outcome: RunOutcome) -> dict:  # type: ignore[type-arg]
+    assert outcome.results_dir is not None
+    return json.loads((outcome.results_dir / "run.json").read_text())
+
+
+def calibrated_sensors(outcome: RunOutcome, frame: str) -> set[str]:
+    assert outcome.results_dir is not None
+    table = pl.read_csv(outcome.results_dir / "calibration.csv")
+    return set(table.filter(pl.col("frame") == frame)["sensor_id"])
+
+
+def test_valid_dataset_calibrates_both_sensors(tmp_path: Path) -> None:
+    outcome = run("valid", tmp_path)
+    assert outcome.exit_code == EXIT_OK
+    assert outcome.sensor_status == {"S1": "ok", "S2": "ok"}
+    assert calibrated_sensors(outcome, "wcs") == {"S1", "S2"}
+
+
+@pytest.mark.parametrize(
+    ("case", "message"),
+    [
+        ("missing_sensors_csv", r"^file sensors\.csv: required file is missing \(the sensor registry\)$"),
+        (
+            "missing_column",
+            r"^file calibration/poses\.csv, column 'delta_mm': required column is missing",
+        ),
+        (
+            "text_in_float_column",
+            r"^file calibration/poses\.csv, column 'delta_mm', line 8: '2\.51O3' is not a number$",
+        ),
+        (
+            "empty_poses_zero_bytes",
+            r"^file calibration/poses\.csv: the file is empty: expected a header row",
+        ),
+        ("unparsable_toml", r"^file dataset\.toml, line 3: not valid TOML"),
+    ],
+)
+def test_structural_defect_stops_the_run_with_file_column_line(
+    case: str, message: str, tmp_path: Path
+) -> None:
+    outcome = run(case, tmp_path)
+    assert outcome.exit_code == EXIT_NOTHING_DONE
+    assert outcome.results_dir is None
+    assert outcome.message == outcome.message.strip()
+    import re
+
+    assert re.search(message, outcome.message), outcome.message
+    assert not any(tmp_path.iterdir()), "no results folder may look complete"
+
+
+@pytest.mark.parametrize(
+    ("case", "failed", "message"),
+    [
+        (
+            "two_datum_holes",
+            "S2",
+            r"^registration: station S2: rigid fit needs at least 3 points, got 2 "
+            r"\(tracker/datum_holes\.csv has 2 usable holes for it",
+        ),
+        (
+            "collinear_holes",
+            "S1",
+            r"^registration: station S1: points are collinear: rotation about their line is undetermined",
+        ),
+        (
+            "translation_only_poses",
+            "S2",
+            r"^validation: repeat 0: poses never tilt the plane: t is unobservable",
+        ),
+    ],
+)
+def test_bad_sensor_fails_alone(case: str, failed: str, message: str, tmp_path: Path) -> None:
+    outcome = run(case, tmp_path)
+    good = ({"S1", "S2"} - {failed}).pop()
+    assert outcome.exit_code == EXIT_SOME_FAILED
+    assert outcome.sensor_status == {failed: "failed", good: "ok"}
+    sensors = run_record(outcome)["sensors"]
+    import re
+
+    assert re.search(message, sensors[failed]["message"]), sensors[failed]["message"]
+    assert sensors[good]["message"] == ""
+    # nothing else lost: the good sensor is calibrated, registered, assessed and monitored
+    assert good in calibrated_sensors(outcome, "wcs")
+    assert outcome.results_dir is not None
+    accuracy = pl.read_csv(outcome.results_dir / "accuracy.csv")
+    assert set(accuracy.filter(pl.col("sensor_id") == good)["method"]) == {"weighted", "unweighted"}
+    monitoring = pl.read_csv(outcome.results_dir / "monitoring.csv")
+    assert good in set(monitoring["sensor_id"])
+    assert failed not in set(monitoring["sensor_id"])
+
+
+def test_registration_failure_keeps_the_valid_cpcs_result(tmp_path: Path) -> None:
+    outcome = run("two_datum_holes", tmp_path)
+    assert "S2" in calibrated_sensors(outcome, "cpcs")
+    assert "S2" not in calibrated_sensors(outcome, "wcs")
+
+
+def test_unobservable_sensor_has_no_rows(tmp_path: Path) -> None:
+    outcome = run("translation_only_poses", tmp_path)
+    assert "S2" not in calibrated_sensors(outcome, "cpcs")
+
+
+@pytest.mark.parametrize(
+    ("case", "rule", "rows"),
+    [
+        ("nan_readings", "delta_mm is NaN", 3),
+        ("duplicate_samples", "duplicate (sensor_id, repeat, sample)", 2),
+        ("unknown_sensor_id", "unknown sensor_id", 5),
+    ],
+)
+def test_bad_rows_are_quarantined_counted_and_the_run_completes(
+    case: str, rule: str, rows: int, tmp_path: Path
+) -> None:
+    outcome = run(case, tmp_path)
+    assert outcome.exit_code == EXIT_OK
+    record = run_record(outcome)
+    entries = [q for q in record["quarantine"] if q["rule"] == rule]
+    assert [q["rows"] for q in entries] == [rows]
+    assert outcome.results_dir is not None
+    written = pl.read_csv(outcome.results_dir / entries[0]["file"])
+    assert written.height == rows
+    assert set(written["rule"]) == {rule}
+    assert "line" in written.columns
+    assert calibrated_sensors(outcome, "wcs") == {"S1", "S2"}
+
+
+def test_nan_readings_are_removed_before_the_fit(tmp_path: Path) -> None:
+    outcome = run("nan_readings", tmp_path)
+    assert outcome.results_dir is not None
+    table = pl.read_csv(outcome.results_dir / "calibration.csv").filter(
+        (pl.col("sensor_id") == "S2") & (pl.col("frame") == "cpcs")
+    )
+    assert set(table["n_samples"]) == {122}
+    assert set(table["n_filtered"]) == {3}
+
+
+def test_empty_poses_fail_every_sensor_with_its_reason(tmp_path: Path) -> None:
+    outcome = run("empty_poses", tmp_path)
+    assert outcome.exit_code == EXIT_NOTHING_DONE
+    sensors = run_record(outcome)["sensors"]
+    for sensor_id in ("S1", "S2"):
+        assert sensors[sensor_id]["status"] == "failed"
+        assert (
+            f"sensor {sensor_id} has no usable calibration samples in repeat 0"
+            in sensors[sensor_id]["message"]
+        )
+    assert outcome.results_dir is not None
+    # every results file is still written, with its header
+    for name in ("calibration.csv", "accuracy.csv", "repeatability.csv", "monitoring.csv"):
+        assert pl.read_csv(outcome.results_dir / name).height == 0
