@@ -172,6 +172,7 @@ def _result(
     scale = 1.0 / np.sqrt(np.diag(hessian))
     inverse = np.linalg.inv(hessian * np.outer(scale, scale)) * np.outer(scale, scale)
     covariance = variance_mm2 * (jacobian_map @ inverse @ jacobian_map.T)  # (O, t), 6 × 6
+    covariance = 0.5 * (covariance + covariance.T)  # exactly symmetric
     residuals_um = residuals_mm * 1e3
     return CalibrationResult(
         method=method,

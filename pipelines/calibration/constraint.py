@@ -84,7 +84,8 @@ class ConstraintSystem:
         Exact for the linear f of Eq. 15 and free of the cancellation against d_i that limits a
         freshly evaluated f to about 1e-14 mm, so f + Δf resolves cost changes near the optimum.
         """
-        return self.residuals_mm(origin_step_mm, direction_step) - self.offsets_mm
+        projected = self.normals @ np.column_stack([origin_step_mm, direction_step])  # (n, 2)
+        return projected[:, 0] + self.delta_mm * projected[:, 1]
 
     def moment_matrix(self, mask: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
         """AᵀWA = Σ w_i a_i a_iᵀ with a_i = [n_i, δ_i n_i], shape (6, 6).

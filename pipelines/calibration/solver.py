@@ -9,8 +9,9 @@ The signed dead-band residual r_i = sign(f_i) g_i = f_i − clip(f_i, −b_i, b_
 the active samples; the model Hessian adds the exact curvature of the unit-sphere retraction.
 b = 0 (unweighted) is ordinary least squares on f with every sample active.
 t is kept on the unit sphere: t ← normalise(t + B u), B re-based on t at every iteration.
-Damping is Marquardt's, μ·diag(JᵀJ) (MINPACK-style running maximum of the diagonal), updated by
-Nielsen's rule.
+Damping is Marquardt-like, μ·D with D constant on the O block and on the u block (the running
+maximum of each block's mean diagonal of JᵀJ, which is frame-independent), updated by Nielsen's
+rule.
 """
 
 from dataclasses import dataclass
@@ -34,13 +35,20 @@ class SolverSettings:
     step_tol : float
         Stop when ‖ΔO‖ ≤ step_tol (1 mm + ‖O‖) and ‖u‖ ≤ step_tol [rad].
     cost_tol : float
-        Stop when an accepted step's actual and predicted relative decrease of G are ≤ this.
+        Stop when an accepted step's actual and predicted relative decrease of G are ≤ this. It
+        is below the resolution of G itself on purpose: the decrease is computed as
+        ½ Σ (r − r′)(r + r′) with f updated by its exact change, and a looser value would stop
+        short along weakly determined directions of t.
+    initial_damping : float
+        μ at the first iteration, relative to the damping scale D. Small, because the model is
+        exact in O and exact to second order in u (Eq. 15 is linear in (O, t)).
     """
 
     max_iterations: int = 200
-    gradient_tol: float = 1e-10
+    gradient_tol: float = 1e-12
     step_tol: float = 1e-12
-    cost_tol: float = 1e-15
+    cost_tol: float = 1e-18
+    initial_damping: float = 1e-6
 
 
 @dataclass(frozen=True)
@@ -118,33 +126,41 @@ def solve(
         if float(cosines.max()) <= settings.gradient_tol * np.sqrt(2.0 * cost):
             return SolverOutcome(origin, t, cost, iteration - 1, True,
                                  "gradient is orthogonal to the residuals (gradient_tol)")
-        diagonal_max = np.maximum(diagonal_max, np.diag(gauss_newton))
+        # Distance to the optimum as the undamped Newton step measures it (a damped step is
+        # shortened along weakly determined directions and would stop the iteration early).
+        if _is_small(_newton_step(hessian, gradient), origin, settings.step_tol):
+            return SolverOutcome(origin, t, cost, iteration - 1, True,
+                                 "Newton step is below step_tol")
+        # Damping scale: one value per block (O, u), the running maximum of the block's mean
+        # diagonal. Unlike per-column diag(JᵀJ) it does not depend on the CPCS axes or on the
+        # choice of B, so the iteration is equivariant under rigid motions of the set-up.
+        diagonal = np.diag(gauss_newton)
+        block_means = np.array([diagonal[:3].mean()] * 3 + [diagonal[3:].mean()] * 2)
+        diagonal_max = np.maximum(diagonal_max, block_means)
         scaling = np.where(diagonal_max > 0, diagonal_max, 1.0)
         if damping < 0:
-            damping = 1e-3
+            damping = 1e-9
         while True:
             step = np.linalg.solve(hessian + damping * np.diag(scaling), -gradient)
             new_origin = origin + step[:3]
-            new_t = t + jacobian_map[3:, 3:] @ step[3:]
+            direction_step = _retraction_step(t, jacobian_map[3:, 3:], step[3:])
+            new_t = t + direction_step
             new_t /= np.linalg.norm(new_t)
-            # f updated by its exact change (no cancellation against d), and the decrease of G
-            # as ½ Σ (r − r')(r + r'), so that decreases near round-off still count.
-            new_residuals = residuals + system.residual_change_mm(step[:3], new_t - t)
+            # f updated by its exact change (no cancellation against d, no rounding of the
+            # normalisation), and the decrease of G as ½ Σ (r − r')(r + r'), so that decreases
+            # near round-off still count.
+            new_residuals = residuals + system.residual_change_mm(step[:3], direction_step)
             new_signed, new_mask = dead_band(new_residuals, band_mm)
             new_cost = 0.5 * float(new_signed @ new_signed)
             predicted = -(float(gradient @ step) + 0.5 * float(step @ hessian @ step))
             actual = 0.5 * float((signed - new_signed) @ (signed + new_signed))
-            small = (np.linalg.norm(step[:3]) <= settings.step_tol * (1.0 + np.linalg.norm(origin))
-                     and np.linalg.norm(step[3:]) <= settings.step_tol)
+            small = _is_small(step, origin, settings.step_tol)
             if actual > 0.0 and predicted > 0.0:
                 ratio = actual / predicted
                 damping *= max(1.0 / 3.0, 1.0 - (2.0 * ratio - 1.0) ** 3)  # Nielsen
                 growth = 2.0
                 origin, t, residuals = new_origin, new_t, new_residuals
                 signed, mask, cost = new_signed, new_mask, new_cost
-                if small:
-                    return SolverOutcome(origin, t, cost, iteration, True,
-                                         "step is below step_tol")
                 if actual <= settings.cost_tol * (cost + actual) and predicted <= (
                     settings.cost_tol * (cost + actual)
                 ):
@@ -161,3 +177,30 @@ def solve(
                                      "damping overflow: no step decreases G")
     return SolverOutcome(origin, t, cost, settings.max_iterations, False,
                          f"maximum number of iterations ({settings.max_iterations}) reached")
+
+
+def _newton_step(hessian: NDArray[np.float64], gradient: NDArray[np.float64]) -> NDArray[np.float64]:
+    """−H⁻¹ g when H is positive definite, else an infinite step (not a convergence signal)."""
+    try:
+        factor = np.linalg.cholesky(hessian)
+    except np.linalg.LinAlgError:
+        return np.full(5, np.inf)
+    return np.asarray(-np.linalg.solve(factor.T, np.linalg.solve(factor, gradient)))
+
+
+def _is_small(step: NDArray[np.float64], origin_mm: NDArray[np.float64], tolerance: float) -> bool:
+    """‖ΔO‖ ≤ tol (1 mm + ‖O‖) and ‖u‖ ≤ tol [rad]."""
+    return bool(np.linalg.norm(step[:3]) <= tolerance * (1.0 + np.linalg.norm(origin_mm))
+                and np.linalg.norm(step[3:]) <= tolerance)
+
+
+def _retraction_step(
+    direction: NDArray[np.float64], basis: NDArray[np.float64], step: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Δt = normalise(t + B u) − t without cancellation, shape (3,).
+
+    With s = √(1 + ‖u‖²): Δt = B u / s − t ‖u‖² / (s (1 + s)), exact for ‖t‖ = 1, B ⊥ t.
+    """
+    squared = float(step @ step)
+    root = np.sqrt(1.0 + squared)
+    return np.asarray(basis @ step / root - direction * (squared / (root * (1.0 + root))))
