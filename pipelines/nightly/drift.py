@@ -10,14 +10,24 @@ The shift of the probe base point O is reported in µm (vector and norm), the sh
 direction t as the angle between the two unit vectors, in degrees. A shift is flagged when it
 exceeds
 
-    threshold_o_um  = max(floor_o_um,  k · s_o_um),   s_o_um  = sqrt(s_x² + s_y² + s_z²)
-    threshold_t_deg = max(floor_t_deg, k · s_t_deg)
+    threshold_o_um  = max(floor_o_um,  k · f · s_o_um),   s_o_um = sqrt(s_x² + s_y² + s_z²)
+    threshold_t_deg = max(floor_t_deg, k · f · s_t_deg)
 
-where s_x, s_y, s_z [µm] and s_t_deg are the repeatability standard deviations (METHOD.md §7,
-repeatability.csv) pooled over tonight and the same N earlier runs, each weighted by its degrees
-of freedom (n_repeats − 1). s_o_um is the root of the trace of O's covariance, which a rotation
-of the frame leaves unchanged, so the same value serves CPCS and WCS. Without any repeatability
-(single-repeat nights) the floors alone apply.
+- s_x, s_y, s_z [µm] and s_t_deg are the single-calibration repeatability standard deviations
+  (METHOD.md §7, repeatability.csv), pooled over tonight and the same N earlier runs, each
+  weighted by its degrees of freedom (n_repeats − 1). s_o_um is the root of the trace of O's
+  covariance, which a rotation of the frame leaves unchanged, so it serves CPCS and WCS alike.
+- f = max(1, sqrt(1/r_tonight + c/R_reference)), with R the repeats behind the reference (the
+  previous run's r, or the sum over the median's window) and c = π/2 for a median of three or
+  more runs (the median's asymptotic efficiency), 1 otherwise. The square root is the SD of the
+  difference of two means per single-calibration SD; it is not allowed below 1 because
+  averaging a night's repeats removes only within-night noise: what all repeats of a night
+  share (end-effector placement, CMM plane, tracker registration, temperature) does not
+  average out and is not in the repeatability. On the twin, night means of t moved by about
+  three times the within-night prediction (docs/operations.md). So a night with many repeats is
+  judged against one calibration's scatter; a single-repeat night (f > 1) against more.
+- The floors stand for the between-night effects of the order of the paper's repeatability;
+  without any repeatability the floors alone apply.
 """
 
 from __future__ import annotations
@@ -61,37 +71,33 @@ class ParameterSet:
 
 
 @dataclass(frozen=True)
-class Thresholds:
-    """Drift thresholds of one sensor and how they were obtained.
+class PooledRepeatability:
+    """Single-calibration repeatability pooled over several runs.
 
     Attributes
     ----------
-    threshold_o_um, threshold_t_deg
-        The thresholds [µm], [deg].
-    pooled_sd_o_um
-        Pooled SD per axis, shape (3,) [µm] (NaN without repeatability).
-    pooled_sd_o_3d_um
+    sd_origin_um
+        Pooled SD of O per axis, shape (3,) [µm] (NaN without repeatability).
+    sd_origin_3d_um
         sqrt of the summed pooled variances [µm].
-    pooled_sd_t_deg
+    sd_direction_deg
         Pooled angular SD of t [deg].
     dof
         Degrees of freedom pooled (Σ (n_repeats − 1)).
     n_runs
-        Runs that contributed repeatability.
+        Runs that contributed.
     """
 
-    threshold_o_um: float
-    threshold_t_deg: float
-    pooled_sd_o_um: FloatArray
-    pooled_sd_o_3d_um: float
-    pooled_sd_t_deg: float
+    sd_origin_um: FloatArray
+    sd_origin_3d_um: float
+    sd_direction_deg: float
     dof: int
     n_runs: int
 
 
 @dataclass(frozen=True)
 class Drift:
-    """Shift of tonight's parameters from one reference.
+    """Shift of tonight's parameters from one reference, and its thresholds.
 
     Attributes
     ----------
@@ -105,6 +111,11 @@ class Drift:
         Its norm [µm].
     shift_t_deg
         Angle between t_tonight and t_reference [deg].
+    noise_factor
+        f = max(1, sqrt(1/r_tonight + c/R_reference)) [-] (module docstring); NaN without
+        history.
+    threshold_o_um, threshold_t_deg
+        The thresholds [µm], [deg].
     flagged
         Whether either shift exceeds its threshold.
     """
@@ -114,6 +125,9 @@ class Drift:
     shift_o_xyz_um: FloatArray
     shift_o_um: float
     shift_t_deg: float
+    noise_factor: float
+    threshold_o_um: float
+    threshold_t_deg: float
     flagged: bool
 
 
@@ -146,8 +160,8 @@ def median_parameters(history: Sequence[ParameterSet]) -> tuple[FloatArray, Floa
     return np.median(origins, axis=0), unit(np.median(directions, axis=0))
 
 
-def pooled_thresholds(runs: Sequence[ParameterSet], settings: NightlySettings) -> Thresholds:
-    """Pool the repeatability of ``runs`` and turn it into thresholds.
+def pool_repeatability(runs: Sequence[ParameterSet]) -> PooledRepeatability:
+    """Pool the single-calibration repeatability of ``runs``.
 
     Each run contributes its variances weighted by ``n_repeats − 1``; runs with fewer than two
     repeats or non-finite SDs contribute nothing.
@@ -156,12 +170,10 @@ def pooled_thresholds(runs: Sequence[ParameterSet], settings: NightlySettings) -
     ----------
     runs
         Tonight's parameters and the earlier runs of the window.
-    settings
-        k and the floors.
 
     Returns
     -------
-    Thresholds
+    PooledRepeatability
     """
     var_sum = np.zeros(3)
     var_t_sum = 0.0
@@ -177,40 +189,85 @@ def pooled_thresholds(runs: Sequence[ParameterSet], settings: NightlySettings) -
         dof += weight
         n_runs += 1
     if dof == 0:
-        nan3 = np.full(3, np.nan)
-        return Thresholds(settings.floor_o_um, settings.floor_t_deg, nan3, np.nan, np.nan, 0, 0)
+        return PooledRepeatability(np.full(3, np.nan), np.nan, np.nan, 0, 0)
     sd_o_um = np.sqrt(var_sum / dof)
-    sd_o_3d_um = float(np.sqrt(np.sum(sd_o_um**2)))
-    sd_t_deg = float(np.sqrt(var_t_sum / dof))
-    return Thresholds(
-        threshold_o_um=max(settings.floor_o_um, settings.drift_k * sd_o_3d_um),
-        threshold_t_deg=max(settings.floor_t_deg, settings.drift_k * sd_t_deg),
-        pooled_sd_o_um=sd_o_um,
-        pooled_sd_o_3d_um=sd_o_3d_um,
-        pooled_sd_t_deg=sd_t_deg,
+    return PooledRepeatability(
+        sd_origin_um=sd_o_um,
+        sd_origin_3d_um=float(np.sqrt(np.sum(sd_o_um**2))),
+        sd_direction_deg=float(np.sqrt(var_t_sum / dof)),
         dof=dof,
         n_runs=n_runs,
     )
 
 
+def noise_factor(
+    n_repeats_tonight: int, reference_repeats: Sequence[int], *, median: bool
+) -> float:
+    """f = max(1, sqrt(1/r_tonight + c/R)) (module docstring) [-].
+
+    Parameters
+    ----------
+    n_repeats_tonight
+        r_tonight (at least 1).
+    reference_repeats
+        Repeats of each run behind the reference.
+    median
+        Whether the reference is a median (c = π/2 for three or more runs, else 1).
+    """
+    total = sum(max(r, 1) for r in reference_repeats)
+    c = np.pi / 2.0 if median and len(reference_repeats) >= 3 else 1.0
+    return max(1.0, float(np.sqrt(1.0 / max(n_repeats_tonight, 1) + c / total)))
+
+
+def thresholds(
+    pooled: PooledRepeatability, factor: float, settings: NightlySettings
+) -> tuple[float, float]:
+    """(threshold_o_um, threshold_t_deg) = max(floor, k · f · pooled SD); floors without SD."""
+    if pooled.dof == 0:
+        return settings.floor_o_um, settings.floor_t_deg
+    return (
+        max(settings.floor_o_um, settings.drift_k * factor * pooled.sd_origin_3d_um),
+        max(settings.floor_t_deg, settings.drift_k * factor * pooled.sd_direction_deg),
+    )
+
+
 def _shift(
     reference: Reference,
-    n_history: int,
     tonight: ParameterSet,
-    origin_ref_mm: FloatArray,
-    direction_ref: FloatArray,
-    thresholds: Thresholds,
+    window: Sequence[ParameterSet],
+    pooled: PooledRepeatability,
+    settings: NightlySettings,
 ) -> Drift:
+    if reference == "previous":
+        basis = [window[-1]]
+        origin_ref_mm, direction_ref = basis[0].origin_mm, unit(basis[0].direction)
+    else:
+        basis = list(window)
+        origin_ref_mm, direction_ref = median_parameters(basis)
+    factor = noise_factor(
+        tonight.n_repeats, [b.n_repeats for b in basis], median=reference == "median"
+    )
+    threshold_o_um, threshold_t_deg = thresholds(pooled, factor, settings)
     shift_xyz_um = (np.asarray(tonight.origin_mm) - origin_ref_mm) * 1000.0
     shift_o_um = float(np.linalg.norm(shift_xyz_um))
     shift_t_deg = angle_deg(tonight.direction, direction_ref)
-    flagged = shift_o_um > thresholds.threshold_o_um or shift_t_deg > thresholds.threshold_t_deg
-    return Drift(reference, n_history, shift_xyz_um, shift_o_um, shift_t_deg, flagged)
+    flagged = shift_o_um > threshold_o_um or shift_t_deg > threshold_t_deg
+    return Drift(
+        reference,
+        len(basis),
+        shift_xyz_um,
+        shift_o_um,
+        shift_t_deg,
+        factor,
+        threshold_o_um,
+        threshold_t_deg,
+        flagged,
+    )
 
 
 def compare(
     tonight: ParameterSet, history: Sequence[ParameterSet], settings: NightlySettings
-) -> tuple[tuple[Drift, Drift], Thresholds]:
+) -> tuple[tuple[Drift, Drift], PooledRepeatability]:
     """Compare tonight's parameters with the previous run and with the median of the last N.
 
     Parameters
@@ -224,17 +281,19 @@ def compare(
 
     Returns
     -------
-    (previous, median), thresholds
-        Without history both drifts have ``n_history = 0``, NaN shifts and ``flagged = False``.
+    (previous, median), pooled
+        Without history both drifts have ``n_history = 0``, NaN shifts, the floors as
+        thresholds and ``flagged = False``.
     """
     window = list(history)[-settings.median_window :]
-    thresholds = pooled_thresholds([tonight, *window], settings)
+    pooled = pool_repeatability([tonight, *window])
     if not window:
         nan3 = np.full(3, np.nan)
-        empty = [Drift(ref, 0, nan3, np.nan, np.nan, False) for ref in ("previous", "median")]
-        return (empty[0], empty[1]), thresholds
-    last = window[-1]
-    previous = _shift("previous", 1, tonight, last.origin_mm, last.direction, thresholds)
-    origin_med, direction_med = median_parameters(window)
-    median = _shift("median", len(window), tonight, origin_med, direction_med, thresholds)
-    return (previous, median), thresholds
+        floors = (settings.floor_o_um, settings.floor_t_deg)
+        return (
+            Drift("previous", 0, nan3, np.nan, np.nan, np.nan, *floors, False),
+            Drift("median", 0, nan3, np.nan, np.nan, np.nan, *floors, False),
+        ), pooled
+    previous = _shift("previous", tonight, window, pooled, settings)
+    median = _shift("median", tonight, window, pooled, settings)
+    return (previous, median), pooled

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from pipelines.nightly.drift import Drift, ParameterSet, Thresholds
+from pipelines.nightly.drift import Drift, ParameterSet, PooledRepeatability
 from pipelines.nightly.registry import HistoryRecord, SensorRecord
 
 DRIFT_COLUMNS: tuple[str, ...] = (
@@ -52,6 +52,11 @@ BASIS_COLUMNS: tuple[str, ...] = (
     "sensor_id",
     "method",
     "frame",
+    "reference",
+    "n_history",
+    "n_repeats_tonight",
+    "n_repeats_reference",
+    "noise_factor",
     "n_runs_pooled",
     "dof",
     "pooled_sd_o_x_um",
@@ -197,9 +202,7 @@ def parameter_set(record: SensorRecord) -> ParameterSet:
     )
 
 
-def drift_rows(
-    record: SensorRecord, drifts: Sequence[Drift], thresholds: Thresholds
-) -> list[dict[str, Any]]:
+def drift_rows(record: SensorRecord, drifts: Sequence[Drift]) -> list[dict[str, Any]]:
     """Rows of drift.csv for one sensor × method × frame."""
     return [
         {
@@ -213,48 +216,61 @@ def drift_rows(
             "shift_o_y_um": float(d.shift_o_xyz_um[1]),
             "shift_o_z_um": float(d.shift_o_xyz_um[2]),
             "shift_t_deg": d.shift_t_deg,
-            "threshold_o_um": thresholds.threshold_o_um,
-            "threshold_t_deg": thresholds.threshold_t_deg,
+            "threshold_o_um": d.threshold_o_um,
+            "threshold_t_deg": d.threshold_t_deg,
             "flagged": d.flagged,
         }
         for d in drifts
     ]
 
 
-def basis_row(
+def basis_rows(
     record: SensorRecord,
-    thresholds: Thresholds,
+    drifts: Sequence[Drift],
+    pooled: PooledRepeatability,
+    reference_repeats: Mapping[str, int],
     *,
     k: float,
     floor_o_um: float,
     floor_t_deg: float,
-) -> dict[str, Any]:
-    """Row of details/drift_basis.csv: how the thresholds of one key were obtained."""
-    from_sd = thresholds.dof > 0 and (
-        thresholds.threshold_o_um > floor_o_um or thresholds.threshold_t_deg > floor_t_deg
-    )
-    return {
-        "sensor_id": record.sensor_id,
-        "method": record.method,
-        "frame": record.frame,
-        "n_runs_pooled": thresholds.n_runs,
-        "dof": thresholds.dof,
-        "pooled_sd_o_x_um": float(thresholds.pooled_sd_o_um[0]),
-        "pooled_sd_o_y_um": float(thresholds.pooled_sd_o_um[1]),
-        "pooled_sd_o_z_um": float(thresholds.pooled_sd_o_um[2]),
-        "pooled_sd_o_3d_um": thresholds.pooled_sd_o_3d_um,
-        "pooled_sd_t_deg": thresholds.pooled_sd_t_deg,
-        "k": k,
-        "floor_o_um": floor_o_um,
-        "floor_t_deg": floor_t_deg,
-        "threshold_o_um": thresholds.threshold_o_um,
-        "threshold_t_deg": thresholds.threshold_t_deg,
-        "basis": (
-            "no repeatability available: floors"
-            if thresholds.dof == 0
-            else ("k x pooled repeatability SD" if from_sd else "floors (above k x pooled SD)")
-        ),
-    }
+) -> list[dict[str, Any]]:
+    """Rows of details/drift_basis.csv: how each threshold of drift.csv was obtained."""
+    rows = []
+    for d in drifts:
+        if pooled.dof == 0:
+            basis = "floors: no repeatability (fewer than 2 repeats in every run)"
+        elif d.n_history == 0:
+            basis = "floors: no earlier run to compare with"
+        elif d.threshold_o_um > floor_o_um or d.threshold_t_deg > floor_t_deg:
+            basis = "k x f x pooled repeatability SD (where above the floor)"
+        else:
+            basis = "floors (above k x f x pooled repeatability SD)"
+        rows.append(
+            {
+                "sensor_id": record.sensor_id,
+                "method": record.method,
+                "frame": record.frame,
+                "reference": d.reference,
+                "n_history": d.n_history,
+                "n_repeats_tonight": record.n_repeats,
+                "n_repeats_reference": reference_repeats.get(d.reference, 0),
+                "noise_factor": d.noise_factor,
+                "n_runs_pooled": pooled.n_runs,
+                "dof": pooled.dof,
+                "pooled_sd_o_x_um": float(pooled.sd_origin_um[0]),
+                "pooled_sd_o_y_um": float(pooled.sd_origin_um[1]),
+                "pooled_sd_o_z_um": float(pooled.sd_origin_um[2]),
+                "pooled_sd_o_3d_um": pooled.sd_origin_3d_um,
+                "pooled_sd_t_deg": pooled.sd_direction_deg,
+                "k": k,
+                "floor_o_um": floor_o_um,
+                "floor_t_deg": floor_t_deg,
+                "threshold_o_um": d.threshold_o_um,
+                "threshold_t_deg": d.threshold_t_deg,
+                "basis": basis,
+            }
+        )
+    return rows
 
 
 def history_rows(
@@ -301,6 +317,10 @@ _SCHEMAS: dict[str, dict[str, type[pl.DataType]]] = {
         "sensor_id": pl.String,
         "method": pl.String,
         "frame": pl.String,
+        "reference": pl.String,
+        "n_history": pl.Int64,
+        "n_repeats_tonight": pl.Int64,
+        "n_repeats_reference": pl.Int64,
         "n_runs_pooled": pl.Int64,
         "dof": pl.Int64,
         "basis": pl.String,

@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 from pipelines import __version__
 from pipelines.nightly import drift, inbox, plan, results
@@ -152,10 +152,28 @@ def new_run_id() -> str:
 
 
 def default_process() -> ProcessFn:
-    """``pipelines.flows.dataset.process_dataset_plain``: the per-dataset pipeline, no Prefect."""
+    """``pipelines.flows.dataset.process_dataset_plain`` (no Prefect), without its report.
+
+    The nightly run renders the report itself once drift.csv and details/history.csv are in
+    the results folder, so the per-dataset render is switched off (``using_progress(...,
+    render=None)``) to render once, not twice.
+    """
     module = importlib.import_module("pipelines.flows.dataset")
-    function: ProcessFn = module.process_dataset_plain
-    return function
+    return without_report(module.process_dataset_plain)
+
+
+def without_report(process: ProcessFn) -> ProcessFn:
+    """Wrap a ``pipelines.flows.dataset`` process function so that it does not render a report."""
+    module = importlib.import_module("pipelines.flows.dataset")
+    progress_type = importlib.import_module("pipelines.run").LogProgress
+
+    def process_without_report(
+        dataset_dir: Path, out_dir: Path, *, settings: Any = None
+    ) -> Outcome:
+        with module.using_progress(progress_type(), render=None):
+            return process(dataset_dir, out_dir, settings=settings)
+
+    return process_without_report
 
 
 def load_process(spec: str) -> ProcessFn:
@@ -205,13 +223,18 @@ def _supersede(out_dir: Path, results_dir: Path, registry: Registry) -> Path | N
     return target
 
 
-def _render_report(results_dir: Path) -> str:
-    """Re-render the report if ``pipelines.reporting.render_report`` exists; return a warning."""
+def default_render() -> Callable[[Path], object] | None:
+    """``pipelines.reporting.render_report`` when it exists, else None."""
     try:
         reporting = importlib.import_module("pipelines.reporting")
-    except ImportError as exc:  # pragma: no cover - part of the package
-        return f"report not re-rendered: {exc}"
-    render = getattr(reporting, "render_report", None)
+    except ImportError:  # pragma: no cover - part of the package
+        return None
+    render: Callable[[Path], object] | None = getattr(reporting, "render_report", None)
+    return render
+
+
+def _render_report(render: Callable[[Path], object] | None, results_dir: Path) -> str:
+    """Re-render the report with drift.csv in place; return a warning ("" when fine)."""
     if render is None:
         return ""
     try:
@@ -248,16 +271,21 @@ def _drift(
             limit=max(settings.history_rows, settings.median_window),
         )
         earlier = [results.parameter_set(h.sensor) for h in history]
-        drifts, thresholds = drift.compare(results.parameter_set(record), earlier, settings)
-        drift_out += results.drift_rows(record, drifts, thresholds)
-        basis_out.append(
-            results.basis_row(
-                record,
-                thresholds,
-                k=settings.drift_k,
-                floor_o_um=settings.floor_o_um,
-                floor_t_deg=settings.floor_t_deg,
-            )
+        drifts, pooled = drift.compare(results.parameter_set(record), earlier, settings)
+        window = earlier[-settings.median_window :]
+        reference_repeats = {
+            "previous": window[-1].n_repeats if window else 0,
+            "median": sum(w.n_repeats for w in window),
+        }
+        drift_out += results.drift_rows(record, drifts)
+        basis_out += results.basis_rows(
+            record,
+            drifts,
+            pooled,
+            reference_repeats,
+            k=settings.drift_k,
+            floor_o_um=settings.floor_o_um,
+            floor_t_deg=settings.floor_t_deg,
         )
         history_out += results.history_rows(
             history[-settings.history_rows :], record, run_id=run_id, finished_at=finished_at
@@ -282,6 +310,7 @@ def _process_one(
     process: ProcessFn,
     settings: NightlySettings,
     content_hash: Callable[[Path], str],
+    render: Callable[[Path], object] | None,
     log: Callable[[str], None],
 ) -> DatasetReport:
     candidate = decision.candidate
@@ -372,7 +401,7 @@ def _process_one(
         settings=settings,
     )
     notes = [outcome.message] if outcome.message else []
-    warning = _render_report(results_dir)
+    warning = _render_report(render, results_dir)
     if warning:
         notes.append(warning)
     if flagged:
@@ -412,6 +441,7 @@ def run_nightly(
     process: ProcessFn | None = None,
     log: Callable[[str], None] | None = None,
     sleep: Callable[[float], None] | None = None,
+    render: Callable[[Path], object] | Literal["default"] | None = "default",
 ) -> NightlySummary:
     """Process every ready, not yet processed dataset of ``inbox_dir`` into ``out_dir``.
 
@@ -430,6 +460,9 @@ def run_nightly(
         Receives one line per event; default: stderr.
     sleep
         Wait function of the settle rule (tests inject a fake); default ``time.sleep``.
+    render
+        Report renderer called on each results folder once the drift files are written;
+        default :func:`default_render`; None renders nothing.
 
     Returns
     -------
@@ -449,6 +482,7 @@ def run_nightly(
         raise FileNotFoundError(f"inbox {inbox_dir} is not a folder")
     process_fn = process or default_process()
     hasher = inbox.content_hash_function()
+    renderer = default_render() if render == "default" else render
     with nightly_lock(out_dir), Registry.open(out_dir) as registry:
         run_id, started_at = new_run_id(), utc_now()
         interrupted = registry.mark_interrupted(current_run_id=run_id, at=started_at)
@@ -485,6 +519,7 @@ def run_nightly(
                     process=process_fn,
                     settings=settings,
                     content_hash=hasher,
+                    render=renderer,
                     log=emit,
                 )
             )

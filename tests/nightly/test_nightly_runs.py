@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import sqlite3
 import subprocess
@@ -20,6 +21,7 @@ from pipelines.nightly.runner import NightlyLockedError, nightly_lock, run_night
 from pipelines.nightly.settings import NightlySettings
 
 FAST = NightlySettings(settle_seconds=0.0)
+run = functools.partial(run_nightly, render=None)  # fake results: no report to render
 HERE = Path(__file__).parent
 SUBPROCESS_TIMEOUT_S = 120
 
@@ -44,13 +46,13 @@ def test_second_run_over_same_inbox_does_nothing(
     inbox, out = tmp_path / "inbox", tmp_path / "out"
     make_dataset(inbox / "night-1", "night-1")
     make_dataset(inbox / "night-2", "night-2")
-    first = run_nightly(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
+    first = run(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
     assert [d.action for d in first.datasets] == ["process", "process"]
     assert first.exit_code == 0
     before = _tree_state(out / "night-1") | {
         f"2/{k}": v for k, v in _tree_state(out / "night-2").items()
     }
-    second = run_nightly(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
+    second = run(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
     assert [d.action for d in second.datasets] == ["skip", "skip"]
     assert all("already processed (done)" in d.reason for d in second.datasets)
     assert len(counting_process.calls) == 2  # no work twice
@@ -73,9 +75,9 @@ def test_dataset_added_between_runs_is_the_only_one_processed(
 ) -> None:
     inbox, out = tmp_path / "inbox", tmp_path / "out"
     make_dataset(inbox / "a", "night-1")
-    run_nightly(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
+    run(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
     make_dataset(inbox / "b", "night-2")
-    summary = run_nightly(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
+    summary = run(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
     assert [(d.dataset_id, d.action) for d in summary.datasets] == [
         ("night-1", "skip"),
         ("night-2", "process"),
@@ -137,7 +139,7 @@ def test_incomplete_or_unparseable_dataset_is_pending(
     (make_dataset(inbox / "nosensors", "night-1") / "sensors.csv").unlink()
     broken = make_dataset(inbox / "broken", "night-2")
     (broken / "dataset.toml").write_text('[dataset]\nid = "night-2')  # cut off mid-write
-    summary = run_nightly(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
+    summary = run(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
     reasons = {d.path.name: (d.action, d.reason) for d in summary.datasets}
     assert reasons["nosensors"] == ("pending", "incomplete: missing sensors.csv")
     assert reasons["broken"][0] == "pending"
@@ -152,7 +154,7 @@ def test_failing_dataset_does_not_stop_the_others(
     make_dataset(inbox / "1", "night-1")
     make_dataset(inbox / "2", "night-2", fail=True)
     make_dataset(inbox / "3", "night-3", exit_code=2)
-    summary = run_nightly(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
+    summary = run(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
     assert summary.exit_code == 2
     rows = {r.dataset_id: r for r in _datasets(out)}
     assert rows["night-1"].status == "done" and rows["night-1"].exit_code == 0
@@ -172,7 +174,7 @@ def test_failing_dataset_does_not_stop_the_others(
         ("S1", m, f) for m in ("weighted", "unweighted") for f in ("cpcs", "wcs")
     }
     # a failed delivery is not retried unless asked to
-    again = run_nightly(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
+    again = run(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
     assert {d.dataset_id: d.action for d in again.datasets} == dict.fromkeys(
         ("night-1", "night-2", "night-3"), "skip"
     )
@@ -192,10 +194,10 @@ def test_force_reprocesses_and_keeps_earlier_results(
 ) -> None:
     inbox, out = tmp_path / "inbox", tmp_path / "out"
     make_dataset(inbox / "1", "night-1")
-    run_nightly(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
+    run(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
     first_state = _tree_state(out / "night-1")
     forced = NightlySettings(settle_seconds=0, force=True)
-    summary = run_nightly(inbox, out, settings=forced, process=counting_process, log=lambda _: None)
+    summary = run(inbox, out, settings=forced, process=counting_process, log=lambda _: None)
     assert [(d.action, d.reason, d.status) for d in summary.datasets] == [
         ("process", "forced", "done")
     ]
@@ -216,10 +218,10 @@ def test_redelivered_dataset_with_new_content_is_processed_again(
 ) -> None:
     inbox, out = tmp_path / "inbox", tmp_path / "out"
     folder = make_dataset(inbox / "1", "night-1")
-    run_nightly(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
+    run(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
     with (folder / "calibration" / "poses.csv").open("a") as handle:
         handle.write("S1,7,0,0,0,0,0,0,2.1\n")
-    summary = run_nightly(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
+    summary = run(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
     assert [(d.action, d.reason, d.status) for d in summary.datasets] == [
         ("process", "new content", "done")
     ]
@@ -235,7 +237,7 @@ def test_two_folders_with_same_id_and_different_content_conflict(
     inbox, out = tmp_path / "inbox", tmp_path / "out"
     make_dataset(inbox / "a", "night-1")
     make_dataset(inbox / "b", "night-1", sensors={"S9": ((0.0, 0.0, 0.0), (0.0, 0.0, 1.0))})
-    summary = run_nightly(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
+    summary = run(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
     assert [d.action for d in summary.datasets] == ["conflict", "conflict"]
     assert "delivered 2 times tonight with different content" in summary.datasets[0].reason
     assert summary.exit_code == 2
@@ -248,10 +250,10 @@ def test_marker_readiness_waits_for_ready_file(
     inbox, out = tmp_path / "inbox", tmp_path / "out"
     folder = make_dataset(inbox / "1", "night-1")
     marker = NightlySettings(readiness="marker")
-    first = run_nightly(inbox, out, settings=marker, process=counting_process, log=lambda _: None)
+    first = run(inbox, out, settings=marker, process=counting_process, log=lambda _: None)
     assert [(d.action, d.reason) for d in first.datasets] == [("pending", "no READY marker yet")]
     (folder / "READY").touch()
-    second = run_nightly(inbox, out, settings=marker, process=counting_process, log=lambda _: None)
+    second = run(inbox, out, settings=marker, process=counting_process, log=lambda _: None)
     assert [d.action for d in second.datasets] == ["process"]
 
 
@@ -272,7 +274,7 @@ def test_registry_is_sqlite_in_wal_mode(
 ) -> None:
     inbox, out = tmp_path / "inbox", tmp_path / "out"
     make_dataset(inbox / "1", "night-1")
-    run_nightly(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
+    run(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
     connection = sqlite3.connect(out / "registry.sqlite", timeout=5)
     try:
         assert connection.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
@@ -288,7 +290,7 @@ def test_a_second_concurrent_run_is_refused(
     inbox, out = tmp_path / "inbox", tmp_path / "out"
     make_dataset(inbox / "1", "night-1")
     with nightly_lock(out), pytest.raises(NightlyLockedError, match="another nightly run"):
-        run_nightly(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
+        run(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
     assert counting_process.calls == []
 
 
@@ -301,7 +303,7 @@ CRASH_SCRIPT = textwrap.dedent(
     from pipelines.nightly.runner import run_nightly
     from pipelines.nightly.settings import NightlySettings
     run_nightly(Path(sys.argv[1]), Path(sys.argv[2]), settings=NightlySettings(settle_seconds=0),
-                process=nightly_fakes.fake_process, log=print)
+                process=nightly_fakes.fake_process, log=print, render=None)
     """
 )
 
@@ -323,7 +325,7 @@ def test_crash_in_the_middle_is_completed_by_the_next_run(
     assert crashed.returncode == 3, crashed.stderr
     rows = _datasets(out)
     assert [(r.dataset_id, r.status) for r in rows] == [("night-1", "done"), ("night-2", "running")]
-    summary = run_nightly(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
+    summary = run(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
     assert summary.interrupted == ("night-2",)
     assert {d.dataset_id: d.action for d in summary.datasets} == {
         "night-1": "skip",

@@ -1,0 +1,122 @@
+"""Drift on the digital twin with the real per-dataset pipeline (process_dataset_plain).
+
+Four nights of the same six sensors: three with repeat-level noise only, then a night on which
+sensor SP1's mount has moved by 30 µm in the world frame. The error budget is a quiet one
+(probe noise 0.2 µm, tracker 1 µm + 0.5 µm/m, no non-linearity or flatness error) so that the
+calibration repeatability is a few µm and the 30 µm move stands clear of it; each night is a new
+seed, so probe, hexapod and tracker noise all change between nights.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+
+from pipelines.nightly.runner import NightlySummary, run_nightly
+from pipelines.nightly.settings import NightlySettings
+
+simulation = pytest.importorskip("pipelines.simulation")
+truths = pytest.importorskip("pipelines.simulation.truths")
+
+MOVE_UM = 30.0
+MOVED_SENSOR = "SP1"
+SETTINGS = NightlySettings(settle_seconds=0.0)
+
+
+def _scenario(name: str) -> object:
+    quiet = dataclasses.replace(
+        simulation.ErrorBudget(),
+        sensor_sigma_um=0.1,
+        pose_translation_sigma_um=0.05,
+        pose_rotation_sigma_urad=1.0,
+        cmm_sigma_um=0.2,
+        nonlinearity_um=0.0,
+        flatness_pv_um=0.0,
+        saturation=False,
+        tracker_mpe_um=(1.0, 0.5),
+    )
+    return dataclasses.replace(
+        simulation.SCENARIOS["demo"],
+        name=name,
+        repeats=5,
+        monitoring=False,
+        n_validation_poses=0,
+        sensor_jitter_mm=0.0,  # the end effector is placed the same way every night
+        sensor_jitter_deg=0.0,
+        errors=quiet,
+    )
+
+
+def _night(inbox: Path, out: Path, n: int) -> NightlySummary:
+    sim = simulation.simulate(_scenario(f"night-{n}"), seed=1000 + n)
+    simulation.write_dataset(sim, inbox / f"night-{n}")
+    summary = run_nightly(inbox, out, settings=SETTINGS, log=lambda _: None)
+    processed = summary.by_action("process")
+    assert [(d.dataset_id, d.status) for d in processed] == [(f"night-{n}", "done")]
+    return summary
+
+
+@pytest.mark.slow
+def test_moved_mount_is_flagged_and_repeat_noise_is_not(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    inbox, out = tmp_path / "inbox", tmp_path / "out"
+    for n in (1, 2, 3):
+        _night(inbox, out, n)
+    quiet_nights = [pl.read_csv(out / f"night-{n}" / "drift.csv") for n in (2, 3)]
+    for frame in quiet_nights:
+        assert frame.filter(pl.col("n_history") > 0).height == 6 * 2 * 2  # sensors×frames×refs
+        assert not frame["flagged"].any(), str(frame.filter(pl.col("flagged")).to_dicts())
+
+    moved = tuple(
+        (sid, pos, (o[0] + MOVE_UM / 1000.0, o[1], o[2]) if sid == MOVED_SENSOR else o, t)
+        for sid, pos, o, t in truths.PAPER_TABLE3
+    )
+    monkeypatch.setattr(truths, "PAPER_TABLE3", moved)
+    summary = _night(inbox, out, 4)
+
+    import shutil
+
+    shutil.copytree(out, "/tmp/nx/keep", dirs_exist_ok=True)
+    drift = pl.read_csv(out / "night-4" / "drift.csv")
+    flagged = drift.filter(pl.col("flagged"))
+    assert sorted(flagged.select("sensor_id", "frame", "reference").rows()) == [
+        (MOVED_SENSOR, "wcs", "median"),
+        (MOVED_SENSOR, "wcs", "previous"),
+    ]
+    assert sorted(summary.datasets[-1].flagged) == [
+        f"{MOVED_SENSOR}/weighted/wcs/median",
+        f"{MOVED_SENSOR}/weighted/wcs/previous",
+    ]
+    row = drift.filter(
+        (pl.col("sensor_id") == MOVED_SENSOR)
+        & (pl.col("frame") == "wcs")
+        & (pl.col("reference") == "median")
+    ).row(0, named=True)
+    assert row["n_history"] == 3
+    assert row["shift_o_x_um"] == pytest.approx(MOVE_UM, abs=8.0)  # the move, within noise
+    assert row["shift_o_um"] > row["threshold_o_um"] >= SETTINGS.floor_o_um
+    # thresholds come from the pooled repeatability when it exceeds the floor
+    basis = pl.read_csv(out / "night-4" / "details" / "drift_basis.csv")
+    assert basis.height == 6 * 2 * 2
+    assert (basis["dof"] == 4 * 4).all()  # tonight + 3 earlier nights, 5 repeats each
+    previous = basis.filter(pl.col("reference") == "previous")
+    median = basis.filter(pl.col("reference") == "median")
+    # five repeats a night: sqrt(1/5 + 1/5) < 1 and sqrt(1/5 + (π/2)/15) < 1, so f = 1
+    np.testing.assert_allclose(previous["noise_factor"], 1.0)
+    np.testing.assert_allclose(median["noise_factor"], 1.0)
+    expected = np.maximum(
+        SETTINGS.floor_o_um,
+        SETTINGS.drift_k * basis["noise_factor"] * basis["pooled_sd_o_3d_um"],
+    )
+    np.testing.assert_allclose(basis["threshold_o_um"], expected)
+
+    history = pl.read_csv(out / "night-4" / "details" / "history.csv")
+    sp1 = history.filter((pl.col("sensor_id") == MOVED_SENSOR) & (pl.col("frame") == "wcs"))
+    assert sp1.height == 4  # three earlier nights and tonight, oldest first
+    assert sp1["run_id"][-1] == summary.run_id
+    assert (sp1["finished_at"].sort() == sp1["finished_at"]).all()
