@@ -1,9 +1,9 @@
 """The ``microdisp`` command.
 
-    microdisp simulate data/my-twin --scenario demo --seed 2021   # make a dataset with the digital twin
-    microdisp validate data/my-twin                               # check it without calibrating
-    microdisp run data/my-twin --out reports                      # calibrate, register, monitor, report
-    microdisp report reports/<dataset id>                         # re-render the report only
+    microdisp simulate data/twin --scenario demo --seed 2021   # a dataset from the digital twin
+    microdisp validate data/twin                               # check it without calibrating
+    microdisp run data/twin --out reports                      # calibrate ... report
+    microdisp report reports/<dataset id>                      # re-render the report only
 
 Exit codes (DATASET.md): 0 every sensor succeeded, 2 some sensors failed (the others are written and
 run.json says why), 1 nothing could be done (for example an unreadable manifest).
@@ -56,9 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="microdisp",
         description=(
-            "In situ calibration of proximity sensors (probe base point O, beam direction t) from "
-            "hexapod poses of a calibration plane, registration to the world frame by laser-tracker "
-            "datum holes, 3-D microdisplacement monitoring and accuracy reports "
+            "In situ calibration of proximity sensors (probe base point O, beam direction t) "
+            "from hexapod poses of a calibration plane, registration to the world frame by "
+            "laser-tracker datum holes, 3-D microdisplacement monitoring and accuracy reports "
             "(Jia et al., Engineering 2021). Lengths in mm, errors in µm, angles in degrees."
         ),
         epilog=(
@@ -82,7 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     run.add_argument("dataset", type=Path, help="the dataset folder (holds dataset.toml)")
-    run.add_argument("--out", type=Path, default=Path("reports"), help="results root (default: reports/)")
+    run.add_argument(
+        "--out", type=Path, default=Path("reports"), help="results root (default: reports/)"
+    )
     run.add_argument("--bins", type=int, help="K of Eq. 18 (default: dataset.toml, else 20)")
     run.add_argument(
         "--epsilon-mm",
@@ -106,8 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "Read and validate every table of a dataset folder, report quarantined rows per rule, "
             "and decide for every sensor whether its poses can determine O and t and whether its "
-            "station's datum holes can register it. Exit 0 when everything can be processed, 2 when "
-            "some sensors would fail, 1 when the dataset cannot be read."
+            "station's datum holes can register it. Exit 0 when everything can be processed, "
+            "2 when some sensors would fail, 1 when the dataset cannot be read."
         ),
     )
     validate.add_argument("dataset", type=Path, help="the dataset folder (holds dataset.toml)")
@@ -117,8 +119,8 @@ def build_parser() -> argparse.ArgumentParser:
         "simulate",
         help="write a dataset folder from the digital twin (truth written beside it)",
         description=(
-            "Generate a complete dataset folder from chosen truths with the digital twin; the truth "
-            "goes to OUT.truth.json beside the folder, never inside it."
+            "Generate a complete dataset folder from chosen truths with the digital twin; the "
+            "truth goes to OUT.truth.json beside the folder, never inside it."
         ),
     )
     simulate.add_argument("out", type=Path, help="the dataset folder to create")
@@ -221,9 +223,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from pipelines.simulation.writer import write_dataset
 
     if args.scenario not in SCENARIOS:
+        known = ", ".join(sorted(SCENARIOS))
         print(
-            f"microdisp: unknown scenario {args.scenario!r}; choose one of {', '.join(sorted(SCENARIOS))}",
-            file=sys.stderr,
+            f"microdisp: unknown scenario {args.scenario!r}; choose one of {known}", file=sys.stderr
         )
         return 1
     folder = write_dataset(simulate(SCENARIOS[args.scenario], args.seed), args.out)

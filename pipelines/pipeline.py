@@ -11,7 +11,6 @@ import logging
 import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TypeVar
 
 import numpy as np
 import polars as pl
@@ -27,7 +26,6 @@ from pipelines.accuracy import (
 )
 from pipelines.calibration import CalibrationResult, Method, calibrate, pose_planes
 from pipelines.errors import MicrodispError
-from pipelines.geometry import Plane
 from pipelines.iotools import Dataset
 from pipelines.monitoring import MonitoringResult, displacements_um, summarise_monitoring
 from pipelines.registration import Registration, register_station, to_wcs
@@ -36,7 +34,6 @@ from pipelines.settings import DEFAULT_BINS, RunSettings
 log = logging.getLogger("microdisp")
 
 METHODS: tuple[Method, Method] = ("weighted", "unweighted")
-T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -83,7 +80,7 @@ def resolve_settings(dataset: Dataset, settings: RunSettings | None) -> Resolved
     )
 
 
-def guarded(sensor_id: str, stage: str, work: Callable[[], T]) -> T | Failure:
+def guarded[T](sensor_id: str, stage: str, work: Callable[[], T]) -> T | Failure:
     """Run one sensor's stage; a deliberate error or a bug becomes a Failure, never a crash."""
     try:
         return work()
@@ -163,7 +160,9 @@ def calibrate_job(
 
     def work() -> CalibrationResult:
         spec = dataset.sensors[job.sensor_id]
-        normals, offsets, delta = sensor_planes(dataset, job.sensor_id, job.repeat, settings.pivot_mm)
+        normals, offsets, delta = sensor_planes(
+            dataset, job.sensor_id, job.repeat, settings.pivot_mm
+        )
         seed = None
         if spec.nominal_origin_mm is not None and spec.nominal_direction is not None:
             seed = (spec.nominal_origin_mm, spec.nominal_direction)
@@ -185,7 +184,7 @@ def calibrate_job(
 
 
 def register_sensor(dataset: Dataset, sensor_id: str) -> Registration | Failure | None:
-    """CPCS → WCS for one sensor's station (METHOD.md §5); None when the dataset has no tracker data."""
+    """CPCS → WCS for one sensor's station (METHOD.md §5); None without tracker data."""
     if dataset.holes_cpcs is None or dataset.holes_wcs is None:
         return None
 
@@ -194,7 +193,9 @@ def register_sensor(dataset: Dataset, sensor_id: str) -> Registration | Failure 
         joined = tracker.join(dataset.holes_cpcs, on="hole_id", suffix="_cpcs")  # type: ignore[arg-type]
         if joined.height < tracker.height:
             missing = sorted(set(tracker["hole_id"]) - set(joined["hole_id"]))
-            log.warning("station %s: holes %s are not in calibration/datum_holes.csv", sensor_id, missing)
+            log.warning(
+                "station %s: holes %s are not in calibration/datum_holes.csv", sensor_id, missing
+            )
         u = joined["u_mm"].to_numpy() if "u_mm" in joined.columns else None
         if u is not None and not np.all(np.isfinite(u)):
             u = None
@@ -351,7 +352,9 @@ def monitor_sensor(
 
     def work() -> MonitoringOutcome:
         frame = "wcs" if params.direction_wcs is not None else "cpcs"
-        direction = params.direction_wcs if params.direction_wcs is not None else params.direction_cpcs
+        direction = (
+            params.direction_wcs if params.direction_wcs is not None else params.direction_cpcs
+        )
         time_s = stream["time_s"].to_numpy()
         delta = stream["delta_mm"].to_numpy()
         result = summarise_monitoring(

@@ -2,8 +2,8 @@
 
 The orchestration is written once, here, against an :class:`Executor` that says how a batch of
 per-sensor work is carried out: in sequence (:data:`PLAIN`, no Prefect) or as mapped Prefect tasks
-(``pipelines.flows.dataset``). Results are written atomically: into a temporary folder that is renamed
-into place only when everything is written.
+(``pipelines.flows.dataset``). Results are written atomically: into a temporary folder that is
+renamed into place only when everything is written.
 """
 
 from __future__ import annotations
@@ -111,7 +111,9 @@ class Executor(Protocol):
 class SequentialExecutor:
     """Calls in sequence in this process: no Prefect."""
 
-    def map(self, name: str, fn: Callable[[T], U], items: Sequence[T], progress: Progress) -> list[U]:
+    def map(
+        self, name: str, fn: Callable[[T], U], items: Sequence[T], progress: Progress
+    ) -> list[U]:
         out = []
         for item in items:
             out.append(fn(item))
@@ -184,7 +186,10 @@ def run_dataset(
 
     with timings.stage("validate", progress, len(dataset.sensors)):
         for failure in executor.map(
-            "validate", lambda sid: validate_sensor(dataset, sid, resolved), list(dataset.sensors), progress
+            "validate",
+            lambda sid: validate_sensor(dataset, sid, resolved),
+            list(dataset.sensors),
+            progress,
         ):
             if failure is not None:
                 record.fail(failure)
@@ -224,18 +229,22 @@ def run_dataset(
 
     params_list = sorted(record.parameters.values(), key=lambda p: (p.sensor_id, p.method))
     with timings.stage("accuracy", progress, len(params_list)):
-        for outcome in executor.map(
+        for assessed in executor.map(
             "accuracy", lambda p: assess_accuracy(dataset, p, resolved), params_list, progress
         ):
-            if isinstance(outcome, AccuracyOutcome):
-                record.accuracy[(outcome.sensor_id, outcome.method)] = outcome
+            if isinstance(assessed, AccuracyOutcome):
+                record.accuracy[(assessed.sensor_id, assessed.method)] = assessed
             else:
-                record.fail(outcome)
+                record.fail(assessed)
 
     # A sensor whose station could not be registered is not monitored: its displacements would
     # be in CPCS beside the others' WCS ones.
-    unregistered = {f.sensor_id for fs in record.failures.values() for f in fs if f.stage == "registration"}
-    weighted = [p for p in params_list if p.method == METHODS[0] and p.sensor_id not in unregistered]
+    unregistered = {
+        f.sensor_id for fs in record.failures.values() for f in fs if f.stage == "registration"
+    }
+    weighted = [
+        p for p in params_list if p.method == METHODS[0] and p.sensor_id not in unregistered
+    ]
     with timings.stage("monitoring", progress, len(weighted)):
         for outcome in executor.map(
             "monitoring", lambda p: monitor_sensor(dataset, p, resolved), weighted, progress
@@ -249,9 +258,10 @@ def run_dataset(
     exit_code = EXIT_OK if all(s == "ok" for s in status.values()) else EXIT_SOME_FAILED
     if not any(s == "ok" for s in status.values()):
         exit_code = EXIT_NOTHING_DONE if not record.calibrations else EXIT_SOME_FAILED
-    with timings.stage("write", progress, 1), atomic_results_dir(
-        Path(out_dir), dataset.manifest.dataset_id
-    ) as tmp:
+    with (
+        timings.stage("write", progress, 1),
+        atomic_results_dir(Path(out_dir), dataset.manifest.dataset_id) as tmp,
+    ):
         quarantine = write_results(tmp, dataset, record)
         write_json(
             run_json(dataset, record, resolved, status, exit_code, timings, started, quarantine),
@@ -266,14 +276,15 @@ def run_dataset(
                     record.warnings.append(f"report not rendered: {type(error).__name__}: {error}")
             # run.json again so that it holds the report's timing and any report warning
             write_json(
-                run_json(dataset, record, resolved, status, exit_code, timings, started, quarantine),
+                run_json(
+                    dataset, record, resolved, status, exit_code, timings, started, quarantine
+                ),
                 tmp / "run.json",
             )
     results_dir = Path(out_dir) / dataset.manifest.dataset_id
     failed = [sid for sid, s in status.items() if s != "ok"]
-    message = (
-        f"{len(status) - len(failed)} of {len(status)} sensors calibrated"
-        + (f"; failed: {', '.join(failed)}" if failed else "")
+    message = f"{len(status) - len(failed)} of {len(status)} sensors calibrated" + (
+        f"; failed: {', '.join(failed)}" if failed else ""
     )
     return RunOutcome(
         dataset_id=dataset.manifest.dataset_id,

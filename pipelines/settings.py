@@ -4,7 +4,9 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 DEFAULT_BINS = 20  # K of Eq. 18, as in the paper's Fig. 7
-DEFAULT_SETTLED_FRACTION = 0.25  # final part of a stage whose median gives "D (Aft.)" (METHOD.md §6)
+DEFAULT_SETTLED_FRACTION = (
+    0.25  # final part of a stage whose median gives "D (Aft.)" (METHOD.md §6)
+)
 DEFAULT_TOLERANCE_UM = 76.0  # tooling-inspection requirement quoted by the paper
 DEFAULT_HOLDOUT_FOLDS = 5
 DEFAULT_TRACKER_MPE_UM = (15.0, 6.0)  # laser tracker MPE ±(15 µm + 6 µm/m)

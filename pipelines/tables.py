@@ -6,6 +6,8 @@ absent is still written with its header (DATASET.md).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 import polars as pl
 
@@ -13,6 +15,7 @@ from pipelines.iotools import Dataset
 from pipelines.pipeline import METHODS, RunRecord
 
 UM_PER_MM = 1e3
+PolarsType = pl.DataType | type[pl.DataType]
 
 CALIBRATION_SCHEMA = {
     "sensor_id": pl.String,
@@ -123,7 +126,7 @@ UNCERTAINTY_SCHEMA = {
 }
 
 
-def frame_of(rows: list[dict[str, object]], schema: dict[str, pl.DataType | type]) -> pl.DataFrame:
+def frame_of(rows: list[dict[str, object]], schema: Mapping[str, PolarsType]) -> pl.DataFrame:
     return pl.DataFrame(rows, schema=schema, orient="row") if rows else pl.DataFrame(schema=schema)
 
 
@@ -143,10 +146,7 @@ def removed_before_fit(dataset: Dataset) -> dict[tuple[str, int], int]:
     if not frames:
         return {}
     counts = pl.concat(frames).drop_nulls("sensor_id").group_by("sensor_id", "repeat").len()
-    return {
-        (sid, int(rep)): int(n)
-        for sid, rep, n in counts.iter_rows()
-    }
+    return {(sid, int(rep)): int(n) for sid, rep, n in counts.iter_rows()}
 
 
 def calibration_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
@@ -261,8 +261,10 @@ def monitoring_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
 
 
 def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame]:
-    """Per-sample detail for the report and the registry, keyed by path inside the results folder."""
-    samples, bins, uncertainty = [], [], []
+    """Per-sample detail for the report and the registry, keyed by path in the results folder."""
+    samples: list[pl.DataFrame] = []
+    bins: list[dict[str, object]] = []
+    uncertainty: list[dict[str, object]] = []
     for (sensor_id, repeat, method), result in sorted(record.calibrations.items()):
         n = result.n_samples
         samples.append(
@@ -316,7 +318,9 @@ def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame
             "residual_um": float(norm),
         }
         for sensor_id, reg in record.registrations.items()
-        for hole_id, res, norm in zip(reg.hole_ids, reg.residuals_um, reg.residual_norm_um, strict=True)
+        for hole_id, res, norm in zip(
+            reg.hole_ids, reg.residuals_um, reg.residual_norm_um, strict=True
+        )
     ]
     errors = [
         pl.DataFrame(
@@ -359,5 +363,5 @@ def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame
     }
 
 
-def concat(frames: list[pl.DataFrame], schema: dict[str, pl.DataType | type]) -> pl.DataFrame:
+def concat(frames: list[pl.DataFrame], schema: Mapping[str, PolarsType]) -> pl.DataFrame:
     return pl.concat(frames) if frames else pl.DataFrame(schema=schema)

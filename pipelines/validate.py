@@ -46,7 +46,8 @@ def validate_dataset(path: Path) -> ValidationSummary:
         .to_dict(as_series=False)
     )
     per_sensor = {
-        sid: (n, r) for sid, n, r in zip(counts["sensor_id"], counts["n"], counts["repeats"], strict=True)
+        sid: (n, r)
+        for sid, n, r in zip(counts["sensor_id"], counts["n"], counts["repeats"], strict=True)
     }
     checks = []
     for sid in dataset.sensors:
@@ -69,10 +70,16 @@ def summarise_validation(summary: ValidationSummary) -> str:
         f"dataset {ds.manifest.dataset_id} ({ds.root})",
         f"  content hash {ds.content_hash}",
         f"  {len(ds.sensors)} sensors, {ds.poses.height} calibration samples accepted",
-        "  datum holes: " + ("yes (results in WCS)" if ds.holes_wcs is not None else "none (results in CPCS)"),
-        "  validation planes: " + ("yes" if ds.validation_planes is not None else "none (hold-out accuracy)"),
+        "  datum holes: "
+        + ("yes (results in WCS)" if ds.holes_wcs is not None else "none (results in CPCS)"),
+        "  validation planes: "
+        + ("yes" if ds.validation_planes is not None else "none (hold-out accuracy)"),
         "  monitoring: "
-        + (f"{len(ds.stages)} stages" if ds.stages and ds.monitoring_distances is not None else "none"),
+        + (
+            f"{len(ds.stages)} stages"
+            if ds.stages and ds.monitoring_distances is not None
+            else "none"
+        ),
     ]
     if ds.quarantine:
         lines.append("quarantined rows (excluded, written to quarantine/ by a run):")
@@ -83,7 +90,10 @@ def summarise_validation(summary: ValidationSummary) -> str:
     for check in summary.sensors:
         verdict = "ok" if not check.problem else f"WILL FAIL: {check.problem}"
         lines.append(
-            f"  {check.sensor_id:<12} {check.n_samples:>7} samples, {check.n_repeats} repeat(s)  {verdict}"
+            f"  {check.sensor_id:<12} {check.n_samples:>7} samples, "
+            f"{check.n_repeats} repeat(s)  {verdict}"
         )
-    lines.append("verdict: " + ("every sensor can be processed" if summary.ok else "some sensors will fail"))
+    lines.append(
+        "verdict: " + ("every sensor can be processed" if summary.ok else "some sensors will fail")
+    )
     return "\n".join(lines)

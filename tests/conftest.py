@@ -1,4 +1,4 @@
-"""Suite-wide settings: keep Prefect offline and quiet; its harness only where a test asks for it."""
+"""Suite-wide settings: Prefect offline and quiet; its harness only where a test asks for it."""
 
 import os
 

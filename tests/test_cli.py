@@ -34,7 +34,9 @@ def test_console_script_is_installed() -> None:
     assert completed.stdout.startswith("microdisp ")
 
 
-def test_simulate_then_validate_then_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_simulate_then_validate_then_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     folder = tmp_path / "twin"
     assert main(["simulate", str(folder), "--scenario", "noise-only", "--seed", "3"]) == 0
     assert (folder / "dataset.toml").is_file()
@@ -57,9 +59,18 @@ def test_unknown_scenario_is_refused(capsys: pytest.CaptureFixture[str], tmp_pat
     assert "unknown scenario 'nope'; choose one of" in capsys.readouterr().err
 
 
-def test_run_exit_code_2_when_a_sensor_fails(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_run_exit_code_2_when_a_sensor_fails(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     code = main(
-        ["run", str(CORPUS / "translation_only_poses"), "--out", str(tmp_path), "--no-prefect", "--no-report"]
+        [
+            "run",
+            str(CORPUS / "translation_only_poses"),
+            "--out",
+            str(tmp_path),
+            "--no-prefect",
+            "--no-report",
+        ]
     )
     assert code == 2
     out = capsys.readouterr().out

@@ -37,7 +37,10 @@ def test_valid_dataset_calibrates_both_sensors(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("case", "message"),
     [
-        ("missing_sensors_csv", r"^file sensors\.csv: required file is missing \(the sensor registry\)$"),
+        (
+            "missing_sensors_csv",
+            r"^file sensors\.csv: required file is missing \(the sensor registry\)$",
+        ),
         (
             "missing_column",
             r"^file calibration/poses\.csv, column 'delta_mm': required column is missing",
@@ -78,7 +81,8 @@ def test_structural_defect_stops_the_run_with_file_column_line(
         (
             "collinear_holes",
             "S1",
-            r"^registration: station S1: points are collinear: rotation about their line is undetermined",
+            r"^registration: station S1: points are collinear: "
+            r"rotation about their line is undetermined",
         ),
         (
             "translation_only_poses",

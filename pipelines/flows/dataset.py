@@ -22,28 +22,42 @@ from pipelines.settings import RunSettings
 T = TypeVar("T")
 U = TypeVar("U")
 
-__all__ = ["RunOutcome", "RunSettings", "process_dataset", "process_dataset_plain", "using_progress"]
+__all__ = [
+    "RunOutcome",
+    "RunSettings",
+    "process_dataset",
+    "process_dataset_plain",
+    "using_progress",
+]
 
 _progress: list[Progress] = []
 _render: list[Callable[[Path], Any] | None] = []
 
 
 @task(cache_policy=NO_CACHE, persist_result=False)
-def _stage_task(fn: Callable[[T], U], item: T) -> U:
+def _stage_task[T, U](fn: Callable[[T], U], item: T) -> U:
     return fn(item)
 
 
 def _label(item: object) -> str:
-    parts = [str(getattr(item, name)) for name in ("sensor_id", "repeat", "method") if hasattr(item, name)]
+    parts = [
+        str(getattr(item, name))
+        for name in ("sensor_id", "repeat", "method")
+        if hasattr(item, name)
+    ]
     return "-".join(parts) if parts else str(item)
 
 
 class PrefectExecutor:
     """Each item of a stage becomes one Prefect task run, submitted to the flow's task runner."""
 
-    def map(self, name: str, fn: Callable[[T], U], items: Sequence[T], progress: Progress) -> list[U]:
+    def map(
+        self, name: str, fn: Callable[[T], U], items: Sequence[T], progress: Progress
+    ) -> list[U]:
         futures = [
-            _stage_task.with_options(name=name, task_run_name=f"{name}[{_label(item)}]").submit(fn, item)
+            _stage_task.with_options(name=name, task_run_name=f"{name}[{_label(item)}]").submit(
+                fn, item
+            )
             for item in items
         ]
         out = []
@@ -54,7 +68,9 @@ class PrefectExecutor:
 
 
 @contextmanager
-def using_progress(progress: Progress, render: Callable[[Path], Any] | None = None) -> Iterator[None]:
+def using_progress(
+    progress: Progress, render: Callable[[Path], Any] | None = None
+) -> Iterator[None]:
     """Hand a progress display and a report renderer to the flow without making them parameters."""
     _progress.append(progress)
     _render.append(render)
@@ -67,14 +83,14 @@ def using_progress(progress: Progress, render: Callable[[Path], Any] | None = No
 
 @flow(
     name="calibrate-dataset",
-    task_runner=ThreadPoolTaskRunner(max_workers=2),  # type: ignore[arg-type]
+    task_runner=ThreadPoolTaskRunner(max_workers=2),
     validate_parameters=False,
     log_prints=True,
 )
 def process_dataset(
     dataset_dir: Path, out_dir: Path, *, settings: RunSettings | None = None
 ) -> RunOutcome:
-    """Calibrate, register, assess and monitor every sensor of one dataset; write its results folder."""
+    """Calibrate, register, assess and monitor every sensor of a dataset; write its results."""
     return run_dataset(
         Path(dataset_dir),
         Path(out_dir),

@@ -31,7 +31,9 @@ class Plane:
             raise ValueError(f"plane normal must be 3 finite numbers, got {n!r}")
         norm = float(np.linalg.norm(n))
         if norm == 0.0:
-            raise DegenerateGeometryError("plane normal (nx, ny, nz) is zero: the plane is undefined")
+            raise DegenerateGeometryError(
+                "plane normal (nx, ny, nz) is zero: the plane is undefined"
+            )
         return cls(normal=n / norm, offset_mm=float(offset_mm) / norm)
 
     def signed_distance_mm(self, points_mm: ArrayLike) -> NDArray[np.float64]:

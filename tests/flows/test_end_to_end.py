@@ -47,7 +47,11 @@ def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def check_recovery(
-    table: pl.DataFrame, truth: dict, frame: str, atol_origin_um: float, atol_direction_deg: float  # type: ignore[type-arg]
+    table: pl.DataFrame,
+    truth: dict,
+    frame: str,
+    atol_origin_um: float,
+    atol_direction_deg: float,  # type: ignore[type-arg]
 ) -> None:
     for row in table.filter(pl.col("frame") == frame).iter_rows(named=True):
         sensor = truth["sensors"][row["sensor_id"]]
@@ -89,7 +93,9 @@ def test_prefect_flow_recovers_the_twin_exactly_and_writes_every_file(tmp_path: 
     for row in monitoring.iter_rows(named=True):
         stage = truth["sensors"][row["sensor_id"]]["monitoring"]["stages"][row["stage"]]
         measured = np.array([row["dx_um"], row["dy_um"], row["dz_um"]])
-        np.testing.assert_allclose(measured, stage["displacement_wcs_um"], atol=ATOL_DISPLACEMENT_UM)
+        np.testing.assert_allclose(
+            measured, stage["displacement_wcs_um"], atol=ATOL_DISPLACEMENT_UM
+        )
 
     record = json.loads((results / "run.json").read_text())
     assert record["dataset"]["content_hash"] == outcome.content_hash
@@ -122,14 +128,17 @@ def test_noise_only_twin_errors_stay_within_the_predicted_uncertainty(tmp_path: 
     # WCS adds the registration: a point inside the datum-hole pattern is moved by less than the
     # tracker's per-hole noise, which the registration's residual RMS measures; 3 × RMS bounds it.
     record = json.loads((results / "run.json").read_text())
-    wcs = calibration.filter(pl.col("frame") == "wcs").join(sd, on=["sensor_id", "repeat", "method"])
+    wcs = calibration.filter(pl.col("frame") == "wcs").join(
+        sd, on=["sensor_id", "repeat", "method"]
+    )
     for row in wcs.iter_rows(named=True):
         sensor = truth["sensors"][row["sensor_id"]]
         origin = np.array([row["o_x_mm"], row["o_y_mm"], row["o_z_mm"]])
         sigma_um = np.array([row["sd_o_x_um"], row["sd_o_y_um"], row["sd_o_z_um"]])
-        bound_um = K_SIGMA * np.linalg.norm(sigma_um) + 3 * record["sensors"][row["sensor_id"]][
-            "registration_rms_um"
-        ]
+        bound_um = (
+            K_SIGMA * np.linalg.norm(sigma_um)
+            + 3 * record["sensors"][row["sensor_id"]]["registration_rms_um"]
+        )
         error_um = np.linalg.norm(origin - np.array(sensor["origin_wcs_mm"])) * 1e3
         assert error_um < bound_um, (row["sensor_id"], error_um, bound_um)
 
