@@ -18,6 +18,7 @@ from typing import Any
 import matplotlib as mpl
 import numpy as np
 import polars as pl
+from matplotlib.artist import Artist
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
@@ -49,6 +50,38 @@ def _grid(n_panels: int, ncols: int, row_height_in: float) -> tuple[Figure, list
     for extra in axes[n_panels:]:
         extra.set_visible(False)
     return figure, axes[:n_panels]
+
+
+def tag_method(artist: Artist, method: str, key: str) -> None:
+    """Mark an artist as drawing ``method``: gid ``method:<name>:<key>``.
+
+    The gid becomes an SVG id, so ``key`` must be unique within the figure.
+    """
+    artist.set_gid(f"method:{method}:{key}")
+
+
+def method_of(artist: Artist) -> str | None:
+    """The method an artist was tagged with by :func:`tag_method`, or None."""
+    gid = artist.get_gid()
+    if not gid or not gid.startswith("method:"):
+        return None
+    return gid.split(":")[1]
+
+
+_ID = re.compile(r'\bid="([^"]+)"')
+
+
+def _prefix_ids(svg: str, prefix: str) -> str:
+    """Prefix every id of an SVG and the references to it, so inlined figures never clash."""
+    ids = set(_ID.findall(svg))
+
+    def rename(match: re.Match[str]) -> str:
+        head, name, tail = match.group(1), match.group(2), match.group(3)
+        return f"{head}{prefix}-{name}{tail}" if name in ids else match.group(0)
+
+    svg = re.sub(r'(\bid=")([^"]+)(")', rename, svg)
+    svg = re.sub(r"(url\(#)([^)]+)(\))", rename, svg)
+    return re.sub(r'(href="#)([^"]+)(")', rename, svg)
 
 
 _LONG_DECIMAL = re.compile(r"-?\d+\.\d{3,}")
@@ -83,7 +116,7 @@ def to_svg(figure: Figure, name: str) -> str:
     buffer = io.StringIO()
     with _style({"svg.hashsalt": f"microdisp-{name}"}):
         figure.savefig(buffer, format="svg", metadata={"Date": None})
-    text = _compact(buffer.getvalue())
+    text = _prefix_ids(_compact(buffer.getvalue()), name)
     text = text[text.index("<svg") :]
     return re.sub(r"<svg ", f'<svg role="img" aria-labelledby="{name}-caption" ', text, count=1)
 
@@ -223,7 +256,7 @@ def residual_figure(
                     markerfacecolor="none" if method != "weighted" else style.color,
                     label=mpl_text(method),
                 )
-                line.set_gid(f"method:{method}")
+                tag_method(line, method, f"points-{index}")
             eps = epsilon_um.get(sensor)
             if eps is not None and math.isfinite(eps) and eps > 0:
                 for sign in (1.0, -1.0):
@@ -305,8 +338,9 @@ def accuracy_figure(accuracy: pl.DataFrame, sensors: list[str]) -> Figure | None
                 whiskerprops={"color": style.color, "linestyle": style.linestyle},
                 capprops={"color": style.color},
             )
-            for artist in [*drawn["boxes"], *drawn["medians"], *drawn["whiskers"]]:
-                artist.set_gid(f"method:{method}")
+            for kind in ("boxes", "medians", "whiskers"):
+                for k, artist in enumerate(drawn[kind]):
+                    tag_method(artist, method, f"{kind}-{k}")
             drawn["boxes"][0].set_label(mpl_text(method))
         ax.axhline(0.0, color="#000000", linewidth=0.5)
         ax.set_xticks(range(len(present)), [mpl_text(s) for s in present])

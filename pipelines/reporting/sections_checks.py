@@ -45,7 +45,8 @@ def accuracy_section(facts: Facts) -> Section:
             "accuracy",
             title,
             empty_reason=(
-                "accuracy.csv has no rows: the dataset has no validation planes (validation/) and no "
+                "accuracy.csv has no rows: the dataset has no validation planes (validation/) and "
+                "no "
                 "hold-out errors were written, so no accuracy figure can be stated."
             ),
         )
@@ -73,7 +74,8 @@ def accuracy_section(facts: Facts) -> Section:
                 figure,
                 "fig-accuracy",
                 (
-                    "Accuracy per sensor, weighted (hatched /, solid median) vs unweighted (hatched \\, "
+                    "Accuracy per sensor, weighted (hatched /, solid median) vs unweighted "
+                    "(hatched \\, "
                     "dashed median); box Q1–median–Q3 and whiskers at min and max, drawn from "
                     "accuracy.csv."
                 ),
@@ -224,7 +226,8 @@ def budget_section(facts: Facts) -> Section:
         (
             Cell("3-D monitoring error", header=True),
             Cell(
-                f"worst |e| of the weighted method ({worst.sensor_id}: {fmt_q(worst.signed_um, 'um')}"
+                f"worst |e| of the weighted method ({worst.sensor_id}: "
+                f"{fmt_q(worst.signed_um, 'um')}"
                 ", accuracy.csv)"
             ),
             num(fmt(budget.monitoring_um, "um")),

@@ -179,7 +179,8 @@ def summary_section(facts: Facts) -> Section:
         elif frame == "wcs":
             blocks.append(
                 Paragraph(
-                    "No WCS parameters: calibration.csv has no rows with frame = wcs (no laser-tracker "
+                    "No WCS parameters: calibration.csv has no rows with frame = wcs (no "
+                    "laser-tracker "
                     "datum holes in the dataset), so results stay in CPCS.",
                     "empty",
                 )
@@ -292,7 +293,8 @@ def repeatability_section(facts: Facts) -> Section:
     )
     caption = (
         "Mean and standard deviation over repeated calibration runs (repeatability.csv; frame: "
-        f"{repeatability_frame(facts, repeated)}): SD of O per axis (ddof = 1), angular SD of t about its mean "
+        f"{repeatability_frame(facts, repeated)}): SD of O per axis (ddof = 1), angular SD of t "
+        "about its mean "
         "direction. Sensors with a single run are omitted."
     )
     return Section(

@@ -29,7 +29,8 @@ def monitoring_section(facts: Facts) -> Section:
             "monitoring",
             title,
             empty_reason=(
-                "No monitoring data: monitoring.csv has no rows and details/monitoring_series.parquet "
+                "No monitoring data: monitoring.csv has no rows and "
+                "details/monitoring_series.parquet "
                 "is absent or empty (the dataset has no monitoring/ folder)."
             ),
         )
@@ -37,7 +38,8 @@ def monitoring_section(facts: Facts) -> Section:
     settled = facts.settings.get("settled_fraction")
     blocks: list[Block] = [
         Paragraph(
-            "Offset δ − δ_ref of each sensor, δ_ref being the median reading of the baseline stage ("
+            "Offset δ − δ_ref of each sensor, δ_ref being the median reading of the baseline "
+            "stage ("
             + (
                 f"“{baseline}”, set in the run's settings"
                 if baseline
@@ -63,9 +65,10 @@ def monitoring_section(facts: Facts) -> Section:
                     figure,
                     "fig-monitoring",
                     (
-                        "Offset per positioner over the elapsed time (details/monitoring_series.parquet); "
-                        "stages shaded alternately grey and white, names on the top panel (details/stages.csv)."
-                        + decimated
+                        "Offset per positioner over the elapsed time "
+                        "(details/monitoring_series.parquet); "
+                        "stages shaded alternately grey and white, names on the top panel "
+                        "(details/stages.csv)." + decimated
                     ),
                 )
             )

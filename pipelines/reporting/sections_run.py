@@ -175,7 +175,8 @@ def problems_section(facts: Facts, notes: list[str]) -> Section:
             "problems",
             "Problems",
             empty_reason=(
-                "None: every sensor calibrated, no input rows were quarantined and the run recorded "
+                "None: every sensor calibrated, no input rows were quarantined and the run "
+                "recorded "
                 "no warnings."
             ),
         )

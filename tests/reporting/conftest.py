@@ -10,10 +10,16 @@ numbers are synthetic (seeded numpy), built so the tables agree with the detail 
 from __future__ import annotations
 
 import json
+import os
+import re
 import shutil
+import subprocess
+import tempfile
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import polars as pl
@@ -51,7 +57,7 @@ class Names:
 
 
 def _unit(vector: np.ndarray) -> np.ndarray:
-    return vector / np.linalg.norm(vector)
+    return np.asarray(vector / np.linalg.norm(vector), dtype=float)
 
 
 def _write_csv(frame: pl.DataFrame, path: Path) -> None:
@@ -408,7 +414,7 @@ def write_full_results(folder: Path, names: Names = Names(), seed: int = 7) -> P
             "message": names.failed_message,
             "positioner": positioner,
         }
-    settings = {
+    settings: dict[str, object] = {
         "bins": BINS,
         "epsilon_mm": None,
         "pivot_mm": [0.0, 0.0, 0.0],
@@ -466,7 +472,7 @@ def write_minimal_results(folder: Path, seed: int = 3) -> Path:
         }
         for s, p in sensors.items()
     }
-    settings = {
+    settings: dict[str, object] = {
         "bins": BINS,
         "epsilon_mm": None,
         "pivot_mm": [0.0, 0.0, 12.5],
@@ -542,3 +548,159 @@ def hostile_results(tmp_path: Path) -> Path:
         warning="<script>document.title='pwned'</script> & more",
     )
     return write_full_results(tmp_path / "hostile", names)
+
+
+# --- headless Chromium -------------------------------------------------------------------------
+
+CHROMIUM_FLAGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+)
+BROWSER_TIMEOUT_S = 60.0
+
+
+class Chromium:
+    """Debian's chromium, headless, every call bounded by a timeout."""
+
+    def __init__(self, executable: str, scratch: Path) -> None:
+        self.executable = executable
+        self.scratch = scratch
+
+    def _profile(self) -> str:
+        return tempfile.mkdtemp(dir=self.scratch, prefix="profile-")
+
+    def _run(self, *arguments: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [self.executable, *CHROMIUM_FLAGS, f"--user-data-dir={self._profile()}", *arguments],
+            capture_output=True,
+            text=True,
+            timeout=BROWSER_TIMEOUT_S,
+            check=False,
+        )
+
+    def screenshot(self, url: str, png: Path) -> subprocess.CompletedProcess[str]:
+        """Screenshot ``url`` at 1280 × 2000 px into ``png``."""
+        return self._run(f"--screenshot={png}", "--window-size=1280,2000", url)
+
+    def dump_dom(self, url: str) -> str:
+        """The DOM after parsing, serialised."""
+        return self._run("--dump-dom", url).stdout
+
+    def console_errors(self, url: str) -> list[str]:
+        """Console errors, uncaught exceptions and failed loads, via the DevTools protocol.
+
+        Falls back to scanning ``--enable-logging=stderr`` for console lines (every line counts
+        as an error: the report contains no script that could log) when no websocket client is
+        installed.
+        """
+        try:
+            from websockets.sync.client import connect
+        except ImportError:  # pragma: no cover - websockets comes with prefect
+            result = self._run("--enable-logging=stderr", "--v=0", "--dump-dom", url)
+            return [line for line in result.stderr.splitlines() if ":CONSOLE" in line]
+        process = subprocess.Popen(
+            [
+                self.executable,
+                *CHROMIUM_FLAGS,
+                f"--user-data-dir={self._profile()}",
+                "--remote-debugging-port=0",
+                "about:blank",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            endpoint = self._devtools_endpoint(process)
+            with connect(endpoint, max_size=None, open_timeout=BROWSER_TIMEOUT_S) as socket:
+                return _collect_errors(socket, url)
+        finally:
+            process.kill()
+            process.wait(timeout=BROWSER_TIMEOUT_S)
+
+    @staticmethod
+    def _devtools_endpoint(process: subprocess.Popen[str]) -> str:
+        deadline = time.monotonic() + BROWSER_TIMEOUT_S
+        assert process.stderr is not None
+        while time.monotonic() < deadline:
+            line = process.stderr.readline()
+            if not line and process.poll() is not None:
+                break
+            match = re.search(r"DevTools listening on (ws://\S+)", line)
+            if match:
+                return match.group(1)
+        raise RuntimeError("chromium did not print its DevTools endpoint")
+
+
+def _collect_errors(socket: Any, url: str) -> list[str]:
+    """Open ``url`` in a new target and gather error-level events until load + 1 s."""
+    counter = iter(range(1, 10_000))
+    session: str | None = None
+
+    def send(method: str, params: dict[str, Any] | None = None) -> int:
+        message: dict[str, Any] = {"id": next(counter), "method": method, "params": params or {}}
+        if session is not None:
+            message["sessionId"] = session
+        socket.send(json.dumps(message))
+        return int(message["id"])
+
+    def reply(request: int, events: list[dict[str, Any]], deadline: float) -> dict[str, Any]:
+        while time.monotonic() < deadline:
+            message = json.loads(socket.recv(timeout=max(0.01, deadline - time.monotonic())))
+            if message.get("id") == request:
+                return dict(message.get("result", {}))
+            events.append(message)
+        raise TimeoutError(f"no DevTools reply to request {request}")
+
+    events: list[dict[str, Any]] = []
+    deadline = time.monotonic() + BROWSER_TIMEOUT_S
+    target = reply(send("Target.createTarget", {"url": "about:blank"}), events, deadline)
+    attached = reply(
+        send("Target.attachToTarget", {"targetId": target["targetId"], "flatten": True}),
+        events,
+        deadline,
+    )
+    session = str(attached["sessionId"])
+    for method in ("Runtime.enable", "Log.enable", "Page.enable"):
+        reply(send(method), events, deadline)
+    reply(send("Page.navigate", {"url": url}), events, deadline)
+    loaded_at: float | None = None
+    while time.monotonic() < deadline:
+        if loaded_at is not None and time.monotonic() > loaded_at + 1.0:
+            break
+        try:
+            message = json.loads(socket.recv(timeout=0.2))
+        except TimeoutError:
+            continue
+        events.append(message)
+        if message.get("method") == "Page.loadEventFired":
+            loaded_at = time.monotonic()
+    if loaded_at is None:
+        raise TimeoutError(f"page never finished loading: {url}")
+    errors = []
+    for event in events:
+        kind, params = event.get("method"), event.get("params", {})
+        if kind == "Runtime.consoleAPICalled" and params.get("type") in ("error", "assert"):
+            errors.append("console: " + json.dumps(params.get("args")))
+        elif kind == "Runtime.exceptionThrown":
+            errors.append("exception: " + json.dumps(params.get("exceptionDetails")))
+        elif kind == "Log.entryAdded" and params.get("entry", {}).get("level") == "error":
+            errors.append("log: " + json.dumps(params.get("entry")))
+    return errors
+
+
+@pytest.fixture(scope="session")
+def chromium(tmp_path_factory: pytest.TempPathFactory) -> Chromium:
+    """Headless Chromium; skipped when absent, unless CI is set (then the test must run)."""
+    executable = shutil.which("chromium") or shutil.which("chromium-browser")
+    if executable is None:
+        if os.environ.get("CI"):
+            pytest.fail("chromium is required under CI (apt install chromium)")
+        pytest.skip("chromium is not installed")
+    return Chromium(executable, tmp_path_factory.mktemp("chromium"))
