@@ -1,0 +1,136 @@
+"""The nightly Prefect flow and its schedule (``microdisp schedule``).
+
+:func:`nightly_flow` wraps :func:`pipelines.nightly.runner.run_nightly`: every new dataset of the
+inbox is processed by the per-dataset flow ``process_dataset`` (a subflow per dataset), and the
+verdict is published as a Markdown artifact (key ``microdisp-nightly``) with the path to each
+report. A nightly run that needs attention (a failed dataset, failed sensors, a conflict) ends
+in a Failed state, so it shows red in the UI; its artifact and the registry say why.
+
+:func:`serve_nightly` serves the flow on a cron or interval schedule; it needs a Prefect server
+(``PREFECT_API_URL``), which ``microdisp schedule`` starts itself when none is configured.
+"""
+
+from __future__ import annotations
+
+from datetime import timedelta
+from pathlib import Path
+from typing import Any
+
+from prefect import State, flow, get_run_logger
+from prefect.artifacts import create_markdown_artifact
+from prefect.states import Completed, Failed
+from prefect.types.entrypoint import EntrypointType
+
+from pipelines.nightly.runner import ProcessFn, load_process, run_nightly, without_report
+from pipelines.nightly.settings import NightlySettings
+from pipelines.nightly.verdict import verdict_markdown
+
+ARTIFACT_KEY = "microdisp-nightly"
+DEPLOYMENT_NAME = "microdisp-nightly"
+
+
+def _process(spec: str | None) -> ProcessFn:
+    if spec:
+        return load_process(spec)
+    from pipelines.flows.dataset import process_dataset
+
+    return without_report(process_dataset)
+
+
+@flow(name="microdisp-nightly", validate_parameters=True)
+def nightly_flow(
+    inbox: str,
+    out: str,
+    force: bool = False,
+    retry_failed: bool = False,
+    readiness: str = "settle",
+    settle_seconds: float = 30.0,
+    median_window: int = 5,
+    process: str | None = None,
+) -> State[dict[str, Any]]:
+    """Process the inbox once: every ready dataset not yet processed, then drift and verdict.
+
+    Parameters
+    ----------
+    inbox
+        Folder searched for dataset folders.
+    out
+        Output folder (results folders, registry.sqlite).
+    force
+        Reprocess datasets already processed.
+    retry_failed
+        Reprocess datasets whose last run failed.
+    readiness
+        ``"settle"`` or ``"marker"`` (docs/operations.md).
+    settle_seconds
+        Settle interval [s].
+    median_window
+        N of the drift median.
+    process
+        ``"package.module:function"`` of an alternative per-dataset pipeline; default the
+        per-dataset flow ``pipelines.flows.dataset.process_dataset``.
+
+    Returns
+    -------
+    State
+        Completed with the summary dict, or Failed (same data) when the run needs attention.
+    """
+    logger = get_run_logger()
+    settings = NightlySettings(
+        readiness="marker" if readiness == "marker" else "settle",
+        settle_seconds=settle_seconds,
+        force=force,
+        retry_failed=retry_failed,
+        median_window=median_window,
+    )
+    summary = run_nightly(
+        Path(inbox), Path(out), settings=settings, process=_process(process), log=logger.info
+    )
+    markdown = verdict_markdown(summary)
+    create_markdown_artifact(
+        markdown=markdown,
+        key=ARTIFACT_KEY,
+        description=f"microdisp nightly verdict, run {summary.run_id}",
+    )
+    data = summary.as_dict()
+    if summary.exit_code != 0:
+        return Failed(message=f"nightly run {summary.run_id} needs attention", data=data)
+    return Completed(message=f"nightly run {summary.run_id} ok", data=data)
+
+
+def serve_nightly(
+    *,
+    inbox: Path,
+    out: Path,
+    cron: str | None = None,
+    interval_s: float | None = None,
+    name: str = DEPLOYMENT_NAME,
+    parameters: dict[str, Any] | None = None,
+) -> None:
+    """Serve :func:`nightly_flow` on a schedule until interrupted (SIGINT/SIGTERM).
+
+    Parameters
+    ----------
+    inbox, out
+        Folders passed to every scheduled run.
+    cron
+        Cron expression, e.g. ``"0 2 * * *"`` (exclusive with ``interval_s``).
+    interval_s
+        Interval between runs [s].
+    name
+        Deployment name.
+    parameters
+        Further flow parameters (force, readiness, settle_seconds, median_window, process).
+    """
+    if (cron is None) == (interval_s is None):
+        raise ValueError("give exactly one of cron and interval_s")
+    params: dict[str, Any] = {"inbox": str(Path(inbox).resolve()), "out": str(Path(out).resolve())}
+    params.update(parameters or {})
+    nightly_flow.serve(
+        name=name,
+        cron=cron,
+        interval=None if interval_s is None else timedelta(seconds=interval_s),
+        parameters=params,
+        entrypoint_type=EntrypointType.MODULE_PATH,
+        print_starting_message=False,
+    )
