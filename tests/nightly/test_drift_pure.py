@@ -107,4 +107,4 @@ def test_settings_reject_bad_values() -> None:
     with pytest.raises(ValueError, match="median_window must be >= 1, got 0"):
         NightlySettings(median_window=0)
     with pytest.raises(ValueError, match="readiness must be 'settle' or 'marker'"):
-        NightlySettings(readiness="later")
+        NightlySettings(readiness="later")  # type: ignore[arg-type]
