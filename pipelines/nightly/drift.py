@@ -23,8 +23,8 @@ exceeds
   difference of two means per single-calibration SD; it is not allowed below 1 because
   averaging a night's repeats removes only within-night noise: what all repeats of a night
   share (end-effector placement, CMM plane, tracker registration, temperature) does not
-  average out and is not in the repeatability. On the twin, night means of t moved by about
-  three times the within-night prediction (docs/operations.md). So a night with many repeats is
+  average out and is not in the repeatability. On the twin a night mean of t moved by 3.2 times
+  the SD that within-night noise predicts (docs/operations.md). So a night with many repeats is
   judged against one calibration's scatter; a single-repeat night (f > 1) against more.
 - The floors stand for the between-night effects of the order of the paper's repeatability;
   without any repeatability the floors alone apply.

@@ -115,6 +115,9 @@ def test_moved_mount_is_flagged_and_repeat_noise_is_not(
     )
     np.testing.assert_allclose(basis["threshold_o_um"], expected)
 
+    # the report was rendered once more with drift.csv and history.csv in place
+    assert "History and drift" in (out / "night-4" / "report.html").read_text()
+
     history = pl.read_csv(out / "night-4" / "details" / "history.csv")
     sp1 = history.filter((pl.col("sensor_id") == MOVED_SENSOR) & (pl.col("frame") == "wcs"))
     assert sp1.height == 4  # three earlier nights and tonight, oldest first
