@@ -6,6 +6,7 @@ markup (an SVG produced by matplotlib, which escapes its own text).
 
 from __future__ import annotations
 
+import base64
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -83,6 +84,11 @@ class Figure:
     name: str
     size_bytes: int
     kind: Literal["figure"] = "figure"
+
+    @property
+    def data_uri(self) -> str:
+        """The SVG as a ``data:`` URI, for ``<img>`` embedding (the PDF path)."""
+        return "data:image/svg+xml;base64," + base64.b64encode(str(self.svg).encode()).decode()
 
 
 @dataclass(frozen=True)

@@ -157,7 +157,6 @@ def reading_distribution_figure(bins: pl.DataFrame, sensors: list[str]) -> Figur
                 color="#bdbdbd",
                 edgecolor="#333333",
                 linewidth=0.4,
-                hatch="////",
                 label="counts, first repeat",
             )
             spread = (
@@ -176,7 +175,7 @@ def reading_distribution_figure(bins: pl.DataFrame, sensors: list[str]) -> Figur
                     fmt="none",
                     ecolor="#000000",
                     elinewidth=0.6,
-                    capsize=1.5,
+                    capsize=0,
                     label="min–max over repeats",
                 )
             peak = max(float(counts.max()), 1.0)

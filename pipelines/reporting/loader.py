@@ -33,7 +33,9 @@ TEXT_COLUMNS = frozenset(
 )
 INT_COLUMNS = frozenset({"repeat", "n", "n_samples", "n_filtered", "n_repeats", "bin", "count"})
 INT_COLUMNS |= {"n_history", "line"}
-BOOL_COLUMNS = frozenset({"flagged"})
+BOOL_COLUMNS = frozenset({"flagged", "converged"})
+NUMERIC_SUFFIXES = ("_mm", "_um", "_deg", "_s", "_m")
+NUMERIC_COLUMNS = frozenset({"t_x", "t_y", "t_z", "weight", "nx", "ny", "nz"})
 
 # file name in the folder -> attribute of ResultsTables
 TABLE_FILES: dict[str, str] = {
@@ -87,23 +89,45 @@ class ResultsTables:
     quarantine: dict[str, pl.DataFrame] = field(default_factory=dict)
 
 
+def _is_numeric_name(name: str) -> bool:
+    return name in NUMERIC_COLUMNS or name.endswith(NUMERIC_SUFFIXES)
+
+
+def _cast_extra(frame: pl.DataFrame, name: str) -> pl.Series:
+    """An extra column (kept, per DATASET.md): numeric when every value parses, else text."""
+    series = frame[name]
+    if series.dtype.is_numeric() or series.dtype == pl.Boolean:
+        return series
+    try:
+        return series.cast(pl.Float64)
+    except pl.exceptions.PolarsError:
+        return series.cast(pl.String)
+
+
 def _cast_columns(frame: pl.DataFrame) -> pl.DataFrame:
-    """Give text, integer, boolean and float columns their dtypes (CSV text in, typed out)."""
-    expressions = []
-    for name, dtype in frame.schema.items():
-        column = pl.col(name)
+    """Give text, integer, boolean and float columns their dtypes (CSV text in, typed out).
+
+    Known columns are cast strictly (text in a length column is an error); extra columns are
+    kept, as numbers when every value parses and as text otherwise.
+    """
+    columns: list[pl.Series] = []
+    for name in frame.columns:
+        series = frame[name]
         if name in TEXT_COLUMNS:
-            expressions.append(column.cast(pl.String))
+            columns.append(series.cast(pl.String))
         elif name in BOOL_COLUMNS:
-            text = column.cast(pl.String).str.to_lowercase()
-            expressions.append(text.is_in(["true", "1", "yes"]).alias(name))
+            if series.dtype == pl.Boolean:
+                columns.append(series)
+            else:
+                text = series.cast(pl.String).str.to_lowercase()
+                columns.append(text.is_in(["true", "1", "yes"]).alias(name))
         elif name in INT_COLUMNS:
-            expressions.append(column.cast(pl.Float64).cast(pl.Int64))
-        elif dtype == pl.String or dtype.is_numeric():
-            expressions.append(column.cast(pl.Float64))
+            columns.append(series.cast(pl.Float64).cast(pl.Int64))
+        elif _is_numeric_name(name):
+            columns.append(series.cast(pl.Float64))
         else:
-            expressions.append(column)
-    return frame.select(expressions)
+            columns.append(_cast_extra(frame, name))
+    return pl.DataFrame(columns)
 
 
 def read_table(path: Path) -> pl.DataFrame:

@@ -77,6 +77,42 @@ def build_sections(facts: Facts) -> list[Section]:
     return sections
 
 
+def _render_template(facts: Facts, sections: list[Section], embed: str) -> str:
+    template = _environment().get_template("report.html.j2")
+    return template.render(
+        title=title_block(facts),
+        sections=sections,
+        embed=embed,
+        generator=f"microdisp {__version__}",
+        created=str(facts.run.get("finished_at") or ""),
+    )
+
+
+def build_documents(results_dir: Path, *, tolerance_um: float | None = None) -> tuple[str, str]:
+    """Build the report twice from one template and one set of sections.
+
+    The HTML inlines each figure as an ``<svg>`` element. The PDF source embeds the same SVG
+    text as ``<img src="data:image/svg+xml…">``: WeasyPrint still draws it as vectors, but does
+    not push every SVG node through the HTML cascade (a flood of "unknown property" warnings
+    and about a third of the layout time).
+
+    Parameters
+    ----------
+    results_dir : Path
+        The results folder ``<out>/<dataset id>/``.
+    tolerance_um : float or None
+        Tolerance ± [µm] overriding run.json settings.tolerance_um (default ±76 µm).
+
+    Returns
+    -------
+    (str, str)
+        The standalone HTML document and the HTML source of the PDF.
+    """
+    facts = gather_facts(load_results(Path(results_dir)), tolerance_um)
+    sections = build_sections(facts)
+    return _render_template(facts, sections, "inline"), _render_template(facts, sections, "img")
+
+
 def build_html(results_dir: Path, *, tolerance_um: float | None = None) -> str:
     """Build the report HTML of a results folder without writing anything.
 
@@ -90,16 +126,9 @@ def build_html(results_dir: Path, *, tolerance_um: float | None = None) -> str:
     Returns
     -------
     str
-        The standalone HTML document.
+        The standalone HTML document (figures as inline SVG).
     """
-    facts = gather_facts(load_results(Path(results_dir)), tolerance_um)
-    template = _environment().get_template("report.html.j2")
-    return template.render(
-        title=title_block(facts),
-        sections=build_sections(facts),
-        generator=f"microdisp {__version__}",
-        created=str(facts.run.get("finished_at") or ""),
-    )
+    return build_documents(results_dir, tolerance_um=tolerance_um)[0]
 
 
 def _write_atomic_text(path: Path, text: str) -> None:
@@ -161,8 +190,8 @@ def render_report(results_dir: Path, *, tolerance_um: float | None = None) -> Re
         When the folder is missing or one of its files cannot be parsed.
     """
     root = Path(results_dir)
-    html = build_html(root, tolerance_um=tolerance_um)
+    html, print_html = build_documents(root, tolerance_um=tolerance_um)
     paths = ReportPaths(html=root / HTML_NAME, pdf=root / PDF_NAME)
     _write_atomic_text(paths.html, html)
-    write_pdf(html, paths.pdf, root)
+    write_pdf(print_html, paths.pdf, root)
     return paths

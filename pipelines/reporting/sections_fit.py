@@ -41,7 +41,9 @@ def epsilon_by_sensor(facts: Facts) -> dict[str, float]:
     rows = facts.first_repeat
     if rows is None:
         return {}
-    weighted = rows.filter(pl.col("method") == WEIGHTED).unique("sensor_id", keep="first")
+    weighted = rows.filter(pl.col("method") == WEIGHTED).unique(
+        "sensor_id", keep="first", maintain_order=True
+    )
     return dict(zip(weighted["sensor_id"].to_list(), weighted["epsilon_um"].to_list(), strict=True))
 
 

@@ -76,9 +76,13 @@ def monitoring_section(facts: Facts) -> Section:
         blocks.append(Paragraph("monitoring.csv has no rows: no stage summary.", "empty"))
         return Section("monitoring", title, tuple(blocks))
     groups = []
+    rank = {sensor: index for index, sensor in enumerate(facts.ok_sensors)}
     for stage in _stage_order(facts, monitoring):
         group = []
-        for row in monitoring.filter(pl.col("stage") == stage).iter_rows(named=True):
+        rows = monitoring.filter(pl.col("stage") == stage)
+        for row in sorted(
+            rows.iter_rows(named=True), key=lambda r: rank.get(r["sensor_id"], 10**6)
+        ):
             group.append(
                 (
                     Cell(stage, header=True),

@@ -37,7 +37,9 @@ class TitleBlock:
 def _epsilon_setting(facts: Facts) -> str:
     epsilon_mm = facts.settings.get("epsilon_mm")
     per_sensor = epsilon_by_sensor(facts)
-    values = ", ".join(f"{s} {fmt_q(v, 'um')}" for s, v in per_sensor.items())
+    values = ", ".join(
+        f"{s} {fmt_q(per_sensor[s], 'um')}" for s in facts.ok_sensors if s in per_sensor
+    )
     if epsilon_mm is None:
         head = "default: RMS of the unweighted residuals of each run (METHOD.md §4)"
     else:

@@ -57,3 +57,16 @@ def test_full_folder_loads_every_table(full_results: Path) -> None:
         "quarantine/distances__outside_stages.csv",
     }
     assert tables.run["dataset"]["id"] == "tailplane-2026-12-01"
+
+
+def test_extra_columns_are_kept_with_a_fitting_type(tmp_path: Path) -> None:
+    """The real pipeline adds iterations and converged to calibration.csv."""
+    path = tmp_path / "calibration.csv"
+    path.write_text(
+        "sensor_id,repeat,o_x_mm,iterations,converged,operator\nS1,0,1.5,7,true,J. Doe\n",
+        encoding="utf-8",
+    )
+    table = read_table(path)
+    assert table.schema["converged"] == pl.Boolean and table["converged"][0] is True
+    assert table.schema["iterations"] == pl.Float64
+    assert table["operator"].to_list() == ["J. Doe"]
