@@ -5,7 +5,12 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pipelines.calibration.constraint import ConstraintSystem, expansion, scaled_spectrum
+from pipelines.calibration.constraint import (
+    ConstraintSystem,
+    Workspace,
+    expansion,
+    scaled_spectrum,
+)
 from pipelines.calibration.observability import MAX_CONDITION, check_system
 from pipelines.calibration.result import CalibrationResult, Method
 from pipelines.calibration.solver import SolverOutcome, SolverSettings, solve
@@ -88,7 +93,8 @@ def calibrate(
     check_system(system)
     histogram = histogram_weights(delta, bins)
     origin0, direction0 = linear_start(system) if seed is None else _check_seed(seed)
-    unweighted = _finished(solve(system, origin0, direction0, None, settings))
+    work = Workspace(n_used)  # buffers shared by both stages
+    unweighted = _finished(solve(system, origin0, direction0, None, settings, work))
     if method == "unweighted":
         outcome, epsilon, weights = unweighted, 0.0, np.ones(n_used)
     else:
@@ -98,10 +104,26 @@ def calibrate(
         if epsilon == 0.0:  # Eq. 19 with ε = 0 is ordinary least squares
             outcome = unweighted
         else:
-            outcome = _finished(solve(system, unweighted.origin_mm, unweighted.direction,
-                                      weights * epsilon, settings))  # b_i = λ_i ε, Eq. 19
-    return _result(system, outcome, method, epsilon, weights, histogram.edges_mm,
-                   histogram.counts, n_samples=inside.size)
+            outcome = _finished(
+                solve(
+                    system,
+                    unweighted.origin_mm,
+                    unweighted.direction,
+                    weights * epsilon,  # b_i = λ_i ε, Eq. 19
+                    settings,
+                    work,
+                )
+            )
+    return _result(
+        system,
+        outcome,
+        method,
+        epsilon,
+        weights,
+        histogram.edges_mm,
+        histogram.counts,
+        n_samples=inside.size,
+    )
 
 
 def _check_samples(
@@ -194,5 +216,3 @@ def _result(
         condition_number=condition,
         covariance=covariance,
     )
-
-

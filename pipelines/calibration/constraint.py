@@ -25,7 +25,7 @@ _SYMMETRIC = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
 
 @dataclass(frozen=True)
 class ConstraintSystem:
-    """Eq. 15 for n samples with the per-sample products cached.
+    """Eq. 15 for n samples with the per-sample products cached, stored row-wise.
 
     Attributes
     ----------
@@ -35,15 +35,18 @@ class ConstraintSystem:
         Plane offsets d_i [mm].
     delta_mm : array, shape (n,)
         Readings δ_i [mm].
-    normal_products : array, shape (n, 6)
+    normal_rows : array, shape (3, n)
+        The normals again, one contiguous row per axis (fast matrix-vector products).
+    normal_products : array, shape (6, n)
         n_j n_k for (j, k) in (xx, xy, xz, yy, yz, zz) [-].
-    powers : array, shape (n, 3)
+    powers : array, shape (3, n)
         (1, δ_i, δ_i²) [1, mm, mm²].
     """
 
     normals: NDArray[np.float64]
     offsets_mm: NDArray[np.float64]
     delta_mm: NDArray[np.float64]
+    normal_rows: NDArray[np.float64]
     normal_products: NDArray[np.float64]
     powers: NDArray[np.float64]
 
@@ -55,14 +58,15 @@ class ConstraintSystem:
         delta_mm: NDArray[np.float64],
     ) -> "ConstraintSystem":
         """Cache the products; inputs must already be checked (shapes (n,3), (n,), (n,))."""
-        products = np.empty((normals.shape[0], 6))
-        for column, (j, k) in enumerate(_PAIRS):  # six columns, not a loop over samples
-            np.multiply(normals[:, j], normals[:, k], out=products[:, column])
-        powers = np.empty((delta_mm.shape[0], 3))
-        powers[:, 0] = 1.0
-        powers[:, 1] = delta_mm
-        np.multiply(delta_mm, delta_mm, out=powers[:, 2])
-        return cls(normals, offsets_mm, delta_mm, products, powers)
+        rows = np.ascontiguousarray(normals.T)
+        products = np.empty((6, normals.shape[0]))
+        for column, (j, k) in enumerate(_PAIRS):  # six rows, not a loop over samples
+            np.multiply(rows[j], rows[k], out=products[column])
+        powers = np.empty((3, delta_mm.shape[0]))
+        powers[0] = 1.0
+        powers[1] = delta_mm
+        np.multiply(delta_mm, delta_mm, out=powers[2])
+        return cls(normals, offsets_mm, delta_mm, rows, products, powers)
 
     @property
     def n_samples(self) -> int:
@@ -70,39 +74,81 @@ class ConstraintSystem:
         return int(self.delta_mm.shape[0])
 
     def residuals_mm(
-        self, origin_mm: NDArray[np.float64], direction: NDArray[np.float64]
+        self,
+        origin_mm: NDArray[np.float64],
+        direction: NDArray[np.float64],
+        out: NDArray[np.float64] | None = None,
+        work: "Workspace | None" = None,
     ) -> NDArray[np.float64]:
         """f_i = n_i · O + δ_i n_i · t + d_i, shape (n,) [mm] (Eq. 15)."""
-        projected = self.normals @ np.column_stack([origin_mm, direction])  # (n, 2)
-        return projected[:, 0] + self.offsets_mm + self.delta_mm * projected[:, 1]
+        result = self.residual_change_mm(origin_mm, direction, out, work)
+        result += self.offsets_mm
+        return result
 
     def residual_change_mm(
-        self, origin_step_mm: NDArray[np.float64], direction_step: NDArray[np.float64]
+        self,
+        origin_step_mm: NDArray[np.float64],
+        direction_step: NDArray[np.float64],
+        out: NDArray[np.float64] | None = None,
+        work: "Workspace | None" = None,
     ) -> NDArray[np.float64]:
         """Δf_i = n_i · ΔO + δ_i n_i · Δt, shape (n,) [mm].
 
         Exact for the linear f of Eq. 15 and free of the cancellation against d_i that limits a
         freshly evaluated f to about 1e-14 mm, so f + Δf resolves cost changes near the optimum.
+        `out` and `work` are optional preallocated buffers (no per-call allocation).
         """
-        projected = self.normals @ np.column_stack([origin_step_mm, direction_step])  # (n, 2)
-        return projected[:, 0] + self.delta_mm * projected[:, 1]
+        result = np.matmul(direction_step, self.normal_rows, out=out)  # n_i · Δt
+        result *= self.delta_mm
+        origin_part = np.matmul(
+            origin_step_mm, self.normal_rows, out=None if work is None else work.second
+        )
+        result += origin_part
+        return result
 
-    def moment_matrix(self, mask: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    def moment_matrix(
+        self,
+        mask: NDArray[np.float64] | NDArray[np.bool_] | None = None,
+        work: "Workspace | None" = None,
+    ) -> NDArray[np.float64]:
         """AᵀWA = Σ w_i a_i a_iᵀ with a_i = [n_i, δ_i n_i], shape (6, 6).
 
         Parameters
         ----------
         mask : array, shape (n,), optional
-            w_i (1 for samples that count, 0 otherwise); None means all samples.
+            w_i (1 or True for samples that count, 0 otherwise); None means all samples.
+        work : Workspace, optional
+            Preallocated buffers.
         """
-        weighted = self.powers if mask is None else self.powers * mask[:, np.newaxis]
-        sums = self.normal_products.T @ weighted  # (6, 3): Σ w δ^p n_j n_k
+        if mask is None:
+            weighted = self.powers
+        else:
+            weighted = np.multiply(self.powers, mask, out=None if work is None else work.weighted)
+        sums = self.normal_products @ weighted.T  # (6, 3): Σ w δ^p n_j n_k
         blocks = [sums[_SYMMETRIC, p] for p in range(3)]  # S_p = Σ w δ^p n nᵀ
         return np.block([[blocks[0], blocks[1]], [blocks[1], blocks[2]]])
 
-    def moment_vector(self, values: NDArray[np.float64]) -> NDArray[np.float64]:
+    def moment_vector(
+        self, values: NDArray[np.float64], work: "Workspace | None" = None
+    ) -> NDArray[np.float64]:
         """Aᵀv = [Σ v_i n_i, Σ v_i δ_i n_i], shape (6,), for v of shape (n,)."""
-        return np.concatenate([values @ self.normals, (values * self.delta_mm) @ self.normals])
+        scaled = np.multiply(values, self.delta_mm, out=None if work is None else work.scratch)
+        return np.concatenate([self.normal_rows @ values, self.normal_rows @ scaled])
+
+
+class Workspace:
+    """Preallocated per-sample buffers for the iterations on one system.
+
+    At 10⁶ samples the first touch of freshly allocated arrays costs more than the arithmetic
+    (page faults), so the solver reuses these instead of allocating per iteration.
+    """
+
+    def __init__(self, n_samples: int) -> None:
+        self.second = np.empty(n_samples)
+        self.weighted = np.empty((3, n_samples))
+        self.scratch = np.empty(n_samples)
+        self.difference = np.empty(n_samples)
+        self.total = np.empty(n_samples)
 
 
 def tangent_basis(direction: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -23,8 +23,12 @@ MAX_CONDITION = 1e6
 """Largest acceptable condition number of the column-scaled Jacobian [-]. Its Gram matrix
 resolves singular-value ratios to about 1e-7, so the limit stays well inside that."""
 
-_PROBES = np.array([[0.5773502691896258, 0.7071067811865476, 0.4082482904638631, 1.0],
-                    [-0.3826834323650898, 0.9238795325112867, 0.2588190451025208, -1.0]])
+_PROBES = np.array(
+    [
+        [0.5773502691896258, 0.7071067811865476, 0.4082482904638631, 1.0],
+        [-0.3826834323650898, 0.9238795325112867, 0.2588190451025208, -1.0],
+    ]
+)
 
 
 def check_observability(
@@ -94,14 +98,21 @@ def count_distinct_poses(
 
     Rows are compared through two fixed projections (vectorised, at most `limit` passes).
     """
-    keys = _PROBES @ np.vstack([normals.T, second])  # (2, n), rows contiguous
+    keys = _PROBES[:, :3] @ normals.T  # (2, n), rows contiguous
+    keys += _PROBES[:, 3:] * second
     remaining = np.ones(keys.shape[1], dtype=bool)
+    differs = np.empty_like(remaining)
+    other = np.empty_like(remaining)
+    gap = np.empty(keys.shape[1])
     found = 0
     while found < limit and remaining.any():
         first = int(np.argmax(remaining))
-        remaining &= (np.abs(keys[0] - keys[0, first]) > POSE_TOLERANCE) | (
-            np.abs(keys[1] - keys[1, first]) > POSE_TOLERANCE
-        )
+        for row, flags in ((0, differs), (1, other)):
+            np.subtract(keys[row], keys[row, first], out=gap)
+            np.abs(gap, out=gap)
+            np.greater(gap, POSE_TOLERANCE, out=flags)
+        np.logical_or(differs, other, out=differs)
+        np.logical_and(remaining, differs, out=remaining)
         found += 1
     return found
 
@@ -119,13 +130,14 @@ def _check_pose_count(
 
 
 def _check_tilts(normals: NDArray[np.float64]) -> None:
-    mean = normals.mean(axis=0)
-    mean /= np.linalg.norm(mean)
+    mean_normal = normals.mean(axis=0)
+    mean = mean_normal / np.linalg.norm(mean_normal)
     # Change of the normals within the tangent plane of their mean: a tilt about one axis moves
     # them along a great circle, whose second-order bend lies along the mean and is projected out.
-    tangential = normals - np.outer(normals @ mean, mean)
-    tangential -= tangential.mean(axis=0)
-    eigenvalues, vectors = np.linalg.eigh(tangential.T @ tangential / normals.shape[0])
+    # Scatter of P (n_i − n̄) with P = I − m mᵀ, from 3 × 3 moments (no per-sample temporaries).
+    projector = np.eye(3) - np.outer(mean, mean)
+    scatter = normals.T @ normals / normals.shape[0] - np.outer(mean_normal, mean_normal)
+    eigenvalues, vectors = np.linalg.eigh(projector @ scatter @ projector)
     spread_rad = np.sqrt(np.clip(eigenvalues[::-1], 0.0, None))  # RMS tilt, largest first
     if spread_rad[0] < MIN_TILT_RAD:
         raise ObservabilityError(
@@ -159,7 +171,7 @@ def _check_normal_motion(normals: NDArray[np.float64], offsets: NDArray[np.float
     if rms_mm < MIN_NORMAL_MOTION_MM:
         raise ObservabilityError(
             "the plane never moves along its normal: every pose passes through the point "
-            f"{_format(point_mm, '.3f')} mm (RMS {rms_mm * 1e3:.3g} µm), so O and t cannot be "
+            f"{_format(point_mm)} mm (RMS {rms_mm * 1e3:.3g} µm), so O and t cannot be "
             "separated; add translations along the normal"
         )
 
@@ -169,5 +181,6 @@ def _display(vector: NDArray[np.float64]) -> NDArray[np.float64]:
     return unit if unit[int(np.argmax(np.abs(unit)))] > 0 else -unit
 
 
-def _format(vector: NDArray[np.float64], spec: str = ".3f") -> str:
-    return "(" + ", ".join(format(float(v) + 0.0, spec) for v in vector) + ")"
+def _format(vector: NDArray[np.float64], decimals: int = 3) -> str:
+    """(x, y, z) with `decimals` places and no negative zero."""
+    return "(" + ", ".join(f"{round(float(v), decimals) + 0.0:.{decimals}f}" for v in vector) + ")"

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from pipelines.calibration.constraint import ConstraintSystem, expansion
+from pipelines.calibration.constraint import ConstraintSystem, Workspace, expansion
 
 
 @dataclass(frozen=True)
@@ -73,8 +73,40 @@ def dead_band(
     """
     if band_mm is None:
         return residuals_mm, None
-    signed = residuals_mm - np.clip(residuals_mm, -band_mm, band_mm)
-    return signed, (np.abs(residuals_mm) > band_mm).astype(np.float64)
+    signed = np.empty_like(residuals_mm)
+    mask = np.empty(residuals_mm.shape, dtype=bool)
+    _dead_band_into(residuals_mm, band_mm, -band_mm, signed, mask)
+    return signed, mask.astype(np.float64)
+
+
+def _dead_band_into(
+    residuals_mm: NDArray[np.float64],
+    band_mm: NDArray[np.float64],
+    negative_band_mm: NDArray[np.float64],
+    signed: NDArray[np.float64],
+    mask: NDArray[np.bool_],
+) -> None:
+    """Eq. 19 into preallocated arrays: r = f − clip(f, −b, b); active where r ≠ 0 (|f| > b)."""
+    np.clip(residuals_mm, negative_band_mm, band_mm, out=signed)
+    np.subtract(residuals_mm, signed, out=signed)
+    np.not_equal(signed, 0.0, out=mask)
+
+
+class _Iterate:
+    """f, r and the active mask at one point, in reusable buffers."""
+
+    def __init__(self, n_samples: int, banded: bool) -> None:
+        self.residuals = np.empty(n_samples)
+        self.signed = np.empty(n_samples) if banded else self.residuals
+        self.mask: NDArray[np.bool_] | None = np.empty(n_samples, dtype=bool) if banded else None
+
+    def update(
+        self, band: NDArray[np.float64] | None, negative_band: NDArray[np.float64] | None
+    ) -> float:
+        """Recompute r and the mask from f; return G = ½ Σ r²."""
+        if band is not None and negative_band is not None and self.mask is not None:
+            _dead_band_into(self.residuals, band, negative_band, self.signed, self.mask)
+        return 0.5 * float(self.signed @ self.signed)
 
 
 def solve(
@@ -83,6 +115,7 @@ def solve(
     direction: NDArray[np.float64],
     band_mm: NDArray[np.float64] | None = None,
     settings: SolverSettings = SolverSettings(),
+    work: Workspace | None = None,
 ) -> SolverOutcome:
     """Minimise G = ½ Σ g_i² (Eq. 21) from a start (O, t) by Levenberg–Marquardt (Eq. 22).
 
@@ -96,41 +129,62 @@ def solve(
         Dead band b_i = λ_i ε [mm]; None for ordinary least squares (ε = 0).
     settings : SolverSettings
         Stopping rules.
+    work : Workspace, optional
+        Preallocated buffers for this system (shared between calls to save page faults).
     """
+    work = Workspace(system.n_samples) if work is None else work
     origin = np.asarray(origin_mm, dtype=np.float64).copy()
     t = np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction)
+    negative_band = None if band_mm is None else -band_mm
     full_moments = system.moment_matrix() if band_mm is None else None
-    residuals = system.residuals_mm(origin, t)
-    signed, mask = dead_band(residuals, band_mm)
-    cost = 0.5 * float(signed @ signed)
-    damping = -1.0
+    current = _Iterate(system.n_samples, band_mm is not None)
+    trial = _Iterate(system.n_samples, band_mm is not None)
+    system.residuals_mm(origin, t, out=current.residuals, work=work)
+    cost = current.update(band_mm, negative_band)
+    damping = settings.initial_damping
     growth = 2.0
     diagonal_max = np.zeros(5)
     for iteration in range(1, settings.max_iterations + 1):
         if cost == 0.0:
-            return SolverOutcome(origin, t, cost, iteration - 1, True,
-                                 "every residual is inside its dead band (G = 0)")
+            return SolverOutcome(
+                origin,
+                t,
+                cost,
+                iteration - 1,
+                True,
+                "every residual is inside its dead band (G = 0)",
+            )
         jacobian_map = expansion(t)
-        moments = full_moments if full_moments is not None else system.moment_matrix(mask)
+        moments = (
+            full_moments if full_moments is not None else system.moment_matrix(current.mask, work)
+        )
         gauss_newton = jacobian_map.T @ moments @ jacobian_map  # JᵀJ, 5 × 5
-        gradient = jacobian_map.T @ system.moment_vector(signed)  # Jᵀr, 5
+        moment_vector = system.moment_vector(current.signed, work)  # Aᵀr, 6
+        gradient = jacobian_map.T @ moment_vector  # Jᵀr, 5
         # Curvature of the retraction t(u) = normalise(t + B u): ∂²t/∂u² = −t I, so
         # Σ r_i ∂²f_i/∂u² = −(Σ r_i δ_i n_i · t) I. f is linear in (O, t): this is the only
         # second-order term, and with it the iteration converges quadratically even along
         # weakly determined directions of t (it is the Lagrange multiplier of ‖t‖ = 1).
         hessian = gauss_newton.copy()
-        hessian[3:, 3:] -= float((signed * system.delta_mm) @ (system.normals @ t)) * np.eye(2)
+        hessian[3:, 3:] -= float(moment_vector[3:] @ t) * np.eye(2)
         column_norms = np.sqrt(np.diag(gauss_newton))
         with np.errstate(divide="ignore", invalid="ignore"):
             cosines = np.where(column_norms > 0, np.abs(gradient) / column_norms, 0.0)
         if float(cosines.max()) <= settings.gradient_tol * np.sqrt(2.0 * cost):
-            return SolverOutcome(origin, t, cost, iteration - 1, True,
-                                 "gradient is orthogonal to the residuals (gradient_tol)")
+            return SolverOutcome(
+                origin,
+                t,
+                cost,
+                iteration - 1,
+                True,
+                "gradient is orthogonal to the residuals (gradient_tol)",
+            )
         # Distance to the optimum as the undamped Newton step measures it (a damped step is
         # shortened along weakly determined directions and would stop the iteration early).
         if _is_small(_newton_step(hessian, gradient), origin, settings.step_tol):
-            return SolverOutcome(origin, t, cost, iteration - 1, True,
-                                 "Newton step is below step_tol")
+            return SolverOutcome(
+                origin, t, cost, iteration - 1, True, "Newton step is below step_tol"
+            )
         # Damping scale: one value per block (O, u), the running maximum of the block's mean
         # diagonal. Unlike per-column diag(JᵀJ) it does not depend on the CPCS axes or on the
         # choice of B, so the iteration is equivariant under rigid motions of the set-up.
@@ -138,48 +192,58 @@ def solve(
         block_means = np.array([diagonal[:3].mean()] * 3 + [diagonal[3:].mean()] * 2)
         diagonal_max = np.maximum(diagonal_max, block_means)
         scaling = np.where(diagonal_max > 0, diagonal_max, 1.0)
-        if damping < 0:
-            damping = 1e-9
         while True:
             step = np.linalg.solve(hessian + damping * np.diag(scaling), -gradient)
-            new_origin = origin + step[:3]
             direction_step = _retraction_step(t, jacobian_map[3:, 3:], step[3:])
-            new_t = t + direction_step
-            new_t /= np.linalg.norm(new_t)
             # f updated by its exact change (no cancellation against d, no rounding of the
             # normalisation), and the decrease of G as ½ Σ (r − r')(r + r'), so that decreases
             # near round-off still count.
-            new_residuals = residuals + system.residual_change_mm(step[:3], direction_step)
-            new_signed, new_mask = dead_band(new_residuals, band_mm)
-            new_cost = 0.5 * float(new_signed @ new_signed)
+            system.residual_change_mm(step[:3], direction_step, out=trial.residuals, work=work)
+            trial.residuals += current.residuals
+            new_cost = trial.update(band_mm, negative_band)
+            np.subtract(current.signed, trial.signed, out=work.difference)
+            np.add(current.signed, trial.signed, out=work.total)
+            actual = 0.5 * float(work.difference @ work.total)
             predicted = -(float(gradient @ step) + 0.5 * float(step @ hessian @ step))
-            actual = 0.5 * float((signed - new_signed) @ (signed + new_signed))
-            small = _is_small(step, origin, settings.step_tol)
             if actual > 0.0 and predicted > 0.0:
                 ratio = actual / predicted
                 damping *= max(1.0 / 3.0, 1.0 - (2.0 * ratio - 1.0) ** 3)  # Nielsen
                 growth = 2.0
-                origin, t, residuals = new_origin, new_t, new_residuals
-                signed, mask, cost = new_signed, new_mask, new_cost
+                origin = origin + step[:3]
+                t = t + direction_step
+                t /= np.linalg.norm(t)
+                current, trial = trial, current
+                cost = new_cost
                 if actual <= settings.cost_tol * (cost + actual) and predicted <= (
                     settings.cost_tol * (cost + actual)
                 ):
-                    return SolverOutcome(origin, t, cost, iteration, True,
-                                         "relative decrease of G is below cost_tol")
+                    return SolverOutcome(
+                        origin, t, cost, iteration, True, "relative decrease of G is below cost_tol"
+                    )
                 break
-            if small:
-                return SolverOutcome(origin, t, cost, iteration, True,
-                                     "no further decrease of G at step_tol")
+            if _is_small(step, origin, settings.step_tol):
+                return SolverOutcome(
+                    origin, t, cost, iteration, True, "no further decrease of G at step_tol"
+                )
             damping *= growth
             growth *= 2.0
             if not np.isfinite(damping) or damping > 1e300:
-                return SolverOutcome(origin, t, cost, iteration, False,
-                                     "damping overflow: no step decreases G")
-    return SolverOutcome(origin, t, cost, settings.max_iterations, False,
-                         f"maximum number of iterations ({settings.max_iterations}) reached")
+                return SolverOutcome(
+                    origin, t, cost, iteration, False, "damping overflow: no step decreases G"
+                )
+    return SolverOutcome(
+        origin,
+        t,
+        cost,
+        settings.max_iterations,
+        False,
+        f"maximum number of iterations ({settings.max_iterations}) reached",
+    )
 
 
-def _newton_step(hessian: NDArray[np.float64], gradient: NDArray[np.float64]) -> NDArray[np.float64]:
+def _newton_step(
+    hessian: NDArray[np.float64], gradient: NDArray[np.float64]
+) -> NDArray[np.float64]:
     """−H⁻¹ g when H is positive definite, else an infinite step (not a convergence signal)."""
     try:
         factor = np.linalg.cholesky(hessian)
@@ -190,8 +254,10 @@ def _newton_step(hessian: NDArray[np.float64], gradient: NDArray[np.float64]) ->
 
 def _is_small(step: NDArray[np.float64], origin_mm: NDArray[np.float64], tolerance: float) -> bool:
     """‖ΔO‖ ≤ tol (1 mm + ‖O‖) and ‖u‖ ≤ tol [rad]."""
-    return bool(np.linalg.norm(step[:3]) <= tolerance * (1.0 + np.linalg.norm(origin_mm))
-                and np.linalg.norm(step[3:]) <= tolerance)
+    return bool(
+        np.linalg.norm(step[:3]) <= tolerance * (1.0 + np.linalg.norm(origin_mm))
+        and np.linalg.norm(step[3:]) <= tolerance
+    )
 
 
 def _retraction_step(

@@ -1,5 +1,6 @@
 """Known-truth recovery and agreement with an independent constrained least-squares solution."""
 
+from typing import Any
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from calibration_twin import (
     simulate,
 )
 
-from pipelines.calibration import SolverSettings, calibrate
+from pipelines.calibration import Method, SolverSettings, calibrate
 from pipelines.errors import CalibrationError
 from pipelines.simulation.poses import paper_pose_grid, random_pose_design
 
@@ -26,12 +27,12 @@ RANGE_MM = (0.0, 4.0)  # the KD2306-4SB's 4 mm window
 @pytest.mark.parametrize("method", ["unweighted", "weighted"])
 @pytest.mark.parametrize("pivot_mm", PIVOTS_MM)
 def test_noise_free_recovers_truth(
-    sensor: Sensor, method: str, pivot_mm: tuple[float, float, float]
+    sensor: Sensor, method: Method, pivot_mm: tuple[float, float, float]
 ) -> None:
     normals, offsets, delta = simulate(
         sensor, paper_pose_grid(), np.random.default_rng(0), pivot_mm=pivot_mm
     )
-    result = calibrate(normals, offsets, delta, method=method)  # type: ignore[arg-type]
+    result = calibrate(normals, offsets, delta, method=method)
     np.testing.assert_allclose(
         result.origin_mm, sensor.origin_mm, rtol=0, atol=ATOL_ORIGIN_UM * 1e-3
     )
@@ -51,7 +52,7 @@ def test_noise_free_from_a_poor_nominal_seed(
         sensor, paper_pose_grid(), np.random.default_rng(0), pivot_mm=pivot_mm
     )
     tilt = np.array([0.05, -0.04, 0.0])  # ≈ 3.7° off, O 2 mm off
-    seed = (sensor.origin_mm + [2.0, -1.0, 1.5], sensor.direction + tilt)
+    seed = (sensor.origin_mm + np.array([2.0, -1.0, 1.5]), sensor.direction + tilt)
     result = calibrate(normals, offsets, delta, method="unweighted", seed=seed)
     np.testing.assert_allclose(
         result.origin_mm, sensor.origin_mm, rtol=0, atol=ATOL_ORIGIN_UM * 1e-3
@@ -158,7 +159,7 @@ def test_optimizer_failure_raises_with_its_reason() -> None:
         ({"seed": ([0.0, 0.0, 0.0], [0.0, 0.0, 0.0])}, r"seed must be finite with a non-zero"),
     ],
 )
-def test_bad_arguments_are_refused(kwargs: dict, message: str) -> None:
+def test_bad_arguments_are_refused(kwargs: dict[str, Any], message: str) -> None:
     normals, offsets, delta = simulate(
         SENSORS["table2"], paper_pose_grid(), np.random.default_rng(0)
     )

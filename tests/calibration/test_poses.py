@@ -15,7 +15,7 @@ def _rotation_deg(alpha: float, beta: float, gamma: float) -> np.ndarray:
     rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
     ry = np.array([[np.cos(b), 0, np.sin(b)], [0, 1, 0], [-np.sin(b), 0, np.cos(b)]])
     rz = np.array([[np.cos(g), -np.sin(g), 0], [np.sin(g), np.cos(g), 0], [0, 0, 1]])
-    return rx @ ry @ rz
+    return np.asarray(rx @ ry @ rz)
 
 
 @pytest.mark.parametrize("pivot_mm", [(0.0, 0.0, 0.0), (5.0, -3.0, 120.0)])

@@ -12,8 +12,12 @@ from pipelines.simulation.poses import random_pose_design
 
 
 def _system(seed: int = 0) -> ConstraintSystem:
-    normals, offsets, delta = simulate(SENSORS["tilted"], random_pose_design(40, np.random.default_rng(seed)),
-                                       np.random.default_rng(seed + 1), PAPER_BUDGET)
+    normals, offsets, delta = simulate(
+        SENSORS["tilted"],
+        random_pose_design(40, np.random.default_rng(seed)),
+        np.random.default_rng(seed + 1),
+        PAPER_BUDGET,
+    )
     return ConstraintSystem.build(normals, offsets, delta)
 
 
@@ -21,19 +25,26 @@ def test_residuals_and_moments_match_the_explicit_matrix() -> None:
     system = _system()
     design = np.column_stack([system.normals, system.delta_mm[:, None] * system.normals])  # A
     origin, direction = np.array([1.0, -2.0, 3.0]), np.array([0.0, 0.6, -0.8])
-    np.testing.assert_allclose(system.residuals_mm(origin, direction),
-                               design @ np.concatenate([origin, direction]) + system.offsets_mm,
-                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        system.residuals_mm(origin, direction),
+        design @ np.concatenate([origin, direction]) + system.offsets_mm,
+        rtol=1e-12,
+        atol=1e-12,
+    )
     mask = (np.arange(system.n_samples) % 3 != 0).astype(float)
     np.testing.assert_allclose(system.moment_matrix(), design.T @ design, rtol=1e-13, atol=1e-13)
-    np.testing.assert_allclose(system.moment_matrix(mask), design.T @ (mask[:, None] * design),
-                               rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(
+        system.moment_matrix(mask), design.T @ (mask[:, None] * design), rtol=1e-13, atol=1e-13
+    )
     values = np.linspace(-1, 1, system.n_samples)
-    np.testing.assert_allclose(system.moment_vector(values), design.T @ values, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(
+        system.moment_vector(values), design.T @ values, rtol=1e-13, atol=1e-13
+    )
 
 
-@pytest.mark.parametrize("direction", [[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.3, -0.5, 0.81],
-                                       [-0.001, 0.307, -0.949]])
+@pytest.mark.parametrize(
+    "direction", [[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.3, -0.5, 0.81], [-0.001, 0.307, -0.949]]
+)
 def test_tangent_basis_is_orthonormal_and_right_handed(direction: list[float]) -> None:
     t = np.asarray(direction) / np.linalg.norm(direction)
     basis = tangent_basis(t)
@@ -46,7 +57,9 @@ def test_analytic_jacobian_matches_finite_differences() -> None:
     # ∂f/∂O = n, ∂f/∂u = δ nᵀB; central differences of f(O + h e_k) and f(normalise(t + B h e_k)).
     system = _system(3)
     origin, t = linear_start(system)
-    jacobian = np.column_stack([system.normals, system.delta_mm[:, None] * system.normals]) @ expansion(t)
+    jacobian = np.column_stack(
+        [system.normals, system.delta_mm[:, None] * system.normals]
+    ) @ expansion(t)
     basis = tangent_basis(t)
     step = 1e-5  # round-off eps·|f|/h ≈ 1e-9 mm, truncation h²·δ ≈ 1e-10 mm
     numeric = np.empty_like(jacobian)

@@ -41,7 +41,9 @@ def test_errors_match_the_predicted_covariance(name: str) -> None:
     ratio_origin = errors_um.std(axis=0, ddof=1) / predicted_um.mean(axis=0)
     # sd_direction_deg is the RMS angle between estimate and truth (both tangent axes).
     ratio_direction = np.sqrt(np.mean(angles_deg**2)) / predicted_deg.mean()
-    assert np.all((SD_RATIO_LIMITS[0] < ratio_origin) & (ratio_origin < SD_RATIO_LIMITS[1])), ratio_origin
+    assert np.all((SD_RATIO_LIMITS[0] < ratio_origin) & (ratio_origin < SD_RATIO_LIMITS[1])), (
+        ratio_origin
+    )
     assert SD_RATIO_LIMITS[0] < ratio_direction < SD_RATIO_LIMITS[1], ratio_direction
     # Not unbiased: ‖t‖ = 1 makes the estimator non-linear, and its second-order (Box 1971) bias
     # (JᵀJ)⁻¹ Jᵀ q / 2 with q_i = −tr(C ∇²f_i) = δ_i (n_i · t) tr(C_uu) reaches ~0.15 SD in O
@@ -68,8 +70,12 @@ def _box_bias_um(sensor: Sensor, poses: np.ndarray, trace_direction: float) -> n
 
 def test_covariance_is_symmetric_positive_semidefinite_with_t_null_direction() -> None:
     sensor = SENSORS["table2"]
-    normals, offsets, delta = simulate(sensor, random_pose_design(60, np.random.default_rng(1)),
-                                       np.random.default_rng(2), NOISE_ONLY)
+    normals, offsets, delta = simulate(
+        sensor,
+        random_pose_design(60, np.random.default_rng(1)),
+        np.random.default_rng(2),
+        NOISE_ONLY,
+    )
     result = calibrate(normals, offsets, delta, method="weighted")
     covariance = result.covariance
     np.testing.assert_array_equal(covariance, covariance.T)

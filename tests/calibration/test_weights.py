@@ -64,7 +64,7 @@ def _crowded_run() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     sensor = SENSORS["table2"]
     grid = paper_pose_grid()
-    normals, offsets, delta = simulate(sensor, grid, np.random.default_rng(0))
+    _, _, delta = simulate(sensor, grid, np.random.default_rng(0))
     repeats = 1 + np.round(12 * np.exp(-(((delta - 2.0) / 0.6) ** 2))).astype(int)
     poses = np.repeat(grid, repeats, axis=0)
     return simulate(sensor, poses, np.random.default_rng(77), PAPER_BUDGET)
@@ -76,10 +76,14 @@ def test_weighted_fit_widens_the_band_where_samples_crowd() -> None:
     counts = result.bin_counts
     busiest = int(np.argmax(counts))
     # λ = 1 exactly in the busiest bin, < 1 elsewhere, and far below 1 in the sparse tails.
-    bins = np.clip(np.searchsorted(result.bin_edges_mm, result.delta_mm, side="right") - 1,
-                   0, counts.size - 1)
+    bins = np.clip(
+        np.searchsorted(result.bin_edges_mm, result.delta_mm, side="right") - 1, 0, counts.size - 1
+    )
     np.testing.assert_array_equal(result.weights[bins == busiest], 1.0)
-    assert result.weights[bins == 0].max() < 0.3 and result.weights[bins == counts.size - 1].max() < 0.3
+    assert (
+        result.weights[bins == 0].max() < 0.3
+        and result.weights[bins == counts.size - 1].max() < 0.3
+    )
     assert counts.max() > 5 * min(counts[0], counts[-1])
     # Consequence of Eq. 19: a crowded sample's residual is forgiven up to ε, a sparse sample's
     # only up to λ ε, so a larger share of the crowded samples sits inside its dead band.

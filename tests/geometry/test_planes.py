@@ -20,7 +20,7 @@ def _points_on(plane: Plane, count: int, rng: np.random.Generator) -> np.ndarray
     second = np.cross(plane.normal, first)
     foot = -plane.offset_mm * plane.normal
     coefficients = rng.uniform(-50, 50, size=(count, 2))
-    return foot + coefficients[:, :1] * first + coefficients[:, 1:] * second
+    return np.asarray(foot + coefficients[:, :1] * first + coefficients[:, 1:] * second)
 
 
 def test_from_coefficients_normalises_any_scale() -> None:
@@ -49,8 +49,9 @@ def test_moved_points_lie_on_the_transported_plane(pivot_mm: tuple[float, float,
     moved = np.einsum("pij,kj->pki", rotations, points0 - pivot) + pivot + translations_mm[:, None]
     distances_mm = np.einsum("pki,pi->pk", moved, normals) + offsets_mm[:, None]
     np.testing.assert_allclose(distances_mm, 0.0, atol=ATOL_DISTANCE_MM)
-    np.testing.assert_allclose(normals, np.einsum("pij,j->pi", rotations, plane0.normal),
-                               atol=ATOL_NORMAL)
+    np.testing.assert_allclose(
+        normals, np.einsum("pij,j->pi", rotations, plane0.normal), atol=ATOL_NORMAL
+    )
 
 
 def test_zero_pivot_is_the_paper_eq_13() -> None:
@@ -95,8 +96,10 @@ def test_fit_plane_refuses_too_few_points() -> None:
 
 
 def test_fit_plane_refuses_collinear_points() -> None:
-    line = np.outer(np.linspace(0, 10, 7), [1.0, 2.0, 3.0]) + [4.0, 5.0, 6.0]
-    with pytest.raises(DegenerateGeometryError, match="plane points are collinear: no unique plane"):
+    line = np.outer(np.linspace(0, 10, 7), [1.0, 2.0, 3.0]) + np.array([4.0, 5.0, 6.0])
+    with pytest.raises(
+        DegenerateGeometryError, match="plane points are collinear: no unique plane"
+    ):
         fit_plane(line)
 
 

@@ -1,4 +1,4 @@
-"""Eq. 6: R = Rx(α) · Ry(β) · Rz(γ), checked against an independent product of the printed matrices."""
+"""Eq. 6: R = Rx(α) · Ry(β) · Rz(γ), against an independent product of the printed matrices."""
 
 import numpy as np
 import pytest
@@ -24,11 +24,13 @@ def test_matches_independent_product_of_the_three_axis_rotations() -> None:
     rng = np.random.default_rng(6)
     angles_rad = rng.uniform(-np.pi, np.pi, size=(50, 3))
     expected = np.stack([_rx(a) @ _ry(b) @ _rz(g) for a, b, g in angles_rad])
-    np.testing.assert_allclose(rotation_matrices(angles_rad), expected, rtol=0, atol=4 * ATOL_ROTATION)
+    np.testing.assert_allclose(
+        rotation_matrices(angles_rad), expected, rtol=0, atol=4 * ATOL_ROTATION
+    )
 
 
 def test_single_axis_rotation_turns_the_right_way() -> None:
-    # +90° about Z takes X to Y (right-handed), +90° about X takes Y to Z, +90° about Y takes Z to X.
+    # Right-handed: +90° about Z takes X to Y, about X takes Y to Z, about Y takes Z to X.
     quarter = np.pi / 2
     turns = rotation_matrices([[0, 0, quarter], [quarter, 0, 0], [0, quarter, 0]])
     np.testing.assert_allclose(turns[0] @ [1, 0, 0], [0, 1, 0], atol=ATOL_ROTATION)
@@ -49,5 +51,7 @@ def test_single_pose_of_shape_3_gives_one_matrix() -> None:
 
 
 def test_wrong_shape_is_refused_with_the_shape_quoted() -> None:
-    with pytest.raises(ValueError, match=r"angles must have shape \(n, 3\) or \(3,\), got \(4, 2\)"):
+    with pytest.raises(
+        ValueError, match=r"angles must have shape \(n, 3\) or \(3,\), got \(4, 2\)"
+    ):
         rotation_matrices(np.zeros((4, 2)))
