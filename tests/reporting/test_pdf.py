@@ -135,3 +135,9 @@ def test_minimal_pdf_says_why_sections_are_empty(minimal_report: ReportPaths) ->
     assert "accuracy.csv has no rows" in text
     assert "Results stay in CPCS" in text
     assert f"Page 1 of {len(reader.pages)}" in text
+
+
+def test_figures_stay_vector_in_the_pdf(full_text: str) -> None:
+    """SVG text is drawn as PDF text (a raster figure would have none)."""
+    for label in ("reading δ (mm)", "projection error e (µm)", "elapsed time (min)"):
+        assert label in full_text
