@@ -1,6 +1,7 @@
 """One sensor's calibration: range filter → observability → start → Levenberg–Marquardt."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -14,7 +15,7 @@ from pipelines.calibration.constraint import (
 from pipelines.calibration.observability import MAX_CONDITION, check_system
 from pipelines.calibration.result import CalibrationResult, Method
 from pipelines.calibration.solver import SolverOutcome, SolverSettings, solve
-from pipelines.calibration.start import linear_start
+from pipelines.calibration.start import is_global_minimum, linear_start
 from pipelines.calibration.weights import histogram_weights
 from pipelines.errors import CalibrationError, ObservabilityError
 
@@ -94,7 +95,25 @@ def calibrate(
     histogram = histogram_weights(delta, bins)
     origin0, direction0 = linear_start(system) if seed is None else _check_seed(seed)
     work = Workspace(n_used)  # buffers shared by both stages
-    unweighted = _finished(solve(system, origin0, direction0, None, settings, work))
+    unweighted = _global(
+        system, _finished(solve(system, origin0, direction0, None, settings, work))
+    )
+    if unweighted is None and seed is not None:  # the seed led to a local minimum: restart
+        origin0, direction0 = linear_start(system)
+        restarted = _global(
+            system, _finished(solve(system, origin0, direction0, None, settings, work))
+        )
+        if restarted is not None:
+            unweighted = replace(
+                restarted,
+                message=restarted.message + "; the seed led to a "
+                "local minimum, restarted from the linear solution of Eq. 15",
+            )
+    if unweighted is None:
+        raise CalibrationError(
+            "optimizer exited unsuccessfully: it stopped at a local minimum of Σ f², not the "
+            "global least-squares solution (multiplier of ‖t‖ = 1 above λ_min)"
+        )
     if method == "unweighted":
         outcome, epsilon, weights = unweighted, 0.0, np.ones(n_used)
     else:
@@ -162,6 +181,16 @@ def _check_seed(
     if not (np.all(np.isfinite(origin)) and math.isfinite(norm) and norm > 0.0):
         raise ValueError(f"seed must be finite with a non-zero direction, got {seed!r}")
     return origin, direction / norm
+
+
+def _global(system: ConstraintSystem, outcome: SolverOutcome) -> SolverOutcome | None:
+    """The outcome if it is the global least-squares optimum (is_global_minimum), else None."""
+    residuals = system.residuals_mm(outcome.origin_mm, outcome.direction)
+    return (
+        outcome
+        if is_global_minimum(system, outcome.origin_mm, outcome.direction, residuals)
+        else None
+    )
 
 
 def _finished(outcome: SolverOutcome) -> SolverOutcome:

@@ -35,3 +35,24 @@ def refit_origin(system: ConstraintSystem, direction: NDArray[np.float64]) -> ND
     """Least-squares O for a fixed unit t: Σ n nᵀ O = −Σ (δ n · t + d) n [mm], shape (3,)."""
     rest = system.delta_mm * (system.normals @ direction) + system.offsets_mm
     return np.asarray(np.linalg.solve(system.moment_matrix()[:3, :3], -(rest @ system.normals)))
+
+
+def is_global_minimum(
+    system: ConstraintSystem,
+    origin_mm: NDArray[np.float64],
+    direction: NDArray[np.float64],
+    residuals_mm: NDArray[np.float64],
+) -> bool:
+    """Whether a stationary point of Σ f_i² on ‖t‖ = 1 is the global least-squares optimum.
+
+    With O eliminated the problem is min ‖C t + e‖² on the unit sphere (a trust-region problem).
+    Its stationary points satisfy (CᵀC − μ I) t = −Cᵀe with the multiplier μ = t · Σ f_i δ_i n_i;
+    the global one is the only one with CᵀC − μ I ⪰ 0, i.e. μ ≤ λ_min(CᵀC) (Moré & Sorensen 1983;
+    Martínez 1994: at most one other local minimum exists). CᵀC is the Schur complement
+    S_tt − S_tO S_OO⁻¹ S_Ot of the 6 × 6 moment matrix, so the test costs O(1) after one pass.
+    """
+    moments = system.moment_matrix()
+    schur = moments[3:, 3:] - moments[3:, :3] @ np.linalg.solve(moments[:3, :3], moments[:3, 3:])
+    smallest = float(np.linalg.eigvalsh(schur)[0])
+    multiplier = float(system.moment_vector(residuals_mm)[3:] @ direction)
+    return multiplier <= smallest + 1e-9 * max(abs(smallest), float(np.trace(schur)))

@@ -181,3 +181,23 @@ def test_bad_samples_are_refused_with_what_was_wrong() -> None:
         calibrate(2.0 * normals, offsets, delta)
     with pytest.raises(ValueError, match=r"normals must have shape \(n, 3\), got \(525, 2\)"):
         calibrate(normals[:, :2], offsets, delta)
+
+
+def test_seed_pointing_the_wrong_way_is_caught_and_restarted() -> None:
+    # t seeded upward, 162° from the truth: LM alone stops at the sphere problem's local minimum,
+    # 270 mm away. The global-optimality test (multiplier ≤ λ_min) rejects it and the fit
+    # restarts from the linear solution of Eq. 15.
+    sensor = SENSORS["table2"]
+    normals, offsets, delta = simulate(
+        sensor, paper_pose_grid(), np.random.default_rng(3), PAPER_BUDGET
+    )
+    reference = calibrate(normals, offsets, delta, method="unweighted")
+    seeded = calibrate(
+        normals, offsets, delta, method="unweighted", seed=(sensor.origin_mm, [0.0, 0.0, 1.0])
+    )
+    np.testing.assert_allclose(seeded.origin_mm, reference.origin_mm, rtol=0, atol=1e-9)
+    assert seeded.message.endswith(
+        "; the seed led to a local minimum, restarted from the linear solution of Eq. 15"
+    )
+    weighted = calibrate(normals, offsets, delta, seed=(sensor.origin_mm, [0.0, 0.0, 1.0]))
+    assert angle_deg(weighted.direction, sensor.direction) < 5.0

@@ -102,3 +102,26 @@ def test_scaled_spectrum_reports_rank_and_condition() -> None:
     rank, condition = scaled_spectrum(np.array([[1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 1.0]]))
     assert rank == 2 and condition == float("inf")
     assert scaled_spectrum(np.zeros((2, 2))) == (0, float("inf"))
+
+
+def test_global_minimum_test_tells_the_two_local_minima_apart() -> None:
+    from pipelines.calibration.solver import SolverSettings
+    from pipelines.calibration.start import is_global_minimum
+
+    sensor = SENSORS["table2"]
+    normals, offsets, delta = simulate(
+        sensor,
+        random_pose_design(200, np.random.default_rng(3)),
+        np.random.default_rng(4),
+        PAPER_BUDGET,
+    )
+    system = ConstraintSystem.build(normals, offsets, delta)
+    best = solve(system, *linear_start(system))
+    other = solve(system, sensor.origin_mm, np.array([0.0, 0.0, 1.0]), None, SolverSettings())
+    assert best.converged and other.converged
+    assert other.cost_mm2 > best.cost_mm2  # a genuine, worse local minimum
+    for outcome, expected in ((best, True), (other, False)):
+        residuals = system.residuals_mm(outcome.origin_mm, outcome.direction)
+        assert (
+            is_global_minimum(system, outcome.origin_mm, outcome.direction, residuals) is expected
+        )
