@@ -37,6 +37,9 @@ PREFECT_DEFAULTS = {
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the process exit code."""
+    # One BLAS thread per process: the fits work on 5 × 5 systems and long vectors, where extra
+    # BLAS threads only compete with the task runner's threads (measured: benchmarks/).
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     parser = build_parser()
     args = parser.parse_args(argv)
     setup_logging(args.verbose)

@@ -380,7 +380,7 @@ def run_json(
         weighted = record.results_for(sid, METHODS[0])
         if weighted:
             entry["epsilon_um"] = float(np.mean([r.epsilon_mm for r in weighted]) * 1e3)
-            entry["n_samples"] = int(sum(r.n_samples for r in weighted))
+            entry["n_samples"] = int(sum(r.n_used for r in weighted))
             entry["n_filtered"] = int(sum(r.n_filtered for r in weighted)) + sum(
                 n for (s, _), n in removed.items() if s == sid
             )

@@ -182,7 +182,7 @@ def calibration_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
                     "t_y": float(direction[1]),
                     "t_z": float(direction[2]),
                     "residual_rms_um": result.residual_rms_um,
-                    "n_samples": result.n_samples,
+                    "n_samples": result.n_used,
                     "epsilon_um": result.epsilon_mm * UM_PER_MM,
                     "n_filtered": result.n_filtered + removed.get((sensor_id, repeat), 0),
                     "iterations": result.iterations,
@@ -266,7 +266,7 @@ def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame
     bins: list[dict[str, object]] = []
     uncertainty: list[dict[str, object]] = []
     for (sensor_id, repeat, method), result in sorted(record.calibrations.items()):
-        n = result.n_samples
+        n = result.n_used
         samples.append(
             pl.DataFrame(
                 {
