@@ -1,0 +1,45 @@
+"""The report of a real run: the PDF carries the run's own numbers, and `microdisp report`
+re-renders it from the results folder alone, without recomputing anything."""
+
+import re
+from pathlib import Path
+
+import polars as pl
+from pypdf import PdfReader
+
+from pipelines.cli import main
+
+VALID = Path(__file__).parent / "data" / "broken" / "valid"
+STAT_COLUMNS = ("min_um", "q1_um", "median_um", "q3_um", "max_um", "rms_um")
+
+
+def pdf_text(path: Path) -> str:
+    return "\n".join(page.extract_text() for page in PdfReader(path).pages)
+
+
+def test_report_of_a_run_and_its_rerender(tmp_path: Path) -> None:
+    assert main(["run", str(VALID), "--out", str(tmp_path), "--no-prefect"]) == 0
+    results = next(p for p in tmp_path.iterdir() if p.is_dir())
+    text = pdf_text(results / "report.pdf")
+    for sensor in ("S1", "S2"):
+        assert re.search(rf"\b{sensor}\b", text)
+    assert "weighted" in text and "unweighted" in text
+    tokens = set(re.findall(r"-?\d+\.\d+", text))
+    accuracy = pl.read_csv(results / "accuracy.csv")
+    assert accuracy.height == 4
+    missing = [
+        f"{row[c]:.2f}"
+        for row in accuracy.iter_rows(named=True)
+        for c in STAT_COLUMNS
+        if f"{row[c]:.2f}" not in tokens
+    ]
+    assert missing == []
+
+    # re-render from the folder alone: the report comes back, the numbers are untouched
+    tables = {p.name: p.read_bytes() for p in results.glob("*.csv")}
+    (results / "report.pdf").unlink()
+    (results / "report.html").unlink()
+    assert main(["report", str(results), "--tolerance-um", "50"]) == 0
+    assert "Tolerance ±50.00 µm (set for this report)" in pdf_text(results / "report.pdf")
+    assert (results / "report.html").stat().st_size > 0
+    assert {p.name: p.read_bytes() for p in results.glob("*.csv")} == tables
