@@ -258,15 +258,18 @@ def run_dataset(
     exit_code = EXIT_OK if all(s == "ok" for s in status.values()) else EXIT_SOME_FAILED
     if not any(s == "ok" for s in status.values()):
         exit_code = EXIT_NOTHING_DONE if not record.calibrations else EXIT_SOME_FAILED
+    final = Path(out_dir) / dataset.manifest.dataset_id
     with (
         timings.stage("write", progress, 1),
         atomic_results_dir(Path(out_dir), dataset.manifest.dataset_id) as tmp,
     ):
         quarantine = write_results(tmp, dataset, record)
-        write_json(
-            run_json(dataset, record, resolved, status, exit_code, timings, started, quarantine),
-            tmp / "run.json",
-        )
+
+        def record_run() -> None:
+            facts = (resolved, status, exit_code, timings, started, quarantine, final)
+            write_json(run_json(dataset, record, *facts), tmp / "run.json")
+
+        record_run()
         if render is not None:
             with timings.stage("report", progress, 1):
                 try:
@@ -274,21 +277,14 @@ def run_dataset(
                 except Exception as error:  # the numbers are written; a report problem is a warning
                     log.exception("report rendering failed")
                     record.warnings.append(f"report not rendered: {type(error).__name__}: {error}")
-            # run.json again so that it holds the report's timing and any report warning
-            write_json(
-                run_json(
-                    dataset, record, resolved, status, exit_code, timings, started, quarantine
-                ),
-                tmp / "run.json",
-            )
-    results_dir = Path(out_dir) / dataset.manifest.dataset_id
+            record_run()  # again, with the report's timing and any report warning
     failed = [sid for sid, s in status.items() if s != "ok"]
     message = f"{len(status) - len(failed)} of {len(status)} sensors calibrated" + (
         f"; failed: {', '.join(failed)}" if failed else ""
     )
     return RunOutcome(
         dataset_id=dataset.manifest.dataset_id,
-        results_dir=results_dir,
+        results_dir=final,
         exit_code=exit_code,
         content_hash=dataset.content_hash,
         sensor_status=status,
@@ -365,6 +361,7 @@ def run_json(
     timings: Timings,
     started: datetime,
     quarantine: list[dict[str, Any]],
+    results_dir: Path,
 ) -> dict[str, Any]:
     """The run record (DATASET.md: run.json), schema in docs/INTERNAL_API.md."""
     sensors: dict[str, Any] = {}
@@ -417,6 +414,7 @@ def run_json(
         "quarantine": quarantine,
         "warnings": record.warnings,
         "timings_s": dict(timings.seconds),
+        "results_dir": str(results_dir),
         "exit_code": exit_code,
     }
 

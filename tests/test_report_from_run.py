@@ -21,6 +21,8 @@ def test_report_of_a_run_and_its_rerender(tmp_path: Path) -> None:
     assert main(["run", str(VALID), "--out", str(tmp_path), "--no-prefect"]) == 0
     results = next(p for p in tmp_path.iterdir() if p.is_dir())
     text = pdf_text(results / "report.pdf")
+    html = (results / "report.html").read_text(encoding="utf-8")
+    assert str(results) in html and ".tmp-" not in html  # names where it was written, not the temp
     for sensor in ("S1", "S2"):
         assert re.search(rf"\b{sensor}\b", text)
     assert "weighted" in text and "unweighted" in text

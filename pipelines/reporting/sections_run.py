@@ -61,7 +61,8 @@ def title_block(facts: Facts) -> TitleBlock:
         ("Software", f"{soft or 'unknown'}" + (f" ({libs})" if libs else "")),
         ("Input content hash", str(dataset.get("content_hash") or "— (run.json absent)")),
         ("Results frame", facts.frame.upper()),
-        ("Results folder", str(facts.tables.root)),
+        # A run renders inside its temporary folder; run.json names where the results were written.
+        ("Results folder", str(run.get("results_dir") or facts.tables.root)),
     )
     pivot = settings.get("pivot_mm")
     settings_rows = (
