@@ -83,12 +83,26 @@ def add_commands(subparsers: Any) -> None:
     nightly.add_argument(
         "--retry-failed", action="store_true", help="reprocess datasets whose last run failed"
     )
-    nightly.add_argument("--drift-k", type=float, default=NightlySettings.drift_k, metavar="K")
     nightly.add_argument(
-        "--floor-o-um", type=float, default=NightlySettings.floor_o_um, metavar="UM"
+        "--drift-k",
+        type=float,
+        default=NightlySettings.drift_k,
+        metavar="K",
+        help="flag a shift beyond K × the pooled repeatability SD [default %(default)s]",
     )
     nightly.add_argument(
-        "--floor-t-deg", type=float, default=NightlySettings.floor_t_deg, metavar="DEG"
+        "--floor-o-um",
+        type=float,
+        default=NightlySettings.floor_o_um,
+        metavar="UM",
+        help="smallest threshold for a shift of O, in µm [default %(default)s]",
+    )
+    nightly.add_argument(
+        "--floor-t-deg",
+        type=float,
+        default=NightlySettings.floor_t_deg,
+        metavar="DEG",
+        help="smallest threshold for a turn of t, in degrees [default %(default)s]",
     )
     nightly.add_argument(
         "--prefect",
