@@ -4,7 +4,8 @@
   :class:`~pipelines.errors.InputError`, bad rows go to :attr:`Dataset.quarantine`.
 - :func:`dataset_content_hash` — the same content hash, without parsing any table.
 - Results: :func:`write_table`, :func:`write_json`, :func:`write_quarantine`,
-  :func:`atomic_results_dir`, :func:`read_results`.
+  :func:`atomic_results_dir`; reading back: :func:`read_results` (one folder),
+  :func:`read_table` (one typed results table), :func:`read_run_json`.
 """
 
 from pipelines.iotools.dataset import Dataset, SensorSpec, read_dataset
@@ -15,6 +16,8 @@ from pipelines.iotools.results import (
     ResultsFolder,
     atomic_results_dir,
     read_results,
+    read_run_json,
+    read_table,
     write_json,
     write_quarantine,
     write_table,
@@ -33,6 +36,8 @@ __all__ = [
     "parse_manifest",
     "read_dataset",
     "read_results",
+    "read_run_json",
+    "read_table",
     "resolve_input_files",
     "write_json",
     "write_quarantine",

@@ -159,8 +159,34 @@ def atomic_results_dir(out_dir: str | Path, dataset_id: str) -> Iterator[Path]:
 
 
 # --------------------------------------------------------------------------- reading results
+#
+# CSV tables are read as text and the known columns cast, so that a sensor id such as ``001``
+# stays text; columns the layout does not name are kept (numbers when every value parses).
 
-#: ResultsFolder attribute → file in the results folder (CSV name; a Parquet twin is preferred).
+TEXT_COLUMNS = frozenset(
+    {
+        "sensor_id",
+        "positioner",
+        "method",
+        "frame",
+        "stage",
+        "hole_id",
+        "source",
+        "reference",
+        "run_id",
+        "finished_at",
+        "rule",
+    }
+)
+INT_COLUMNS = frozenset(
+    {"repeat", "n", "n_samples", "n_filtered", "n_repeats", "bin", "count", "n_history", "line"}
+)
+BOOL_COLUMNS = frozenset({"flagged", "converged"})
+NUMERIC_SUFFIXES = ("_mm", "_um", "_deg", "_s", "_m")
+NUMERIC_COLUMNS = frozenset({"t_x", "t_y", "t_z", "weight", "nx", "ny", "nz"})
+
+#: ResultsFolder attribute → file in the results folder (read when present, else its
+#: CSV/Parquet twin of the same stem).
 RESULT_TABLES: dict[str, str] = {
     "calibration": "calibration.csv",
     "accuracy": "accuracy.csv",
@@ -182,7 +208,19 @@ RESULT_TABLES: dict[str, str] = {
 class ResultsFolder:
     """A results folder read back (docs/INTERNAL_API.md "The results folder").
 
-    Tables that are absent are None. ``quarantine`` maps a quarantine file name to its rows.
+    Attributes
+    ----------
+    root : Path
+        The results folder.
+    run : dict
+        run.json as parsed JSON (empty dict when absent and not required).
+    calibration ... history : polars.DataFrame or None
+        The tables named in :data:`RESULT_TABLES`, None when absent.
+    quarantine : dict[str, polars.DataFrame]
+        quarantine/*.csv by path relative to the folder (``quarantine/poses__nan.csv``, the
+        ``file`` of run.json's quarantine entries).
+    report_html, report_pdf : Path or None
+        The report files when present.
     """
 
     root: Path
@@ -205,47 +243,158 @@ class ResultsFolder:
     report_pdf: Path | None = None
 
 
-def _read_result_table(root: Path, relative: str) -> pl.DataFrame | None:
-    path = root / relative
-    parquet = path.with_suffix(".parquet")
-    csv = path.with_suffix(".csv")
+def _is_numeric_name(name: str) -> bool:
+    return name in NUMERIC_COLUMNS or name.endswith(NUMERIC_SUFFIXES)
+
+
+def _cast_extra(series: pl.Series) -> pl.Series:
+    """An extra column (kept, per DATASET.md): numeric when every value parses, else text."""
+    if series.dtype.is_numeric() or series.dtype == pl.Boolean:
+        return series
     try:
-        if parquet.is_file():
-            return pl.read_parquet(parquet)
-        if csv.is_file():
-            return pl.read_csv(csv, infer_schema_length=None)
-    except Exception as exc:  # polars raises several types for damaged files
-        raise InputError(f"not a readable results table ({exc})", file=relative) from None
-    return None
+        return series.cast(pl.Float64)
+    except pl.exceptions.PolarsError:
+        return series.cast(pl.String)
 
 
-def read_results(results_dir: str | Path) -> ResultsFolder:
-    """Load run.json and every table of a results folder; absent optional files are None.
+def _cast_columns(frame: pl.DataFrame) -> pl.DataFrame:
+    """Give text, integer, boolean and float columns their dtypes (CSV text in, typed out).
+
+    Known columns are cast strictly (text in a length column is an error); extra columns are
+    kept, as numbers when every value parses and as text otherwise.
+    """
+    columns: list[pl.Series] = []
+    for name in frame.columns:
+        series = frame[name]
+        if name in TEXT_COLUMNS:
+            columns.append(series.cast(pl.String))
+        elif name in BOOL_COLUMNS:
+            if series.dtype == pl.Boolean:
+                columns.append(series)
+            else:
+                text = series.cast(pl.String).str.to_lowercase()
+                columns.append(text.is_in(["true", "1", "yes"]).alias(name))
+        elif name in INT_COLUMNS:
+            columns.append(series.cast(pl.Float64).cast(pl.Int64))
+        elif _is_numeric_name(name):
+            columns.append(series.cast(pl.Float64))
+        else:
+            columns.append(_cast_extra(series))
+    return pl.DataFrame(columns)
+
+
+def _read_table(path: Path, file: str) -> pl.DataFrame:
+    try:
+        if path.suffix == ".parquet":
+            frame = pl.read_parquet(path)
+        else:
+            frame = pl.read_csv(path, infer_schema=False)
+        return _cast_columns(frame)
+    except (pl.exceptions.PolarsError, OSError) as error:
+        raise InputError(f"cannot read results table: {error}", file=file) from error
+
+
+def read_table(path: str | Path) -> pl.DataFrame:
+    """Read one CSV or Parquet results table with typed columns.
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``.csv`` or ``.parquet`` file.
+
+    Returns
+    -------
+    polars.DataFrame
+        :data:`TEXT_COLUMNS` as strings (an id ``001`` stays text), :data:`INT_COLUMNS` as
+        Int64, :data:`BOOL_COLUMNS` as Boolean, names in :data:`NUMERIC_COLUMNS` or ending in
+        :data:`NUMERIC_SUFFIXES` as Float64; other columns kept, Float64 when every value parses,
+        else text.
 
     Raises
     ------
     InputError
-        run.json is missing or not JSON (the folder is not a complete results folder), or a
-        table cannot be read.
+        When the file cannot be parsed or a known numeric column holds text.
+    """
+    return _read_table(Path(path), str(path))
+
+
+def _read_run_json(path: Path, file: str, *, required: bool) -> dict[str, Any]:
+    if not path.is_file():
+        if required:
+            raise InputError(
+                f"not a results folder: {path.name} is missing in {path.parent}", file=file
+            )
+        return {}
+    try:
+        run = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise InputError(f"not valid JSON ({error})", file=file) from None
+    except OSError as error:
+        raise InputError(f"cannot read {path.name}: {error}", file=file) from error
+    if not isinstance(run, dict):
+        raise InputError(f"{path.name} must hold an object, got {type(run).__name__}", file=file)
+    return run
+
+
+def read_run_json(path: str | Path, *, required: bool) -> dict[str, Any]:
+    """Read run.json.
+
+    Parameters
+    ----------
+    path : str or Path
+        The run.json file.
+    required : bool
+        Whether an absent file is an error; if not, it gives an empty dict.
+
+    Returns
+    -------
+    dict
+        The parsed object.
+
+    Raises
+    ------
+    InputError
+        The file is absent (when required), not JSON, or not a JSON object.
+    """
+    return _read_run_json(Path(path), str(path), required=required)
+
+
+def _read_result_table(root: Path, relative: str) -> pl.DataFrame | None:
+    path = root / relative
+    twin = path.with_suffix(".parquet" if path.suffix == ".csv" else ".csv")
+    for candidate in (path, twin):
+        if candidate.is_file():
+            return _read_table(candidate, candidate.relative_to(root).as_posix())
+    return None
+
+
+def read_results(results_dir: str | Path, *, require_run_json: bool = True) -> ResultsFolder:
+    """Load run.json and every table of a results folder; absent tables are None.
+
+    Parameters
+    ----------
+    results_dir : str or Path
+        ``<out>/<dataset id>/``.
+    require_run_json : bool
+        Whether a missing run.json is an error (a complete results folder has one). The report
+        passes False and says what is missing.
+
+    Raises
+    ------
+    InputError
+        The folder does not exist, run.json is missing (when required), not JSON or not an
+        object, or a table cannot be read. Files are named relative to the folder.
     """
     root = Path(results_dir)
-    run_path = root / "run.json"
-    if not run_path.is_file():
-        raise InputError(f"not a results folder: run.json is missing in {root}", file="run.json")
-    try:
-        run = json.loads(run_path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"not valid JSON ({exc})", file="run.json") from None
+    if not root.is_dir():
+        raise InputError("results folder does not exist", file=str(root))
+    run = _read_run_json(root / "run.json", "run.json", required=require_run_json)
     tables = {name: _read_result_table(root, relative) for name, relative in RESULT_TABLES.items()}
-    quarantine_dir = root / QUARANTINE_DIR
-    quarantine = (
-        {
-            path.name: pl.read_csv(path, infer_schema_length=None)
-            for path in sorted(quarantine_dir.glob("*.csv"))
-        }
-        if quarantine_dir.is_dir()
-        else {}
-    )
+    quarantine = {
+        relative: _read_table(path, relative)
+        for path in sorted((root / QUARANTINE_DIR).glob("*.csv"))
+        for relative in [path.relative_to(root).as_posix()]
+    }
     html, pdf = root / "report.html", root / "report.pdf"
     return ResultsFolder(
         root=root,

@@ -14,6 +14,8 @@ from pipelines.iotools import (
     atomic_results_dir,
     read_dataset,
     read_results,
+    read_run_json,
+    read_table,
     write_json,
     write_quarantine,
     write_table,
@@ -116,7 +118,8 @@ def test_read_results_roundtrip(tmp_path: Path) -> None:
     assert results.accuracy is not None and results.accuracy.columns == ["sensor_id", "n"]
     assert results.bins is not None and results.bins["bin"].to_list() == [0, 1]
     assert results.monitoring is None and results.drift is None and results.samples is None
-    assert list(results.quarantine) == ["poses__r.csv"]
+    assert list(results.quarantine) == ["quarantine/poses__r.csv"]  # run.json's "file"
+    assert results.quarantine["quarantine/poses__r.csv"].schema["line"] == pl.Int64
     assert results.report_html == tmp_path / "ds" / "report.html"
     assert results.report_pdf is None
 
@@ -129,3 +132,58 @@ def test_read_results_needs_run_json(tmp_path: Path) -> None:
     (tmp_path / "run.json").write_text("{oops")
     with pytest.raises(InputError, match=r"^file run\.json: not valid JSON"):
         read_results(tmp_path)
+
+
+def test_read_results_without_required_run_json(tmp_path: Path) -> None:
+    """The report reads a folder without run.json and says so; a missing folder is an error."""
+    (tmp_path / "accuracy.csv").write_text("sensor_id,n\n001,3\n", encoding="utf-8")
+    results = read_results(tmp_path, require_run_json=False)
+    assert results.run == {}
+    assert results.accuracy is not None and results.accuracy["sensor_id"].to_list() == ["001"]
+    assert read_run_json(tmp_path / "run.json", required=False) == {}
+    with pytest.raises(InputError, match="results folder does not exist"):
+        read_results(tmp_path / "nope", require_run_json=False)
+
+
+def test_read_results_takes_the_parquet_twin_of_an_absent_csv(tmp_path: Path) -> None:
+    frame = pl.DataFrame({"sensor_id": ["001"], "o_x_mm": [0.5]})
+    frame.write_parquet(tmp_path / "calibration.parquet")
+    results = read_results(tmp_path, require_run_json=False)
+    assert results.calibration is not None and results.calibration.equals(frame)
+
+
+def test_numeric_looking_ids_stay_text(tmp_path: Path) -> None:
+    path = tmp_path / "accuracy.csv"
+    path.write_text("sensor_id,method,n,min_um\n001,weighted,5,-1.5\n", encoding="utf-8")
+    table = read_table(path)
+    assert table["sensor_id"].to_list() == ["001"]
+    assert table.schema["n"] == pl.Int64
+    assert table.schema["min_um"] == pl.Float64
+
+
+def test_header_only_csv_gives_typed_empty_table(tmp_path: Path) -> None:
+    path = tmp_path / "monitoring.csv"
+    path.write_text("sensor_id,stage,d_min_um\n", encoding="utf-8")
+    table = read_table(path)
+    assert table.height == 0
+    assert table.schema["d_min_um"] == pl.Float64
+
+
+def test_text_in_a_numeric_column_is_an_input_error(tmp_path: Path) -> None:
+    path = tmp_path / "accuracy.csv"
+    path.write_text("sensor_id,min_um\nS1,abc\n", encoding="utf-8")
+    with pytest.raises(InputError, match=r"accuracy\.csv"):
+        read_table(path)
+
+
+def test_extra_columns_are_kept_with_a_fitting_type(tmp_path: Path) -> None:
+    """The real pipeline adds iterations and converged to calibration.csv."""
+    path = tmp_path / "calibration.csv"
+    path.write_text(
+        "sensor_id,repeat,o_x_mm,iterations,converged,operator\nS1,0,1.5,7,true,J. Doe\n",
+        encoding="utf-8",
+    )
+    table = read_table(path)
+    assert table.schema["converged"] == pl.Boolean and table["converged"][0] is True
+    assert table.schema["iterations"] == pl.Float64
+    assert table["operator"].to_list() == ["J. Doe"]
