@@ -381,7 +381,9 @@ def run_json(
             entry["n_filtered"] = int(sum(r.n_filtered for r in weighted)) + sum(
                 n for (s, _), n in removed.items() if s == sid
             )
-            entry["converged"] = all(r.converged for r in record_results(record, sid))
+            entry["converged"] = all(
+                result.converged for (s, _, _), result in record.calibrations.items() if s == sid
+            )
         if sid in record.registrations:
             entry["registration_rms_um"] = float(record.registrations[sid].rms_um)
         acc = record.accuracy.get((sid, METHODS[0]))
@@ -417,7 +419,3 @@ def run_json(
         "results_dir": str(results_dir),
         "exit_code": exit_code,
     }
-
-
-def record_results(record: RunRecord, sensor_id: str) -> list[Any]:
-    return [r for (sid, _, _), r in record.calibrations.items() if sid == sensor_id]
