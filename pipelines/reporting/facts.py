@@ -13,12 +13,12 @@ from typing import Any
 
 import polars as pl
 
+from pipelines.iotools import ResultsFolder
 from pipelines.reporting.budget import (
     DEFAULT_TOLERANCE_UM,
     DEFAULT_TRACKER_MPE_UM,
     DEFAULT_WORKING_RANGE_M,
 )
-from pipelines.reporting.loader import ResultsTables
 
 WEIGHTED = "weighted"
 
@@ -58,7 +58,7 @@ class WorstAccuracy:
 class Facts:
     """Shared, already-derived facts of one results folder."""
 
-    tables: ResultsTables
+    tables: ResultsFolder
     dataset_id: str
     frame: str
     sensors: tuple[SensorInfo, ...]
@@ -109,7 +109,7 @@ def _text(value: object, default: str = "") -> str:
     return default if value is None else str(value)
 
 
-def _sensor_infos(tables: ResultsTables) -> tuple[SensorInfo, ...]:
+def _sensor_infos(tables: ResultsFolder) -> tuple[SensorInfo, ...]:
     entries = tables.run.get("sensors")
     infos: list[SensorInfo] = []
     if isinstance(entries, dict):
@@ -134,7 +134,7 @@ def _sensor_infos(tables: ResultsTables) -> tuple[SensorInfo, ...]:
     return tuple(infos)
 
 
-def _methods(tables: ResultsTables) -> tuple[str, ...]:
+def _methods(tables: ResultsFolder) -> tuple[str, ...]:
     seen: list[str] = [WEIGHTED, "unweighted"]
     for frame in (tables.calibration, tables.accuracy):
         if frame is not None:
@@ -194,12 +194,12 @@ def _float_pair(value: object, default: tuple[float, float]) -> tuple[float, flo
     return default
 
 
-def gather_facts(tables: ResultsTables, tolerance_um: float | None = None) -> Facts:
+def gather_facts(tables: ResultsFolder, tolerance_um: float | None = None) -> Facts:
     """Derive the shared facts of a results folder.
 
     Parameters
     ----------
-    tables : ResultsTables
+    tables : ResultsFolder
         The loaded folder.
     tolerance_um : float or None
         Overrides run.json settings.tolerance_um; default ±76 µm when neither is set.

@@ -11,9 +11,9 @@ from pathlib import Path
 from jinja2 import Environment, PackageLoader, StrictUndefined
 
 from pipelines import __version__
+from pipelines.iotools import read_results
 from pipelines.reporting.blocks import Section
 from pipelines.reporting.facts import Facts, gather_facts
-from pipelines.reporting.loader import load_results
 from pipelines.reporting.sections_checks import (
     accuracy_section,
     budget_section,
@@ -108,7 +108,7 @@ def build_documents(results_dir: Path, *, tolerance_um: float | None = None) -> 
     (str, str)
         The standalone HTML document and the HTML source of the PDF.
     """
-    facts = gather_facts(load_results(Path(results_dir)), tolerance_um)
+    facts = gather_facts(read_results(Path(results_dir), require_run_json=False), tolerance_um)
     sections = build_sections(facts)
     return _render_template(facts, sections, "inline"), _render_template(facts, sections, "img")
 

@@ -13,6 +13,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
+from pipelines.iotools import ResultsFolder, read_results
 from pipelines.reporting.figures import (
     accuracy_figure,
     method_of,
@@ -21,7 +22,6 @@ from pipelines.reporting.figures import (
     residual_figure,
     to_svg,
 )
-from pipelines.reporting.loader import ResultsTables, load_results
 from pipelines.reporting.style import METHOD_STYLES, method_style, mpl_text
 
 SENSORS = ["SP1", "AP1", "AP2", "HP1", "HP2", "SP2"]
@@ -53,8 +53,8 @@ def _table(frame: pl.DataFrame | None) -> pl.DataFrame:
 
 
 @pytest.fixture(scope="module")
-def tables(full_results: Path) -> ResultsTables:
-    return load_results(full_results)
+def tables(full_results: Path) -> ResultsFolder:
+    return read_results(full_results, require_run_json=False)
 
 
 def test_method_colours_differ_in_greyscale() -> None:
@@ -74,7 +74,7 @@ def test_extra_methods_get_distinct_styles() -> None:
 
 @pytest.mark.parametrize("build", ["residuals", "accuracy"])
 def test_every_method_figure_separates_methods_without_colour(
-    tables: ResultsTables, build: str
+    tables: ResultsFolder, build: str
 ) -> None:
     if build == "residuals":
         figure, _, _ = residual_figure(_table(_table(tables.samples)), SENSORS, {})
@@ -89,7 +89,7 @@ def test_every_method_figure_separates_methods_without_colour(
         assert hatches["weighted"].isdisjoint(hatches["unweighted"])
 
 
-def test_residual_subsampling_is_bounded_and_reported(tables: ResultsTables) -> None:
+def test_residual_subsampling_is_bounded_and_reported(tables: ResultsFolder) -> None:
     figure, plotted, available = residual_figure(
         _table(_table(tables.samples)), SENSORS, {"SP1": 3.0}
     )
@@ -98,7 +98,7 @@ def test_residual_subsampling_is_bounded_and_reported(tables: ResultsTables) -> 
     assert plotted == 6 * 2 * 120
 
 
-def test_monitoring_sensors_on_one_positioner_differ_in_line_style(tables: ResultsTables) -> None:
+def test_monitoring_sensors_on_one_positioner_differ_in_line_style(tables: ResultsFolder) -> None:
     series = _table(tables.monitoring_series).with_columns(
         pl.when(pl.col("sensor_id") == "AP2")
         .then(pl.lit("AP 1"))
@@ -118,7 +118,7 @@ def test_monitoring_sensors_on_one_positioner_differ_in_line_style(tables: Resul
     assert len(figure.axes) == 5  # AP1 and AP2 share a panel
 
 
-def test_monitoring_envelope_keeps_extremes(tables: ResultsTables) -> None:
+def test_monitoring_envelope_keeps_extremes(tables: ResultsFolder) -> None:
     figure, _, _ = monitoring_figure(
         _table(_table(tables.monitoring_series)), tables.stages, ["SP1"]
     )
@@ -130,7 +130,7 @@ def test_monitoring_envelope_keeps_extremes(tables: ResultsTables) -> None:
     assert drawn_um.min() == pytest.approx(offsets.to_numpy().min())
 
 
-def test_svg_is_deterministic_and_ids_are_prefixed(tables: ResultsTables) -> None:
+def test_svg_is_deterministic_and_ids_are_prefixed(tables: ResultsFolder) -> None:
     figure = accuracy_figure(_table(_table(tables.accuracy)), SENSORS)
     again = accuracy_figure(_table(_table(tables.accuracy)), SENSORS)
     assert figure is not None and again is not None
@@ -141,7 +141,7 @@ def test_svg_is_deterministic_and_ids_are_prefixed(tables: ResultsTables) -> Non
     assert "<script" not in first
 
 
-def test_distribution_figure_has_weight_axis(tables: ResultsTables) -> None:
+def test_distribution_figure_has_weight_axis(tables: ResultsFolder) -> None:
     figure = reading_distribution_figure(_table(_table(tables.bins)), SENSORS)
     assert figure is not None
     labels = [child.get_ylabel() for ax in figure.axes for child in ax.child_axes]
@@ -152,7 +152,7 @@ def test_dollar_signs_do_not_trigger_mathtext() -> None:
     assert mpl_text("cost $5 and $6") == r"cost \$5 and \$6"
 
 
-def test_no_data_gives_no_figure(tables: ResultsTables) -> None:
+def test_no_data_gives_no_figure(tables: ResultsFolder) -> None:
     empty = _table(tables.accuracy).clear()
     assert accuracy_figure(empty, SENSORS) is None
     assert residual_figure(_table(tables.samples).clear(), SENSORS, {})[0] is None
