@@ -1,13 +1,13 @@
 """Read a results folder into registry rows; write drift.csv and details/history.csv.
 
 The results folder (docs/INTERNAL_API.md "The results folder") is the system of record: this
-module reads its public files (calibration.csv, repeatability.csv, accuracy.csv, run.json) and
-writes the nightly-only files beside them, each atomically (temporary file, then rename).
+module reads its public files (calibration.csv, repeatability.csv, accuracy.csv, run.json) with
+:mod:`pipelines.iotools` and writes the nightly-only files beside them, each atomically
+(temporary file, then rename).
 """
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
+from pipelines.iotools import read_run_json, read_table
 from pipelines.nightly.drift import Drift, ParameterSet, PooledRepeatability
 from pipelines.nightly.registry import HistoryRecord, SensorRecord
 
@@ -75,10 +76,8 @@ BASIS_COLUMNS: tuple[str, ...] = (
 _PARAMS = ("o_x_mm", "o_y_mm", "o_z_mm", "t_x", "t_y", "t_z")
 
 
-def _read_csv(path: Path) -> pl.DataFrame | None:
-    if not path.is_file():
-        return None
-    return pl.read_csv(path, schema_overrides={"sensor_id": pl.String}, infer_schema_length=None)
+def _read_if_present(path: Path) -> pl.DataFrame | None:
+    return read_table(path) if path.is_file() else None
 
 
 def _float(value: Any) -> float | None:
@@ -86,15 +85,6 @@ def _float(value: Any) -> float | None:
         return None
     number = float(value)
     return None if math.isnan(number) else number
-
-
-def read_run_json(results_dir: Path) -> dict[str, Any]:
-    """Return run.json of a results folder ({} when absent)."""
-    path = results_dir / "run.json"
-    if not path.is_file():
-        return {}
-    data = json.loads(path.read_text(encoding="utf-8"))
-    return data if isinstance(data, dict) else {}
 
 
 def read_sensor_records(results_dir: Path) -> list[SensorRecord]:
@@ -115,19 +105,19 @@ def read_sensor_records(results_dir: Path) -> list[SensorRecord]:
     list of SensorRecord
         Sorted by sensor, method, frame; failed sensors last.
     """
-    run = read_run_json(results_dir)
+    run = read_run_json(results_dir / "run.json", required=False)
     status_by_sensor: dict[str, Mapping[str, Any]] = {
         str(k): v for k, v in (run.get("sensors") or {}).items() if isinstance(v, Mapping)
     }
     records: list[SensorRecord] = []
-    calibration = _read_csv(results_dir / "calibration.csv")
+    calibration = _read_if_present(results_dir / "calibration.csv")
     repeat_sd: dict[tuple[str, str], dict[str, Any]] = {}
-    repeatability = _read_csv(results_dir / "repeatability.csv")
+    repeatability = _read_if_present(results_dir / "repeatability.csv")
     if repeatability is not None:
         for row in repeatability.iter_rows(named=True):
             repeat_sd[(str(row["sensor_id"]), str(row["method"]))] = row
     accuracy_by: dict[tuple[str, str], dict[str, Any]] = {}
-    accuracy = _read_csv(results_dir / "accuracy.csv")
+    accuracy = _read_if_present(results_dir / "accuracy.csv")
     if accuracy is not None:
         for row in accuracy.iter_rows(named=True):
             accuracy_by[(str(row["sensor_id"]), str(row["method"]))] = row

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, Literal, Protocol
 
 from pipelines import __version__
+from pipelines.iotools import read_run_json
 from pipelines.nightly import drift, inbox, plan, results
 from pipelines.nightly.registry import Registry, SensorRecord
 from pipelines.nightly.settings import NightlySettings
@@ -213,7 +214,8 @@ def _supersede(out_dir: Path, results_dir: Path, registry: Registry) -> Path | N
     """Copy an existing results folder to ``<out>/.superseded/<id>/<stamp>-<hash>/``."""
     if not results_dir.is_dir():
         return None
-    old_hash = str(results.read_run_json(results_dir).get("dataset", {}).get("content_hash", ""))
+    old_run = read_run_json(results_dir / "run.json", required=False)
+    old_hash = str(old_run.get("dataset", {}).get("content_hash", ""))
     tag = old_hash.removeprefix("sha256:")[:12] or "unknown"
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S%fZ")
     target = out_dir / SUPERSEDED_DIR / results_dir.name / f"{stamp}-{tag}"
