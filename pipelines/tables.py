@@ -50,6 +50,7 @@ ACCURACY_SCHEMA = {
 REPEATABILITY_SCHEMA = {
     "sensor_id": pl.String,
     "method": pl.String,
+    "frame": pl.String,
     "n_repeats": pl.Int64,
     "o_x_mm": pl.Float64,
     "o_y_mm": pl.Float64,
@@ -222,6 +223,7 @@ def repeatability_table(record: RunRecord) -> pl.DataFrame:
             {
                 "sensor_id": sensor_id,
                 "method": method,
+                "frame": "cpcs",
                 "n_repeats": rep.n_repeats,
                 "o_x_mm": float(rep.origin_mean_mm[0]),
                 "o_y_mm": float(rep.origin_mean_mm[1]),

@@ -267,10 +267,12 @@ def repeatability_section(facts: Facts) -> Section:
                 "over repeats cannot be computed."
             ),
         )
+    predicted = predicted_spread(facts)
     groups = []
     for sensor in facts.ok_sensors:
         group = []
         for row in repeated.filter(pl.col("sensor_id") == sensor).iter_rows(named=True):
+            sd_o_um, sd_t_deg = predicted.get((sensor, row["method"]), (None, None))
             group.append(
                 (
                     Cell(sensor, header=True),
@@ -278,8 +280,10 @@ def repeatability_section(facts: Facts) -> Section:
                     num(fmt(row["n_repeats"], "count")),
                     num(fmt_vector([row["o_x_mm"], row["o_y_mm"], row["o_z_mm"]], "mm")),
                     num(fmt_vector([row["sd_o_x_um"], row["sd_o_y_um"], row["sd_o_z_um"]], "um")),
+                    num(fmt_vector(sd_o_um, "um") if sd_o_um else "—"),
                     num(fmt_vector([row["t_x"], row["t_y"], row["t_z"]], "unit")),
                     num(fmt(row["sd_t_deg"], "deg")),
+                    num(fmt(sd_t_deg, "deg")),
                 )
             )
         if group:
@@ -290,18 +294,43 @@ def repeatability_section(facts: Facts) -> Section:
         "Repeats",
         "Mean O [x y z] (mm)",
         "SD O [x y z] (µm)",
+        "Predicted SD O (µm)",
         "Mean t [x y z]",
         "SD t (°)",
+        "Predicted SD t (°)",
+    )
+    frame = (
+        str(repeated["frame"][0]).upper()
+        if "frame" in repeated.columns
+        else repeatability_frame(facts, repeated)
     )
     caption = (
-        "Mean and standard deviation over repeated calibration runs (repeatability.csv; frame: "
-        f"{repeatability_frame(facts, repeated)}): SD of O per axis (ddof = 1), angular SD of t "
-        "about its mean "
-        "direction. Sensors with a single run are omitted."
+        f"Mean and standard deviation over repeated calibration runs (repeatability.csv; frame: "
+        f"{frame}): SD of O per axis (ddof = 1), angular SD of t about its mean direction. "
+        "Predicted SD: what one run's own covariance σ²(JᵀJ)⁻¹ expects (details/uncertainty.csv, "
+        "RMS over the repeats); an observed SD well above it points at errors that change from "
+        "run to run but are not random within a run. Sensors with a single run are omitted."
     )
     return Section(
         "repeatability", title, (Table(caption, columns, tuple(groups), "table-repeatability"),)
     )
+
+
+def predicted_spread(
+    facts: Facts,
+) -> dict[tuple[str, str], tuple[list[float], float]]:
+    """Per (sensor, method): the fits' predicted SD of O [µm] and of t [°], RMS over repeats."""
+    table = facts.tables.uncertainty
+    if table is None or table.height == 0:
+        return {}
+    columns = ("sd_o_x_um", "sd_o_y_um", "sd_o_z_um", "sd_t_deg")
+    rms = table.group_by("sensor_id", "method").agg(
+        (pl.col(c).pow(2).mean().sqrt()).alias(c) for c in columns
+    )
+    return {
+        (row["sensor_id"], row["method"]): ([row[c] for c in columns[:3]], row["sd_t_deg"])
+        for row in rms.iter_rows(named=True)
+    }
 
 
 def repeatability_frame(facts: Facts, repeatability: pl.DataFrame) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 import shutil
 import subprocess
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,7 @@ import pytest
 from matplotlib.image import imread
 from pypdf import PdfReader
 
-from pipelines.reporting import ReportPaths
+from pipelines.reporting import ReportPaths, render_report
 
 SENSOR_IDS = ("SP1", "AP1", "AP2", "HP1", "HP2", "SP2", "TP9")
 STAT_COLUMNS = ("min_um", "q1_um", "median_um", "q3_um", "max_um", "rms_um")
@@ -102,12 +103,25 @@ def test_metadata_title(full_pdf: PdfReader) -> None:
     assert full_pdf.metadata.title == "microdisp accuracy report — tailplane-2026-12-01"
 
 
-def test_table_rows_are_not_split_and_headers_repeat(full_pdf: PdfReader) -> None:
-    """The stage table spans a page break: its header row is printed on both pages."""
+def test_table_rows_are_not_split_and_headers_repeat(
+    full_results: Path, results_copy: Callable[[Path], Path]
+) -> None:
+    """A stage table long enough to cross pages prints its header row on every page it spans;
+    the stylesheet keeps each row on one page."""
+    folder = results_copy(full_results)
+    monitoring = pl.read_csv(folder / "monitoring.csv")
+    copies = [monitoring.with_columns(pl.col("stage") + f" (shift {k})") for k in range(1, 5)]
+    pl.concat([monitoring, *copies]).write_csv(folder / "monitoring.csv")
+    reader = PdfReader(render_report(folder).pdf)
+    texts = [page.extract_text() for page in reader.pages]
     header = "d (Dur.) min … max (µm)"
-    pages = [i for i, page in enumerate(full_pdf.pages) if header in page.extract_text()]
-    assert len(pages) >= 2, "fixture should make Table 4 cross a page"
+    pages = [i for i, text in enumerate(texts) if header in text]
+    assert len(pages) >= 2, "the lengthened stage table should cross a page"
     assert pages == list(range(pages[0], pages[0] + len(pages)))
+    for k in range(1, 5):
+        assert sum(f"(shift {k})" in text for text in texts) >= 1
+    css = (Path(__file__).parents[2] / "pipelines/reporting/templates/report.css").read_text()
+    assert re.search(r"tr\s*\{[^}]*break-inside:\s*avoid", css)
 
 
 @pytest.mark.skipif(shutil.which("pdftoppm") is None, reason="poppler-utils not installed")
