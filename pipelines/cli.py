@@ -182,6 +182,9 @@ def cmd_run(args: argparse.Namespace) -> int:
                 os.environ.setdefault(key, value)
             from pipelines.flows.dataset import process_dataset, using_progress
 
+            # Prefect's client drains its event queue at exit and says so at WARNING level.
+            logging.getLogger("EventsWorker").setLevel(logging.ERROR)
+
             with using_progress(progress, render):
                 outcome = process_dataset(args.dataset, args.out, settings=settings)
     print_outcome(outcome)

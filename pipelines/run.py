@@ -101,7 +101,9 @@ class LogProgress:
 
 
 class Executor(Protocol):
-    """How a batch of independent per-sensor calls is carried out."""
+    """How a stage's work is carried out: one call, or a batch of independent per-sensor calls."""
+
+    def call(self, name: str, fn: Callable[[], T]) -> T: ...
 
     def map(
         self, name: str, fn: Callable[[T], U], items: Sequence[T], progress: Progress
@@ -110,6 +112,9 @@ class Executor(Protocol):
 
 class SequentialExecutor:
     """Calls in sequence in this process: no Prefect."""
+
+    def call(self, name: str, fn: Callable[[], T]) -> T:
+        return fn()
 
     def map(
         self, name: str, fn: Callable[[T], U], items: Sequence[T], progress: Progress
@@ -169,18 +174,24 @@ def run_dataset(
     progress = progress or LogProgress()
     timings = Timings()
     started = datetime.now(UTC)
-    with timings.stage("ingest", progress, 1):
+
+    def ingest() -> Dataset | InputError:
         try:
-            dataset = read_dataset(Path(dataset_dir))
-        except InputError as error:
-            return RunOutcome(
-                dataset_id=Path(dataset_dir).name,
-                results_dir=None,
-                exit_code=EXIT_NOTHING_DONE,
-                content_hash=None,
-                sensor_status={},
-                message=str(error),
-            )
+            return read_dataset(Path(dataset_dir))
+        except InputError as error:  # expected: bad input is an outcome, not a crash
+            return error
+
+    with timings.stage("ingest", progress, 1):
+        dataset = executor.call("ingest", ingest)
+    if isinstance(dataset, InputError):
+        return RunOutcome(
+            dataset_id=Path(dataset_dir).name,
+            results_dir=None,
+            exit_code=EXIT_NOTHING_DONE,
+            content_hash=None,
+            sensor_status={},
+            message=str(dataset),
+        )
     resolved = resolve_settings(dataset, settings)
     record = RunRecord(warnings=list(dataset.warnings))
 
@@ -259,25 +270,29 @@ def run_dataset(
     if not any(s == "ok" for s in status.values()):
         exit_code = EXIT_NOTHING_DONE if not record.calibrations else EXIT_SOME_FAILED
     final = Path(out_dir) / dataset.manifest.dataset_id
-    with (
-        timings.stage("write", progress, 1),
-        atomic_results_dir(Path(out_dir), dataset.manifest.dataset_id) as tmp,
-    ):
-        quarantine = write_results(tmp, dataset, record)
 
-        def record_run() -> None:
-            facts = (resolved, status, exit_code, timings, started, quarantine, final)
-            write_json(run_json(dataset, record, *facts), tmp / "run.json")
+    def write() -> None:
+        with atomic_results_dir(Path(out_dir), dataset.manifest.dataset_id) as tmp:
+            quarantine = write_results(tmp, dataset, record)
 
-        record_run()
-        if render is not None:
-            with timings.stage("report", progress, 1):
-                try:
-                    render(tmp)
-                except Exception as error:  # the numbers are written; a report problem is a warning
-                    log.exception("report rendering failed")
-                    record.warnings.append(f"report not rendered: {type(error).__name__}: {error}")
-            record_run()  # again, with the report's timing and any report warning
+            def record_run() -> None:
+                facts = (resolved, status, exit_code, timings, started, quarantine, final)
+                write_json(run_json(dataset, record, *facts), tmp / "run.json")
+
+            record_run()
+            if render is not None:
+                with timings.stage("report", progress, 1):
+                    try:
+                        render(tmp)
+                    except Exception as error:  # the numbers are written: a warning, not a failure
+                        log.exception("report rendering failed")
+                        record.warnings.append(
+                            f"report not rendered: {type(error).__name__}: {error}"
+                        )
+                record_run()  # again, with the report's timing and any report warning
+
+    with timings.stage("write", progress, 1):
+        executor.call("write", write)
     failed = [sid for sid, s in status.items() if s != "ok"]
     message = f"{len(status) - len(failed)} of {len(status)} sensors calibrated" + (
         f"; failed: {', '.join(failed)}" if failed else ""

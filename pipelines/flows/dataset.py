@@ -39,6 +39,10 @@ def _stage_task[T, U](fn: Callable[[T], U], item: T) -> U:
     return fn(item)
 
 
+def _call[T](fn: Callable[[], T]) -> T:
+    return fn()
+
+
 def _label(item: object) -> str:
     parts = [
         str(getattr(item, name))
@@ -50,6 +54,11 @@ def _label(item: object) -> str:
 
 class PrefectExecutor:
     """Each item of a stage becomes one Prefect task run, submitted to the flow's task runner."""
+
+    def call(self, name: str, fn: Callable[[], T]) -> T:
+        future = _stage_task.with_options(name=name, task_run_name=name).submit(_call, fn)
+        result: T = future.result()
+        return result
 
     def map(
         self, name: str, fn: Callable[[T], U], items: Sequence[T], progress: Progress
