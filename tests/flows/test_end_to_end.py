@@ -5,6 +5,7 @@ start); the statistical test runs the same orchestration without Prefect (``pipe
 """
 
 import json
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -62,6 +63,21 @@ def check_recovery(
         assert angle_deg(direction, np.array(sensor[f"direction_{frame}"])) < atol_direction_deg
 
 
+def recorded_task_run_names(expected: int, timeout_s: float = 30.0) -> list[str]:
+    """Task-run names the Prefect server recorded (it records them from events, asynchronously)."""
+    from prefect.client.orchestration import get_client
+
+    deadline = time.monotonic() + timeout_s
+    names: list[str] = []
+    with get_client(sync_client=True) as client:
+        while time.monotonic() < deadline:
+            names = [run.name for run in client.read_task_runs(limit=200)]
+            if sum(n.startswith("calibrate[") for n in names) >= expected:
+                break
+            time.sleep(0.5)
+    return names
+
+
 @pytest.mark.prefect
 @pytest.mark.slow
 def test_prefect_flow_recovers_the_twin_exactly_and_writes_every_file(tmp_path: Path) -> None:
@@ -72,6 +88,13 @@ def test_prefect_flow_recovers_the_twin_exactly_and_writes_every_file(tmp_path: 
     folder, truth = make_twin(tmp_path, "noise-free", seed=11, pivot_mm=(15.0, -60.0, 110.0))
     with prefect_test_harness(server_startup_timeout=90):
         outcome = process_dataset(folder, tmp_path / "reports")
+        task_runs = recorded_task_run_names(expected=6 * 1 * 2)
+    # every stage ran as Prefect task runs; calibration as one per sensor × repeat × method
+    calibrations = sorted(n for n in task_runs if n.startswith("calibrate["))
+    assert len(calibrations) == 6 * 1 * 2, task_runs
+    assert "calibrate[SP1-0-weighted]" in calibrations
+    assert {"ingest", "write"} <= set(task_runs)
+    assert any(n.startswith("validate[") for n in task_runs)
     assert outcome.exit_code == EXIT_OK, outcome.message
     results = tmp_path / "reports" / truth["dataset_id"]
     assert outcome.results_dir == results
