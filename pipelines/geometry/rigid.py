@@ -127,20 +127,23 @@ class RigidTransform:
         return matrix
 
 
-def check_weights(weights: ArrayLike | None, n_points: int) -> NDArray[np.float64]:
-    """Weights of shape (n,), positive and finite; None means all ones."""
-    if weights is None:
-        return np.ones(n_points)
-    w = np.asarray(weights, dtype=np.float64)
+def check_positive(values: ArrayLike, n_points: int, name: str) -> NDArray[np.float64]:
+    """One positive, finite value per point, shape (n,); say which one is not."""
+    w = np.asarray(values, dtype=np.float64)
     if w.shape != (n_points,):
-        raise ValueError(f"weights must have shape ({n_points},), got {w.shape}")
+        raise ValueError(f"{name} must have shape ({n_points},), got {w.shape}")
     bad = ~(np.isfinite(w) & (w > 0))
     if np.any(bad):
         index = int(np.flatnonzero(bad)[0])
         raise ValueError(
-            f"weights must be positive and finite, got {float(w[index])!r} at index {index}"
+            f"{name} must be positive and finite, got {float(w[index])!r} at index {index}"
         )
     return w
+
+
+def check_weights(weights: ArrayLike | None, n_points: int) -> NDArray[np.float64]:
+    """Weights of shape (n,), positive and finite; None means all ones."""
+    return np.ones(n_points) if weights is None else check_positive(weights, n_points, "weights")
 
 
 def fit_rigid(

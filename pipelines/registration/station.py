@@ -11,7 +11,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pipelines.geometry.rigid import RigidTransform, check_points, fit_rigid, readonly_array
+from pipelines.geometry.rigid import (
+    RigidTransform,
+    check_points,
+    check_positive,
+    fit_rigid,
+    readonly_array,
+)
 
 UM_PER_MM = 1000.0
 
@@ -58,13 +64,7 @@ def check_uncertainties(u_mm: ArrayLike, n_holes: int) -> NDArray[np.float64]:
         u = np.full(n_holes, float(u))
     if u.shape != (n_holes,):
         raise ValueError(f"u_mm must be a number or have shape ({n_holes},), got {u.shape}")
-    bad = ~(np.isfinite(u) & (u > 0))
-    if np.any(bad):
-        index = int(np.flatnonzero(bad)[0])
-        raise ValueError(
-            f"u_mm must be positive and finite, got {float(u[index])!r} at index {index}"
-        )
-    return u
+    return check_positive(u, n_holes, "u_mm")
 
 
 def register_station(
