@@ -404,6 +404,14 @@ class RunRecord:
             if sid == sensor_id and m == method
         ]
 
+    def withdraw(self, sensor_ids: set[str]) -> None:
+        """Remove failed sensors' partial results: DATASET.md says their results are absent."""
+        self.calibrations = {k: v for k, v in self.calibrations.items() if k[0] not in sensor_ids}
+        self.registrations = {k: v for k, v in self.registrations.items() if k not in sensor_ids}
+        self.parameters = {k: v for k, v in self.parameters.items() if k[0] not in sensor_ids}
+        self.accuracy = {k: v for k, v in self.accuracy.items() if k[0] not in sensor_ids}
+        self.monitoring = {k: v for k, v in self.monitoring.items() if k not in sensor_ids}
+
     def calibrated(self, sensor_id: str) -> bool:
         """A sensor is usable when at least one repeat succeeded for every method."""
         return all(self.results_for(sensor_id, method) for method in METHODS)

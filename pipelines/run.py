@@ -248,14 +248,7 @@ def run_dataset(
             else:
                 record.fail(assessed)
 
-    # A sensor whose station could not be registered is not monitored: its displacements would
-    # be in CPCS beside the others' WCS ones.
-    unregistered = {
-        f.sensor_id for fs in record.failures.values() for f in fs if f.stage == "registration"
-    }
-    weighted = [
-        p for p in params_list if p.method == METHODS[0] and p.sensor_id not in unregistered
-    ]
+    weighted = [p for p in params_list if p.method == METHODS[0]]
     with timings.stage("monitoring", progress, len(weighted)):
         for outcome in executor.map(
             "monitoring", lambda p: monitor_sensor(dataset, p, resolved), weighted, progress
@@ -266,9 +259,14 @@ def run_dataset(
                 record.fail(outcome)
 
     status = sensor_status(dataset, record)
-    exit_code = EXIT_OK if all(s == "ok" for s in status.values()) else EXIT_SOME_FAILED
-    if not any(s == "ok" for s in status.values()):
-        exit_code = EXIT_NOTHING_DONE if not record.calibrations else EXIT_SOME_FAILED
+    failed = {sid for sid, s in status.items() if s != "ok"}
+    exit_code = (
+        EXIT_OK if not failed else EXIT_NOTHING_DONE if failed == set(status) else EXIT_SOME_FAILED
+    )
+    # A failed sensor's results are absent from the tables (DATASET.md); a valid CPCS calibration
+    # of a sensor that failed only at registration is kept in run.json, not lost.
+    unregistered_cpcs = cpcs_results(record, failed)
+    record.withdraw(failed)
     final = Path(out_dir) / dataset.manifest.dataset_id
 
     def write() -> None:
@@ -277,7 +275,10 @@ def run_dataset(
 
             def record_run() -> None:
                 facts = (resolved, status, exit_code, timings, started, quarantine, final)
-                write_json(run_json(dataset, record, *facts), tmp / "run.json")
+                entry = run_json(dataset, record, *facts)
+                for sid, cpcs in unregistered_cpcs.items():
+                    entry["sensors"][sid]["cpcs_result"] = cpcs
+                write_json(entry, tmp / "run.json")
 
             record_run()
             if render is not None:
@@ -293,9 +294,9 @@ def run_dataset(
 
     with timings.stage("write", progress, 1):
         executor.call("write", write)
-    failed = [sid for sid, s in status.items() if s != "ok"]
+    failed_ids = [sid for sid in status if sid in failed]
     message = f"{len(status) - len(failed)} of {len(status)} sensors calibrated" + (
-        f"; failed: {', '.join(failed)}" if failed else ""
+        f"; failed: {', '.join(failed_ids)}" if failed else ""
     )
     return RunOutcome(
         dataset_id=dataset.manifest.dataset_id,
@@ -337,12 +338,25 @@ def collect_calibrations(
             record.calibrations[(job.sensor_id, job.repeat, job.method)] = result  # type: ignore[assignment]
 
 
+def cpcs_results(record: RunRecord, sensor_ids: set[str]) -> dict[str, dict[str, Any]]:
+    """Mean CPCS O and t per method of the given sensors that have them, for run.json."""
+    out: dict[str, dict[str, Any]] = {}
+    for (sid, method), params in sorted(record.parameters.items()):
+        if sid in sensor_ids:
+            out.setdefault(sid, {})[method] = {
+                "o_mm": [float(v) for v in params.origin_cpcs_mm],
+                "t": [float(v) for v in params.direction_cpcs],
+                "n_repeats": params.repeatability.n_repeats,
+            }
+    return out
+
+
 def sensor_status(dataset: Dataset, record: RunRecord) -> dict[str, str]:
     """'failed' when a sensor has no calibration, or its station could not be registered.
 
     A failed repeat, accuracy or monitoring stage of a calibrated sensor leaves it 'ok' with the
-    failure listed among its warnings in run.json. A sensor whose registration failed keeps its CPCS
-    rows in calibration.csv (they are valid) but is 'failed': it has no WCS result.
+    failure listed among its warnings in run.json. A sensor whose registration failed is 'failed':
+    it has no WCS result; its valid CPCS calibration is kept in run.json (``cpcs_result``).
     """
     return {
         sid: "ok"

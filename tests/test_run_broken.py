@@ -111,10 +111,20 @@ def test_bad_sensor_fails_alone(case: str, failed: str, message: str, tmp_path: 
     assert failed not in set(monitoring["sensor_id"])
 
 
-def test_registration_failure_keeps_the_valid_cpcs_result(tmp_path: Path) -> None:
+def test_registration_failure_keeps_the_cpcs_calibration_in_run_json(tmp_path: Path) -> None:
     outcome = run("two_datum_holes", tmp_path)
-    assert "S2" in calibrated_sensors(outcome, "cpcs")
+    assert "S2" not in calibrated_sensors(outcome, "cpcs")  # DATASET.md: failed → absent
     assert "S2" not in calibrated_sensors(outcome, "wcs")
+    kept = run_record(outcome)["sensors"]["S2"]["cpcs_result"]
+    assert set(kept) == {"weighted", "unweighted"}
+    # the same poses as valid/ (only the tracker file differs): the same CPCS calibration
+    valid = run("valid", tmp_path / "valid")
+    assert valid.results_dir is not None
+    reference = pl.read_csv(valid.results_dir / "repeatability.csv").filter(
+        (pl.col("sensor_id") == "S2") & (pl.col("method") == "weighted")
+    )
+    expected = reference.select("o_x_mm", "o_y_mm", "o_z_mm").row(0)
+    assert kept["weighted"]["o_mm"] == pytest.approx(expected, abs=1e-9)
 
 
 def test_unobservable_sensor_has_no_rows(tmp_path: Path) -> None:

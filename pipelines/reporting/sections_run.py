@@ -146,7 +146,8 @@ def problems_section(facts: Facts, notes: list[str]) -> Section:
     if failed:
         blocks.append(
             Table(
-                "Sensors that did not calibrate; their results are absent from every table.",
+                "Failed sensors and why; their results are absent from every table (run.json keeps "
+                "the CPCS calibration of a sensor whose only failure was its registration).",
                 ("Sensor", "Positioner", "Status", "Reason"),
                 tuple(
                     (
