@@ -46,6 +46,9 @@ def nightly_flow(
     readiness: str = "settle",
     settle_seconds: float = 30.0,
     median_window: int = 5,
+    drift_k: float = NightlySettings.drift_k,
+    floor_o_um: float = NightlySettings.floor_o_um,
+    floor_t_deg: float = NightlySettings.floor_t_deg,
     process: str | None = None,
 ) -> State[dict[str, Any]]:
     """Process the inbox once: every ready dataset not yet processed, then drift and verdict.
@@ -66,6 +69,8 @@ def nightly_flow(
         Settle interval [s].
     median_window
         N of the drift median.
+    drift_k, floor_o_um, floor_t_deg
+        Drift thresholds: max(floor, k × pooled repeatability SD) [-, µm, °].
     process
         ``"package.module:function"`` of an alternative per-dataset pipeline; default the
         per-dataset flow ``pipelines.flows.dataset.process_dataset``.
@@ -82,6 +87,9 @@ def nightly_flow(
         force=force,
         retry_failed=retry_failed,
         median_window=median_window,
+        drift_k=drift_k,
+        floor_o_um=floor_o_um,
+        floor_t_deg=floor_t_deg,
     )
     summary = run_nightly(
         Path(inbox), Path(out), settings=settings, process=_process(process), log=logger.info
@@ -92,7 +100,7 @@ def nightly_flow(
         key=ARTIFACT_KEY,
         description=f"microdisp nightly verdict, run {summary.run_id}",
     )
-    data = summary.as_dict()
+    data = summary.as_dict() | {"verdict_markdown": markdown}
     if summary.exit_code != 0:
         return Failed(message=f"nightly run {summary.run_id} needs attention", data=data)
     return Completed(message=f"nightly run {summary.run_id} ok", data=data)

@@ -52,6 +52,27 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
         help="drift reference: median of the last N runs [default %(default)s]",
     )
     parser.add_argument(
+        "--drift-k",
+        type=float,
+        default=NightlySettings.drift_k,
+        metavar="K",
+        help="flag a shift beyond K × the pooled repeatability SD [default %(default)s]",
+    )
+    parser.add_argument(
+        "--floor-o-um",
+        type=float,
+        default=NightlySettings.floor_o_um,
+        metavar="UM",
+        help="smallest threshold for a shift of O, in µm [default %(default)s]",
+    )
+    parser.add_argument(
+        "--floor-t-deg",
+        type=float,
+        default=NightlySettings.floor_t_deg,
+        metavar="DEG",
+        help="smallest threshold for a turn of t, in degrees [default %(default)s]",
+    )
+    parser.add_argument(
         "--process",
         metavar="MODULE:FUNCTION",
         default=None,
@@ -82,27 +103,6 @@ def add_commands(subparsers: Any) -> None:
     nightly.add_argument("--force", action="store_true", help="reprocess processed datasets too")
     nightly.add_argument(
         "--retry-failed", action="store_true", help="reprocess datasets whose last run failed"
-    )
-    nightly.add_argument(
-        "--drift-k",
-        type=float,
-        default=NightlySettings.drift_k,
-        metavar="K",
-        help="flag a shift beyond K × the pooled repeatability SD [default %(default)s]",
-    )
-    nightly.add_argument(
-        "--floor-o-um",
-        type=float,
-        default=NightlySettings.floor_o_um,
-        metavar="UM",
-        help="smallest threshold for a shift of O, in µm [default %(default)s]",
-    )
-    nightly.add_argument(
-        "--floor-t-deg",
-        type=float,
-        default=NightlySettings.floor_t_deg,
-        metavar="DEG",
-        help="smallest threshold for a turn of t, in degrees [default %(default)s]",
     )
     nightly.add_argument(
         "--prefect",
@@ -173,9 +173,15 @@ def _nightly_prefect(args: argparse.Namespace, settings: NightlySettings) -> int
         readiness=settings.readiness,
         settle_seconds=settings.settle_seconds,
         median_window=settings.median_window,
+        drift_k=settings.drift_k,
+        floor_o_um=settings.floor_o_um,
+        floor_t_deg=settings.floor_t_deg,
         process=args.process,
         return_state=True,
     )
+    data: Any = state.result(raise_on_failure=False)
+    if isinstance(data, dict) and "verdict_markdown" in data:
+        print(data["verdict_markdown"], end="")
     if state.is_completed():
         return 0
     message = state.message or ""
@@ -225,6 +231,9 @@ def cmd_schedule(args: argparse.Namespace) -> int:
                     "readiness": "marker" if args.ready_marker else "settle",
                     "settle_seconds": args.settle_seconds,
                     "median_window": args.median_window,
+                    "drift_k": args.drift_k,
+                    "floor_o_um": args.floor_o_um,
+                    "floor_t_deg": args.floor_t_deg,
                     "process": args.process,
                 },
             )
