@@ -144,12 +144,12 @@ class CalibrationDataError(MicrodispError, ValueError):
 
 def quarantine_hint(dataset: Dataset, sensor_id: str) -> str:
     """' (N rows quarantined: rule a, rule b)' when ingest excluded rows of this sensor."""
-    rules = [
-        f"{q.rows.filter(pl.col('sensor_id') == sensor_id).height} × {q.rule}"
+    counts = [
+        (q.rule, q.rows.filter(pl.col("sensor_id") == sensor_id).height)
         for q in dataset.quarantine
         if "sensor_id" in q.rows.columns
-        and q.rows.filter(pl.col("sensor_id") == sensor_id).height > 0
     ]
+    rules = [f"{n} × {rule}" for rule, n in counts if n > 0]
     return f" (quarantined: {', '.join(rules)})" if rules else ""
 
 

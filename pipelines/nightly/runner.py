@@ -24,7 +24,7 @@ from typing import Any, Literal, Protocol
 from pipelines import __version__
 from pipelines.iotools import read_run_json
 from pipelines.nightly import drift, inbox, plan, results
-from pipelines.nightly.registry import Registry, SensorRecord
+from pipelines.nightly.registry import DatasetStatus, Registry, SensorRecord
 from pipelines.nightly.settings import NightlySettings
 
 LOCK_NAME = "nightly.lock"
@@ -328,22 +328,36 @@ def _process_one(
         path=str(candidate.path),
         started_at=utc_now(),
     )
+
+    def unfinished(
+        status: DatasetStatus, exit_code: int, results_dir: Path | None, message: str, line: str
+    ) -> DatasetReport:
+        """Record a dataset that ended without usable results, log it, report it."""
+        registry.finish_dataset(
+            row,
+            status=status,
+            exit_code=exit_code,
+            results_dir=None if results_dir is None else str(results_dir),
+            message=message,
+            finished_at=utc_now(),
+        )
+        log(f"{dataset_id}: {line}")
+        return DatasetReport(
+            candidate.path,
+            dataset_id,
+            "process",
+            decision.reason,
+            status,
+            exit_code,
+            results_dir,
+            message=message,
+        )
+
     try:
         outcome = process(candidate.path, out_dir, settings=None)
     except Exception as exc:  # keep going past a dataset that fails
         message = f"{type(exc).__name__}: {exc}"
-        registry.finish_dataset(
-            row,
-            status="failed",
-            exit_code=1,
-            results_dir=None,
-            message=message,
-            finished_at=utc_now(),
-        )
-        log(f"{dataset_id}: failed: {message}")
-        return DatasetReport(
-            candidate.path, dataset_id, "process", decision.reason, "failed", 1, message=message
-        )
+        return unfinished("failed", 1, None, message, f"failed: {message}")
     results_dir = None if outcome.results_dir is None else Path(outcome.results_dir)
     try:
         changed = content_hash(candidate.path) != candidate.content_hash
@@ -351,46 +365,11 @@ def _process_one(
         changed = True
     if changed:
         message = "inputs changed while processing; it will be processed again next run"
-        registry.finish_dataset(
-            row,
-            status="interrupted",
-            exit_code=outcome.exit_code,
-            results_dir=None if results_dir is None else str(results_dir),
-            message=message,
-            finished_at=utc_now(),
-        )
-        log(f"{dataset_id}: {message}")
-        return DatasetReport(
-            candidate.path,
-            dataset_id,
-            "process",
-            decision.reason,
-            "interrupted",
-            outcome.exit_code,
-            results_dir,
-            message=message,
-        )
+        return unfinished("interrupted", outcome.exit_code, results_dir, message, message)
     if outcome.exit_code == 1 or results_dir is None or not results_dir.is_dir():
         message = outcome.message or "nothing could be done"
-        registry.finish_dataset(
-            row,
-            status="failed",
-            exit_code=outcome.exit_code,
-            results_dir=None if results_dir is None else str(results_dir),
-            message=message,
-            finished_at=utc_now(),
-        )
-        log(f"{dataset_id}: failed (exit {outcome.exit_code}): {message}")
-        return DatasetReport(
-            candidate.path,
-            dataset_id,
-            "process",
-            decision.reason,
-            "failed",
-            outcome.exit_code,
-            results_dir,
-            message=message,
-        )
+        line = f"failed (exit {outcome.exit_code}): {message}"
+        return unfinished("failed", outcome.exit_code, results_dir, message, line)
     records = results.read_sensor_records(results_dir)
     finished_at = utc_now()
     flagged = _drift(
