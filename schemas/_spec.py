@@ -115,3 +115,8 @@ def finite_float(**kwargs: object) -> dy.Float64:
 def identifier(**kwargs: object) -> dy.String:
     """A required identifier column matching :data:`ID_PATTERN`."""
     return dy.String(nullable=False, regex=ID_PATTERN, **kwargs)  # type: ignore[arg-type]
+
+
+def normal_is_nonzero() -> pl.Expr:
+    """(nx, ny, nz) is not the zero vector: the rule of every plane table."""
+    return (pl.col("nx") ** 2 + pl.col("ny") ** 2 + pl.col("nz") ** 2) > 0

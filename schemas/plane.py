@@ -7,7 +7,7 @@ a ``sensor_id`` column.
 import dataframely as dy
 import polars as pl
 
-from schemas._spec import ID_PATTERN, TableSpec, finite_float
+from schemas._spec import ID_PATTERN, TableSpec, finite_float, normal_is_nonzero
 
 UNITS = {"sensor_id": "id", "nx": "-", "ny": "-", "nz": "-", "d_mm": "mm"}
 
@@ -24,7 +24,7 @@ class PlaneSchema(dy.Schema):
     @dy.rule()
     def normal_nonzero(cls) -> pl.Expr:
         """(nx, ny, nz) is not the zero vector."""
-        return (pl.col("nx") ** 2 + pl.col("ny") ** 2 + pl.col("nz") ** 2) > 0
+        return normal_is_nonzero()
 
 
 SPEC = TableSpec(

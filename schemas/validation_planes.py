@@ -6,7 +6,7 @@ n · p + d = 0 at any non-zero scale; ingest divides by ‖n‖. (sensor_id, pos
 import dataframely as dy
 import polars as pl
 
-from schemas._spec import TableSpec, finite_float, identifier
+from schemas._spec import TableSpec, finite_float, identifier, normal_is_nonzero
 
 UNITS = {"sensor_id": "id", "pose_id": "id", "nx": "-", "ny": "-", "nz": "-", "d_mm": "mm"}
 
@@ -24,7 +24,7 @@ class ValidationPlanesSchema(dy.Schema):
     @dy.rule()
     def normal_nonzero(cls) -> pl.Expr:
         """(nx, ny, nz) is not the zero vector."""
-        return (pl.col("nx") ** 2 + pl.col("ny") ** 2 + pl.col("nz") ** 2) > 0
+        return normal_is_nonzero()
 
 
 SPEC = TableSpec(
