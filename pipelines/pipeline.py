@@ -117,6 +117,12 @@ def calibration_jobs(dataset: Dataset) -> list[CalibrationJob]:
     ]
 
 
+def sensor_repeats(dataset: Dataset, sensor_id: str) -> list[int]:
+    """The calibration runs of one sensor, in order; [0] when it has no samples left."""
+    repeats = dataset.poses.filter(pl.col("sensor_id") == sensor_id)["repeat"].unique().sort()
+    return [int(r) for r in repeats] or [0]
+
+
 def sensor_planes(
     dataset: Dataset, sensor_id: str, repeat: int, pivot_mm: Sequence[float]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -279,13 +285,10 @@ def assess_accuracy(
             source = "validation"
         else:
             spec = dataset.sensors[params.sensor_id]
-            repeats = sorted(
-                set(dataset.poses.filter(pl.col("sensor_id") == params.sensor_id)["repeat"])
-            )
             parts = []
-            for repeat in repeats:
+            for repeat in sensor_repeats(dataset, params.sensor_id):
                 normals, offsets, delta = sensor_planes(
-                    dataset, params.sensor_id, int(repeat), settings.pivot_mm
+                    dataset, params.sensor_id, repeat, settings.pivot_mm
                 )
                 inside = (delta >= spec.range_min_mm) & (delta <= spec.range_max_mm)
                 parts.append(
@@ -295,7 +298,7 @@ def assess_accuracy(
                         delta[inside],
                         method=params.method,
                         folds=settings.run.holdout_folds,
-                        seed=int(repeat),
+                        seed=repeat,
                         bins=settings.bins,
                         epsilon_mm=settings.epsilon_mm if params.method == "weighted" else None,
                     )

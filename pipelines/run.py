@@ -49,6 +49,7 @@ from pipelines.pipeline import (
     resolve_settings,
     sensor_parameters,
     sensor_planes,
+    sensor_repeats,
 )
 from pipelines.settings import RunSettings
 from pipelines.tables import (
@@ -313,15 +314,13 @@ def validate_sensor(dataset: Dataset, sensor_id: str, settings: ResolvedSettings
 
     def work() -> None:
         spec = dataset.sensors[sensor_id]
-        for job in calibration_jobs(dataset):
-            if job.sensor_id != sensor_id or job.method != METHODS[0]:
-                continue
-            normals, _, delta = sensor_planes(dataset, sensor_id, job.repeat, settings.pivot_mm)
+        for repeat in sensor_repeats(dataset, sensor_id):
+            normals, offsets, delta = sensor_planes(dataset, sensor_id, repeat, settings.pivot_mm)
             inside = (delta >= spec.range_min_mm) & (delta <= spec.range_max_mm)
             try:
-                check_observability(normals[inside], delta[inside])
+                check_observability(normals[inside], delta[inside], offsets[inside])
             except MicrodispError as error:
-                raise type(error)(f"repeat {job.repeat}: {error}") from error
+                raise type(error)(f"repeat {repeat}: {error}") from error
 
     outcome = guarded(sensor_id, "validation", work)
     return outcome if isinstance(outcome, Failure) else None
