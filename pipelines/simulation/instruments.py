@@ -5,15 +5,31 @@ from instrument specifications to σ is documented in :mod:`pipelines.simulation
 """
 
 from dataclasses import dataclass
+from typing import Literal, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pipelines.geometry.planes import Plane
+from pipelines.simulation.systematic import cubic_nonlinearity_mm
 
 UM_PER_MM = 1000.0
 #: Range of the flatness wavelengths [mm]: low-order form (bow, twist) of a lapped plate.
 FLATNESS_WAVELENGTH_MM = (80.0, 200.0)
+NonlinearityShape = Literal["sine", "cubic"]
+
+
+class SurfaceError(Protocol):
+    """A height model of the real calibration surface along its normal, in its body frame."""
+
+    @property
+    def is_flat(self) -> bool:
+        """Whether the height is zero everywhere."""
+        ...
+
+    def height_mm(self, points_body_mm: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Height at body points of shape (..., 3) [mm] → shape (...) [mm]."""
+        ...
 
 
 def actual_poses(
@@ -72,6 +88,11 @@ class Flatness:
     wavelengths_mm: tuple[float, float]
     phases_rad: tuple[float, float]
 
+    @property
+    def is_flat(self) -> bool:
+        """Whether h ≡ 0 (pv = 0)."""
+        return self.pv_mm == 0.0
+
     def height_mm(self, points_body_mm: NDArray[np.float64]) -> NDArray[np.float64]:
         """h at body points of shape (..., 3) [mm] → shape (...) [mm]."""
         x = points_body_mm[..., 0]
@@ -102,7 +123,7 @@ def surface_readings_mm(
     rotations: NDArray[np.float64],
     translations_mm: NDArray[np.float64],
     pivot_mm: NDArray[np.float64],
-    flatness: Flatness | None,
+    flatness: SurfaceError | None,
 ) -> NDArray[np.float64]:
     """True distance along the beam to the real (slightly non-flat) surface at every pose.
 
@@ -123,8 +144,8 @@ def surface_readings_mm(
         Actual T per pose [mm].
     pivot_mm : array, shape (3,)
         Rotation centre c [mm].
-    flatness : Flatness or None
-        Surface error; None = perfectly flat.
+    flatness : SurfaceError or None
+        Surface error (Flatness, a plane form, or their sum); None = perfectly flat.
 
     Returns
     -------
@@ -139,7 +160,7 @@ def surface_readings_mm(
     )  # d_i = d_0 + n_0·c − n_i·(c + T)
     along = normals @ direction
     delta: NDArray[np.float64] = -(normals @ origin_mm + offsets) / along  # Eq. 15 for δ
-    if flatness is None or flatness.pv_mm == 0.0:
+    if flatness is None or flatness.is_flat:
         return delta
     exact = delta
     for _ in range(3):
@@ -172,6 +193,7 @@ def probe_output_mm(
     nonlinearity_phase_rad: float,
     probe_range_mm: tuple[float, float],
     saturation: bool,
+    nonlinearity_shape: NonlinearityShape = "sine",
 ) -> NDArray[np.float64]:
     """What the probe reports for true distances: + non-linearity + noise, then clipping.
 
@@ -182,23 +204,30 @@ def probe_output_mm(
     sigma_um : float
         Gaussian reading noise σ [µm].
     nonlinearity_um, nonlinearity_phase_rad : float
-        See :func:`nonlinearity_mm`.
+        See :func:`nonlinearity_mm` (the phase is unused by the cubic).
     probe_range_mm : tuple of float
         Physical range (r0, r1) [mm].
     saturation : bool
         Clip the output to [r0, r1].
+    nonlinearity_shape : {"sine", "cubic"}
+        :func:`nonlinearity_mm` or :func:`~pipelines.simulation.systematic.cubic_nonlinearity_mm`.
 
     Returns
     -------
     array, shape (n,)
         Reported reading [mm].
     """
-    reading = true_delta_mm + nonlinearity_mm(
-        true_delta_mm,
-        amplitude_um=nonlinearity_um,
-        phase_rad=nonlinearity_phase_rad,
-        probe_range_mm=probe_range_mm,
-    )
+    if nonlinearity_shape == "cubic":
+        reading = true_delta_mm + cubic_nonlinearity_mm(
+            true_delta_mm, amplitude_um=nonlinearity_um, probe_range_mm=probe_range_mm
+        )
+    else:
+        reading = true_delta_mm + nonlinearity_mm(
+            true_delta_mm,
+            amplitude_um=nonlinearity_um,
+            phase_rad=nonlinearity_phase_rad,
+            probe_range_mm=probe_range_mm,
+        )
     reading = reading + rng.normal(0.0, 1.0, size=reading.shape) * (sigma_um / UM_PER_MM)
     if saturation:
         reading = np.clip(reading, probe_range_mm[0], probe_range_mm[1])

@@ -18,6 +18,8 @@ How instrument specifications map to the σ used here
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
+from pipelines.simulation.instruments import NonlinearityShape
+
 PoseDesign = Literal["paper-grid", "random"]
 TimeFormat = Literal["seconds", "iso"]
 PlaneFormat = Literal["plane", "points"]
@@ -47,6 +49,23 @@ class ErrorBudget:
         Laser-tracker MPE (a [µm], b [µm/m]) of ±(a + b·L); σ = MPE / 2 per axis. (0, 0) = exact.
     cmm_sigma_um : float
         σ per coordinate of the CMM points (datum holes, plane points, validation planes) [µm].
+    nonlinearity_shape : {"sine", "cubic"}
+        Shape of the non-linearity of amplitude ``nonlinearity_um``: the sine above, or the
+        cubic A (u³ − 3u/5) / (2/5) over the physical range (zero mean and slope over the range,
+        ±A at its ends; :mod:`pipelines.simulation.systematic`).
+    plane_form_um : float
+        Peak |h| of each station's plane form over the CMM patch [µm]: a seeded polynomial of
+        degrees 2–3 in the plane's frame, added to ``flatness_pv_um``'s surface; it enters the
+        readings through the height at the beam's spot and the CMM points of plane_points.csv.
+    glitch_fraction : float
+        Fraction of calibration readings hit by a glitch [-].
+    glitch_range_um : tuple of float
+        A glitch offsets a reading by ± U(a, b) [µm].
+    blunder_hole_mm : float
+        Length of a blunder on one datum hole's tracker reading, in a seeded random direction
+        per station [mm].
+    blunder_hole_id : str
+        Which hole has the blunder.
     """
 
     pose_rotation_sigma_urad: float = 3.0
@@ -57,6 +76,12 @@ class ErrorBudget:
     saturation: bool = True
     tracker_mpe_um: tuple[float, float] = (15.0, 6.0)
     cmm_sigma_um: float = 1.0
+    nonlinearity_shape: NonlinearityShape = "sine"
+    plane_form_um: float = 0.0
+    glitch_fraction: float = 0.0
+    glitch_range_um: tuple[float, float] = (50.0, 300.0)
+    blunder_hole_mm: float = 0.0
+    blunder_hole_id: str = "H2"
 
 
 NO_ERRORS = ErrorBudget(

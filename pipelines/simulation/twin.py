@@ -24,6 +24,7 @@ from pipelines.simulation.forward import exact_readings_mm
 from pipelines.simulation.instruments import (
     UM_PER_MM,
     Flatness,
+    SurfaceError,
     actual_poses,
     cmm_measure_mm,
     make_flatness,
@@ -33,6 +34,13 @@ from pipelines.simulation.instruments import (
 )
 from pipelines.simulation.poses import paper_pose_grid, random_pose_design
 from pipelines.simulation.scenarios import Scenario
+from pipelines.simulation.systematic import (
+    PlaneForm,
+    SurfaceSum,
+    blunder_offset_mm,
+    glitch_offsets_mm,
+    make_plane_form,
+)
 from pipelines.simulation.truths import SensorTruth, make_sensor_truths, tilted_direction, unit
 
 TRUTH_SCHEMA_VERSION = 1
@@ -90,10 +98,14 @@ class _Generators:
     validation: np.random.Generator
     holes: np.random.Generator
     monitoring: np.random.Generator
+    form: np.random.Generator
+    glitches: np.random.Generator
+    blunder: np.random.Generator
 
 
 def _generators(seed: int) -> _Generators:
-    children = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(6)]
+    # spawn(n)[:6] does not depend on n: the later generators leave the first six unchanged.
+    children = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(9)]
     return _Generators(*children)
 
 
@@ -132,23 +144,34 @@ def simulate(scenario: Scenario, seed: int) -> SimulatedDataset:
     phases = rngs.truths.uniform(0.0, 2.0 * np.pi, size=len(sensors))
     flatness = make_flatness(rngs.plane, scenario.errors.flatness_pv_um)
     planes = [_station_plane(s, scenario, rngs.plane) for s in sensors]
-    patches = [_plane_patch(plane, s, flatness) for plane, s in zip(planes, sensors, strict=True)]
+    forms = [
+        _station_form(plane, s, scenario, rngs.form)
+        for plane, s in zip(planes, sensors, strict=True)
+    ]
+    surfaces: list[SurfaceError] = [
+        flatness if form is None else SurfaceSum(flatness, form) for form in forms
+    ]
+    patches = [
+        _plane_patch(plane, s, surface)
+        for plane, s, surface in zip(planes, sensors, surfaces, strict=True)
+    ]
 
     tables: dict[str, pl.DataFrame] = {"sensors.csv": _sensors_table(sensors, scenario)}
     poses_name = f"calibration/poses.{scenario.poses_format}"
-    tables[poses_name] = pl.concat(
-        [
-            _calibration_table(s, plane, float(phase), flatness, scenario, rngs.calibration)
-            for s, plane, phase in zip(sensors, planes, phases, strict=True)
-        ]
-    )
+    calibration = [
+        _calibration_table(s, plane, float(phase), surface, scenario, rngs.calibration)
+        for s, plane, phase, surface in zip(sensors, planes, phases, surfaces, strict=True)
+    ]
+    glitches = [_glitch(frame, scenario, rngs.glitches) for frame in calibration]
+    tables[poses_name] = pl.concat([frame for frame, _ in glitches])
     tables.update(_plane_tables(sensors, patches, scenario, rngs.plane))
     holes_cpcs = np.array([xyz for _, xyz in DATUM_HOLES_CPCS_MM[: scenario.n_datum_holes]])
-    tables.update(_hole_tables(sensors, holes_cpcs, scenario, rngs.holes))
+    hole_tables, blunders = _hole_tables(sensors, holes_cpcs, scenario, rngs.holes, rngs.blunder)
+    tables.update(hole_tables)
     if scenario.n_validation_poses > 0:
         tables.update(
             _validation_tables(
-                sensors, planes, patches, phases, flatness, scenario, rngs.validation
+                sensors, planes, patches, phases, surfaces, scenario, rngs.validation
             )
         )
     monitoring_truth: dict[str, Any] = {}
@@ -159,6 +182,7 @@ def simulate(scenario: Scenario, seed: int) -> SimulatedDataset:
         tables.update(monitoring_tables)
 
     truth = _truth(scenario, seed, sensors, planes, phases, flatness, holes_cpcs, monitoring_truth)
+    _add_systematic_truth(truth, sensors, forms, [keys for _, keys in glitches], blunders)
     return SimulatedDataset(
         scenario=scenario,
         seed=seed,
@@ -179,14 +203,34 @@ def _station_plane(sensor: SensorTruth, scenario: Scenario, rng: np.random.Gener
     return Plane(normal=normal, offset_mm=float(-normal @ spot))
 
 
-def _plane_patch(plane: Plane, sensor: SensorTruth, flatness: Flatness) -> NDArray[np.float64]:
-    """True points of the real surface probed by the CMM at pose 0, shape (m, 3) [mm]."""
+def _patch_frame(
+    plane: Plane, sensor: SensorTruth
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Centre (foot of O on the plane) and in-plane axes e1, e2 of the CMM's patch."""
     spot = (
         sensor.origin_cpcs_mm
         - (plane.signed_distance_mm(sensor.origin_cpcs_mm[None])[0]) * plane.normal
     )
     e1 = unit(np.cross(plane.normal, [0.0, 1.0, 0.0]))
     e2 = np.cross(plane.normal, e1)
+    return spot, e1, e2
+
+
+def _station_form(
+    plane: Plane, sensor: SensorTruth, scenario: Scenario, rng: np.random.Generator
+) -> PlaneForm | None:
+    """The station's plane form (None when plane_form_um is 0: no random number is drawn)."""
+    if scenario.errors.plane_form_um == 0.0:
+        return None
+    spot, e1, e2 = _patch_frame(plane, sensor)
+    return make_plane_form(rng, scenario.errors.plane_form_um, spot, (e1, e2), PLANE_PATCH_HALF_MM)
+
+
+def _plane_patch(
+    plane: Plane, sensor: SensorTruth, flatness: SurfaceError
+) -> NDArray[np.float64]:
+    """True points of the real surface probed by the CMM at pose 0, shape (m, 3) [mm]."""
+    spot, e1, e2 = _patch_frame(plane, sensor)
     grid = np.linspace(-PLANE_PATCH_HALF_MM, PLANE_PATCH_HALF_MM, PLANE_PATCH_POINTS)
     u, v = (a.ravel() for a in np.meshgrid(grid, grid, indexing="ij"))
     flat_points = spot + u[:, None] * e1 + v[:, None] * e2
@@ -251,14 +295,32 @@ def _probe(
         nonlinearity_phase_rad=phase,
         probe_range_mm=scenario.probe_range_mm,
         saturation=errors.saturation,
+        nonlinearity_shape=errors.nonlinearity_shape,
     )
+
+
+def _glitch(
+    frame: pl.DataFrame, scenario: Scenario, rng: np.random.Generator
+) -> tuple[pl.DataFrame, list[list[int]]]:
+    """Glitches on a sensor's calibration readings, and their (repeat, sample) keys."""
+    errors = scenario.errors
+    if errors.glitch_fraction == 0.0:
+        return frame, []
+    offsets, mask = glitch_offsets_mm(
+        frame.height, rng, fraction=errors.glitch_fraction, range_um=errors.glitch_range_um
+    )
+    delta = frame["delta_mm"].to_numpy() + offsets
+    if errors.saturation:
+        delta = np.clip(delta, scenario.probe_range_mm[0], scenario.probe_range_mm[1])
+    keys = frame.select("repeat", "sample").to_numpy()[mask]
+    return frame.with_columns(pl.Series("delta_mm", delta)), keys.tolist()
 
 
 def _calibration_table(
     sensor: SensorTruth,
     plane: Plane,
     phase: float,
-    flatness: Flatness,
+    flatness: SurfaceError,
     scenario: Scenario,
     rng: np.random.Generator,
 ) -> pl.DataFrame:
@@ -340,8 +402,12 @@ def _hole_tables(
     holes_cpcs_mm: NDArray[np.float64],
     scenario: Scenario,
     rng: np.random.Generator,
-) -> dict[str, pl.DataFrame]:
-    """Datum holes: CMM-measured in CPCS once, tracker-measured in WCS at every station."""
+    blunder_rng: np.random.Generator,
+) -> tuple[dict[str, pl.DataFrame], dict[str, list[float]]]:
+    """Datum holes: CMM-measured in CPCS once, tracker-measured in WCS at every station.
+
+    Also returns the blunder added to ``blunder_hole_id`` per sensor (WCS [mm]; empty if none).
+    """
     hole_ids = [name for name, _ in DATUM_HOLES_CPCS_MM[: holes_cpcs_mm.shape[0]]]
     cpcs = cmm_measure_mm(holes_cpcs_mm, rng, sigma_um=scenario.errors.cmm_sigma_um)
     true_wcs = np.concatenate([s.to_wcs_points(holes_cpcs_mm) for s in sensors])
@@ -351,6 +417,17 @@ def _hole_tables(
         tracker_position_wcs_mm=scenario.tracker_position_wcs_mm,
         mpe_um=scenario.errors.tracker_mpe_um,
     )
+    blunders: dict[str, list[float]] = {}
+    if scenario.errors.blunder_hole_mm != 0.0:
+        if scenario.errors.blunder_hole_id not in hole_ids:
+            raise ValueError(
+                f"blunder_hole_id {scenario.errors.blunder_hole_id!r} is not one of {hole_ids}"
+            )
+        row = hole_ids.index(scenario.errors.blunder_hole_id)
+        for k, sensor in enumerate(sensors):
+            offset = blunder_offset_mm(blunder_rng, scenario.errors.blunder_hole_mm)
+            measured[k * len(hole_ids) + row] += offset
+            blunders[sensor.sensor_id] = offset.tolist()
     tracker = pl.DataFrame(
         {
             "sensor_id": [s.sensor_id for s in sensors for _ in hole_ids],
@@ -367,7 +444,7 @@ def _hole_tables(
             {"hole_id": hole_ids, "x_mm": cpcs[:, 0], "y_mm": cpcs[:, 1], "z_mm": cpcs[:, 2]}
         ),
         "tracker/datum_holes.csv": tracker,
-    }
+    }, blunders
 
 
 def _validation_poses(
@@ -406,7 +483,7 @@ def _validation_tables(
     planes: list[Plane],
     patches: list[NDArray[np.float64]],
     phases: NDArray[np.float64],
-    flatness: Flatness,
+    surfaces: list[SurfaceError],
     scenario: Scenario,
     rng: np.random.Generator,
 ) -> dict[str, pl.DataFrame]:
@@ -415,7 +492,9 @@ def _validation_tables(
     k = scenario.n_validation_poses
     r = scenario.validation_readings_per_pose
     plane_frames, reading_frames = [], []
-    for sensor, plane, patch, phase in zip(sensors, planes, patches, phases, strict=True):
+    for sensor, plane, patch, phase, flatness in zip(
+        sensors, planes, patches, phases, surfaces, strict=True
+    ):
         commanded = _validation_poses(sensor, plane, scenario, rng)
         angles_rad, translations = actual_poses(
             commanded[:, :3],
@@ -612,3 +691,22 @@ def _truth(
         },
         "monitoring": {k: v for k, v in monitoring.items() if k != "sensors"},
     }
+
+
+def _add_systematic_truth(
+    truth: dict[str, Any],
+    sensors: tuple[SensorTruth, ...],
+    forms: list[PlaneForm | None],
+    glitches: list[list[list[int]]],
+    blunders: dict[str, list[float]],
+) -> None:
+    """Truth of the systematic sources, per sensor, only where a source is on (so the truth of
+    scenarios without them is unchanged)."""
+    for sensor, form, keys in zip(sensors, forms, glitches, strict=True):
+        entry = truth["sensors"][sensor.sensor_id]
+        if form is not None:
+            entry["plane_form"] = asdict(form)
+        if keys:
+            entry["glitches_repeat_sample"] = keys
+        if sensor.sensor_id in blunders:
+            entry["blunder_hole_wcs_mm"] = blunders[sensor.sensor_id]
