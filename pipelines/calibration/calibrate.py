@@ -14,10 +14,11 @@ from pipelines.calibration.constraint import (
 )
 from pipelines.calibration.observability import MAX_CONDITION, check_system
 from pipelines.calibration.result import CalibrationResult, Method
-from pipelines.calibration.solver import SolverOutcome, SolverSettings, solve
+from pipelines.calibration.solver import SolverOutcome, SolverSettings, dead_band, solve
 from pipelines.calibration.start import is_global_minimum, linear_start
 from pipelines.calibration.weights import histogram_weights
 from pipelines.errors import CalibrationError, ObservabilityError
+from pipelines.uncertainty.linear import sandwich_from_moments, scaled_inverse
 
 MIN_SAMPLES = 6
 """Samples needed after the range filter: 5 DOF plus one degree of freedom for σ²."""
@@ -114,6 +115,7 @@ def calibrate(
             "optimizer exited unsuccessfully: it stopped at a local minimum of Σ f², not the "
             "global least-squares solution (multiplier of ‖t‖ = 1 above λ_min)"
         )
+    band: NDArray[np.float64] | None = None
     if method == "unweighted":
         outcome, epsilon, weights = unweighted, 0.0, np.ones(n_used)
     else:
@@ -123,15 +125,9 @@ def calibrate(
         if epsilon == 0.0:  # Eq. 19 with ε = 0 is ordinary least squares
             outcome = unweighted
         else:
+            band = weights * epsilon  # b_i = λ_i ε, Eq. 19
             outcome = _finished(
-                solve(
-                    system,
-                    unweighted.origin_mm,
-                    unweighted.direction,
-                    weights * epsilon,  # b_i = λ_i ε, Eq. 19
-                    settings,
-                    work,
-                )
+                solve(system, unweighted.origin_mm, unweighted.direction, band, settings, work)
             )
     return _result(
         system,
@@ -142,6 +138,7 @@ def calibrate(
         histogram.edges_mm,
         histogram.counts,
         n_samples=inside.size,
+        band_mm=band,
     )
 
 
@@ -209,6 +206,7 @@ def _result(
     counts: NDArray[np.int64],
     *,
     n_samples: int,
+    band_mm: NDArray[np.float64] | None = None,
 ) -> CalibrationResult:
     residuals_mm = system.residuals_mm(outcome.origin_mm, outcome.direction)
     jacobian_map = expansion(outcome.direction)
@@ -219,10 +217,10 @@ def _result(
             f"the 5-DOF Jacobian at the solution has rank {rank} of 5, condition number "
             f"{condition:.3g} (columns scaled to unit norm; limit {MAX_CONDITION:.0e})"
         )
-    variance_mm2 = float(residuals_mm @ residuals_mm) / (system.n_samples - 5)  # σ²
-    scale = 1.0 / np.sqrt(np.diag(hessian))
-    inverse = np.linalg.inv(hessian * np.outer(scale, scale)) * np.outer(scale, scale)
-    covariance = variance_mm2 * (jacobian_map @ inverse @ jacobian_map.T)  # (O, t), 6 × 6
+    covariance, effective = _type_a_covariance(
+        system, residuals_mm, jacobian_map, hessian, band_mm
+    )
+    covariance = jacobian_map @ covariance @ jacobian_map.T  # (O, t), 6 × 6
     covariance = 0.5 * (covariance + covariance.T)  # exactly symmetric
     residuals_um = residuals_mm * 1e3
     return CalibrationResult(
@@ -244,4 +242,34 @@ def _result(
         jacobian_rank=rank,
         condition_number=condition,
         covariance=covariance,
+        effective_weights=effective,
     )
+
+
+def _type_a_covariance(
+    system: ConstraintSystem,
+    residuals_mm: NDArray[np.float64],
+    jacobian_map: NDArray[np.float64],
+    hessian: NDArray[np.float64],
+    band_mm: NDArray[np.float64] | None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Type A covariance of (O, u), 5 × 5, and the effective weights W = ψ′(f_i).
+
+    Least squares (no band): σ² (JᵀJ)⁻¹, σ² = Σ f² / (n − 5). Dead band (Eq. 19): the sandwich
+    n/(n − 5) A⁻¹ B A⁻¹ with A = Jᵀ diag(ψ′) J, B = Jᵀ diag(ψ²) J, ψ the signed dead-band
+    residual, ψ′ its active mask (pipelines.uncertainty.linear); with fewer than 5 independent
+    active samples (A singular) the least-squares formula is kept. A and B are moment matrices
+    (no (n, 5) Jacobian is stored).
+    """
+    n = system.n_samples
+    if band_mm is not None:
+        psi, mask = dead_band(residuals_mm, band_mm)
+        active = np.ones(n) if mask is None else mask
+        bread = jacobian_map.T @ system.moment_matrix(active) @ jacobian_map
+        meat = jacobian_map.T @ system.moment_matrix(psi * psi) @ jacobian_map
+        try:
+            return sandwich_from_moments(bread, meat, n), active
+        except ValueError:
+            pass
+    variance_mm2 = float(residuals_mm @ residuals_mm) / (n - 5)  # σ²
+    return variance_mm2 * scaled_inverse(hessian), np.ones(n)

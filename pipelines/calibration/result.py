@@ -6,7 +6,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-Method = Literal["weighted", "unweighted"]
+Method = Literal["weighted", "unweighted", "robust"]
 
 
 @dataclass(frozen=True)
@@ -53,8 +53,16 @@ class CalibrationResult:
     condition_number : float
         Its condition number σ_max / σ_min [-].
     covariance : array, shape (6, 6)
-        Covariance of (O, t) [mm², mm, -]: σ² (JᵀJ)⁻¹ of the 5-DOF problem (J of f over every
-        fitted sample, σ² = Σ f_i² / (n_used − 5)), mapped through blockdiag(I, B).
+        Type A covariance of (O, t) [mm², mm, -], the right estimator for the method, mapped from
+        the 5-DOF (O, u) problem through blockdiag(I, B): unweighted σ² (JᵀJ)⁻¹ (J of f over every
+        fitted sample, σ² = Σ f_i² / (n_used − 5)); weighted the M-estimator sandwich
+        n/(n − 5) A⁻¹ B A⁻¹ with A = Jᵀ diag(ψ′) J, B = Jᵀ diag(ψ²) J, ψ the dead-band residual of
+        Eq. 19 (pipelines.uncertainty.sandwich_covariance).
+    effective_weights : array, shape (n_used,), or None
+        W = ψ′(f_i), the diagonal of the fit's linearised normal equations Jᵀ W J dθ =
+        −Jᵀ W df (1 for least squares, the dead band's active mask for weighted, the robust
+        loss's derivative for robust). Type B propagation uses it: dθ/dp = −(JᵀWJ)⁻¹ JᵀW ∂f/∂p.
+        None means all ones.
     """
 
     method: Method
@@ -75,6 +83,7 @@ class CalibrationResult:
     jacobian_rank: int
     condition_number: float
     covariance: NDArray[np.float64]
+    effective_weights: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         for value in vars(self).values():

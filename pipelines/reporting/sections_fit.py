@@ -307,7 +307,8 @@ def repeatability_section(facts: Facts) -> Section:
     caption = (
         f"Mean and standard deviation over repeated calibration runs (repeatability.csv; frame: "
         f"{frame}): SD of O per axis (ddof = 1), angular SD of t about its mean direction. "
-        "Predicted SD: what one run's own covariance σ²(JᵀJ)⁻¹ expects (details/uncertainty.csv, "
+        "Predicted SD: what one run's own Type A covariance expects (σ²(JᵀJ)⁻¹ unweighted, "
+        "the M-estimator sandwich weighted; details/uncertainty.csv, "
         "RMS over the repeats); an observed SD well above it points at errors that change from "
         "run to run but are not random within a run. Sensors with a single run are omitted."
     )
