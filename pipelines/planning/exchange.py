@@ -1,0 +1,95 @@
+"""D-optimal exact designs over a candidate set: multiplicative start, Fedorov exchange.
+
+The design puts counts c_k ≥ 0 (Σ c_k = N) on candidates with scaled information rows
+x_k = j_k / σ_k (pipelines.planning.information), on top of a fixed part M_0 (the poses spread
+through the ranges). It maximises log det M, M = M_0 + Σ c_k x_k x_kᵀ (D-optimality: the
+volume of the confidence ellipsoid of the five degrees of freedom; invariant to the units of
+O and t).
+
+1. Approximate design: the multiplicative algorithm (Silvey, Titterington & Torsney 1978),
+   p_k ← p_k d_k / Σ p d, d_k = x_kᵀ M(p)⁻¹ x_k, then rounded to integers (largest remainder).
+2. Fedorov's exchange (Fedorov 1972, as in Atkinson & Donev, *Optimum Experimental Designs*,
+   ch. 12): move one count from a support point i to a candidate j when
+   Δ(i, j) = d_j − d_i − (d_i d_j − d_ij²) > 0, which is det M'/det M − 1 for that swap; take
+   the best swap each step until none gains.
+
+Pure numpy.
+"""
+
+import numpy as np
+from numpy.typing import NDArray
+
+_GAIN_TOLERANCE = 1e-10
+
+
+def approximate_design(
+    rows: NDArray[np.float64],
+    base: NDArray[np.float64],
+    n_units: int,
+    iterations: int = 300,
+) -> NDArray[np.float64]:
+    """Weights p_k (Σ = 1) of the multiplicative algorithm on M = M_0 + N Σ p_k x_k x_kᵀ."""
+    k = rows.shape[0]
+    weights = np.full(k, 1.0 / k)
+    for _ in range(iterations):
+        moment = base + n_units * (rows.T * weights) @ rows
+        inverse = np.linalg.inv(moment)
+        variance = np.einsum("ij,jk,ik->i", rows, inverse, rows)
+        weights = weights * variance
+        total = weights.sum()
+        if not total > 0.0:
+            break
+        weights /= total
+    return weights
+
+
+def round_design(weights: NDArray[np.float64], n_units: int) -> NDArray[np.int64]:
+    """Integer counts Σ = n_units from weights by the largest-remainder rule."""
+    raw = weights * n_units
+    counts = np.floor(raw).astype(np.int64)
+    missing = n_units - int(counts.sum())
+    if missing > 0:
+        order = np.argsort(-(raw - counts), kind="stable")
+        counts[order[:missing]] += 1
+    return counts
+
+
+def fedorov_exchange(
+    rows: NDArray[np.float64],
+    base: NDArray[np.float64],
+    counts: NDArray[np.int64],
+    max_swaps: int = 5000,
+) -> tuple[NDArray[np.int64], int]:
+    """Improve integer counts by Fedorov's exchange; returns (counts, swaps made)."""
+    counts = counts.copy()
+    moment = base + (rows.T * counts) @ rows
+    swaps = 0
+    while swaps < max_swaps:
+        inverse = np.linalg.inv(moment)
+        projected = rows @ inverse  # (K, 5)
+        variance = np.einsum("ij,ij->i", projected, rows)  # d_k
+        support = np.flatnonzero(counts > 0)
+        cross = projected[support] @ rows.T  # d_ij, (|S|, K)
+        d_i = variance[support][:, np.newaxis]
+        d_j = variance[np.newaxis, :]
+        gain = d_j - d_i - (d_i * d_j - cross**2)
+        best = int(np.argmax(gain))
+        i_local, j = divmod(best, rows.shape[0])
+        if gain[i_local, j] <= _GAIN_TOLERANCE:
+            break
+        i = int(support[i_local])
+        counts[i] -= 1
+        counts[j] += 1
+        moment = moment + np.outer(rows[j], rows[j]) - np.outer(rows[i], rows[i])
+        swaps += 1
+    return counts, swaps
+
+
+def d_optimal_counts(
+    rows: NDArray[np.float64], base: NDArray[np.float64], n_units: int
+) -> tuple[NDArray[np.int64], int]:
+    """Exact D-optimal counts: multiplicative start, rounding, Fedorov exchange."""
+    if n_units <= 0:
+        return np.zeros(rows.shape[0], dtype=np.int64), 0
+    start = round_design(approximate_design(rows, base, n_units), n_units)
+    return fedorov_exchange(rows, base, start)
