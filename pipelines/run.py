@@ -12,7 +12,7 @@ import logging
 import platform
 import time
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -156,6 +156,10 @@ def run_dataset(
 ) -> RunOutcome:
     """Process one dataset folder into ``out_dir / <dataset id>`` (DATASET.md results contract).
 
+    The stages, in order, each a function below: :func:`ingest`, :func:`validate`,
+    :func:`calibrate`, :func:`register`, :func:`accuracy`, :func:`monitoring`, :func:`decide`,
+    :func:`write` (which calls :func:`report` inside the atomic write).
+
     Parameters
     ----------
     dataset_dir : Path
@@ -175,56 +179,130 @@ def run_dataset(
     progress = progress or LogProgress()
     timings = Timings()
     started = datetime.now(UTC)
+    dataset = ingest(Path(dataset_dir), executor, progress, timings)
+    if isinstance(dataset, InputError):
+        return not_ingested(Path(dataset_dir), dataset)
+    run = Run(dataset, resolve_settings(dataset, settings), executor, progress, timings, started)
+    record = RunRecord(warnings=list(dataset.warnings))
+    candidates = validate(run, record)
+    calibrated = calibrate(run, record, candidates)
+    register(run, record, calibrated)
+    accuracy(run, record)
+    monitoring(run, record)
+    verdict = decide(dataset, record)
+    final = write(run, record, verdict, Path(out_dir), render)
+    return finished(dataset, verdict, final)
 
-    def ingest() -> Dataset | InputError:
+
+@dataclass(frozen=True)
+class Run:
+    """What every stage of one run needs: the dataset, the settings and how work is carried out."""
+
+    dataset: Dataset
+    settings: ResolvedSettings
+    executor: Executor
+    progress: Progress
+    timings: Timings
+    started: datetime
+
+    def stage(self, name: str, total: int) -> AbstractContextManager[None]:
+        """Time a stage and tell the progress display about it."""
+        return self.timings.stage(name, self.progress, total)
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """Each sensor's status and the run's exit code, decided once every stage has run."""
+
+    status: dict[str, str]
+    failed: frozenset[str]
+    exit_code: int
+    #: Valid CPCS calibrations of sensors that failed only at registration (kept in run.json).
+    unregistered_cpcs: dict[str, dict[str, Any]]
+
+
+def ingest(
+    dataset_dir: Path, executor: Executor, progress: Progress, timings: Timings
+) -> Dataset | InputError:
+    """Stage 1: read the dataset folder; bad input is an outcome (the InputError), not a crash."""
+
+    def read() -> Dataset | InputError:
         try:
-            return read_dataset(Path(dataset_dir))
-        except InputError as error:  # expected: bad input is an outcome, not a crash
+            return read_dataset(dataset_dir)
+        except InputError as error:
             return error
 
     with timings.stage("ingest", progress, 1):
-        dataset = executor.call("ingest", ingest)
-    if isinstance(dataset, InputError):
-        return RunOutcome(
-            dataset_id=Path(dataset_dir).name,
-            results_dir=None,
-            exit_code=EXIT_NOTHING_DONE,
-            content_hash=None,
-            sensor_status={},
-            message=str(dataset),
-        )
-    resolved = resolve_settings(dataset, settings)
-    record = RunRecord(warnings=list(dataset.warnings))
+        return executor.call("ingest", read)
 
-    with timings.stage("validate", progress, len(dataset.sensors)):
-        for failure in executor.map(
+
+def not_ingested(dataset_dir: Path, error: InputError) -> RunOutcome:
+    """The outcome of a dataset that could not be read: nothing done, nothing written."""
+    return RunOutcome(
+        dataset_id=dataset_dir.name,
+        results_dir=None,
+        exit_code=EXIT_NOTHING_DONE,
+        content_hash=None,
+        sensor_status={},
+        message=str(error),
+    )
+
+
+def validate(run: Run, record: RunRecord) -> list[str]:
+    """Stage 2: check before fitting that each sensor's runs can determine (O, t).
+
+    Returns the sensors that passed (the candidates for calibration).
+    """
+    sensors = list(run.dataset.sensors)
+    with run.stage("validate", len(sensors)):
+        for failure in run.executor.map(
             "validate",
-            lambda sid: validate_sensor(dataset, sid, resolved),
-            list(dataset.sensors),
-            progress,
+            lambda sid: validate_sensor(run.dataset, sid, run.settings),
+            sensors,
+            run.progress,
         ):
             if failure is not None:
                 record.fail(failure)
-    candidates = [sid for sid in dataset.sensors if sid not in record.failures]
+    return [sid for sid in sensors if sid not in record.failures]
 
-    jobs = [job for job in calibration_jobs(dataset) if job.sensor_id in candidates]
-    with timings.stage("calibrate", progress, len(jobs)):
-        results = executor.map(
-            "calibrate", lambda job: calibrate_job(dataset, job, resolved), jobs, progress
+
+def calibrate(run: Run, record: RunRecord, candidates: Sequence[str]) -> list[str]:
+    """Stage 3: fit every (sensor, repeat, method) job of the candidates.
+
+    Returns the sensors with at least one calibration.
+    """
+    jobs = [job for job in calibration_jobs(run.dataset) if job.sensor_id in candidates]
+    with run.stage("calibrate", len(jobs)):
+        results = run.executor.map(
+            "calibrate",
+            lambda job: calibrate_job(run.dataset, job, run.settings),
+            jobs,
+            run.progress,
         )
     collect_calibrations(record, jobs, results)
-    calibrated = [sid for sid in candidates if record.calibrated(sid)]
+    return [sid for sid in candidates if record.calibrated(sid)]
 
-    with timings.stage("register", progress, len(calibrated)):
-        for sid, registration in zip(
-            calibrated,
-            executor.map("register", lambda s: register_sensor(dataset, s), calibrated, progress),
-            strict=True,
-        ):
+
+def register(run: Run, record: RunRecord, calibrated: Sequence[str]) -> None:
+    """Stage 4: register each calibrated sensor's station into the WCS, then derive its parameters.
+
+    The parameters (mean O and t per method, in the WCS when registered) are what the accuracy
+    and monitoring stages use.
+    """
+    with run.stage("register", len(calibrated)):
+        registrations = run.executor.map(
+            "register", lambda s: register_sensor(run.dataset, s), calibrated, run.progress
+        )
+        for sid, registration in zip(calibrated, registrations, strict=True):
             if isinstance(registration, Failure):
                 record.fail(registration)
             elif registration is not None:
                 record.registrations[sid] = registration
+    derive_parameters(record, calibrated)
+
+
+def derive_parameters(record: RunRecord, calibrated: Sequence[str]) -> None:
+    """Each calibrated sensor's parameters per method, from its repeats and registration."""
     for sid in calibrated:
         for method in METHODS:
             params = guarded(
@@ -239,72 +317,124 @@ def run_dataset(
             else:
                 record.parameters[(sid, method)] = params
 
+
+def accuracy(run: Run, record: RunRecord) -> None:
+    """Stage 5: accuracy of every sensor and method (hold-out or projection errors)."""
     params_list = sorted(record.parameters.values(), key=lambda p: (p.sensor_id, p.method))
-    with timings.stage("accuracy", progress, len(params_list)):
-        for assessed in executor.map(
-            "accuracy", lambda p: assess_accuracy(dataset, p, resolved), params_list, progress
+    with run.stage("accuracy", len(params_list)):
+        for assessed in run.executor.map(
+            "accuracy",
+            lambda p: assess_accuracy(run.dataset, p, run.settings),
+            params_list,
+            run.progress,
         ):
             if isinstance(assessed, AccuracyOutcome):
                 record.accuracy[(assessed.sensor_id, assessed.method)] = assessed
             else:
                 record.fail(assessed)
 
-    weighted = [p for p in params_list if p.method == METHODS[0]]
-    with timings.stage("monitoring", progress, len(weighted)):
-        for outcome in executor.map(
-            "monitoring", lambda p: monitor_sensor(dataset, p, resolved), weighted, progress
+
+def monitoring(run: Run, record: RunRecord) -> None:
+    """Stage 6: displacements of the monitoring measurements, with each sensor's weighted result."""
+    weighted = sorted(
+        (p for p in record.parameters.values() if p.method == METHODS[0]),
+        key=lambda p: p.sensor_id,
+    )
+    with run.stage("monitoring", len(weighted)):
+        for outcome in run.executor.map(
+            "monitoring",
+            lambda p: monitor_sensor(run.dataset, p, run.settings),
+            weighted,
+            run.progress,
         ):
             if isinstance(outcome, MonitoringOutcome):
                 record.monitoring[outcome.sensor_id] = outcome
             elif isinstance(outcome, Failure):
                 record.fail(outcome)
 
+
+def decide(dataset: Dataset, record: RunRecord) -> Verdict:
+    """Each sensor's status and the exit code; withdraws failed sensors' results from the tables.
+
+    A failed sensor's results are absent from the tables (DATASET.md); a valid CPCS calibration
+    of a sensor that failed only at registration is kept in run.json, not lost.
+    """
     status = sensor_status(dataset, record)
-    failed = {sid for sid, s in status.items() if s != "ok"}
+    failed = frozenset(sid for sid, s in status.items() if s != "ok")
     exit_code = (
         EXIT_OK if not failed else EXIT_NOTHING_DONE if failed == set(status) else EXIT_SOME_FAILED
     )
-    # A failed sensor's results are absent from the tables (DATASET.md); a valid CPCS calibration
-    # of a sensor that failed only at registration is kept in run.json, not lost.
-    unregistered_cpcs = cpcs_results(record, failed)
-    record.withdraw(failed)
-    final = Path(out_dir) / dataset.manifest.dataset_id
+    unregistered_cpcs = cpcs_results(record, set(failed))
+    record.withdraw(set(failed))
+    return Verdict(status, failed, exit_code, unregistered_cpcs)
 
-    def write() -> None:
-        with atomic_results_dir(Path(out_dir), dataset.manifest.dataset_id) as tmp:
-            quarantine = write_results(tmp, dataset, record)
 
-            def record_run() -> None:
-                facts = (resolved, status, exit_code, timings, started, quarantine, final)
-                entry = run_json(dataset, record, *facts)
-                for sid, cpcs in unregistered_cpcs.items():
-                    entry["sensors"][sid]["cpcs_result"] = cpcs
-                write_json(entry, tmp / "run.json")
+def write(
+    run: Run,
+    record: RunRecord,
+    verdict: Verdict,
+    out_dir: Path,
+    render: Callable[[Path], Any] | None,
+) -> Path:
+    """Stage 7: write the results folder atomically (tables, run.json, then the report).
 
-            record_run()
+    Returns the final results folder ``out_dir / <dataset id>``.
+    """
+    dataset_id = run.dataset.manifest.dataset_id
+    final = out_dir / dataset_id
+
+    def work() -> None:
+        with atomic_results_dir(out_dir, dataset_id) as tmp:
+            quarantine = write_results(tmp, run.dataset, record)
+            record_run(run, record, verdict, quarantine, final, tmp)
             if render is not None:
-                with timings.stage("report", progress, 1):
-                    try:
-                        render(tmp)
-                    except Exception as error:  # the numbers are written: a warning, not a failure
-                        log.exception("report rendering failed")
-                        record.warnings.append(
-                            f"report not rendered: {type(error).__name__}: {error}"
-                        )
-                record_run()  # again, with the report's timing and any report warning
+                report(run, record, render, tmp)
+                record_run(run, record, verdict, quarantine, final, tmp)  # with the report's timing
 
-    with timings.stage("write", progress, 1):
-        executor.call("write", write)
-    failed_ids = [sid for sid in status if sid in failed]
-    message = f"{len(status) - len(failed)} of {len(status)} sensors calibrated" + (
-        f"; failed: {', '.join(failed_ids)}" if failed else ""
+    with run.stage("write", 1):
+        run.executor.call("write", work)
+    return final
+
+
+def record_run(
+    run: Run,
+    record: RunRecord,
+    verdict: Verdict,
+    quarantine: list[dict[str, Any]],
+    final: Path,
+    folder: Path,
+) -> None:
+    """Write run.json into the results folder being written."""
+    facts = (run.settings, verdict.status, verdict.exit_code, run.timings, run.started)
+    entry = run_json(run.dataset, record, *facts, quarantine, final)
+    for sid, cpcs in verdict.unregistered_cpcs.items():
+        entry["sensors"][sid]["cpcs_result"] = cpcs
+    write_json(entry, folder / "run.json")
+
+
+def report(run: Run, record: RunRecord, render: Callable[[Path], Any], folder: Path) -> None:
+    """Stage 8: render the report from the written results folder (inside the atomic write)."""
+    with run.stage("report", 1):
+        try:
+            render(folder)
+        except Exception as error:  # the numbers are written: a warning, not a failure
+            log.exception("report rendering failed")
+            record.warnings.append(f"report not rendered: {type(error).__name__}: {error}")
+
+
+def finished(dataset: Dataset, verdict: Verdict, final: Path) -> RunOutcome:
+    """The outcome of a run that wrote its results folder."""
+    failed_ids = [sid for sid in verdict.status if sid in verdict.failed]
+    n_ok = len(verdict.status) - len(failed_ids)
+    message = f"{n_ok} of {len(verdict.status)} sensors calibrated" + (
+        f"; failed: {', '.join(failed_ids)}" if failed_ids else ""
     )
     return RunOutcome(
         dataset_id=dataset.manifest.dataset_id,
         results_dir=final,
-        exit_code=exit_code,
+        exit_code=verdict.exit_code,
         content_hash=dataset.content_hash,
-        sensor_status=status,
+        sensor_status=verdict.status,
         message=message,
     )
 
