@@ -18,9 +18,10 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from pipelines.nightly.runner import NightlyLockedError, load_process, run_nightly
 from pipelines.nightly.settings import NightlySettings
-from pipelines.nightly.verdict import verdict_markdown
+
+# The runner (and through it polars) is imported inside the handlers: ``microdisp --help`` and a
+# nightly pass with nothing to do stay fast.
 
 PREFECT_SUBDIR = ".prefect"
 
@@ -150,6 +151,9 @@ def cmd_nightly(args: argparse.Namespace) -> int:
         return 1
     if args.prefect:
         return _nightly_prefect(args, settings)
+    from pipelines.nightly.runner import NightlyLockedError, load_process, run_nightly
+    from pipelines.nightly.verdict import verdict_markdown
+
     try:
         process = load_process(args.process) if args.process else None
         summary = run_nightly(args.inbox, args.out, settings=settings, process=process, log=_log)

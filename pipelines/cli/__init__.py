@@ -1,0 +1,118 @@
+"""The ``microdisp`` command.
+
+    microdisp simulate data/twin --scenario demo --seed 2021   # a dataset from the digital twin
+    microdisp validate data/twin                               # check it without calibrating
+    microdisp run data/twin --out reports                      # calibrate ... report
+    microdisp report reports/<dataset id>                      # re-render the report only
+
+Exit codes (DATASET.md): 0 every sensor succeeded, 2 some sensors failed (the others are written and
+run.json says why), 1 nothing could be done (for example an unreadable manifest).
+
+Layout: one module per command under ``pipelines/cli/`` (``run.py``, ``validate.py`` ...). Each
+has ``register(subparsers)``, which adds its sub-parser and sets ``handler``; it is listed in
+:data:`COMMANDS`. Command modules import only the standard library at module level; polars,
+dataframely, prefect, matplotlib and the pipeline modules are imported inside the handlers, so
+``microdisp --help`` and argument errors stay fast (benchmarks/bench_cli.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import os
+import sys
+from collections.abc import Sequence
+
+from pipelines.cli.common import (
+    PREFECT_DEFAULTS,
+    print_outcome,
+    progress_display,
+    renderer,
+    setup_logging,
+)
+
+__all__ = [
+    "COMMANDS",
+    "PREFECT_DEFAULTS",
+    "build_parser",
+    "main",
+    "print_outcome",
+    "progress_display",
+    "renderer",
+    "setup_logging",
+]
+
+log = logging.getLogger("microdisp")
+
+#: Modules whose ``register(subparsers)`` adds a command, in --help order. A new command goes in
+#: ``pipelines/cli/<name>.py`` and is listed here.
+COMMANDS: tuple[str, ...] = (
+    "pipelines.cli.run",
+    "pipelines.cli.validate",
+    "pipelines.cli.simulate",
+    "pipelines.cli.report",
+    "pipelines.cli.nightly",
+)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the console script; returns the process exit code."""
+    # One BLAS thread per process: the fits work on 5 × 5 systems and long vectors, where extra
+    # BLAS threads only compete with the task runner's threads (measured: benchmarks/).
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    setup_logging(args.verbose)
+    handler = getattr(args, "handler", None)
+    if handler is None:
+        parser.print_help()
+        return 1
+    try:
+        code: int = handler(args)
+    except KeyboardInterrupt:
+        log.error("interrupted: no results folder was left half-written")
+        return 130
+    return code
+
+
+class _VersionAction(argparse.Action):
+    """``--version``: looks the installed version up only when asked (it costs ~0.1 s)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: object) -> None:
+        super().__init__(
+            option_strings, dest, nargs=0, default=argparse.SUPPRESS, help="show the version"
+        )
+
+    def __call__(self, parser: argparse.ArgumentParser, *args: object, **kwargs: object) -> None:
+        from pipelines import __version__
+
+        print(f"microdisp {__version__}")  # on stdout, as argparse's own version action does
+        parser.exit()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``microdisp`` parser with every command of :data:`COMMANDS` registered."""
+    parser = argparse.ArgumentParser(
+        prog="microdisp",
+        description=(
+            "In situ calibration of proximity sensors (probe base point O, beam direction t) "
+            "from hexapod poses of a calibration plane, registration to the world frame by "
+            "laser-tracker datum holes, 3-D microdisplacement monitoring and accuracy reports "
+            "(Jia et al., Engineering 2021). Lengths in mm, errors in µm, angles in degrees."
+        ),
+        epilog=(
+            "Start with: microdisp simulate /tmp/twin && microdisp run /tmp/twin --out reports. "
+            "Exit codes: 0 all sensors ok, 2 some sensors failed, 1 nothing could be done."
+        ),
+    )
+    parser.add_argument("--version", action=_VersionAction)
+    parser.add_argument("-v", "--verbose", action="store_true", help="log debug details")
+    sub = parser.add_subparsers(title="commands", metavar="COMMAND")
+    for name in COMMANDS:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

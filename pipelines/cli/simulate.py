@@ -1,0 +1,40 @@
+"""``microdisp simulate OUT``: write a dataset folder from the digital twin."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def register(sub: Any) -> None:
+    """Add the ``simulate`` sub-parser."""
+    simulate = sub.add_parser(
+        "simulate",
+        help="write a dataset folder from the digital twin (truth written beside it)",
+        description=(
+            "Generate a complete dataset folder from chosen truths with the digital twin; the "
+            "truth goes to OUT.truth.json beside the folder, never inside it."
+        ),
+    )
+    simulate.add_argument("out", type=Path, help="the dataset folder to create")
+    simulate.add_argument("--scenario", default="demo", help="twin scenario (default: demo)")
+    simulate.add_argument("--seed", type=int, default=2021, help="random seed (default: 2021)")
+    simulate.set_defaults(handler=cmd_simulate)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    """Handler of ``microdisp simulate``; returns the exit code."""
+    from pipelines.simulation import SCENARIOS, simulate
+    from pipelines.simulation.writer import write_dataset
+
+    if args.scenario not in SCENARIOS:
+        known = ", ".join(sorted(SCENARIOS))
+        print(
+            f"microdisp: unknown scenario {args.scenario!r}; choose one of {known}", file=sys.stderr
+        )
+        return 1
+    folder = write_dataset(simulate(SCENARIOS[args.scenario], args.seed), args.out)
+    print(f"dataset written to {folder} (truth: {folder.parent / (folder.name + '.truth.json')})")
+    return 0
