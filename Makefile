@@ -19,3 +19,4 @@ lint: setup
 
 bench: setup
 	$(PY) benchmarks/bench_calibration.py
+	$(PY) benchmarks/bench_sensors.py

@@ -103,34 +103,28 @@ class CalibrationJob:
 
 def calibration_jobs(dataset: Dataset) -> list[CalibrationJob]:
     """One job per sensor × repeat × method, in sensor order. Sensors with no poses get repeat 0."""
-    repeats = (
-        dataset.poses.group_by("sensor_id")
-        .agg(pl.col("repeat").unique().sort())
-        .to_dict(as_series=False)
-    )
-    by_sensor = dict(zip(repeats["sensor_id"], repeats["repeat"], strict=True))
     return [
-        CalibrationJob(sensor_id, int(repeat), method)
+        CalibrationJob(sensor_id, repeat, method)
         for sensor_id in dataset.sensors
-        for repeat in by_sensor.get(sensor_id, [0])
+        for repeat in sensor_repeats(dataset, sensor_id)
         for method in METHODS
     ]
 
 
 def sensor_repeats(dataset: Dataset, sensor_id: str) -> list[int]:
     """The calibration runs of one sensor, in order; [0] when it has no samples left."""
-    repeats = dataset.poses.filter(pl.col("sensor_id") == sensor_id)["repeat"].unique().sort()
-    return [int(r) for r in repeats] or [0]
+    return list(dataset.sensor_runs.get(sensor_id, [])) or [0]
 
 
 def sensor_planes(
     dataset: Dataset, sensor_id: str, repeat: int, pivot_mm: Sequence[float]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Plane at every pose of one calibration run (Eq. 13 with the pivot) and the readings."""
-    run = dataset.poses.filter(
-        (pl.col("sensor_id") == sensor_id) & (pl.col("repeat") == repeat)
-    ).sort("sample")
-    if run.height == 0:
+    """Plane at every pose of one calibration run (Eq. 13 with the pivot) and the readings.
+
+    The run's rows come from the pose table partitioned once per dataset (Dataset.pose_runs).
+    """
+    run = dataset.pose_runs.get((sensor_id, repeat))
+    if run is None or run.height == 0:
         raise CalibrationDataError(
             f"sensor {sensor_id} has no usable calibration samples in repeat {repeat}"
             + quarantine_hint(dataset, sensor_id)

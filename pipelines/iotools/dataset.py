@@ -8,6 +8,7 @@ applied at ingest, the calibration receives only in-range poses.
 """
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -165,6 +166,28 @@ class Dataset:
             f"no calibration plane for sensor {sensor_id}",
             file=files[0] if files else None,
         )
+
+    @cached_property
+    def pose_runs(self) -> dict[tuple[str, int], pl.DataFrame]:
+        """The pose table partitioned once per dataset: (sensor_id, repeat) → its rows by sample.
+
+        Computed on first use and kept, so per-job lookups cost O(1) instead of a filter of the
+        whole table per job (validate and calibrate grow linearly in sensors).
+        """
+        if self.poses.is_empty():
+            return {}
+        parts = self.poses.sort("sample", maintain_order=True).partition_by(
+            ["sensor_id", "repeat"], as_dict=True, maintain_order=True
+        )
+        return {(str(k[0]), int(k[1])): frame for k, frame in parts.items()}
+
+    @cached_property
+    def sensor_runs(self) -> dict[str, list[int]]:
+        """sensor_id → its calibration runs (repeats) in order, from :attr:`pose_runs`."""
+        runs: dict[str, list[int]] = {}
+        for sensor_id, repeat in self.pose_runs:
+            runs.setdefault(sensor_id, []).append(repeat)
+        return {sid: sorted(repeats) for sid, repeats in runs.items()}
 
     def quarantined(self, table: str | None = None) -> dict[str, int]:
         """Rule → number of excluded rows, for one table (relative path) or all."""

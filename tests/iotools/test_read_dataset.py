@@ -494,3 +494,22 @@ def test_blank_lines_are_ignored_and_lines_stay_true(kit: Kit, make_dataset: Mak
 def test_not_a_folder(tmp_path: object) -> None:
     with pytest.raises(InputError, match=r"^dataset folder not found: "):
         read_dataset("/nonexistent/dataset")
+
+
+def test_pose_runs_partition_equals_filtering_the_whole_table(
+    kit: Kit, make_dataset: MakeDataset
+) -> None:
+    """The pose table is partitioned once: each (sensor, repeat) part is exactly the rows a filter
+    of the whole table would give, in sample order; repeats per sensor come out in order."""
+    rows = kit.pose_rows("S1")
+    repeat1 = [r.replace("S1,0,", "S1,1,", 1) for r in reversed(rows)]  # a second run, shuffled
+    poses = "\n".join([kit.POSE_HEADER, *repeat1, *rows, *kit.pose_rows("S2")]) + "\n"
+    ds = read_dataset(make_dataset(**{"calibration/poses.csv": poses}))
+    assert sorted(ds.pose_runs) == [("S1", 0), ("S1", 1), ("S2", 0)]
+    assert ds.sensor_runs == {"S1": [0, 1], "S2": [0]}
+    for (sid, repeat), part in ds.pose_runs.items():
+        expected = ds.poses.filter(
+            (pl.col("sensor_id") == sid) & (pl.col("repeat") == repeat)
+        ).sort("sample")
+        assert part.equals(expected)
+    assert ds.pose_runs[("S1", 1)]["sample"].to_list() == list(range(18))
