@@ -6,6 +6,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from pipelines.calibration.characteristic import Characteristic
+
 Method = Literal["weighted", "unweighted", "robust"]
 
 
@@ -17,8 +19,9 @@ class CalibrationResult:
 
     Attributes
     ----------
-    method : {"weighted", "unweighted"}
-        Dead-band weighted fit (Eqs. 18–22) or ordinary least squares (ε = 0).
+    method : {"weighted", "unweighted", "robust"}
+        Dead-band weighted fit (Eqs. 18–22), ordinary least squares (ε = 0), or the robust
+        method (characteristic + IRLS + measured surface, :mod:`pipelines.calibration.robust`).
     origin_mm : array, shape (3,)
         Probe base point O in CPCS [mm].
     direction : array, shape (3,)
@@ -28,7 +31,8 @@ class CalibrationResult:
     delta_mm : array, shape (n_used,)
         The readings that were fitted (inside the range) [mm].
     weights : array, shape (n_used,)
-        λ_i of Eq. 18 for weighted; 1 for unweighted (every sample counts fully) [-].
+        λ_i of Eq. 18 for weighted; 1 for unweighted (every sample counts fully); the final
+        IRLS weights ψ(z)/z for robust (0 for an outlier) [-].
     bin_edges_mm : array, shape (K + 1,)
         Histogram bin edges of the fitted readings [mm] (both methods).
     bin_counts : array of int, shape (K,)
@@ -37,7 +41,7 @@ class CalibrationResult:
         f_i = n_i · (O + δ_i t) + d_i at the solution [µm] (Eq. 15; signed point-to-plane
         distance, not the dead-band g_i).
     residual_rms_um : float
-        RMS of residuals_um [µm].
+        RMS of residuals_um [µm] (robust: over the samples that are not outliers).
     n_samples : int
         Samples given, before the range filter.
     n_filtered : int
@@ -63,6 +67,14 @@ class CalibrationResult:
         −Jᵀ W df (1 for least squares, the dead band's active mask for weighted, the robust
         loss's derivative for robust). Type B propagation uses it: dθ/dp = −(JᵀWJ)⁻¹ JᵀW ∂f/∂p.
         None means all ones.
+        For robust, the M-estimator sandwich of the robust loss with the characteristic
+        marginalised (:mod:`pipelines.calibration.robust`).
+    n_outliers : int
+        Samples flagged as outliers (robust only; 0 for the paper's methods).
+    outlier_mask : array of bool, shape (n_used,), or None
+        Which fitted samples are outliers (robust only).
+    characteristic : Characteristic or None
+        The fitted sensor characteristic with its covariance (robust only).
     """
 
     method: Method
@@ -84,6 +96,9 @@ class CalibrationResult:
     condition_number: float
     covariance: NDArray[np.float64]
     effective_weights: NDArray[np.float64] | None = None
+    n_outliers: int = 0
+    outlier_mask: NDArray[np.bool_] | None = None
+    characteristic: Characteristic | None = None
 
     def __post_init__(self) -> None:
         for value in vars(self).values():

@@ -1,0 +1,475 @@
+"""Method ``robust``: O, t, the sensor characteristic and a robust loss, on the measured surface.
+
+Model (Eq. 4 and Eq. 15 with the plane's form and the characteristic, issue 10)
+
+    δ*_i = δ_i + Σ_{k=1..p} c_k (δ_i − δ_c)^k                      (characteristic.py)
+    P_i  = O + δ*_i t                                                (Eq. 4)
+    f_i  = n_i · P_i + d_i − h(b_i),  b_i = R_iᵀ (P_i − c − T_i) + c   (Eq. 15, surface.py)
+
+fitted over θ = (O, u, c_1 … c_p) (u the tangent step of t, as in solver.py) by Gauss–Newton
+inside iteratively reweighted least squares (irls.py): an ordinary least-squares start, Huber
+iterations with the MAD scale, then Tukey's biweight with the scale fixed. Samples with
+|f_i| > 4.685 s get zero weight and are flagged as outliers.
+
+What the poses can identify (the point-to-plane model). ∂f_i/∂O = m_i (the surface normal at
+the spot, ≈ n_i), ∂f_i/∂u = δ*_i m_iᵀ B, ∂f_i/∂c_k = (δ_i − δ_c)^k m_i · t. Without the
+characteristic, five DOF are identifiable once the plane tilts about two axes and moves along its
+normal (METHOD.md §3). The gain c_1 adds the column (δ_i − δ_c) m_i · t. When the plane only
+tilts, every reading change is a linear function of the tilt angles, and so are the tangential
+components of n_i that make up the columns of O across the beam: the gain is then confounded with
+O across the beam and with the scale of t (‖t‖ = 1 is what fixes that scale, and a gain error
+rescales t). It becomes identifiable only when the plane offsets d_i move along the normal
+independently of the tilts (translations n along n_0). The higher powers k ≥ 2 need readings
+spread over the window (at least p + 1 distinct values, well apart); a constant c_0 is never
+identifiable (it is a shift of O along t), hence the model has none. Each order is checked on the
+column-scaled Jacobian (condition number ≤ MAX_CONDITION, as observability.py does) and by the
+tests of :func:`identifiable_order`; an order the poses cannot identify is refused with its
+reason and the orders above it are not tried. Note that with the gain free, O (the point of true
+distance 0) is an extrapolation by δ_c along t: its component along the beam has the standard
+deviation δ_c · u(c_1) on top of what the paper's methods give.
+
+Order p: the Bayesian information criterion BIC = n ln(RSS/n) + (5 + p) ln n over the
+non-outlying samples (Schwarz 1978), p = 0 … max_order.
+
+Covariance: the M-estimator sandwich A⁻¹ B A⁻¹ (pipelines.uncertainty.sandwich_covariance, with
+ψ = s ψ(z) in mm and ψ′(z)) over all of θ; the
+(O, u) block is the covariance of (O, t) with the characteristic marginalised, mapped to
+(O, t) by blockdiag(I, B) as for the other methods; the c block is the characteristic's.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from pipelines.calibration.characteristic import Characteristic, powers
+from pipelines.calibration.constraint import (
+    ConstraintSystem,
+    expansion,
+    scaled_spectrum,
+    tangent_basis,
+)
+from pipelines.calibration.irls import (
+    TUKEY_C,
+    Loss,
+    mad_scale_mm,
+    psi,
+    psi_prime,
+    rho,
+    weights,
+)
+from pipelines.calibration.observability import MAX_CONDITION, check_system
+from pipelines.calibration.result import CalibrationResult
+from pipelines.calibration.start import linear_start
+from pipelines.calibration.surface import PlaneSurface
+from pipelines.calibration.weights import histogram_weights
+from pipelines.errors import CalibrationError, ObservabilityError
+from pipelines.uncertainty import sandwich_covariance
+
+DEFAULT_MAX_ORDER = 3
+MIN_SAMPLES = 6
+GN_MAX_ITERATIONS = 100
+IRLS_MAX_ITERATIONS = 60
+STEP_TOL = 1e-12
+WEIGHT_TOL = 1e-5
+MIN_INDEPENDENT_SHARE = 0.01
+
+
+@dataclass(frozen=True)
+class RobustSettings:
+    """Settings of the robust method.
+
+    Attributes
+    ----------
+    max_order : int
+        Largest order p of the characteristic (0 = no characteristic) [-].
+    loss : {"tukey", "huber"}
+        Final loss: Tukey's biweight (redescending; outliers get zero weight) or Huber.
+    outlier_threshold : float
+        |f_i| / s above which a sample is flagged [-] (Tukey's c by default).
+    """
+
+    max_order: int = DEFAULT_MAX_ORDER
+    loss: Loss = "tukey"
+    outlier_threshold: float = TUKEY_C
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Poses of the samples, for the beam's spot on the surface (b_i of the module docstring).
+
+    rotations (n, 3, 3), translations_mm (n, 3), pivot_mm (3,), surface at pose 0 (None = flat).
+    """
+
+    rotations: NDArray[np.float64]
+    translations_mm: NDArray[np.float64]
+    pivot_mm: NDArray[np.float64]
+    surface: PlaneSurface | None
+
+
+@dataclass
+class _State:
+    origin: NDArray[np.float64]
+    direction: NDArray[np.float64]
+    coefficients: NDArray[np.float64]
+
+    def moved(self, step: NDArray[np.float64]) -> "_State":
+        basis = tangent_basis(self.direction)
+        t = self.direction + basis @ step[3:5]
+        return _State(self.origin + step[:3], t / np.linalg.norm(t), self.coefficients + step[5:])
+
+    def truncated(self, order: int) -> "_State":
+        c = np.zeros(order)
+        k = min(order, self.coefficients.shape[0])
+        c[:k] = self.coefficients[:k]
+        return _State(self.origin.copy(), self.direction.copy(), c)
+
+
+class _Problem:
+    """The samples and the model of the module docstring."""
+
+    def __init__(
+        self,
+        normals: NDArray[np.float64],
+        offsets: NDArray[np.float64],
+        delta: NDArray[np.float64],
+        centre_mm: float,
+        max_order: int,
+        geometry: Geometry | None,
+    ) -> None:
+        self.normals = normals
+        self.offsets = offsets
+        self.delta = delta
+        self.all_powers = powers(delta, centre_mm, max_order)
+        self.geometry = geometry if geometry is not None and geometry.surface is not None else None
+        self.surface = None if self.geometry is None else self.geometry.surface
+        if self.geometry is not None:
+            # Rows of R_i as contiguous (n, 3) arrays: Rᵀ v = Σ_j R[:, j, :] v_j, no einsum.
+            self._rows = [np.ascontiguousarray(self.geometry.rotations[:, j, :]) for j in range(3)]
+            self._shifted = -(self.geometry.pivot_mm + self.geometry.translations_mm)
+        self.iterations = 0  # Gauss–Newton steps taken, over every stage
+
+    def evaluate(
+        self, state: _State, jacobian: bool = True
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+        """f (n,) [mm] and ∂f/∂θ (n, 5 + p).
+
+        The surface's slope (∇h ≤ 1e-4 for µm of form over tens of mm) is left out of the
+        Jacobian: Gauss–Newton then converges to the same solution, only slightly more slowly.
+        """
+        order = state.coefficients.shape[0]
+        basis_c = self.all_powers[:, :order]
+        true_delta = self.delta + basis_c @ state.coefficients
+        origin_part = self.normals @ state.origin
+        along = self.normals @ state.direction
+        f = origin_part + true_delta * along + self.offsets  # Eq. 15 with Eq. 4
+        if self.surface is not None:
+            f -= self.surface.height_mm(
+                self._body_points(state.origin, state.direction, true_delta)
+            )
+        if not jacobian:
+            return f, None
+        basis = tangent_basis(state.direction)
+        columns = [
+            self.normals,
+            true_delta[:, None] * (self.normals @ basis),
+            basis_c * along[:, None],
+        ]
+        return f, np.concatenate(columns, axis=1)
+
+    def _body_points(
+        self,
+        origin: NDArray[np.float64],
+        direction: NDArray[np.float64],
+        true_delta: NDArray[np.float64],
+    ) -> NDArray[np.float64]:
+        """b_i = R_iᵀ (O + δ*_i t − c − T_i) + c, shape (n, 3) [mm]."""
+        assert self.geometry is not None
+        relative = self._shifted + true_delta[:, None] * direction + origin  # P − c − T
+        body = self._rows[0] * relative[:, 0:1]
+        body += self._rows[1] * relative[:, 1:2]
+        body += self._rows[2] * relative[:, 2:3]
+        return body + self.geometry.pivot_mm
+
+
+def _weighted_step(
+    f: NDArray[np.float64], jac: NDArray[np.float64], w: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Gauss–Newton step of Σ w f² with columns scaled to unit norm."""
+    root = np.sqrt(w)
+    a = jac * root[:, None]
+    norms = np.sqrt(np.einsum("ij,ij->j", a, a))
+    norms = np.where(norms > 0, norms, 1.0)
+    scaled = a / norms
+    gram = scaled.T @ scaled
+    right = -(scaled.T @ (f * root))
+    try:
+        solution = np.linalg.solve(gram, right)
+    except np.linalg.LinAlgError:
+        solution = np.linalg.lstsq(gram, right, rcond=None)[0]
+    return np.asarray(solution / norms)
+
+
+def _small(step: NDArray[np.float64], state: _State) -> bool:
+    return bool(
+        np.linalg.norm(step[:3]) <= STEP_TOL * (1.0 + np.linalg.norm(state.origin))
+        and np.linalg.norm(step[3:]) <= STEP_TOL * (1.0 + np.linalg.norm(state.coefficients))
+    )
+
+
+def _least_squares(problem: _Problem, state: _State, w: NDArray[np.float64]) -> _State:
+    """Minimise Σ w_i f_i² by Gauss–Newton with step halving."""
+    f, jac = problem.evaluate(state)
+    cost = float(w @ f**2)
+    for _ in range(GN_MAX_ITERATIONS):
+        assert jac is not None
+        step = _weighted_step(f, jac, w)
+        if _small(step, state):
+            return state
+        for _ in range(30):
+            trial = state.moved(step)
+            f_new, _ = problem.evaluate(trial, jacobian=False)
+            new_cost = float(w @ f_new**2)
+            if new_cost <= cost * (1.0 + 1e-12) or new_cost == 0.0:
+                break
+            step = 0.5 * step
+        else:
+            return state
+        state, cost = trial, new_cost
+        problem.iterations += 1
+        f, jac = problem.evaluate(state)
+        if _small(step, state):
+            return state
+    return state
+
+
+def _irls(
+    problem: _Problem, state: _State, loss: Loss, scale_mm: float | None
+) -> tuple[_State, float]:
+    """IRLS for Σ ρ(f/s): one Gauss–Newton step per reweighting (halved until Σ ρ does not
+    grow); s re-estimated by the MAD at each step when scale_mm is None, else fixed."""
+    f, jac = problem.evaluate(state)
+    s = mad_scale_mm(f) if scale_mm is None else scale_mm
+    previous = np.full_like(f, -1.0)
+    for _ in range(IRLS_MAX_ITERATIONS):
+        assert jac is not None
+        if scale_mm is None:
+            s = mad_scale_mm(f)
+        w = weights(f / s, loss)
+        objective = float(np.sum(rho(f / s, loss)))
+        step = _weighted_step(f, jac, w)
+        for _ in range(30):
+            trial = state.moved(step)
+            f_new, jac_new = problem.evaluate(trial)
+            if float(np.sum(rho(f_new / s, loss))) <= objective * (1.0 + 1e-12):
+                break
+            step = 0.5 * step
+        else:
+            break
+        state, f, jac = trial, f_new, jac_new
+        problem.iterations += 1
+        if _small(step, state) and float(np.max(np.abs(w - previous))) <= WEIGHT_TOL:
+            break
+        previous = w
+    return state, s
+
+
+def identifiable_order(
+    problem: _Problem, state: _State, max_order: int
+) -> tuple[int, tuple[str, ...]]:
+    """Largest order ≤ max_order the poses identify, and why the next one is refused.
+
+    - Order 1 (the gain) needs reading changes that are not a linear function of the tilts: the
+      share of the variance of δ that a least-squares fit on (1, n_i) leaves unexplained must be
+      at least MIN_INDEPENDENT_SHARE (module docstring).
+    - Order k ≥ 2 needs (δ − δ_c)^k to be independent of the lower powers: at least k + 1
+      distinct readings and a variance inflation of its column below MAX_CONDITION.
+    - And the column-scaled Jacobian of the whole model must have full rank and a condition
+      number ≤ MAX_CONDITION.
+    """
+    if max_order == 0:
+        return 0, ()
+    tilts = np.column_stack([np.ones(problem.delta.shape[0]), problem.normals])
+    centred = problem.delta - problem.delta.mean()
+    fitted = tilts @ np.linalg.lstsq(tilts, problem.delta, rcond=None)[0]
+    total = float(centred @ centred)
+    share = float((problem.delta - fitted) @ (problem.delta - fitted)) / total if total else 0.0
+    if share < MIN_INDEPENDENT_SHARE:
+        return 0, (
+            f"characteristic order 1 refused: only {share:.2g} of the readings' variance is "
+            f"independent of the tilts (at least {MIN_INDEPENDENT_SHARE:g} is needed), so the "
+            "gain c_1 is confounded with O across the beam and the scale of t: the plane offsets "
+            "must move along its normal independently of the tilts",
+        )
+    _, jac = problem.evaluate(state.truncated(max_order))
+    assert jac is not None
+    gram = jac.T @ jac
+    n_distinct = int(np.unique(problem.delta).size)
+    for order in range(1, max_order + 1):
+        size = 5 + order
+        rank, condition = scaled_spectrum(gram[:size, :size])
+        column = problem.all_powers[:, order - 1]
+        lower = np.column_stack([np.ones_like(column), problem.all_powers[:, : order - 1]])
+        rest = column - lower @ np.linalg.lstsq(lower, column, rcond=None)[0]
+        spread = float(np.sum((column - column.mean()) ** 2))
+        inflation = spread / max(float(rest @ rest), 1e-300) if spread else math.inf
+        if n_distinct <= order or inflation > MAX_CONDITION:
+            return order - 1, (
+                f"characteristic order {order} refused: (δ − δ_c)^{order} is confounded with "
+                f"the lower powers ({n_distinct} distinct readings, variance inflation "
+                f"{inflation:.3g}): the readings do not spread over the window enough",
+            )
+        if rank < size or condition > MAX_CONDITION:
+            return order - 1, (
+                f"characteristic order {order} refused: the Jacobian of O, t and c_1 … c_{order} "
+                f"has rank {rank} of {size}, condition number {condition:.3g} (columns scaled; "
+                f"limit {MAX_CONDITION:.0e})",
+            )
+    return max_order, ()
+
+
+def calibrate_robust(
+    normals: ArrayLike,
+    offsets_mm: ArrayLike,
+    delta_mm: ArrayLike,
+    *,
+    range_mm: tuple[float, float] = (-math.inf, math.inf),
+    bins: int = 20,
+    geometry: Geometry | None = None,
+    centre_mm: float | None = None,
+    settings: RobustSettings | None = None,
+) -> CalibrationResult:
+    """Calibrate O, t and the characteristic of one sensor robustly (module docstring).
+
+    Parameters
+    ----------
+    normals, offsets_mm, delta_mm : as for :func:`pipelines.calibration.calibrate`.
+    range_mm : (float, float)
+        Measurable window; samples outside are dropped before fitting [mm].
+    bins : int
+        Histogram bins for the result's bin_edges/bin_counts (not used by the fit).
+    geometry : Geometry, optional
+        Poses and the measured surface; None (or a None surface) = the flat plane.
+    centre_mm : float, optional
+        δ_c; default the centre of range_mm, or of the fitted readings when it is infinite.
+    settings : RobustSettings, optional
+
+    Raises
+    ------
+    CalibrationError
+        Too few samples inside the range.
+    ObservabilityError
+        The poses cannot determine O and t.
+    """
+    from pipelines.calibration.calibrate import _check_samples
+
+    settings = settings or RobustSettings()
+    if settings.max_order < 0:
+        raise ValueError(f"max_order must be ≥ 0, got {settings.max_order}")
+    normal_array, offsets, delta = _check_samples(normals, offsets_mm, delta_mm)
+    low, high = float(range_mm[0]), float(range_mm[1])
+    inside = (delta >= low) & (delta <= high)
+    n_used = int(np.count_nonzero(inside))
+    if n_used < MIN_SAMPLES + settings.max_order:
+        raise CalibrationError(
+            f"{n_used} of {delta.size} samples inside the range [{low:g}, {high:g}] mm: at "
+            f"least {MIN_SAMPLES + settings.max_order} are needed"
+        )
+    normal_array, offsets, delta = normal_array[inside], offsets[inside], delta[inside]
+    if geometry is not None:
+        geometry = Geometry(
+            geometry.rotations[inside],
+            geometry.translations_mm[inside],
+            np.asarray(geometry.pivot_mm, dtype=np.float64),
+            geometry.surface,
+        )
+    if centre_mm is None:
+        centre_mm = (
+            0.5 * (low + high)
+            if math.isfinite(low) and math.isfinite(high)
+            else 0.5 * float(delta.min() + delta.max())
+        )
+    system = ConstraintSystem.build(normal_array, offsets, delta)
+    check_system(system)
+    problem = _Problem(normal_array, offsets, delta, centre_mm, settings.max_order, geometry)
+    origin0, direction0 = linear_start(system)
+    start = _State(origin0, direction0, np.zeros(0))
+    max_order, refused = identifiable_order(problem, start, settings.max_order)
+
+    # 1. Least squares, Huber with the MAD scale, then Tukey with the scale fixed, at max order.
+    state = _least_squares(problem, start.truncated(max_order), np.ones(n_used))
+    state, scale = _irls(problem, state, "huber", None)
+    state, scale = _irls(problem, state, "tukey", scale)
+    f, _ = problem.evaluate(state, jacobian=False)
+    good = np.abs(f) <= settings.outlier_threshold * scale
+    # 2. The order by BIC over the good samples.
+    n_good = int(good.sum())
+    bic: dict[int, float] = {}
+    fits: dict[int, _State] = {}
+    for order in range(max_order + 1):
+        fits[order] = _least_squares(problem, state.truncated(order), good.astype(np.float64))
+        residual, _ = problem.evaluate(fits[order], jacobian=False)
+        rss = max(float(residual[good] @ residual[good]), 1e-300)
+        bic[order] = n_good * math.log(rss / n_good) + (5 + order) * math.log(n_good)
+    order = min(bic, key=lambda q: (bic[q], q))
+    # 3. Final robust fit at that order, from the least-squares fit to the good samples.
+    state = fits[order]
+    final_loss = settings.loss
+    state, scale = _irls(
+        problem, state, final_loss, mad_scale_mm(problem.evaluate(state, False)[0])
+    )
+    f, jac = problem.evaluate(state)
+    assert jac is not None
+    z = f / scale
+    outliers = np.abs(z) > settings.outlier_threshold
+    w = weights(z, final_loss)
+    rank, condition = scaled_spectrum(jac.T @ jac)
+    if rank < jac.shape[1] or condition > MAX_CONDITION:
+        raise ObservabilityError(
+            f"the robust fit's Jacobian at the solution has rank {rank} of {jac.shape[1]}, "
+            f"condition number {condition:.3g} (limit {MAX_CONDITION:.0e})"
+        )
+    slopes = psi_prime(z, final_loss)
+    try:
+        covariance = sandwich_covariance(jac, scale * psi(z, final_loss), slopes)
+    except ValueError:  # Tukey's descending part made A indefinite: drop its negative ψ′
+        slopes = np.maximum(slopes, 0.0)
+        covariance = sandwich_covariance(jac, scale * psi(z, final_loss), slopes)
+    jacobian_map = expansion(state.direction)
+    covariance_ot = jacobian_map @ covariance[:5, :5] @ jacobian_map.T
+    characteristic = Characteristic(
+        centre_mm=float(centre_mm),
+        coefficients=state.coefficients.copy(),
+        covariance=np.array(covariance[5:, 5:]),
+        max_order=settings.max_order,
+        bic=bic,
+        refused=refused,
+    )
+    histogram = histogram_weights(delta, bins)
+    residuals_um = f * 1e3
+    return CalibrationResult(
+        method="robust",
+        origin_mm=state.origin.copy(),
+        direction=state.direction.copy(),
+        epsilon_mm=0.0,
+        delta_mm=delta.copy(),
+        weights=np.asarray(w, dtype=np.float64),
+        bin_edges_mm=histogram.edges_mm,
+        bin_counts=histogram.counts,
+        residuals_um=residuals_um,
+        residual_rms_um=float(np.sqrt(np.mean(residuals_um[~outliers] ** 2))),
+        n_samples=int(inside.size),
+        n_filtered=int(inside.size - n_used),
+        iterations=problem.iterations,
+        converged=True,
+        message=f"IRLS ({final_loss}) converged; characteristic order {order} by BIC"
+        + (f"; {refused[0]}" if refused else ""),
+        jacobian_rank=rank,
+        condition_number=condition,
+        covariance=0.5 * (covariance_ot + covariance_ot.T),
+        effective_weights=np.asarray(slopes, dtype=np.float64),
+        n_outliers=int(outliers.sum()),
+        outlier_mask=outliers,
+        characteristic=characteristic,
+    )
