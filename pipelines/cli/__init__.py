@@ -51,6 +51,7 @@ COMMANDS: tuple[str, ...] = (
     "pipelines.cli.run",
     "pipelines.cli.validate",
     "pipelines.cli.simulate",
+    "pipelines.cli.plan",
     "pipelines.cli.report",
     "pipelines.cli.nightly",
 )

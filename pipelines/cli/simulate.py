@@ -21,6 +21,13 @@ def register(sub: Any) -> None:
     simulate.add_argument("out", type=Path, help="the dataset folder to create")
     simulate.add_argument("--scenario", default="demo", help="twin scenario (default: demo)")
     simulate.add_argument("--seed", type=int, default=2021, help="random seed (default: 2021)")
+    simulate.add_argument(
+        "--plan",
+        type=Path,
+        metavar="PLAN_DIR",
+        help="execute a plan folder (microdisp plan): readings for exactly its poses, with the "
+        "twin's error sources, about the plan's pivot",
+    )
     simulate.set_defaults(handler=cmd_simulate)
 
 
@@ -35,6 +42,17 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"microdisp: unknown scenario {args.scenario!r}; choose one of {known}", file=sys.stderr
         )
         return 1
-    folder = write_dataset(simulate(SCENARIOS[args.scenario], args.seed), args.out)
+    if args.plan is not None:
+        from pipelines.cli.plan import simulate_planned
+        from pipelines.errors import InputError
+
+        try:
+            sim = simulate_planned(SCENARIOS[args.scenario], args.seed, args.plan)
+        except (InputError, ValueError) as error:
+            print(f"microdisp: {error}", file=sys.stderr)
+            return 1
+    else:
+        sim = simulate(SCENARIOS[args.scenario], args.seed)
+    folder = write_dataset(sim, args.out)
     print(f"dataset written to {folder} (truth: {folder.parent / (folder.name + '.truth.json')})")
     return 0

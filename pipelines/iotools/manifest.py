@@ -16,9 +16,22 @@ DEFAULT_PIVOT_MM = (0.0, 0.0, 0.0)
 #: Known sections and their keys.
 KNOWN_KEYS: dict[str, tuple[str, ...]] = {
     "dataset": ("id", "description"),
-    "hexapod": ("pivot_mm",),
+    "hexapod": ("pivot_mm", "travel_mm", "tilt_deg"),  # travel/tilt: read by iotools.plans
     "calibration": ("bins", "epsilon_mm"),
     "monitoring": ("baseline_stage",),
+    # [plan]: read by pipelines.iotools.plans (microdisp plan), docs/dataset.md.
+    "plan": (
+        "poses",
+        "repeats",
+        "max_tilt_deg",
+        "seed",
+        "spread_fraction",
+        "margin_mm",
+        "origin_error_mm",
+        "direction_error_deg",
+        "reading_sigma_um",
+        "validation_poses",
+    ),
 }
 
 

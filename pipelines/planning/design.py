@@ -400,14 +400,19 @@ def perturbed_nominals(
     return out
 
 
-def plan_sensor(
-    nominal: SensorNominal,
-    settings: PlanSettings,
-    limits: PlanLimits,
-    pivot_mm: ArrayLike = (0.0, 0.0, 0.0),
-) -> SensorPlan:
-    """Plan one sensor's calibration run (module docstring); every limit is checked after."""
-    pivot = np.asarray(pivot_mm, dtype=np.float64).reshape(3)
+@dataclass(frozen=True)
+class _Design:
+    distinct: NDArray[np.float64]
+    multiplicity: NDArray[np.int64]
+    about_spot: NDArray[np.float64]
+    spread: NDArray[np.bool_]
+    swaps: int
+
+
+def _design(
+    nominal: SensorNominal, settings: PlanSettings, limits: PlanLimits, pivot: NDArray[np.float64]
+) -> _Design:
+    """Steps 1–4 of the module docstring: distinct poses and how often each is taken."""
     rng = np.random.default_rng(
         np.random.SeedSequence([settings.seed, _stable_hash(nominal.sensor_id)])
     )
@@ -421,18 +426,29 @@ def plan_sensor(
         spread_rows = _scaled_rows(spread.poses, nominal, pivot, settings.noise)
         base = spread_rows.T @ spread_rows
     counts, swaps = d_optimal_counts(rows, base, settings.n_poses - n_spread)
-
-    # Distinct poses, ordered; replicated poses follow each other.
     support = np.flatnonzero(counts > 0)
-    distinct = np.vstack([candidates.poses[support], spread.poses])
-    multiplicity = np.concatenate([counts[support], np.ones(n_spread, dtype=np.int64)])
-    spot_flags = np.concatenate([candidates.about_spot[support], spread.about_spot])
-    spread_flags = np.concatenate(
-        [np.zeros(support.size, dtype=bool), np.ones(n_spread, dtype=bool)]
+    return _Design(
+        distinct=np.vstack([candidates.poses[support], spread.poses]),
+        multiplicity=np.concatenate([counts[support], np.ones(n_spread, dtype=np.int64)]),
+        about_spot=np.concatenate([candidates.about_spot[support], spread.about_spot]),
+        spread=np.concatenate([np.zeros(support.size, dtype=bool), np.ones(n_spread, dtype=bool)]),
+        swaps=swaps,
     )
-    tour = short_tour(distinct)
-    order = np.repeat(tour, multiplicity[tour])
-    poses = distinct[order]
+
+
+def plan_sensor(
+    nominal: SensorNominal,
+    settings: PlanSettings,
+    limits: PlanLimits,
+    pivot_mm: ArrayLike = (0.0, 0.0, 0.0),
+) -> SensorPlan:
+    """Plan one sensor's calibration run (module docstring); every limit is checked after."""
+    pivot = np.asarray(pivot_mm, dtype=np.float64).reshape(3)
+    design = _design(nominal, settings, limits, pivot)
+    # Distinct poses in a short tour; replicated poses follow each other.
+    tour = short_tour(design.distinct)
+    order = np.repeat(tour, design.multiplicity[tour])
+    poses = design.distinct[order]
 
     normals, offsets = pose_planes(nominal.plane0, poses[:, :3], poses[:, 3:], pivot)
     expected = readings_mm(nominal.origin_mm, nominal.direction, normals, offsets)
@@ -447,9 +463,8 @@ def plan_sensor(
     check_plan_limits(poses, low, high, limits)
 
     precision = design_precision(poses, nominal, pivot, settings.noise)
-    grid = paper_pose_grid()
     grid_precision = design_precision(
-        grid, nominal, pivot, settings.noise, n_samples=poses.shape[0]
+        paper_pose_grid(), nominal, pivot, settings.noise, n_samples=poses.shape[0]
     )
     worst = precision
     for origin, direction in perturbed_nominals(
@@ -470,16 +485,32 @@ def plan_sensor(
         sensor_id=nominal.sensor_id,
         poses=poses,
         expected_delta_mm=expected,
-        about_spot=spot_flags[order],
-        spread=spread_flags[order],
+        about_spot=design.about_spot[order],
+        spread=design.spread[order],
         reading_low_mm=low,
         reading_high_mm=high,
         precision=precision,
         grid_precision=grid_precision,
         worst_precision=worst,
         move_length_mm=float(move_lengths_mm(poses).sum()),
-        exchanges=swaps,
+        exchanges=design.swaps,
     )
+
+
+def precision_at_cap(
+    nominal: SensorNominal,
+    settings: PlanSettings,
+    limits: PlanLimits,
+    pivot_mm: ArrayLike,
+    max_tilt_deg: float,
+) -> PredictedPrecision:
+    """Predicted precision of the plan that a tilt cap of `max_tilt_deg` would give (no order)."""
+    from dataclasses import replace
+
+    pivot = np.asarray(pivot_mm, dtype=np.float64).reshape(3)
+    design = _design(nominal, settings, replace(limits, max_tilt_deg=max_tilt_deg), pivot)
+    poses = np.repeat(design.distinct, design.multiplicity, axis=0)
+    return design_precision(poses, nominal, pivot, settings.noise)
 
 
 def check_plan_limits(

@@ -5,13 +5,14 @@ writes it in the DATASET.md layout and its truth to ``<folder>.truth.json`` besi
 """
 
 from pipelines.simulation.scenarios import NO_ERRORS, SCENARIOS, ErrorBudget, Scenario
-from pipelines.simulation.twin import SimulatedDataset, simulate
+from pipelines.simulation.twin import PlannedPoses, SimulatedDataset, simulate
 from pipelines.simulation.writer import truth_path, write_dataset
 
 __all__ = [
     "NO_ERRORS",
     "SCENARIOS",
     "ErrorBudget",
+    "PlannedPoses",
     "Scenario",
     "SimulatedDataset",
     "simulate",

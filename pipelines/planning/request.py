@@ -1,0 +1,135 @@
+"""A plan request (what `microdisp plan` read) and the whole plan of every sensor. Pure numpy.
+
+PlanRequest holds the nominal sensors, the limits and the settings; make_plan designs the
+calibration poses and validation poses of every sensor, the predicted precision of the plan and
+of the paper's grid, and the predicted SD against the tilt cap (what a larger cap would buy).
+"""
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipelines.planning.design import (
+    PlanSettings,
+    SensorNominal,
+    SensorPlan,
+    design_precision,
+    plan_sensor,
+    precision_at_cap,
+)
+from pipelines.planning.grid import paper_pose_grid
+from pipelines.planning.information import PredictedPrecision
+from pipelines.planning.limits import PlanLimits
+from pipelines.planning.validation import ValidationPlan, plan_validation
+
+#: Tilt caps of the "predicted SD against the tilt cap" curve [°].
+CAP_CURVE_DEG = (0.3, 0.6, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0)
+CAP_CURVE_POSES = 500  # the curve's designs use fewer poses and are scaled to n_poses
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """Everything a plan is made from.
+
+    Attributes
+    ----------
+    dataset_id : str
+        The request's [dataset] id.
+    sensors : tuple of SensorNominal
+    limits : PlanLimits
+        The range in it is replaced per sensor by the sensor's own.
+    settings : PlanSettings
+    pivot_mm : array, shape (3,)
+    repeats : int
+        Calibration runs per sensor.
+    nominal_source : str
+        Where the nominal O/t came from ("sensors.csv" or a calibration.csv path).
+    defaults_used : tuple of str
+        Settings taken from defaults because the request did not give them.
+    """
+
+    dataset_id: str
+    sensors: tuple[SensorNominal, ...]
+    limits: PlanLimits
+    settings: PlanSettings
+    pivot_mm: NDArray[np.float64]
+    repeats: int = 1
+    nominal_source: str = "sensors.csv"
+    defaults_used: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class CapCurve:
+    """Predicted precision of one sensor's plan at each tilt cap (CAP_CURVE_DEG)."""
+
+    caps_deg: tuple[float, ...]
+    precision: tuple[PredictedPrecision, ...]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The plan of every sensor of a request."""
+
+    request: PlanRequest
+    sensors: dict[str, SensorPlan]
+    validation: dict[str, ValidationPlan]
+    cap_curves: dict[str, CapCurve]
+
+
+def sensor_limits(request: PlanRequest, nominal: SensorNominal) -> PlanLimits:
+    """The request's limits with this sensor's reading range."""
+    return replace(request.limits, range_mm=nominal.range_mm)
+
+
+def make_plan(request: PlanRequest, *, cap_curve: bool = True) -> Plan:
+    """Plan every sensor of the request (calibration, validation, cap curve)."""
+    plans: dict[str, SensorPlan] = {}
+    validation: dict[str, ValidationPlan] = {}
+    curves: dict[str, CapCurve] = {}
+    for nominal in request.sensors:
+        limits = sensor_limits(request, nominal)
+        plans[nominal.sensor_id] = plan_sensor(nominal, request.settings, limits, request.pivot_mm)
+        if request.settings.n_validation_poses > 0:
+            validation[nominal.sensor_id] = plan_validation(
+                nominal,
+                limits,
+                request.pivot_mm,
+                n_poses=request.settings.n_validation_poses,
+                readings_per_pose=request.settings.validation_readings_per_pose,
+                noise=request.settings.noise,
+            )
+        if cap_curve:
+            curves[nominal.sensor_id] = _cap_curve(request, nominal, limits)
+    return Plan(request, plans, validation, curves)
+
+
+def _cap_curve(request: PlanRequest, nominal: SensorNominal, limits: PlanLimits) -> CapCurve:
+    """Plans at each cap with CAP_CURVE_POSES poses, their SD scaled to the plan's pose count."""
+    small = replace(request.settings, n_poses=min(CAP_CURVE_POSES, request.settings.n_poses))
+    scale = np.sqrt(small.n_poses / request.settings.n_poses)
+    caps = tuple(c for c in CAP_CURVE_DEG if c <= min(limits.tilt_limits_deg[:2]))
+    points = []
+    for cap in caps:
+        p = precision_at_cap(nominal, small, limits, request.pivot_mm, cap)
+        points.append(
+            PredictedPrecision(
+                sd_origin_um=p.sd_origin_um * scale,
+                sd_direction_deg=p.sd_direction_deg * scale,
+                sd_across_um=p.sd_across_um * scale,
+                covariance=p.covariance * scale**2,
+                n_samples=request.settings.n_poses,
+            )
+        )
+    return CapCurve(caps, tuple(points))
+
+
+def grid_precision(request: PlanRequest, nominal: SensorNominal) -> PredictedPrecision:
+    """The paper's grid at the plan's sample count, for this sensor."""
+    return design_precision(
+        paper_pose_grid(),
+        nominal,
+        request.pivot_mm,
+        request.settings.noise,
+        n_samples=request.settings.n_poses,
+    )
