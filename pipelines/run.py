@@ -184,12 +184,16 @@ def run_dataset(
         return not_ingested(Path(dataset_dir), dataset)
     run = Run(dataset, resolve_settings(dataset, settings), executor, progress, timings, started)
     record = RunRecord(warnings=list(dataset.warnings))
+    for sid, reason in dataset.invalid_sensors.items():  # a sensor never vanishes
+        record.fail(Failure(sid, "registry", reason))
+    if run.monitoring_error is not None:
+        record.warnings.append(f"monitoring failed: {run.monitoring_error}")
     candidates = validate(run, record)
     calibrated = calibrate(run, record, candidates)
     register(run, record, calibrated)
     accuracy(run, record)
     monitoring(run, record)
-    verdict = decide(dataset, record)
+    verdict = decide(dataset, record, run.monitoring_error)
     final = write(run, record, verdict, Path(out_dir), render)
     return finished(dataset, verdict, final)
 
@@ -209,6 +213,11 @@ class Run:
         """Time a stage and tell the progress display about it."""
         return self.timings.stage(name, self.progress, total)
 
+    @property
+    def monitoring_error(self) -> str | None:
+        """Why this run's monitoring cannot be summarised (it then fails alone), or None."""
+        return monitoring_problem(self.dataset, self.settings)
+
 
 @dataclass(frozen=True)
 class Verdict:
@@ -219,6 +228,8 @@ class Verdict:
     exit_code: int
     #: Valid CPCS calibrations of sensors that failed only at registration (kept in run.json).
     unregistered_cpcs: dict[str, dict[str, Any]]
+    #: Why the monitoring failed (alone), or None.
+    monitoring_error: str | None = None
 
 
 def ingest(
@@ -340,6 +351,8 @@ def monitoring(run: Run, record: RunRecord) -> None:
         (p for p in record.parameters.values() if p.method == METHODS[0]),
         key=lambda p: p.sensor_id,
     )
+    if run.monitoring_error is not None:
+        weighted = []  # monitoring fails alone: the calibrations are written without it
     with run.stage("monitoring", len(weighted)):
         for outcome in run.executor.map(
             "monitoring",
@@ -353,20 +366,27 @@ def monitoring(run: Run, record: RunRecord) -> None:
                 record.fail(outcome)
 
 
-def decide(dataset: Dataset, record: RunRecord) -> Verdict:
+def decide(
+    dataset: Dataset, record: RunRecord, monitoring_error: str | None = None
+) -> Verdict:
     """Each sensor's status and the exit code; withdraws failed sensors' results from the tables.
 
     A failed sensor's results are absent from the tables (DATASET.md); a valid CPCS calibration
-    of a sensor that failed only at registration is kept in run.json, not lost.
+    of a sensor that failed only at registration is kept in run.json, not lost. Exit 1 when no
+    sensor succeeded, 2 when some sensor or the monitoring failed, 0 otherwise.
     """
     status = sensor_status(dataset, record)
     failed = frozenset(sid for sid, s in status.items() if s != "ok")
     exit_code = (
-        EXIT_OK if not failed else EXIT_NOTHING_DONE if failed == set(status) else EXIT_SOME_FAILED
+        EXIT_NOTHING_DONE
+        if failed == set(status)
+        else EXIT_SOME_FAILED
+        if failed or monitoring_error is not None
+        else EXIT_OK
     )
     unregistered_cpcs = cpcs_results(record, set(failed))
     record.withdraw(set(failed))
-    return Verdict(status, failed, exit_code, unregistered_cpcs)
+    return Verdict(status, failed, exit_code, unregistered_cpcs, monitoring_error)
 
 
 def write(
@@ -407,6 +427,7 @@ def record_run(
     """Write run.json into the results folder being written."""
     facts = (run.settings, verdict.status, verdict.exit_code, run.timings, run.started)
     entry = run_json(run.dataset, record, *facts, quarantine, final)
+    entry["monitoring"] = monitoring_entry(run.dataset, verdict.monitoring_error)
     for sid, cpcs in verdict.unregistered_cpcs.items():
         entry["sensors"][sid]["cpcs_result"] = cpcs
     write_json(entry, folder / "run.json")
@@ -429,6 +450,8 @@ def finished(dataset: Dataset, verdict: Verdict, final: Path) -> RunOutcome:
     message = f"{n_ok} of {len(verdict.status)} sensors calibrated" + (
         f"; failed: {', '.join(failed_ids)}" if failed_ids else ""
     )
+    if verdict.monitoring_error is not None:
+        message += f"; monitoring failed: {verdict.monitoring_error}"
     return RunOutcome(
         dataset_id=dataset.manifest.dataset_id,
         results_dir=final,
@@ -437,6 +460,30 @@ def finished(dataset: Dataset, verdict: Verdict, final: Path) -> RunOutcome:
         sensor_status=verdict.status,
         message=message,
     )
+
+
+def monitoring_problem(dataset: Dataset, settings: ResolvedSettings) -> str | None:
+    """Why the monitoring of this run cannot be summarised, or None.
+
+    A fault of the optional monitoring/stages.csv (found at ingest), or a baseline stage (from
+    dataset.toml or the run's settings) that is not a stage. Monitoring then fails alone.
+    """
+    if dataset.monitoring_error is not None:
+        return dataset.monitoring_error
+    baseline = settings.baseline_stage
+    if dataset.stages and baseline is not None and baseline not in [s.name for s in dataset.stages]:
+        names = ", ".join(s.name for s in dataset.stages)
+        return f"baseline stage '{baseline}' is not a stage of monitoring/stages.csv ({names})"
+    return None
+
+
+def monitoring_entry(dataset: Dataset, error: str | None) -> dict[str, str]:
+    """run.json ``monitoring``: status ``ok`` / ``failed`` (with the reason) / ``absent``."""
+    if error is not None:
+        return {"status": "failed", "message": error}
+    if dataset.stages and dataset.monitoring_distances is not None:
+        return {"status": "ok", "message": ""}
+    return {"status": "absent", "message": ""}
 
 
 def validate_sensor(dataset: Dataset, sensor_id: str, settings: ResolvedSettings) -> Failure | None:
@@ -492,7 +539,7 @@ def sensor_status(dataset: Dataset, record: RunRecord) -> dict[str, str]:
         if record.calibrated(sid)
         and not any(f.stage == "registration" for f in record.failures.get(sid, []))
         else "failed"
-        for sid in dataset.sensors
+        for sid in [*dataset.sensors, *dataset.invalid_sensors]
     }
 
 
@@ -524,12 +571,13 @@ def run_json(
     """The run record (DATASET.md: run.json), schema in docs/INTERNAL_API.md."""
     sensors: dict[str, Any] = {}
     removed = removed_before_fit(dataset)
-    for sid, spec in dataset.sensors.items():
+    for sid in status:
+        spec = dataset.sensors.get(sid)
         failures = [f"{f.stage}: {f.message}" for f in record.failures.get(sid, [])]
         entry: dict[str, Any] = {
             "status": status[sid],
             "message": "; ".join(failures) if status[sid] != "ok" else "",
-            "positioner": spec.positioner,
+            "positioner": spec.positioner if spec is not None else "",
             "warnings": failures if status[sid] == "ok" else [],
         }
         weighted = record.results_for(sid, METHODS[0])

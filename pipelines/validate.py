@@ -27,7 +27,9 @@ class ValidationSummary:
 
     @property
     def ok(self) -> bool:
-        return not any(check.problem for check in self.sensors)
+        return not any(check.problem for check in self.sensors) and not (
+            self.dataset.monitoring_error
+        )
 
 
 def validate_dataset(path: Path) -> ValidationSummary:
@@ -60,7 +62,15 @@ def validate_dataset(path: Path) -> ValidationSummary:
             problems.append(registration.message)
         n, repeats = per_sensor.get(sid, (0, 0))
         checks.append(SensorCheck(sid, int(n), int(repeats), "; ".join(problems)))
+    for sid, reason in dataset.invalid_sensors.items():
+        checks.append(SensorCheck(sid, 0, 0, reason))
     return ValidationSummary(dataset, tuple(checks))
+
+
+def printable_id(sensor_id: str) -> str:
+    """A sensor id as a terminal may show it: quoted and escaped when it is not plain text."""
+    plain = sensor_id.isprintable() and sensor_id.isascii() and sensor_id == sensor_id.strip()
+    return sensor_id if plain and sensor_id else repr(sensor_id)
 
 
 def summarise_validation(summary: ValidationSummary) -> str:
@@ -76,7 +86,9 @@ def summarise_validation(summary: ValidationSummary) -> str:
         + ("yes" if ds.validation_planes is not None else "none (hold-out accuracy)"),
         "  monitoring: "
         + (
-            f"{len(ds.stages)} stages"
+            f"WILL FAIL: {ds.monitoring_error}"
+            if ds.monitoring_error
+            else f"{len(ds.stages)} stages"
             if ds.stages and ds.monitoring_distances is not None
             else "none"
         ),
@@ -90,7 +102,7 @@ def summarise_validation(summary: ValidationSummary) -> str:
     for check in summary.sensors:
         verdict = "ok" if not check.problem else f"WILL FAIL: {check.problem}"
         lines.append(
-            f"  {check.sensor_id:<12} {check.n_samples:>7} samples, "
+            f"  {printable_id(check.sensor_id):<12} {check.n_samples:>7} samples, "
             f"{check.n_repeats} repeat(s)  {verdict}"
         )
     lines.append(

@@ -13,10 +13,13 @@ from dataclasses import dataclass, field
 import dataframely as dy
 import polars as pl
 
-#: The sensor_id (and hole_id, pose_id, stage) pattern of DATASET.md.
-ID_PATTERN = r"^[A-Za-z0-9._-]+$"
+#: The sensor_id (and hole_id, pose_id) pattern of DATASET.md: ASCII letters, digits, ``. _ -``,
+#: not starting with ``-`` (a cell a spreadsheet would read as a formula).
+ID_PATTERN = r"^[A-Za-z0-9._][A-Za-z0-9._-]*$"
 #: The same pattern, as written in messages.
-ID_PATTERN_TEXT = "[A-Za-z0-9._-]+"
+ID_PATTERN_TEXT = "[A-Za-z0-9._-]+ not starting with '-'"
+#: Longest free text in a table cell (positioner, stage name) [characters].
+MAX_TEXT_LENGTH = 10_000
 
 
 @dataclass(frozen=True)

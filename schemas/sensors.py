@@ -7,7 +7,7 @@ readings outside it are excluded); the nominal O/t columns are an optional start
 import dataframely as dy
 import polars as pl
 
-from schemas._spec import TableSpec, finite_float, identifier
+from schemas._spec import MAX_TEXT_LENGTH, TableSpec, finite_float, identifier
 
 UNITS = {
     "sensor_id": "id",
@@ -29,7 +29,7 @@ class SensorsSchema(dy.Schema):
     """Columns after ingest; the nominal O/t columns are null where not given."""
 
     sensor_id = identifier()
-    positioner = dy.String(nullable=True)
+    positioner = dy.String(nullable=True, max_length=MAX_TEXT_LENGTH)
     range_min_mm = finite_float()
     range_max_mm = finite_float()
     o_x_mm = dy.Float64(nullable=True)
@@ -68,5 +68,6 @@ SPEC = TableSpec(
         "range_order": "range_min_mm >= range_max_mm",
         "nominal_complete": "nominal o_*/t_* incomplete or not finite",
         "nominal_direction_nonzero": "nominal t is zero",
+        "positioner|max_length": f"positioner is longer than {MAX_TEXT_LENGTH} characters",
     },
 )

@@ -8,7 +8,7 @@ a quarantined row.
 import dataframely as dy
 import polars as pl
 
-from schemas._spec import TableSpec, finite_float
+from schemas._spec import MAX_TEXT_LENGTH, TableSpec, finite_float
 
 UNITS = {"stage": "-", "start_s": "s", "end_s": "s"}
 
@@ -16,7 +16,7 @@ UNITS = {"stage": "-", "start_s": "s", "end_s": "s"}
 class StagesSchema(dy.Schema):
     """Columns after ingest."""
 
-    stage = dy.String(nullable=False, min_length=1)
+    stage = dy.String(nullable=False, min_length=1, max_length=MAX_TEXT_LENGTH)
     start_s = finite_float()
     end_s = finite_float()
 
@@ -36,5 +36,6 @@ SPEC = TableSpec(
         "ends_after_start": "end is not after start",
         "start_s|nullability": "start is missing",
         "end_s|nullability": "end is missing",
+        "stage|max_length": f"stage is longer than {MAX_TEXT_LENGTH} characters",
     },
 )

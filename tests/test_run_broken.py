@@ -137,7 +137,6 @@ def test_unobservable_sensor_has_no_rows(tmp_path: Path) -> None:
     [
         ("nan_readings", "delta_mm is NaN", 3),
         ("duplicate_samples", "duplicate (sensor_id, repeat, sample)", 2),
-        ("unknown_sensor_id", "unknown sensor_id", 5),
     ],
 )
 def test_bad_rows_are_quarantined_counted_and_the_run_completes(
@@ -154,6 +153,20 @@ def test_bad_rows_are_quarantined_counted_and_the_run_completes(
     assert set(written["rule"]) == {rule}
     assert "line" in written.columns
     assert calibrated_sensors(outcome, "wcs") == {"S1", "S2"}
+
+
+def test_an_unregistered_sensor_is_failed_not_dropped(tmp_path: Path) -> None:
+    """S9 is named in the poses but has no row in sensors.csv: it is reported, exit 2."""
+    outcome = run("unknown_sensor_id", tmp_path)
+    assert outcome.exit_code == EXIT_SOME_FAILED
+    assert outcome.sensor_status == {"S1": "ok", "S2": "ok", "S9": "failed"}
+    record = run_record(outcome)
+    assert record["sensors"]["S9"]["message"] == (
+        "registry: not in sensors.csv, but named in calibration/poses.csv"
+    )
+    assert [q["rows"] for q in record["quarantine"] if q["rule"] == "unknown sensor_id"] == [5]
+    assert calibrated_sensors(outcome, "wcs") == {"S1", "S2"}
+    assert outcome.message == "2 of 3 sensors calibrated; failed: S9"
 
 
 def test_nan_readings_are_removed_before_the_fit(tmp_path: Path) -> None:

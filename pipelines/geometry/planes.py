@@ -5,7 +5,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pipelines.errors import DegenerateGeometryError
+from pipelines.errors import DegenerateGeometryError, InputError
 
 
 @dataclass(frozen=True)
@@ -86,10 +86,19 @@ def fit_plane(points_mm: ArrayLike) -> Plane:
     ------
     DegenerateGeometryError
         Fewer than 3 points, or points that are collinear (no unique plane).
+    InputError
+        A coordinate is NaN or infinite (the message gives the first such point).
     """
     points = np.asarray(points_mm, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f"points must have shape (n, 3), got {points.shape}")
+    finite = np.isfinite(points).all(axis=1)
+    if not finite.all():
+        first = int(np.flatnonzero(~finite)[0])
+        raise InputError(
+            f"plane points must be finite: {int((~finite).sum())} of {points.shape[0]} are not "
+            f"(first: point {first}, {points[first].tolist()})"
+        )
     if points.shape[0] < 3:
         raise DegenerateGeometryError(
             f"a plane needs at least 3 points, got {points.shape[0]}"

@@ -40,6 +40,7 @@ UNKNOWN_SENSOR = "unknown sensor_id"
 QUARANTINED_SENSOR = "sensor_id quarantined in sensors.csv"
 OUT_OF_RANGE = "delta_mm outside the sensor's range"
 UNKNOWN_HOLE = "hole_id not in calibration/datum_holes.csv"
+REFUSED_HOLE = "hole_id refused in calibration/datum_holes.csv (conflicting rows)"
 NO_VALIDATION_PLANE = "no validation plane for (sensor_id, pose_id)"
 
 
@@ -122,6 +123,14 @@ class Dataset:
         Where each plane came from (file, rows used, fit residual RMS).
     plane_errors : dict[str, str]
         Station → why it has no plane (too few or collinear points, ...).
+    invalid_sensors : dict[str, str]
+        Sensor id → why it has no valid row in sensors.csv: its row broke a row rule, two rows
+        conflict, or it is named in another table but not registered. Such a sensor is not in
+        :attr:`sensors`; a run reports it ``failed`` with this reason (it never vanishes).
+    monitoring_error : str or None
+        Why monitoring cannot be summarised (a fault in monitoring/stages.csv, stage and stream
+        time types that differ, an unknown ``[monitoring] baseline_stage``); then
+        :attr:`stages` is None and the calibrations go on without it.
     """
 
     root: Path
@@ -142,6 +151,8 @@ class Dataset:
     time_kind: TimeKind | None = None
     plane_sources: dict[str | None, PlaneSource] = field(default_factory=dict)
     plane_errors: dict[str, str] = field(default_factory=dict)
+    invalid_sensors: dict[str, str] = field(default_factory=dict)
+    monitoring_error: str | None = None
 
     def plane_for(self, sensor_id: str) -> Plane:
         """The calibration plane at pose 0 for one sensor's station.
@@ -214,12 +225,31 @@ class _Reader:
     def read(self, key: str) -> bytes:
         path = self.inputs.paths[key]
         rel = self.relpath(key)
+        self.check_inside(path, rel)
         try:
             data = path.read_bytes()
         except OSError as exc:
             raise InputError(f"cannot read the file ({exc.strerror})", file=rel) from None
         self.files[rel] = sha256_hex(data)
         return data
+
+    def check_inside(self, path: Path, rel: str) -> None:
+        """Refuse a file that is (or lies under) a symbolic link leading out of the dataset.
+
+        Links inside the dataset folder are fine. The target is never opened, so nothing of a
+        host file reaches a message, the quarantine or the results.
+        """
+        root = self.inputs.root.resolve()
+        try:
+            target = path.resolve(strict=True)
+        except (OSError, RuntimeError) as exc:  # a loop of links, a vanished target
+            raise InputError(f"cannot resolve the file's links ({exc})", file=rel) from None
+        if not target.is_relative_to(root):
+            raise InputError(
+                "the file is a symbolic link that leads out of the dataset folder: refused "
+                "(copy the file into the dataset instead)",
+                file=rel,
+            )
 
     def table(self, stem: str) -> Table | None:
         if not self.has(stem):
@@ -298,14 +328,28 @@ def _sensor_specs(frame: pl.DataFrame) -> dict[str, SensorSpec]:
     return specs
 
 
-def _stages(table: Table) -> tuple[Stage, ...]:
-    """Stages are structural: any bad row, duplicate or overlap is an InputError."""
+def _stages(table: Table, distances: Table | None) -> tuple[Stage, ...]:
+    """Stages are structural: any bad row, duplicate, wrong order, overlap, or a time type
+    other than the stream's is an InputError (read_dataset turns it into a monitoring error)."""
     if table.quarantine:
         first = min(table.quarantine, key=lambda q: int(q.rows[LINE].min()))  # type: ignore[arg-type]
         raise InputError(first.rule, file=table.relpath, line=int(first.rows[LINE].min()))  # type: ignore[arg-type]
     frame = table.frame
     if frame.is_empty():
         raise InputError("no stages: the file has a header but no rows", file=table.relpath)
+    if (
+        distances is not None
+        and table.time_kind
+        and distances.time_kind
+        and table.time_kind != distances.time_kind
+    ):
+        kinds = {"iso": "ISO-8601 timestamps", "seconds": "seconds"}
+        raise InputError(
+            f"stages use {kinds[table.time_kind]} but {distances.relpath} uses "
+            f"{kinds[distances.time_kind]}: both must use the same time type",
+            file=table.relpath,
+            column="start",
+        )
     names = frame["stage"].to_list()
     starts = frame["start_s"].to_numpy()
     ends = frame["end_s"].to_numpy()
@@ -324,6 +368,39 @@ def _stages(table: Table) -> tuple[Stage, ...]:
         Stage(name=str(n), start_s=float(s), end_s=float(e))
         for n, s, e in zip(names, starts, ends, strict=True)
     )
+
+
+def _registry_problems(table: Table, sensors: dict[str, SensorSpec]) -> dict[str, str]:
+    """Sensor id → why its sensors.csv row(s) were refused, for ids with no valid row.
+
+    A later exact repeat of a valid row is no problem (the sensor has its row); a row that breaks
+    a rule, or rows that conflict, leave the sensor without a registry entry.
+    """
+    lines: dict[str, dict[str, list[int]]] = {}
+    for entry in table.quarantine:
+        for sid, line in entry.rows.select("sensor_id", LINE).iter_rows():
+            if sid is None or sid in sensors:
+                continue
+            lines.setdefault(sid, {}).setdefault(entry.rule, []).append(int(line))
+    problems: dict[str, str] = {}
+    for sid, rules in lines.items():
+        parts = []
+        for rule, numbers in rules.items():
+            where = "line" if len(numbers) == 1 else "lines"
+            parts.append(f"{where} {', '.join(map(str, sorted(numbers)))}: {rule}")
+        problems[sid] = f"no valid row in {table.relpath} ({'; '.join(parts)})"
+    return problems
+
+
+def _unregistered(
+    problems: dict[str, str], tables: list[Table], sensors: dict[str, SensorSpec]
+) -> dict[str, str]:
+    """Add every sensor id named in a table but absent from the registry (sorted per table)."""
+    out = dict(problems)
+    for table in tables:
+        for sid in sorted(table.raw_ids - set(sensors) - set(out)):
+            out[sid] = f"not in sensors.csv, but named in {table.relpath}"
+    return out
 
 
 def read_dataset(path: str | Path) -> Dataset:
@@ -362,27 +439,48 @@ def read_dataset(path: str | Path) -> Dataset:
         return table.frame
 
     sensors_table = _required(reader, "sensors", "the sensor registry")
+    if sensors_table.frame.is_empty() and not sensors_table.quarantine:
+        raise InputError("nothing to do: sensors.csv has no sensors")
     sensors = _sensor_specs(collect(sensors_table))
     listed = sensors_table.raw_ids
+    invalid = _registry_problems(sensors_table, sensors)
+    named: list[Table] = []
 
     poses_table = _required(reader, "calibration/poses", "the pose–distance log")
+    named.append(poses_table)
     rel = poses_table.relpath
     poses = collect(poses_table)
     # The table's own rules have run; read_table dropped duplicates among rows valid so far.
     poses = _check_sensor_ids(poses, rel, sensors, listed, quarantine)
     poses = _check_range(poses, rel, sensors, quarantine)
 
-    planes, sources, plane_errors = _read_planes(reader, sensors, listed, quarantine, warnings)
+    planes, sources, plane_errors = _read_planes(
+        reader, sensors, listed, quarantine, warnings, named
+    )
 
     holes_cpcs = holes_wcs = None
     cpcs_table = reader.table("calibration/datum_holes")
     wcs_table = reader.table("tracker/datum_holes")
+    named += [t for t in (wcs_table,) if t is not None]
     if cpcs_table is not None and wcs_table is not None:
         holes_cpcs = collect(cpcs_table)
         holes_wcs = collect(wcs_table)
         rel = wcs_table.relpath
         holes_wcs = _check_sensor_ids(holes_wcs, rel, sensors, listed, quarantine)
         known = holes_cpcs["hole_id"].to_list()
+        refused = {
+            hid
+            for entry in cpcs_table.quarantine
+            if entry.rule.startswith("conflicting rows")
+            for hid in entry.rows["hole_id"].to_list()
+        }
+        holes_wcs = _check(
+            holes_wcs,
+            pl.col("hole_id").is_in(sorted(refused)),
+            REFUSED_HOLE,
+            rel,
+            quarantine,
+        )
         holes_wcs = _check(
             holes_wcs, ~pl.col("hole_id").is_in(known), UNKNOWN_HOLE, rel, quarantine
         )
@@ -394,6 +492,7 @@ def read_dataset(path: str | Path) -> Dataset:
     validation_planes = validation_readings = None
     vp_table = reader.table("validation/planes")
     vr_table = reader.table("validation/readings")
+    named += [t for t in (vp_table, vr_table) if t is not None]
     if vp_table is not None and vr_table is not None:
         rel = vp_table.relpath
         validation_planes = _check_sensor_ids(collect(vp_table), rel, sensors, listed, quarantine)
@@ -415,9 +514,17 @@ def read_dataset(path: str | Path) -> Dataset:
         warnings.append(f"{given} is given without its partner in validation/: no accuracy test")
 
     distances = stages = None
+    monitoring_error: str | None = None
     time_kind: TimeKind | None = None
     d_table = reader.table("monitoring/distances")
-    s_table = reader.table("monitoring/stages")
+    named += [t for t in (d_table,) if t is not None]
+    s_table: Table | None = None
+    s_given = reader.has("monitoring/stages")
+    if s_given:
+        try:  # stages are optional: a fault there costs the monitoring only (no calibration)
+            s_table = reader.table("monitoring/stages")
+        except InputError as error:
+            monitoring_error = str(error)
     if d_table is not None:
         rel = d_table.relpath
         distances = _check_sensor_ids(collect(d_table), rel, sensors, listed, quarantine)
@@ -425,29 +532,23 @@ def read_dataset(path: str | Path) -> Dataset:
         time_kind = d_table.time_kind
     if s_table is not None:
         warnings.extend(s_table.warnings)
-        stages = _stages(s_table)
-        if (
-            d_table is not None
-            and s_table.time_kind
-            and d_table.time_kind
-            and s_table.time_kind != d_table.time_kind
-        ):
-            kinds = {"iso": "ISO-8601 timestamps", "seconds": "seconds"}
-            raise InputError(
-                f"stages use {kinds[s_table.time_kind]} but {d_table.relpath} uses "
-                f"{kinds[d_table.time_kind]}: both must use the same time type",
-                file=s_table.relpath,
-                column="start",
-            )
+        try:
+            stages = _stages(s_table, d_table)
+        except InputError as error:
+            monitoring_error = str(error)
+            stages = None
         time_kind = time_kind or s_table.time_kind
+    if stages is not None:
         names = [s.name for s in stages]
         if manifest.baseline_stage is not None and manifest.baseline_stage not in names:
-            warnings.append(
-                f"{MANIFEST}: [monitoring] baseline_stage '{manifest.baseline_stage}' is not a "
-                f"stage of {s_table.relpath} (stages: {', '.join(names)})"
+            monitoring_error = (
+                f"file {MANIFEST}: [monitoring] baseline_stage '{manifest.baseline_stage}' is "
+                f"not a stage of {s_table.relpath if s_table else 'monitoring/stages.csv'} "
+                f"(stages: {', '.join(names)})"
             )
-    if (d_table is None) != (s_table is None):
-        given = (d_table or s_table).relpath  # type: ignore[union-attr]
+            stages = None
+    if (d_table is None) != (not s_given):
+        given = d_table.relpath if d_table is not None else reader.relpath("monitoring/stages")
         warnings.append(f"{given} is given without its partner in monitoring/: no stage summary")
 
     return Dataset(
@@ -469,6 +570,8 @@ def read_dataset(path: str | Path) -> Dataset:
         time_kind=time_kind,
         plane_sources=sources,
         plane_errors=plane_errors,
+        invalid_sensors=_unregistered(invalid, named, sensors),
+        monitoring_error=monitoring_error,
     )
 
 
@@ -478,6 +581,7 @@ def _read_planes(
     listed: frozenset[str],
     quarantine: list[QuarantinedRows],
     warnings: list[str],
+    named: list[Table],
 ) -> tuple[dict[str | None, Plane], dict[str | None, PlaneSource], dict[str, str]]:
     """The calibration plane(s) from plane.csv, plane_points.csv or a point cloud."""
     for stem, build in (
@@ -489,6 +593,7 @@ def _read_planes(
             continue
         quarantine.extend(table.quarantine)
         warnings.extend(table.warnings)
+        named.append(table)
         frame = table.frame
         if "sensor_id" in frame.columns and frame["sensor_id"].null_count() < frame.height:
             frame = _check(
@@ -499,6 +604,8 @@ def _read_planes(
                 quarantine,
             )
             frame = _check_sensor_ids(frame, table.relpath, sensors, listed, quarantine)
+        if build is planes_from_points:
+            return planes_from_points(frame, table.relpath, table.quarantine, quarantine)
         return build(frame, table.relpath, table.quarantine)
     if reader.has(POINT_CLOUD):
         data = reader.read(POINT_CLOUD)  # hashed; open3d reads the path itself

@@ -7,11 +7,17 @@ from dataclasses import dataclass
 from typing import Any
 
 from pipelines.errors import InputError
-from schemas import ID_PATTERN, ID_PATTERN_TEXT
+from pipelines.iotools.ids import check_dataset_id
+from schemas._spec import MAX_TEXT_LENGTH
 
 FILE = "dataset.toml"
 DEFAULT_BINS = 20
 DEFAULT_PIVOT_MM = (0.0, 0.0, 0.0)
+#: Free text (description, baseline_stage) is bounded by MAX_TEXT_LENGTH (10 000 characters,
+#: a page): a 10 MB description kept the PDF renderer busy for more than 10 minutes.
+#: Largest K of Eq. 18: far above any useful histogram (the paper uses 20), far below the memory
+#: a histogram per fit would take (10⁹ bins asked numpy for 7 GiB).
+MAX_BINS = 10_000
 
 #: Known sections and their keys.
 KNOWN_KEYS: dict[str, tuple[str, ...]] = {
@@ -42,13 +48,13 @@ class Manifest:
     Attributes
     ----------
     dataset_id : str
-        Names the results folder; matches [A-Za-z0-9._-]+.
+        Names the results folder (the rule of :mod:`pipelines.iotools.ids`).
     description : str
-        Free text ("" when absent).
+        Free text ("" when absent), at most :data:`MAX_TEXT_LENGTH` characters.
     pivot_mm : tuple[float, float, float]
         Hexapod rotation centre c in CPCS [mm] (METHOD.md §2); default (0, 0, 0).
     bins : int
-        K of Eq. 18 (≥ 1); default 20.
+        K of Eq. 18 (1 ≤ K ≤ :data:`MAX_BINS`); default 20.
     epsilon_mm : float or None
         ε of Eq. 19 [mm] (≥ 0); None = the RMS of the unweighted residuals (METHOD.md §4).
     baseline_stage : str or None
@@ -65,6 +71,22 @@ class Manifest:
 
 def _is_number(value: object) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def bins_problem(value: object) -> str | None:
+    """Why ``value`` cannot be K of Eq. 18, or None (the rule the manifest and the CLI share)."""
+    if not isinstance(value, int) or isinstance(value, bool):
+        return f"must be a whole number from 1 to {MAX_BINS}, got {value!r}"
+    if not 1 <= value <= MAX_BINS:
+        return f"must be from 1 to {MAX_BINS}, got {value}"
+    return None
+
+
+def epsilon_problem(value: object) -> str | None:
+    """Why ``value`` cannot be ε of Eq. 19 [mm], or None (shared by the manifest and the CLI)."""
+    if not _is_number(value) or not math.isfinite(value) or value < 0:  # type: ignore[operator, arg-type]
+        return f"must be a finite number ≥ 0 [mm], got {value!r}"
+    return None
 
 
 def _fail(message: str) -> InputError:
@@ -109,12 +131,15 @@ def parse_manifest(data: bytes) -> tuple[Manifest, list[str]]:
     dataset = _section(document, "dataset")
     if "id" not in dataset:
         raise _fail("[dataset] id is required")
-    dataset_id = dataset["id"]
-    if not isinstance(dataset_id, str) or not re.fullmatch(ID_PATTERN, dataset_id):
-        raise _fail(f"[dataset] id must match {ID_PATTERN_TEXT}, got {dataset_id!r}")
+    dataset_id = check_dataset_id(dataset["id"], file=FILE)
     description = dataset.get("description", "")
     if not isinstance(description, str):
         raise _fail(f"[dataset] description must be text, got {description!r}")
+    if len(description) > MAX_TEXT_LENGTH:
+        raise _fail(
+            f"[dataset] description is {len(description)} characters long: "
+            f"at most {MAX_TEXT_LENGTH} are allowed"
+        )
 
     pivot = _section(document, "hexapod").get("pivot_mm", list(DEFAULT_PIVOT_MM))
     if (
@@ -126,17 +151,22 @@ def parse_manifest(data: bytes) -> tuple[Manifest, list[str]]:
 
     calibration = _section(document, "calibration")
     bins = calibration.get("bins", DEFAULT_BINS)
-    if not isinstance(bins, int) or isinstance(bins, bool) or bins < 1:
-        raise _fail(f"[calibration] bins must be an integer ≥ 1, got {bins!r}")
+    problem = bins_problem(bins)
+    if problem is not None:
+        raise _fail(f"[calibration] bins {problem}")
     epsilon = calibration.get("epsilon_mm")
-    if epsilon is not None and not (
-        _is_number(epsilon) and math.isfinite(epsilon) and epsilon >= 0
-    ):
-        raise _fail(f"[calibration] epsilon_mm must be a number ≥ 0 [mm], got {epsilon!r}")
+    problem = None if epsilon is None else epsilon_problem(epsilon)
+    if problem is not None:
+        raise _fail(f"[calibration] epsilon_mm {problem}")
 
     baseline = _section(document, "monitoring").get("baseline_stage")
     if baseline is not None and (not isinstance(baseline, str) or not baseline):
         raise _fail(f"[monitoring] baseline_stage must be a stage name, got {baseline!r}")
+    if baseline is not None and len(baseline) > MAX_TEXT_LENGTH:
+        raise _fail(
+            f"[monitoring] baseline_stage is {len(baseline)} characters long: "
+            f"at most {MAX_TEXT_LENGTH} are allowed"
+        )
 
     manifest = Manifest(
         dataset_id=dataset_id,

@@ -1,8 +1,11 @@
 """The calibration plane at pose 0 (CPCS) from plane.csv, plane_points.csv or a point cloud.
 
 - plane.csv gives n · p + d = 0 at any scale; it is normalised (METHOD.md §2).
-- plane_points.csv gives CMM points; the plane is the orthogonal least-squares fit
-  (:func:`pipelines.geometry.fit_plane`), per station when the file has ``sensor_id``.
+- plane_points.csv gives CMM points; they are screened for outliers first
+  (:func:`screen_plane_points`: least-squares fit, reject points whose residual exceeds
+  max(k · 1.4826 · MAD, floor), refit, until the set is stable), then the plane is the orthogonal
+  least-squares fit (:func:`pipelines.geometry.fit_plane`) of the kept points, per station when the
+  file has ``sensor_id``. Rejected points go to the quarantine (rule :data:`OUTLIER_RULE`).
 - calibration/plane_points.ply|pcd|xyz is read with open3d (the optional extra ``pointcloud``):
   RANSAC (``segment_plane``) rejects gross outliers, then the exact least-squares plane is fitted
   to the inliers with ``fit_plane``.
@@ -15,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import polars as pl
+from numpy.typing import NDArray
 
 from pipelines.errors import DegenerateGeometryError, InputError
 from pipelines.geometry import Plane, fit_plane
@@ -28,6 +32,15 @@ RANSAC_SEED = 0
 POINTCLOUD_EXTRA_MESSAGE = (
     "reading point clouds needs the optional extra: pip install 'microdisp[pointcloud]'"
 )
+
+#: Plane-point screening: reject |residual| > max(OUTLIER_K · 1.4826 · MAD, OUTLIER_FLOOR_MM).
+#: 1.4826 · MAD estimates σ of Gaussian residuals; k = 5 keeps a Gaussian point with
+#: probability 1 − 6e-7. The floor (5 µm, the order of a fine plane's flatness) stops a near
+#: perfect plane (MAD → 0) from rejecting its own form.
+OUTLIER_K = 5.0
+OUTLIER_FLOOR_MM = 0.005
+OUTLIER_MAX_ROUNDS = 10
+OUTLIER_RULE = "plane point is an outlier (farther from the fitted plane than the threshold)"
 
 PlaneResult = tuple[dict[str | None, Plane], dict[str | None, "PlaneSource"], dict[str, str]]
 
@@ -47,7 +60,10 @@ class PlaneSource:
     rms_um : float or None
         RMS orthogonal distance of the used points to the fitted plane [µm]; None for coefficients.
     n_outliers : int
-        Points rejected by RANSAC (point clouds only).
+        Points rejected: by RANSAC (point clouds) or by the screening of plane_points.csv.
+    screened : ScreenedPoints or None
+        For plane_points.csv: every point of the station and which were kept (for a later fit of
+        a form surface on the same points); None otherwise.
     """
 
     file: str
@@ -55,6 +71,76 @@ class PlaneSource:
     n_points: int = 0
     rms_um: float | None = None
     n_outliers: int = 0
+    screened: "ScreenedPoints | None" = None
+
+
+@dataclass(frozen=True)
+class ScreenedPoints:
+    """Plane points after outlier screening (:func:`screen_plane_points`).
+
+    Attributes
+    ----------
+    points_mm : array, shape (n, 3)
+        Every point given, in CPCS [mm].
+    inliers : array of bool, shape (n,)
+        True for the points kept.
+    plane : Plane
+        The least-squares plane of the kept points.
+    residuals_um : array, shape (n,)
+        Signed distance of every point to that plane [µm].
+    threshold_um : float
+        The rejection threshold of the last round [µm].
+    """
+
+    points_mm: NDArray[np.float64]
+    inliers: NDArray[np.bool_]
+    plane: Plane
+    residuals_um: NDArray[np.float64]
+    threshold_um: float
+
+    @property
+    def n_outliers(self) -> int:
+        """Points rejected."""
+        return int((~self.inliers).sum())
+
+
+def screen_plane_points(
+    points_mm: NDArray[np.float64],
+    *,
+    k: float = OUTLIER_K,
+    floor_mm: float = OUTLIER_FLOOR_MM,
+    max_rounds: int = OUTLIER_MAX_ROUNDS,
+) -> ScreenedPoints:
+    """Reject gross outliers from plane points, then fit the plane to the rest.
+
+    Each round fits the least-squares plane to the points kept so far, takes the residuals of
+    *all* points (so a point wrongly rejected early can come back), and keeps those with
+    |r − median(r_kept)| ≤ max(k · 1.4826 · MAD(r_kept), floor). It stops when the kept set no
+    longer changes (or after ``max_rounds``). Fewer than 3 points kept, or collinear points,
+    raise :class:`~pipelines.errors.DegenerateGeometryError` (from ``fit_plane``).
+    """
+    points = np.asarray(points_mm, dtype=np.float64)
+    inliers = np.ones(points.shape[0], dtype=bool)
+    plane = fit_plane(points)
+    threshold_mm = floor_mm
+    for _ in range(max_rounds):
+        residuals = plane.signed_distance_mm(points)
+        kept = residuals[inliers]
+        centre = float(np.median(kept))
+        mad = float(np.median(np.abs(kept - centre)))
+        threshold_mm = max(k * 1.4826 * mad, floor_mm)
+        new = np.abs(residuals - centre) <= threshold_mm
+        if np.array_equal(new, inliers) or int(new.sum()) < 3:
+            break
+        inliers = new
+        plane = fit_plane(points[inliers])
+    return ScreenedPoints(
+        points_mm=points,
+        inliers=inliers,
+        plane=plane,
+        residuals_um=plane.signed_distance_mm(points) * 1e3,
+        threshold_um=threshold_mm * 1e3,
+    )
 
 
 def _why_none(relpath: str, quarantined: Sequence[QuarantinedRows]) -> str:
@@ -102,25 +188,45 @@ def _fit(
 
 
 def planes_from_points(
-    frame: pl.DataFrame, relpath: str, quarantined: Sequence[QuarantinedRows]
+    frame: pl.DataFrame,
+    relpath: str,
+    quarantined: Sequence[QuarantinedRows],
+    outliers: list[QuarantinedRows] | None = None,
 ) -> PlaneResult:
-    """Least-squares planes through plane_points.csv rows, per station when sensor_id is given."""
+    """Screened least-squares planes through plane_points.csv rows, per station when sensor_id
+    is given. The rejected points are appended to ``outliers`` (one entry for the file)."""
     shared = frame["sensor_id"].null_count() == frame.height
     if shared and frame.is_empty():
         raise InputError(f"no valid plane points: {_why_none(relpath, quarantined)}", file=relpath)
     planes: dict[str | None, Plane] = {}
     sources: dict[str | None, PlaneSource] = {}
     errors: dict[str, str] = {}
+    rejected: list[pl.DataFrame] = []
     groups = [(None, frame)] if shared else frame.group_by("sensor_id", maintain_order=True)
     for key, group in groups:
         station = None if key is None else str(key[0])
         points = group.select("x_mm", "y_mm", "z_mm").to_numpy().astype(np.float64)
         try:
-            planes[station], sources[station] = _fit(points, relpath, station)
+            screened = screen_plane_points(points)
+            planes[station], source = _fit(points[screened.inliers], relpath, station)
         except DegenerateGeometryError as exc:
             if station is None:
                 raise InputError(f"cannot fit the calibration plane: {exc}", file=relpath) from None
             errors[station] = f"{relpath}: {exc}"
+            continue
+        sources[station] = PlaneSource(
+            file=relpath,
+            sensor_id=station,
+            n_points=source.n_points,
+            rms_um=source.rms_um,
+            n_outliers=screened.n_outliers,
+            screened=screened,
+        )
+        if screened.n_outliers:
+            rejected.append(group.filter(pl.Series(~screened.inliers)))
+    if rejected and outliers is not None:
+        rows = pl.concat(rejected).sort(LINE)
+        outliers.append(QuarantinedRows(table=relpath, rule=OUTLIER_RULE, rows=rows))
     return planes, sources, errors
 
 

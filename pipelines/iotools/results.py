@@ -6,7 +6,6 @@ The layout is DATASET.md's "Results" plus docs/INTERNAL_API.md "The results fold
 import json
 import math
 import os
-import re
 import secrets
 import shutil
 from collections.abc import Iterator, Mapping
@@ -20,16 +19,56 @@ import numpy as np
 import polars as pl
 
 from pipelines.errors import InputError
-from schemas import ID_PATTERN, ID_PATTERN_TEXT
+from pipelines.iotools.ids import DATASET_ID_RULE, dataset_id_problem
 
 if TYPE_CHECKING:
     from pipelines.iotools.dataset import Dataset
 
 QUARANTINE_DIR = "quarantine"
 
+#: A text cell a spreadsheet would execute starts with one of these (OWASP "CSV Injection").
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+_FORMULA = r"^'*[=+\-@\t\r]"
+_NUMBER = r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$"
+
+
+def neutralise_formulas(df: pl.DataFrame) -> pl.DataFrame:
+    """Text cells a spreadsheet would run as a formula get a leading ``'`` (OWASP).
+
+    Only text columns are touched, and only cells that start (after any apostrophes) with
+    ``= + - @``, a tab or a carriage return and are not plain numbers: ``=HYPERLINK(…)`` is written
+    ``'=HYPERLINK(…)``, while a number column, or the text ``-1.5``, stays as it is. Apostrophes
+    already leading such a cell get one more, so :func:`restore_formulas` undoes it exactly.
+    """
+    text = [name for name, dtype in df.schema.items() if dtype == pl.String]
+    if not text:
+        return df
+    return df.with_columns(
+        pl.when(pl.col(c).str.contains(_FORMULA) & ~pl.col(c).str.contains(_NUMBER))
+        .then(pl.lit("'") + pl.col(c))
+        .otherwise(pl.col(c))
+        .alias(c)
+        for c in text
+    )
+
+
+def restore_formulas(df: pl.DataFrame) -> pl.DataFrame:
+    """Undo :func:`neutralise_formulas` on text read back from a results CSV."""
+    text = [name for name, dtype in df.schema.items() if dtype == pl.String]
+    return df.with_columns(
+        pl.when(pl.col(c).str.contains(r"^'+[=+\-@\t\r]") & ~pl.col(c).str.contains(_NUMBER))
+        .then(pl.col(c).str.slice(1))
+        .otherwise(pl.col(c))
+        .alias(c)
+        for c in text
+    )
+
 
 def write_table(df: pl.DataFrame, path: str | Path, parquet: bool = False) -> list[Path]:
     """Write a table as CSV (and as Parquet beside it, same stem, when asked).
+
+    Text cells that a spreadsheet would execute are neutralised in the CSV
+    (:func:`neutralise_formulas`); the Parquet twin keeps the values as they are.
 
     Parameters
     ----------
@@ -51,7 +90,7 @@ def write_table(df: pl.DataFrame, path: str | Path, parquet: bool = False) -> li
     if target.suffix == ".parquet":
         df.write_parquet(target)
         return written
-    df.write_csv(target)
+    neutralise_formulas(df).write_csv(target)
     if parquet:
         written.append(target.with_suffix(".parquet"))
         df.write_parquet(written[-1])
@@ -129,10 +168,12 @@ def atomic_results_dir(out_dir: str | Path, dataset_id: str) -> Iterator[Path]:
     Raises
     ------
     InputError
-        ``dataset_id`` does not match [A-Za-z0-9._-]+ (it names a folder).
+        ``dataset_id`` breaks the dataset-id rule (:mod:`pipelines.iotools.ids`); read_dataset
+        refuses such an id earlier, this is the last line of defence.
     """
-    if not re.fullmatch(ID_PATTERN, dataset_id) or dataset_id in {".", ".."}:
-        raise InputError(f"dataset id must match {ID_PATTERN_TEXT}, got {dataset_id!r}")
+    problem = dataset_id_problem(dataset_id)
+    if problem is not None:
+        raise InputError(f"dataset id {problem} (rule: {DATASET_ID_RULE}), got {dataset_id!r}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     temporary = out / f".{dataset_id}.tmp-{secrets.token_hex(6)}"
@@ -288,7 +329,7 @@ def _read_table(path: Path, file: str) -> pl.DataFrame:
         if path.suffix == ".parquet":
             frame = pl.read_parquet(path)
         else:
-            frame = pl.read_csv(path, infer_schema=False)
+            frame = restore_formulas(pl.read_csv(path, infer_schema=False))
         return _cast_columns(frame)
     except (pl.exceptions.PolarsError, OSError) as error:
         raise InputError(f"cannot read results table: {error}", file=file) from error

@@ -140,11 +140,37 @@ def _ragged_line(text: str, width: int) -> tuple[int, int] | None:
     return None
 
 
+#: Delimiters a careless export uses instead of the comma, and how messages name them.
+OTHER_DELIMITERS = {";": "';' (semicolon)", "\t": "a tab", "|": "'|' (pipe)"}
+
+
+def _other_delimiter(text: str) -> str | None:
+    """The delimiter of a header row that has no comma but another delimiter, or None."""
+    first = text.split("\n", 1)[0]
+    if "," in first:
+        return None
+    found = {d: first.count(d) for d in OTHER_DELIMITERS if d in first}
+    return max(found, key=lambda d: found[d]) if found else None
+
+
 def parse_csv(data: bytes, relpath: str) -> pl.DataFrame:
-    """CSV bytes → a frame of strings with a ``line`` column (header = line 1)."""
+    """CSV bytes → a frame of strings with a ``line`` column (header = line 1).
+
+    Only comma-separated files are read: a header with ``;``, a tab or ``|`` and no comma is
+    refused with a message that names the delimiter found.
+    """
     text = _decode(data, relpath)
     if not text.strip():
         raise InputError("the file is empty: expected a header row of column names", file=relpath)
+    delimiter = _other_delimiter(text)
+    if delimiter is not None:
+        raise InputError(
+            f"the header is separated by {OTHER_DELIMITERS[delimiter]}, not by commas: "
+            "microdisp reads comma-separated files (export with ',' as the delimiter "
+            "and '.' as the decimal point)",
+            file=relpath,
+            line=1,
+        )
     names = _header(text, relpath)
     if LINE in names:
         raise InputError(f"column name '{LINE}' is reserved", file=relpath, column=LINE, line=1)
@@ -187,19 +213,44 @@ def _first_failure(before: pl.Series, after: pl.Series, lines: pl.Series) -> tup
     return int(lines[index]), str(before[index])
 
 
+def _inexact(source: pl.Series, cast: pl.Series) -> pl.Series:
+    """Where a float → integer cast changed the value (0.5 → 0): the cast was not exact."""
+    return (cast.cast(pl.Float64) != source.cast(pl.Float64)).fill_null(False)
+
+
 def cast_column(frame: pl.DataFrame, column: str, dtype: pl.DataType, relpath: str) -> pl.Series:
-    """Cast one column, raising InputError at the first value that does not convert."""
+    """Cast one column exactly, raising InputError at the first value that does not convert.
+
+    Exact means: text must parse completely, a float becomes an integer only when it is whole
+    (a Parquet ``sample`` of 0.5 is refused, as the text ``0.5`` is in CSV), and booleans, dates
+    or nested values are not numbers.
+    """
     series = frame[column]
     if series.dtype == dtype:
         return series
+    kind = _KIND_OF.get(type(dtype), str(dtype))
+    readable = series.dtype == pl.String or series.dtype == pl.Null or series.dtype.is_numeric()
+    if not readable and dtype != pl.String:
+        raise InputError(
+            f"expected {kind}, got values of type {series.dtype}", file=relpath, column=column
+        )
     source = series.str.strip_chars() if series.dtype == pl.String else series
     if source.dtype == pl.String and dtype != pl.String:
         source = source.replace("", None)
-    cast = source.cast(dtype, strict=False)
+    try:
+        cast = source.cast(dtype, strict=False)
+    except pl.exceptions.PolarsError:
+        raise InputError(
+            f"expected {kind}, got values of type {series.dtype}", file=relpath, column=column
+        ) from None
     failure = _first_failure(source, cast, frame[LINE])
+    if failure is None and dtype.is_integer() and source.dtype.is_float():
+        inexact = _inexact(source, cast)
+        if inexact.any():
+            index = int(inexact.arg_true()[0])
+            failure = int(frame[LINE][index]), str(source[index])
     if failure is not None:
         line, value = failure
-        kind = _KIND_OF.get(type(dtype), str(dtype))
         raise InputError(f"'{value}' is not {kind}", file=relpath, column=column, line=line)
     return cast
 
@@ -356,15 +407,43 @@ def duplicate_rule(key: Sequence[str]) -> str:
     return f"duplicate {key[0]}" if len(key) == 1 else f"duplicate ({', '.join(key)})"
 
 
+def conflict_rule(key: Sequence[str]) -> str:
+    """Rule name for rows that share a key but differ: ``conflicting rows for sensor_id``."""
+    return (
+        f"conflicting rows for {key[0]}"
+        if len(key) == 1
+        else f"conflicting rows for ({', '.join(key)})"
+    )
+
+
 def drop_duplicates(
-    frame: pl.DataFrame, key: Sequence[str], relpath: str
+    frame: pl.DataFrame,
+    key: Sequence[str],
+    relpath: str,
+    compare: Sequence[str] | None = None,
 ) -> tuple[pl.DataFrame, list[QuarantinedRows]]:
-    """Keep the first row of every key; quarantine the later ones (rows with a null key stay)."""
+    """Rows that repeat a key (rows with a null key stay: a null key is no key).
+
+    - Exact repeats (equal in every ``compare`` column, default all but ``line``): the first is
+      kept, the later ones are quarantined as ``duplicate <key>``.
+    - Rows that share a key but differ: which one is right cannot be told, so every row of that
+      key is quarantined as ``conflicting rows for <key>`` and the key is refused.
+    """
     if not key or frame.is_empty():
         return frame, []
-    keyed = pl.all_horizontal(pl.col(list(key)).is_not_null())  # a null key is no key
-    later = keyed & ~pl.struct(list(key)).is_first_distinct()
-    rules = frame.select(pl.when(later).then(pl.lit(duplicate_rule(key))).alias("r"))["r"]
+    columns = [c for c in (compare or frame.columns) if c != LINE and c in frame.columns]
+    keyed = pl.all_horizontal(pl.col(list(key)).is_not_null())
+    group = pl.struct(list(key))
+    variants = pl.struct(columns).n_unique().over(group) if columns else pl.lit(1)
+    conflict = keyed & (pl.len().over(group) > 1) & (variants > 1)
+    later = keyed & ~group.is_first_distinct()
+    rules = frame.select(
+        pl.when(conflict)
+        .then(pl.lit(conflict_rule(key)))
+        .when(later)
+        .then(pl.lit(duplicate_rule(key)))
+        .alias("r")
+    )["r"]
     return split_rows(frame, rules, relpath)
 
 
@@ -437,7 +516,15 @@ def read_table(data: bytes, relpath: str, spec: TableSpec) -> Table:
         else frozenset()
     )
     valid, quarantine = split_rows(frame, blame_rules(frame, spec), relpath)
-    valid, duplicates = drop_duplicates(valid, spec.key, relpath)
+    valid, duplicates = drop_duplicates(valid, spec.key, relpath, spec.columns)
+    for entry in duplicates:
+        if entry.rule == conflict_rule(spec.key):
+            keys = entry.rows.select(spec.key).unique(maintain_order=True).rows()
+            shown = ", ".join("/".join(str(v) for v in k) for k in keys[:10])
+            warnings.append(
+                f"{relpath}: {len(keys)} key(s) refused, their rows differ ({shown}); "
+                f"see quarantine '{entry.rule}'"
+            )
     return Table(
         relpath=relpath,
         frame=valid,

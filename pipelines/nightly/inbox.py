@@ -18,17 +18,16 @@ import contextlib
 import hashlib
 import importlib
 import os
-import re
 import time
 import tomllib
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+from pipelines.iotools.ids import DATASET_ID_RULE, dataset_id_problem
 from pipelines.nightly.settings import READY_MARKER, NightlySettings
 
 MANIFEST = "dataset.toml"
-DATASET_ID_PATTERN = re.compile(r"[A-Za-z0-9._-]+")
 
 # DATASET.md: required tables, each as CSV or Parquet; the plane as plane.* or plane_points.*.
 _REQUIRED_TABLES: tuple[tuple[str, ...], ...] = (
@@ -141,9 +140,11 @@ def read_dataset_id(folder: Path) -> str:
         raise NotReadyError(f"{MANIFEST} does not parse: {exc}") from exc
     section = data.get("dataset")
     dataset_id = section.get("id") if isinstance(section, dict) else None
-    if not isinstance(dataset_id, str) or not DATASET_ID_PATTERN.fullmatch(dataset_id):
+    problem = dataset_id_problem(dataset_id)
+    if problem is not None or not isinstance(dataset_id, str):
         raise NotReadyError(
-            f"{MANIFEST} has no valid [dataset] id ([A-Za-z0-9._-]+), got {dataset_id!r}"
+            f"{MANIFEST} has no valid [dataset] id: it {problem} (rule: {DATASET_ID_RULE}), "
+            f"got {dataset_id!r}"
         )
     return dataset_id
 

@@ -40,8 +40,32 @@ def test_unparsable_toml_names_its_line() -> None:
     ("text", "message"),
     [
         ("[dataset]\n", r"\[dataset\] id is required"),
-        ('[dataset]\nid = "a b"\n', r"\[dataset\] id must match \[A-Za-z0-9\._-\]\+, got 'a b'"),
-        ("[dataset]\nid = 3\n", r"\[dataset\] id must match .*, got 3"),
+        (
+            '[dataset]\nid = "a b"\n',
+            r"\[dataset\] id has characters outside A-Z a-z 0-9 \. _ - \(' '\) "
+            r"\(rule: 1–237 characters of A-Z a-z 0-9 \. _ -, not starting or ending with a dot\), "
+            r"got 'a b'",
+        ),
+        ("[dataset]\nid = 3\n", r"\[dataset\] id must be text, got int \(rule: .*\), got 3"),
+        ('[dataset]\nid = ".."\n', r"\[dataset\] id names the folder itself or its parent .*"),
+        ('[dataset]\nid = "."\n', r"\[dataset\] id names the folder itself or its parent .*"),
+        ('[dataset]\nid = "x."\n', r"\[dataset\] id starts or ends with a dot .*"),
+        ('[dataset]\nid = " x"\n', r"\[dataset\] id has characters outside .*\(' '\).*"),
+        ('[dataset]\nid = "a/b"\n', r"\[dataset\] id has characters outside .*\('/'\).*"),
+        ('[dataset]\nid = "a\\\\b"\n', r"\[dataset\] id has characters outside .* \('\\\\'\) .*"),
+        ('[dataset]\nid = "a\\u0000b"\n', r"\[dataset\] id has characters outside .*\('\\x00'\).*"),
+        ('[dataset]\nid = "a\\u0007b"\n', r"\[dataset\] id has characters outside .*\('\\x07'\).*"),
+        ('[dataset]\nid = "Bühne"\n', r"\[dataset\] id has characters outside .*\('ü'\).*"),
+        ('[dataset]\nid = ""\n', r"\[dataset\] id is empty .*"),
+        (
+            f'[dataset]\nid = "{"a" * 238}"\n',
+            r"\[dataset\] id is 238 characters long: at most 237 fit a folder name with the "
+            r"temporary suffix \(255 − 18\) .*",
+        ),
+        (
+            f'[dataset]\nid = "x"\ndescription = "{"d" * 10_001}"\n',
+            r"\[dataset\] description is 10001 characters long: at most 10000 are allowed",
+        ),
         (
             '[dataset]\nid = "x"\n[hexapod]\npivot_mm = [0, 0]\n',
             r"\[hexapod\] pivot_mm must be 3 finite numbers \[mm\], got \[0, 0\]",
@@ -52,23 +76,39 @@ def test_unparsable_toml_names_its_line() -> None:
         ),
         (
             '[dataset]\nid = "x"\n[calibration]\nbins = 0\n',
-            r"\[calibration\] bins must be an integer ≥ 1, got 0",
+            r"\[calibration\] bins must be from 1 to 10000, got 0",
         ),
         (
             '[dataset]\nid = "x"\n[calibration]\nbins = 2.5\n',
-            r"\[calibration\] bins must be an integer ≥ 1, got 2\.5",
+            r"\[calibration\] bins must be a whole number from 1 to 10000, got 2\.5",
         ),
         (
             '[dataset]\nid = "x"\n[calibration]\nbins = true\n',
-            r"\[calibration\] bins must be an integer ≥ 1, got True",
+            r"\[calibration\] bins must be a whole number from 1 to 10000, got True",
         ),
         (
             '[dataset]\nid = "x"\n[calibration]\nepsilon_mm = -0.1\n',
-            r"\[calibration\] epsilon_mm must be a number ≥ 0 \[mm\], got -0\.1",
+            r"\[calibration\] epsilon_mm must be a finite number ≥ 0 \[mm\], got -0\.1",
         ),
         (
             '[dataset]\nid = "x"\n[monitoring]\nbaseline_stage = 1\n',
             r"\[monitoring\] baseline_stage must be a stage name, got 1",
+        ),
+        (
+            '[dataset]\nid = "x"\n[calibration]\nbins = 1_000_000_000\n',
+            r"\[calibration\] bins must be from 1 to 10000, got 1000000000",
+        ),
+        (
+            '[dataset]\nid = "x"\n[calibration]\nbins = -3\n',
+            r"\[calibration\] bins must be from 1 to 10000, got -3",
+        ),
+        (
+            '[dataset]\nid = "x"\n[calibration]\nepsilon_mm = nan\n',
+            r"\[calibration\] epsilon_mm must be a finite number ≥ 0 \[mm\], got nan",
+        ),
+        (
+            f'[dataset]\nid = "x"\n[monitoring]\nbaseline_stage = "{"s" * 10_001}"\n',
+            r"\[monitoring\] baseline_stage is 10001 characters long: at most 10000 are allowed",
         ),
         ("dataset = 1\n", r"\[dataset\] must be a table, got 1"),
     ],

@@ -1,5 +1,6 @@
 """read_dataset on small hand-made datasets: the happy path, InputError texts, quarantine counts."""
 
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -203,10 +204,9 @@ def test_infinite_value(kit: Kit, make_dataset: MakeDataset) -> None:
     assert ds.quarantine[0].rows["line"].to_list() == [5]
 
 
-def test_duplicates_keep_the_first(kit: Kit, make_dataset: MakeDataset) -> None:
+def test_exact_duplicates_keep_the_first(kit: Kit, make_dataset: MakeDataset) -> None:
     s1 = kit.pose_rows("S1")
-    dup = s1[4].rsplit(",", 1)[0] + ",3.999"
-    rows = [*s1[:6], dup, dup, *s1[6:], *kit.pose_rows("S2")]
+    rows = [*s1[:6], s1[4], s1[4], *s1[6:], *kit.pose_rows("S2")]
     ds = read_dataset(
         make_dataset(**{"calibration/poses.csv": "\n".join([kit.POSE_HEADER, *rows]) + "\n"})
     )
@@ -215,6 +215,46 @@ def test_duplicates_keep_the_first(kit: Kit, make_dataset: MakeDataset) -> None:
     kept = ds.poses.filter((pl.col("sensor_id") == "S1") & (pl.col("sample") == 4))
     assert kept["line"].to_list() == [6]
     assert kept["delta_mm"].item() == pytest.approx(float(s1[4].rsplit(",", 1)[1]))
+
+
+def test_conflicting_rows_refuse_the_key(kit: Kit, make_dataset: MakeDataset) -> None:
+    """Two different rows for one key: which is right cannot be told, so every row of it goes."""
+    s1 = kit.pose_rows("S1")
+    dup = s1[4].rsplit(",", 1)[0] + ",3.999"
+    rows = [*s1[:6], dup, dup, *s1[6:], *kit.pose_rows("S2")]
+    ds = read_dataset(
+        make_dataset(**{"calibration/poses.csv": "\n".join([kit.POSE_HEADER, *rows]) + "\n"})
+    )
+    assert ds.quarantined() == {"conflicting rows for (sensor_id, repeat, sample)": 3}
+    assert ds.quarantine[0].rows["line"].to_list() == [6, 8, 9]
+    assert ds.poses.filter((pl.col("sensor_id") == "S1") & (pl.col("sample") == 4)).is_empty()
+    assert ds.warnings == (
+        "calibration/poses.csv: 1 key(s) refused, their rows differ (S1/0/4); "
+        "see quarantine 'conflicting rows for (sensor_id, repeat, sample)'",
+    )
+
+
+def test_conflicting_sensor_rows_fail_the_sensor(make_dataset: MakeDataset) -> None:
+    sensors = (
+        "sensor_id,positioner,range_min_mm,range_max_mm\n"
+        "S1,SP 1,0.5,4.5\nS2,SP 2,0.5,4.5\nS2,SP 2,0.5,3.5\n"
+    )
+    ds = read_dataset(make_dataset(**{"sensors.csv": sensors}))
+    assert list(ds.sensors) == ["S1"]
+    assert ds.invalid_sensors == {
+        "S2": "no valid row in sensors.csv (lines 3, 4: conflicting rows for sensor_id)"
+    }
+
+
+def test_conflicting_hole_rows_refuse_the_hole(make_dataset: MakeDataset) -> None:
+    holes = "hole_id,x_mm,y_mm,z_mm\nH1,0,0,0\nH2,100,0,0\nH3,0,100,0\nH4,100,100,5\nH2,101,0,0\n"
+    ds = read_dataset(make_dataset(**{"calibration/datum_holes.csv": holes}))
+    assert ds.holes_cpcs is not None
+    assert sorted(ds.holes_cpcs["hole_id"]) == ["H1", "H3", "H4"]
+    assert ds.quarantined("calibration/datum_holes.csv") == {"conflicting rows for hole_id": 2}
+    assert ds.quarantined("tracker/datum_holes.csv") == {
+        "hole_id refused in calibration/datum_holes.csv (conflicting rows)": 2
+    }
 
 
 def test_unknown_sensor_id(kit: Kit, make_dataset: MakeDataset) -> None:
@@ -226,6 +266,46 @@ def test_unknown_sensor_id(kit: Kit, make_dataset: MakeDataset) -> None:
     assert ds.quarantined("calibration/poses.csv") == {"unknown sensor_id": 18}
     assert list(ds.sensors) == ["S1", "S2"]  # S2 has no data but is still listed
     assert ds.poses.filter(pl.col("sensor_id") == "S2").height == 0
+    # S3 never vanishes: it is named, but not registered
+    assert ds.invalid_sensors == {"S3": "not in sensors.csv, but named in calibration/poses.csv"}
+
+
+def test_sensor_named_only_in_monitoring_is_invalid(make_dataset: MakeDataset) -> None:
+    distances = "sensor_id,time,delta_mm\nS1,0.0,2.0\nS7,0.0,2.0\n"
+    ds = read_dataset(make_dataset(**{"monitoring/distances.csv": distances}))
+    assert ds.invalid_sensors == {"S7": "not in sensors.csv, but named in monitoring/distances.csv"}
+
+
+def test_header_only_sensors_is_nothing_to_do(make_dataset: MakeDataset) -> None:
+    sensors = "sensor_id,positioner,range_min_mm,range_max_mm\n"
+    with pytest.raises(InputError, match=r"^nothing to do: sensors\.csv has no sensors$"):
+        read_dataset(make_dataset(**{"sensors.csv": sensors}))
+
+
+@pytest.mark.parametrize(
+    ("row", "sensor_id", "reason"),
+    [
+        ("S2,SP 2,4.5,0.5", "S2", "line 3: range_min_mm >= range_max_mm"),
+        ("S2,SP 2,NaN,4.5", "S2", "line 3: range_min_mm is NaN"),
+        ("S/2,SP 2,0.5,4.5", "S/2", "line 3: sensor_id is not of the form"),
+        ("S\\2,SP 2,0.5,4.5", "S\\2", "line 3: sensor_id is not of the form"),
+        ("S\x002,SP 2,0.5,4.5", "S\x002", "line 3: sensor_id is not of the form"),
+        ("Sü2,SP 2,0.5,4.5", "Sü2", "line 3: sensor_id is not of the form"),
+        (" S2,SP 2,0.5,4.5", " S2", "line 3: sensor_id is not of the form"),
+        ("=S2,SP 2,0.5,4.5", "=S2", "line 3: sensor_id is not of the form"),
+        ("-S2,SP 2,0.5,4.5", "-S2", "line 3: sensor_id is not of the form"),
+        (f"S2,{'p' * 10_001},0.5,4.5", "S2", "line 3: positioner is longer than 10000 characters"),
+    ],
+)
+def test_a_sensor_row_that_breaks_a_rule_is_reported_not_dropped(
+    make_dataset: MakeDataset, row: str, sensor_id: str, reason: str
+) -> None:
+    sensors = f"sensor_id,positioner,range_min_mm,range_max_mm\nS1,SP 1,0.5,4.5\n{row}\n"
+    ds = read_dataset(make_dataset(**{"sensors.csv": sensors}))
+    assert list(ds.sensors) == ["S1"]
+    assert ds.invalid_sensors[sensor_id].startswith(f"no valid row in sensors.csv ({reason}")
+    if sensor_id != "S2":  # the poses of S2 name a sensor without a registry row as well
+        assert ds.invalid_sensors["S2"] == "not in sensors.csv, but named in calibration/poses.csv"
 
 
 def test_readings_outside_the_range(kit: Kit, make_dataset: MakeDataset) -> None:
@@ -252,7 +332,9 @@ def test_bad_sensor_row_quarantines_its_rows_elsewhere(make_dataset: MakeDataset
 def test_bad_sensor_id_pattern(make_dataset: MakeDataset) -> None:
     sensors = "sensor_id,positioner,range_min_mm,range_max_mm\nS1,SP 1,0.5,4.5\nS 2,SP 2,0.5,4.5\n"
     ds = read_dataset(make_dataset(**{"sensors.csv": sensors}))
-    assert ds.quarantined("sensors.csv") == {"sensor_id is not of the form [A-Za-z0-9._-]+": 1}
+    assert ds.quarantined("sensors.csv") == {
+        "sensor_id is not of the form [A-Za-z0-9._-]+ not starting with '-'": 1
+    }
 
 
 def test_nominal_seed_is_normalised(make_dataset: MakeDataset) -> None:
@@ -445,40 +527,58 @@ def test_iso_time_and_stages(make_dataset: MakeDataset) -> None:
     assert ds.stages is not None and ds.stages[1].end_s == t0 + 2.0
 
 
-def test_time_types_must_agree(make_dataset: MakeDataset) -> None:
-    stages = "stage,start,end\nPrewrite,2026-12-01T10:00:00,2026-12-01T10:00:01\n"
-    with pytest.raises(
-        InputError,
-        match=r"^file monitoring/stages\.csv, column 'start': stages use ISO-8601 timestamps but "
-        r"monitoring/distances\.csv uses seconds: both must use the same time type$",
-    ):
-        read_dataset(make_dataset(**{"monitoring/stages.csv": stages}))
+@pytest.mark.parametrize(
+    ("stages", "message"),
+    [
+        (
+            "stage,start,end\nPrewrite,2026-12-01T10:00:00,2026-12-01T10:00:01\n",
+            r"^file monitoring/stages\.csv, column 'start': stages use ISO-8601 timestamps but "
+            r"monitoring/distances\.csv uses seconds: both must use the same time type$",
+        ),
+        (
+            "stage,start,end\nPrewrite,0,2\nJoin,1.5,3\n",
+            r"^file monitoring/stages\.csv, column 'start', line 3: stage 'Join' starts before "
+            r"stage 'Prewrite' ends",
+        ),
+        (
+            "stage,start,end\nJoin,1.5,3\nPrewrite,0,1.5\n",
+            r"^file monitoring/stages\.csv, column 'start', line 3: stage 'Prewrite' starts "
+            r"before stage 'Join' ends \(stages must be in assembly order and not overlap\)$",
+        ),
+        (
+            "stage,start,end\nPrewrite,0,1.5\nJoin,3,1.5\n",
+            r"^file monitoring/stages\.csv, line 3: end is not after start$",
+        ),
+        (
+            "stage,start,end\nPrewrite,0,1.5\nPrewrite,1.5,3\n",
+            r"^file monitoring/stages\.csv, line 2: conflicting rows for stage$",
+        ),
+        (
+            "stage,start,end\nPrewrite,0,2026-12-01T10:00:01\n",
+            r"^file monitoring/stages\.csv, column 'end': time columns of one file must be of "
+            r"one kind",
+        ),
+        ("stage;start;end\nPrewrite;0;1.5\n", r"separated by ';' \(semicolon\)"),
+    ],
+)
+def test_a_stages_fault_costs_the_monitoring_only(
+    make_dataset: MakeDataset, stages: str, message: str
+) -> None:
+    ds = read_dataset(make_dataset(**{"monitoring/stages.csv": stages}))
+    assert ds.stages is None
+    assert ds.monitoring_error is not None
+    assert re.search(message, ds.monitoring_error), ds.monitoring_error
+    assert list(ds.sensors) == ["S1", "S2"]
+    assert ds.poses.height == 36
 
 
-def test_overlapping_stages(make_dataset: MakeDataset) -> None:
-    stages = "stage,start,end\nPrewrite,0,2\nJoin,1.5,3\n"
-    with pytest.raises(
-        InputError,
-        match=r"^file monitoring/stages\.csv, column 'start', line 3: stage 'Join' starts before "
-        r"stage 'Prewrite' ends",
-    ):
-        read_dataset(make_dataset(**{"monitoring/stages.csv": stages}))
-
-
-def test_bad_stage_row_is_structural(make_dataset: MakeDataset) -> None:
-    stages = "stage,start,end\nPrewrite,0,1.5\nJoin,3,1.5\n"
-    with pytest.raises(
-        InputError, match=r"^file monitoring/stages\.csv, line 3: end is not after start$"
-    ):
-        read_dataset(make_dataset(**{"monitoring/stages.csv": stages}))
-
-
-def test_unknown_baseline_stage_warns(make_dataset: MakeDataset) -> None:
+def test_unknown_baseline_stage_is_a_monitoring_error(make_dataset: MakeDataset) -> None:
     toml = '[dataset]\nid = "tiny"\n[monitoring]\nbaseline_stage = "Nope"\n'
     ds = read_dataset(make_dataset(**{"dataset.toml": toml}))
-    assert ds.warnings == (
-        "dataset.toml: [monitoring] baseline_stage 'Nope' is not a stage of "
-        "monitoring/stages.csv (stages: Prewrite, Join)",
+    assert ds.stages is None
+    assert ds.monitoring_error == (
+        "file dataset.toml: [monitoring] baseline_stage 'Nope' is not a stage of "
+        "monitoring/stages.csv (stages: Prewrite, Join)"
     )
 
 

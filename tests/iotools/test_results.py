@@ -80,7 +80,7 @@ def test_atomic_dir_deletes_on_failure_and_keeps_old(tmp_path: Path) -> None:
 
 def test_atomic_dir_rejects_bad_id(tmp_path: Path) -> None:
     with (
-        pytest.raises(InputError, match=r"dataset id must match .*, got '\.\./x'"),
+        pytest.raises(InputError, match=r"^dataset id has characters outside .*, got '\.\./x'$"),
         atomic_results_dir(tmp_path, "../x"),
     ):
         pass

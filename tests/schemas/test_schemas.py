@@ -109,7 +109,11 @@ def test_sensor_rules() -> None:
         ("calibration/poses", "delta_mm|nullability", "delta_mm is missing"),
         ("calibration/poses", "l_mm|inf", "l_mm is infinite"),
         ("calibration/poses", "sample|min", "sample is negative"),
-        ("calibration/poses", "sensor_id|regex", "sensor_id is not of the form [A-Za-z0-9._-]+"),
+        (
+            "calibration/poses",
+            "sensor_id|regex",
+            "sensor_id is not of the form [A-Za-z0-9._-]+ not starting with '-'",
+        ),
         ("sensors", "range_order", "range_min_mm >= range_max_mm"),
         ("tracker/datum_holes", "u_mm|min_exclusive", "u_mm is not positive"),
         ("monitoring/distances", "time_s|nullability", "time is missing"),
