@@ -18,6 +18,7 @@ import numpy as np
 import polars as pl
 
 from pipelines.iotools import read_run_json, read_table
+from pipelines.iotools.results import neutralise_formulas
 from pipelines.nightly.drift import Drift, ParameterSet, PooledRepeatability
 from pipelines.nightly.registry import HistoryRecord, SensorRecord
 
@@ -334,6 +335,6 @@ def write_csv_atomic(rows: Sequence[Mapping[str, Any]], path: Path, kind: str) -
     frame = pl.DataFrame([dict(r) for r in rows], schema=schema, orient="row")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
-    frame.write_csv(tmp)
+    neutralise_formulas(frame).write_csv(tmp)  # spreadsheet-safe text cells (OWASP)
     os.replace(tmp, path)
     return path
