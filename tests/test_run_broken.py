@@ -193,3 +193,141 @@ def test_empty_poses_fail_every_sensor_with_its_reason(tmp_path: Path) -> None:
     # every results file is still written, with its header
     for name in ("calibration.csv", "accuracy.csv", "repeatability.csv", "monitoring.csv"):
         assert pl.read_csv(outcome.results_dir / name).height == 0
+
+
+# --------------------------------------------------------------------------- issue 12 cases
+#: case → (exit code, pinned message (regex, searched in the outcome's message or, for a failed
+#: sensor, in run.json), the sensors that come through).
+HOSTILE_CASES = {
+    "sensor_inverted_range": (
+        EXIT_SOME_FAILED,
+        {
+            "S2": r"^registry: no valid row in sensors\.csv \(line 3: range_min_mm >= range_max_mm\)$"
+        },
+        {"S1"},
+    ),
+    "sensor_nan_range": (
+        EXIT_SOME_FAILED,
+        {"S2": r"^registry: no valid row in sensors\.csv \(line 3: range_min_mm is NaN\)$"},
+        {"S1"},
+    ),
+    "sensor_id_with_slash": (
+        EXIT_SOME_FAILED,
+        {
+            "S/2": r"^registry: no valid row in sensors\.csv \(line 3: sensor_id is not of the form",
+            "S2": r"^registry: not in sensors\.csv, but named in calibration/poses\.csv$",
+        },
+        {"S1"},
+    ),
+    "sensor_id_formula": (
+        EXIT_SOME_FAILED,
+        {"=S2": r"^registry: no valid row in sensors\.csv \(line 3: sensor_id is not of the form"},
+        {"S1"},
+    ),
+    "sensor_conflicting_rows": (
+        EXIT_SOME_FAILED,
+        {
+            "S2": r"^registry: no valid row in sensors\.csv \(lines 3, 4: conflicting rows for sensor"
+        },
+        {"S1"},
+    ),
+    "overlapping_stages": (
+        EXIT_SOME_FAILED,
+        {
+            None: r"; monitoring failed: file monitoring/stages\.csv, column 'start', line 3: stage "
+            r"'Join' starts before stage 'Prewrite' ends"
+        },
+        {"S1", "S2"},
+    ),
+    "unknown_baseline_stage": (
+        EXIT_SOME_FAILED,
+        {
+            None: r"; monitoring failed: file dataset\.toml: \[monitoring\] baseline_stage 'Nope' is "
+            r"not a stage of monitoring/stages\.csv \(stages: Prewrite, Join\)$"
+        },
+        {"S1", "S2"},
+    ),
+    "formula_positioner": (EXIT_OK, {None: r"^2 of 2 sensors calibrated$"}, {"S1", "S2"}),
+    "plane_points_outlier": (EXIT_OK, {None: r"^2 of 2 sensors calibrated$"}, {"S1", "S2"}),
+    "sensors_header_only": (
+        EXIT_NOTHING_DONE,
+        {None: r"^nothing to do: sensors\.csv has no sensors$"},
+        set(),
+    ),
+    "semicolon_sensors": (
+        EXIT_NOTHING_DONE,
+        {
+            None: r"^file sensors\.csv, line 1: the header is separated by ';' \(semicolon\), not by "
+            r"commas"
+        },
+        set(),
+    ),
+    "dataset_id_dot_dot": (
+        EXIT_NOTHING_DONE,
+        {None: r"^file dataset\.toml: \[dataset\] id names the folder itself or its parent"},
+        set(),
+    ),
+    "bins_too_many": (
+        EXIT_NOTHING_DONE,
+        {
+            None: r"^file dataset\.toml: \[calibration\] bins must be from 1 to 10000, got 1000000000$"
+        },
+        set(),
+    ),
+    "symlink_out_of_dataset": (
+        EXIT_NOTHING_DONE,
+        {
+            None: r"^file validation/readings\.csv: the file is a symbolic link that leads out of the "
+            r"dataset folder: refused"
+        },
+        set(),
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(HOSTILE_CASES))
+def test_hostile_case_exit_message_and_survivors(case: str, tmp_path: Path) -> None:
+    import re
+
+    code, messages, survivors = HOSTILE_CASES[case]
+    outcome = run(case, tmp_path)
+    assert outcome.exit_code == code, outcome.message
+    assert {s for s, v in outcome.sensor_status.items() if v == "ok"} == survivors
+    for sensor, pattern in messages.items():
+        if sensor is None:
+            assert re.search(pattern, outcome.message), outcome.message
+        else:
+            text = run_record(outcome)["sensors"][sensor]["message"]
+            assert re.search(pattern, text), text
+    if survivors:
+        assert calibrated_sensors(outcome, "wcs") == survivors
+    else:
+        assert outcome.results_dir is None and not any(tmp_path.iterdir())
+
+
+def test_monitoring_fault_keeps_the_calibrations_and_says_why(tmp_path: Path) -> None:
+    outcome = run("overlapping_stages", tmp_path)
+    record = run_record(outcome)
+    assert record["monitoring"]["status"] == "failed"
+    assert record["monitoring"]["message"].startswith("file monitoring/stages.csv, column 'start'")
+    assert outcome.results_dir is not None
+    assert pl.read_csv(outcome.results_dir / "monitoring.csv").height == 0
+    assert pl.read_csv(outcome.results_dir / "calibration.csv").height > 0
+
+
+def test_formula_positioner_is_neutralised_in_every_csv(tmp_path: Path) -> None:
+    outcome = run("formula_positioner", tmp_path)
+    assert outcome.results_dir is not None
+    for path in outcome.results_dir.rglob("*.csv"):
+        text = path.read_text(encoding="utf-8")
+        assert ',"=HYPERLINK' not in text and ",=HYPERLINK" not in text, path
+    monitoring = (outcome.results_dir / "monitoring.csv").read_text(encoding="utf-8")
+    assert "'=HYPERLINK" in monitoring
+
+
+def test_plane_point_outlier_is_rejected_and_recorded(tmp_path: Path) -> None:
+    outcome = run("plane_points_outlier", tmp_path)
+    entries = [q for q in run_record(outcome)["quarantine"] if q["table"].endswith("points.csv")]
+    assert [(q["rule"], q["rows"]) for q in entries] == [
+        ("plane point is an outlier (farther from the fitted plane than the threshold)", 1)
+    ]

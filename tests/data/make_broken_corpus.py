@@ -198,6 +198,34 @@ def _set(relpath: str, text: str) -> Edit:
     return edit
 
 
+def _sensor_row(row: str) -> Edit:
+    """sensors.csv with S2's row replaced by ``row``."""
+    return _replace_lines(
+        "sensors.csv", lambda lines: [row if line.startswith("S2,") else line for line in lines]
+    )
+
+
+def _plane_points_one_off(files: dict[str, str | None]) -> None:
+    """plane.csv → a 5 × 5 grid of exact CMM points on z = 30 mm; point 8 is 1 mm off."""
+    files["calibration/plane.csv"] = None
+    rows = ["x_mm,y_mm,z_mm"]
+    for k, (x, y) in enumerate((x, y) for x in range(-40, 41, 20) for y in range(-40, 41, 20)):
+        rows.append(f"{x}.0,{y}.0,{31.0 if k == 7 else 30.0}")
+    files["calibration/plane_points.csv"] = "\n".join(rows) + "\n"
+
+
+def _toml(text: str) -> Edit:
+    def edit(files: dict[str, str | None]) -> None:
+        toml = files["dataset.toml"]
+        assert toml is not None
+        files["dataset.toml"] = toml.replace("[calibration]\nbins = 20\n", text)
+
+    return edit
+
+
+#: Cases whose folder is written by hand after the files (a link cannot be a text file).
+LINK_CASES = {"symlink_out_of_dataset": ("validation/readings.csv", "../../valid.truth.json")}
+
 CASES: dict[str, Edit] = {
     "missing_sensors_csv": _drop("sensors.csv"),
     "missing_column": _replace_lines(
@@ -215,6 +243,33 @@ CASES: dict[str, Edit] = {
     "empty_poses": _set("calibration/poses.csv", POSE_HEADER + "\n"),
     "empty_poses_zero_bytes": _set("calibration/poses.csv", ""),
     "unparsable_toml": _set("dataset.toml", '[dataset]\nid = "unparsable_toml"\nbins = = 20\n'),
+    # issue 12: nothing vanishes, nothing leaks, nothing is silently wrong
+    "sensor_inverted_range": _sensor_row("S2,SP 2,4.5,0.5"),
+    "sensor_nan_range": _sensor_row("S2,SP 2,NaN,4.5"),
+    "sensor_id_with_slash": _sensor_row("S/2,SP 2,0.5,4.5"),
+    "sensor_id_formula": _sensor_row("=S2,SP 2,0.5,4.5"),
+    "sensor_conflicting_rows": _replace_lines(
+        "sensors.csv", lambda lines: [*lines, "S2,SP 2,0.5,3.5"]
+    ),
+    "sensors_header_only": _replace_lines("sensors.csv", lambda lines: lines[:1]),
+    "semicolon_sensors": _replace_lines(
+        "sensors.csv", lambda lines: [line.replace(",", ";") for line in lines]
+    ),
+    "dataset_id_dot_dot": _set("dataset.toml", '[dataset]\nid = ".."\n'),
+    "bins_too_many": _toml("[calibration]\nbins = 1000000000\n"),
+    "overlapping_stages": _set(
+        "monitoring/stages.csv", "stage,start,end\nPrewrite,0.0,25.0\nJoin,20.0,40.0\n"
+    ),
+    "unknown_baseline_stage": lambda files: files.update(
+        {"dataset.toml": str(files["dataset.toml"]).replace('"Prewrite"', '"Nope"')}
+    ),
+    "formula_positioner": _replace_lines(
+        "sensors.csv",
+        lambda lines: [
+            line.replace("SP 2", '"=HYPERLINK(""http://evil"",""x"")"') for line in lines
+        ],
+    ),
+    "plane_points_outlier": _plane_points_one_off,
 }
 
 
@@ -244,6 +299,11 @@ def main() -> None:
         files: dict[str, str | None] = dict(base)
         edit(files)
         _write(OUT / case, _with_id(files, case))
+    for case, (relpath, target) in LINK_CASES.items():
+        files = _with_id(dict(base), case)
+        files[relpath] = None
+        _write(OUT / case, files)
+        (OUT / case / relpath).symlink_to(target)
     shifted = valid_files(np.random.default_rng(SEED), translation_only="S2")
     _write(OUT / "translation_only_poses", _with_id(dict(shifted), "translation_only_poses"))
     truth = {
