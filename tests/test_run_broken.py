@@ -202,7 +202,10 @@ HOSTILE_CASES = {
     "sensor_inverted_range": (
         EXIT_SOME_FAILED,
         {
-            "S2": r"^registry: no valid row in sensors\.csv \(line 3: range_min_mm >= range_max_mm\)$"
+            "S2": (
+                r"^registry: no valid row in sensors\.csv \(line 3: "
+                r"range_min_mm >= range_max_mm\)$"
+            )
         },
         {"S1"},
     ),
@@ -214,7 +217,10 @@ HOSTILE_CASES = {
     "sensor_id_with_slash": (
         EXIT_SOME_FAILED,
         {
-            "S/2": r"^registry: no valid row in sensors\.csv \(line 3: sensor_id is not of the form",
+            "S/2": (
+                r"^registry: no valid row in sensors\.csv \(line 3: sensor_id "
+                r"is not of the form"
+            ),
             "S2": r"^registry: not in sensors\.csv, but named in calibration/poses\.csv$",
         },
         {"S1"},
@@ -227,23 +233,32 @@ HOSTILE_CASES = {
     "sensor_conflicting_rows": (
         EXIT_SOME_FAILED,
         {
-            "S2": r"^registry: no valid row in sensors\.csv \(lines 3, 4: conflicting rows for sensor"
+            "S2": (
+                r"^registry: no valid row in sensors\.csv \(lines 3, 4: "
+                r"conflicting rows for sensor"
+            )
         },
         {"S1"},
     ),
     "overlapping_stages": (
         EXIT_SOME_FAILED,
         {
-            None: r"; monitoring failed: file monitoring/stages\.csv, column 'start', line 3: stage "
-            r"'Join' starts before stage 'Prewrite' ends"
+            None: (
+                r"; monitoring failed: file monitoring/stages\.csv, column "
+                r"'start', line 3: stage "
+                r"'Join' starts before stage 'Prewrite' ends"
+            )
         },
         {"S1", "S2"},
     ),
     "unknown_baseline_stage": (
         EXIT_SOME_FAILED,
         {
-            None: r"; monitoring failed: file dataset\.toml: \[monitoring\] baseline_stage 'Nope' is "
-            r"not a stage of monitoring/stages\.csv \(stages: Prewrite, Join\)$"
+            None: (
+                r"; monitoring failed: file dataset\.toml: \[monitoring\] "
+                r"baseline_stage 'Nope' is "
+                r"not a stage of monitoring/stages\.csv \(stages: Prewrite, Join\)$"
+            )
         },
         {"S1", "S2"},
     ),
@@ -257,8 +272,11 @@ HOSTILE_CASES = {
     "semicolon_sensors": (
         EXIT_NOTHING_DONE,
         {
-            None: r"^file sensors\.csv, line 1: the header is separated by ';' \(semicolon\), not by "
-            r"commas"
+            None: (
+                r"^file sensors\.csv, line 1: the header is separated by ';' "
+                r"\(semicolon\), not by "
+                r"commas"
+            )
         },
         set(),
     ),
@@ -270,15 +288,21 @@ HOSTILE_CASES = {
     "bins_too_many": (
         EXIT_NOTHING_DONE,
         {
-            None: r"^file dataset\.toml: \[calibration\] bins must be from 1 to 10000, got 1000000000$"
+            None: (
+                r"^file dataset\.toml: \[calibration\] bins must be from 1 to "
+                r"10000, got 1000000000$"
+            )
         },
         set(),
     ),
     "symlink_out_of_dataset": (
         EXIT_NOTHING_DONE,
         {
-            None: r"^file validation/readings\.csv: the file is a symbolic link that leads out of the "
-            r"dataset folder: refused"
+            None: (
+                r"^file validation/readings\.csv: the file is a symbolic link "
+                r"that leads out of the "
+                r"dataset folder: refused"
+            )
         },
         set(),
     ),

@@ -2,6 +2,7 @@
 types, encodings, BOMs or delimiters a dataset's files hold, ``read_dataset`` returns a Dataset or
 raises InputError — never anything else. Crash cases it found are kept below as explicit tests."""
 
+import contextlib
 import csv
 import importlib.util
 import io
@@ -85,10 +86,8 @@ def ingest(files: dict[str, str | bytes | None]) -> None:
             if isinstance(files["dataset.toml"], bytes)
             else str(files["dataset.toml"]).encode("utf-8")
         )
-        try:
+        with contextlib.suppress(InputError):
             read_dataset(root)
-        except InputError:
-            pass
 
 
 def rows_of(text: str) -> list[list[str]]:
@@ -180,7 +179,8 @@ def test_manifest_values(toml: dict[str, object]) -> None:
 
     text = (
         f"[dataset]\nid = {value(toml['id'])}\n[calibration]\nbins = {value(toml['bins'])}\n"
-        f"epsilon_mm = {value(toml['epsilon'])}\n[monitoring]\nbaseline_stage = {value(toml['baseline'])}\n"
+        f"epsilon_mm = {value(toml['epsilon'])}\n"
+        f"[monitoring]\nbaseline_stage = {value(toml['baseline'])}\n"
     )
     files: dict[str, str | bytes | None] = dict(base_files())
     files["dataset.toml"] = text
