@@ -581,7 +581,7 @@ def _read_planes(
     listed: frozenset[str],
     quarantine: list[QuarantinedRows],
     warnings: list[str],
-    named: list[Table],
+    named: list[Table] | None = None,
 ) -> tuple[dict[str | None, Plane], dict[str | None, PlaneSource], dict[str, str]]:
     """The calibration plane(s) from plane.csv, plane_points.csv or a point cloud."""
     for stem, build in (
@@ -593,7 +593,8 @@ def _read_planes(
             continue
         quarantine.extend(table.quarantine)
         warnings.extend(table.warnings)
-        named.append(table)
+        if named is not None:
+            named.append(table)
         frame = table.frame
         if "sensor_id" in frame.columns and frame["sensor_id"].null_count() < frame.height:
             frame = _check(
