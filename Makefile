@@ -20,3 +20,4 @@ lint: setup
 bench: setup
 	$(PY) benchmarks/bench_calibration.py
 	$(PY) benchmarks/bench_sensors.py
+	$(PY) benchmarks/bench_planning.py

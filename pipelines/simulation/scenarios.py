@@ -228,4 +228,24 @@ SCENARIOS: dict[str, Scenario] = {
         plane_format="points",
         poses_format="parquet",
     ),
+    "planning": replace(
+        _DEMO,
+        name="planning",
+        description=(
+            "Pose planning set-up (issue 9): reading and hexapod noise, plane form error "
+            "(2.5 µm PV flatness and a 2 µm polynomial form per station), no non-linearity, no "
+            "saturation; the paper's grid with 5 samples per pose (2,625 samples), one run, no "
+            "monitoring. simulate --plan replaces the grid by a plan's poses."
+        ),
+        repeats=1,
+        samples_per_pose=5,
+        monitoring=False,
+        errors=replace(
+            ErrorBudget(),
+            nonlinearity_um=0.0,
+            saturation=False,
+            flatness_pv_um=2.5,
+            plane_form_um=2.0,
+        ),
+    ),
 }

@@ -255,6 +255,7 @@ def _scenario_for_plan(
         scenario,
         pivot_mm=plan.pivot_mm,
         repeats=repeats.pop(),
+        samples_per_pose=1,  # exactly the plan's poses: one reading per planned pose
         n_validation_poses=counts.pop() if len(counts) == 1 else scenario.n_validation_poses,
         validation_readings_per_pose=next(
             iter(plan.validation_readings.values()), scenario.validation_readings_per_pose
