@@ -253,6 +253,7 @@ def _scenario_for_plan(
     counts = {int(p.shape[0]) for p in plan.validation.values()}
     return replace(
         scenario,
+        name=f"{scenario.name}-planned",  # its own dataset id: results never overwrite the grid's
         pivot_mm=plan.pivot_mm,
         repeats=repeats.pop(),
         samples_per_pose=1,  # exactly the plan's poses: one reading per planned pose
