@@ -362,6 +362,45 @@ def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame
         "details/monitoring_series.parquet": concat(series, SERIES_SCHEMA),
         "details/stages.csv": frame_of(stages, STAGES_SCHEMA),
         "details/uncertainty.csv": frame_of(uncertainty, UNCERTAINTY_SCHEMA),
+        **design_tables(record, dataset),
+    }
+
+
+POSE_DESIGN_SCHEMA = {
+    "sensor_id": pl.String,
+    "design": pl.String,
+    "n_samples": pl.Int64,
+    "sigma_um": pl.Float64,
+    "max_tilt_deg": pl.Float64,
+    "reading_min_mm": pl.Float64,
+    "reading_max_mm": pl.Float64,
+    "sd_o_x_um": pl.Float64,
+    "sd_o_y_um": pl.Float64,
+    "sd_o_z_um": pl.Float64,
+    "sd_o_across_um": pl.Float64,
+    "sd_t_deg": pl.Float64,
+}
+VALIDATION_SENSITIVITY_SCHEMA = {
+    "sensor_id": pl.String,
+    "n_poses": pl.Int64,
+    "n_readings": pl.Int64,
+    "max_tilt_deg": pl.Float64,
+    "mde_o_x_um": pl.Float64,
+    "mde_o_y_um": pl.Float64,
+    "mde_o_z_um": pl.Float64,
+    "mde_t_deg": pl.Float64,
+}
+
+
+def design_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame]:
+    """details/pose_design.csv and details/validation_sensitivity.csv (pipelines.pose_design)."""
+    from pipelines.pose_design import pose_design_rows, validation_sensitivity_rows
+
+    return {
+        "details/pose_design.csv": frame_of(pose_design_rows(record, dataset), POSE_DESIGN_SCHEMA),
+        "details/validation_sensitivity.csv": frame_of(
+            validation_sensitivity_rows(record, dataset), VALIDATION_SENSITIVITY_SCHEMA
+        ),
     }
 
 

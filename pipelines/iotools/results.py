@@ -241,6 +241,8 @@ RESULT_TABLES: dict[str, str] = {
     "monitoring_series": "details/monitoring_series.parquet",
     "stages": "details/stages.csv",
     "uncertainty": "details/uncertainty.csv",
+    "pose_design": "details/pose_design.csv",
+    "validation_sensitivity": "details/validation_sensitivity.csv",
     "history": "details/history.csv",
 }
 
@@ -278,6 +280,8 @@ class ResultsFolder:
     monitoring_series: pl.DataFrame | None = None
     stages: pl.DataFrame | None = None
     uncertainty: pl.DataFrame | None = None
+    pose_design: pl.DataFrame | None = None
+    validation_sensitivity: pl.DataFrame | None = None
     history: pl.DataFrame | None = None
     quarantine: dict[str, pl.DataFrame] = field(default_factory=dict)
     report_html: Path | None = None

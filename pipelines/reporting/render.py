@@ -19,6 +19,7 @@ from pipelines.reporting.sections_checks import (
     budget_section,
     registration_section,
 )
+from pipelines.reporting.sections_design import pose_design_section
 from pipelines.reporting.sections_fit import (
     distribution_section,
     repeatability_section,
@@ -66,6 +67,7 @@ def build_sections(facts: Facts) -> list[Section]:
         residual_section(facts),
         accuracy_section(facts),
         repeatability_section(facts),
+        pose_design_section(facts),
         registration_section(facts),
         monitoring_section(facts),
         budget_section(facts),
