@@ -9,6 +9,13 @@ setup:
 
 demo: setup
 	$(VENV)/bin/microdisp run data/demo --out reports
+	# A planned calibration beside the paper's grid (docs/planning.md): plan from the demo's own
+	# calibration, the twin executes the plan (same seed: same sensors), run → reports/demo-planned.
+	$(VENV)/bin/microdisp plan data/demo --out reports/demo-plan --repeats 3 \
+		--nominal reports/demo/calibration.csv
+	rm -rf reports/demo-planned-data reports/demo-planned-data.truth.json
+	$(VENV)/bin/microdisp simulate reports/demo-planned-data --seed 2021 --plan reports/demo-plan
+	$(VENV)/bin/microdisp run reports/demo-planned-data --out reports --no-prefect
 
 test: setup
 	$(PY) -m pytest

@@ -105,24 +105,25 @@ def pose_design_rows(record: RunRecord, dataset: Dataset) -> list[dict[str, Any]
         rows.append(
             _row(sensor_id, "dataset", own, tilt, float(delta.min()), float(delta.max()), sigma)
         )
+        # The grid at the same number of samples entering the fit: its poses whose nominal
+        # reading is inside the sensor's window (ingest drops the others), scaled to n.
         grid = paper_pose_grid()
-        window = (nominal.range_mm[0], nominal.range_mm[1])
-        grid_precision = design_precision(
-            grid, nominal, pivot, noise, n_samples=delta.size, window_mm=window
-        )
         grid_normals, grid_offsets = pose_planes(nominal.plane0, grid[:, :3], grid[:, 3:], pivot)
         grid_delta = -(grid_normals @ nominal.origin_mm + grid_offsets) / (
             grid_normals @ nominal.direction
         )
-        inside = grid_delta[(grid_delta >= window[0]) & (grid_delta <= window[1])]
+        inside = (grid_delta >= nominal.range_mm[0]) & (grid_delta <= nominal.range_mm[1])
+        if not np.any(inside):
+            continue
+        grid_precision = design_precision(grid[inside], nominal, pivot, noise, n_samples=delta.size)
         rows.append(
             _row(
                 sensor_id,
                 "paper grid",
                 grid_precision,
                 float(np.abs(grid[:, :2]).max()),
-                float(inside.min()) if inside.size else float("nan"),
-                float(inside.max()) if inside.size else float("nan"),
+                float(grid_delta[inside].min()),
+                float(grid_delta[inside].max()),
                 sigma,
             )
         )

@@ -106,7 +106,13 @@ def make_plan(request: PlanRequest, *, cap_curve: bool = True) -> Plan:
 
 def _cap_curve(request: PlanRequest, nominal: SensorNominal, limits: PlanLimits) -> CapCurve:
     """Plans at each cap with CAP_CURVE_POSES poses, their SD scaled to the plan's pose count."""
-    small = replace(request.settings, n_poses=min(CAP_CURVE_POSES, request.settings.n_poses))
+    # A coarser candidate set than the plan's: the curve shows the trend, not the design.
+    small = replace(
+        request.settings,
+        n_poses=min(CAP_CURVE_POSES, request.settings.n_poses),
+        tilt_grid_points=5,
+        reading_levels=3,
+    )
     scale = np.sqrt(small.n_poses / request.settings.n_poses)
     caps = tuple(c for c in CAP_CURVE_DEG if c <= min(limits.tilt_limits_deg[:2]))
     points = []

@@ -18,6 +18,7 @@ SECTION_ORDER = (
     "residuals",
     "accuracy",
     "repeatability",
+    "pose-design",
     "registration",
     "monitoring",
     "budget",

@@ -88,7 +88,7 @@ def test_bookmarks_come_from_headings(full_pdf: PdfReader) -> None:
         "2. Reading distributions and histogram weights",
         "3. Residuals against reading",
     ]
-    assert "9. Problems" in titles
+    assert "10. Problems" in titles
     nested = [
         str(getattr(child, "title", ""))
         for item in full_pdf.outline
