@@ -406,3 +406,28 @@ def test_planning_imports_neither_polars_nor_prefect() -> None:
         [sys.executable, "-c", code], capture_output=True, text=True, check=False, timeout=120
     )
     assert completed.returncode == 0, completed.stderr
+
+
+D_EFFICIENCY_MIN = 0.9  # "near-optimal": det ratio^(1/5) against a plan made for the true sensor
+
+
+@pytest.mark.parametrize("cap_deg", [0.6, 3.0])
+def test_design_stays_near_optimal_with_a_nominal_1mm_2deg_off(cap_deg: float) -> None:
+    nominal = _nominal()
+    limits = PlanLimits(max_tilt_deg=cap_deg)
+    plan = plan_sensor(nominal, PlanSettings(n_poses=300), limits)
+
+    def log_det(poses: Array, origin: Array, direction: Array) -> float:
+        normals, offsets = pose_planes(nominal.plane0, poses[:, :3], poses[:, 3:])
+        delta = -(normals @ origin + offsets) / (normals @ direction)
+        return float(np.linalg.slogdet(fisher_information(normals, delta, origin, direction))[1])
+
+    for origin, direction in _random_perturbations(
+        nominal.origin_mm, nominal.direction, 1.0, 2.0, 2, 1
+    ):
+        truth = SensorNominal("S1", origin, direction, nominal.plane0, nominal.range_mm)
+        best = plan_sensor(truth, PlanSettings(n_poses=300), limits)
+        efficiency = np.exp(
+            (log_det(plan.poses, origin, direction) - log_det(best.poses, origin, direction)) / 5
+        )
+        assert efficiency >= D_EFFICIENCY_MIN
