@@ -1,5 +1,6 @@
 """Run settings: what a run may be told, and how the dataset manifest and defaults fill the rest."""
 
+import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -11,6 +12,30 @@ DEFAULT_TOLERANCE_UM = 76.0  # tooling-inspection requirement quoted by the pape
 DEFAULT_HOLDOUT_FOLDS = 5
 DEFAULT_TRACKER_MPE_UM = (15.0, 6.0)  # laser tracker MPE ±(15 µm + 6 µm/m)
 DEFAULT_WORKING_RANGE_M = 7.0  # the paper's production-site range: 15 + 6 · 7 = 57 µm
+#: Largest K of Eq. 18: far above any useful histogram (the paper uses 20), far below the memory
+#: a histogram per fit would take (10⁹ bins asked numpy for 7 GiB).
+MAX_BINS = 10_000
+
+
+def bins_problem(value: object) -> str | None:
+    """Why ``value`` cannot be K of Eq. 18, or None (one rule for dataset.toml and ``--bins``)."""
+    if not isinstance(value, int) or isinstance(value, bool):
+        return f"must be a whole number from 1 to {MAX_BINS}, got {value!r}"
+    if not 1 <= value <= MAX_BINS:
+        return f"must be from 1 to {MAX_BINS}, got {value}"
+    return None
+
+
+def epsilon_problem(value: object) -> str | None:
+    """Why ``value`` cannot be ε of Eq. 19 [mm], or None (dataset.toml and ``--epsilon-mm``)."""
+    if (
+        not isinstance(value, int | float)
+        or isinstance(value, bool)
+        or not math.isfinite(value)
+        or value < 0
+    ):
+        return f"must be a finite number ≥ 0 [mm], got {value!r}"
+    return None
 
 
 @dataclass(frozen=True)

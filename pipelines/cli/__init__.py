@@ -5,8 +5,10 @@
     microdisp run data/twin --out reports                      # calibrate ... report
     microdisp report reports/<dataset id>                      # re-render the report only
 
-Exit codes (DATASET.md): 0 every sensor succeeded, 2 some sensors failed (the others are written and
-run.json says why), 1 nothing could be done (for example an unreadable manifest).
+Exit codes: 0 every sensor succeeded, 2 some sensors (or the monitoring) failed (the others are
+written and run.json says why), 1 nothing could be done (an unreadable dataset, an unusable --out,
+an unreachable Prefect API) or a usage error. No traceback reaches the user: an unexpected error
+is one line (``-v`` logs its traceback).
 
 Layout: one module per command under ``pipelines/cli/`` (``run.py``, ``validate.py`` ...). Each
 has ``register(subparsers)``, which adds its sub-parser and sets ``handler``; it is listed in
@@ -25,7 +27,10 @@ import sys
 from collections.abc import Sequence
 
 from pipelines.cli.common import (
+    EXIT_CODES_TEXT,
     PREFECT_DEFAULTS,
+    UsageParser,
+    fail,
     print_outcome,
     progress_display,
     renderer,
@@ -74,6 +79,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         log.error("interrupted: no results folder was left half-written")
         return 130
+    except OSError as error:  # a full disk, a read-only folder, ...: one line, no traceback
+        log.debug("I/O error", exc_info=True)
+        where = f" ({error.filename})" if error.filename else ""
+        return fail(f"{error.strerror or error}{where}")
+    except Exception as error:  # a bug: one line for the user, the traceback with -v
+        log.debug("internal error", exc_info=True)
+        return fail(
+            f"internal error: {type(error).__name__}: {error} (run with -v for the traceback)"
+        )
     return code
 
 
@@ -94,7 +108,7 @@ class _VersionAction(argparse.Action):
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``microdisp`` parser with every command of :data:`COMMANDS` registered."""
-    parser = argparse.ArgumentParser(
+    parser = UsageParser(
         prog="microdisp",
         description=(
             "In situ calibration of proximity sensors (probe base point O, beam direction t) "
@@ -104,12 +118,12 @@ def build_parser() -> argparse.ArgumentParser:
         ),
         epilog=(
             "Start with: microdisp simulate /tmp/twin && microdisp run /tmp/twin --out reports. "
-            "Exit codes: 0 all sensors ok, 2 some sensors failed, 1 nothing could be done."
+            + EXIT_CODES_TEXT
         ),
     )
     parser.add_argument("--version", action=_VersionAction)
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug details")
-    sub = parser.add_subparsers(title="commands", metavar="COMMAND")
+    sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=UsageParser)
     for name in COMMANDS:
         importlib.import_module(name).register(sub)
     return parser

@@ -7,6 +7,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from pipelines.cli.common import positive_um_arg
+
 
 def register(sub: Any) -> None:
     """Add the ``report`` sub-parser."""
@@ -15,7 +17,9 @@ def register(sub: Any) -> None:
         help="re-render report.html and report.pdf from a results folder without recomputing",
     )
     report.add_argument("results", type=Path, help="a results folder, e.g. reports/<dataset id>")
-    report.add_argument("--tolerance-um", type=float, help="accuracy requirement in µm")
+    report.add_argument(
+        "--tolerance-um", type=positive_um_arg, help="accuracy requirement in µm, > 0"
+    )
     report.set_defaults(handler=cmd_report)
 
 

@@ -9,7 +9,19 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from pipelines.cli.common import PREFECT_DEFAULTS, print_outcome, progress_display, renderer
+from pipelines.cli.common import (
+    EXIT_CODES_TEXT,
+    PREFECT_DEFAULTS,
+    bins_arg,
+    epsilon_arg,
+    fail,
+    out_dir_problem,
+    positive_um_arg,
+    prefect_api_problem,
+    print_outcome,
+    progress_display,
+    renderer,
+)
 
 
 def register(sub: Any) -> None:
@@ -24,19 +36,28 @@ def register(sub: Any) -> None:
             "calibration.csv, accuracy.csv, repeatability.csv, monitoring.csv, run.json, "
             "report.html and report.pdf."
         ),
+        epilog=EXIT_CODES_TEXT,
     )
     run.add_argument("dataset", type=Path, help="the dataset folder (holds dataset.toml)")
     run.add_argument(
         "--out", type=Path, default=Path("reports"), help="results root (default: reports/)"
     )
-    run.add_argument("--bins", type=int, help="K of Eq. 18 (default: dataset.toml, else 20)")
     run.add_argument(
-        "--epsilon-mm",
-        type=float,
-        help="ε of Eq. 19 in mm (default: dataset.toml, else the RMS of the unweighted residuals)",
+        "--bins",
+        type=bins_arg,
+        help="K of Eq. 18, 1 to 10000 (default: dataset.toml, else 20)",
     )
     run.add_argument(
-        "--tolerance-um", type=float, default=76.0, help="accuracy requirement in µm (default 76)"
+        "--epsilon-mm",
+        type=epsilon_arg,
+        help="ε of Eq. 19 in mm, ≥ 0 (default: dataset.toml, else the RMS of the unweighted "
+        "residuals)",
+    )
+    run.add_argument(
+        "--tolerance-um",
+        type=positive_um_arg,
+        default=76.0,
+        help="accuracy requirement in µm, > 0 (default 76)",
     )
     run.add_argument("--no-report", action="store_true", help="write the tables and run.json only")
     run.add_argument(
@@ -55,6 +76,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         bins=args.bins, epsilon_mm=args.epsilon_mm, tolerance_um=args.tolerance_um
     )
     render = None if args.no_report else renderer(args.tolerance_um)
+    problem = out_dir_problem(args.out)
+    if problem is not None:
+        return fail(problem)
+    api_url = os.environ.get("PREFECT_API_URL")
+    if not args.no_prefect and api_url:
+        problem = prefect_api_problem(api_url)
+        if problem is not None:
+            return fail(problem)
     if not args.no_prefect:
         # importing prefect and starting its API take seconds: say so at once
         print("microdisp: starting Prefect...", file=sys.stderr, flush=True)

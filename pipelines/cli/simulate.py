@@ -22,6 +22,11 @@ def register(sub: Any) -> None:
     simulate.add_argument("--scenario", default="demo", help="twin scenario (default: demo)")
     simulate.add_argument("--seed", type=int, default=2021, help="random seed (default: 2021)")
     simulate.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the twin's own files in an existing non-empty folder (others are kept)",
+    )
+    simulate.add_argument(
         "--plan",
         type=Path,
         metavar="PLAN_DIR",
@@ -42,6 +47,16 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"microdisp: unknown scenario {args.scenario!r}; choose one of {known}", file=sys.stderr
         )
         return 1
+    if args.out.exists() and not args.out.is_dir():
+        print(f"microdisp: {args.out} exists and is not a folder", file=sys.stderr)
+        return 1
+    if args.out.is_dir() and any(args.out.iterdir()) and not args.overwrite:
+        print(
+            f"microdisp: {args.out} is not empty: choose a new folder, or pass --overwrite "
+            "to replace the twin's files in it",
+            file=sys.stderr,
+        )
+        return 1
     if args.plan is not None:
         from pipelines.cli.plan import simulate_planned
         from pipelines.errors import InputError
@@ -53,6 +68,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             return 1
     else:
         sim = simulate(SCENARIOS[args.scenario], args.seed)
-    folder = write_dataset(sim, args.out)
+    folder = write_dataset(sim, args.out, overwrite=args.overwrite)
     print(f"dataset written to {folder} (truth: {folder.parent / (folder.name + '.truth.json')})")
     return 0

@@ -8,6 +8,7 @@ from typing import Any
 
 from pipelines.errors import InputError
 from pipelines.iotools.ids import check_dataset_id
+from pipelines.settings import bins_problem, epsilon_problem
 from schemas._spec import MAX_TEXT_LENGTH
 
 FILE = "dataset.toml"
@@ -15,9 +16,6 @@ DEFAULT_BINS = 20
 DEFAULT_PIVOT_MM = (0.0, 0.0, 0.0)
 #: Free text (description, baseline_stage) is bounded by MAX_TEXT_LENGTH (10 000 characters,
 #: a page): a 10 MB description kept the PDF renderer busy for more than 10 minutes.
-#: Largest K of Eq. 18: far above any useful histogram (the paper uses 20), far below the memory
-#: a histogram per fit would take (10⁹ bins asked numpy for 7 GiB).
-MAX_BINS = 10_000
 
 #: Known sections and their keys.
 KNOWN_KEYS: dict[str, tuple[str, ...]] = {
@@ -54,7 +52,7 @@ class Manifest:
     pivot_mm : tuple[float, float, float]
         Hexapod rotation centre c in CPCS [mm] (METHOD.md §2); default (0, 0, 0).
     bins : int
-        K of Eq. 18 (1 ≤ K ≤ :data:`MAX_BINS`); default 20.
+        K of Eq. 18 (1 ≤ K ≤ :data:`pipelines.settings.MAX_BINS`); default 20.
     epsilon_mm : float or None
         ε of Eq. 19 [mm] (≥ 0); None = the RMS of the unweighted residuals (METHOD.md §4).
     baseline_stage : str or None
@@ -71,22 +69,6 @@ class Manifest:
 
 def _is_number(value: object) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
-
-
-def bins_problem(value: object) -> str | None:
-    """Why ``value`` cannot be K of Eq. 18, or None (the rule the manifest and the CLI share)."""
-    if not isinstance(value, int) or isinstance(value, bool):
-        return f"must be a whole number from 1 to {MAX_BINS}, got {value!r}"
-    if not 1 <= value <= MAX_BINS:
-        return f"must be from 1 to {MAX_BINS}, got {value}"
-    return None
-
-
-def epsilon_problem(value: object) -> str | None:
-    """Why ``value`` cannot be ε of Eq. 19 [mm], or None (shared by the manifest and the CLI)."""
-    if not _is_number(value) or not math.isfinite(value) or value < 0:  # type: ignore[operator, arg-type]
-        return f"must be a finite number ≥ 0 [mm], got {value!r}"
-    return None
 
 
 def _fail(message: str) -> InputError:
