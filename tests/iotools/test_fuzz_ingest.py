@@ -6,6 +6,7 @@ import contextlib
 import csv
 import importlib.util
 import io
+import os
 import tempfile
 from pathlib import Path
 from types import ModuleType
@@ -33,11 +34,12 @@ base_files = _kit().base_files
 write_files = _kit().write_files
 
 #: Examples per fuzz test: each reads a whole small dataset (≈ 30 ms); the three tests together
-#: stay well under 20 s on the 2-core machine.
-EXAMPLES = 60
+#: stay well under 20 s on the 2-core machine. A longer, random hunt:
+#: ``MICRODISP_FUZZ_EXAMPLES=2000 pytest tests/iotools/test_fuzz_ingest.py``.
+EXAMPLES = int(os.environ.get("MICRODISP_FUZZ_EXAMPLES", "60"))
 FUZZ = settings(
     max_examples=EXAMPLES,
-    derandomize=True,  # the same examples on every machine: CI-reproducible
+    derandomize="MICRODISP_FUZZ_EXAMPLES" not in os.environ,  # CI: the same examples everywhere
     deadline=None,
     database=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
