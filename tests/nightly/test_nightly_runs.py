@@ -348,3 +348,25 @@ def test_crash_in_the_middle_is_completed_by_the_next_run(
     assert len(keys) == 3 * 8  # three datasets, nothing duplicated
     done = [r for r in rows if r.status == "done"]
     assert sorted(r.dataset_id for r in done) == ["night-1", "night-2", "night-3"]
+
+
+@pytest.mark.parametrize("bad_id", [".", "..", "a/../..", "x" * 238])
+def test_an_id_that_cannot_name_a_folder_is_never_processed(
+    tmp_path: Path, make_dataset: Callable[..., Path], counting_process: Any, bad_id: str
+) -> None:
+    """Issue 12: id '.' or '..' made nightly copy the out folder into itself. The one id rule
+    (pipelines/iotools/ids.py) keeps such a delivery pending; the out folder is left alone."""
+    inbox, out = tmp_path / "inbox", tmp_path / "out"
+    make_dataset(inbox / "good", "night-1")
+    bad = make_dataset(inbox / "bad", "night-2")
+    (bad / "dataset.toml").write_text(f'[dataset]\nid = "{bad_id}"\n', encoding="utf-8")
+    summary = run(inbox, out, settings=FAST, process=counting_process, log=lambda _: None)
+    reasons = {d.path.name: (d.action, d.reason) for d in summary.datasets}
+    assert reasons["good"][0] == "process"
+    assert reasons["bad"][0] == "pending"
+    assert reasons["bad"][1].startswith("dataset.toml has no valid [dataset] id: it ")
+    assert "(rule: 1–237 characters" in reasons["bad"][1]
+    assert counting_process.calls == [inbox / "good"]
+    folders = sorted(p.name for p in out.iterdir() if p.is_dir() and not p.name.startswith("."))
+    assert folders == ["night-1"]  # nothing copied into the out folder, or beside it
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["inbox", "out"]
