@@ -204,3 +204,17 @@ def test_summary_escapes_ids_a_terminal_cannot_show(
     assert main([*argv, "--no-report"]) == 2
     out = capsys.readouterr().out
     assert re.search(r"^  =S2 +failed +registry: no valid row in sensors\.csv", out, re.M), out
+
+
+def test_validate_names_invalid_sensors_and_the_monitoring_fault(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert main(["validate", str(CORPUS / "overlapping_stages")]) == 2
+    out = capsys.readouterr().out
+    assert "  monitoring: WILL FAIL: file monitoring/stages.csv, column 'start', line 3" in out
+    assert main(["validate", str(CORPUS / "sensor_id_with_slash")]) == 2
+    out = capsys.readouterr().out
+    assert re.search(
+        r"^  S/2 +0 samples, 0 repeat\(s\)  WILL FAIL: no valid row in sensors", out, re.M
+    )
+    assert re.search(r"^  S2 +0 samples, 0 repeat\(s\)  WILL FAIL: not in sensors\.csv", out, re.M)

@@ -117,7 +117,17 @@ def _decode(data: bytes, relpath: str) -> str:
 
 def _header(text: str, relpath: str) -> list[str]:
     first = text.split("\n", 1)[0].rstrip("\r")
-    names = next(csv.reader([first]), [])
+    if "\r" in first:
+        raise InputError(
+            "a line ends with a bare carriage return (CR): save the file with LF or CR LF "
+            "line ends",
+            file=relpath,
+            line=1,
+        )
+    try:
+        names = next(csv.reader([first]), [])
+    except csv.Error as exc:
+        raise InputError(f"the header is not readable CSV ({exc})", file=relpath, line=1) from None
     if not names or not any(n.strip() for n in names):
         raise InputError("the file is empty: expected a header row of column names", file=relpath)
     seen: set[str] = set()
@@ -134,9 +144,12 @@ def _header(text: str, relpath: str) -> list[str]:
 
 def _ragged_line(text: str, width: int) -> tuple[int, int] | None:
     """Error path only: the first line whose field count differs from the header's."""
-    for number, row in enumerate(csv.reader(io.StringIO(text)), start=1):
-        if row and len(row) != width:
-            return number, len(row)
+    try:
+        for number, row in enumerate(csv.reader(io.StringIO(text)), start=1):
+            if row and len(row) != width:
+                return number, len(row)
+    except csv.Error:  # the caller reports the file as unreadable
+        return None
     return None
 
 
@@ -176,7 +189,7 @@ def parse_csv(data: bytes, relpath: str) -> pl.DataFrame:
         raise InputError(f"column name '{LINE}' is reserved", file=relpath, column=LINE, line=1)
     try:
         frame = pl.read_csv(io.BytesIO(text.encode("utf-8")), infer_schema=False)
-    except Exception as exc:  # polars raises several types for malformed CSV
+    except (Exception, pl.exceptions.PanicException) as exc:  # several types for malformed CSV
         ragged = _ragged_line(text, len(names))
         if ragged is not None:
             raise InputError(
@@ -192,7 +205,7 @@ def parse_parquet(data: bytes, relpath: str) -> pl.DataFrame:
     """Parquet bytes → a frame with a ``line`` column (row i gets line i + 2, as in CSV)."""
     try:
         frame = pl.read_parquet(io.BytesIO(data))
-    except Exception as exc:  # pyarrow/polars raise several types for corrupt Parquet
+    except (Exception, pl.exceptions.PanicException) as exc:  # several types for bad Parquet
         raise InputError(f"not a readable Parquet file ({exc})", file=relpath) from None
     if LINE in frame.columns:
         raise InputError(f"column name '{LINE}' is reserved", file=relpath, column=LINE)
@@ -316,7 +329,7 @@ def _parse_iso(text: pl.Series) -> pl.Series:
         subset = pl.select(pl.when(mask).then(text)).to_series()
         try:
             parsed = subset.str.to_datetime(strict=False, time_zone="UTC", time_unit="us")
-        except Exception:  # no format could be inferred from the first value
+        except (Exception, pl.exceptions.PanicException):  # no format could be inferred
             parsed = pl.Series([None] * len(text), dtype=pl.Datetime("us", "UTC"))
         parts.append(parsed)
     return pl.select(pl.coalesce(parts[0], parts[1])).to_series()

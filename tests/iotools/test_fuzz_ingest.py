@@ -4,6 +4,7 @@ raises InputError — never anything else. Crash cases it found are kept below a
 
 import contextlib
 import csv
+import datetime
 import importlib.util
 import io
 import os
@@ -11,6 +12,7 @@ import tempfile
 from pathlib import Path
 from types import ModuleType
 
+import polars as pl
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -196,10 +198,88 @@ def test_manifest_values(toml: dict[str, object]) -> None:
 @pytest.mark.parametrize(
     ("table", "content"),
     [
-        # placeholder list; filled with the fuzzer's finds
+        # csv.Error escaped from the header check: a bare CR before NUL
+        ("sensors.csv", b"\r\x00"),
+        # the same, as a file saved with old-Mac line ends
+        ("sensors.csv", b"sensor_id,positioner,range_min_mm,range_max_mm\rS1,a,0.5,4.5\r"),
     ],
 )
 def test_fuzzer_finds_stay_fixed(table: str, content: bytes) -> None:
     files: dict[str, str | bytes | None] = dict(base_files())
     files[table] = content
+    with tempfile.TemporaryDirectory() as folder:
+        root = write_files(Path(folder) / "ds", files)
+        with pytest.raises(
+            InputError, match=r"^file sensors\.csv, line 1: a line ends with a bare"
+        ):
+            read_dataset(root)
+
+
+PARQUET_VALUES = st.sampled_from(
+    ["int", "float", "half", "nan", "text", "bool", "null", "list", "date"]
+)
+
+
+def _column(kind: str, n: int, original: pl.Series) -> pl.Series:
+    name = original.name
+    if kind == "int":
+        return pl.Series(name, list(range(n)), dtype=pl.Int64)
+    if kind == "float":
+        return original.cast(pl.Float64, strict=False)
+    if kind == "half":
+        return pl.Series(name, [0.5] * n)
+    if kind == "nan":
+        return pl.Series(name, [float("nan")] * n)
+    if kind == "text":
+        return original.cast(pl.String)
+    if kind == "bool":
+        return pl.Series(name, [True] * n)
+    if kind == "null":
+        return pl.Series(name, [None] * n, dtype=pl.Null)
+    if kind == "list":
+        return pl.Series(name, [[1.0]] * n)
+    return pl.Series(name, [datetime.date(2026, 12, 1)] * n)
+
+
+@FUZZ
+@given(
+    kinds=st.lists(PARQUET_VALUES, min_size=10, max_size=10),
+    table=st.sampled_from(["calibration/poses", "sensors", "monitoring/distances"]),
+)
+def test_parquet_columns_of_any_type(kinds: list[str], table: str) -> None:
+    files: dict[str, str | bytes | None] = dict(base_files())
+    frame = pl.read_csv(io.StringIO(str(files[f"{table}.csv"])), infer_schema=False)
+    frame = pl.DataFrame(
+        [
+            _column(kind, frame.height, frame[c])
+            for kind, c in zip(kinds, frame.columns, strict=False)
+        ]
+        + [frame[c] for c in frame.columns[len(kinds) :]]
+    )
+    buffer = io.BytesIO()
+    frame.write_parquet(buffer)
+    files[f"{table}.csv"] = None
+    files[f"{table}.parquet"] = buffer.getvalue()
     ingest(files)
+
+
+@settings(max_examples=10, derandomize=True, deadline=None, database=None)
+@given(
+    cells=st.lists(CELLS, min_size=1, max_size=4),
+    table=st.sampled_from(["sensors.csv", "calibration/datum_holes.csv", "monitoring/stages.csv"]),
+)
+def test_a_run_over_hostile_cells_ends_cleanly(cells: list[str], table: str) -> None:
+    """End to end (no report): exit 0, 1 or 2 with a message, never an exception."""
+    from pipelines.run import run_dataset
+
+    files: dict[str, str | bytes | None] = dict(base_files())
+    rows = rows_of(str(files[table]))
+    for k, cell in enumerate(cells):
+        row = rows[1 + k % (len(rows) - 1)]
+        row[k % len(row)] = cell
+    files[table] = text_of(rows)
+    with tempfile.TemporaryDirectory() as folder:
+        root = write_files(Path(folder) / "ds", files)
+        outcome = run_dataset(root, Path(folder) / "out")
+    assert outcome.exit_code in (0, 1, 2)
+    assert outcome.message
