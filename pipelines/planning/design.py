@@ -56,7 +56,6 @@ TILT_GRID_POINTS = 9  # per tilt axis, ends included
 READING_LEVELS = 7  # candidate readings per tilt, ends included
 SPOT_BLEND_STEPS = 20  # λ grid of build_poses
 DEFAULT_SPREAD_FRACTION = 0.2
-_BISECTION_STEPS = 60
 
 
 @dataclass(frozen=True)
@@ -179,44 +178,24 @@ def robust_reading_interval(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Per tilt, the nominal readings [lo, hi] whose bounds stay inside the window [mm].
 
-    The bounds of kinematics.reading_bounds_mm increase monotonically with the nominal
-    reading at a fixed tilt, so each end is found by bisection on the nominal reading. NaN
-    where no reading fits.
+    A pose that reads δ for the nominal has N = δ |D_0| in kinematics.reading_bounds_mm's terms
+    (sign folded), and its readings over the error ball are (δ |D_0| ± r) / d for d in
+    {d_small, d_large}, each linear in δ with a positive slope. So the bounds stay inside
+    [w_lo, w_hi] exactly when δ ≥ max_d (w_lo d + r) / |D_0| and δ ≤ min_d (w_hi d − r) / |D_0|
+    (closed form; checked against reading_bounds_mm by the tests). NaN where no reading fits.
     """
     normals, _ = pose_planes(nominal.plane0, angles_deg, np.zeros_like(angles_deg), pivot_mm)
     window_low, window_high = limits.window_mm
-    along = normals @ nominal.direction
-    origin_part = normals @ nominal.origin_mm
-
-    def bounds(target: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        offsets = -(origin_part + target * along)  # the plane offset that reads `target`
-        return reading_bounds_mm(
-            normals,
-            offsets,
-            nominal.origin_mm,
-            nominal.direction,
-            limits.origin_error_mm,
-            limits.direction_error_deg,
-        )
-
-    span = window_high - window_low
-    lo_a = np.full(normals.shape[0], window_low - span)
-    lo_b = np.full(normals.shape[0], window_high)
-    hi_a = np.full(normals.shape[0], window_low)
-    hi_b = np.full(normals.shape[0], window_high + span)
-    for _ in range(_BISECTION_STEPS):
-        middle = 0.5 * (lo_a + lo_b)
-        low, _ = bounds(middle)
-        inside = low >= window_low
-        lo_b = np.where(inside, middle, lo_b)
-        lo_a = np.where(inside, lo_a, middle)
-        middle = 0.5 * (hi_a + hi_b)
-        _, high = bounds(middle)
-        inside = high <= window_high
-        hi_a = np.where(inside, middle, hi_a)
-        hi_b = np.where(inside, hi_b, middle)
-    low_end, high_end = lo_b, hi_a
-    ok = high_end >= low_end
+    along = np.abs(normals @ nominal.direction)  # |D_0|
+    angle = np.arccos(np.clip(along, 0.0, 1.0))
+    theta = np.radians(limits.direction_error_deg)
+    d_small = np.cos(np.minimum(angle + theta, np.pi / 2))
+    d_large = np.cos(np.maximum(angle - theta, 0.0))
+    r = limits.origin_error_mm
+    with np.errstate(divide="ignore", invalid="ignore"):
+        low_end = np.maximum(window_low * d_small + r, window_low * d_large + r) / along
+        high_end = np.minimum(window_high * d_small - r, window_high * d_large - r) / along
+    ok = (high_end >= low_end) & (d_small > 0.0) & np.isfinite(low_end) & np.isfinite(high_end)
     return np.where(ok, low_end, np.nan), np.where(ok, high_end, np.nan)
 
 

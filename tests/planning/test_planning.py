@@ -431,3 +431,18 @@ def test_design_stays_near_optimal_with_a_nominal_1mm_2deg_off(cap_deg: float) -
             (log_det(plan.poses, origin, direction) - log_det(best.poses, origin, direction)) / 5
         )
         assert efficiency >= D_EFFICIENCY_MIN
+
+
+def test_robust_reading_interval_ends_put_the_bounds_on_the_window_edges() -> None:
+    from pipelines.planning.design import robust_reading_interval, tilt_grid
+
+    nominal = _nominal()
+    limits = PlanLimits(max_tilt_deg=3.0, origin_error_mm=0.7, direction_error_deg=1.5)
+    tilts = tilt_grid(3.0, 5)
+    low, high = robust_reading_interval(tilts, nominal, limits, PIVOT_MM)
+    normals, _ = pose_planes(nominal.plane0, tilts, np.zeros_like(tilts), PIVOT_MM)
+    along = normals @ nominal.direction
+    for target, edge, side in ((low, limits.window_mm[0], 0), (high, limits.window_mm[1], 1)):
+        offsets = -(normals @ nominal.origin_mm + target * along)  # the plane reading `target`
+        bounds = reading_bounds_mm(normals, offsets, nominal.origin_mm, nominal.direction, 0.7, 1.5)
+        np.testing.assert_allclose(bounds[side], edge, atol=1e-9)
