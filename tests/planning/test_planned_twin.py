@@ -69,7 +69,7 @@ def test_planned_loop_reaches_the_issue_targets_at_3_degrees(tmp_path: Path) -> 
         assert main(["simulate", str(acquired), *args, "--plan", str(plan)]) == 0
         out = tmp_path / "rp"
         assert main(["run", str(acquired), "--out", str(out), "--no-prefect", "--no-report"]) == 0
-        errors.append(_errors(out / "planning", tmp_path / f"a{seed}.truth.json"))
+        errors.append(_errors(out / "planning-planned", tmp_path / f"a{seed}.truth.json"))
     rms = np.sqrt(np.mean(np.vstack(errors) ** 2, axis=0))
     assert np.all(rms[:3] <= O_RMS_LIMIT_UM), rms
     assert rms[3] <= T_RMS_LIMIT_DEG, rms
