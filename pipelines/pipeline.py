@@ -156,7 +156,7 @@ def quarantine_hint(dataset: Dataset, sensor_id: str) -> str:
 def calibrate_job(
     dataset: Dataset, job: CalibrationJob, settings: ResolvedSettings
 ) -> CalibrationResult | Failure:
-    """Calibrate one sensor × repeat × method (METHOD.md §3–4)."""
+    """Calibrate one sensor × repeat × method (method.md §3–4)."""
 
     def work() -> CalibrationResult:
         spec = dataset.sensors[job.sensor_id]
@@ -184,7 +184,7 @@ def calibrate_job(
 
 
 def register_sensor(dataset: Dataset, sensor_id: str) -> Registration | Failure | None:
-    """CPCS → WCS for one sensor's station (METHOD.md §5); None without tracker data."""
+    """CPCS → WCS for one sensor's station (method.md §5); None without tracker data."""
     if dataset.holes_cpcs is None or dataset.holes_wcs is None:
         return None
 
@@ -267,7 +267,7 @@ def assess_accuracy(
     params: SensorParameters,
     settings: ResolvedSettings,
 ) -> AccuracyOutcome | Failure:
-    """Signed projection errors on CMM validation planes, or k-fold hold-out (METHOD.md §7)."""
+    """Signed projection errors on CMM validation planes, or k-fold hold-out (method.md §7)."""
 
     def work() -> AccuracyOutcome:
         readings = validation_readings(dataset, params.sensor_id)
@@ -338,7 +338,7 @@ class MonitoringOutcome:
 def monitor_sensor(
     dataset: Dataset, params: SensorParameters, settings: ResolvedSettings
 ) -> MonitoringOutcome | Failure | None:
-    """3-D displacements D = (δ − δ_ref) t^W and the stage summary (METHOD.md §6)."""
+    """3-D displacements D = (δ − δ_ref) t^W and the stage summary (method.md §6)."""
     if dataset.monitoring_distances is None or not dataset.stages:
         return None
     stream = dataset.monitoring_distances.filter(pl.col("sensor_id") == params.sensor_id).sort(
@@ -402,7 +402,7 @@ class RunRecord:
         ]
 
     def withdraw(self, sensor_ids: set[str]) -> None:
-        """Remove failed sensors' partial results: DATASET.md says their results are absent."""
+        """Remove failed sensors' partial results: dataset.md says their results are absent."""
         self.calibrations = {k: v for k, v in self.calibrations.items() if k[0] not in sensor_ids}
         self.registrations = {k: v for k, v in self.registrations.items() if k not in sensor_ids}
         self.parameters = {k: v for k, v in self.parameters.items() if k[0] not in sensor_ids}

@@ -154,7 +154,7 @@ def run_dataset(
     progress: Progress | None = None,
     render: Callable[[Path], Any] | None = None,
 ) -> RunOutcome:
-    """Process one dataset folder into ``out_dir / <dataset id>`` (DATASET.md results contract).
+    """Process one dataset folder into ``out_dir / <dataset id>`` (dataset.md results contract).
 
     The stages, in order, each a function below: :func:`ingest`, :func:`validate`,
     :func:`calibrate`, :func:`register`, :func:`accuracy`, :func:`monitoring`, :func:`decide`,
@@ -163,7 +163,7 @@ def run_dataset(
     Parameters
     ----------
     dataset_dir : Path
-        The dataset folder (DATASET.md layout).
+        The dataset folder (dataset.md layout).
     out_dir : Path
         Where the results folder is created (default in the CLI: ``reports/``).
     settings : RunSettings, optional
@@ -544,7 +544,7 @@ def sensor_status(dataset: Dataset, record: RunRecord) -> dict[str, str]:
 
 
 def write_results(folder: Path, dataset: Dataset, record: RunRecord) -> list[dict[str, Any]]:
-    """The results tables of DATASET.md, the details for the report, and the quarantine.
+    """The results tables of dataset.md, the details for the report, and the quarantine.
 
     Returns the quarantine entries for run.json.
     """
@@ -568,7 +568,7 @@ def run_json(
     quarantine: list[dict[str, Any]],
     results_dir: Path,
 ) -> dict[str, Any]:
-    """The run record (DATASET.md: run.json), schema in docs/INTERNAL_API.md."""
+    """The run record (dataset.md: run.json), schema in docs/INTERNAL_API.md."""
     sensors: dict[str, Any] = {}
     removed = removed_before_fit(dataset)
     for sid in status:

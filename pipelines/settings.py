@@ -6,7 +6,7 @@ from typing import Any
 
 DEFAULT_BINS = 20  # K of Eq. 18, as in the paper's Fig. 7
 DEFAULT_SETTLED_FRACTION = (
-    0.25  # final part of a stage whose median gives "D (Aft.)" (METHOD.md §6)
+    0.25  # final part of a stage whose median gives "D (Aft.)" (method.md §6)
 )
 DEFAULT_TOLERANCE_UM = 76.0  # tooling-inspection requirement quoted by the paper
 DEFAULT_HOLDOUT_FOLDS = 5
@@ -47,7 +47,7 @@ class RunSettings:
     bins : int | None
         K of Eq. 18 [-].
     epsilon_mm : float | None
-        ε of Eq. 19 [mm]; None = RMS of the unweighted residuals of the same run (METHOD.md §4).
+        ε of Eq. 19 [mm]; None = RMS of the unweighted residuals of the same run (method.md §4).
     pivot_mm : tuple[float, float, float] | None
         Hexapod rotation centre in CPCS [mm].
     baseline_stage : str | None

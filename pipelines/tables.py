@@ -1,7 +1,7 @@
-"""Turn a run's in-memory results into the tables of DATASET.md's results contract.
+"""Turn a run's in-memory results into the tables of dataset.md's results contract.
 
 Every table is built with its full header even when it has no rows, so a results file whose input is
-absent is still written with its header (DATASET.md).
+absent is still written with its header (dataset.md).
 """
 
 from __future__ import annotations
@@ -151,7 +151,7 @@ def removed_before_fit(dataset: Dataset) -> dict[tuple[str, int], int]:
 
 
 def calibration_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
-    """One row per sensor × repeat × method × frame (DATASET.md).
+    """One row per sensor × repeat × method × frame (dataset.md).
 
     ``n_filtered`` counts the samples of that run removed before the fit: quarantined by ingest
     (outside the sensor's range, NaN, duplicates, ...) or range-filtered by the calibration itself.

@@ -1,4 +1,4 @@
-"""One module per table of DATASET.md: columns, dtypes, units and row rules (dataframely).
+"""One module per table of dataset.md: columns, dtypes, units and row rules (dataframely).
 
 Each module exposes ``SPEC`` (a :class:`schemas._spec.TableSpec`), its dataframely schema class and
 ``UNITS``. :data:`TABLES` maps a table's stem (``calibration/poses``) to its spec.

@@ -1,6 +1,6 @@
 """What every table module of ``schemas`` declares: a :class:`TableSpec`.
 
-A table module describes one table of DATASET.md: where it lives, its columns with dtypes and units
+A table module describes one table of dataset.md: where it lives, its columns with dtypes and units
 (a dataframely schema plus a ``UNITS`` mapping), which columns are optional (and their defaults),
 its key (unique; the first occurrence is kept), and short human names for each row rule, which
 become the quarantine rule names. Cross-table rules (a pose's sensor_id must exist in sensors.csv,

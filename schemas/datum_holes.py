@@ -1,4 +1,4 @@
-"""calibration/datum_holes.csv: datum holes on the end effector, CPCS (METHOD.md §5)."""
+"""calibration/datum_holes.csv: datum holes on the end effector, CPCS (method.md §5)."""
 
 import dataframely as dy
 

@@ -1,4 +1,4 @@
-"""monitoring/distances.csv: the online monitoring stream (DATASET.md, METHOD.md §6).
+"""monitoring/distances.csv: the online monitoring stream (dataset.md, method.md §6).
 
 The file's ``time`` column is an ISO-8601 timestamp or seconds (float); ingest turns it into
 ``time_s`` [s] (seconds since 1970-01-01 UTC for timestamps; naive timestamps are read as UTC).

@@ -1,4 +1,4 @@
-"""calibration/plane.csv: the calibration plane at pose 0 in CPCS (DATASET.md, METHOD.md §2).
+"""calibration/plane.csv: the calibration plane at pose 0 in CPCS (dataset.md, method.md §2).
 
 n · p + d = 0 at any non-zero scale (ingest divides by ‖n‖). One row, or one row per station with
 a ``sensor_id`` column.

@@ -1,4 +1,4 @@
-"""calibration/poses.csv: the pose–distance log (DATASET.md, METHOD.md §2).
+"""calibration/poses.csv: the pose–distance log (dataset.md, method.md §2).
 
 One row per sample: the hexapod pose (α, β, γ [deg] applied before l, m, n [mm]) and the sensor's
 reading δ [mm] at that pose. ``repeat`` is optional (default 0); (sensor_id, repeat, sample) is

@@ -1,6 +1,6 @@
-"""sensors.csv: the sensor registry (DATASET.md).
+"""sensors.csv: the sensor registry (dataset.md).
 
-One row per sensor. ``range_min_mm``/``range_max_mm`` are the measurable window [mm] (METHOD.md §4:
+One row per sensor. ``range_min_mm``/``range_max_mm`` are the measurable window [mm] (method.md §4:
 readings outside it are excluded); the nominal O/t columns are an optional starting guess in CPCS.
 """
 

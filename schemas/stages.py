@@ -1,4 +1,4 @@
-"""monitoring/stages.csv: assembly stages, in order, not overlapping (DATASET.md, METHOD.md §6).
+"""monitoring/stages.csv: assembly stages, in order, not overlapping (dataset.md, method.md §6).
 
 ``start`` and ``end`` have the same time type as monitoring/distances.csv's ``time``; ingest turns
 them into ``start_s``/``end_s`` [s]. Stages are structural: a bad stage row is an input error, not

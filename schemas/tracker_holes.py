@@ -1,6 +1,6 @@
 """tracker/datum_holes.csv: the datum holes measured by the laser tracker in WCS, per station.
 
-(DATASET.md, METHOD.md §5.) ``u_mm`` is the optional standard uncertainty of a point [mm]; the
+(dataset.md, method.md §5.) ``u_mm`` is the optional standard uncertainty of a point [mm]; the
 registration weights each hole by 1/u². (sensor_id, hole_id) is unique; every hole_id must also be
 in calibration/datum_holes.csv and every sensor_id in sensors.csv (checked in iotools).
 """

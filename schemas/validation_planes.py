@@ -1,4 +1,4 @@
-"""validation/planes.csv: CMM-measured planes of the accuracy test, CPCS (DATASET.md, METHOD.md §7).
+"""validation/planes.csv: CMM-measured planes of the accuracy test, CPCS (dataset.md, method.md §7).
 
 n · p + d = 0 at any non-zero scale; ingest divides by ‖n‖. (sensor_id, pose_id) is unique.
 """

@@ -1,4 +1,4 @@
-"""validation/readings.csv: readings taken at the validation planes (DATASET.md, METHOD.md §7).
+"""validation/readings.csv: readings taken at the validation planes (dataset.md, method.md §7).
 
 One or more readings δ [mm] per (sensor_id, pose_id); the pair must exist in validation/planes.csv
 and δ must lie in the sensor's window (checked in iotools).

@@ -1,4 +1,4 @@
-"""The ``microdisp`` command: help a newcomer can follow, exit codes as DATASET.md says."""
+"""The ``microdisp`` command: help a newcomer can follow, exit codes as dataset.md says."""
 
 import json
 import subprocess

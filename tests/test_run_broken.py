@@ -113,7 +113,7 @@ def test_bad_sensor_fails_alone(case: str, failed: str, message: str, tmp_path: 
 
 def test_registration_failure_keeps_the_cpcs_calibration_in_run_json(tmp_path: Path) -> None:
     outcome = run("two_datum_holes", tmp_path)
-    assert "S2" not in calibrated_sensors(outcome, "cpcs")  # DATASET.md: failed → absent
+    assert "S2" not in calibrated_sensors(outcome, "cpcs")  # dataset.md: failed → absent
     assert "S2" not in calibrated_sensors(outcome, "wcs")
     kept = run_record(outcome)["sensors"]["S2"]["cpcs_result"]
     assert set(kept) == {"weighted", "unweighted"}

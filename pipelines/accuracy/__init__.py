@@ -1,4 +1,4 @@
-"""Projection errors, box statistics, hold-out accuracy and repeatability (METHOD.md §7).
+"""Projection errors, box statistics, hold-out accuracy and repeatability (method.md §7).
 
 numpy only: never imports polars or prefect, never touches files.
 """

@@ -1,4 +1,4 @@
-"""Box-plot statistics of errors (METHOD.md §7, the paper's Fig. 9 and Table 3)."""
+"""Box-plot statistics of errors (method.md §7, the paper's Fig. 9 and Table 3)."""
 
 from dataclasses import dataclass
 

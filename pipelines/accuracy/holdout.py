@@ -1,4 +1,4 @@
-"""k-fold hold-out accuracy when there are no validation planes (METHOD.md §7)."""
+"""k-fold hold-out accuracy when there are no validation planes (method.md §7)."""
 
 import math
 from typing import Any
@@ -60,7 +60,8 @@ def holdout_errors_um(
     CalibrationError, ObservabilityError
         From ``calibrate`` when a training set cannot be fitted (propagated, not hidden).
     """
-    if isinstance(folds, bool) or not isinstance(folds, int | np.integer) or folds < 2:
+    given: object = folds  # checked as whatever a caller passed at run time
+    if isinstance(given, bool) or not isinstance(given, int | np.integer) or folds < 2:
         raise ValueError(f"folds must be an integer ≥ 2, got {folds!r}")
     normal_array = np.asarray(normals, dtype=np.float64)
     offsets = np.asarray(offsets_mm, dtype=np.float64)

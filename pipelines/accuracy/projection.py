@@ -1,4 +1,4 @@
-"""Signed projection errors of calibrated readings onto measured planes (METHOD.md §7)."""
+"""Signed projection errors of calibrated readings onto measured planes (method.md §7)."""
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -55,4 +55,4 @@ def projection_errors_um(
         )
     points_mm = origin + delta[:, np.newaxis] * t  # P = O + δ t  (Eq. 4)
     errors_mm: NDArray[np.float64] = np.einsum("ij,ij->i", normal_array, points_mm) + offsets
-    return errors_mm * UM_PER_MM  # e = n · P + d  (METHOD.md §7)
+    return errors_mm * UM_PER_MM  # e = n · P + d  (method.md §7)

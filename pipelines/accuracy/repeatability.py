@@ -1,4 +1,4 @@
-"""Repeatability of O and t over repeated calibration runs (METHOD.md §7, the paper's Table 2)."""
+"""Repeatability of O and t over repeated calibration runs (method.md §7, the paper's Table 2)."""
 
 import math
 from dataclasses import dataclass

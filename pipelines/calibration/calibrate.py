@@ -56,7 +56,7 @@ def calibrate(
         K of Eq. 18.
     epsilon_mm : float, optional
         ε of Eq. 19 [mm]; None means the RMS of the unweighted residuals of the same samples
-        (METHOD.md §4). Ignored by "unweighted".
+        (method.md §4). Ignored by "unweighted".
     seed : (origin_mm (3,), direction (3,)), optional
         Nominal start instead of the linear solution of Eq. 15.
     settings : SolverSettings, optional

@@ -1,4 +1,4 @@
-"""Can these poses determine O and t? (METHOD.md §3: at least five distinct poses that tilt the
+"""Can these poses determine O and t? (method.md §3: at least five distinct poses that tilt the
 plane about two axes and move it along its normal.) Each check names what is missing."""
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""The calibration plane at every hexapod pose (Eq. 6, Eq. 13 with a pivot; METHOD.md §2)."""
+"""The calibration plane at every hexapod pose (Eq. 6, Eq. 13 with a pivot; method.md §2)."""
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray

@@ -1,4 +1,4 @@
-"""Starting point of the fit: the linear least-squares solution of Eq. 15 (METHOD.md §4)."""
+"""Starting point of the fit: the linear least-squares solution of Eq. 15 (method.md §4)."""
 
 import numpy as np
 from numpy.typing import NDArray

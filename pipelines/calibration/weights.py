@@ -1,4 +1,4 @@
-"""Histogram weights λ_i of Eq. 18 (METHOD.md §4)."""
+"""Histogram weights λ_i of Eq. 18 (method.md §4)."""
 
 from dataclasses import dataclass
 
@@ -45,7 +45,8 @@ def histogram_weights(delta_mm: ArrayLike, bins: int = 20) -> HistogramWeights:
         raise ValueError(f"delta_mm must be a non-empty 1-D array, got shape {delta.shape}")
     if not np.all(np.isfinite(delta)):
         raise ValueError("delta_mm contains NaN or infinite readings")
-    if isinstance(bins, bool) or not isinstance(bins, int | np.integer) or bins < 1:
+    given: object = bins  # checked as whatever a caller passed at run time
+    if isinstance(given, bool) or not isinstance(given, int | np.integer) or bins < 1:
         raise ValueError(f"bins must be a positive integer, got {bins!r}")
     edges = np.histogram_bin_edges(delta, bins=int(bins), range=(delta.min(), delta.max()))
     # Bin index of every sample; the last edge belongs to the last bin (numpy.histogram rule).

@@ -5,9 +5,9 @@
     microdisp run data/twin --out reports                      # calibrate ... report
     microdisp report reports/<dataset id>                      # re-render the report only
 
-Exit codes: 0 every sensor succeeded, 2 some sensors (or the monitoring) failed (the others are
-written and run.json says why), 1 nothing could be done (an unreadable dataset, an unusable --out,
-an unreachable Prefect API) or a usage error. No traceback reaches the user: an unexpected error
+Exit codes (docs/dataset.md): 0 every sensor succeeded, 2 some sensors (or the monitoring) failed
+(the others are written and run.json says why), 1 nothing could be done (an unreadable dataset, an
+unusable --out, an unreachable Prefect API) or a usage error. No traceback reaches the user: an unexpected error
 is one line (``-v`` logs its traceback).
 
 Layout: one module per command under ``pipelines/cli/`` (``run.py``, ``validate.py`` ...). Each

@@ -30,9 +30,9 @@ def register(sub: Any) -> None:
         "run",
         help="calibrate every sensor of a dataset folder and write its results and report",
         description=(
-            "Ingest a dataset folder (see DATASET.md), calibrate every sensor × repeat with the "
-            "weighted (Eqs. 16–22) and unweighted methods, register to WCS, assess accuracy, "
-            "summarise monitoring per assembly stage, and write <out>/<dataset id>/ with "
+            "Ingest a dataset folder (format: docs/dataset.md), calibrate each sensor × repeat "
+            "with the weighted (Eqs. 16–22) and unweighted methods, register to WCS, assess "
+            "accuracy, summarise monitoring per assembly stage, and write <out>/<dataset id>/ with "
             "calibration.csv, accuracy.csv, repeatability.csv, monitoring.csv, run.json, "
             "report.html and report.pdf."
         ),

@@ -1,4 +1,4 @@
-"""Planes n · p + d = 0 in CPCS, their transport by the hexapod (METHOD.md §2), and plane fits."""
+"""Planes n · p + d = 0 in CPCS, their transport by the hexapod (method.md §2), and plane fits."""
 
 from dataclasses import dataclass
 
@@ -25,7 +25,7 @@ class Plane:
 
     @classmethod
     def from_coefficients(cls, normal: ArrayLike, offset_mm: float) -> "Plane":
-        """Normalise a plane given at any non-zero scale (METHOD.md §2)."""
+        """Normalise a plane given at any non-zero scale (method.md §2)."""
         n = np.asarray(normal, dtype=np.float64).reshape(-1)
         if n.shape != (3,) or not np.all(np.isfinite(n)):
             raise ValueError(f"plane normal must be 3 finite numbers, got {n!r}")
@@ -47,7 +47,7 @@ def transport_plane(
     translations_mm: ArrayLike,
     pivot_mm: ArrayLike = (0.0, 0.0, 0.0),
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The plane at every pose i (Eq. 13 with a pivot, METHOD.md §2).
+    """The plane at every pose i (Eq. 13 with a pivot, method.md §2).
 
     Points move as p_i = R (p_0 − c) + c + T, so
     n_i = R n_0 and d_i = d_0 + n_0 · c − n_i · (c + T).

@@ -1,4 +1,4 @@
-"""Rigid transforms x ↦ R x + T (no scale) and their weighted least-squares fit (METHOD.md §5).
+"""Rigid transforms x ↦ R x + T (no scale) and their weighted least-squares fit (method.md §5).
 
 The fit is the weighted Kabsch/Umeyama solution without scale: weighted centroids, SVD of the
 weighted cross-covariance of the centred point sets, and the reflection fixed so that det R = +1.
@@ -152,7 +152,7 @@ def fit_rigid(
     """Weighted least-squares rigid transform mapping source points onto target points.
 
     Minimises Σ w_i ‖R s_i + T − q_i‖² over rotations R (det R = +1) and translations T
-    (METHOD.md §5; Kabsch/Umeyama without scale):
+    (method.md §5; Kabsch/Umeyama without scale):
 
     1. weighted centroids s̄ = Σ w_i s_i / Σ w_i, q̄ likewise;
     2. H = Σ w_i (s_i − s̄)(q_i − q̄)ᵀ = U S Vᵀ;

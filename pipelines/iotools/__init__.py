@@ -1,6 +1,6 @@
 """The only code that reads dataset files and reads or writes result files.
 
-- :func:`read_dataset` — a dataset folder (DATASET.md) → :class:`Dataset`; structural faults raise
+- :func:`read_dataset` — a dataset folder (dataset.md) → :class:`Dataset`; structural faults raise
   :class:`~pipelines.errors.InputError`, bad rows go to :attr:`Dataset.quarantine`.
 - :func:`dataset_content_hash` — the same content hash, without parsing any table.
 - Results: :func:`write_table`, :func:`write_json`, :func:`write_quarantine`,

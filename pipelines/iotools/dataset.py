@@ -1,9 +1,9 @@
-"""read_dataset: a dataset folder (DATASET.md) → a validated, typed :class:`Dataset`.
+"""read_dataset: a dataset folder (dataset.md) → a validated, typed :class:`Dataset`.
 
 Structural faults raise :class:`~pipelines.errors.InputError`; bad rows are excluded and kept in
 :attr:`Dataset.quarantine`. Row checks, in order: the table's own rules (:mod:`schemas`) →
 duplicate key (first occurrence kept) → unknown sensor_id → readings outside the sensor's window
-[range_min_mm, range_max_mm] (METHOD.md §4, the paper's filter module). Because that window is
+[range_min_mm, range_max_mm] (method.md §4, the paper's filter module). Because that window is
 applied at ingest, the calibration receives only in-range poses.
 """
 
@@ -404,7 +404,7 @@ def _unregistered(
 
 
 def read_dataset(path: str | Path) -> Dataset:
-    """Read, validate and normalise a dataset folder (DATASET.md).
+    """Read, validate and normalise a dataset folder (dataset.md).
 
     Parameters
     ----------

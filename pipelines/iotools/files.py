@@ -1,6 +1,6 @@
 """Which files of a dataset folder are inputs, and their content hash.
 
-The choice is made from file *names* only (DATASET.md: Parquet wins over CSV; plane.csv over
+The choice is made from file *names* only (dataset.md: Parquet wins over CSV; plane.csv over
 plane_points.csv over a point cloud), so :func:`dataset_content_hash` can hash exactly the files
 :func:`pipelines.iotools.read_dataset` reads without parsing any table.
 

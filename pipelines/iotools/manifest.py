@@ -1,4 +1,4 @@
-"""dataset.toml: the manifest of a dataset (DATASET.md). Read with tomllib; unknown keys warn."""
+"""dataset.toml: the manifest of a dataset (dataset.md). Read with tomllib; unknown keys warn."""
 
 import math
 import re
@@ -50,11 +50,11 @@ class Manifest:
     description : str
         Free text ("" when absent), at most :data:`MAX_TEXT_LENGTH` characters.
     pivot_mm : tuple[float, float, float]
-        Hexapod rotation centre c in CPCS [mm] (METHOD.md §2); default (0, 0, 0).
+        Hexapod rotation centre c in CPCS [mm] (method.md §2); default (0, 0, 0).
     bins : int
         K of Eq. 18 (1 ≤ K ≤ :data:`pipelines.settings.MAX_BINS`); default 20.
     epsilon_mm : float or None
-        ε of Eq. 19 [mm] (≥ 0); None = the RMS of the unweighted residuals (METHOD.md §4).
+        ε of Eq. 19 [mm] (≥ 0); None = the RMS of the unweighted residuals (method.md §4).
     baseline_stage : str or None
         The monitoring baseline stage; None = the first stage in time.
     """

@@ -1,6 +1,6 @@
 """Results I/O: tables, JSON, the quarantine, an atomic results folder, and reading it back.
 
-The layout is DATASET.md's "Results" plus docs/INTERNAL_API.md "The results folder".
+The layout is dataset.md's "Results" plus docs/INTERNAL_API.md "The results folder".
 """
 
 import json
@@ -293,7 +293,7 @@ def _is_numeric_name(name: str) -> bool:
 
 
 def _cast_extra(series: pl.Series) -> pl.Series:
-    """An extra column (kept, per DATASET.md): numeric when every value parses, else text."""
+    """An extra column (kept, per dataset.md): numeric when every value parses, else text."""
     if series.dtype.is_numeric() or series.dtype == pl.Boolean:
         return series
     try:

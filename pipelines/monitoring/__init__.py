@@ -1,4 +1,4 @@
-"""Reading streams → 3-D microdisplacements and per-stage summaries (METHOD.md §6).
+"""Reading streams → 3-D microdisplacements and per-stage summaries (method.md §6).
 
 numpy only: never imports polars or prefect, never touches files.
 """

@@ -1,4 +1,4 @@
-"""Reading streams → 3-D displacements and per-stage summaries (METHOD.md §6, paper Section 5.3).
+"""Reading streams → 3-D displacements and per-stage summaries (method.md §6, paper Section 5.3).
 
 For a sensor with calibrated direction t^W and a reference reading δ_ref (the median of the
 baseline stage), the measured point moves by D(τ) = (δ(τ) − δ_ref) t^W. Per assembly stage the
@@ -160,7 +160,7 @@ def _check_stream(
 def displacements_um(
     delta_mm: ArrayLike, delta_ref_mm: float, direction: ArrayLike
 ) -> NDArray[np.float64]:
-    """3-D displacement of the measured point per reading (METHOD.md §6).
+    """3-D displacement of the measured point per reading (method.md §6).
 
     Parameters
     ----------
@@ -191,7 +191,7 @@ def summarise_monitoring(
     baseline_stage: str | None = None,
     settled_fraction: float = 0.25,
 ) -> MonitoringResult:
-    """Per-stage d (Dur.) and D (Aft.) of one sensor's reading stream (METHOD.md §6, Table 4).
+    """Per-stage d (Dur.) and D (Aft.) of one sensor's reading stream (method.md §6, Table 4).
 
     Parameters
     ----------

@@ -14,7 +14,7 @@ exceeds
     threshold_t_deg = max(floor_t_deg, k · f · s_t_deg)
 
 - s_x, s_y, s_z [µm] and s_t_deg are the single-calibration repeatability standard deviations
-  (METHOD.md §7, repeatability.csv), pooled over tonight and the same N earlier runs, each
+  (method.md §7, repeatability.csv), pooled over tonight and the same N earlier runs, each
   weighted by its degrees of freedom (n_repeats − 1). s_o_um is the root of the trace of O's
   covariance, which a rotation of the frame leaves unchanged, so it serves CPCS and WCS alike.
 - f = max(1, sqrt(1/r_tonight + c/R_reference)), with R the repeats behind the reference (the

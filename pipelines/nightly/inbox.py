@@ -1,6 +1,6 @@
 """Find dataset folders in an inbox and decide which are ready to process.
 
-A dataset folder is a folder with ``dataset.toml`` directly inside (DATASET.md). Readiness rules
+A dataset folder is a folder with ``dataset.toml`` directly inside (dataset.md). Readiness rules
 (docs/operations.md):
 
 - ``settle`` (default): the manifest parses and names a valid id, the required files exist, and
@@ -29,7 +29,7 @@ from pipelines.nightly.settings import READY_MARKER, NightlySettings
 
 MANIFEST = "dataset.toml"
 
-# DATASET.md: required tables, each as CSV or Parquet; the plane as plane.* or plane_points.*.
+# dataset.md: required tables, each as CSV or Parquet; the plane as plane.* or plane_points.*.
 _REQUIRED_TABLES: tuple[tuple[str, ...], ...] = (
     ("sensors",),
     ("calibration/poses",),
@@ -150,7 +150,7 @@ def read_dataset_id(folder: Path) -> str:
 
 
 def missing_required_files(folder: Path) -> list[str]:
-    """Required tables of DATASET.md that are absent (as ``stem.csv|parquet``)."""
+    """Required tables of dataset.md that are absent (as ``stem.csv|parquet``)."""
     missing: list[str] = []
     for alternatives in _REQUIRED_TABLES:
         if not any(

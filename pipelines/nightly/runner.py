@@ -264,7 +264,7 @@ def _drift(
     for record in records:
         if record.status != "ok" or record.method not in settings.drift_methods:
             continue
-        assert record.method is not None and record.frame is not None  # ok rows carry both
+        assert record.frame is not None  # ok rows carry a method and a frame
         history = registry.history(
             record.sensor_id,
             record.method,

@@ -1,4 +1,4 @@
-"""CPCS → WCS registration from datum holes measured by a laser tracker (METHOD.md §5).
+"""CPCS → WCS registration from datum holes measured by a laser tracker (method.md §5).
 
 numpy only: never imports polars or prefect, never touches files.
 """

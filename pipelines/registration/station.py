@@ -1,4 +1,4 @@
-"""Registration of one station, CPCS → WCS, from datum holes (METHOD.md §5, paper Section 4).
+"""Registration of one station, CPCS → WCS, from datum holes (method.md §5, paper Section 4).
 
 The datum holes of the calibration end effector are known in CPCS; at each sensor's station the
 laser tracker measures them in WCS. A rigid transform (R_w, T_w) without scale is fitted by
@@ -85,7 +85,7 @@ def register_station(
     hole_ids : sequence of str, length n
         Unique hole names, kept for the residual table.
     u_mm : float or array, shape (n,), optional
-        Standard uncertainty of each tracker point [mm]; weights are 1/u² (METHOD.md §5).
+        Standard uncertainty of each tracker point [mm]; weights are 1/u² (method.md §5).
         None weighs all holes equally.
 
     Returns
@@ -131,7 +131,7 @@ def register_station(
 def to_wcs(
     origin_cpcs_mm: ArrayLike, direction_cpcs: ArrayLike, registration: Registration
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Carry a sensor's calibrated (O, t) from CPCS into WCS (METHOD.md §5).
+    """Carry a sensor's calibrated (O, t) from CPCS into WCS (method.md §5).
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""Error budget for absolute positions in the WCS (METHOD.md §7, the paper's Section 5.3).
+"""Error budget for absolute positions in the WCS (method.md §7, the paper's Section 5.3).
 
 The paper combines the 3-D monitoring error (±15 µm) with the WCS error of the laser tracker
 (±57 µm over the 7 m working range, MPE 15 µm + 6 µm/m) by a linear sum: ±72 µm against the

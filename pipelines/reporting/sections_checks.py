@@ -64,7 +64,7 @@ def accuracy_section(facts: Facts) -> Section:
     blocks: list[Block] = [
         Paragraph(
             "Projection error e = n · (O + δ t) + d of each test reading onto its independently "
-            "known plane (METHOD.md §7), in µm. Sources — " + source_text + "."
+            "known plane (docs/method.md §7), in µm. Sources — " + source_text + "."
         )
     ]
     figure = accuracy_figure(accuracy, order)

@@ -45,7 +45,7 @@ def monitoring_section(facts: Facts) -> Section:
                 if baseline
                 else "the first stage in time"
             )
-            + "); D = (δ − δ_ref) t^W in WCS components (METHOD.md §6)."
+            + "); D = (δ − δ_ref) t^W in WCS components (docs/method.md §6)."
         )
     ]
     if series is not None and series.height > 0:

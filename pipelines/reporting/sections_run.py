@@ -41,7 +41,7 @@ def _epsilon_setting(facts: Facts) -> str:
         f"{s} {fmt_q(per_sensor[s], 'um')}" for s in facts.ok_sensors if s in per_sensor
     )
     if epsilon_mm is None:
-        head = "default: RMS of the unweighted residuals of each run (METHOD.md §4)"
+        head = "default: RMS of the unweighted residuals of each run (docs/method.md §4)"
     else:
         head = f"set: {fmt_q(float(epsilon_mm), 'mm')} = {fmt_q(1000.0 * float(epsilon_mm), 'um')}"
     return f"{head}; used (first repeat): {values}" if values else head

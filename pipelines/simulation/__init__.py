@@ -1,7 +1,7 @@
 """The digital twin: hexapod, calibration plane, sensors, tracker, CMM → dataset folders.
 
 ``simulate(SCENARIOS[name], seed)`` generates a dataset in memory; ``write_dataset(sim, folder)``
-writes it in the DATASET.md layout and its truth to ``<folder>.truth.json`` beside the folder.
+writes it in the dataset.md layout and its truth to ``<folder>.truth.json`` beside the folder.
 """
 
 from pipelines.simulation.scenarios import NO_ERRORS, SCENARIOS, ErrorBudget, Scenario

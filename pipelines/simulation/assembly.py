@@ -5,7 +5,7 @@ stage k it moves smoothly from the previous settled value o_{k−1} to o_k while
 the amplitude of Table 4's "d (Dur.)" (half its min–max range), during the first
 ``ACTIVE_FRACTION`` of the stage; then it is settled at o_k until the next stage. The settled
 offsets are Table 4's "D (Aft.)" vectors projected on t^W, o_k = D_k · t^W, so the true 3-D
-displacement after stage k is o_k t^W (METHOD.md §6), exactly what the method can recover.
+displacement after stage k is o_k t^W (method.md §6), exactly what the method can recover.
 """
 
 from dataclasses import dataclass

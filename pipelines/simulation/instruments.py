@@ -127,7 +127,7 @@ def surface_readings_mm(
 ) -> NDArray[np.float64]:
     """True distance along the beam to the real (slightly non-flat) surface at every pose.
 
-    The nominal plane at pose i is n_i · p + d_i = 0 (Eq. 13 with pivot, METHOD.md §2); the real
+    The nominal plane at pose i is n_i · p + d_i = 0 (Eq. 13 with pivot, method.md §2); the real
     surface is n_i · p + d_i = h(p_0), p_0 = Rᵀ (p − c − T) + c the body point at pose 0. The
     beam O + δ t (Eq. 4) meets it where δ = (h − n_i · O − d_i) / (n_i · t); h is evaluated by
     fixed-point iteration (three steps: the error left is far below 1e-9 mm for µm-size h).

@@ -1,6 +1,6 @@
 """Pose designs for the hexapod: the paper's grid (Section 5.1) and random designs.
 
-A pose is a row (α_deg, β_deg, γ_deg, l_mm, m_mm, n_mm) in the order of METHOD.md §2.
+A pose is a row (α_deg, β_deg, γ_deg, l_mm, m_mm, n_mm) in the order of method.md §2.
 """
 
 import numpy as np

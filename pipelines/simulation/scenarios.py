@@ -115,7 +115,7 @@ class Scenario:
     samples_per_pose : int
         Readings logged per commanded pose (DAQ oversampling; independent probe noise each).
     pivot_mm : tuple of float
-        Hexapod rotation centre c in CPCS [mm] (METHOD.md §2).
+        Hexapod rotation centre c in CPCS [mm] (method.md §2).
     probe_range_mm : tuple of float
         Physical range of the probe [mm]; saturation clips to it.
     usable_range_mm : tuple of float

@@ -3,7 +3,7 @@
 WCS values are the paper's Table 3 (t normalised); CPCS values follow Table 2 (the probes sit
 ≈ 132 mm above the hexapod origin and look down, t ≈ (0, 0.3, −0.95)), varied per sensor. The
 station transform cpcs2wcs is the rigid motion that carries (O^CP, t^CP) onto (O^W, t^W)
-(METHOD.md §5): the rotation taking t^CP to t^W composed with a seeded spin about t^CP, and the
+(method.md §5): the rotation taking t^CP to t^W composed with a seeded spin about t^CP, and the
 translation T = O^W − R O^CP.
 """
 
@@ -68,7 +68,7 @@ class SensorTruth:
     cpcs2wcs_translation_mm: NDArray[np.float64]
 
     def to_wcs_points(self, points_cpcs_mm: ArrayLike) -> NDArray[np.float64]:
-        """p^W = R_w p^CP + T_w for points of shape (n, 3) [mm] (METHOD.md §5)."""
+        """p^W = R_w p^CP + T_w for points of shape (n, 3) [mm] (method.md §5)."""
         points = np.asarray(points_cpcs_mm, dtype=np.float64).reshape(-1, 3)
         return points @ self.cpcs2wcs_rotation.T + self.cpcs2wcs_translation_mm
 
@@ -126,7 +126,7 @@ def station_transform(
     )
     translation = np.asarray(origin_wcs_mm, dtype=np.float64) - rotation @ np.asarray(
         origin_cpcs_mm, dtype=np.float64
-    )  # O^W = R_w O^CP + T_w (METHOD.md §5)
+    )  # O^W = R_w O^CP + T_w (method.md §5)
     return rotation, translation
 
 

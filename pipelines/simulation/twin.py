@@ -1,6 +1,6 @@
 """The digital twin: from a scenario and a seed to a complete dataset in memory.
 
-:func:`simulate` generates every table of DATASET.md (as polars DataFrames keyed by their path
+:func:`simulate` generates every table of dataset.md (as polars DataFrames keyed by their path
 in the dataset folder), the dataset.toml manifest (as a dict) and the truth (as a JSON-ready
 dict). Nothing here touches a file; :func:`pipelines.simulation.writer.write_dataset` does.
 
@@ -587,7 +587,7 @@ def _validation_tables(
             translation_sigma_um=scenario.errors.pose_translation_sigma_um,
         )
         rotations = rotation_matrices(angles_rad)  # Eq. 6
-        # The real surface at each pose: p_i = R (p_0 − c) + c + T (METHOD.md §2), CMM-probed.
+        # The real surface at each pose: p_i = R (p_0 − c) + c + T (method.md §2), CMM-probed.
         moved = (
             np.einsum("kij,mj->kmi", rotations, patch - pivot) + pivot + translations[:, None, :]
         )
@@ -649,7 +649,7 @@ def _monitoring(
     scenario: Scenario,
     rng: np.random.Generator,
 ) -> tuple[dict[str, pl.DataFrame], dict[str, Any]]:
-    """Reading streams through the six stages and their truths (Table 4, METHOD.md §6)."""
+    """Reading streams through the six stages and their truths (Table 4, method.md §6)."""
     timeline = assembly.make_timeline(
         scenario.stage_duration_s, scenario.stage_gap_s, scenario.sample_period_s
     )

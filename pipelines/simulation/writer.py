@@ -1,4 +1,4 @@
-"""Write a simulated dataset as a folder in the DATASET.md layout, and its truth beside it.
+"""Write a simulated dataset as a folder in the dataset.md layout, and its truth beside it.
 
 CSV tables go through polars' writer, whose float formatting is the shortest representation
 that round-trips (full float64 precision). dataset.toml is written by hand (tomllib only reads).
@@ -37,7 +37,7 @@ def truth_path(folder: Path) -> Path:
 
 
 def write_dataset(sim: SimulatedDataset, folder: Path, *, overwrite: bool = False) -> Path:
-    """Write ``sim`` into ``folder`` (DATASET.md layout) and its truth beside the folder.
+    """Write ``sim`` into ``folder`` (dataset.md layout) and its truth beside the folder.
 
     Parameters
     ----------

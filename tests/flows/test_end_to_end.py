@@ -25,7 +25,7 @@ ATOL_DISPLACEMENT_UM = 0.01
 # p < 6e-7 per component) means the uncertainty or the fit is wrong.
 K_SIGMA = 5.0
 
-# DATASET.md, "Results: what run writes": required columns per file.
+# dataset.md, "Results: what run writes": required columns per file.
 REQUIRED_COLUMNS = {
     "calibration.csv": "sensor_id, repeat, method, frame, o_x_mm, o_y_mm, o_z_mm, t_x, t_y, t_z, "
     "residual_rms_um, n_samples, epsilon_um",

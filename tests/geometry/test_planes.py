@@ -1,4 +1,4 @@
-"""Planes, their transport by the hexapod (Eq. 13 with a pivot, METHOD.md §2) and plane fits."""
+"""Planes, their transport by the hexapod (Eq. 13 with a pivot, method.md §2) and plane fits."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Known-truth tests of the weighted rigid fit (METHOD.md §5) and of RigidTransform."""
+"""Known-truth tests of the weighted rigid fit (method.md §5) and of RigidTransform."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Known-truth tests of stream → displacement conversion and stage summaries (METHOD.md §6)."""
+"""Known-truth tests of stream → displacement conversion and stage summaries (method.md §6)."""
 
 import math
 import subprocess

@@ -1,4 +1,4 @@
-"""Known-truth tests of the CPCS → WCS registration (METHOD.md §5)."""
+"""Known-truth tests of the CPCS → WCS registration (method.md §5)."""
 
 import subprocess
 import sys

@@ -1,4 +1,4 @@
-"""The table specs of schemas/: every DATASET.md table, units on every column, rules that bite."""
+"""The table specs of schemas/: every dataset.md table, units on every column, rules that bite."""
 
 import dataframely as dy
 import polars as pl

@@ -1,4 +1,4 @@
-"""Station transforms (METHOD.md §5) and the assembly-stage offsets (Table 4)."""
+"""Station transforms (method.md §5) and the assembly-stage offsets (Table 4)."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""The writer produces exactly the DATASET.md layout, reproducibly, with the truth outside."""
+"""The writer produces exactly the dataset.md layout, reproducibly, with the truth outside."""
 
 import json
 import tomllib
@@ -13,7 +13,7 @@ from pipelines.simulation import SCENARIOS, SimulatedDataset, simulate, truth_pa
 from pipelines.simulation.__main__ import DEMO_FOLDER, DEMO_SCENARIO, DEMO_SEED, main
 from pipelines.simulation.writer import toml_text
 
-# The column names of DATASET.md, copied from the contract (not from the code).
+# The column names of dataset.md, copied from the contract (not from the code).
 DATASET_COLUMNS = {
     "sensors.csv": [
         "sensor_id", "positioner", "range_min_mm", "range_max_mm",
