@@ -15,11 +15,11 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from importlib import metadata
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 import numpy as np
-import scipy
 
 from pipelines import __version__
 from pipelines.calibration import check_observability
@@ -557,6 +557,34 @@ def write_results(folder: Path, dataset: Dataset, record: RunRecord) -> list[dic
     return write_quarantine(dataset, folder)
 
 
+#: run.json key → distribution of every library that shapes a result (numbers, files, report).
+LIBRARIES: dict[str, str | tuple[str, ...]] = {
+    "numpy": "numpy",
+    "scipy": "scipy",
+    "polars": "polars",
+    "pyarrow": "pyarrow",
+    "dataframely": "dataframely",
+    "prefect": "prefect",
+    "matplotlib": "matplotlib",
+    "jinja2": "jinja2",
+    "weasyprint": "weasyprint",
+    "open3d": ("open3d-cpu", "open3d"),
+}
+
+
+def library_versions() -> dict[str, str]:
+    """Installed version of each of :data:`LIBRARIES` (optional ones only when installed)."""
+    versions: dict[str, str] = {}
+    for key, distributions in LIBRARIES.items():
+        for distribution in (distributions,) if isinstance(distributions, str) else distributions:
+            try:
+                versions[key] = metadata.version(distribution)
+            except metadata.PackageNotFoundError:
+                continue
+            break
+    return versions
+
+
 def run_json(
     dataset: Dataset,
     record: RunRecord,
@@ -611,8 +639,7 @@ def run_json(
             "name": "microdisp",
             "version": __version__,
             "python": platform.python_version(),
-            "numpy": np.__version__,
-            "scipy": scipy.__version__,
+            **library_versions(),
         },
         "started_at": started.isoformat(timespec="seconds"),
         "finished_at": datetime.now(UTC).isoformat(timespec="seconds"),
@@ -622,6 +649,6 @@ def run_json(
         "quarantine": quarantine,
         "warnings": record.warnings,
         "timings_s": dict(timings.seconds),
-        "results_dir": str(results_dir),
+        "results_dir": results_dir.name,  # relative to --out: the folder may be moved later
         "exit_code": exit_code,
     }

@@ -63,7 +63,7 @@ def test_every_cited_document_exists() -> None:
 
 def test_every_cited_section_of_method_md_exists() -> None:
     headings = set(re.findall(r"^## §(\d+) ", (DOCS / "method.md").read_text(), re.MULTILINE))
-    assert headings == {str(n) for n in range(1, 9)}
+    assert headings >= {str(n) for n in range(1, 9)}  # sections are cited by number: keep them
     sources = [*_product_files(), *DOCS.glob("*.md"), ROOT / "README.md"]
     bad = sorted(
         f"{p.relative_to(ROOT)}: §{number}"

@@ -1,7 +1,10 @@
 """The report of a real run: the PDF carries the run's own numbers, and `microdisp report`
 re-renders it from the results folder alone, without recomputing anything."""
 
+import json
+import os
 import re
+import stat
 from pathlib import Path
 
 import polars as pl
@@ -23,6 +26,16 @@ def test_report_of_a_run_and_its_rerender(tmp_path: Path) -> None:
     text = pdf_text(results / "report.pdf")
     html = (results / "report.html").read_text(encoding="utf-8")
     assert str(results) in html and ".tmp-" not in html  # names where it was written, not the temp
+    run = json.loads((results / "run.json").read_text(encoding="utf-8"))
+    assert run["results_dir"] == results.name  # relative to --out: true wherever the folder goes
+    # the report is readable like every other result (mkstemp alone would leave it 0600)
+    table_mode = stat.S_IMODE((results / "calibration.csv").stat().st_mode)
+    for name in ("report.html", "report.pdf"):
+        assert stat.S_IMODE((results / name).stat().st_mode) == table_mode, name
+    umask = os.umask(0o022)
+    os.umask(umask)
+    if umask == 0o022:
+        assert table_mode == 0o644
     for sensor in ("S1", "S2"):
         assert re.search(rf"\b{sensor}\b", text)
     assert "weighted" in text and "unweighted" in text
@@ -45,3 +58,13 @@ def test_report_of_a_run_and_its_rerender(tmp_path: Path) -> None:
     assert "Tolerance ±50.00 µm (set for this report)" in pdf_text(results / "report.pdf")
     assert (results / "report.html").stat().st_size > 0
     assert {p.name: p.read_bytes() for p in results.glob("*.csv")} == tables
+
+    # moved, then re-rendered: the report names the folder it is in now, not where it was written
+    moved = tmp_path / "archive" / "2026" / "moved-results"
+    moved.parent.mkdir(parents=True)
+    results.rename(moved)
+    assert main(["report", str(moved)]) == 0
+    html = (moved / "report.html").read_text(encoding="utf-8")
+    assert f"moved-results/ (the folder this report is in: {moved.resolve()})" in html
+    assert str(results) not in html
+    assert stat.S_IMODE((moved / "report.pdf").stat().st_mode) == table_mode

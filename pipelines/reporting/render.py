@@ -133,8 +133,20 @@ def build_html(results_dir: Path, *, tolerance_um: float | None = None) -> str:
     return build_documents(results_dir, tolerance_um=tolerance_um)[0]
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+#: Mode of an ordinary new file under the process umask (0644 under the usual 022): mkstemp
+#: creates 0600, which would make the report the one result that others cannot read.
+FILE_MODE = 0o666 & ~_umask()
+
+
 def _write_atomic_text(path: Path, text: str) -> None:
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.chmod(temporary, FILE_MODE)
     try:
         with os.fdopen(handle, "w", encoding="utf-8") as stream:
             stream.write(text)
@@ -165,6 +177,7 @@ def write_pdf(html: str, pdf_path: Path, base_dir: Path) -> None:
     os.close(handle)
     try:
         HTML(string=html, base_url=str(base_dir.resolve()) + "/").write_pdf(temporary)
+        os.chmod(temporary, FILE_MODE)
         os.replace(temporary, pdf_path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)

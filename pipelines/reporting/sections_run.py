@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import re
+from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import polars as pl
 
@@ -47,6 +51,26 @@ def _epsilon_setting(facts: Facts) -> str:
     return f"{head}; used (first repeat): {values}" if values else head
 
 
+#: The temporary name a results folder has while a run writes it (iotools.atomic_results_dir).
+_TEMPORARY = re.compile(r"^\.(?P<id>.+)\.tmp-[^/]*$")
+
+
+def results_folder_text(root: Path, run: Mapping[str, Any]) -> str:
+    """The folder this report is in, as the reader has it.
+
+    A run renders inside its temporary folder ``<out>/.<id>.tmp-…``, which is renamed to the
+    results folder run.json names (relative to ``--out``) right after; ``microdisp report`` on a
+    moved folder renders where the folder is now, not where it was first written.
+    """
+    folder = root.resolve()
+    temporary = _TEMPORARY.match(folder.name)
+    if temporary:
+        recorded = run.get("results_dir")
+        name = Path(str(recorded)).name if recorded else temporary.group("id")
+        folder = folder.parent / name
+    return f"{folder.name}/ (the folder this report is in: {folder})"
+
+
 def title_block(facts: Facts) -> TitleBlock:
     """Section 1: dataset, run time, software, content hash, settings and verdict."""
     run = facts.run
@@ -54,15 +78,16 @@ def title_block(facts: Facts) -> TitleBlock:
     software = as_dict(run.get("software"))
     settings = facts.settings
     soft = " ".join(str(software[k]) for k in ("name", "version") if software.get(k))
-    libs = ", ".join(f"{k} {software[k]}" for k in ("python", "numpy", "scipy") if software.get(k))
+    libs = ", ".join(  # every library run.json recorded, in its order
+        f"{k} {v}" for k, v in software.items() if k not in ("name", "version") and v
+    )
     rows = (
         ("Dataset", facts.dataset_id),
         ("Run", f"{run.get('started_at', '—')} → {run.get('finished_at', '—')} (UTC)"),
         ("Software", f"{soft or 'unknown'}" + (f" ({libs})" if libs else "")),
         ("Input content hash", str(dataset.get("content_hash") or "— (run.json absent)")),
         ("Results frame", facts.frame.upper()),
-        # A run renders inside its temporary folder; run.json names where the results were written.
-        ("Results folder", str(run.get("results_dir") or facts.tables.root)),
+        ("Results folder", results_folder_text(facts.tables.root, run)),
     )
     pivot = settings.get("pivot_mm")
     settings_rows = (
