@@ -1,6 +1,6 @@
 """The paper's pose grid (Section 5.1): the reference every plan is compared with.
 
-A pose is a row (α_deg, β_deg, γ_deg, l_mm, m_mm, n_mm) in the order of METHOD.md §2.
+A pose is a row (α_deg, β_deg, γ_deg, l_mm, m_mm, n_mm) in the order of method.md §2.
 """
 
 import numpy as np

@@ -10,7 +10,7 @@ variance σ_i² on f_i the Fisher information is
     a_i = [n_i, δ_i n_i],  E = blockdiag(I, B)
 
 (the moment matrix of ConstraintSystem, weighted), and the Cramér–Rao bound of (O, t) is
-E F⁻¹ Eᵀ. σ_i² has three parts (METHOD.md §1–2):
+E F⁻¹ Eᵀ. σ_i² has three parts (method.md §1–2):
 
 - reading noise σ_δ along the beam moves the point by σ_δ t, so f by (n_i · t) σ_δ;
 - hexapod translation noise σ_T per axis moves the plane by n_i · τ: variance σ_T²;

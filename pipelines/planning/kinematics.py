@@ -1,5 +1,5 @@
 """Poses that put a chosen reading under the beam, and what the readings become if the nominal
-sensor is off (METHOD.md §2, Eq. 4, Eq. 6, Eq. 13 with a pivot).
+sensor is off (method.md §2, Eq. 4, Eq. 6, Eq. 13 with a pivot).
 
 A pose is (α, β, γ, l, m, n) in the dataset's convention: points move as
 p_i = R (p_0 − c) + c + T with R = Rx(α) Ry(β) Rz(γ) and c the pivot of dataset.toml.

@@ -1,6 +1,6 @@
 """Validation poses that see lateral errors, and the smallest errors a validation set detects.
 
-The CMM-plane accuracy test (METHOD.md §7) computes e_i = n_i · (O + δ_i t) + d_i on planes
+The CMM-plane accuracy test (method.md §7) computes e_i = n_i · (O + δ_i t) + d_i on planes
 measured independently. An error (ΔO, Δt) of the calibration shows as
 
     e_i = n_i · ΔO + δ_i n_i · Δt = j_i · Δθ        (the 5-DOF rows of information.py)
