@@ -2,7 +2,9 @@
 # hooks run on every commit. CI does not use it (CI has no network for hook repositories): .ci/run
 # runs the same ruff and mypy checks from the project's own environment.
 ci:
+  autofix_commit_msg: "style: pre-commit fixes"
   autoupdate_commit_msg: "chore: update pre-commit hooks"
+  autoupdate_schedule: "monthly"
 
 repos:
   - repo: https://github.com/pre-commit/pre-commit-hooks
@@ -40,6 +42,12 @@ repos:
           - jinja2>=3.1
           - rich>=13
           - prefect>=3.4,<4
+
+  - repo: https://github.com/codespell-project/codespell
+    rev: v2.4.1
+    hooks:
+      - id: codespell
+        exclude: ^(data|tests/data)/
 
   - repo: https://github.com/pre-commit/pygrep-hooks
     rev: v1.10.0

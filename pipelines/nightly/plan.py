@@ -9,7 +9,7 @@ Identity of a delivery is its content hash. A ready folder is
   or when the same hash appears earlier in tonight's list (a copy of the same delivery);
 - a conflict when two ready folders carry the same dataset id with different content tonight:
   neither is processed, since either could be the right one;
-- pending when it is not ready (still being written, incomplete, unparseable manifest).
+- pending when it is not ready (still being written, incomplete, unparsable manifest).
 """
 
 from __future__ import annotations
