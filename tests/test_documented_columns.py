@@ -233,3 +233,16 @@ def test_quarantine_files_start_with_the_documented_columns(nightly_results_dir:
         columns = pl.read_csv(file, n_rows=0).columns
         assert columns[: len(documented)] == documented, file.name
         assert set(columns[len(documented) :]) == set(schemas.TABLES["calibration/poses"].columns)
+
+
+def test_every_manifest_key_is_documented() -> None:
+    from pipelines.iotools.manifest import KNOWN_KEYS
+
+    section = DOC.read_text(encoding="utf-8").split("### dataset.toml", 1)[1].split("\n#", 1)[0]
+    documented = set(re.findall(r"^\| `\[(\w+)\]` \| `(\w+)` \|", section, re.MULTILINE))
+    known = {(name, key) for name, keys in KNOWN_KEYS.items() for key in keys}
+    assert not known - documented, (
+        f"dataset.toml keys {sorted(known - documented)} are not documented: add a row to the "
+        "table under '### dataset.toml' in docs/dataset.md"
+    )
+    assert not documented - known, f"documented keys {sorted(documented - known)} are not read"

@@ -14,7 +14,7 @@ iterations with the MAD scale, then Tukey's biweight with the scale fixed. Sampl
 What the poses can identify (the point-to-plane model). ∂f_i/∂O = m_i (the surface normal at
 the spot, ≈ n_i), ∂f_i/∂u = δ*_i m_iᵀ B, ∂f_i/∂c_k = (δ_i − δ_c)^k m_i · t. Without the
 characteristic, five DOF are identifiable once the plane tilts about two axes and moves along its
-normal (METHOD.md §3). The gain c_1 adds the column (δ_i − δ_c) m_i · t. When the plane only
+normal (method.md §3). The gain c_1 adds the column (δ_i − δ_c) m_i · t. When the plane only
 tilts, every reading change is a linear function of the tilt angles, and so are the tangential
 components of n_i that make up the columns of O across the beam: the gain is then confounded with
 O across the beam and with the scale of t (‖t‖ = 1 is what fixes that scale, and a gain error

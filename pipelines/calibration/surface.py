@@ -10,7 +10,7 @@ s the half-extent of the points. The order q is chosen by leave-one-out cross-va
 order of least PRESS RMS, Allen 1974), after screening outliers: points farther than
 3.5 robust standard deviations (MAD) from a fit of the largest feasible order are dropped,
 repeatedly, until none is. The constraint of Eq. 15 then becomes n_i · P_i + d_i = h(b_i),
-b_i = R_iᵀ (P_i − c − T_i) + c the beam's spot carried back to pose 0 (METHOD.md §2).
+b_i = R_iᵀ (P_i − c − T_i) + c the beam's spot carried back to pose 0 (method.md §2).
 """
 
 from dataclasses import dataclass

@@ -7,7 +7,7 @@ translations X, Y, Z are along the spatially fixed axes; rotations U, V, W are a
 X, Y, Z that meet at the centre of rotation (the pivot point, set with ``SPI`` as R, S, T) and
 move together with the platform; the resulting rotation is built in the order U → V → W. Rotations
 about axes that move with the platform, applied U then V then W, compose as
-R = Rx(U) · Ry(V) · Rz(W) — exactly Eq. 6 (METHOD.md §2). The pivot moves with the platform's
+R = Rx(U) · Ry(V) · Rz(W) — exactly Eq. 6 (method.md §2). The pivot moves with the platform's
 translation, so a platform point goes to R (p − c) + c + (X, Y, Z), the dataset's
 p_i = R (p_0 − c) + c + T. Hence, with the dataset's CPCS equal to the controller's default
 (ZERO) coordinate system and SPI set to the dataset's pivot_mm:
