@@ -1,0 +1,69 @@
+"""Packaging conventions (issue 12, sp-repo-review): licence, type markers, changelog, dependency
+group, strict test and type settings, and a CI that lints, type-checks and refuses zero tests."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
+
+
+def test_licence_file_matches_the_declared_licence() -> None:
+    project = PYPROJECT["project"]
+    assert project["license"] == "MIT"
+    assert project["license-files"] == ["LICENSE"]
+    text = (ROOT / "LICENSE").read_text(encoding="utf-8")
+    assert text.startswith("MIT License")
+    assert 'THE SOFTWARE IS PROVIDED "AS IS"' in text
+
+
+def test_both_packages_ship_a_py_typed_marker() -> None:
+    package_data = PYPROJECT["tool"]["setuptools"]["package-data"]
+    for package in ("pipelines", "schemas"):
+        assert (ROOT / package / "py.typed").is_file()
+        assert "py.typed" in package_data[package]
+
+
+def test_changelog_has_an_unreleased_section_and_the_first_version() -> None:
+    lines = (ROOT / "CHANGELOG.md").read_text(encoding="utf-8").splitlines()
+    headings = [line for line in lines if line.startswith("## ")]
+    assert headings[0] == "## [Unreleased]"
+    assert any(h.startswith(f"## [{PYPROJECT['project']['version']}]") for h in headings)
+
+
+def test_dev_tools_are_a_dependency_group_that_bootstrap_installs() -> None:
+    assert "dev" not in PYPROJECT["project"].get("optional-dependencies", {})
+    dev = PYPROJECT["dependency-groups"]["dev"]
+    assert {d.split(">")[0] for d in dev} >= {"pytest", "ruff", "mypy", "hypothesis", "pypdf"}
+    bootstrap = (ROOT / "scripts" / "bootstrap.sh").read_text(encoding="utf-8")
+    assert '-e ".[pointcloud]" --group dev' in bootstrap
+    assert '"pip>=25.1"' in bootstrap  # the first pip that installs dependency groups
+
+
+def test_pytest_and_mypy_are_strict() -> None:
+    pytest_options = PYPROJECT["tool"]["pytest"]["ini_options"]
+    assert pytest_options["xfail_strict"] is True
+    assert pytest_options["log_level"] == "INFO"
+    assert {"--strict-markers", "--strict-config"} <= set(pytest_options["addopts"])
+    mypy = PYPROJECT["tool"]["mypy"]
+    assert mypy["strict"] is True
+    assert set(mypy["enable_error_code"]) >= {
+        "ignore-without-code",
+        "redundant-expr",
+        "truthy-bool",
+    }
+
+
+def test_ci_lints_type_checks_and_refuses_zero_tests() -> None:
+    ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
+    ruff, mypy, tests = ci.index("ruff check"), ci.index("bin/mypy"), ci.index("make test")
+    assert ruff < tests and mypy < tests
+    assert "no test ran" in ci
+
+
+def test_pre_commit_runs_the_same_checks() -> None:
+    config = (ROOT / ".pre-commit-config.yaml").read_text(encoding="utf-8")
+    for hook in ("id: ruff-check", "id: ruff-format", "id: mypy"):
+        assert hook in config
