@@ -371,7 +371,7 @@ def decide(
 ) -> Verdict:
     """Each sensor's status and the exit code; withdraws failed sensors' results from the tables.
 
-    A failed sensor's results are absent from the tables (DATASET.md); a valid CPCS calibration
+    A failed sensor's results are absent from the tables (dataset.md); a valid CPCS calibration
     of a sensor that failed only at registration is kept in run.json, not lost. Exit 1 when no
     sensor succeeded, 2 when some sensor or the monitoring failed, 0 otherwise.
     """

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import dataframely as dy
 import polars as pl
 
-#: The sensor_id (and hole_id, pose_id) pattern of DATASET.md: ASCII letters, digits, ``. _ -``,
+#: The sensor_id (and hole_id, pose_id) pattern of dataset.md: ASCII letters, digits, ``. _ -``,
 #: not starting with ``-`` (a cell a spreadsheet would read as a formula).
 ID_PATTERN = r"^[A-Za-z0-9._][A-Za-z0-9._-]*$"
 #: The same pattern, as written in messages.

@@ -53,6 +53,7 @@ def test_every_run_json_key_is_documented(run_record: dict[str, Any]) -> None:
         ("software", run_record["software"]),
         ("settings", run_record["settings"]),
         ("timings_s", run_record["timings_s"]),
+        ("monitoring", run_record["monitoring"]),
         *(("sensors", entry) for entry in run_record["sensors"].values()),
         *(("quarantine", entry) for entry in run_record["quarantine"]),
     ]

@@ -1,6 +1,6 @@
 """The calibration plane at pose 0 (CPCS) from plane.csv, plane_points.csv or a point cloud.
 
-- plane.csv gives n · p + d = 0 at any scale; it is normalised (METHOD.md §2).
+- plane.csv gives n · p + d = 0 at any scale; it is normalised (method.md §2).
 - plane_points.csv gives CMM points; they are screened for outliers first
   (:func:`screen_plane_points`: least-squares fit, reject points whose residual exceeds
   max(k · 1.4826 · MAD, floor), refit, until the set is stable), then the plane is the orthogonal
