@@ -51,7 +51,7 @@ def test_no_product_file_cites_a_file_outside_the_repository() -> None:
 
 
 #: Documents a helper is writing while its code has already landed (remove once they exist).
-PENDING = {"planning.md"}
+PENDING: set[str] = set()
 
 
 def test_every_cited_document_exists() -> None:

@@ -1,11 +1,11 @@
-"""dataset.md is the authoritative description of the files: its column tables must equal
+"""docs/dataset.md is the authoritative description of the files: its column tables must equal
 
 - the schema modules of ``schemas/`` (every input table: columns and dtypes),
 - the result table definitions (``pipelines/tables.py``, the nightly tables), and
 - the columns a real run on a small twin dataset actually writes, file by file.
 
 When one of these tests fails, the message names the file and the columns that differ: document a
-new column (or a new file) in dataset.md in the same commit that adds it.
+new column (or a new file) in docs/dataset.md in the same commit that adds it.
 """
 
 from __future__ import annotations
@@ -23,9 +23,9 @@ from pipelines import tables
 from pipelines.nightly import results as nightly_results
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "dataset.md"
-HINT = "document it in dataset.md (the column table under the file's heading)"
+HINT = "document it in docs/dataset.md (the column table under the file's heading)"
 
-#: dtype words of dataset.md → polars dtypes.
+#: dtype words of docs/dataset.md → polars dtypes.
 DTYPES: dict[str, pl.DataType] = {
     "string": pl.String(),
     "int": pl.Int64(),
@@ -135,6 +135,8 @@ RESULT_SCHEMAS: dict[str, Mapping[str, object]] = {
     "details/monitoring_series.parquet": tables.SERIES_SCHEMA,
     "details/stages.csv": tables.STAGES_SCHEMA,
     "details/uncertainty.csv": tables.UNCERTAINTY_SCHEMA,
+    "details/pose_design.csv": tables.POSE_DESIGN_SCHEMA,
+    "details/validation_sensitivity.csv": tables.VALIDATION_SENSITIVITY_SCHEMA,
     "drift.csv": nightly_results._SCHEMAS["drift"],
     "details/history.csv": nightly_results._SCHEMAS["history"],
     "details/drift_basis.csv": nightly_results._SCHEMAS["basis"],
