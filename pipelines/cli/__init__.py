@@ -7,8 +7,8 @@
 
 Exit codes (docs/dataset.md): 0 every sensor succeeded, 2 some sensors (or the monitoring) failed
 (the others are written and run.json says why), 1 nothing could be done (an unreadable dataset, an
-unusable --out, an unreachable Prefect API) or a usage error. No traceback reaches the user: an unexpected error
-is one line (``-v`` logs its traceback).
+unusable --out, an unreachable Prefect API) or a usage error. No traceback reaches the user: an
+unexpected error is one line (``-v`` logs its traceback).
 
 Layout: one module per command under ``pipelines/cli/`` (``run.py``, ``validate.py`` ...). Each
 has ``register(subparsers)``, which adds its sub-parser and sets ``handler``; it is listed in
