@@ -194,8 +194,10 @@ def run_dataset(
     accuracy(run, record)
     monitoring(run, record)
     verdict = decide(dataset, record, run.monitoring_error)
-    final = write(run, record, verdict, Path(out_dir), render)
-    return finished(dataset, verdict, final)
+    unwritten = write(run, record, verdict, Path(out_dir), render)
+    if unwritten is not None:
+        return not_written(dataset, verdict, unwritten)
+    return finished(dataset, verdict, Path(out_dir) / dataset.manifest.dataset_id)
 
 
 @dataclass(frozen=True)
@@ -389,31 +391,54 @@ def decide(
     return Verdict(status, failed, exit_code, unregistered_cpcs, monitoring_error)
 
 
+class ReportFailedError(MicrodispError):
+    """The report could not be rendered: the results folder is not written without it."""
+
+
 def write(
     run: Run,
     record: RunRecord,
     verdict: Verdict,
     out_dir: Path,
     render: Callable[[Path], Any] | None,
-) -> Path:
+) -> str | None:
     """Stage 7: write the results folder atomically (tables, run.json, then the report).
 
-    Returns the final results folder ``out_dir / <dataset id>``.
+    The report is part of the results: the folder ``out_dir / <dataset id>`` appears only when
+    every file of it, the report included, is written. A failure to write (a full or read-only
+    disk, ``out_dir`` naming a file) or to render leaves no new folder and any earlier one
+    untouched.
+
+    Returns
+    -------
+    str or None
+        None when the folder is in place, else one line saying what went wrong.
     """
     dataset_id = run.dataset.manifest.dataset_id
     final = out_dir / dataset_id
 
-    def work() -> None:
-        with atomic_results_dir(out_dir, dataset_id) as tmp:
-            quarantine = write_results(tmp, run.dataset, record)
-            record_run(run, record, verdict, quarantine, final, tmp)
-            if render is not None:
-                report(run, record, render, tmp)
-                record_run(run, record, verdict, quarantine, final, tmp)  # with the report's timing
+    def work() -> str | None:
+        try:
+            with atomic_results_dir(out_dir, dataset_id) as tmp:
+                quarantine = write_results(tmp, run.dataset, record)
+                record_run(run, record, verdict, quarantine, final, tmp)
+                if render is not None:
+                    report(run, render, tmp)
+                    record_run(run, record, verdict, quarantine, final, tmp)  # report timing
+        except ReportFailedError as error:
+            return f"{error}; no results folder was written (--no-report writes it without one)"
+        except OSError as error:  # full disk, read-only folder, --out naming a file, ...
+            return f"could not write the results into {out_dir}: {describe_os_error(error)}"
+        return None
 
     with run.stage("write", 1):
-        run.executor.call("write", work)
-    return final
+        return run.executor.call("write", work)
+
+
+def describe_os_error(error: OSError) -> str:
+    """``"No space left on device (reports/.demo.tmp-…/calibration.csv)"``: reason, then file."""
+    reason = error.strerror or str(error) or type(error).__name__
+    return f"{reason} ({error.filename})" if error.filename is not None else reason
 
 
 def record_run(
@@ -433,14 +458,35 @@ def record_run(
     write_json(entry, folder / "run.json")
 
 
-def report(run: Run, record: RunRecord, render: Callable[[Path], Any], folder: Path) -> None:
-    """Stage 8: render the report from the written results folder (inside the atomic write)."""
+def report(run: Run, render: Callable[[Path], Any], folder: Path) -> None:
+    """Stage 8: render the report from the written results folder (inside the atomic write).
+
+    Raises
+    ------
+    ReportFailedError
+        Whatever stopped the renderer (a full disk included), named in one line.
+    """
     with run.stage("report", 1):
         try:
             render(folder)
-        except Exception as error:  # the numbers are written: a warning, not a failure
-            log.exception("report rendering failed")
-            record.warnings.append(f"report not rendered: {type(error).__name__}: {error}")
+        except Exception as error:
+            log.debug("report rendering failed", exc_info=True)
+            detail = describe_os_error(error) if isinstance(error, OSError) else str(error)
+            raise ReportFailedError(
+                f"the report could not be rendered: {type(error).__name__}: {detail}"
+            ) from error
+
+
+def not_written(dataset: Dataset, verdict: Verdict, reason: str) -> RunOutcome:
+    """The outcome of a run whose results folder could not be written: exit 1, no folder."""
+    return RunOutcome(
+        dataset_id=dataset.manifest.dataset_id,
+        results_dir=None,
+        exit_code=EXIT_NOTHING_DONE,
+        content_hash=dataset.content_hash,
+        sensor_status=verdict.status,
+        message=reason,
+    )
 
 
 def finished(dataset: Dataset, verdict: Verdict, final: Path) -> RunOutcome:
