@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, Literal, Protocol
 
 from pipelines import __version__
-from pipelines.iotools import read_run_json
+from pipelines.iotools import read_run_json, write_json
 from pipelines.nightly import drift, inbox, plan, results
 from pipelines.nightly.registry import DatasetStatus, Registry, SensorRecord
 from pipelines.nightly.settings import NightlySettings
@@ -211,7 +211,11 @@ def nightly_lock(out_dir: Path) -> Iterator[Path]:
 
 
 def _supersede(out_dir: Path, results_dir: Path, registry: Registry) -> Path | None:
-    """Copy an existing results folder to ``<out>/.superseded/<id>/<stamp>-<hash>/``."""
+    """Move an existing results folder to ``<out>/.superseded/<id>/<stamp>-<hash>/``.
+
+    Only a finished folder is ever at ``results_dir`` (:func:`_publish`), so what is kept here is
+    an earlier complete result.
+    """
     if not results_dir.is_dir():
         return None
     old_run = read_run_json(results_dir / "run.json", required=False)
@@ -220,9 +224,35 @@ def _supersede(out_dir: Path, results_dir: Path, registry: Registry) -> Path | N
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S%fZ")
     target = out_dir / SUPERSEDED_DIR / results_dir.name / f"{stamp}-{tag}"
     target.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copytree(results_dir, target)
+    results_dir.rename(target)
     registry.move_results(str(results_dir), str(target))
     return target
+
+
+def _staging_dir(out_dir: Path, dataset_id: str) -> Path:
+    """A fresh hidden folder ``<out>/.<id>.tmp-nightly-<random>`` the dataset is finished in."""
+    staging = out_dir / f".{dataset_id}.tmp-nightly-{secrets.token_hex(6)}"
+    staging.mkdir(parents=True)
+    return staging
+
+
+def _point_run_json_at(results_dir: Path, final: Path) -> None:
+    """Make run.json's ``results_dir`` name the folder's final place, not the staging one."""
+    path = results_dir / "run.json"
+    run = read_run_json(path, required=False)
+    if run and "results_dir" in run:
+        run["results_dir"] = str(final)
+        write_json(run, path)
+
+
+def _publish(
+    staged: Path, final: Path, out_dir: Path, registry: Registry, log: Callable[[str], None]
+) -> None:
+    """Put a finished results folder in place; an earlier one goes to ``.superseded/`` first."""
+    superseded = _supersede(out_dir, final, registry)
+    if superseded is not None:
+        log(f"{final.name}: earlier results kept in {superseded}")
+    staged.rename(final)
 
 
 def default_render() -> Callable[[Path], object] | None:
@@ -236,13 +266,16 @@ def default_render() -> Callable[[Path], object] | None:
 
 
 def _render_report(render: Callable[[Path], object] | None, results_dir: Path) -> str:
-    """Re-render the report with drift.csv in place; return a warning ("" when fine)."""
+    """Render the report with drift.csv in place; return why it failed ("" when fine).
+
+    The report is part of the results: a dataset whose report fails is not published.
+    """
     if render is None:
         return ""
     try:
         render(results_dir)
-    except Exception as exc:  # a report failure must not lose the registry record
-        return f"report not re-rendered: {type(exc).__name__}: {exc}"
+    except Exception as exc:
+        return f"the report could not be rendered: {type(exc).__name__}: {exc}"
     return ""
 
 
@@ -318,9 +351,7 @@ def _process_one(
     candidate = decision.candidate
     assert candidate.dataset_id is not None and candidate.content_hash is not None
     dataset_id = candidate.dataset_id
-    superseded = _supersede(out_dir, out_dir / dataset_id, registry)
-    if superseded is not None:
-        log(f"{dataset_id}: earlier results kept in {superseded}")
+    final = out_dir / dataset_id
     row = registry.start_dataset(
         run_id,
         dataset_id=dataset_id,
@@ -330,14 +361,14 @@ def _process_one(
     )
 
     def unfinished(
-        status: DatasetStatus, exit_code: int, results_dir: Path | None, message: str, line: str
+        status: DatasetStatus, exit_code: int, message: str, line: str
     ) -> DatasetReport:
         """Record a dataset that ended without usable results, log it, report it."""
         registry.finish_dataset(
             row,
             status=status,
             exit_code=exit_code,
-            results_dir=None if results_dir is None else str(results_dir),
+            results_dir=None,
             message=message,
             finished_at=utc_now(),
         )
@@ -349,42 +380,51 @@ def _process_one(
             decision.reason,
             status,
             exit_code,
-            results_dir,
+            None,
             message=message,
         )
 
+    # Everything (tables, run.json, drift, the report) is finished in a hidden staging folder;
+    # only then is it renamed into place, so no folder at <out>/<id> is ever half done.
+    staging = _staging_dir(out_dir, dataset_id)
     try:
-        outcome = process(candidate.path, out_dir, settings=None)
-    except Exception as exc:  # keep going past a dataset that fails
-        message = f"{type(exc).__name__}: {exc}"
-        return unfinished("failed", 1, None, message, f"failed: {message}")
-    results_dir = None if outcome.results_dir is None else Path(outcome.results_dir)
-    try:
-        changed = content_hash(candidate.path) != candidate.content_hash
-    except OSError:
-        changed = True
-    if changed:
-        message = "inputs changed while processing; it will be processed again next run"
-        return unfinished("interrupted", outcome.exit_code, results_dir, message, message)
-    if outcome.exit_code == 1 or results_dir is None or not results_dir.is_dir():
-        message = outcome.message or "nothing could be done"
-        line = f"failed (exit {outcome.exit_code}): {message}"
-        return unfinished("failed", outcome.exit_code, results_dir, message, line)
-    records = results.read_sensor_records(results_dir)
-    finished_at = utc_now()
-    flagged = _drift(
-        registry,
-        records,
-        dataset_id=dataset_id,
-        run_id=run_id,
-        finished_at=finished_at,
-        results_dir=results_dir,
-        settings=settings,
-    )
+        try:
+            outcome = process(candidate.path, staging, settings=None)
+        except Exception as exc:  # keep going past a dataset that fails
+            message = f"{type(exc).__name__}: {exc}"
+            return unfinished("failed", 1, message, f"failed: {message}")
+        staged = None if outcome.results_dir is None else staging / dataset_id
+        try:
+            changed = content_hash(candidate.path) != candidate.content_hash
+        except OSError:
+            changed = True
+        if changed:
+            message = "inputs changed while processing; it will be processed again next run"
+            return unfinished("interrupted", outcome.exit_code, message, message)
+        if outcome.exit_code == 1 or staged is None or not staged.is_dir():
+            message = outcome.message or "nothing could be done"
+            line = f"failed (exit {outcome.exit_code}): {message}"
+            return unfinished("failed", outcome.exit_code, message, line)
+        _point_run_json_at(staged, final)
+        records = results.read_sensor_records(staged)
+        finished_at = utc_now()
+        flagged = _drift(
+            registry,
+            records,
+            dataset_id=dataset_id,
+            run_id=run_id,
+            finished_at=finished_at,
+            results_dir=staged,
+            settings=settings,
+        )
+        failure = _render_report(render, staged)
+        if failure:
+            message = f"{failure}; the results were not published"
+            return unfinished("failed", 1, message, f"failed: {message}")
+        _publish(staged, final, out_dir, registry, log)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     notes = [outcome.message] if outcome.message else []
-    warning = _render_report(render, results_dir)
-    if warning:
-        notes.append(warning)
     if flagged:
         notes.append(f"drift flagged: {', '.join(flagged)}")
     message = "; ".join(notes)
@@ -392,13 +432,13 @@ def _process_one(
         row,
         status="done",
         exit_code=outcome.exit_code,
-        results_dir=str(results_dir),
+        results_dir=str(final),
         message=message,
         finished_at=finished_at,
         sensors=records,
     )
     log(
-        f"{dataset_id}: done (exit {outcome.exit_code}) -> {results_dir}"
+        f"{dataset_id}: done (exit {outcome.exit_code}) -> {final}"
         + (f"; DRIFT {', '.join(flagged)}" if flagged else "")
     )
     return DatasetReport(
@@ -408,7 +448,7 @@ def _process_one(
         decision.reason,
         "done",
         outcome.exit_code,
-        results_dir,
+        final,
         flagged,
         message,
     )

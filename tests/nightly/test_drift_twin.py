@@ -10,6 +10,7 @@ seed, so probe, hexapod and tracker noise all change between nights.
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -115,8 +116,11 @@ def test_moved_mount_is_flagged_and_repeat_noise_is_not(
     )
     np.testing.assert_allclose(basis["threshold_o_um"], expected)
 
-    # the report was rendered once more with drift.csv and history.csv in place
+    # the report was rendered with drift.csv and history.csv in place
     assert "History and drift" in (out / "night-4" / "report.html").read_text()
+    # finished in a staging folder, then renamed: run.json names the final place
+    run_json = json.loads((out / "night-4" / "run.json").read_text())
+    assert run_json["results_dir"] == str(out / "night-4")
 
     history = pl.read_csv(out / "night-4" / "details" / "history.csv")
     sp1 = history.filter((pl.col("sensor_id") == MOVED_SENSOR) & (pl.col("frame") == "wcs"))
