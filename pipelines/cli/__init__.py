@@ -20,11 +20,15 @@ dataframely, prefect, matplotlib and the pipeline modules are imported inside th
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
 import os
+import signal
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
+from types import FrameType
 
 from pipelines.cli.common import (
     EXIT_CODES_TEXT,
@@ -39,7 +43,10 @@ from pipelines.cli.common import (
 
 __all__ = [
     "COMMANDS",
+    "EXIT_INTERRUPTED",
+    "EXIT_TERMINATED",
     "PREFECT_DEFAULTS",
+    "Terminated",
     "build_parser",
     "main",
     "print_outcome",
@@ -74,21 +81,53 @@ def main(argv: Sequence[str] | None = None) -> int:
     if handler is None:
         parser.print_help()
         return 1
-    try:
-        code: int = handler(args)
-    except KeyboardInterrupt:
-        log.error("interrupted: no results folder was left half-written")
-        return 130
-    except OSError as error:  # a full disk, a read-only folder, ...: one line, no traceback
-        log.debug("I/O error", exc_info=True)
-        where = f" ({error.filename})" if error.filename else ""
-        return fail(f"{error.strerror or error}{where}")
-    except Exception as error:  # a bug: one line for the user, the traceback with -v
-        log.debug("internal error", exc_info=True)
-        return fail(
-            f"internal error: {type(error).__name__}: {error} (run with -v for the traceback)"
-        )
+    with terminate_as_interrupt():
+        try:
+            code: int = handler(args)
+        except Terminated:
+            log.error("terminated (SIGTERM): no results folder was left half-written")
+            return EXIT_TERMINATED
+        except KeyboardInterrupt:
+            log.error("interrupted: no results folder was left half-written")
+            return EXIT_INTERRUPTED
+        except OSError as error:  # a full disk, a read-only folder, ...: one line, no traceback
+            log.debug("I/O error", exc_info=True)
+            where = f" ({error.filename})" if error.filename else ""
+            return fail(f"{error.strerror or error}{where}")
+        except Exception as error:  # a bug: one line for the user, the traceback with -v
+            log.debug("internal error", exc_info=True)
+            return fail(
+                f"internal error: {type(error).__name__}: {error} (run with -v for the traceback)"
+            )
     return code
+
+
+EXIT_INTERRUPTED, EXIT_TERMINATED = 128 + signal.SIGINT, 128 + signal.SIGTERM  # 130, 143
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (timeout, systemd, docker stop), raised where SIGINT raises KeyboardInterrupt.
+
+    A subclass of KeyboardInterrupt, so every clean-up that runs on Ctrl-C runs on SIGTERM too:
+    the temporary results folder is removed, Prefect marks its flow run and stops its server.
+    """
+
+
+def _raise_terminated(signum: int, frame: FrameType | None) -> None:
+    raise Terminated
+
+
+@contextlib.contextmanager
+def terminate_as_interrupt() -> Iterator[None]:
+    """Handle SIGTERM as SIGINT while the command runs (main thread only; else a no-op)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 class _VersionAction(argparse.Action):

@@ -98,6 +98,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             for key, value in PREFECT_DEFAULTS.items():
                 os.environ.setdefault(key, value)
             from pipelines.flows.dataset import process_dataset, using_progress
+            from pipelines.flows.server import start_ephemeral_server
+
+            start_ephemeral_server()  # from this thread, so that it dies with this process
 
             # Prefect's client drains its event queue at exit and says so at WARNING level.
             logging.getLogger("EventsWorker").setLevel(logging.ERROR)
