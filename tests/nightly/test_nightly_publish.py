@@ -9,6 +9,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from pipelines.nightly.registry import Registry
 from pipelines.nightly.runner import run_nightly
 from pipelines.nightly.settings import NightlySettings
@@ -90,10 +92,8 @@ def test_a_crash_before_publishing_leaves_no_half_done_folder_to_supersede(
     def killed(_: Path) -> None:
         raise Killed  # stands for SIGKILL between the tables and the report
 
-    try:
+    with pytest.raises(Killed):
         run_nightly(inbox, out, settings=FAST, process=counting_process, log=quiet, render=killed)
-    except Killed:
-        pass
     assert not (out / "night-1").exists()
 
     def render(folder: Path) -> None:
