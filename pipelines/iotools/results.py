@@ -5,9 +5,6 @@ The layout is dataset.md's "Results" plus docs/INTERNAL_API.md "The results fold
 
 import json
 import math
-import os
-import secrets
-import shutil
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -19,6 +16,7 @@ import numpy as np
 import polars as pl
 
 from pipelines.errors import InputError
+from pipelines.iotools.atomic import held_folder, publish_folder, write_atomic
 from pipelines.iotools.ids import DATASET_ID_RULE, dataset_id_problem
 
 if TYPE_CHECKING:
@@ -124,13 +122,8 @@ def write_json(obj: Any, path: str | Path) -> Path:
 
     numpy values become plain numbers; NaN and ±inf become null (JSON has no NaN).
     """
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
     text = json.dumps(_plain(obj), indent=2, ensure_ascii=False, allow_nan=False)
-    temporary = target.with_name(f".{target.name}.tmp-{secrets.token_hex(4)}")
-    temporary.write_text(text + "\n", encoding="utf-8")
-    os.replace(temporary, target)
-    return target
+    return write_atomic(path, text + "\n")
 
 
 def write_quarantine(dataset: "Dataset", results_dir: str | Path) -> list[dict[str, Any]]:
@@ -160,10 +153,12 @@ def write_quarantine(dataset: "Dataset", results_dir: str | Path) -> list[dict[s
 def atomic_results_dir(out_dir: str | Path, dataset_id: str) -> Iterator[Path]:
     """A results folder that appears complete or not at all.
 
-    Yields a fresh ``<out>/.<id>.tmp-<random>``. On success it becomes ``<out>/<id>``: an earlier
-    result folder is renamed aside, the new one renamed in, and then the old one deleted (if the
-    rename in fails, the old one is put back). On an exception the temporary folder is deleted
-    and the exception propagates; an earlier result is left untouched.
+    Yields a fresh ``<out>/.<id>.tmp-<random>``, locked while in use (:func:`held_folder`; the
+    stale folders of killed runs in ``<out>`` are swept first). On success it becomes
+    ``<out>/<id>`` (:func:`publish_folder`: an earlier result folder is renamed aside, the new one
+    renamed in, and then the old one deleted; if the rename in fails, the old one is put back).
+    On an exception the temporary folder is deleted and the exception propagates; an earlier
+    result is left untouched.
 
     Raises
     ------
@@ -175,28 +170,9 @@ def atomic_results_dir(out_dir: str | Path, dataset_id: str) -> Iterator[Path]:
     if problem is not None:
         raise InputError(f"dataset id {problem} (rule: {DATASET_ID_RULE}), got {dataset_id!r}")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    temporary = out / f".{dataset_id}.tmp-{secrets.token_hex(6)}"
-    temporary.mkdir()
-    try:
+    with held_folder(out, dataset_id) as temporary:
         yield temporary
-    except BaseException:
-        shutil.rmtree(temporary, ignore_errors=True)
-        raise
-    final = out / dataset_id
-    old: Path | None = None
-    if final.exists():
-        old = out / f".{dataset_id}.old-{secrets.token_hex(6)}"
-        final.rename(old)
-    try:
-        temporary.rename(final)
-    except BaseException:
-        if old is not None:
-            old.rename(final)
-        shutil.rmtree(temporary, ignore_errors=True)
-        raise
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+        publish_folder(temporary, out / dataset_id)
 
 
 # --------------------------------------------------------------------------- reading results

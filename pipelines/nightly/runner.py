@@ -3,17 +3,14 @@
 The per-dataset pipeline is injected as ``process`` (same signature as
 ``pipelines.flows.dataset.process_dataset``), so this module neither imports Prefect nor needs
 the pipeline for its tests. Only one nightly run may use an output folder at a time
-(``<out>/nightly.lock``, an advisory lock the kernel releases if the process dies).
+(``<out>/nightly.lock``, a :mod:`filelock` lock the system releases if the process dies).
 """
 
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import importlib
-import os
 import secrets
-import shutil
 import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -21,8 +18,11 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
+from filelock import FileLock, Timeout
+
 from pipelines import __version__
 from pipelines.iotools import read_run_json, write_json
+from pipelines.iotools.atomic import held_folder, publish_folder
 from pipelines.nightly import drift, inbox, plan, results
 from pipelines.nightly.registry import DatasetStatus, Registry, SensorRecord
 from pipelines.nightly.settings import NightlySettings
@@ -190,24 +190,24 @@ def load_process(spec: str) -> ProcessFn:
 
 @contextlib.contextmanager
 def nightly_lock(out_dir: Path) -> Iterator[Path]:
-    """Hold ``<out>/nightly.lock`` exclusively; raise :class:`NightlyLockedError` if taken."""
+    """Hold ``<out>/nightly.lock`` exclusively; raise :class:`NightlyLockedError` if taken.
+
+    A :mod:`filelock` lock (``flock`` on POSIX, ``msvcrt`` on Windows): the operating system
+    releases it when the process dies.
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / LOCK_NAME
-    with path.open("a+") as handle:
-        try:
-            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError as exc:
-            raise NightlyLockedError(
-                f"another nightly run is using {out_dir} (lock {path} is held)"
-            ) from exc
-        try:
-            handle.seek(0)
-            handle.truncate()
-            handle.write(f"{os.getpid()}\n")
-            handle.flush()
-            yield path
-        finally:
-            fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
+    lock = FileLock(str(path), timeout=0)
+    try:
+        lock.acquire()
+    except Timeout as exc:
+        raise NightlyLockedError(
+            f"another nightly run is using {out_dir} (lock {path} is held)"
+        ) from exc
+    try:
+        yield path
+    finally:
+        lock.release()
 
 
 def _supersede(out_dir: Path, results_dir: Path, registry: Registry) -> Path | None:
@@ -229,13 +229,6 @@ def _supersede(out_dir: Path, results_dir: Path, registry: Registry) -> Path | N
     return target
 
 
-def _staging_dir(out_dir: Path, dataset_id: str) -> Path:
-    """A fresh hidden folder ``<out>/.<id>.tmp-nightly-<random>`` the dataset is finished in."""
-    staging = out_dir / f".{dataset_id}.tmp-nightly-{secrets.token_hex(6)}"
-    staging.mkdir(parents=True)
-    return staging
-
-
 def _point_run_json_at(results_dir: Path, final: Path) -> None:
     """Make run.json's ``results_dir`` name the folder's final place, not the staging one."""
     path = results_dir / "run.json"
@@ -246,13 +239,19 @@ def _point_run_json_at(results_dir: Path, final: Path) -> None:
 
 
 def _publish(
-    staged: Path, final: Path, out_dir: Path, registry: Registry, log: Callable[[str], None]
+    staged: Path,
+    final: Path,
+    *,
+    staging: Path,
+    out_dir: Path,
+    registry: Registry,
+    log: Callable[[str], None],
 ) -> None:
     """Put a finished results folder in place; an earlier one goes to ``.superseded/`` first."""
     superseded = _supersede(out_dir, final, registry)
     if superseded is not None:
         log(f"{final.name}: earlier results kept in {superseded}")
-    staged.rename(final)
+    publish_folder(staged, final, held=staging)
 
 
 def default_render() -> Callable[[Path], object] | None:
@@ -386,8 +385,7 @@ def _process_one(
 
     # Everything (tables, run.json, drift, the report) is finished in a hidden staging folder;
     # only then is it renamed into place, so no folder at <out>/<id> is ever half done.
-    staging = _staging_dir(out_dir, dataset_id)
-    try:
+    with held_folder(out_dir, dataset_id) as staging:
         try:
             outcome = process(candidate.path, staging, settings=None)
         except Exception as exc:  # keep going past a dataset that fails
@@ -421,9 +419,7 @@ def _process_one(
         if failure:
             message = f"{failure}; the results were not published"
             return unfinished("failed", 1, message, f"failed: {message}")
-        _publish(staged, final, out_dir, registry, log)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+        _publish(staged, final, staging=staging, out_dir=out_dir, registry=registry, log=log)
     notes = [outcome.message] if outcome.message else []
     if flagged:
         notes.append(f"drift flagged: {', '.join(flagged)}")
