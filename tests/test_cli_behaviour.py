@@ -121,7 +121,8 @@ def test_a_full_or_read_only_out_is_one_line(
     argv = ["run", str(CORPUS / "valid"), "--out", str(out), "--no-prefect", "--no-report"]
     assert main(argv) == 1
     line = one_line_error(capsys)
-    assert re.fullmatch(rf"microdisp: {text} \(.*/calibration\.csv\)", line), line
+    # run_dataset reports the failed write as its outcome (pipelines.run.write): one line
+    assert re.fullmatch(rf"microdisp: .*{text} \(.*/calibration\.csv\)", line), line
     assert not [p for p in out.iterdir() if not p.name.startswith(".")]  # nothing looks complete
 
 
