@@ -27,7 +27,7 @@ from pipelines.accuracy import (
 from pipelines.calibration import CalibrationResult, Method, calibrate, pose_planes
 from pipelines.errors import MicrodispError
 from pipelines.iotools import Dataset
-from pipelines.monitoring import MonitoringResult, displacements_um, summarise_monitoring
+from pipelines.monitoring import MonitoringResult, displacements_um, summarise_statistics
 from pipelines.registration import Registration, register_station, to_wcs
 from pipelines.settings import DEFAULT_BINS, RunSettings
 
@@ -338,36 +338,44 @@ class MonitoringOutcome:
 def monitor_sensor(
     dataset: Dataset, params: SensorParameters, settings: ResolvedSettings
 ) -> MonitoringOutcome | Failure | None:
-    """3-D displacements D = (δ − δ_ref) t^W and the stage summary (method.md §6)."""
-    if dataset.monitoring_distances is None or not dataset.stages:
-        return None
-    stream = dataset.monitoring_distances.filter(pl.col("sensor_id") == params.sensor_id).sort(
-        "time_s"
-    )
-    if stream.height == 0:
+    """3-D displacements D = (δ − δ_ref) t^W and the stage summary (method.md §6).
+
+    The stream is read in passes for every sensor at once on the first call (cached on the
+    stream); the series kept is the decimated one (iotools.streams), the statistics are exact.
+    """
+    stream = dataset.monitoring_stream
+    if stream is None or not dataset.stages:
         return None
 
-    def work() -> MonitoringOutcome:
+    def work() -> MonitoringOutcome | None:
+        summaries = stream.summaries(settings.baseline_stage, settings.run.settled_fraction)
+        found = summaries.get(params.sensor_id)
+        if found is None:
+            return None
         frame = "wcs" if params.direction_wcs is not None else "cpcs"
         direction = (
             params.direction_wcs if params.direction_wcs is not None else params.direction_cpcs
         )
-        time_s = stream["time_s"].to_numpy()
-        delta = stream["delta_mm"].to_numpy()
-        result = summarise_monitoring(
-            time_s,
-            delta,
+        medians = found.medians
+        result = summarise_statistics(
             dataset.stages or (),
             direction,
+            n_samples=found.n_samples.tolist(),
+            d_min_mm=found.d_min_mm.tolist(),
+            d_max_mm=found.d_max_mm.tolist(),
+            settled_count=medians.settled_count[0].tolist(),
+            settled_middle_mm=medians.settled_middle_mm[0],
+            baseline_middle_mm=medians.baseline_middle_mm[0],
             baseline_stage=settings.baseline_stage,
             settled_fraction=settings.run.settled_fraction,
         )
+        delta = found.series_delta_mm
         offset_um = (delta - result.delta_ref_mm) * 1e3
         return MonitoringOutcome(
             params.sensor_id,
             frame,
             result,
-            time_s,
+            found.series_time_s,
             offset_um,
             displacements_um(delta, result.delta_ref_mm, direction),
         )

@@ -179,7 +179,7 @@ def run_dataset(
     progress = progress or LogProgress()
     timings = Timings()
     started = datetime.now(UTC)
-    dataset = ingest(Path(dataset_dir), executor, progress, timings)
+    dataset = ingest(Path(dataset_dir), executor, progress, timings, settings)
     if isinstance(dataset, InputError):
         return not_ingested(Path(dataset_dir), dataset)
     run = Run(dataset, resolve_settings(dataset, settings), executor, progress, timings, started)
@@ -235,13 +235,21 @@ class Verdict:
 
 
 def ingest(
-    dataset_dir: Path, executor: Executor, progress: Progress, timings: Timings
+    dataset_dir: Path,
+    executor: Executor,
+    progress: Progress,
+    timings: Timings,
+    settings: RunSettings | None = None,
 ) -> Dataset | InputError:
-    """Stage 1: read the dataset folder; bad input is an outcome (the InputError), not a crash."""
+    """Stage 1: read the dataset folder; bad input is an outcome (the InputError), not a crash.
+
+    ``settings`` lets the monitoring stream's ingest pass start its medians for the run's
+    baseline stage and settled fraction (iotools.streams).
+    """
 
     def read() -> Dataset | InputError:
         try:
-            return read_dataset(dataset_dir)
+            return read_dataset(dataset_dir, settings)
         except InputError as error:
             return error
 
@@ -527,7 +535,7 @@ def monitoring_entry(dataset: Dataset, error: str | None) -> dict[str, str]:
     """run.json ``monitoring``: status ``ok`` / ``failed`` (with the reason) / ``absent``."""
     if error is not None:
         return {"status": "failed", "message": error}
-    if dataset.stages and dataset.monitoring_distances is not None:
+    if dataset.stages and dataset.monitoring_stream is not None:
         return {"status": "ok", "message": ""}
     return {"status": "absent", "message": ""}
 

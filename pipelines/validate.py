@@ -89,7 +89,7 @@ def summarise_validation(summary: ValidationSummary) -> str:
             f"WILL FAIL: {ds.monitoring_error}"
             if ds.monitoring_error
             else f"{len(ds.stages)} stages"
-            if ds.stages and ds.monitoring_distances is not None
+            if ds.stages and ds.monitoring_stream is not None
             else "none"
         ),
     ]

@@ -20,8 +20,11 @@ from pipelines.errors import InputError
 from pipelines.geometry import Plane
 from pipelines.iotools.files import (
     MANIFEST,
+    PART_KEY,
     POINT_CLOUD,
+    STREAM_STEM,
     InputFiles,
+    _file_sha256,
     combine_hashes,
     resolve_input_files,
     sha256_hex,
@@ -33,8 +36,10 @@ from pipelines.iotools.planes import (
     planes_from_coefficients,
     planes_from_points,
 )
+from pipelines.iotools.streams import Kind, MonitoringStream, StreamFile
 from pipelines.iotools.tables import LINE, QuarantinedRows, Table, TimeKind, read_table, split_rows
 from pipelines.monitoring import Stage
+from pipelines.settings import RunSettings
 
 UNKNOWN_SENSOR = "unknown sensor_id"
 QUARANTINED_SENSOR = "sensor_id quarantined in sensors.csv"
@@ -105,8 +110,9 @@ class Dataset:
         sensor_id, pose_id, nx, ny, nz (‖n‖ = 1), d_mm, line.
     validation_readings : pl.DataFrame or None
         sensor_id, pose_id, delta_mm, line; each (sensor_id, pose_id) has a validation plane.
-    monitoring_distances : pl.DataFrame or None
-        sensor_id, time_s [s], delta_mm [mm], line.
+    monitoring_stream : MonitoringStream or None
+        The monitoring stream (one file, split files or TDMS), scanned at ingest and read again
+        in batches by the monitoring stage; :attr:`monitoring_distances` loads it whole.
     stages : tuple[Stage, ...] or None
         Assembly stages in order, times in the same seconds as ``time_s``.
     quarantine : tuple[QuarantinedRows, ...]
@@ -142,7 +148,7 @@ class Dataset:
     holes_wcs: pl.DataFrame | None = None
     validation_planes: pl.DataFrame | None = None
     validation_readings: pl.DataFrame | None = None
-    monitoring_distances: pl.DataFrame | None = None
+    monitoring_stream: MonitoringStream | None = None
     stages: tuple[Stage, ...] | None = None
     quarantine: tuple[QuarantinedRows, ...] = ()
     warnings: tuple[str, ...] = ()
@@ -177,6 +183,15 @@ class Dataset:
             f"no calibration plane for sensor {sensor_id}",
             file=files[0] if files else None,
         )
+
+    @property
+    def monitoring_distances(self) -> pl.DataFrame | None:
+        """Every valid monitoring sample (sensor_id, time_s, delta_mm) as one frame.
+
+        Reads the whole stream into memory: for tests and small streams; the run streams it
+        (:attr:`monitoring_stream`).
+        """
+        return None if self.monitoring_stream is None else self.monitoring_stream.frame()
 
     @cached_property
     def pose_runs(self) -> dict[tuple[str, int], pl.DataFrame]:
@@ -255,6 +270,23 @@ class _Reader:
         if not self.has(stem):
             return None
         return read_table(self.read(stem), self.relpath(stem), schemas.TABLES[stem])
+
+
+def _stream_files(reader: _Reader) -> list[StreamFile]:
+    """The monitoring stream's files in name order, hashed in chunks (never read whole here)."""
+    keys = [k for k in reader.inputs.paths if k == STREAM_STEM or k.startswith(PART_KEY)]
+    out = []
+    for key in sorted(keys, key=reader.relpath):
+        path, rel = reader.inputs.paths[key], reader.relpath(key)
+        reader.check_inside(path, rel)
+        try:
+            reader.files[rel] = _file_sha256(path)
+        except OSError as exc:
+            raise InputError(f"cannot read the file ({exc.strerror})", file=rel) from None
+        suffix = path.suffix.lower()
+        kind: Kind = "parquet" if suffix == ".parquet" else "tdms" if suffix == ".tdms" else "csv"
+        out.append(StreamFile(relpath=rel, path=path, kind=kind))
+    return out
 
 
 def _required(reader: _Reader, stem: str, what: str) -> Table:
@@ -403,13 +435,16 @@ def _unregistered(
     return out
 
 
-def read_dataset(path: str | Path) -> Dataset:
+def read_dataset(path: str | Path, monitoring: RunSettings | None = None) -> Dataset:
     """Read, validate and normalise a dataset folder (dataset.md).
 
     Parameters
     ----------
     path : str or Path
         The dataset folder.
+    monitoring : RunSettings, optional
+        The run's settings: the monitoring stream's ingest pass already starts the medians for
+        its baseline stage and settled fraction (other settings later cost one more pass).
 
     Returns
     -------
@@ -421,6 +456,7 @@ def read_dataset(path: str | Path) -> Dataset:
         A required file is missing, or a file is unreadable or structurally wrong; the message
         names the file (relative to the dataset), the column and the line where there is one.
     """
+    monitoring = monitoring or RunSettings()
     root = Path(path)
     if not root.is_dir():
         raise InputError(f"dataset folder not found: {root}")
@@ -513,11 +549,9 @@ def read_dataset(path: str | Path) -> Dataset:
         given = (vp_table or vr_table).relpath  # type: ignore[union-attr]
         warnings.append(f"{given} is given without its partner in validation/: no accuracy test")
 
-    distances = stages = None
+    stream = stages = None
     monitoring_error: str | None = None
     time_kind: TimeKind | None = None
-    d_table = reader.table("monitoring/distances")
-    named += [t for t in (d_table,) if t is not None]
     s_table: Table | None = None
     s_given = reader.has("monitoring/stages")
     if s_given:
@@ -525,13 +559,40 @@ def read_dataset(path: str | Path) -> Dataset:
             s_table = reader.table("monitoring/stages")
         except InputError as error:
             monitoring_error = str(error)
-    if d_table is not None:
-        rel = d_table.relpath
-        distances = _check_sensor_ids(collect(d_table), rel, sensors, listed, quarantine)
-        distances = _check_range(distances, rel, sensors, quarantine)
-        time_kind = d_table.time_kind
+    checked: tuple[Stage, ...] | None = None
     if s_table is not None:
         warnings.extend(s_table.warnings)
+        try:
+            checked = _stages(s_table, None)  # the stream's time type is compared below
+        except InputError as error:
+            monitoring_error = str(error)
+    files = _stream_files(reader)
+    d_table: Table | None = None
+    if files:
+        ranges = {sid: (s.range_min_mm, s.range_max_mm) for sid, s in sensors.items()}
+        stream = MonitoringStream(
+            files,
+            ranges,
+            listed,
+            checked or (),
+            manifest.tdms,
+            s_table.time_kind if s_table is not None else None,
+            baseline_stage=monitoring.baseline_stage or manifest.baseline_stage,
+            settled_fraction=monitoring.settled_fraction,
+        )
+        quarantine.extend(stream.scan_files(warnings))
+        time_kind = stream.time_kind
+        # the stream as a table for the checks that need only its name, ids and time type
+        d_table = Table(
+            relpath=files[0].relpath,
+            frame=pl.DataFrame(),
+            quarantine=(),
+            warnings=(),
+            time_kind=stream.time_kind,
+            raw_ids=stream.raw_ids,
+        )
+        named.append(d_table)
+    if s_table is not None and checked is not None:
         try:
             stages = _stages(s_table, d_table)
         except InputError as error:
@@ -547,8 +608,8 @@ def read_dataset(path: str | Path) -> Dataset:
                 f"(stages: {', '.join(names)})"
             )
             stages = None
-    if (d_table is None) != (not s_given):
-        given = d_table.relpath if d_table is not None else reader.relpath("monitoring/stages")
+    if (stream is None) != (not s_given):
+        given = files[0].relpath if files else reader.relpath("monitoring/stages")
         warnings.append(f"{given} is given without its partner in monitoring/: no stage summary")
 
     return Dataset(
@@ -561,7 +622,7 @@ def read_dataset(path: str | Path) -> Dataset:
         holes_wcs=holes_wcs,
         validation_planes=validation_planes,
         validation_readings=validation_readings,
-        monitoring_distances=distances,
+        monitoring_stream=stream,
         stages=stages,
         quarantine=tuple(quarantine),
         warnings=tuple(warnings),

@@ -22,6 +22,24 @@ POINT_CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz")
 #: Key of the point-cloud source in :attr:`InputFiles.paths`.
 POINT_CLOUD = "calibration/plane_points:cloud"
 _CHUNK = 1 << 20
+STREAM_STEM = "monitoring/distances"
+#: Key prefix of the files of a split or TDMS monitoring stream in :attr:`InputFiles.paths`.
+PART_KEY = "monitoring/stream:"
+
+
+def stream_parts(root: Path) -> tuple[list[Path], list[str]]:
+    """The files of a monitoring stream split over ``monitoring/distances/*.parquet`` (else
+    ``*.csv``), else ``monitoring/*.tdms``, in name order; and notes on files ignored."""
+    folder = root / STREAM_STEM
+    notes: list[str] = []
+    parquet = sorted(folder.glob("*.parquet")) if folder.is_dir() else []
+    csv = sorted(folder.glob("*.csv")) if folder.is_dir() else []
+    tdms = sorted((root / "monitoring").glob("*.tdms"))
+    if parquet and csv:
+        notes.append(f"{STREAM_STEM}/*.csv ignored: {STREAM_STEM}/*.parquet beside them win")
+    if (parquet or csv) and tdms:
+        notes.append(f"monitoring/*.tdms ignored: {STREAM_STEM}/ gives the stream")
+    return [p for p in (parquet or csv or tdms) if p.is_file()], notes
 
 
 @dataclass(frozen=True)
@@ -63,6 +81,11 @@ def resolve_input_files(root: Path) -> InputFiles:
                 ignored.append(f"{stem}.csv ignored: {stem}.parquet beside it wins")
         elif csv.is_file():
             paths[stem] = csv
+    if STREAM_STEM not in paths:  # a stream split over files, or TDMS (iotools.streams)
+        parts, notes = stream_parts(root)
+        ignored.extend(notes)
+        for part in parts:
+            paths[PART_KEY + part.relative_to(root).as_posix()] = part
     clouds = [root / f"{POINT_CLOUD_STEM}{s}" for s in POINT_CLOUD_SUFFIXES]
     clouds = [c for c in clouds if c.is_file()]
     plane, points = "calibration/plane", "calibration/plane_points"

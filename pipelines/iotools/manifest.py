@@ -3,12 +3,13 @@
 import math
 import re
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from pipelines.errors import InputError
 from pipelines.iotools.ids import check_dataset_id
 from pipelines.settings import bins_problem, epsilon_problem
+from schemas import ID_PATTERN, ID_PATTERN_TEXT
 from schemas._spec import MAX_TEXT_LENGTH
 
 FILE = "dataset.toml"
@@ -22,7 +23,7 @@ KNOWN_KEYS: dict[str, tuple[str, ...]] = {
     "dataset": ("id", "description"),
     "hexapod": ("pivot_mm", "travel_mm", "tilt_deg"),  # travel/tilt: read by iotools.plans
     "calibration": ("bins", "epsilon_mm"),
-    "monitoring": ("baseline_stage",),
+    "monitoring": ("baseline_stage", "tdms"),
     # [plan]: read by pipelines.iotools.plans (microdisp plan), docs/dataset.md.
     "plan": (
         "poses",
@@ -37,6 +38,29 @@ KNOWN_KEYS: dict[str, tuple[str, ...]] = {
         "validation_poses",
     ),
 }
+TDMS_KEYS = ("group", "time_channel", "channels")
+
+
+@dataclass(frozen=True)
+class TdmsLayout:
+    """Where monitoring/*.tdms keeps the stream: dataset.toml ``[monitoring.tdms]``.
+
+    Attributes
+    ----------
+    group : str
+        The group holding one channel per sensor (key ``group``, default ``monitoring``).
+    time_channel : str or None
+        A channel of sample times, seconds or timestamps (key ``time_channel``); None = waveform
+        timing: sample i at ``wf_start_offset + i · wf_increment`` [s], plus ``wf_start_time``
+        when stages.csv holds timestamps.
+    channels : dict[str, str]
+        Channel name → sensor_id (table ``[monitoring.tdms.channels]``); empty = every channel
+        but the time channel is a sensor named by its sensor_id; else only the listed ones.
+    """
+
+    group: str = "monitoring"
+    time_channel: str | None = None
+    channels: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -57,6 +81,8 @@ class Manifest:
         ε of Eq. 19 [mm] (≥ 0); None = the RMS of the unweighted residuals (method.md §4).
     baseline_stage : str or None
         The monitoring baseline stage; None = the first stage in time.
+    tdms : TdmsLayout
+        Group, time channel and channel names of monitoring/*.tdms.
     """
 
     dataset_id: str
@@ -65,6 +91,7 @@ class Manifest:
     bins: int = DEFAULT_BINS
     epsilon_mm: float | None = None
     baseline_stage: str | None = None
+    tdms: TdmsLayout = field(default_factory=TdmsLayout)
 
 
 def _is_number(value: object) -> bool:
@@ -150,6 +177,9 @@ def parse_manifest(data: bytes) -> tuple[Manifest, list[str]]:
             f"at most {MAX_TEXT_LENGTH} are allowed"
         )
 
+    tdms, tdms_warnings = _tdms_layout(_section(document, "monitoring").get("tdms", {}))
+    warnings += tdms_warnings
+
     manifest = Manifest(
         dataset_id=dataset_id,
         description=description,
@@ -157,5 +187,32 @@ def parse_manifest(data: bytes) -> tuple[Manifest, list[str]]:
         bins=bins,
         epsilon_mm=None if epsilon is None else float(epsilon),
         baseline_stage=baseline,
+        tdms=tdms,
     )
     return manifest, warnings
+
+
+def _tdms_layout(table: object) -> tuple[TdmsLayout, list[str]]:
+    """``[monitoring.tdms]``: group, time_channel, and a [monitoring.tdms.channels] table."""
+    if not isinstance(table, dict):
+        raise _fail(f"[monitoring.tdms] must be a table, got {table!r}")
+    warnings = [
+        f"{FILE}: unknown key [monitoring.tdms] {key} ignored"
+        for key in table
+        if key not in TDMS_KEYS
+    ]
+    group = table.get("group", "monitoring")
+    if not isinstance(group, str) or not group:
+        raise _fail(f"[monitoring.tdms] group must be a group name, got {group!r}")
+    time_channel = table.get("time_channel")
+    if time_channel is not None and (not isinstance(time_channel, str) or not time_channel):
+        raise _fail(f"[monitoring.tdms] time_channel must be a channel name, got {time_channel!r}")
+    channels = table.get("channels", {})
+    if not isinstance(channels, dict) or not all(
+        isinstance(v, str) and re.fullmatch(ID_PATTERN, v) for v in channels.values()
+    ):
+        raise _fail(
+            "[monitoring.tdms.channels] must map channel names to sensor ids "
+            f"({ID_PATTERN_TEXT}), got {channels!r}"
+        )
+    return TdmsLayout(group=group, time_channel=time_channel, channels=dict(channels)), warnings

@@ -9,6 +9,9 @@ from pipelines.monitoring.stages import (
     StageSummary,
     displacements_um,
     summarise_monitoring,
+    summarise_statistics,
 )
 
-__all__ = ["MonitoringResult", "Stage", "StageSummary", "displacements_um", "summarise_monitoring"]
+__all__ = ["MonitoringResult", "Stage", "StageSummary", "displacements_um", "summarise_monitoring",
+    "summarise_statistics",
+]

@@ -281,3 +281,78 @@ def _summarise_stage(
         displacement_um=after_um * direction,  # D (Aft.) = offset_after · t^W
         n_settled=int(settled_offset_um.size),
     )
+
+
+def summarise_statistics(
+    stages: Sequence[Stage],
+    direction: ArrayLike,
+    *,
+    n_samples: Sequence[int],
+    d_min_mm: Sequence[float],
+    d_max_mm: Sequence[float],
+    settled_count: Sequence[int],
+    settled_middle_mm: ArrayLike,
+    baseline_middle_mm: ArrayLike,
+    baseline_stage: str | None = None,
+    settled_fraction: float = 0.25,
+) -> MonitoringResult:
+    """:func:`summarise_monitoring` from per-stage statistics of a stream read in passes.
+
+    The stream itself is never held: per stage its sample count, reading range, the two middle
+    readings of its settled window, and the two middle readings of the baseline stage (equal for
+    an odd count) are enough for Table 4. The result equals :func:`summarise_monitoring` of the
+    same samples exactly: δ − δ_ref and the scaling to µm are monotone, so min and max commute
+    with them, and a median is the mean of the middle pair as numpy computes it.
+
+    Parameters
+    ----------
+    stages, direction, baseline_stage, settled_fraction
+        As :func:`summarise_monitoring`.
+    n_samples, d_min_mm, d_max_mm : sequence, one per stage
+        Samples in the stage and their min and max reading δ [mm] (NaN when empty).
+    settled_count : sequence of int, one per stage
+        Samples in the stage's settled window.
+    settled_middle_mm : array, shape (n_stages, 2)
+        The middle readings of each settled window [mm] (NaN when empty).
+    baseline_middle_mm : array, shape (2,)
+        The middle readings of the baseline stage [mm].
+
+    Raises
+    ------
+    ValueError
+        As :func:`summarise_monitoring`.
+    """
+    checked = check_stages(stages)
+    t = check_direction(direction)
+    if not 0.0 < settled_fraction <= 1.0:
+        raise ValueError(f"settled_fraction must be in (0, 1], got {settled_fraction!r}")
+    names = [stage.name for stage in checked]
+    baseline = names[0] if baseline_stage is None else baseline_stage
+    if baseline not in names:
+        raise ValueError(f"baseline stage '{baseline}' is not a stage; known stages: {names}")
+    if n_samples[names.index(baseline)] == 0:
+        raise ValueError(f"baseline stage '{baseline}' has no samples: δ_ref is undefined")
+    delta_ref = float(np.median(np.asarray(baseline_middle_mm, dtype=np.float64)))  # δ_ref (§6)
+    middle = np.asarray(settled_middle_mm, dtype=np.float64).reshape(len(checked), 2)
+    summaries = []
+    for k, stage in enumerate(checked):
+        if n_samples[k] == 0:
+            summaries.append(_summarise_stage(stage, np.empty(0), np.empty(0), t))
+            continue
+        after_um = (
+            float(np.median((middle[k] - delta_ref) * UM_PER_MM)) if settled_count[k] else math.nan
+        )
+        summaries.append(
+            StageSummary(
+                stage=stage,
+                n_samples=int(n_samples[k]),
+                d_min_um=float((d_min_mm[k] - delta_ref) * UM_PER_MM),  # d (Dur.) min
+                d_max_um=float((d_max_mm[k] - delta_ref) * UM_PER_MM),  # d (Dur.) max
+                offset_after_um=after_um,
+                displacement_um=after_um * t,  # D (Aft.) = offset_after · t^W
+                n_settled=int(settled_count[k]),
+            )
+        )
+    return MonitoringResult(
+        delta_ref_mm=delta_ref, baseline_stage=baseline, stages=tuple(summaries)
+    )
