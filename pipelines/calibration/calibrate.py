@@ -217,8 +217,8 @@ def _result(
             f"the 5-DOF Jacobian at the solution has rank {rank} of 5, condition number "
             f"{condition:.3g} (columns scaled to unit norm; limit {MAX_CONDITION:.0e})"
         )
-    covariance, effective = _type_a_covariance(
-        system, residuals_mm, jacobian_map, hessian, band_mm
+    covariance, effective, multiplier = _type_a_covariance(
+        system, residuals_mm, jacobian_map, hessian, band_mm, outcome.direction
     )
     covariance = jacobian_map @ covariance @ jacobian_map.T  # (O, t), 6 × 6
     covariance = 0.5 * (covariance + covariance.T)  # exactly symmetric
@@ -243,6 +243,7 @@ def _result(
         condition_number=condition,
         covariance=covariance,
         effective_weights=effective,
+        multiplier_mm2=multiplier,
     )
 
 
@@ -252,24 +253,32 @@ def _type_a_covariance(
     jacobian_map: NDArray[np.float64],
     hessian: NDArray[np.float64],
     band_mm: NDArray[np.float64] | None,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Type A covariance of (O, u), 5 × 5, and the effective weights W = ψ′(f_i).
+    direction: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    """Type A covariance of (O, u), 5 × 5, the effective weights W = ψ′(f_i) and μ.
 
     Least squares (no band): σ² (JᵀJ)⁻¹, σ² = Σ f² / (n − 5). Dead band (Eq. 19): the sandwich
     n/(n − 5) A⁻¹ B A⁻¹ with A = Jᵀ diag(ψ′) J, B = Jᵀ diag(ψ²) J, ψ the signed dead-band
     residual, ψ′ its active mask (pipelines.uncertainty.linear); with fewer than 5 independent
     active samples (A singular) the least-squares formula is kept. A and B are moment matrices
     (no (n, 5) Jacobian is stored).
+
+    Both use the expected information (no curvature term): the realised multiplier
+    μ = Σ ψ_i δ_i n_i · t of ‖t‖ = 1 is itself random about zero, and over repeated runs the
+    covariance without it is the one that covers. μ is returned for the Type B sensitivities,
+    which are exact local derivatives for this data set (A − μ I_u; pipelines.uncertainty.budget).
     """
     n = system.n_samples
     if band_mm is not None:
         psi, mask = dead_band(residuals_mm, band_mm)
         active = np.ones(n) if mask is None else mask
+        multiplier = float(system.moment_vector(psi)[3:] @ direction)
         bread = jacobian_map.T @ system.moment_matrix(active) @ jacobian_map
         meat = jacobian_map.T @ system.moment_matrix(psi * psi) @ jacobian_map
         try:
-            return sandwich_from_moments(bread, meat, n), active
+            return sandwich_from_moments(bread, meat, n), active, multiplier
         except ValueError:
             pass
+    multiplier = float(system.moment_vector(residuals_mm)[3:] @ direction)
     variance_mm2 = float(residuals_mm @ residuals_mm) / (n - 5)  # σ²
-    return variance_mm2 * scaled_inverse(hessian), np.ones(n)
+    return variance_mm2 * scaled_inverse(hessian), np.ones(n), multiplier

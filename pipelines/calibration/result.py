@@ -75,6 +75,10 @@ class CalibrationResult:
         Which fitted samples are outliers (robust only).
     characteristic : Characteristic or None
         The fitted sensor characteristic with its covariance (robust only).
+    multiplier_mm2 : float
+        μ = Σ ψ(f_i) δ_i n_i · t at the solution [mm²]: the Lagrange multiplier of ‖t‖ = 1, the
+        curvature term of the linearised normal equations A = JᵀWJ − μ I on the u block (0 when
+        not given; it matters along weakly determined directions of t).
     """
 
     method: Method
@@ -99,6 +103,7 @@ class CalibrationResult:
     n_outliers: int = 0
     outlier_mask: NDArray[np.bool_] | None = None
     characteristic: Characteristic | None = None
+    multiplier_mm2: float = 0.0
 
     def __post_init__(self) -> None:
         for value in vars(self).values():

@@ -18,6 +18,12 @@ from pipelines.geometry.rigid import (
     fit_rigid,
     readonly_array,
 )
+from pipelines.registration.uncertainty import (
+    LayoutCondition,
+    check_layout,
+    layout_condition,
+    registration_covariance,
+)
 
 UM_PER_MM = 1000.0
 
@@ -39,6 +45,15 @@ class Registration:
     rms_um : float
         sqrt(mean(residual_norm_um²)): the RMS of the 3-D residual norms, unweighted, over the
         n holes (no correction for the 6 fitted degrees of freedom) [µm].
+    covariance : array, shape (6, 6), or None
+        Covariance of the transform's small rotation ω [rad] (R' = exp([ω]×) R) and translation
+        T [mm] (pipelines.registration.uncertainty); from the holes' u (plus the CPCS holes' u)
+        when given, else from the residual scatter (σ² = Σ‖r‖² / (3n − 6)); None without
+        either (3 holes, no u).
+    layout : LayoutCondition or None
+        How well the hole layout determines the rotation (condition number, weak axis).
+    u_source : str
+        Where the hole variances came from: "u_mm", "residuals" or "none".
     """
 
     cpcs2wcs: RigidTransform
@@ -46,10 +61,15 @@ class Registration:
     residuals_um: NDArray[np.float64]
     residual_norm_um: NDArray[np.float64]
     rms_um: float
+    covariance: NDArray[np.float64] | None = None
+    layout: LayoutCondition | None = None
+    u_source: str = "none"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "residuals_um", readonly_array(self.residuals_um))
         object.__setattr__(self, "residual_norm_um", readonly_array(self.residual_norm_um))
+        if self.covariance is not None:
+            object.__setattr__(self, "covariance", readonly_array(self.covariance))
 
     @property
     def n_holes(self) -> int:
@@ -73,6 +93,7 @@ def register_station(
     *,
     hole_ids: Sequence[str],
     u_mm: ArrayLike | None = None,
+    u_cpcs_mm: float = 0.0,
 ) -> Registration:
     """Fit the CPCS → WCS rigid transform of one station from its datum holes.
 
@@ -87,6 +108,9 @@ def register_station(
     u_mm : float or array, shape (n,), optional
         Standard uncertainty of each tracker point [mm]; weights are 1/u² (method.md §5).
         None weighs all holes equally.
+    u_cpcs_mm : float
+        Standard uncertainty of each CPCS hole coordinate (the CMM) [mm]; adds to u² in the
+        registration's covariance (not to the weights).
 
     Returns
     -------
@@ -95,7 +119,8 @@ def register_station(
     Raises
     ------
     DegenerateGeometryError
-        Fewer than 3 holes, or collinear holes.
+        Fewer than 3 holes, collinear holes, or a layout whose rotational inertia has a
+        condition number above ROTATION_CONDITION_REFUSE (nearly collinear holes).
     ValueError
         Mismatched shapes or hole ids, duplicate ids, non-finite coordinates, bad u.
     """
@@ -113,18 +138,34 @@ def register_station(
     if duplicates:
         raise ValueError(f"hole_ids must be unique, got duplicates {duplicates}")
     weights = None
+    n_holes = holes_cpcs.shape[0]
     if u_mm is not None:
-        weights = 1.0 / check_uncertainties(u_mm, holes_cpcs.shape[0]) ** 2  # w = 1/u² (§5)
+        weights = 1.0 / check_uncertainties(u_mm, n_holes) ** 2  # w = 1/u² (§5)
 
     cpcs2wcs = fit_rigid(holes_cpcs, holes_wcs, weights=weights)
-    residuals_um = (holes_wcs - cpcs2wcs.apply_points(holes_cpcs)) * UM_PER_MM
+    residuals_mm = holes_wcs - cpcs2wcs.apply_points(holes_cpcs)
+    residuals_um = residuals_mm * UM_PER_MM
     norms_um = np.linalg.norm(residuals_um, axis=1)
+    variances, source = None, "none"
+    if weights is not None:
+        variances, source = 1.0 / weights + float(u_cpcs_mm) ** 2, "u_mm"
+    elif 3 * n_holes > 6:
+        sigma2 = float(np.sum(residuals_mm**2)) / (3 * n_holes - 6)
+        variances, source = np.full(n_holes, sigma2 + float(u_cpcs_mm) ** 2), "residuals"
+    layout = layout_condition(holes_cpcs, np.ones(n_holes) if weights is None else 1.0 / weights)
+    check_layout(layout)
+    covariance = None
+    if variances is not None and np.all(variances > 0):
+        covariance = registration_covariance(holes_cpcs, cpcs2wcs, variances)
     return Registration(
         cpcs2wcs=cpcs2wcs,
         hole_ids=ids,
         residuals_um=residuals_um,
         residual_norm_um=norms_um,
         rms_um=float(np.sqrt(np.mean(norms_um**2))),
+        covariance=covariance,
+        layout=layout,
+        u_source=source,
     )
 
 

@@ -1,0 +1,478 @@
+"""Type B inputs of a calibration run propagated to (O, t), and the uncertainty budget.
+
+Model (JCGM 100 §4.3, §5; the implicit-function theorem for an estimator, JCGM 102 §6.5):
+the fit solves Σ ψ(f_i(θ; p)) ∂f_i/∂θ = 0 for θ = (O, u). An input p that shifts the constraint
+f_i by ∂f_i/∂p dp moves the solution by
+
+    dθ/dp = −(Jᵀ W J − μ I_u)⁻¹ Jᵀ W ∂f/∂p,      W = diag(ψ′(f_i)) = result.effective_weights,
+
+μ = result.multiplier_mm2 (the curvature of ‖t‖ = 1 on the tangent block u), so every method
+(least squares, dead band, robust) is served by the same code.
+
+Which inputs, and how they are correlated
+------------------------------------------
+f_i = n_0 · y_i + d_0 with y_i = R_iᵀ (x_i − c − T_i) + c the hit point x_i = O + δ_i t carried
+back to pose 0 (Eq. 13 with the pivot c).
+
+- Hexapod pose repeatability u_rot [µrad] per angle (α, β, γ), u_tr [µm] per axis: the actual pose
+  differs from the logged one, independently per pose and per repeat, and identically for all
+  samples logged at one pose. ∂f_i/∂T = −n_i, ∂f_i/∂a_j = (∂R_i/∂a_j n_0) · (x_i − c − T_i).
+  Samples of different poses are independent, which the Type A scatter already holds; only the
+  correlation between samples of the same pose is added (zero with one sample per pose). The
+  part held by Type A is reported beside it (`in_type_a`), not added twice.
+- CMM plane at pose 0: tilts (a, b) about two tangent axes through the calibration spot p_ref and
+  a shift h along n_0, u_n [µrad] each tilt, u_d [µm] the shift: ∂f_i/∂(a, b, h) =
+  (e₁·(y_i − p_ref), e₂·(y_i − p_ref), 1). Common to every sample and every repeat of a station:
+  it does not average down.
+- Sensor linearity ±a [µm] (deviation from a straight line, rectangular: u = a/√3): a reading
+  error e(δ) of unknown shape, systematic (the same in every repeat), represented by its two
+  lowest-order components over the reading window, an offset and a slope
+  e = c₀ + c₁ (δ − δ_mid)/δ_half, each with u = a/√3, independent; ∂f_i/∂e = n_i · t. Higher
+  orders are not modelled: they show as structure in the residuals (self-diagnosis).
+- Plane form error PV [µm] (flatness: the surface within ±PV/2 of its best-fit plane,
+  rectangular: u = PV/(2√3)): systematic, represented by its offset and its two tilts over the
+  patch the beam sweeps (extent ±L₁, ±L₂ about its centre), each with u = PV/(2√3):
+  ∂f_i/∂(c₀, c₁, c₂) = (1, e₁·(y_i − p_c)/L₁, e₂·(y_i − p_c)/L₂). Curvature is not modelled.
+
+A budget keeps Type A and the per-run random sources as covariances and every common-mode
+source as a loading L (cov = L Lᵀ, inputs of unit variance), so the mean of repeats averages the
+loadings (common-mode terms do not average down) and the covariances (they do, 1/R).
+"""
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import stats
+
+from pipelines.calibration.constraint import expansion, tangent_basis
+from pipelines.calibration.poses import pose_planes
+from pipelines.calibration.result import CalibrationResult
+from pipelines.geometry.planes import Plane
+from pipelines.geometry.rigid import RigidTransform
+from pipelines.geometry.rotation import rotation_matrices
+from pipelines.uncertainty.jacobian import point_to_plane_jacobian
+from pipelines.uncertainty.linear import scaled_inverse
+
+Array = NDArray[np.float64]
+MM_PER_UM = 1e-3
+RAD_PER_URAD = 1e-6
+SQRT3 = float(np.sqrt(3.0))
+_ANGLE_STEP_RAD = 1e-6  # central difference of Eq. 6: error ~ step² ≈ 1e-12 relative
+
+#: Source names, in budget order, and what they mean (for run.json and the report).
+SOURCES: dict[str, str] = {
+    "type_a": "Type A: scatter of the fit residuals (reading noise and every error that is "
+    "independent from sample to sample)",
+    "hexapod": "hexapod pose repeatability, correlated between the samples of one pose",
+    "plane": "CMM uncertainty of the calibration plane at pose 0 (normal and offset)",
+    "linearity": "sensor linearity specification (offset and slope of the reading error, "
+    "rectangular)",
+    "form": "form error of the calibration plane (offset and tilts over the swept patch, "
+    "rectangular)",
+    "registration": "CPCS → WCS registration (datum holes' u through the weighted rigid fit)",
+}
+
+#: Error sources no budget models (named in the report).
+NOT_MODELLED = (
+    "sensor non-linearity beyond offset and slope (higher orders show in the residuals)",
+    "plane form beyond offset and tilt (curvature)",
+    "hexapod systematic errors (scale, orthogonality, pivot misplacement)",
+    "temperature and drift during a run",
+    "probe glitches and outliers (they show in the residual diagnosis)",
+)
+
+
+@dataclass(frozen=True)
+class TypeBInputs:
+    """Declared Type B inputs (dataset.toml [uncertainty]); 0 means not declared.
+
+    Attributes
+    ----------
+    hexapod_rotation_urad : float
+        Standard uncertainty (k = 1) of each actual pose angle about the logged one [µrad].
+    hexapod_translation_um : float
+        Standard uncertainty (k = 1) of each actual pose translation [µm].
+    plane_normal_urad : float
+        Standard uncertainty of the pose-0 plane's normal, per tilt axis [µrad].
+    plane_offset_um : float
+        Standard uncertainty of the pose-0 plane's position along its normal at the calibration
+        spot [µm].
+    cmm_point_um : float
+        Standard uncertainty of one CMM point along any axis [µm] (plane points, CPCS datum
+        holes).
+    linearity_um : float
+        Sensor linearity specification: the reading error stays within ±this [µm].
+    plane_form_um : float
+        Flatness of the calibration plane, peak to valley [µm].
+    sources : dict
+        Input name → where it was declared.
+    """
+
+    hexapod_rotation_urad: float = 0.0
+    hexapod_translation_um: float = 0.0
+    plane_normal_urad: float = 0.0
+    plane_offset_um: float = 0.0
+    cmm_point_um: float = 0.0
+    linearity_um: float = 0.0
+    plane_form_um: float = 0.0
+    sources: Mapping[str, str] = field(default_factory=dict)
+
+    def declared(self) -> dict[str, float]:
+        """The inputs that are not zero, by name."""
+        names = (
+            "hexapod_rotation_urad",
+            "hexapod_translation_um",
+            "plane_normal_urad",
+            "plane_offset_um",
+            "cmm_point_um",
+            "linearity_um",
+            "plane_form_um",
+        )
+        return {name: float(getattr(self, name)) for name in names if getattr(self, name)}
+
+
+@dataclass(frozen=True)
+class RunGeometry:
+    """What a run's sensitivities need besides its CalibrationResult (fitted samples only).
+
+    Attributes
+    ----------
+    plane0 : Plane
+        The calibration plane at pose 0 (CPCS).
+    angles_deg : array, shape (n_used, 3)
+        Logged (α, β, γ) of each fitted sample [deg].
+    translations_mm : array, shape (n_used, 3)
+        Logged (l, m, n) [mm].
+    pivot_mm : array, shape (3,)
+        Hexapod rotation centre c [mm].
+    reading_window_mm : (float, float)
+        The sensor's usable reading window (linearity shapes are defined over it) [mm].
+    plane_tilt_covariance_rad2 : array, shape (2, 2), optional
+        Covariance of the pose-0 plane's tilts about tangent_basis(n_0) (from CMM points); when
+        given it replaces plane_normal_urad, and plane_offset_sd_mm replaces plane_offset_um.
+    plane_reference_mm : array, shape (3,), optional
+        The point the plane tilts about (the centroid of the CMM points); default: the
+        calibration spot.
+    """
+
+    plane0: Plane
+    angles_deg: Array
+    translations_mm: Array
+    pivot_mm: Array
+    reading_window_mm: tuple[float, float]
+    plane_tilt_covariance_rad2: Array | None = None
+    plane_offset_sd_mm: float | None = None
+    plane_reference_mm: Array | None = None
+
+
+@dataclass(frozen=True)
+class Budget:
+    """Covariance of (O, t) split by source, in one frame (6 × 6 blocks, [mm², mm, -]).
+
+    Attributes
+    ----------
+    type_a : array, shape (6, 6)
+        The fit's own (Type A) covariance.
+    random : dict of str to (6, 6)
+        Per-run random sources beyond Type A (independent between repeats).
+    common : dict of str to (6, m)
+        Loadings of common-mode sources (the same input in every repeat).
+    in_type_a : dict of str to (6, 6)
+        Parts of declared sources that the Type A scatter already holds (shown, not added).
+    n_runs : int
+        Repeats averaged (1 for a single run).
+    """
+
+    type_a: Array
+    random: Mapping[str, Array] = field(default_factory=dict)
+    common: Mapping[str, Array] = field(default_factory=dict)
+    in_type_a: Mapping[str, Array] = field(default_factory=dict)
+    n_runs: int = 1
+
+    @property
+    def covariance(self) -> Array:
+        """The combined covariance of (O, t), 6 × 6: the sum of every contribution."""
+        total = np.zeros((6, 6))
+        for part in self.contributions().values():
+            total = total + part
+        return np.asarray(0.5 * (total + total.T))
+
+    def contributions(self) -> dict[str, Array]:
+        """Each source's covariance (6 × 6), Type A first."""
+        out = {"type_a": np.asarray(self.type_a)}
+        out.update({name: np.asarray(c) for name, c in self.random.items()})
+        out.update({name: np.asarray(lo @ lo.T) for name, lo in self.common.items()})
+        return out
+
+    def transformed(self, jacobian: Array, extra: Mapping[str, Array] | None = None) -> "Budget":
+        """The budget of y = g(O, t) with dy = jacobian d(O, t) (6 × 6), plus extra loadings."""
+
+        def cov(c: Array) -> Array:
+            return np.asarray(jacobian @ c @ jacobian.T)
+
+        common = {name: np.asarray(jacobian @ lo) for name, lo in self.common.items()}
+        common.update(extra or {})
+        return Budget(
+            type_a=cov(self.type_a),
+            random={name: cov(c) for name, c in self.random.items()},
+            common=common,
+            in_type_a={name: cov(c) for name, c in self.in_type_a.items()},
+            n_runs=self.n_runs,
+        )
+
+
+def run_budget(
+    result: CalibrationResult, geometry: RunGeometry, inputs: TypeBInputs
+) -> Budget:
+    """The uncertainty budget of one calibration run in CPCS.
+
+    Parameters
+    ----------
+    result : CalibrationResult
+        Any method's result; its effective_weights and covariance are used.
+    geometry : RunGeometry
+        Plane, logged poses and pivot of the fitted samples (same order as result.delta_mm).
+    inputs : TypeBInputs
+        The declared inputs.
+    """
+    delta = np.asarray(result.delta_mm, dtype=np.float64)
+    n = delta.shape[0]
+    angles = np.asarray(geometry.angles_deg, dtype=np.float64)
+    moves = np.asarray(geometry.translations_mm, dtype=np.float64)
+    if angles.shape != (n, 3) or moves.shape != (n, 3):
+        raise ValueError(
+            f"angles_deg and translations_mm must have shape ({n}, 3), got {angles.shape}, "
+            f"{moves.shape}"
+        )
+    pivot = np.asarray(geometry.pivot_mm, dtype=np.float64)
+    normals, _ = pose_planes(geometry.plane0, angles, moves, pivot)
+    origin = np.asarray(result.origin_mm)
+    t = np.asarray(result.direction)
+    jacobian = point_to_plane_jacobian(normals, delta, t)
+    w = (
+        np.ones(n)
+        if result.effective_weights is None
+        else np.asarray(result.effective_weights, dtype=np.float64)
+    )
+    weighted = jacobian * w[:, np.newaxis]
+    bread = jacobian.T @ weighted
+    bread[3:, 3:] -= float(result.multiplier_mm2) * np.eye(2)  # curvature of ‖t‖ = 1
+    bread_inverse = scaled_inverse(bread)
+    jacobian_map = expansion(t)
+    solve_map = -jacobian_map @ bread_inverse  # (6, 5): dθ₆ = solve_map · Jᵀ W df
+
+    def loading(per_sample: Array) -> Array:
+        """(6, m) loading of inputs with ∂f/∂p = per_sample (n, m), unit-variance inputs."""
+        return np.asarray(solve_map @ (weighted.T @ per_sample))
+
+    hits = origin + delta[:, np.newaxis] * t  # x_i
+    rotations = rotation_matrices(np.radians(angles))
+    lever = hits - pivot - moves  # x_i − c − T_i
+    back = np.einsum("nji,nj->ni", rotations, lever) + pivot  # y_i in pose-0 coordinates
+    n0 = geometry.plane0.normal
+    e = tangent_basis(n0)  # (3, 2)
+
+    random: dict[str, Array] = {}
+    common: dict[str, Array] = {}
+    in_type_a: dict[str, Array] = {}
+
+    u_rot = inputs.hexapod_rotation_urad * RAD_PER_URAD
+    u_tr = inputs.hexapod_translation_um * MM_PER_UM
+    if u_rot > 0 or u_tr > 0:
+        per_pose = np.empty((n, 6))
+        for j in range(3):
+            step = np.zeros(3)
+            step[j] = _ANGLE_STEP_RAD
+            derivative = (
+                rotation_matrices(np.radians(angles) + step)
+                - rotation_matrices(np.radians(angles) - step)
+            ) / (2 * _ANGLE_STEP_RAD)  # ∂R_i/∂a_j
+            per_pose[:, j] = np.einsum("nij,j,ni->n", derivative, n0, lever) * u_rot
+        per_pose[:, 3:] = -normals * u_tr
+        pose_ids = _pose_groups(angles, moves)
+        independent = np.sum(per_pose**2, axis=1)  # variance of f_i from its own pose
+        held = solve_map @ (weighted.T @ (weighted * independent[:, np.newaxis])) @ solve_map.T
+        in_type_a["hexapod"] = np.asarray(held)
+        if pose_ids.max() + 1 < n:  # several samples per pose: add their correlation
+            groups = int(pose_ids.max()) + 1
+            sums = np.empty((groups, 5, 6))
+            for a in range(5):
+                for b in range(6):
+                    sums[:, a, b] = np.bincount(
+                        pose_ids, weights=weighted[:, a] * per_pose[:, b], minlength=groups
+                    )
+            full = np.einsum("kab,kcb->ac", sums, sums)
+            own = weighted.T @ (weighted * independent[:, np.newaxis])
+            extra = solve_map @ (full - own) @ solve_map.T
+            random["hexapod"] = _psd(extra)
+
+    tilt_cov = geometry.plane_tilt_covariance_rad2
+    offset_sd = geometry.plane_offset_sd_mm
+    if tilt_cov is None:
+        u_tilt = inputs.plane_normal_urad * RAD_PER_URAD
+        tilt_cov = np.eye(2) * u_tilt**2
+    if offset_sd is None:
+        offset_sd = inputs.plane_offset_um * MM_PER_UM
+    if np.any(tilt_cov) or offset_sd > 0:
+        reference = (
+            geometry.plane_reference_mm
+            if geometry.plane_reference_mm is not None
+            else _on_plane(geometry.plane0, back.mean(axis=0))
+        )
+        arms = (back - reference) @ e  # (n, 2): e_k · (y_i − p_ref)
+        tilt_root = _sqrt_psd(np.asarray(tilt_cov, dtype=np.float64))
+        per_sample = np.column_stack([arms @ tilt_root, np.full(n, offset_sd)])
+        common["plane"] = loading(per_sample)
+
+    if inputs.linearity_um > 0:
+        low, high = geometry.reading_window_mm
+        if not (np.isfinite(low) and np.isfinite(high) and high > low):
+            low, high = float(delta.min()), float(delta.max())
+        mid, half = 0.5 * (low + high), 0.5 * (high - low)
+        along = normals @ t  # ∂f_i/∂δ_i
+        u_lin = inputs.linearity_um * MM_PER_UM / SQRT3
+        shapes = np.column_stack([along, along * (delta - mid) / half]) * u_lin
+        common["linearity"] = loading(shapes)
+
+    if inputs.plane_form_um > 0:
+        arms = back @ e
+        centre = 0.5 * (arms.max(axis=0) + arms.min(axis=0))
+        extent = np.maximum(0.5 * (arms.max(axis=0) - arms.min(axis=0)), 1e-9)
+        u_form = 0.5 * inputs.plane_form_um * MM_PER_UM / SQRT3
+        shapes = np.column_stack([np.ones(n), (arms - centre) / extent]) * u_form
+        common["form"] = loading(shapes)
+
+    return Budget(
+        type_a=np.asarray(result.covariance),
+        random=random,
+        common=common,
+        in_type_a=in_type_a,
+    )
+
+
+def _pose_groups(angles: Array, moves: Array) -> NDArray[np.intp]:
+    """Index of the logged pose of every sample (samples logged at one pose share it)."""
+    _, inverse = np.unique(np.hstack([angles, moves]), axis=0, return_inverse=True)
+    return np.asarray(inverse.reshape(-1), dtype=np.intp)
+
+
+def _on_plane(plane: Plane, point: Array) -> Array:
+    return np.asarray(point - plane.signed_distance_mm(point[np.newaxis])[0] * plane.normal)
+
+
+def _sqrt_psd(matrix: Array) -> Array:
+    """L with L Lᵀ = matrix for a symmetric positive semi-definite matrix."""
+    values, vectors = np.linalg.eigh(0.5 * (matrix + matrix.T))
+    return np.asarray(vectors * np.sqrt(np.clip(values, 0.0, None)))
+
+
+def _psd(matrix: Array) -> Array:
+    """The nearest positive semi-definite matrix (negative eigenvalues clipped)."""
+    root = _sqrt_psd(matrix)
+    return np.asarray(root @ root.T)
+
+
+def mean_budget(budgets: Sequence[Budget]) -> Budget:
+    """Budget of the mean of R runs: covariances average down (Σ C / R²), loadings do not
+    (common-mode inputs are the same in every run: the mean's loading is the mean loading)."""
+    r = len(budgets)
+    if r == 0:
+        raise ValueError("mean_budget needs at least one budget")
+
+    def average(parts: list[Mapping[str, Array]], power: int) -> dict[str, Array]:
+        names = [name for name in parts[0] if all(name in p for p in parts)]
+        return {name: np.asarray(sum(p[name] for p in parts) / r**power) for name in names}
+
+    return Budget(
+        type_a=np.asarray(sum(b.type_a for b in budgets) / r**2),
+        random=average([b.random for b in budgets], 2),
+        common=average([b.common for b in budgets], 1),
+        in_type_a=average([b.in_type_a for b in budgets], 2),
+        n_runs=r,
+    )
+
+
+@dataclass(frozen=True)
+class Consistency:
+    """χ² test of the scatter between repeats against the predicted per-run random part.
+
+    χ² = Σ_r (θ_r − θ̄)ᵀ C̄⁻¹ (θ_r − θ̄) over θ = (O, u) (5-DOF, u in the tangent plane of the
+    mean t), C̄ the mean of the runs' random covariance (Type A + per-run sources; common-mode
+    sources cancel in θ_r − θ̄); χ² ~ χ²(5 (R − 1)) when the prediction is right.
+    """
+
+    chi2: float
+    dof: int
+    p_value: float
+
+    @property
+    def consistent(self) -> bool:
+        """p ≥ CONSISTENCY_ALPHA."""
+        return self.p_value >= CONSISTENCY_ALPHA
+
+
+CONSISTENCY_ALPHA = 0.01
+"""Significance of the repeat-scatter χ² test: a warning when p < 1 %."""
+
+
+def repeat_consistency(
+    origins_mm: ArrayLike, directions: ArrayLike, budgets: Sequence[Budget]
+) -> Consistency | None:
+    """χ² consistency of R ≥ 2 runs with their predicted random covariance; None for R < 2."""
+    origins = np.asarray(origins_mm, dtype=np.float64)
+    directions_ = np.asarray(directions, dtype=np.float64)
+    r = origins.shape[0]
+    if r < 2:
+        return None
+    mean_t = directions_.mean(axis=0)
+    mean_t /= np.linalg.norm(mean_t)
+    basis = tangent_basis(mean_t)
+    theta = np.hstack([origins - origins.mean(axis=0), (directions_ - mean_t) @ basis])
+    theta -= theta.mean(axis=0)
+    jacobian_map = expansion(mean_t)
+    predicted = sum(
+        jacobian_map.T
+        @ (b.type_a + sum((c for c in b.random.values()), np.zeros((6, 6))))
+        @ jacobian_map
+        for b in budgets
+    ) / len(budgets)
+    inverse = scaled_inverse(np.asarray(predicted))
+    chi2 = float(np.einsum("ri,ij,rj->", theta, inverse, theta))
+    dof = 5 * (r - 1)
+    return Consistency(chi2=chi2, dof=dof, p_value=float(stats.chi2.sf(chi2, dof)))
+
+
+def origin_u_um(covariance: ArrayLike) -> Array:
+    """Standard uncertainty of each component of O (k = 1) from a 6 × 6 covariance [µm]."""
+    c = np.asarray(covariance, dtype=np.float64)
+    return np.asarray(np.sqrt(np.clip(np.diag(c)[:3], 0.0, None)) * 1e3)
+
+
+def direction_u_deg(covariance: ArrayLike) -> float:
+    """u_t: √ trace of the t block, the RMS angle between estimate and truth [deg]."""
+    c = np.asarray(covariance, dtype=np.float64)
+    return float(np.degrees(np.sqrt(max(float(np.trace(c[3:, 3:])), 0.0))))
+
+
+def wcs_budget(
+    budget: Budget,
+    origin_cpcs_mm: ArrayLike,
+    direction_cpcs: ArrayLike,
+    transform: RigidTransform,
+    registration_covariance: Array | None,
+) -> Budget:
+    """The budget of (O^W, t^W) = (R O + T, R t): every CPCS source rotated by R, plus the
+    registration as a common-mode loading (the same transform serves every repeat of a station).
+    Without a registration covariance the registration is not in the budget (the caller says so).
+    """
+    from pipelines.registration.uncertainty import wcs_jacobians
+
+    carry, by_registration = wcs_jacobians(origin_cpcs_mm, direction_cpcs, transform)
+    extra = {}
+    if registration_covariance is not None:
+        extra["registration"] = np.asarray(
+            by_registration @ _sqrt_psd(np.asarray(registration_covariance))
+        )
+    return budget.transformed(carry, extra)
