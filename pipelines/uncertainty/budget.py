@@ -223,9 +223,7 @@ class Budget:
         )
 
 
-def run_budget(
-    result: CalibrationResult, geometry: RunGeometry, inputs: TypeBInputs
-) -> Budget:
+def run_budget(result: CalibrationResult, geometry: RunGeometry, inputs: TypeBInputs) -> Budget:
     """The uncertainty budget of one calibration run in CPCS.
 
     Parameters

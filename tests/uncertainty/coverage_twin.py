@@ -11,13 +11,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipelines.calibration import calibrate, tangent_basis
+from pipelines.calibration.poses import pose_planes
 from pipelines.calibration.result import CalibrationResult, Method
 from pipelines.geometry.planes import Plane
-from pipelines.simulation.forward import exact_readings_mm
-from pipelines.simulation.poses import random_pose_design
-from pipelines.calibration.poses import pose_planes
 from pipelines.geometry.rigid import RigidTransform
 from pipelines.registration import Registration
+from pipelines.simulation.forward import exact_readings_mm
+from pipelines.simulation.poses import random_pose_design
 from pipelines.uncertainty.budget import Budget, RunGeometry, TypeBInputs, run_budget
 
 Array = NDArray[np.float64]

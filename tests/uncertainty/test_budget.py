@@ -86,8 +86,10 @@ def test_mean_of_repeats_averages_random_parts_but_not_common_mode() -> None:
 
 def test_repeat_consistency_is_chi2_distributed_for_honest_runs() -> None:
     rng = np.random.default_rng(8)
-    trials = [run_trial(rng, "unweighted", inputs=replace(INPUTS, plane_normal_urad=0.0))
-              for _ in range(4)]
+    trials = [
+        run_trial(rng, "unweighted", inputs=replace(INPUTS, plane_normal_urad=0.0))
+        for _ in range(4)
+    ]
     # Runs of the same set-up with independent plane draws are not "repeats"; use plane-free
     # inputs so the runs differ only by their random errors.
     test = repeat_consistency(
@@ -146,5 +148,5 @@ def test_coverage_with_only_declared_sources(method: Method) -> None:
             t_covered[frame] += angle <= 1.73 * direction_u_deg(covariance)
     for frame in ("cpcs", "wcs"):
         fraction = covered[frame] / FITS
-        assert np.all((0.93 <= fraction) & (fraction <= 0.97)), (frame, fraction)
+        assert np.all((fraction >= 0.93) & (fraction <= 0.97)), (frame, fraction)
         assert 0.91 <= t_covered[frame] / FITS <= 0.98, (frame, t_covered[frame] / FITS)
