@@ -11,6 +11,7 @@ import logging
 import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import polars as pl
@@ -28,6 +29,7 @@ from pipelines.calibration import CalibrationResult, Method, calibrate, pose_pla
 from pipelines.errors import MicrodispError
 from pipelines.iotools import Dataset
 from pipelines.monitoring import MonitoringResult, displacements_um, summarise_statistics
+from pipelines.pipeline_uncertainty import SensorUncertainty
 from pipelines.registration import Registration, register_station, to_wcs
 from pipelines.settings import DEFAULT_BINS, RunSettings
 
@@ -205,6 +207,7 @@ def register_sensor(dataset: Dataset, sensor_id: str) -> Registration | Failure 
                 joined.select("x_mm", "y_mm", "z_mm").to_numpy(),
                 hole_ids=[str(h) for h in joined["hole_id"]],
                 u_mm=u,
+                u_cpcs_mm=dataset.manifest.uncertainty.get("cmm_point_um", 0.0) * 1e-3,
             )
         except MicrodispError as error:
             raise RegistrationDataError(
@@ -397,6 +400,11 @@ class RunRecord:
     monitoring: dict[str, MonitoringOutcome] = field(default_factory=dict)
     failures: dict[str, list[Failure]] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    uncertainty: dict[str, SensorUncertainty] = field(default_factory=dict)
+    #: (sensor_id, method) → the accuracy verdict (error_um, expanded_um, tolerance_um, verdict).
+    verdicts: dict[tuple[str, str], dict[str, Any]] = field(default_factory=dict)
+    #: sensor_id → u_displacement_um per stage (monitoring.csv order).
+    monitoring_u_um: dict[str, NDArray[np.float64]] = field(default_factory=dict)
 
     def fail(self, failure: Failure) -> None:
         self.failures.setdefault(failure.sensor_id, []).append(failure)
@@ -416,6 +424,16 @@ class RunRecord:
         self.parameters = {k: v for k, v in self.parameters.items() if k[0] not in sensor_ids}
         self.accuracy = {k: v for k, v in self.accuracy.items() if k[0] not in sensor_ids}
         self.monitoring = {k: v for k, v in self.monitoring.items() if k not in sensor_ids}
+        self.uncertainty = {k: v for k, v in self.uncertainty.items() if k not in sensor_ids}
+        self.verdicts = {k: v for k, v in self.verdicts.items() if k[0] not in sensor_ids}
+        self.monitoring_u_um = {
+            k: v for k, v in self.monitoring_u_um.items() if k not in sensor_ids
+        }
+
+    def sensor_warnings(self, sensor_id: str) -> list[str]:
+        """Self-diagnosis and uncertainty warnings of one sensor (status ok-with-warnings)."""
+        found = self.uncertainty.get(sensor_id)
+        return list(found.warnings) if found is not None else []
 
     def calibrated(self, sensor_id: str) -> bool:
         """A sensor is usable when at least one repeat succeeded for every method."""

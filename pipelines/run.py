@@ -32,6 +32,7 @@ from pipelines.iotools import (
     write_quarantine,
     write_table,
 )
+from pipelines.monitoring.uncertainty import stage_displacement_u_um
 from pipelines.pipeline import (
     METHODS,
     AccuracyOutcome,
@@ -50,7 +51,16 @@ from pipelines.pipeline import (
     sensor_parameters,
     sensor_planes,
     sensor_repeats,
+    validation_readings,
 )
+from pipelines.pipeline_uncertainty import (
+    COVERAGE_K,
+    SensorUncertainty,
+    prediction_u_um,
+    sensor_uncertainty,
+    type_b_inputs,
+)
+from pipelines.pipeline_uncertainty import verdict as verdict_of
 from pipelines.settings import RunSettings
 from pipelines.tables import (
     accuracy_table,
@@ -60,6 +70,7 @@ from pipelines.tables import (
     removed_before_fit,
     repeatability_table,
 )
+from pipelines.uncertainty.budget import NOT_MODELLED, SOURCES
 
 log = logging.getLogger("microdisp")
 T = TypeVar("T")
@@ -78,6 +89,8 @@ class RunOutcome:
     content_hash: str | None
     sensor_status: dict[str, str]
     message: str
+    #: Per sensor: the accuracy verdict with the worst error, and the warnings (CLI summary).
+    sensor_notes: dict[str, str] = field(default_factory=dict)
 
 
 class Progress(Protocol):
@@ -191,8 +204,10 @@ def run_dataset(
     candidates = validate(run, record)
     calibrated = calibrate(run, record, candidates)
     register(run, record, calibrated)
+    uncertainty(run, record)
     accuracy(run, record)
     monitoring(run, record)
+    conformity(run, record)
     verdict = decide(dataset, record, run.monitoring_error)
     unwritten = write(run, record, verdict, Path(out_dir), render)
     if unwritten is not None:
@@ -232,6 +247,8 @@ class Verdict:
     unregistered_cpcs: dict[str, dict[str, Any]]
     #: Why the monitoring failed (alone), or None.
     monitoring_error: str | None = None
+    #: Per sensor: its accuracy verdict and warnings, one line for the CLI summary.
+    notes: dict[str, str] = field(default_factory=dict)
 
 
 def ingest(
@@ -339,6 +356,106 @@ def derive_parameters(record: RunRecord, calibrated: Sequence[str]) -> None:
                 record.parameters[(sid, method)] = params
 
 
+def uncertainty(run: Run, record: RunRecord) -> None:
+    """Stage 4b: budgets (Type A + declared Type B, CPCS and WCS), repeat consistency and the
+    self-diagnosis of every fit (pipelines.pipeline_uncertainty)."""
+    inputs = type_b_inputs(run.dataset)
+    sensors = sorted({sid for sid, _ in record.parameters})
+
+    def work(sid: str) -> SensorUncertainty | Failure:
+        results = {(rep, m): r for (s, rep, m), r in record.calibrations.items() if s == sid}
+        return guarded(
+            sid,
+            "uncertainty",
+            lambda: sensor_uncertainty(
+                run.dataset,
+                sid,
+                results,
+                record.registrations.get(sid),
+                run.settings.pivot_mm,
+                inputs,
+            ),
+        )
+
+    with run.stage("uncertainty", len(sensors)):
+        for sid, outcome in zip(
+            sensors, run.executor.map("uncertainty", work, sensors, run.progress), strict=True
+        ):
+            if isinstance(outcome, Failure):
+                record.fail(outcome)
+            else:
+                record.uncertainty[sid] = outcome
+
+
+def conformity(run: Run, record: RunRecord) -> None:
+    """Stage 6b: ISO 14253-1 verdicts of the accuracy errors and u of the monitoring displacements.
+
+    The error judged is the largest |projection error| of a sensor and method (accuracy.csv);
+    its expanded uncertainty U = k √(u²_cal + σ² + u²_ref): u_cal the calibration's uncertainty
+    of the predicted distance at that reading (the mean's covariance, CPCS), σ the robust σ of a
+    single reading (the fits' residual scatter), u_ref the validation plane's CMM uncertainty
+    (plane_offset_um, when declared).
+    """
+    tolerance = run.settings.run.tolerance_um
+    u_ref_um = run.dataset.manifest.uncertainty.get("plane_offset_um", 0.0)
+    for (sid, method), outcome in record.accuracy.items():
+        found = record.uncertainty.get(sid)
+        if found is None or method not in found.mean_cpcs or outcome.errors_um.size == 0:
+            continue
+        errors = outcome.errors_um
+        finite = np.isfinite(errors)
+        if not np.any(finite):
+            continue
+        worst = int(np.nanargmax(np.abs(errors)))
+        sigma_um = float(
+            np.mean(
+                [u.diagnosis.robust_sigma_um for (_, m), u in found.runs.items() if m == method]
+            )
+        )
+        u_cal_um = 0.0
+        readings = validation_readings(run.dataset, sid) if outcome.source == "validation" else None
+        if readings is not None:
+            normals, _, delta = readings
+            u_cal_um = float(
+                prediction_u_um(
+                    found.mean_cpcs[method].covariance,
+                    normals[worst : worst + 1],
+                    delta[worst : worst + 1],
+                )[0]
+            )
+        expanded = COVERAGE_K * float(np.sqrt(u_cal_um**2 + sigma_um**2 + u_ref_um**2))
+        error = float(abs(errors[worst]))
+        record.verdicts[(sid, method)] = {
+            "error_um": error,
+            "expanded_uncertainty_um": expanded,
+            "k": COVERAGE_K,
+            "tolerance_um": tolerance,
+            "verdict": verdict_of(error, expanded, tolerance),
+        }
+    for sid, monitored in record.monitoring.items():
+        found = record.uncertainty.get(sid)
+        if found is None or METHODS[0] not in found.mean_cpcs:
+            continue
+        budget = (
+            found.mean_wcs.get(METHODS[0]) if monitored.frame == "wcs" else None
+        ) or found.mean_cpcs[METHODS[0]]
+        params = record.parameters[(sid, METHODS[0])]
+        direction = (
+            params.direction_wcs
+            if monitored.frame == "wcs" and params.direction_wcs is not None
+            else params.direction_cpcs
+        )
+        record.monitoring_u_um[sid] = stage_displacement_u_um(
+            monitored.time_s,
+            monitored.offset_um,
+            run.dataset.stages or (),
+            monitored.result,
+            direction,
+            budget.covariance[3:, 3:],
+            run.settings.run.settled_fraction,
+        )
+
+
 def accuracy(run: Run, record: RunRecord) -> None:
     """Stage 5: accuracy of every sensor and method (hold-out or projection errors)."""
     params_list = sorted(record.parameters.values(), key=lambda p: (p.sensor_id, p.method))
@@ -386,7 +503,7 @@ def decide(
     sensor succeeded, 2 when some sensor or the monitoring failed, 0 otherwise.
     """
     status = sensor_status(dataset, record)
-    failed = frozenset(sid for sid, s in status.items() if s != "ok")
+    failed = frozenset(sid for sid, s in status.items() if s == "failed")
     exit_code = (
         EXIT_NOTHING_DONE
         if failed == set(status)
@@ -396,7 +513,33 @@ def decide(
     )
     unregistered_cpcs = cpcs_results(record, set(failed))
     record.withdraw(set(failed))
-    return Verdict(status, failed, exit_code, unregistered_cpcs, monitoring_error)
+    return Verdict(
+        status, failed, exit_code, unregistered_cpcs, monitoring_error, sensor_notes(record)
+    )
+
+
+def sensor_notes(record: RunRecord) -> dict[str, str]:
+    """'pass: worst |error| 4.4 µm, U 4.7 µm (k = 2), T ±76 µm (weighted); 2 warnings: …'."""
+    order = {"fail": 0, "undecided": 1, "pass": 2}
+    notes: dict[str, str] = {}
+    for sid in sorted({s for s, _ in record.verdicts} | set(record.uncertainty)):
+        parts = []
+        entries = [(m, e) for (s, m), e in record.verdicts.items() if s == sid]
+        if entries:
+            method, worst = min(
+                entries, key=lambda me: (order[me[1]["verdict"]], -me[1]["error_um"])
+            )
+            parts.append(
+                f"{worst['verdict']}: worst |error| {worst['error_um']:.1f} µm, U "
+                f"{worst['expanded_uncertainty_um']:.1f} µm (k = {worst['k']:g}), tolerance "
+                f"±{worst['tolerance_um']:g} µm ({method})"
+            )
+        warnings = record.sensor_warnings(sid)
+        if warnings:
+            parts.append(f"{len(warnings)} warning(s): " + "; ".join(warnings))
+        if parts:
+            notes[sid] = "; ".join(parts)
+    return notes
 
 
 class ReportFailedError(MicrodispError):
@@ -513,6 +656,7 @@ def finished(dataset: Dataset, verdict: Verdict, final: Path) -> RunOutcome:
         content_hash=dataset.content_hash,
         sensor_status=verdict.status,
         message=message,
+        sensor_notes=verdict.notes,
     )
 
 
@@ -585,11 +729,13 @@ def sensor_status(dataset: Dataset, record: RunRecord) -> dict[str, str]:
     """'failed' when a sensor has no calibration, or its station could not be registered.
 
     A failed repeat, accuracy or monitoring stage of a calibrated sensor leaves it 'ok' with the
-    failure listed among its warnings in run.json. A sensor whose registration failed is 'failed':
-    it has no WCS result; its valid CPCS calibration is kept in run.json (``cpcs_result``).
+    failure listed among its warnings in run.json; a calibrated sensor whose fits or repeats the
+    self-diagnosis questions is 'ok-with-warnings' (exit codes as for 'ok'). A sensor whose
+    registration failed is 'failed': it has no WCS result; its valid CPCS calibration is kept
+    in run.json (``cpcs_result``).
     """
     return {
-        sid: "ok"
+        sid: ("ok-with-warnings" if record.sensor_warnings(sid) else "ok")
         if record.calibrated(sid)
         and not any(f.stage == "registration" for f in record.failures.get(sid, []))
         else "failed"
@@ -656,12 +802,21 @@ def run_json(
     for sid in status:
         spec = dataset.sensors.get(sid)
         failures = [f"{f.stage}: {f.message}" for f in record.failures.get(sid, [])]
+        failed = status[sid] == "failed"
         entry: dict[str, Any] = {
             "status": status[sid],
-            "message": "; ".join(failures) if status[sid] != "ok" else "",
+            "message": "; ".join(failures) if failed else "",
             "positioner": spec.positioner if spec is not None else "",
-            "warnings": failures if status[sid] == "ok" else [],
+            "warnings": [] if failed else failures + record.sensor_warnings(sid),
         }
+        found = record.uncertainty.get(sid)
+        if found is not None:
+            entry["repeat_consistency"] = {
+                method: None
+                if test is None
+                else {"chi2": test.chi2, "dof": test.dof, "p_value": test.p_value}
+                for method, test in sorted(found.consistency.items())
+            }
         weighted = record.results_for(sid, METHODS[0])
         if weighted:
             entry["epsilon_um"] = float(np.mean([r.epsilon_mm for r in weighted]) * 1e3)
@@ -702,7 +857,46 @@ def run_json(
         "sensors": sensors,
         "quarantine": quarantine,
         "warnings": record.warnings,
+        "uncertainty": uncertainty_json(dataset),
+        "verdicts": verdicts_json(record, settings.run.tolerance_um),
         "timings_s": dict(timings.seconds),
         "results_dir": results_dir.name,  # relative to --out: the folder may be moved later
         "exit_code": exit_code,
     }
+
+
+def uncertainty_json(dataset: Dataset) -> dict[str, Any]:
+    """run.json ``uncertainty``: k, the Type B inputs used and their sources, what is modelled."""
+    inputs = type_b_inputs(dataset)
+    return {
+        "k": COVERAGE_K,
+        "u_columns": "standard uncertainties (k = 1); U = k u in the report and the verdicts",
+        "inputs": inputs.declared(),
+        "input_sources": dict(inputs.sources),
+        "tracker_u": "tracker/datum_holes.csv u_mm (or the registration residuals without it)",
+        "modelled": dict(SOURCES),
+        "not_modelled": list(NOT_MODELLED),
+    }
+
+
+def verdicts_json(record: RunRecord, tolerance_um: float) -> dict[str, Any]:
+    """run.json ``verdicts``: per sensor and method the accuracy verdict, per stage monitoring."""
+    out: dict[str, Any] = {}
+    for (sid, method), entry in sorted(record.verdicts.items()):
+        out.setdefault(sid, {})[method] = entry
+    for sid, u_um in sorted(record.monitoring_u_um.items()):
+        stages = record.monitoring[sid].result.stages
+        out.setdefault(sid, {})["monitoring"] = {
+            stage.stage.name: {
+                "displacement_um": float(np.linalg.norm(stage.displacement_um)),
+                "expanded_uncertainty_um": float(COVERAGE_K * u),
+                "tolerance_um": tolerance_um,
+                "verdict": verdict_of(
+                    float(np.linalg.norm(stage.displacement_um)),
+                    float(COVERAGE_K * u),
+                    tolerance_um,
+                ),
+            }
+            for stage, u in zip(stages, u_um, strict=True)
+        }
+    return out

@@ -10,9 +10,11 @@ from collections.abc import Mapping
 
 import numpy as np
 import polars as pl
+from numpy.typing import NDArray
 
 from pipelines.iotools import Dataset
 from pipelines.pipeline import METHODS, RunRecord
+from pipelines.uncertainty.budget import Budget, direction_u_deg, origin_u_um
 
 UM_PER_MM = 1e3
 PolarsType = pl.DataType | type[pl.DataType]
@@ -34,6 +36,10 @@ CALIBRATION_SCHEMA = {
     "n_filtered": pl.Int64,
     "iterations": pl.Int64,
     "converged": pl.Boolean,
+    "u_o_x_um": pl.Float64,
+    "u_o_y_um": pl.Float64,
+    "u_o_z_um": pl.Float64,
+    "u_t_deg": pl.Float64,
 }
 ACCURACY_SCHEMA = {
     "sensor_id": pl.String,
@@ -46,6 +52,7 @@ ACCURACY_SCHEMA = {
     "max_um": pl.Float64,
     "rms_um": pl.Float64,
     "source": pl.String,
+    "verdict": pl.String,
 }
 REPEATABILITY_SCHEMA = {
     "sensor_id": pl.String,
@@ -62,6 +69,10 @@ REPEATABILITY_SCHEMA = {
     "sd_o_y_um": pl.Float64,
     "sd_o_z_um": pl.Float64,
     "sd_t_deg": pl.Float64,
+    "u_o_x_um": pl.Float64,
+    "u_o_y_um": pl.Float64,
+    "u_o_z_um": pl.Float64,
+    "u_t_deg": pl.Float64,
 }
 MONITORING_SCHEMA = {
     "sensor_id": pl.String,
@@ -74,6 +85,7 @@ MONITORING_SCHEMA = {
     "dz_um": pl.Float64,
     "frame": pl.String,
     "n_samples": pl.Int64,
+    "u_displacement_um": pl.Float64,
 }
 SAMPLES_SCHEMA = {
     "sensor_id": pl.String,
@@ -125,6 +137,43 @@ UNCERTAINTY_SCHEMA = {
     "sd_o_z_um": pl.Float64,
     "sd_t_deg": pl.Float64,
 }
+BUDGET_SCHEMA = {
+    "sensor_id": pl.String,
+    "repeat": pl.Int64,
+    "method": pl.String,
+    "frame": pl.String,
+    "source": pl.String,
+    "u_o_x_um": pl.Float64,
+    "u_o_y_um": pl.Float64,
+    "u_o_z_um": pl.Float64,
+    "u_t_deg": pl.Float64,
+    "in_type_a": pl.Boolean,
+}
+DIAGNOSIS_SCHEMA = {
+    "sensor_id": pl.String,
+    "repeat": pl.Int64,
+    "method": pl.String,
+    "rms_um": pl.Float64,
+    "robust_sigma_um": pl.Float64,
+    "scatter_ratio": pl.Float64,
+    "n_outliers": pl.Int64,
+    "reading_p": pl.Float64,
+    "tilt_p": pl.Float64,
+}
+NAN = float("nan")
+
+
+def u_columns(covariance: NDArray[np.float64] | None) -> dict[str, float]:
+    """u_o_x_um, u_o_y_um, u_o_z_um, u_t_deg (k = 1) of a 6 × 6 covariance; NaN without one."""
+    if covariance is None:
+        return {"u_o_x_um": NAN, "u_o_y_um": NAN, "u_o_z_um": NAN, "u_t_deg": NAN}
+    u_o = origin_u_um(covariance)
+    return {
+        "u_o_x_um": float(u_o[0]),
+        "u_o_y_um": float(u_o[1]),
+        "u_o_z_um": float(u_o[2]),
+        "u_t_deg": direction_u_deg(covariance),
+    }
 
 
 def frame_of(rows: list[dict[str, object]], schema: Mapping[str, PolarsType]) -> pl.DataFrame:
@@ -159,7 +208,16 @@ def calibration_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
     removed = removed_before_fit(dataset)
     rows: list[dict[str, object]] = []
     for (sensor_id, repeat, method), result in sorted(record.calibrations.items()):
-        frames = [("cpcs", result.origin_mm, result.direction)]
+        found = record.uncertainty.get(sensor_id)
+        budgets = found.runs.get((repeat, method)) if found is not None else None
+        frames = [
+            (
+                "cpcs",
+                result.origin_mm,
+                result.direction,
+                budgets.cpcs.covariance if budgets is not None else None,
+            )
+        ]
         registration = record.registrations.get(sensor_id)
         if registration is not None:
             frames.append(
@@ -167,9 +225,12 @@ def calibration_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
                     "wcs",
                     registration.cpcs2wcs.apply_points(result.origin_mm[None, :])[0],
                     registration.cpcs2wcs.apply_directions(result.direction[None, :])[0],
+                    budgets.wcs.covariance
+                    if budgets is not None and budgets.wcs is not None
+                    else None,
                 )
             )
-        for frame, origin, direction in frames:
+        for frame, origin, direction, covariance in frames:
             rows.append(
                 {
                     "sensor_id": sensor_id,
@@ -188,6 +249,7 @@ def calibration_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
                     "n_filtered": result.n_filtered + removed.get((sensor_id, repeat), 0),
                     "iterations": result.iterations,
                     "converged": result.converged,
+                    **u_columns(covariance),
                 }
             )
     return frame_of(rows, CALIBRATION_SCHEMA)
@@ -209,6 +271,7 @@ def accuracy_table(record: RunRecord) -> pl.DataFrame:
                 "max_um": s.max_um,
                 "rms_um": s.rms_um,
                 "source": outcome.source,
+                "verdict": record.verdicts.get((sensor_id, method), {}).get("verdict", "undecided"),
             }
         )
     return frame_of(rows, ACCURACY_SCHEMA)
@@ -235,6 +298,12 @@ def repeatability_table(record: RunRecord) -> pl.DataFrame:
                 "sd_o_y_um": float(rep.sd_origin_um[1]),
                 "sd_o_z_um": float(rep.sd_origin_um[2]),
                 "sd_t_deg": float(rep.sd_direction_deg),
+                **u_columns(
+                    found.mean_cpcs[method].covariance
+                    if (found := record.uncertainty.get(sensor_id)) is not None
+                    and method in found.mean_cpcs
+                    else None
+                ),
             }
         )
     return frame_of(rows, REPEATABILITY_SCHEMA)
@@ -244,7 +313,8 @@ def monitoring_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
     """Table 4 of the paper: per sensor and stage, d (Dur.) and D (Aft.)."""
     rows: list[dict[str, object]] = []
     for sensor_id, outcome in record.monitoring.items():
-        for stage in outcome.result.stages:
+        u_um = record.monitoring_u_um.get(sensor_id)
+        for k, stage in enumerate(outcome.result.stages):
             rows.append(
                 {
                     "sensor_id": sensor_id,
@@ -257,6 +327,7 @@ def monitoring_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
                     "dz_um": float(stage.displacement_um[2]),
                     "frame": outcome.frame,
                     "n_samples": stage.n_samples,
+                    "u_displacement_um": NAN if u_um is None else float(u_um[k]),
                 }
             )
     return frame_of(rows, MONITORING_SCHEMA)
@@ -363,6 +434,8 @@ def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame
         "details/stages.csv": frame_of(stages, STAGES_SCHEMA),
         "details/uncertainty.csv": frame_of(uncertainty, UNCERTAINTY_SCHEMA),
         **design_tables(record, dataset),
+        "details/uncertainty_budget.csv": budget_table(record),
+        "details/diagnosis.csv": diagnosis_table(record),
     }
 
 
@@ -402,6 +475,81 @@ def design_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame
             validation_sensitivity_rows(record, dataset), VALIDATION_SENSITIVITY_SCHEMA
         ),
     }
+
+
+def budget_table(record: RunRecord) -> pl.DataFrame:
+    """Each source's contribution per sensor × repeat × method × frame; repeat −1 is the mean."""
+    rows: list[dict[str, object]] = []
+
+    def add(sid: str, repeat: int, method: str, frame: str, budget: Budget) -> None:
+        for source, covariance in budget.contributions().items():
+            rows.append(
+                {
+                    "sensor_id": sid,
+                    "repeat": repeat,
+                    "method": method,
+                    "frame": frame,
+                    "source": source,
+                    **u_columns(covariance),
+                    "in_type_a": False,
+                }
+            )
+        for source, covariance in budget.in_type_a.items():
+            rows.append(
+                {
+                    "sensor_id": sid,
+                    "repeat": repeat,
+                    "method": method,
+                    "frame": frame,
+                    "source": source,
+                    **u_columns(covariance),
+                    "in_type_a": True,
+                }
+            )
+        rows.append(
+            {
+                "sensor_id": sid,
+                "repeat": repeat,
+                "method": method,
+                "frame": frame,
+                "source": "combined",
+                **u_columns(budget.covariance),
+                "in_type_a": False,
+            }
+        )
+
+    for sid, found in sorted(record.uncertainty.items()):
+        for (repeat, method), run in sorted(found.runs.items()):
+            add(sid, repeat, method, "cpcs", run.cpcs)
+            if run.wcs is not None:
+                add(sid, repeat, method, "wcs", run.wcs)
+        for method, budget in sorted(found.mean_cpcs.items()):
+            add(sid, -1, method, "cpcs", budget)
+            if method in found.mean_wcs:
+                add(sid, -1, method, "wcs", found.mean_wcs[method])
+    return frame_of(rows, BUDGET_SCHEMA)
+
+
+def diagnosis_table(record: RunRecord) -> pl.DataFrame:
+    """The goodness-of-fit figures of every fit (pipelines.uncertainty.diagnosis)."""
+    rows: list[dict[str, object]] = []
+    for sid, found in sorted(record.uncertainty.items()):
+        for (repeat, method), run in sorted(found.runs.items()):
+            d = run.diagnosis
+            rows.append(
+                {
+                    "sensor_id": sid,
+                    "repeat": repeat,
+                    "method": method,
+                    "rms_um": d.rms_um,
+                    "robust_sigma_um": d.robust_sigma_um,
+                    "scatter_ratio": d.scatter_ratio,
+                    "n_outliers": d.n_outliers,
+                    "reading_p": d.reading_p,
+                    "tilt_p": d.tilt_p,
+                }
+            )
+    return frame_of(rows, DIAGNOSIS_SCHEMA)
 
 
 def concat(frames: list[pl.DataFrame], schema: Mapping[str, PolarsType]) -> pl.DataFrame:

@@ -166,15 +166,19 @@ def print_outcome(outcome: Any) -> None:
         return
     print(f"{outcome.dataset_id}: {outcome.message}", file=out)
     figures, reasons = _summary_facts(Path(outcome.results_dir))
+    notes = getattr(outcome, "sensor_notes", {}) or {}
     for sensor_id, status in outcome.sensor_status.items():
         name = _printable(sensor_id)
-        if status == "ok" and sensor_id in figures:
+        calibrated = status in ("ok", "ok-with-warnings")
+        if calibrated and sensor_id in figures:
             print(f"  {name:<12} {status:<7} {figures[sensor_id]}", file=out)
-        elif status == "ok":
+        elif calibrated:
             print(f"  {name:<12} {status}", file=out)
         else:
             reason = reasons.get(sensor_id, "")
             print(f"  {name:<12} {status:<7} {reason}".rstrip(), file=out)
+        if calibrated and notes.get(sensor_id):
+            print(f"  {'':<12} {_printable(notes[sensor_id])}", file=out)
     print(f"results: {outcome.results_dir}", file=out)
 
 

@@ -37,6 +37,15 @@ KNOWN_KEYS: dict[str, tuple[str, ...]] = {
         "reading_sigma_um",
         "validation_poses",
     ),
+    "uncertainty": (
+        "hexapod_rotation_urad",
+        "hexapod_translation_um",
+        "plane_normal_urad",
+        "plane_offset_um",
+        "cmm_point_um",
+        "linearity_um",
+        "plane_form_um",
+    ),
 }
 TDMS_KEYS = ("group", "time_channel", "channels")
 
@@ -83,6 +92,9 @@ class Manifest:
         The monitoring baseline stage; None = the first stage in time.
     tdms : TdmsLayout
         Group, time channel and channel names of monitoring/*.tdms.
+    uncertainty : dict of str to float
+        Declared Type B inputs of [uncertainty] (pipelines.uncertainty.budget.TypeBInputs), each
+        a finite number ≥ 0; absent keys are not declared.
     """
 
     dataset_id: str
@@ -92,6 +104,7 @@ class Manifest:
     epsilon_mm: float | None = None
     baseline_stage: str | None = None
     tdms: TdmsLayout = field(default_factory=TdmsLayout)
+    uncertainty: dict[str, float] = field(default_factory=dict)
 
 
 def _is_number(value: object) -> bool:
@@ -179,6 +192,13 @@ def parse_manifest(data: bytes) -> tuple[Manifest, list[str]]:
 
     tdms, tdms_warnings = _tdms_layout(_section(document, "monitoring").get("tdms", {}))
     warnings += tdms_warnings
+    uncertainty: dict[str, float] = {}
+    for key, value in _section(document, "uncertainty").items():
+        if key not in KNOWN_KEYS["uncertainty"]:
+            continue
+        if not (_is_number(value) and math.isfinite(value) and value >= 0):
+            raise _fail(f"[uncertainty] {key} must be a number ≥ 0, got {value!r}")
+        uncertainty[key] = float(value)
 
     manifest = Manifest(
         dataset_id=dataset_id,
@@ -188,6 +208,7 @@ def parse_manifest(data: bytes) -> tuple[Manifest, list[str]]:
         epsilon_mm=None if epsilon is None else float(epsilon),
         baseline_stage=baseline,
         tdms=tdms,
+        uncertainty=uncertainty,
     )
     return manifest, warnings
 

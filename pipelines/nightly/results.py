@@ -135,7 +135,7 @@ def read_sensor_records(results_dir: Path) -> list[SensorRecord]:
         )
         for row in summary.iter_rows(named=True):
             sensor_id, method = str(row["sensor_id"]), str(row["method"])
-            if status_by_sensor.get(sensor_id, {}).get("status", "ok") != "ok":
+            if status_by_sensor.get(sensor_id, {}).get("status", "ok") == "failed":
                 continue
             seen.add(sensor_id)
             direction = np.array([row["t_x"], row["t_y"], row["t_z"]], dtype=np.float64)
@@ -167,7 +167,7 @@ def read_sensor_records(results_dir: Path) -> list[SensorRecord]:
                 )
             )
     for sensor_id, info in sorted(status_by_sensor.items()):
-        if sensor_id not in seen and info.get("status", "ok") != "ok":
+        if sensor_id not in seen and info.get("status", "ok") == "failed":
             records.append(
                 SensorRecord(
                     sensor_id, None, None, status="failed", message=str(info.get("message", ""))

@@ -72,13 +72,13 @@ class Facts:
 
     @property
     def ok_sensors(self) -> list[str]:
-        """Sensor ids with status ``ok``, report order."""
-        return [s.sensor_id for s in self.sensors if s.status == "ok"]
+        """Sensor ids with status ``ok`` or ``ok-with-warnings``, report order."""
+        return [s.sensor_id for s in self.sensors if s.status != "failed"]
 
     @property
     def failed_sensors(self) -> list[SensorInfo]:
         """Sensors that did not calibrate."""
-        return [s for s in self.sensors if s.status != "ok"]
+        return [s for s in self.sensors if s.status == "failed"]
 
     @property
     def run(self) -> dict[str, Any]:

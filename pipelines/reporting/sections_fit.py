@@ -60,7 +60,7 @@ def _status_table(facts: Facts) -> Table:
     for info in facts.sensors:
         own = rows.filter(pl.col("sensor_id") == info.sensor_id) if rows is not None else None
         cells: list[Cell] = [Cell(info.sensor_id, header=True), Cell(info.positioner or "—")]
-        status_cls = "pass" if info.status == "ok" else "fail"
+        status_cls = {"ok": "pass", "ok-with-warnings": "warn"}.get(info.status, "fail")
         cells.append(
             Cell(
                 info.status if info.status == "ok" else f"{info.status} (see Problems)", status_cls

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -24,7 +25,8 @@ class Verdict:
     total: int
     failed: tuple[str, ...]
     worst_text: str
-    passes: bool | None  # None: no accuracy figure
+    passes: bool | None  # None: no accuracy figure (or undecided)
+    undecided: bool = False  # ISO 14253-1: |e| within U of the tolerance
 
 
 @dataclass(frozen=True)
@@ -120,13 +122,30 @@ def title_block(facts: Facts) -> TitleBlock:
             f"worst accuracy error (weighted): {fmt_q(worst.error_um, 'um')} at "
             f"{worst.sensor_id}, against ±{fmt_q(facts.tolerance_um, 'um')}"
         )
+    undecided = False
+    decisions = iso_decisions(facts.run.get("verdicts") or {}, facts.tolerance_um)
+    if decisions:
+        # ISO 14253-1 (pass: |e| + U ≤ T, fail: |e| − U > T): the banner follows the worst sensor.
+        worst_sid, (decision, error_um, expanded_um) = min(
+            decisions.items(),
+            key=lambda kv: ({"fail": 0, "undecided": 1}.get(kv[1][0], 2), -kv[1][1]),
+        )
+        passes = None if decision == "undecided" else decision == "pass"
+        undecided = decision == "undecided"
+        worst_text = (
+            f"worst accuracy error (weighted): {fmt_q(error_um, 'um')} ± "
+            f"{fmt_q(expanded_um, 'um')} (U, k = 2) at {worst_sid}, against "
+            f"±{fmt_q(facts.tolerance_um, 'um')} ({decision}, ISO 14253-1)"
+        )
     verdict = Verdict(
         calibrated=len(facts.ok_sensors),
         total=len(facts.sensors),
         failed=tuple(s.sensor_id for s in facts.failed_sensors),
         worst_text=worst_text,
         passes=passes,
+        undecided=undecided,
     )
+
     return TitleBlock(
         facts.dataset_id, str(dataset.get("description") or ""), rows, settings_rows, verdict
     )
@@ -242,3 +261,27 @@ def report_notes(facts: Facts) -> list[str]:
                 + "."
             )
     return notes
+
+
+def iso_decisions(
+    verdicts: dict[str, Any], tolerance_um: float
+) -> dict[str, tuple[str, float, float]]:
+    """Per sensor the weighted method's (decision, |e|, U) from run.json verdicts, re-decided
+    against ``tolerance_um`` (the report's tolerance may differ from the run's)."""
+    out: dict[str, tuple[str, float, float]] = {}
+    for sid, entry in verdicts.items():
+        weighted = entry.get("weighted") if isinstance(entry, dict) else None
+        if not isinstance(weighted, dict):
+            continue
+        error = float(weighted.get("error_um", math.nan))
+        expanded = float(weighted.get("expanded_uncertainty_um", math.nan))
+        if not (math.isfinite(error) and math.isfinite(expanded)):
+            continue
+        if error + expanded <= tolerance_um:
+            decision = "pass"
+        elif error - expanded > tolerance_um:
+            decision = "fail"
+        else:
+            decision = "undecided"
+        out[sid] = (decision, error, expanded)
+    return out

@@ -724,7 +724,36 @@ def _manifest(scenario: Scenario, seed: int) -> dict[str, dict[str, Any]]:
     }
     if scenario.monitoring:
         manifest["monitoring"] = {"baseline_stage": assembly.STAGES[0]}
+    declared = declared_uncertainty(scenario)
+    if declared:
+        manifest["uncertainty"] = declared
     return manifest
+
+
+def declared_uncertainty(scenario: Scenario) -> dict[str, float]:
+    """The Type B inputs of dataset.toml [uncertainty] that the twin's error budget implies.
+
+    What an operator would declare from the instruments' specifications: the hexapod's pose σ,
+    the CMM's point σ and the u of its fitted plane (σ/√m for the offset at the patch centre,
+    σ/√Σ u_k² per tilt axis for the 5 × 5 grid of ±50 mm), the sensor's non-linearity bound and
+    the plane's flatness (peak to valley: the flatness PV plus twice the peak of the plane form).
+    Sensor noise is Type A (the fit's residuals); the tracker's u is in its file. Zero entries
+    are not written.
+    """
+    errors = scenario.errors
+    grid = np.linspace(-PLANE_PATCH_HALF_MM, PLANE_PATCH_HALF_MM, PLANE_PATCH_POINTS)
+    u, _ = np.meshgrid(grid, grid, indexing="ij")
+    lever_mm = float(np.sqrt(np.sum(u**2)))
+    values = {
+        "hexapod_rotation_urad": errors.pose_rotation_sigma_urad,
+        "hexapod_translation_um": errors.pose_translation_sigma_um,
+        "plane_normal_urad": errors.cmm_sigma_um / lever_mm * 1e3,
+        "plane_offset_um": errors.cmm_sigma_um / PLANE_PATCH_POINTS,
+        "cmm_point_um": errors.cmm_sigma_um,
+        "linearity_um": errors.nonlinearity_um,
+        "plane_form_um": errors.flatness_pv_um + 2.0 * errors.plane_form_um,
+    }
+    return {key: round(float(value), 6) for key, value in values.items() if value > 0}
 
 
 def _truth(

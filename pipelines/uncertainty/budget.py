@@ -30,9 +30,10 @@ back to pose 0 (Eq. 13 with the pivot c).
   e = c₀ + c₁ (δ − δ_mid)/δ_half, each with u = a/√3, independent; ∂f_i/∂e = n_i · t. Higher
   orders are not modelled: they show as structure in the residuals (self-diagnosis).
 - Plane form error PV [µm] (flatness: the surface within ±PV/2 of its best-fit plane,
-  rectangular: u = PV/(2√3)): systematic, represented by its offset and its two tilts over the
-  patch the beam sweeps (extent ±L₁, ±L₂ about its centre), each with u = PV/(2√3):
-  ∂f_i/∂(c₀, c₁, c₂) = (1, e₁·(y_i − p_c)/L₁, e₂·(y_i − p_c)/L₂). Curvature is not modelled.
+  rectangular: u = PV/(2√3)): systematic, represented by its height where the beam meets the
+  plane, a constant over the patch the beam sweeps (a fraction of a millimetre on the paper's
+  design): ∂f_i/∂h = 1. Its slope and curvature over that patch are not modelled (they show as
+  structure along the tilt in the residuals).
 
 A budget keeps Type A and the per-run random sources as covariances and every common-mode
 source as a loading L (cov = L Lᵀ, inputs of unit variance), so the mean of repeats averages the
@@ -69,15 +70,14 @@ SOURCES: dict[str, str] = {
     "plane": "CMM uncertainty of the calibration plane at pose 0 (normal and offset)",
     "linearity": "sensor linearity specification (offset and slope of the reading error, "
     "rectangular)",
-    "form": "form error of the calibration plane (offset and tilts over the swept patch, "
-    "rectangular)",
+    "form": "form error of the calibration plane (its height at the beam's spot, rectangular)",
     "registration": "CPCS → WCS registration (datum holes' u through the weighted rigid fit)",
 }
 
 #: Error sources no budget models (named in the report).
 NOT_MODELLED = (
     "sensor non-linearity beyond offset and slope (higher orders show in the residuals)",
-    "plane form beyond offset and tilt (curvature)",
+    "plane form beyond its height at the beam's spot (slope and curvature over the swept patch)",
     "hexapod systematic errors (scale, orthogonality, pivot misplacement)",
     "temperature and drift during a run",
     "probe glitches and outliers (they show in the residual diagnosis)",
@@ -335,12 +335,8 @@ def run_budget(result: CalibrationResult, geometry: RunGeometry, inputs: TypeBIn
         common["linearity"] = loading(shapes)
 
     if inputs.plane_form_um > 0:
-        arms = back @ e
-        centre = 0.5 * (arms.max(axis=0) + arms.min(axis=0))
-        extent = np.maximum(0.5 * (arms.max(axis=0) - arms.min(axis=0)), 1e-9)
         u_form = 0.5 * inputs.plane_form_um * MM_PER_UM / SQRT3
-        shapes = np.column_stack([np.ones(n), (arms - centre) / extent]) * u_form
-        common["form"] = loading(shapes)
+        common["form"] = loading(np.full((n, 1), u_form))
 
     return Budget(
         type_a=np.asarray(result.covariance),

@@ -1,0 +1,185 @@
+"""The uncertainty stage of a run (issue 8): budgets, diagnosis and verdicts per sensor.
+
+Per sensor × repeat × method: the 6 × 6 covariance of (O, t) with its budget in CPCS and, when
+registered, WCS (pipelines.uncertainty.budget, pipelines.registration.uncertainty); per sensor ×
+method the budget of the mean over the repeats and the χ² consistency of their scatter; per fit
+the goodness-of-fit diagnosis (pipelines.uncertainty.diagnosis). Plain functions, no Prefect.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipelines.calibration import CalibrationResult, tangent_basis
+from pipelines.calibration.poses import pose_planes
+from pipelines.iotools import Dataset
+from pipelines.registration import Registration
+from pipelines.uncertainty.budget import (
+    Budget,
+    Consistency,
+    RunGeometry,
+    TypeBInputs,
+    mean_budget,
+    repeat_consistency,
+    run_budget,
+    wcs_budget,
+)
+from pipelines.uncertainty.diagnosis import FitDiagnosis, diagnose_fit, scatter_warning
+
+#: Coverage factor of the expanded uncertainties U = k u in the report and the verdicts.
+COVERAGE_K = 2.0
+MANIFEST_SOURCE = "dataset.toml [uncertainty]"
+
+
+def type_b_inputs(dataset: Dataset) -> TypeBInputs:
+    """The Type B inputs the dataset declares ([uncertainty] of dataset.toml)."""
+    declared = dict(dataset.manifest.uncertainty)
+    return TypeBInputs(**declared, sources={key: MANIFEST_SOURCE for key in declared})
+
+
+@dataclass(frozen=True)
+class RunUncertainty:
+    """One calibration run's budgets and diagnosis."""
+
+    cpcs: Budget
+    wcs: Budget | None
+    diagnosis: FitDiagnosis
+
+
+@dataclass(frozen=True)
+class SensorUncertainty:
+    """A sensor's uncertainties: per (repeat, method), per method for the mean, and warnings."""
+
+    runs: dict[tuple[int, str], RunUncertainty]
+    mean_cpcs: dict[str, Budget]
+    mean_wcs: dict[str, Budget]
+    consistency: dict[str, Consistency | None]
+    warnings: list[str] = field(default_factory=list)
+
+
+def run_geometry(
+    dataset: Dataset, sensor_id: str, repeat: int, pivot_mm: Sequence[float]
+) -> tuple[RunGeometry, NDArray[np.float64]]:
+    """The fitted samples' poses of one run (in the order calibrate saw them) and their tilt."""
+    spec = dataset.sensors[sensor_id]
+    run = dataset.pose_runs[(sensor_id, repeat)]
+    delta = run["delta_mm"].to_numpy()
+    inside = (delta >= spec.range_min_mm) & (delta <= spec.range_max_mm)
+    angles = run.select("alpha_deg", "beta_deg", "gamma_deg").to_numpy()[inside]
+    moves = run.select("l_mm", "m_mm", "n_mm").to_numpy()[inside]
+    plane = dataset.plane_for(sensor_id)
+    normals, _ = pose_planes(plane, angles, moves, pivot_mm)
+    tilt = normals @ tangent_basis(plane.normal)
+    geometry = RunGeometry(
+        plane0=plane,
+        angles_deg=angles,
+        translations_mm=moves,
+        pivot_mm=np.asarray(pivot_mm, dtype=np.float64),
+        reading_window_mm=spec.range_mm,
+    )
+    return geometry, tilt
+
+
+def sensor_uncertainty(
+    dataset: Dataset,
+    sensor_id: str,
+    results: dict[tuple[int, str], CalibrationResult],
+    registration: Registration | None,
+    pivot_mm: Sequence[float],
+    inputs: TypeBInputs,
+) -> SensorUncertainty:
+    """Budgets, mean budgets, repeat consistency and diagnosis of one sensor's calibrations."""
+    runs: dict[tuple[int, str], RunUncertainty] = {}
+    warnings: list[str] = []
+    for (repeat, method), result in sorted(results.items()):
+        geometry, tilt = run_geometry(dataset, sensor_id, repeat, pivot_mm)
+        cpcs = run_budget(result, geometry, inputs)
+        wcs = None
+        if registration is not None:
+            wcs = wcs_budget(
+                cpcs,
+                result.origin_mm,
+                result.direction,
+                registration.cpcs2wcs,
+                registration.covariance,
+            )
+        diagnosis = diagnose_fit(result.residuals_um, result.delta_mm, tilt)
+        runs[(repeat, method)] = RunUncertainty(cpcs, wcs, diagnosis)
+    warnings.extend(_fit_warnings(runs))
+    mean_cpcs: dict[str, Budget] = {}
+    mean_wcs: dict[str, Budget] = {}
+    consistency: dict[str, Consistency | None] = {}
+    for method in sorted({m for _, m in results}):
+        keys = sorted(k for k in results if k[1] == method)
+        chosen = [results[k] for k in keys]
+        budgets = [runs[k].cpcs for k in keys]
+        mean_cpcs[method] = mean_budget(budgets)
+        origins = np.array([r.origin_mm for r in chosen])
+        directions = np.array([r.direction for r in chosen])
+        mean_t = directions.mean(axis=0)
+        mean_t /= np.linalg.norm(mean_t)
+        if registration is not None:
+            mean_wcs[method] = wcs_budget(
+                mean_cpcs[method],
+                origins.mean(axis=0),
+                mean_t,
+                registration.cpcs2wcs,
+                registration.covariance,
+            )
+        test = repeat_consistency(origins, directions, budgets)
+        consistency[method] = test
+        if test is not None and not test.consistent:
+            warnings.append(
+                f"{method}: repeats scatter more than their uncertainty predicts (χ² = "
+                f"{test.chi2:.3g} for {test.dof} degrees of freedom, p = {test.p_value:.2g}): "
+                "an error that changes from run to run is not in the budget"
+            )
+    if registration is not None and registration.layout is not None:
+        layout_warning = registration.layout.warning()
+        if layout_warning is not None:
+            warnings.append(layout_warning)
+    return SensorUncertainty(runs, mean_cpcs, mean_wcs, consistency, warnings)
+
+
+def _fit_warnings(runs: dict[tuple[int, str], RunUncertainty]) -> list[str]:
+    """One warning per kind over a sensor's fits, saying how many fits raised it."""
+    total = len(runs)
+    ratios = [u.diagnosis.scatter_ratio for u in runs.values()]
+    flagged: dict[str, int] = {}
+    for u in runs.values():
+        for text in u.diagnosis.warnings():
+            key = "scatter" if text.endswith("outliers?") else text
+            flagged[key] = flagged.get(key, 0) + 1
+    out = []
+    for key, count in flagged.items():
+        text = scatter_warning(max(ratios)) if key == "scatter" else key
+        out.append(f"{text} ({count} of {total} fits)")
+    return out
+
+
+def verdict(error_um: float, expanded_um: float, tolerance_um: float) -> str:
+    """ISO 14253-1 decision: pass when |e| + U ≤ T, fail when |e| − U > T, else undecided."""
+    if not (math.isfinite(error_um) and math.isfinite(expanded_um)):
+        return "undecided"
+    magnitude = abs(error_um)
+    if magnitude + expanded_um <= tolerance_um:
+        return "pass"
+    if magnitude - expanded_um > tolerance_um:
+        return "fail"
+    return "undecided"
+
+
+def prediction_u_um(
+    covariance: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    delta_mm: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """u of the predicted point-to-plane value n · (O + δ t) per reading, from Cov(O, t) [µm]."""
+    rows = np.hstack([normals, delta_mm[:, np.newaxis] * normals])  # ∂e/∂(O, t)
+    variance = np.einsum("ij,jk,ik->i", rows, covariance, rows)
+    return np.asarray(np.sqrt(np.clip(variance, 0.0, None)) * 1e3)

@@ -1,0 +1,153 @@
+"""Self-diagnosis of one fit: does the model explain the data?
+
+Three figures per fit, from its residuals f_i (Eq. 15):
+
+- scatter ratio = residual RMS / robust σ, σ = 1.4826 · MAD (about 1 for normal residuals; far
+  above 1 when a few samples are far off: outliers, probe glitches);
+- structure along the reading: one-way analysis of variance of the inlier residuals in
+  READING_BINS equal-count bins of δ (F-test of the bin means; a smooth reading error such as
+  sensor non-linearity shows as bin means that differ);
+- structure along the tilt: F-test of a cubic surface in the pose's tilt (the pose normal's
+  components in the tangent plane of n_0) without its constant and linear terms (the fit itself
+  absorbs those); a plane form error shows here.
+
+Inliers are residuals within OUTLIER_Z robust σ of the median, so glitches do not masquerade as
+structure. The F-tests are judged at STRUCTURE_ALPHA per test: with 2 tests × 2 methods × 3
+repeats × 6 sensors = 72 tests per run, the false-alarm rate of a noise-only run stays below
+72 · 1e-4 ≈ 0.7 %.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import stats
+
+READING_BINS = 10
+OUTLIER_Z = 5.0
+STRUCTURE_ALPHA = 1e-4
+SCATTER_RATIO_LIMIT = 1.5
+MAD_TO_SD = 1.4826
+
+READING_WARNING = "residuals show structure along the reading: sensor non-linearity?"
+TILT_WARNING = "residuals show structure along the tilt: plane form error?"
+
+
+def scatter_warning(ratio: float) -> str:
+    """The pinned warning for a residual RMS far above the robust σ."""
+    return f"{ratio:.1f} × more scatter than the robust σ: outliers?"
+
+
+@dataclass(frozen=True)
+class FitDiagnosis:
+    """Goodness of fit of one calibration run.
+
+    Attributes
+    ----------
+    rms_um : float
+        Residual RMS [µm].
+    robust_sigma_um : float
+        1.4826 · MAD of the residuals [µm].
+    scatter_ratio : float
+        rms_um / robust_sigma_um [-].
+    n_outliers : int
+        Residuals beyond OUTLIER_Z robust σ of the median.
+    reading_p : float
+        p-value of the F-test for structure along the reading (NaN when too few samples).
+    tilt_p : float
+        p-value of the F-test for structure along the tilt (NaN when too few samples or no tilt).
+    """
+
+    rms_um: float
+    robust_sigma_um: float
+    scatter_ratio: float
+    n_outliers: int
+    reading_p: float
+    tilt_p: float
+
+    def warnings(self) -> list[str]:
+        """The pinned warnings this fit raises (empty when the model explains the data)."""
+        out = []
+        if self.scatter_ratio > SCATTER_RATIO_LIMIT:
+            out.append(scatter_warning(self.scatter_ratio))
+        if self.reading_p < STRUCTURE_ALPHA:
+            out.append(READING_WARNING)
+        if self.tilt_p < STRUCTURE_ALPHA:
+            out.append(TILT_WARNING)
+        return out
+
+
+def diagnose_fit(
+    residuals_um: ArrayLike, delta_mm: ArrayLike, tilt_rad: ArrayLike | None = None
+) -> FitDiagnosis:
+    """The goodness-of-fit figures of one run.
+
+    Parameters
+    ----------
+    residuals_um : array, shape (n,)
+        f_i at the solution [µm].
+    delta_mm : array, shape (n,)
+        Readings δ_i [mm].
+    tilt_rad : array, shape (n, 2), optional
+        The pose's tilt (tangent components of n_i about n_0) [rad].
+    """
+    r = np.asarray(residuals_um, dtype=np.float64)
+    delta = np.asarray(delta_mm, dtype=np.float64)
+    rms = float(np.sqrt(np.mean(r**2)))
+    centre = float(np.median(r))
+    sigma = MAD_TO_SD * float(np.median(np.abs(r - centre)))
+    ratio = rms / sigma if sigma > 0 else (1.0 if rms == 0 else math.inf)
+    inliers = np.abs(r - centre) <= OUTLIER_Z * sigma if sigma > 0 else np.ones(r.size, bool)
+    reading_p = _binned_f_test(r[inliers], delta[inliers])
+    tilt_p = math.nan
+    if tilt_rad is not None:
+        tilt = np.asarray(tilt_rad, dtype=np.float64)
+        tilt_p = _surface_f_test(r[inliers], tilt[inliers])
+    return FitDiagnosis(
+        rms_um=rms,
+        robust_sigma_um=sigma,
+        scatter_ratio=float(ratio),
+        n_outliers=int(np.count_nonzero(~inliers)),
+        reading_p=reading_p,
+        tilt_p=tilt_p,
+    )
+
+
+def _binned_f_test(residuals: NDArray[np.float64], key: NDArray[np.float64]) -> float:
+    """One-way ANOVA of residuals in READING_BINS equal-count bins of key: p of F."""
+    n = residuals.size
+    bins = READING_BINS
+    if n < 3 * bins or np.ptp(key) == 0:
+        return math.nan
+    order = np.argsort(key, kind="stable")
+    labels = np.empty(n, dtype=np.intp)
+    labels[order] = (np.arange(n) * bins) // n
+    counts = np.bincount(labels, minlength=bins).astype(np.float64)
+    means = np.bincount(labels, weights=residuals, minlength=bins) / counts
+    grand = float(residuals.mean())
+    between = float(np.sum(counts * (means - grand) ** 2)) / (bins - 1)
+    within = float(np.sum((residuals - means[labels]) ** 2)) / (n - bins)
+    if within <= 0:
+        return 0.0 if between > 0 else 1.0
+    return float(stats.f.sf(between / within, bins - 1, n - bins))
+
+
+def _surface_f_test(residuals: NDArray[np.float64], tilt: NDArray[np.float64]) -> float:
+    """F-test of quadratic and cubic tilt terms against the mean: p of F."""
+    n = residuals.size
+    scale = np.max(np.abs(tilt), axis=0)
+    if n < 30 or not np.all(scale > 0):
+        return math.nan
+    a, b = (tilt / scale).T
+    design = np.column_stack([np.ones(n), a * a, a * b, b * b, a**3, a * a * b, a * b * b, b**3])
+    rank = int(np.linalg.matrix_rank(design))
+    if rank < 2 or n <= rank:
+        return math.nan
+    coefficients, *_ = np.linalg.lstsq(design, residuals, rcond=None)
+    fitted = design @ coefficients
+    explained = float(np.sum((fitted - residuals.mean()) ** 2)) / (rank - 1)
+    unexplained = float(np.sum((residuals - fitted) ** 2)) / (n - rank)
+    if unexplained <= 0:
+        return 0.0 if explained > 0 else 1.0
+    return float(stats.f.sf(explained / unexplained, rank - 1, n - rank))
