@@ -29,3 +29,4 @@ bench: setup
 	$(PY) benchmarks/bench_sensors.py
 	$(PY) benchmarks/bench_planning.py
 	$(PY) benchmarks/bench_monitoring.py
+	$(PY) benchmarks/bench_uncertainty.py

@@ -96,8 +96,11 @@ def sensor_uncertainty(
     """Budgets, mean budgets, repeat consistency and diagnosis of one sensor's calibrations."""
     runs: dict[tuple[int, str], RunUncertainty] = {}
     warnings: list[str] = []
+    geometries: dict[int, tuple[RunGeometry, NDArray[np.float64]]] = {}
     for (repeat, method), result in sorted(results.items()):
-        geometry, tilt = run_geometry(dataset, sensor_id, repeat, pivot_mm)
+        if repeat not in geometries:  # one per repeat, shared by the methods
+            geometries[repeat] = run_geometry(dataset, sensor_id, repeat, pivot_mm)
+        geometry, tilt = geometries[repeat]
         cpcs = run_budget(result, geometry, inputs)
         wcs = None
         if registration is not None:

@@ -198,7 +198,7 @@ TEXT_COLUMNS = frozenset(
 INT_COLUMNS = frozenset(
     {"repeat", "n", "n_samples", "n_filtered", "n_repeats", "bin", "count", "n_history", "line"}
 )
-BOOL_COLUMNS = frozenset({"flagged", "converged"})
+BOOL_COLUMNS = frozenset({"flagged", "converged", "in_type_a"})
 NUMERIC_SUFFIXES = ("_mm", "_um", "_deg", "_s", "_m")
 NUMERIC_COLUMNS = frozenset({"t_x", "t_y", "t_z", "weight", "nx", "ny", "nz"})
 
@@ -219,6 +219,8 @@ RESULT_TABLES: dict[str, str] = {
     "uncertainty": "details/uncertainty.csv",
     "pose_design": "details/pose_design.csv",
     "validation_sensitivity": "details/validation_sensitivity.csv",
+    "uncertainty_budget": "details/uncertainty_budget.csv",
+    "diagnosis": "details/diagnosis.csv",
     "history": "details/history.csv",
 }
 
@@ -258,6 +260,8 @@ class ResultsFolder:
     uncertainty: pl.DataFrame | None = None
     pose_design: pl.DataFrame | None = None
     validation_sensitivity: pl.DataFrame | None = None
+    uncertainty_budget: pl.DataFrame | None = None
+    diagnosis: pl.DataFrame | None = None
     history: pl.DataFrame | None = None
     quarantine: dict[str, pl.DataFrame] = field(default_factory=dict)
     report_html: Path | None = None

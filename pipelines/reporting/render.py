@@ -28,6 +28,7 @@ from pipelines.reporting.sections_fit import (
 )
 from pipelines.reporting.sections_monitoring import drift_section, monitoring_section
 from pipelines.reporting.sections_run import problems_section, report_notes, title_block
+from pipelines.reporting.sections_uncertainty import uncertainty_section
 
 HTML_NAME = "report.html"
 PDF_NAME = "report.pdf"
@@ -71,6 +72,7 @@ def build_sections(facts: Facts) -> list[Section]:
         registration_section(facts),
         monitoring_section(facts),
         budget_section(facts),
+        uncertainty_section(facts),
     ]
     drift = drift_section(facts)
     if drift is not None:

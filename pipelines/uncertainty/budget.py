@@ -60,7 +60,6 @@ Array = NDArray[np.float64]
 MM_PER_UM = 1e-3
 RAD_PER_URAD = 1e-6
 SQRT3 = float(np.sqrt(3.0))
-_ANGLE_STEP_RAD = 1e-6  # central difference of Eq. 6: error ~ step² ≈ 1e-12 relative
 
 #: Source names, in budget order, and what they mean (for run.json and the report).
 SOURCES: dict[str, str] = {
@@ -279,15 +278,16 @@ def run_budget(result: CalibrationResult, geometry: RunGeometry, inputs: TypeBIn
     u_rot = inputs.hexapod_rotation_urad * RAD_PER_URAD
     u_tr = inputs.hexapod_translation_um * MM_PER_UM
     if u_rot > 0 or u_tr > 0:
+        # ∂R/∂α = [e_x]× R, ∂R/∂β = R_x [e_y]× R_xᵀ R, ∂R/∂γ = R [e_z]× (R = Rx Ry Rz, Eq. 6), so
+        # (∂R/∂a_j n_0) · lever = (axis_j × n_i) · lever with axis_j = e_x, R_x e_y, and for γ
+        # (R (e_z × n_0)) · lever.
+        alpha = np.radians(angles[:, 0])
+        axis_beta = np.column_stack([np.zeros(n), np.cos(alpha), np.sin(alpha)])
         per_pose = np.empty((n, 6))
-        for j in range(3):
-            step = np.zeros(3)
-            step[j] = _ANGLE_STEP_RAD
-            derivative = (
-                rotation_matrices(np.radians(angles) + step)
-                - rotation_matrices(np.radians(angles) - step)
-            ) / (2 * _ANGLE_STEP_RAD)  # ∂R_i/∂a_j
-            per_pose[:, j] = np.einsum("nij,j,ni->n", derivative, n0, lever) * u_rot
+        per_pose[:, 0] = np.einsum("ni,ni->n", np.cross([1.0, 0.0, 0.0], normals), lever)
+        per_pose[:, 1] = np.einsum("ni,ni->n", np.cross(axis_beta, normals), lever)
+        per_pose[:, 2] = np.einsum("nij,j,ni->n", rotations, np.cross([0.0, 0.0, 1.0], n0), lever)
+        per_pose[:, :3] *= u_rot
         per_pose[:, 3:] = -normals * u_tr
         pose_ids = _pose_groups(angles, moves)
         independent = np.sum(per_pose**2, axis=1)  # variance of f_i from its own pose
@@ -348,8 +348,12 @@ def run_budget(result: CalibrationResult, geometry: RunGeometry, inputs: TypeBIn
 
 def _pose_groups(angles: Array, moves: Array) -> NDArray[np.intp]:
     """Index of the logged pose of every sample (samples logged at one pose share it)."""
-    _, inverse = np.unique(np.hstack([angles, moves]), axis=0, return_inverse=True)
-    return np.asarray(inverse.reshape(-1), dtype=np.intp)
+    rows = np.hstack([angles, moves])
+    order = np.lexsort(rows.T[::-1])
+    changes = np.any(rows[order][1:] != rows[order][:-1], axis=1)
+    labels = np.empty(rows.shape[0], dtype=np.intp)
+    labels[order] = np.concatenate([[0], np.cumsum(changes)])
+    return labels
 
 
 def _on_plane(plane: Plane, point: Array) -> Array:
@@ -403,12 +407,13 @@ class Consistency:
 
     @property
     def consistent(self) -> bool:
-        """p ≥ CONSISTENCY_ALPHA."""
+        """p ≥ CONSISTENCY_ALPHA (0.1 %)."""
         return self.p_value >= CONSISTENCY_ALPHA
 
 
-CONSISTENCY_ALPHA = 0.01
-"""Significance of the repeat-scatter χ² test: a warning when p < 1 %."""
+CONSISTENCY_ALPHA = 1e-3
+"""Significance of the repeat-scatter χ² test: a warning when p < 0.1 % (12 tests per run of
+6 sensors × 2 methods: a false alarm in about 1 % of honest runs)."""
 
 
 def repeat_consistency(
