@@ -9,8 +9,9 @@ the goodness-of-fit diagnosis (pipelines.uncertainty.diagnosis). Plain functions
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,6 +31,9 @@ from pipelines.uncertainty.budget import (
     wcs_budget,
 )
 from pipelines.uncertainty.diagnosis import FitDiagnosis, diagnose_fit, scatter_warning
+
+if TYPE_CHECKING:
+    from pipelines.uncertainty.montecarlo import HoleModel
 
 #: Coverage factor of the expanded uncertainties U = k u in the report and the verdicts.
 COVERAGE_K = 2.0
@@ -186,3 +190,114 @@ def prediction_u_um(
     rows = np.hstack([normals, delta_mm[:, np.newaxis] * normals])  # ∂e/∂(O, t)
     variance = np.einsum("ij,jk,ik->i", rows, covariance, rows)
     return np.asarray(np.sqrt(np.clip(variance, 0.0, None)) * 1e3)
+
+
+# --- Monte Carlo validation (microdisp uncertainty) ----------------------------------------------
+
+MC_COLUMNS = (
+    "sensor_id",
+    "repeat",
+    "method",
+    "frame",
+    "component",
+    "u_linear",
+    "u_mc",
+    "ratio",
+    "d_low",
+    "d_high",
+    "delta",
+    "agrees",
+)
+
+
+def monte_carlo_rows(
+    dataset: Dataset,
+    settings: object,
+    trials: int,
+    seed: int,
+    advance: Callable[[], None] | None = None,
+    sensors: Sequence[str] | None = None,
+) -> list[dict[str, object]]:
+    """JCGM 101 check of the first repeat of every sensor × method: one row per component.
+
+    Components o_x, o_y, o_z compare standard uncertainties in µm, t the RMS angle in degrees.
+    """
+    from pipelines.pipeline import (
+        METHODS,
+        CalibrationJob,
+        Failure,
+        ResolvedSettings,
+        calibrate_job,
+        register_sensor,
+        sensor_repeats,
+    )
+    from pipelines.uncertainty.montecarlo import compare, simulate_trials
+
+    assert isinstance(settings, ResolvedSettings)
+    inputs = type_b_inputs(dataset)
+    rng = np.random.default_rng(seed)
+    rows: list[dict[str, object]] = []
+    for sid in sensors if sensors is not None else list(dataset.sensors):
+        repeat = sensor_repeats(dataset, sid)[0]
+        registration = register_sensor(dataset, sid)
+        if isinstance(registration, Failure):
+            registration = None
+        holes = _hole_model(dataset, sid, registration, inputs) if registration else None
+        for method in METHODS:
+            result = calibrate_job(dataset, CalibrationJob(sid, repeat, method), settings)
+            if isinstance(result, Failure):
+                continue
+            found = sensor_uncertainty(
+                dataset, sid, {(repeat, method): result}, registration, settings.pivot_mm, inputs
+            )
+            linear = found.runs[(repeat, method)]
+            geometry, _ = run_geometry(dataset, sid, repeat, settings.pivot_mm)
+            cpcs, wcs = simulate_trials(result, geometry, inputs, trials, rng, holes, advance)
+            frames = [("cpcs", np.hstack([result.origin_mm, result.direction]), linear.cpcs, cpcs)]
+            if wcs is not None and linear.wcs is not None and registration is not None:
+                transform = registration.cpcs2wcs
+                estimate = np.hstack(
+                    [
+                        transform.apply_points(result.origin_mm),
+                        transform.apply_directions(result.direction),
+                    ]
+                )
+                frames.append(("wcs", estimate, linear.wcs, wcs))
+            for frame, estimate, budget, samples in frames:
+                for component, check in compare(estimate, budget.covariance, samples).items():
+                    rows.append(
+                        {
+                            "sensor_id": sid,
+                            "repeat": repeat,
+                            "method": method,
+                            "frame": frame,
+                            "component": component,
+                            "u_linear": check.u_linear,
+                            "u_mc": check.u_mc,
+                            "ratio": check.ratio,
+                            "d_low": check.d_low,
+                            "d_high": check.d_high,
+                            "delta": check.delta,
+                            "agrees": check.agrees,
+                        }
+                    )
+    return rows
+
+
+def _hole_model(
+    dataset: Dataset, sensor_id: str, registration: Registration, inputs: TypeBInputs
+) -> HoleModel | None:
+    import polars as pl
+
+    from pipelines.uncertainty.montecarlo import HoleModel
+
+    if dataset.holes_cpcs is None or dataset.holes_wcs is None:
+        return None
+    tracker = dataset.holes_wcs.filter(pl.col("sensor_id") == sensor_id)
+    joined = tracker.join(dataset.holes_cpcs, on="hole_id", suffix="_cpcs")
+    holes = joined.select("x_mm_cpcs", "y_mm_cpcs", "z_mm_cpcs").to_numpy()
+    if "u_mm" in joined.columns and joined["u_mm"].null_count() == 0:
+        u = joined["u_mm"].to_numpy().astype(np.float64)
+    else:
+        u = np.full(holes.shape[0], float(registration.rms_um) * 1e-3 / np.sqrt(3.0))
+    return HoleModel(registration, holes, u, inputs.cmm_point_um * 1e-3)

@@ -65,6 +65,7 @@ COMMANDS: tuple[str, ...] = (
     "pipelines.cli.simulate",
     "pipelines.cli.plan",
     "pipelines.cli.report",
+    "pipelines.cli.uncertainty",
     "pipelines.cli.nightly",
 )
 
