@@ -7,8 +7,9 @@ uncertainties, and refits it with the same method:
   the pose's samples);
 - the pose-0 plane tilted about the calibration spot and shifted along its normal (CMM u);
 - the readings computed exactly from the fitted (O, t) on the actual planes, plus a reading error:
-  Gaussian of the fit's robust σ (Type A), and the linearity offset and slope drawn uniform in
-  ±a, the plane form's height uniform in ±PV/2 (the rectangular Type B inputs);
+  the fit's own residuals with random signs (a wild bootstrap: the distribution Type A is
+  estimated from), and the linearity offset and slope drawn uniform in ±a, the plane form's
+  height uniform in ±PV/2 (the rectangular Type B inputs);
 - when registered, the tracker's hole positions drawn about R s + T (their u_mm) and the CPCS
   holes about s (cmm_point_um), and the registration refitted.
 
@@ -112,10 +113,7 @@ def simulate_trials(
     _, pose_index = np.unique(rows, axis=0, return_inverse=True)
     pose_index = pose_index.reshape(-1)
     n_poses = int(pose_index.max()) + 1
-    sigma_mm = 1.4826 * float(
-        np.median(np.abs(result.residuals_um - np.median(result.residuals_um)))
-    )
-    sigma_mm *= 1e-3
+    residuals_mm = np.asarray(result.residuals_um) * 1e-3
     origin, direction = np.asarray(result.origin_mm), np.asarray(result.direction)
     spot = origin + float(np.median(result.delta_mm)) * direction
     spot = spot - plane.signed_distance_mm(spot[np.newaxis])[0] * plane.normal
@@ -148,7 +146,9 @@ def simulate_trials(
         form = rng.uniform(-0.5, 0.5) * inputs.plane_form_um * 1e-3
         along = true_normals @ direction
         delta = delta + c0 + c1 * (delta - mid) / half + form / along
-        delta = delta + rng.normal(0.0, sigma_mm, n)
+        # Reading noise: a wild bootstrap of the fit's own residuals (Rademacher signs), the
+        # distribution the Type A estimate (least squares or sandwich) is computed from.
+        delta = delta + residuals_mm * rng.choice((-1.0, 1.0), n) / along
         refit = calibrate(logged_normals, logged_offsets, delta, method=method, epsilon_mm=epsilon)
         cpcs[trial] = np.hstack([refit.origin_mm, refit.direction])
         if holes is not None and wcs is not None:

@@ -22,6 +22,7 @@ SECTION_ORDER = (
     "registration",
     "monitoring",
     "budget",
+    "uncertainty",
     "problems",
 )
 MAX_FIGURE_BYTES = 400_000

@@ -77,6 +77,19 @@ def test_noise_only_sensors_are_ok_without_warnings(first_run: Path) -> None:
     }
 
 
+def test_report_shows_u_the_budget_and_what_is_not_modelled(first_run: Path) -> None:
+    from pipelines.reporting import build_html
+
+    html = build_html(first_run)
+    section = html[html.index('<section id="uncertainty"') :]
+    section = section[: section.index("</section>")]
+    assert "U(O) [x y z] (µm)" in section
+    assert "Budget of SP1" in section
+    assert "Registration (datum holes)" in section
+    assert "Not modelled" in section and "temperature and drift during a run" in section
+    assert "ISO 14253-1" in html  # the banner follows the decision rule
+
+
 @pytest.mark.slow
 def test_tolerance_changes_verdicts_consistently(
     dataset_dir: Path, first_run: Path, tmp_path: Path
