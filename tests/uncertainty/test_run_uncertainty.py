@@ -117,3 +117,21 @@ def test_tolerance_changes_verdicts_consistently(
             outcome.sensor_notes[sid].startswith(expected) or expected in outcome.sensor_notes[sid]
         )
         assert outcome.exit_code == 0  # verdicts never change the exit code
+
+
+def test_uncertainty_command_needs_a_results_folder(tmp_path: Path) -> None:
+    from pipelines.cli import main
+
+    assert main(["uncertainty", str(tmp_path), "--trials", "20"]) == 1
+
+
+@pytest.mark.slow
+def test_uncertainty_command_writes_the_monte_carlo_table(first_run: Path) -> None:
+    from pipelines.cli import main
+
+    code = main(["uncertainty", str(first_run), "--trials", "20"])
+    assert code in (0, 2)  # 20 trials: ratios scatter by ≈ 16 %, either exit is honest
+    table = pl.read_csv(first_run / "details" / "uncertainty_mc.csv")
+    assert set(table["component"]) == {"o_x", "o_y", "o_z", "t"}
+    assert set(table["frame"]) == {"cpcs", "wcs"}
+    assert np.all(table["u_mc"].to_numpy() > 0)
