@@ -178,7 +178,7 @@ def print_outcome(outcome: Any) -> None:
             reason = reasons.get(sensor_id, "")
             print(f"  {name:<12} {status:<7} {reason}".rstrip(), file=out)
         if calibrated and notes.get(sensor_id):
-            print(f"  {'':<12} {_printable(notes[sensor_id])}", file=out)
+            print(f"  {'':<12} {notes[sensor_id]}", file=out)
     print(f"results: {outcome.results_dir}", file=out)
 
 
