@@ -1,4 +1,4 @@
-"""Standard uncertainty of each stage's 3-D displacement D (Aft.) = a t (METHOD.md §6).
+"""Standard uncertainty of each stage's 3-D displacement D (Aft.) = a t (docs/method.md §6).
 
 a = median(δ over the settled window) − δ_ref, δ_ref = median(δ over the baseline stage). Each
 median's standard uncertainty is taken as √(π/2) · s / √m (the asymptotic efficiency of the median
