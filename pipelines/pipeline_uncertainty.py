@@ -30,7 +30,12 @@ from pipelines.uncertainty.budget import (
     run_budget,
     wcs_budget,
 )
-from pipelines.uncertainty.diagnosis import FitDiagnosis, diagnose_fit, scatter_warning
+from pipelines.uncertainty.diagnosis import (
+    RESOLUTION_UM,
+    FitDiagnosis,
+    diagnose_fit,
+    scatter_warning,
+)
 
 if TYPE_CHECKING:
     from pipelines.uncertainty.montecarlo import HoleModel
@@ -140,7 +145,8 @@ def sensor_uncertainty(
             )
         test = repeat_consistency(origins, directions, budgets)
         consistency[method] = test
-        if test is not None and not test.consistent:
+        exact = all(runs[k].diagnosis.rms_um < RESOLUTION_UM for k in keys)
+        if test is not None and not test.consistent and not exact:
             warnings.append(
                 f"{method}: repeats scatter more than their uncertainty predicts (χ² = "
                 f"{test.chi2:.3g} for {test.dof} degrees of freedom, p = {test.p_value:.2g}): "

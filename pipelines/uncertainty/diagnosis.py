@@ -28,6 +28,9 @@ READING_BINS = 10
 OUTLIER_Z = 5.0
 STRUCTURE_ALPHA = 1e-4
 SCATTER_RATIO_LIMIT = 1.5
+#: Below this residual RMS [µm] (1 nm) a fit is numerically exact (noise-free data): its residuals
+#: are rounding, and no warning is drawn from them.
+RESOLUTION_UM = 1e-3
 MAD_TO_SD = 1.4826
 
 READING_WARNING = "residuals show structure along the reading: sensor non-linearity?"
@@ -68,7 +71,9 @@ class FitDiagnosis:
 
     def warnings(self) -> list[str]:
         """The pinned warnings this fit raises (empty when the model explains the data)."""
-        out = []
+        out: list[str] = []
+        if self.rms_um < RESOLUTION_UM:
+            return out
         if self.scatter_ratio > SCATTER_RATIO_LIMIT:
             out.append(scatter_warning(self.scatter_ratio))
         if self.reading_p < STRUCTURE_ALPHA:

@@ -85,3 +85,11 @@ def test_noise_only_runs_raise_no_warning_in_95_percent() -> None:
         ]
         alarmed += bool(warnings)
     assert alarmed / RUNS <= 0.05, alarmed
+
+
+def test_noise_free_fits_raise_no_warning() -> None:
+    # Rounding-level residuals (a numerically exact fit) are not evidence of anything.
+    rng = np.random.default_rng(6)
+    residuals = rng.standard_cauchy(525) * 1e-9
+    delta = rng.uniform(0.4, 3.6, 525)
+    assert diagnose_fit(residuals, delta).warnings() == []
