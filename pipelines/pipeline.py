@@ -409,6 +409,17 @@ class RunRecord:
             if sid == sensor_id and m == method
         ]
 
+    def merge(self, part: RunRecord) -> None:
+        """Add another record's results (one sensor's, from ``pipelines.run.process_sensor``)."""
+        self.calibrations.update(part.calibrations)
+        self.registrations.update(part.registrations)
+        self.parameters.update(part.parameters)
+        self.accuracy.update(part.accuracy)
+        self.monitoring.update(part.monitoring)
+        for sensor_id, failures in part.failures.items():
+            self.failures.setdefault(sensor_id, []).extend(failures)
+        self.warnings.extend(part.warnings)
+
     def withdraw(self, sensor_ids: set[str]) -> None:
         """Remove failed sensors' partial results: dataset.md says their results are absent."""
         self.calibrations = {k: v for k, v in self.calibrations.items() if k[0] not in sensor_ids}

@@ -8,6 +8,7 @@ renamed into place only when everything is written.
 
 from __future__ import annotations
 
+import functools
 import logging
 import platform
 import time
@@ -156,8 +157,10 @@ def run_dataset(
 ) -> RunOutcome:
     """Process one dataset folder into ``out_dir / <dataset id>`` (dataset.md results contract).
 
-    The stages, in order, each a function below: :func:`ingest`, :func:`validate`,
-    :func:`calibrate`, :func:`register`, :func:`accuracy`, :func:`monitoring`, :func:`decide`,
+    The stages, in order, each a function below: :func:`ingest`; then :func:`sensors`, which
+    runs :func:`process_sensor` once per sensor (its :func:`validate`, :func:`calibrate` of every
+    repeat and method, :func:`register` and :func:`accuracy`, independent of the other sensors:
+    one executor item, so one Prefect task, per sensor); :func:`monitoring`, :func:`decide`,
     :func:`write` (which calls :func:`report` inside the atomic write).
 
     Parameters
@@ -188,10 +191,7 @@ def run_dataset(
         record.fail(Failure(sid, "registry", reason))
     if run.monitoring_error is not None:
         record.warnings.append(f"monitoring failed: {run.monitoring_error}")
-    candidates = validate(run, record)
-    calibrated = calibrate(run, record, candidates)
-    register(run, record, calibrated)
-    accuracy(run, record)
+    sensors(run, record)
     monitoring(run, record)
     verdict = decide(dataset, record, run.monitoring_error)
     unwritten = write(run, record, verdict, Path(out_dir), render)
@@ -210,6 +210,13 @@ class Run:
     progress: Progress
     timings: Timings
     started: datetime
+    #: The sensors this run handles: every sensor of the dataset, or one in :func:`process_sensor`.
+    only: tuple[str, ...] | None = None
+
+    @property
+    def sensor_ids(self) -> list[str]:
+        """The sensors of this run, in dataset order."""
+        return list(self.only) if self.only is not None else list(self.dataset.sensors)
 
     def stage(self, name: str, total: int) -> AbstractContextManager[None]:
         """Time a stage and tell the progress display about it."""
@@ -269,12 +276,70 @@ def not_ingested(dataset_dir: Path, error: InputError) -> RunOutcome:
     )
 
 
+class _Quiet:
+    """The progress of the stages inside one sensor's task: the run shows one item per sensor."""
+
+    def start(self, stage: str, total: int) -> None:
+        pass
+
+    def advance(self, stage: str) -> None:
+        pass
+
+    def finish(self, stage: str) -> None:
+        pass
+
+
+@dataclass(frozen=True)
+class SensorWork:
+    """What :func:`process_sensor` produced for one sensor: its part of the run record."""
+
+    sensor_id: str
+    record: RunRecord
+    #: Seconds spent in each stage (validate, calibrate, register, accuracy) for this sensor.
+    seconds: dict[str, float]
+
+
+def process_sensor(
+    dataset: Dataset, settings: ResolvedSettings, started: datetime, sensor_id: str
+) -> SensorWork:
+    """Validate, calibrate (every repeat and method), register and assess one sensor.
+
+    Sequential and self-contained (a plain top-level function of picklable arguments), so it is
+    one Prefect task, and can run on a Dask worker. Failures are in the returned record.
+    """
+    timings = Timings()
+    run = Run(dataset, settings, PLAIN, _Quiet(), timings, started, only=(sensor_id,))
+    record = RunRecord()
+    candidates = validate(run, record)
+    calibrated = calibrate(run, record, candidates)
+    register(run, record, calibrated)
+    accuracy(run, record)
+    return SensorWork(sensor_id, record, dict(timings.seconds))
+
+
+def sensors(run: Run, record: RunRecord) -> None:
+    """Stages 2–5 for every sensor, one executor item (one Prefect task) per sensor.
+
+    The parts are merged in sensor order; each stage's time in ``timings_s`` is the sum over
+    sensors (CPU-seconds of the workers when they run in parallel), ``sensors`` the wall time.
+    """
+    ids = [sid for sid in run.sensor_ids if sid not in record.failures]  # e.g. invalid rows
+    work = functools.partial(process_sensor, run.dataset, run.settings, run.started)
+    with run.stage("sensors", len(ids)):
+        parts = run.executor.map("sensors", work, ids, run.progress)
+    for part in parts:
+        record.merge(part.record)
+        for name, seconds in part.seconds.items():
+            run.timings.seconds[name] = round(run.timings.seconds.get(name, 0.0) + seconds, 4)
+    record.accuracy = dict(sorted(record.accuracy.items()))
+
+
 def validate(run: Run, record: RunRecord) -> list[str]:
     """Stage 2: check before fitting that each sensor's runs can determine (O, t).
 
     Returns the sensors that passed (the candidates for calibration).
     """
-    sensors = list(run.dataset.sensors)
+    sensors = run.sensor_ids
     with run.stage("validate", len(sensors)):
         for failure in run.executor.map(
             "validate",

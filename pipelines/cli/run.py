@@ -65,17 +65,40 @@ def register(sub: Any) -> None:
         action="store_true",
         help="run in this process without Prefect (same results; no flow run is recorded)",
     )
+    run.add_argument(
+        "--runner",
+        choices=("threads", "dask"),
+        default="threads",
+        help=(
+            "Prefect task runner of the per-sensor tasks: threads in this process (default), or "
+            "a Dask cluster through prefect-dask (local processes unless --dask-address)"
+        ),
+    )
+    run.add_argument(
+        "--dask-address",
+        metavar="tcp://HOST:PORT",
+        help="scheduler of an existing Dask cluster for --runner dask (default: a local cluster)",
+    )
+    run.add_argument(
+        "--dask-workers",
+        type=int,
+        metavar="N",
+        help="worker processes of the local Dask cluster (default: the CPU count)",
+    )
     run.set_defaults(handler=cmd_run)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     """Handler of ``microdisp run``; returns the exit code."""
-    from pipelines.settings import RunSettings
-
-    settings = RunSettings(
-        bins=args.bins, epsilon_mm=args.epsilon_mm, tolerance_um=args.tolerance_um
-    )
-    render = None if args.no_report else renderer(args.tolerance_um)
+    if args.no_prefect and (args.runner != "threads" or args.dask_address):
+        print(
+            "microdisp: --runner and --dask-address need Prefect (drop --no-prefect)",
+            file=sys.stderr,
+        )
+        return 1
+    if args.dask_address and args.runner != "dask":
+        print("microdisp: --dask-address needs --runner dask", file=sys.stderr)
+        return 1
     problem = out_dir_problem(args.out)
     if problem is not None:
         return fail(problem)
@@ -84,29 +107,67 @@ def cmd_run(args: argparse.Namespace) -> int:
         problem = prefect_api_problem(api_url)
         if problem is not None:
             return fail(problem)
-    if not args.no_prefect:
-        # importing prefect and starting its API take seconds: say so at once
-        print("microdisp: starting Prefect...", file=sys.stderr, flush=True)
+    if args.no_prefect:
+        return _run_plain(args)
+    # importing prefect and starting its API take seconds: say so at once, and start the API
+    # server first, so that it boots while this process imports prefect and the pipeline
+    print("microdisp: starting Prefect...", file=sys.stderr, flush=True)
+    for key, value in PREFECT_DEFAULTS.items():
+        os.environ.setdefault(key, value)
+    from pipelines.flows.api_server import temporary_api_server
+
+    with temporary_api_server() as server:
+        return _run_prefect(args, server)
+
+
+def _settings(args: argparse.Namespace) -> Any:
+    from pipelines.settings import RunSettings
+
+    return RunSettings(bins=args.bins, epsilon_mm=args.epsilon_mm, tolerance_um=args.tolerance_um)
+
+
+def _run_plain(args: argparse.Namespace) -> int:
+    from pipelines.run import run_dataset
+
+    settings = _settings(args)
+    render = None if args.no_report else renderer(args.tolerance_um)
     with progress_display() as progress:
-        if args.no_prefect:
-            from pipelines.run import run_dataset
+        outcome = run_dataset(
+            args.dataset, args.out, settings=settings, progress=progress, render=render
+        )
+    print_outcome(outcome)
+    code: int = outcome.exit_code
+    return code
 
-            outcome = run_dataset(
-                args.dataset, args.out, settings=settings, progress=progress, render=render
-            )
-        else:
-            for key, value in PREFECT_DEFAULTS.items():
-                os.environ.setdefault(key, value)
-            from pipelines.flows.dataset import process_dataset, using_progress
-            from pipelines.flows.server import start_ephemeral_server
 
-            start_ephemeral_server()  # from this thread, so that it dies with this process
+def _run_prefect(args: argparse.Namespace, server: Any) -> int:
+    settings = _settings(args)
+    render = None if args.no_report else renderer(args.tolerance_um)
+    from pipelines.flows.dataset import (
+        dask_task_runner,
+        drain_prefect,
+        process_dataset,
+        using_progress,
+    )
+    from pipelines.flows.server import start_ephemeral_server
 
-            # Prefect's client drains its event queue at exit and says so at WARNING level.
-            logging.getLogger("EventsWorker").setLevel(logging.ERROR)
-
-            with using_progress(progress, render):
-                outcome = process_dataset(args.dataset, args.out, settings=settings)
+    # Prefect's client drains its event queue at exit and says so at WARNING level.
+    logging.getLogger("EventsWorker").setLevel(logging.ERROR)
+    flow = process_dataset
+    if args.runner == "dask":
+        flow = process_dataset.with_options(
+            task_runner=dask_task_runner(args.dask_address, n_workers=args.dask_workers)
+        )
+    if server is not None:
+        server.wait()
+    else:
+        start_ephemeral_server()  # only when no server is named: it then dies with this process
+    try:
+        with progress_display() as progress, using_progress(progress, render):
+            outcome = flow(args.dataset, args.out, settings=settings, report=not args.no_report)
+    finally:
+        if server is not None:
+            drain_prefect()  # while the temporary server still listens
     print_outcome(outcome)
     code: int = outcome.exit_code
     return code

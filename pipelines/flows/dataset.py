@@ -1,22 +1,53 @@
-"""The per-dataset Prefect flow: each stage's per-sensor work runs as mapped Prefect tasks.
+"""The per-dataset Prefect flow ``calibrate-dataset``: one named task per sensor.
 
-The orchestration itself lives in :func:`pipelines.run.run_dataset`; this module only supplies a
-Prefect executor, so the flow and the plain run cannot drift apart. By default it runs with no
-external server (Prefect's ephemeral API) on the thread task runner.
+The orchestration lives in :func:`pipelines.run.run_dataset`; this module supplies a Prefect
+executor whose items are named tasks, so the flow and the plain run cannot drift apart:
+
+- ``ingest`` (task run ``ingest``): read the dataset folder; retried on I/O errors.
+- ``calibrate-sensor`` (task runs ``calibrate-<sensor id>``): validate, calibrate every repeat
+  and method, register and assess one sensor (:func:`pipelines.run.process_sensor`). A fit that
+  fails is a result (the sensor's failure), never retried: it would fail the same way again.
+- ``monitor-sensor`` (``monitor-<sensor id>``): one sensor's monitoring displacements.
+- ``write-results`` (``write-<dataset id>``): the results folder and the report; retried on I/O
+  errors (the write is atomic, so a retry starts clean).
+
+Flow runs are named ``<dataset id>-<time>``. The ``microdisp`` logger is sent to the flow run's
+log (as well as to the terminal). At the end a table artifact (key ``microdisp-<id>-sensors``)
+holds the per-sensor results and a Markdown artifact (``microdisp-<id>``) the verdict and the
+report's path. Parameters are JSON (paths as text, settings as a dict of
+:class:`pipelines.settings.RunSettings` fields), so a served deployment (``microdisp serve``,
+:func:`serve_dataset_flow`) can rerun any dataset from the Prefect UI.
+
+Task runners: ``threads`` (default; the ephemeral API suffices) or ``dask``
+(:func:`dask_task_runner`, prefect-dask's ``DaskTaskRunner`` on a cluster at an address or a
+local one).
 """
 
 from __future__ import annotations
 
+import errno
+import logging
+import re
+import tomllib
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, TypeVar
 
-from prefect import flow, task
+from prefect import Flow, Task, flow, get_run_logger, task
+from prefect.artifacts import create_markdown_artifact, create_table_artifact
 from prefect.cache_policies import NO_CACHE
+from prefect.logging.handlers import APILogHandler
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from pipelines.run import LogProgress, Progress, RunOutcome, run_dataset
+from pipelines.flows.plain import (
+    current_progress,
+    current_render,
+    process_dataset_plain,
+    using_progress,
+)
+from pipelines.run import Progress, RunOutcome, run_dataset
 from pipelines.settings import RunSettings
 
 T = TypeVar("T")
@@ -25,105 +56,346 @@ U = TypeVar("U")
 __all__ = [
     "RunOutcome",
     "RunSettings",
+    "dataset_flow",
     "process_dataset",
     "process_dataset_plain",
+    "serve_dataset_flow",
     "using_progress",
 ]
 
-_progress: list[Progress] = []
-_render: list[Callable[[Path], Any] | None] = []
+log = logging.getLogger("microdisp")
+
+#: errno values a retry cannot cure (a full or read-only disk, a permission).
+_PERMANENT_ERRNOS = {errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, errno.EDQUOT}
+IO_RETRIES = 2
+IO_RETRY_DELAY_S = 2.0
+
+
+def _transient_io_error(task: Any, task_run: Any, state: Any) -> bool:
+    """Retry condition: an OSError that a second attempt may not meet (network share, NFS)."""
+    try:
+        state.result()
+    except OSError as error:
+        return error.errno not in _PERMANENT_ERRNOS
+    except BaseException:
+        return False
+    return False
+
+
+@task(
+    name="ingest",
+    retries=IO_RETRIES,
+    retry_delay_seconds=IO_RETRY_DELAY_S,
+    retry_condition_fn=_transient_io_error,
+    cache_policy=NO_CACHE,
+    persist_result=False,
+)
+def ingest(work: Callable[[], Any]) -> Any:
+    """Read the dataset folder (``pipelines.run.ingest``)."""
+    return work()
+
+
+@task(
+    name="calibrate-sensor",
+    task_run_name="calibrate-{sensor_id}",
+    cache_policy=NO_CACHE,
+    persist_result=False,
+)
+def calibrate_sensor(work: Callable[[str], Any], sensor_id: str) -> Any:
+    """Validate, calibrate every repeat and method, register and assess one sensor."""
+    result = work(sensor_id)
+    failures = getattr(getattr(result, "record", None), "failures", {}).get(sensor_id, [])
+    logger = get_run_logger()
+    if failures:
+        for failure in failures:
+            logger.warning("%s: %s: %s", sensor_id, failure.stage, failure.message)
+    else:
+        logger.info("%s calibrated", sensor_id)
+    return result
+
+
+@task(
+    name="monitor-sensor",
+    task_run_name="monitor-{sensor_id}",
+    cache_policy=NO_CACHE,
+    persist_result=False,
+)
+def monitor_sensor(work: Callable[[Any], Any], item: Any, sensor_id: str) -> Any:
+    """One sensor's monitoring displacements per stage."""
+    return work(item)
+
+
+@task(
+    name="write-results",
+    retries=IO_RETRIES,
+    retry_delay_seconds=IO_RETRY_DELAY_S,
+    retry_condition_fn=_transient_io_error,
+    cache_policy=NO_CACHE,
+    persist_result=False,
+)
+def write_results(work: Callable[[], Any]) -> Any:
+    """Write the results folder atomically, and the report."""
+    return work()
 
 
 @task(cache_policy=NO_CACHE, persist_result=False)
-def _stage_task[T, U](fn: Callable[[T], U], item: T) -> U:
-    return fn(item)
+def _stage(work: Callable[[Any], Any], item: Any) -> Any:  # a stage this module does not know yet
+    return work(item)
 
 
-def _call[T](fn: Callable[[], T]) -> T:
-    return fn()
+_CALLS: dict[str, Task[..., Any]] = {"ingest": ingest, "write": write_results}
 
 
-def _label(item: object) -> str:
-    parts = [
-        str(getattr(item, name))
-        for name in ("sensor_id", "repeat", "method")
-        if hasattr(item, name)
-    ]
-    return "-".join(parts) if parts else str(item)
+def _sensor_of(item: object) -> str:
+    return str(getattr(item, "sensor_id", item))
 
 
 class PrefectExecutor:
-    """Each item of a stage becomes one Prefect task run, submitted to the flow's task runner."""
+    """Each item of a stage becomes one named Prefect task run on the flow's task runner."""
 
     def call(self, name: str, fn: Callable[[], T]) -> T:
-        future = _stage_task.with_options(name=name, task_run_name=name).submit(_call, fn)
+        known = _CALLS.get(name)
+        runnable = known if known is not None else _stage.with_options(name=name)
+        future = runnable.with_options(task_run_name=name).submit(fn)
         result: T = future.result()
         return result
 
     def map(
         self, name: str, fn: Callable[[T], U], items: Sequence[T], progress: Progress
     ) -> list[U]:
-        futures = [
-            _stage_task.with_options(name=name, task_run_name=f"{name}[{_label(item)}]").submit(
-                fn, item
-            )
-            for item in items
-        ]
-        out = []
+        if name == "sensors":
+            futures = [calibrate_sensor.submit(fn, str(item)) for item in items]  # type: ignore[arg-type]
+        elif name == "monitoring":
+            futures = [monitor_sensor.submit(fn, item, _sensor_of(item)) for item in items]
+        else:
+            futures = [
+                _stage.with_options(name=name, task_run_name=f"{name}-{_sensor_of(i)}").submit(
+                    fn, i
+                )
+                for i in items
+            ]
+        out: list[U] = []
         for future in futures:
             out.append(future.result())
             progress.advance(name)
         return out
 
 
+def dataset_id_of(dataset_dir: str | Path) -> str:
+    """The ``[dataset] id`` of a dataset folder's manifest, else the folder's name."""
+    folder = Path(dataset_dir)
+    try:
+        manifest = tomllib.loads((folder / "dataset.toml").read_text(encoding="utf-8"))
+        value = manifest["dataset"]["id"]
+    except (OSError, KeyError, TypeError, tomllib.TOMLDecodeError, UnicodeDecodeError):
+        return folder.name
+    return value if isinstance(value, str) else folder.name
+
+
+def _flow_run_name() -> str:
+    from prefect.runtime import flow_run
+
+    dataset = flow_run.parameters.get("dataset_dir", "dataset")
+    return f"{dataset_id_of(dataset)}-{datetime.now(UTC):%Y%m%dT%H%M%SZ}"
+
+
+def artifact_key(dataset_id: str) -> str:
+    """An artifact key from a dataset id (lowercase letters, digits and dashes only)."""
+    slug = re.sub(r"[^a-z0-9]+", "-", dataset_id.lower()).strip("-")
+    return f"microdisp-{slug or 'dataset'}"
+
+
+def _as_settings(settings: RunSettings | dict[str, Any] | None) -> RunSettings | None:
+    if settings is None or isinstance(settings, RunSettings):
+        return settings
+    values = dict(settings)
+    if values.get("pivot_mm") is not None:
+        values["pivot_mm"] = tuple(values["pivot_mm"])
+    return RunSettings(**values)
+
+
 @contextmanager
-def using_progress(
-    progress: Progress, render: Callable[[Path], Any] | None = None
-) -> Iterator[None]:
-    """Hand a progress display and a report renderer to the flow without making them parameters."""
-    _progress.append(progress)
-    _render.append(render)
+def _logs_to_flow_run() -> Iterator[None]:
+    """Send the ``microdisp`` logger's records to the flow run's log while the flow runs."""
+    handler = APILogHandler()
+    handler.setLevel(logging.INFO)
+    logger = logging.getLogger("microdisp")
+    previous = logger.level
+    if logger.level == logging.NOTSET or logger.level > logging.INFO:
+        logger.setLevel(logging.INFO)
+    logger.addHandler(handler)
     try:
         yield
     finally:
-        _progress.pop()
-        _render.pop()
+        logger.removeHandler(handler)
+        logger.setLevel(previous)
+
+
+def _sensor_rows(outcome: RunOutcome) -> list[dict[str, Any]]:
+    """Per-sensor rows of the table artifact: status and weighted/unweighted accuracy RMS."""
+    import polars as pl
+
+    rows: dict[str, dict[str, Any]] = {
+        sid: {"sensor_id": sid, "status": status} for sid, status in outcome.sensor_status.items()
+    }
+    folder = outcome.results_dir
+    if folder is not None and (folder / "accuracy.csv").is_file():
+        for row in pl.read_csv(folder / "accuracy.csv").iter_rows(named=True):
+            entry = rows.get(str(row["sensor_id"]))
+            if entry is not None:
+                entry[f"rms_{row['method']}_um"] = round(float(row["rms_um"]), 2)
+    if folder is not None and (folder / "repeatability.csv").is_file():
+        for row in pl.read_csv(folder / "repeatability.csv").iter_rows(named=True):
+            entry = rows.get(str(row["sensor_id"]))
+            if entry is not None and row["method"] == "weighted":
+                entry["n_repeats"] = int(row["n_repeats"])
+                entry["o_mm"] = ", ".join(f"{row[f'o_{a}_mm']:.4f}" for a in "xyz")
+    return list(rows.values())
+
+
+def _verdict_markdown(outcome: RunOutcome) -> str:
+    lines = [f"# {outcome.dataset_id}: {outcome.message}", ""]
+    verdict = {0: "ok", 2: "some sensors failed", 1: "nothing could be done"}.get(
+        outcome.exit_code, str(outcome.exit_code)
+    )
+    lines.append(f"**Verdict:** {verdict} (exit code {outcome.exit_code})")
+    lines.append("")
+    if outcome.results_dir is not None:
+        lines.append(f"- results: `{outcome.results_dir}`")
+        for name in ("report.pdf", "report.html"):
+            path = outcome.results_dir / name
+            if path.is_file():
+                lines.append(f"- report: `{path}`")
+    lines.append("")
+    lines.append("| sensor | status |")
+    lines.append("|---|---|")
+    lines.extend(f"| {sid} | {status} |" for sid, status in outcome.sensor_status.items())
+    return "\n".join(lines) + "\n"
+
+
+def _publish(outcome: RunOutcome) -> None:
+    key = artifact_key(outcome.dataset_id)
+    if outcome.results_dir is not None:
+        create_table_artifact(
+            table=_sensor_rows(outcome),
+            key=f"{key}-sensors",
+            description=f"microdisp per-sensor results of {outcome.dataset_id}",
+        )
+    create_markdown_artifact(
+        markdown=_verdict_markdown(outcome),
+        key=key,
+        description=f"microdisp verdict of {outcome.dataset_id}",
+    )
 
 
 @flow(
     name="calibrate-dataset",
+    flow_run_name=_flow_run_name,
     task_runner=ThreadPoolTaskRunner(max_workers=2),
     validate_parameters=False,
     log_prints=True,
 )
 def process_dataset(
-    dataset_dir: Path, out_dir: Path, *, settings: RunSettings | None = None
+    dataset_dir: str | Path,
+    out_dir: str | Path = "reports",
+    *,
+    settings: RunSettings | dict[str, Any] | None = None,
+    report: bool = True,
 ) -> RunOutcome:
-    """Calibrate, register, assess and monitor every sensor of a dataset; write its results."""
-    return run_dataset(
-        Path(dataset_dir),
-        Path(out_dir),
-        settings=settings,
-        executor=PrefectExecutor(),
-        progress=_progress[-1] if _progress else LogProgress(),
-        render=_render[-1] if _render else _default_render,
+    """Calibrate, register, assess and monitor every sensor of a dataset; write its results.
+
+    Parameters
+    ----------
+    dataset_dir
+        The dataset folder (holds dataset.toml).
+    out_dir
+        Results root; the results go to ``<out_dir>/<dataset id>/``.
+    settings
+        :class:`RunSettings`, or a dict of its fields (from the UI or a deployment), or None.
+    report
+        Render report.html and report.pdf.
+    """
+    with _logs_to_flow_run():
+        outcome = run_dataset(
+            Path(dataset_dir),
+            Path(out_dir),
+            settings=_as_settings(settings),
+            executor=PrefectExecutor(),
+            progress=current_progress(),
+            render=current_render(report),
+        )
+        _publish(outcome)
+        get_run_logger().info("%s: %s", outcome.dataset_id, outcome.message)
+    return outcome
+
+
+#: The flow object, for ``.serve()`` / ``.deploy()`` and ``with_options(task_runner=...)``.
+dataset_flow: Flow[..., RunOutcome] = process_dataset
+
+
+def serve_dataset_flow(*, name: str = "microdisp-dataset", out_dir: Path | None = None) -> None:
+    """Serve ``calibrate-dataset`` as a deployment until interrupted (needs a Prefect server).
+
+    The UI's "Run" asks for ``dataset_dir`` (and optionally ``out_dir``, ``settings``,
+    ``report``): any dataset can be rerun from the UI.
+
+    Parameters
+    ----------
+    name
+        Deployment name (``calibrate-dataset/<name>``).
+    out_dir
+        Default results root of the deployment's runs.
+    """
+    from prefect.types.entrypoint import EntrypointType
+
+    parameters: dict[str, Any] = {}
+    if out_dir is not None:
+        parameters["out_dir"] = str(Path(out_dir).resolve())
+    process_dataset.serve(
+        name=name,
+        parameters=parameters,
+        entrypoint_type=EntrypointType.MODULE_PATH,
+        print_starting_message=False,
     )
 
 
-def process_dataset_plain(
-    dataset_dir: Path, out_dir: Path, *, settings: RunSettings | None = None
-) -> RunOutcome:
-    """The same run with no Prefect at all (sequential), for tests and embedding."""
-    return run_dataset(
-        Path(dataset_dir),
-        Path(out_dir),
-        settings=settings,
-        progress=_progress[-1] if _progress else LogProgress(),
-        render=_render[-1] if _render else _default_render,
+def drain_prefect(timeout_s: float = 10.0) -> None:
+    """Send the queued logs and events to the API now (before a temporary server stops)."""
+    from prefect.events.worker import EventsWorker
+    from prefect.logging.handlers import APILogWorker
+
+    for worker in (APILogWorker, EventsWorker):
+        try:
+            worker.drain_all(timeout=timeout_s)
+        except Exception:  # best effort: the results are written whatever Prefect's queues do
+            log.debug("could not drain %s", worker.__name__, exc_info=True)
+
+
+def dask_task_runner(address: str | None = None, *, n_workers: int | None = None) -> Any:
+    """prefect-dask's ``DaskTaskRunner`` on the cluster at ``address``, else on a local cluster.
+
+    Parameters
+    ----------
+    address
+        A Dask scheduler, e.g. ``tcp://10.0.0.5:8786``; its workers must be able to import
+        ``pipelines`` (the same microdisp installed) and reach the Prefect API
+        (``PREFECT_API_URL``), see docs/operations.md.
+    n_workers
+        Workers of the local cluster (processes, one thread each); default the CPU count.
+    """
+    import os
+
+    from prefect_dask.task_runners import DaskTaskRunner
+
+    if address:
+        return DaskTaskRunner(address=address)
+    workers = n_workers or max(1, min(os.cpu_count() or 1, 8))
+    return DaskTaskRunner(
+        cluster_class="distributed.LocalCluster",
+        cluster_kwargs={
+            "n_workers": workers,
+            "threads_per_worker": 1,
+            "processes": True,
+            "dashboard_address": None,
+        },
     )
-
-
-def _default_render(results_dir: Path) -> Any:
-    from pipelines.reporting import render_report
-
-    return render_report(results_dir)

@@ -184,15 +184,26 @@ def fallback_content_hash(folder: Path) -> str:
 
 
 def content_hash_function() -> Callable[[Path], str]:
-    """The content-hash function in use: iotools' when it exists, else the local fallback."""
-    try:
-        iotools = importlib.import_module("pipelines.iotools")
-    except ImportError:  # pragma: no cover - iotools is part of the package
-        return fallback_content_hash
-    function = getattr(iotools, "dataset_content_hash", None)
-    if callable(function):
-        return lambda path: str(function(path))
-    return fallback_content_hash
+    """The content-hash function in use: iotools' when it exists, else the local fallback.
+
+    iotools is imported on the first call, not here: it loads polars and dataframely, which a
+    nightly pass with nothing to hash should not pay for.
+    """
+    chosen: list[Callable[[Path], str]] = []
+
+    def content_hash(path: Path) -> str:
+        if not chosen:
+            try:
+                iotools = importlib.import_module("pipelines.iotools")
+            except ImportError:  # pragma: no cover - iotools is part of the package
+                iotools = None
+            function = getattr(iotools, "dataset_content_hash", None)
+            chosen.append(
+                (lambda p: str(function(p))) if callable(function) else fallback_content_hash
+            )
+        return chosen[0](path)
+
+    return content_hash
 
 
 def assess(

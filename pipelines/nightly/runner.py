@@ -21,9 +21,10 @@ from typing import Any, Literal, Protocol
 from filelock import FileLock, Timeout
 
 from pipelines import __version__
-from pipelines.iotools import read_run_json, write_json
-from pipelines.iotools.atomic import held_folder, publish_folder
-from pipelines.nightly import drift, inbox, plan, results
+from pipelines.nightly import inbox, plan
+
+# pipelines.iotools, .results and .drift (polars, numpy) are imported inside the functions that
+# process a dataset: a nightly pass with nothing to do imports neither (tests/test_cli_imports.py).
 from pipelines.nightly.registry import DatasetStatus, Registry, SensorRecord
 from pipelines.nightly.settings import NightlySettings
 
@@ -157,20 +158,24 @@ def default_process() -> ProcessFn:
 
     The nightly run renders the report itself once drift.csv and details/history.csv are in
     the results folder, so the per-dataset render is switched off (``using_progress(...,
-    render=None)``) to render once, not twice.
+    render=None)``) to render once, not twice. The pipeline is imported on the first call.
     """
-    module = importlib.import_module("pipelines.flows.dataset")
-    return without_report(module.process_dataset_plain)
+
+    def process_plain(dataset_dir: Path, out_dir: Path, *, settings: Any = None) -> Outcome:
+        module = importlib.import_module("pipelines.flows.plain")
+        return without_report(module.process_dataset_plain)(dataset_dir, out_dir, settings=settings)
+
+    return process_plain
 
 
 def without_report(process: ProcessFn) -> ProcessFn:
     """Wrap a ``pipelines.flows.dataset`` process function so that it does not render a report."""
-    module = importlib.import_module("pipelines.flows.dataset")
-    progress_type = importlib.import_module("pipelines.run").LogProgress
 
     def process_without_report(
         dataset_dir: Path, out_dir: Path, *, settings: Any = None
     ) -> Outcome:
+        module = importlib.import_module("pipelines.flows.plain")
+        progress_type = importlib.import_module("pipelines.run").LogProgress
         with module.using_progress(progress_type(), render=None):
             return process(dataset_dir, out_dir, settings=settings)
 
@@ -216,6 +221,8 @@ def _supersede(out_dir: Path, results_dir: Path, registry: Registry) -> Path | N
     Only a finished folder is ever at ``results_dir`` (:func:`_publish`), so what is kept here is
     an earlier complete result.
     """
+    from pipelines.iotools import read_run_json
+
     if not results_dir.is_dir():
         return None
     old_run = read_run_json(results_dir / "run.json", required=False)
@@ -231,6 +238,8 @@ def _supersede(out_dir: Path, results_dir: Path, registry: Registry) -> Path | N
 
 def _point_run_json_at(results_dir: Path, final: Path) -> None:
     """Make run.json's ``results_dir`` name the folder's final place, not the staging one."""
+    from pipelines.iotools import read_run_json, write_json
+
     path = results_dir / "run.json"
     run = read_run_json(path, required=False)
     if run and "results_dir" in run:
@@ -248,6 +257,8 @@ def _publish(
     log: Callable[[str], None],
 ) -> None:
     """Put a finished results folder in place; an earlier one goes to ``.superseded/`` first."""
+    from pipelines.iotools.atomic import publish_folder
+
     superseded = _supersede(out_dir, final, registry)
     if superseded is not None:
         log(f"{final.name}: earlier results kept in {superseded}")
@@ -255,12 +266,11 @@ def _publish(
 
 
 def default_render() -> Callable[[Path], object] | None:
-    """``pipelines.reporting.render_report`` when it exists, else None."""
-    try:
-        reporting = importlib.import_module("pipelines.reporting")
-    except ImportError:  # pragma: no cover - part of the package
-        return None
-    render: Callable[[Path], object] | None = getattr(reporting, "render_report", None)
+    """``pipelines.reporting.render_report``, imported on the first call (it loads matplotlib)."""
+
+    def render(results_dir: Path) -> object:
+        return importlib.import_module("pipelines.reporting").render_report(results_dir)
+
     return render
 
 
@@ -269,6 +279,7 @@ def _render_report(render: Callable[[Path], object] | None, results_dir: Path) -
 
     The report is part of the results: a dataset whose report fails is not published.
     """
+
     if render is None:
         return ""
     try:
@@ -289,6 +300,8 @@ def _drift(
     settings: NightlySettings,
 ) -> tuple[str, ...]:
     """Compute and write drift.csv, details/history.csv, details/drift_basis.csv."""
+    from pipelines.nightly import drift, results
+
     drift_out: list[dict[str, Any]] = []
     history_out: list[dict[str, Any]] = []
     basis_out: list[dict[str, Any]] = []
@@ -347,6 +360,9 @@ def _process_one(
     render: Callable[[Path], object] | None,
     log: Callable[[str], None],
 ) -> DatasetReport:
+    from pipelines.iotools.atomic import held_folder
+    from pipelines.nightly import results
+
     candidate = decision.candidate
     assert candidate.dataset_id is not None and candidate.content_hash is not None
     dataset_id = candidate.dataset_id
@@ -359,9 +375,7 @@ def _process_one(
         started_at=utc_now(),
     )
 
-    def unfinished(
-        status: DatasetStatus, exit_code: int, message: str, line: str
-    ) -> DatasetReport:
+    def unfinished(status: DatasetStatus, exit_code: int, message: str, line: str) -> DatasetReport:
         """Record a dataset that ended without usable results, log it, report it."""
         registry.finish_dataset(
             row,

@@ -43,8 +43,14 @@ def is_healthy(api_url: str, *, timeout_s: float = 2.0) -> bool:
         return False
 
 
-def server_env(home: Path) -> dict[str, str]:
-    """Environment of the server subprocess: PREFECT_HOME, analytics off, no API URL."""
+def server_env(home: Path, *, host: str = "127.0.0.1", port: int | None = None) -> dict[str, str]:
+    """Environment of the server subprocess: PREFECT_HOME, analytics off, no API URL.
+
+    With ``port``, the server's own settings say where it listens
+    (``PREFECT_SERVER_API_HOST``/``_PORT``) and its UI is told the API URL
+    (``PREFECT_SERVER_UI_API_URL``): otherwise the UI computes it from the default port 4200 and
+    says "Can't connect to Server API" while the server listens elsewhere.
+    """
     env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
     env.update(
         PREFECT_HOME=str(home),
@@ -52,6 +58,10 @@ def server_env(home: Path) -> dict[str, str]:
         DO_NOT_TRACK="1",
         PREFECT_UI_ENABLED=env.get("PREFECT_UI_ENABLED", "true"),
     )
+    if port is not None:
+        env.update(PREFECT_SERVER_API_HOST=host, PREFECT_SERVER_API_PORT=str(port))
+        if not (env.get("PREFECT_SERVER_UI_API_URL") or env.get("PREFECT_UI_API_URL")):
+            env["PREFECT_SERVER_UI_API_URL"] = f"http://{host}:{port}/api"  # unless configured
     return env
 
 
@@ -118,7 +128,7 @@ def local_prefect_server(
     with log_path.open("ab") as log_file:
         process = subprocess.Popen(
             command,
-            env=server_env(home),
+            env=server_env(home, port=port),
             stdin=subprocess.DEVNULL,
             stdout=log_file,
             stderr=subprocess.STDOUT,

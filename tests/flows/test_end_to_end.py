@@ -63,8 +63,12 @@ def check_recovery(
         assert angle_deg(direction, np.array(sensor[f"direction_{frame}"])) < atol_direction_deg
 
 
-def recorded_task_run_names(expected: int, timeout_s: float = 30.0) -> list[str]:
-    """Task-run names the Prefect server recorded (it records them from events, asynchronously)."""
+def recorded_runs(expected: int, timeout_s: float = 30.0) -> dict[str, object]:
+    """Task-run names, flow-run names, artifacts and log lines the Prefect server recorded.
+
+    The server records task runs from events, asynchronously: poll until ``expected`` sensor
+    tasks are there.
+    """
     from prefect.client.orchestration import get_client
 
     deadline = time.monotonic() + timeout_s
@@ -72,10 +76,13 @@ def recorded_task_run_names(expected: int, timeout_s: float = 30.0) -> list[str]
     with get_client(sync_client=True) as client:
         while time.monotonic() < deadline:
             names = [run.name for run in client.read_task_runs(limit=200)]
-            if sum(n.startswith("calibrate[") for n in names) >= expected:
+            if sum(n.startswith("calibrate-") for n in names) >= expected:
                 break
             time.sleep(0.5)
-    return names
+        flow_runs = [run.name for run in client.read_flow_runs(limit=20)]
+        artifacts = {a.key: a for a in client.read_artifacts(limit=50) if a.key}
+        logs = [entry.message for entry in client.read_logs(limit=200)]
+    return {"tasks": names, "flows": flow_runs, "artifacts": artifacts, "logs": logs}
 
 
 @pytest.mark.prefect
@@ -83,18 +90,32 @@ def recorded_task_run_names(expected: int, timeout_s: float = 30.0) -> list[str]
 def test_prefect_flow_recovers_the_twin_exactly_and_writes_every_file(tmp_path: Path) -> None:
     from prefect.testing.utilities import prefect_test_harness
 
-    from pipelines.flows.dataset import process_dataset
+    from pipelines.flows.dataset import drain_prefect, process_dataset
 
     folder, truth = make_twin(tmp_path, "noise-free", seed=11, pivot_mm=(15.0, -60.0, 110.0))
     with prefect_test_harness(server_startup_timeout=90):
         outcome = process_dataset(folder, tmp_path / "reports")
-        task_runs = recorded_task_run_names(expected=6 * 1 * 2)
-    # every stage ran as Prefect task runs; calibration as one per sensor × repeat × method
-    calibrations = sorted(n for n in task_runs if n.startswith("calibrate["))
-    assert len(calibrations) == 6 * 1 * 2, task_runs
-    assert "calibrate[SP1-0-weighted]" in calibrations
+        drain_prefect()
+        recorded = recorded_runs(expected=6)
+    # one named task per sensor (all its repeats and methods), the sensor in the run name
+    task_runs: list[str] = recorded["tasks"]  # type: ignore[assignment]
+    calibrations = sorted(n for n in task_runs if n.startswith("calibrate-"))
+    assert calibrations == sorted(f"calibrate-{sid}" for sid in truth["sensors"]), task_runs
     assert {"ingest", "write"} <= set(task_runs)
-    assert any(n.startswith("validate[") for n in task_runs)
+    assert "monitor-SP1" in task_runs
+    # the flow run says the dataset; artifacts hold the per-sensor table and the verdict
+    flow_runs: list[str] = recorded["flows"]  # type: ignore[assignment]
+    assert any(name.startswith(f"{truth['dataset_id']}-") for name in flow_runs), flow_runs
+    artifacts: dict[str, object] = recorded["artifacts"]  # type: ignore[assignment]
+    key = "microdisp-" + truth["dataset_id"].lower()
+    assert {key, f"{key}-sensors"} <= set(artifacts), sorted(artifacts)
+    verdict = str(artifacts[key].data)  # type: ignore[attr-defined]
+    assert "6 of 6 sensors calibrated" in verdict and "report.pdf" in verdict
+    table = artifacts[f"{key}-sensors"].data  # type: ignore[attr-defined]
+    assert "rms_weighted_um" in str(table) and "SP1" in str(table)
+    # the microdisp logger's lines are in the flow run's log
+    logs: list[str] = recorded["logs"]  # type: ignore[assignment]
+    assert any("sensors: 6 item(s)" in line for line in logs), logs[:20]
     assert outcome.exit_code == EXIT_OK, outcome.message
     results = tmp_path / "reports" / truth["dataset_id"]
     assert outcome.results_dir == results

@@ -95,6 +95,9 @@ def test_schedule_serves_and_a_scheduled_run_completes(
         match = re.search(r"local Prefect server at (http://127\.0\.0\.1:\d+/api)", log)
         assert match, log
         api = match.group(1)
+        # the server's UI is told where its API listens (not the default port 4200)
+        with urllib.request.urlopen(api.removesuffix("/api") + "/ui-settings", timeout=10) as r:
+            assert json.loads(r.read())["api_url"] == api
         # the run went through the scheduler: a Prefect flow run created by the deployment
         deadline = time.monotonic() + 30
         while True:
