@@ -1,7 +1,8 @@
-"""``microdisp --help`` stays fast: building the parser imports none of the heavy libraries."""
+"""``microdisp --help`` and an empty nightly pass stay fast: they import no heavy library."""
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -32,3 +33,28 @@ def test_help_imports_no_heavy_library(argv: list[str]) -> None:
         check=True,
     )
     assert completed.stdout.splitlines()[-1] == "heavy:"
+
+
+NIGHTLY_PROBE = """
+import sys
+from pipelines.cli import main
+code = main(["nightly", "--inbox", sys.argv[1], "--out", sys.argv[2]])
+heavy = sorted(m for m in {heavy!r} if m in sys.modules)
+print("exit:" + str(code))
+print("heavy:" + ",".join(heavy))
+"""
+
+
+def test_a_nightly_pass_with_nothing_to_do_imports_no_heavy_library(tmp_path: Path) -> None:
+    inbox = tmp_path / "inbox"
+    inbox.mkdir()
+    completed = subprocess.run(
+        [sys.executable, "-c", NIGHTLY_PROBE.format(heavy=HEAVY), str(inbox), str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
+    lines = completed.stdout.splitlines()
+    assert lines[-2:] == ["exit:0", "heavy:"], completed.stdout + completed.stderr
+    assert (tmp_path / "o" / "registry.sqlite").is_file()  # the pass did run

@@ -66,6 +66,7 @@ COMMANDS: tuple[str, ...] = (
     "pipelines.cli.plan",
     "pipelines.cli.report",
     "pipelines.cli.nightly",
+    "pipelines.cli.serve",
 )
 
 

@@ -15,12 +15,16 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
+from types import FrameType
 
+from pipelines.children import die_with_parent_hook
 from pipelines.nightly.server import free_port, is_healthy, stop_process_group
 
 STARTUP_TIMEOUT_S = 90.0
@@ -61,6 +65,10 @@ def _timeout_s() -> float:
         return float(os.environ.get("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", ""))
     except ValueError:
         return STARTUP_TIMEOUT_S
+
+
+def _exit_on_sigterm(signum: int, frame: FrameType | None) -> None:
+    raise SystemExit(128 + signum)
 
 
 @contextlib.contextmanager
@@ -104,10 +112,16 @@ def temporary_api_server() -> Iterator[ApiServer | None]:
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         start_new_session=True,  # its own process group, stopped as a whole
+        preexec_fn=die_with_parent_hook(),  # and killed with this process, even on SIGKILL
     )
     os.environ["PREFECT_API_URL"] = api_url
+    # SIGTERM must unwind this block too, or the server would outlive the command
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _exit_on_sigterm) if main_thread else None
     try:
         yield ApiServer(api_url, process, _timeout_s())
     finally:
         os.environ.pop("PREFECT_API_URL", None)
         stop_process_group(process, timeout_s=10.0)
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)

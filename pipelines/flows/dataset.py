@@ -154,10 +154,13 @@ class PrefectExecutor:
     """Each item of a stage becomes one named Prefect task run on the flow's task runner."""
 
     def call(self, name: str, fn: Callable[[], T]) -> T:
+        """Run in the flow's own process (not on the task runner): ingest reads and write
+        writes the folders this command was given, and write's closure updates the run record.
+        """
         known = _CALLS.get(name)
-        runnable = known if known is not None else _stage.with_options(name=name)
-        future = runnable.with_options(task_run_name=name).submit(fn)
-        result: T = future.result()
+        if known is None:
+            return fn()
+        result: T = known.with_options(task_run_name=name)(fn)  # type: ignore[assignment]
         return result
 
     def map(

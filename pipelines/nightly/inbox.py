@@ -24,7 +24,6 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipelines.iotools.ids import DATASET_ID_RULE, dataset_id_problem
 from pipelines.nightly.settings import READY_MARKER, NightlySettings
 
 MANIFEST = "dataset.toml"
@@ -138,6 +137,10 @@ def read_dataset_id(folder: Path) -> str:
         raise NotReadyError(f"{MANIFEST} is missing") from exc
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise NotReadyError(f"{MANIFEST} does not parse: {exc}") from exc
+    # here, not at module level: importing pipelines.iotools loads polars, which a nightly pass
+    # with nothing to do should not pay for (tests/test_cli_imports.py)
+    from pipelines.iotools.ids import DATASET_ID_RULE, dataset_id_problem
+
     section = data.get("dataset")
     dataset_id = section.get("id") if isinstance(section, dict) else None
     problem = dataset_id_problem(dataset_id)
