@@ -58,3 +58,12 @@ def test_a_nightly_pass_with_nothing_to_do_imports_no_heavy_library(tmp_path: Pa
     lines = completed.stdout.splitlines()
     assert lines[-2:] == ["exit:0", "heavy:"], completed.stdout + completed.stderr
     assert (tmp_path / "o" / "registry.sqlite").is_file()  # the pass did run
+
+
+def test_runner_options_are_refused_without_prefect(capsys: pytest.CaptureFixture[str]) -> None:
+    from pipelines.cli import main
+
+    assert main(["run", "data/demo", "--no-prefect", "--runner", "dask"]) == 1
+    assert "--runner and --dask-address need Prefect" in capsys.readouterr().err
+    assert main(["run", "data/demo", "--dask-address", "tcp://127.0.0.1:1"]) == 1
+    assert "--dask-address needs --runner dask" in capsys.readouterr().err

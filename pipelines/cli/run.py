@@ -91,14 +91,9 @@ def register(sub: Any) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     """Handler of ``microdisp run``; returns the exit code."""
     if args.no_prefect and (args.runner != "threads" or args.dask_address):
-        print(
-            "microdisp: --runner and --dask-address need Prefect (drop --no-prefect)",
-            file=sys.stderr,
-        )
-        return 1
+        return fail("--runner and --dask-address need Prefect (drop --no-prefect)")
     if args.dask_address and args.runner != "dask":
-        print("microdisp: --dask-address needs --runner dask", file=sys.stderr)
-        return 1
+        return fail("--dask-address needs --runner dask")
     problem = out_dir_problem(args.out)
     if problem is not None:
         return fail(problem)
