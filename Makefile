@@ -29,3 +29,6 @@ bench: setup
 	$(PY) benchmarks/bench_sensors.py
 	$(PY) benchmarks/bench_planning.py
 	$(PY) benchmarks/bench_monitoring.py
+	$(PY) benchmarks/bench_cli.py
+	$(PY) benchmarks/bench_report.py --repeats 1
+	$(PY) benchmarks/bench_prefect.py

@@ -77,6 +77,10 @@ class Figure:
         HTML id; the SVG is labelled by ``<name>-caption``.
     size_bytes : int
         Size of the SVG text.
+    print_svg : Markup or None
+        The PDF's variant: the same figure with its dense per-sample artists as embedded raster
+        images at print resolution (``figures.to_svg(rasterize_dense=True)``); None when it
+        would equal ``svg``.
     """
 
     svg: Markup
@@ -84,11 +88,13 @@ class Figure:
     name: str
     size_bytes: int
     kind: Literal["figure"] = "figure"
+    print_svg: Markup | None = None
 
     @property
     def data_uri(self) -> str:
-        """The SVG as a ``data:`` URI, for ``<img>`` embedding (the PDF path)."""
-        return "data:image/svg+xml;base64," + base64.b64encode(str(self.svg).encode()).decode()
+        """The print SVG as a ``data:`` URI, for ``<img>`` embedding (the PDF path)."""
+        svg = self.print_svg if self.print_svg is not None else self.svg
+        return "data:image/svg+xml;base64," + base64.b64encode(str(svg).encode()).decode()
 
 
 @dataclass(frozen=True)

@@ -97,7 +97,48 @@ def _compact(svg: str) -> str:
     return _LONG_DECIMAL.sub(shorten, svg)
 
 
-def to_svg(figure: Figure, name: str) -> str:
+_SINGLE_CHILD_GROUP = re.compile(
+    r'<g(?: id="[^"]*")?>\s*'
+    r"(<(?:path|use|rect|image)\b[^<>]*/>|<text\b[^<>]*>[^<]*</text>)"
+    r"\s*</g>"
+)
+
+
+def flatten_groups(svg: str) -> str:
+    """Replace each bare ``<g>`` (at most an id) that wraps one element by that element.
+
+    matplotlib wraps every artist in such a group; WeasyPrint pays per node when it draws the
+    SVG, and these groups carry nothing else (no transform, style or clip). The print variant
+    only: the HTML keeps its ids.
+    """
+    while True:
+        flat = _SINGLE_CHILD_GROUP.sub(r"\1", svg)
+        if flat == svg:
+            return svg
+        svg = flat
+
+
+#: A line with at least this many points is "dense": drawn as a raster image in the PDF.
+DENSE_POINTS = 50
+#: Resolution of the raster images of dense artists in the PDF (print resolution).
+PRINT_DPI = 300
+
+
+def dense_artists(figure: Figure) -> list[Artist]:
+    """The per-sample artists of a figure: lines (markers or curves) of ≥ DENSE_POINTS points.
+
+    These are what make a vector figure expensive to lay out (one SVG node per marker); axes,
+    ticks, reference lines, bars and text are few and stay vector.
+    """
+    return [
+        line
+        for ax in figure.axes
+        for line in ax.get_lines()
+        if len(np.atleast_1d(line.get_xdata(orig=False))) >= DENSE_POINTS
+    ]
+
+
+def to_svg(figure: Figure, name: str, *, rasterize_dense: bool = False) -> str:
     """Serialise a figure to an inline ``<svg>`` element (no XML prolog, stable ids).
 
     Parameters
@@ -107,6 +148,10 @@ def to_svg(figure: Figure, name: str) -> str:
     name : str
         Unique name of the figure in the report; salts the SVG ids so two inlined figures never
         share an id.
+    rasterize_dense : bool
+        Draw :func:`dense_artists` as embedded PNG images at :data:`PRINT_DPI` (the PDF's
+        variant: WeasyPrint lays out one image instead of thousands of marker nodes); axes,
+        ticks and text stay vector, and text stays text.
 
     Returns
     -------
@@ -114,9 +159,20 @@ def to_svg(figure: Figure, name: str) -> str:
         The ``<svg …>…</svg>`` text.
     """
     buffer = io.StringIO()
-    with _style({"svg.hashsalt": f"microdisp-{name}"}):
-        figure.savefig(buffer, format="svg", metadata={"Date": None})
-    text = _prefix_ids(_compact(buffer.getvalue()), name)
+    dense = dense_artists(figure) if rasterize_dense else []
+    before = [artist.get_rasterized() for artist in dense]
+    try:
+        for artist in dense:
+            artist.set_rasterized(True)
+        with _style({"svg.hashsalt": f"microdisp-{name}"}):
+            figure.savefig(buffer, format="svg", metadata={"Date": None}, dpi=PRINT_DPI)
+    finally:
+        for artist, was in zip(dense, before, strict=True):
+            artist.set_rasterized(was)
+    text = _compact(buffer.getvalue())
+    if rasterize_dense:
+        text = flatten_groups(text)
+    text = _prefix_ids(text, name)
     text = text[text.index("<svg") :]
     return re.sub(r"<svg ", f'<svg role="img" aria-labelledby="{name}-caption" ', text, count=1)
 

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import logging
+import multiprocessing
 import os
 import tempfile
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -59,22 +62,62 @@ def _environment() -> Environment:
     )
 
 
-def build_sections(facts: Facts) -> list[Section]:
-    """The report's sections in order (History and drift only for nightly folders)."""
-    sections = [
-        summary_section(facts),
-        distribution_section(facts),
-        residual_section(facts),
-        accuracy_section(facts),
-        repeatability_section(facts),
-        pose_design_section(facts),
-        registration_section(facts),
-        monitoring_section(facts),
-        budget_section(facts),
+#: Sections that draw figures: built in worker processes when the report is large enough.
+FIGURE_SECTIONS: tuple[Callable[[Facts], Section | None], ...] = (
+    distribution_section,
+    residual_section,
+    accuracy_section,
+    monitoring_section,
+    drift_section,
+)
+#: From this many sensors on, the figures are drawn in a process pool: below it, starting the
+#: workers (each imports matplotlib and polars, ~1 s) costs more than drawing them here.
+PARALLEL_MIN_SENSORS = 12
+
+
+def figure_workers(facts: Facts) -> int:
+    """Worker processes for the figures: one per figure section up to the CPU count, 1 if small."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    if len(facts.sensors) < PARALLEL_MIN_SENSORS or (cores or 1) < 2:
+        return 1
+    return max(1, min(cores or 1, len(FIGURE_SECTIONS)))
+
+
+def build_sections(facts: Facts, *, workers: int | None = None) -> list[Section]:
+    """The report's sections in order (History and drift only for nightly folders).
+
+    Parameters
+    ----------
+    facts : Facts
+        What the report says.
+    workers : int, optional
+        Processes drawing the figure sections in parallel; default :func:`figure_workers`.
+        1 draws everything in this process. The sections are the same either way.
+    """
+    builders: list[Callable[[Facts], Section | None]] = [
+        summary_section,
+        distribution_section,
+        residual_section,
+        accuracy_section,
+        repeatability_section,
+        pose_design_section,
+        registration_section,
+        monitoring_section,
+        budget_section,
+        drift_section,
     ]
-    drift = drift_section(facts)
-    if drift is not None:
-        sections.append(drift)
+    count = figure_workers(facts) if workers is None else workers
+    built: list[Section | None]
+    if count <= 1:
+        built = [builder(facts) for builder in builders]
+    else:
+        context = multiprocessing.get_context("forkserver")  # never fork: polars' threads
+        context.set_forkserver_preload(["pipelines.reporting.render"])
+        with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
+            pending = {b: pool.submit(b, facts) for b in builders if b in FIGURE_SECTIONS}
+            here = {b: b(facts) for b in builders if b not in FIGURE_SECTIONS}
+            built = [pending[b].result() if b in pending else here[b] for b in builders]
+    sections = [section for section in built if section is not None]
     sections.append(problems_section(facts, report_notes(facts)))
     return sections
 

@@ -13,6 +13,8 @@ from pipelines.reporting.blocks import Block, Cell, Figure, Paragraph, Section, 
 from pipelines.reporting.facts import WEIGHTED, Facts
 from pipelines.reporting.figures import (
     MAX_POINTS_PER_METHOD,
+    dense_artists,
+    flatten_groups,
     reading_distribution_figure,
     residual_figure,
     to_svg,
@@ -33,7 +35,16 @@ def make_figure(figure_obj: object, name: str, caption: str) -> Figure:
     if not isinstance(figure_obj, MplFigure):
         raise TypeError(f"expected a matplotlib Figure, got {type(figure_obj).__name__}")
     svg = to_svg(figure_obj, name)
-    return Figure(svg=Markup(svg), caption=caption, name=name, size_bytes=len(svg.encode()))
+    # the PDF's variant: dense artists as raster images, and fewer SVG nodes to lay out
+    dense = bool(dense_artists(figure_obj))
+    print_svg = to_svg(figure_obj, name, rasterize_dense=True) if dense else flatten_groups(svg)
+    return Figure(
+        svg=Markup(svg),
+        caption=caption,
+        name=name,
+        size_bytes=len(svg.encode()),
+        print_svg=Markup(print_svg),
+    )
 
 
 def epsilon_by_sensor(facts: Facts) -> dict[str, float]:

@@ -16,6 +16,8 @@ from matplotlib.patches import Patch
 from pipelines.iotools import ResultsFolder, read_results
 from pipelines.reporting.figures import (
     accuracy_figure,
+    dense_artists,
+    flatten_groups,
     method_of,
     monitoring_figure,
     reading_distribution_figure,
@@ -156,3 +158,35 @@ def test_no_data_gives_no_figure(tables: ResultsFolder) -> None:
     empty = _table(tables.accuracy).clear()
     assert accuracy_figure(empty, SENSORS) is None
     assert residual_figure(_table(tables.samples).clear(), SENSORS, {})[0] is None
+
+
+def test_print_variant_rasterises_dense_points_but_keeps_axes_and_text_vector(
+    tables: ResultsFolder,
+) -> None:
+    figure, plotted, _ = residual_figure(_table(tables.samples), SENSORS, {"SP1": 3.0})
+    assert figure is not None
+    vector = to_svg(figure, "fig-r")
+    raster = to_svg(figure, "fig-r", rasterize_dense=True)
+    n_dense = len(dense_artists(figure))
+    assert n_dense == 6 * 2  # one point set per sensor and method (120 points each)
+    assert "<image" not in vector
+    # matplotlib draws consecutive rasterised artists as one image: one per panel
+    assert raster.count("<image") == len({artist.axes for artist in dense_artists(figure)})
+    # the tick labels and titles are <text> in both; markers left the vector drawing
+    assert raster.count("<text") == vector.count("<text") > 0
+    assert raster.count("<use") < vector.count("<use") - plotted // 2
+    # the figure's artists are left as they were (the HTML variant stays vector)
+    assert not any(artist.get_rasterized() for artist in dense_artists(figure))
+    assert "<image" not in to_svg(figure, "fig-r")
+
+
+def test_flattening_groups_keeps_every_drawn_element() -> None:
+    svg = (
+        '<svg><g id="a"><path d="M 0 0"/></g><g><g id="b"><use x="1"/></g></g>'
+        '<g id="t"><text x="1">1.0</text></g><g clip-path="url(#c)"><path d="M 1 1"/></g></svg>'
+    )
+    flat = flatten_groups(svg)
+    assert flat == (
+        '<svg><path d="M 0 0"/><use x="1"/><text x="1">1.0</text>'
+        '<g clip-path="url(#c)"><path d="M 1 1"/></g></svg>'
+    )

@@ -1,0 +1,112 @@
+"""Whole-run figures: Prefect overhead, and 6 vs 48 sensors with Prefect and report (a script).
+
+Run:  .venv/bin/python benchmarks/bench_prefect.py [--skip-paper] [--skip-scaling]
+
+Each figure is one fresh ``microdisp run`` process (wall time, start to exit), run once: the
+machine is shared, so read them with the load average printed at the end.
+
+- Prefect overhead: the twin's ``paper`` scenario (6 sensors × 100 repeats × 2 methods = 1200
+  fits), ``--no-report``, with ``--no-prefect`` and with the Prefect flow (temporary API server
+  started by the command). Target: Prefect ≤ 1.3 × plain. Also printed: the flow's own time
+  (run.json ``timings_s``, stages only), which excludes Prefect's start-up.
+- Scaling: data/demo (6 sensors) and the same with every sensor copied 8 times (48 sensors,
+  ``bench_sensors.replicate``), whole run with Prefect and the report. Target: 48 sensors ≤ 3 ×
+  the 6-sensor run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+MICRODISP = str(Path(sys.executable).parent / "microdisp")
+
+
+def _replicate() -> Any:
+    spec = importlib.util.spec_from_file_location(
+        "bench_sensors", ROOT / "benchmarks" / "bench_sensors.py"
+    )
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.replicate
+
+
+def run(dataset: Path, out: Path, *extra: str) -> tuple[float, dict[str, Any]]:
+    """Wall time [s] of one ``microdisp run`` and its run.json."""
+    env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
+    began = time.perf_counter()
+    completed = subprocess.run(
+        [MICRODISP, "run", str(dataset), "--out", str(out), *extra],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=False,
+    )
+    wall = time.perf_counter() - began
+    if completed.returncode not in (0, 2):
+        raise RuntimeError(f"microdisp run failed ({completed.returncode}):\n{completed.stderr}")
+    record_path = next(out.glob("*/run.json"))
+    return wall, json.loads(record_path.read_text())
+
+
+def stages_s(record: dict[str, Any]) -> float:
+    """Wall time of the run's own stages (not Prefect's start-up) from run.json."""
+    timings = record["timings_s"]
+    return float(sum(timings.get(k, 0.0) for k in ("ingest", "sensors", "monitoring", "write")))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--skip-paper", action="store_true", help="skip the Prefect overhead run")
+    parser.add_argument("--skip-scaling", action="store_true", help="skip 6 vs 48 sensors")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="microdisp-bench-prefect-") as tmp_text:
+        tmp = Path(tmp_text)
+        if not args.skip_paper:
+            from pipelines.simulation import SCENARIOS, simulate
+            from pipelines.simulation.writer import write_dataset
+
+            paper = write_dataset(simulate(SCENARIOS["paper"], 2021), tmp / "paper")
+            plain_s, plain = run(paper, tmp / "o-plain", "--no-prefect", "--no-report")
+            flow_s, flow = run(paper, tmp / "o-prefect", "--no-report")
+            print("Prefect overhead, paper scenario (6 sensors x 100 repeats), no report:")
+            print(f"  --no-prefect         {plain_s:7.2f} s  (stages {stages_s(plain):6.2f} s)")
+            print(f"  Prefect flow         {flow_s:7.2f} s  (stages {stages_s(flow):6.2f} s)")
+            print(f"  ratio (whole process) {flow_s / plain_s:5.2f}  (target <= 1.3)")
+            print(f"  ratio (stages only)   {stages_s(flow) / stages_s(plain):5.2f}")
+        if not args.skip_scaling:
+            replicate = _replicate()
+            small = tmp / "six"
+            large = tmp / "forty-eight"
+            n_small = replicate(ROOT / "data" / "demo", small, 1)
+            n_large = replicate(ROOT / "data" / "demo", large, 8)
+            small_s, small_run = run(small, tmp / "o-six")
+            large_s, large_run = run(large, tmp / "o-48")
+            print(f"Whole run with Prefect and report, {n_small} vs {n_large} sensors:")
+            for label, wall, record in (
+                (f"{n_small} sensors", small_s, small_run),
+                (f"{n_large} sensors", large_s, large_run),
+            ):
+                timings = record["timings_s"]
+                print(
+                    f"  {label:<11} {wall:7.2f} s  (sensors {timings.get('sensors', 0):6.2f} s, "
+                    f"report {timings.get('report', 0):6.2f} s)"
+                )
+            ratio = large_s / small_s
+            print(f"  ratio {ratio:5.2f}  (target <= 3; sensor ratio {n_large // n_small})")
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
