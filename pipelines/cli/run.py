@@ -157,8 +157,18 @@ def _run_prefect(args: argparse.Namespace, server: Any) -> int:
         server.wait()
     else:
         start_ephemeral_server()  # only when no server is named: it then dies with this process
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    # The settings in force, not only the environment, name the server: prefect may have been
+    # imported before PREFECT_API_URL was set (embedding, tests), and Dask workers get the API
+    # from the settings context shipped with each task, else each starts a server of its own.
+    api = {PREFECT_API_URL: server.api_url} if server is not None else {}
     try:
-        with progress_display() as progress, using_progress(progress, render):
+        with (
+            temporary_settings(updates=api),
+            progress_display() as progress,
+            using_progress(progress, render),
+        ):
             outcome = flow(args.dataset, args.out, settings=settings, report=not args.no_report)
     finally:
         if server is not None:

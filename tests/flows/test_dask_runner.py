@@ -24,6 +24,9 @@ def test_dask_runner_writes_the_calibration_of_the_plain_run(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     distributed = pytest.importorskip("distributed")
+    # prefect imported before the command sets PREFECT_API_URL (as in a full test session): the
+    # workers must still get the command's server from the task context
+    pytest.importorskip("prefect")
     monkeypatch.delenv("PREFECT_API_URL", raising=False)
     folder = write_dataset(simulate(SCENARIOS["demo"], 2021), tmp_path / "inbox" / "demo")
     plain, dask = tmp_path / "plain", tmp_path / "dask"
