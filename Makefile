@@ -30,3 +30,6 @@ bench: setup
 	$(PY) benchmarks/bench_planning.py
 	$(PY) benchmarks/bench_monitoring.py
 	$(PY) benchmarks/bench_uncertainty.py
+	$(PY) benchmarks/bench_cli.py
+	$(PY) benchmarks/bench_report.py --repeats 1
+	$(PY) benchmarks/bench_prefect.py

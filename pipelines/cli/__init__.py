@@ -67,6 +67,7 @@ COMMANDS: tuple[str, ...] = (
     "pipelines.cli.report",
     "pipelines.cli.uncertainty",
     "pipelines.cli.nightly",
+    "pipelines.cli.serve",
 )
 
 

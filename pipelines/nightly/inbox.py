@@ -24,7 +24,6 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipelines.iotools.ids import DATASET_ID_RULE, dataset_id_problem
 from pipelines.nightly.settings import READY_MARKER, NightlySettings
 
 MANIFEST = "dataset.toml"
@@ -138,6 +137,10 @@ def read_dataset_id(folder: Path) -> str:
         raise NotReadyError(f"{MANIFEST} is missing") from exc
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise NotReadyError(f"{MANIFEST} does not parse: {exc}") from exc
+    # here, not at module level: importing pipelines.iotools loads polars, which a nightly pass
+    # with nothing to do should not pay for (tests/test_cli_imports.py)
+    from pipelines.iotools.ids import DATASET_ID_RULE, dataset_id_problem
+
     section = data.get("dataset")
     dataset_id = section.get("id") if isinstance(section, dict) else None
     problem = dataset_id_problem(dataset_id)
@@ -184,15 +187,26 @@ def fallback_content_hash(folder: Path) -> str:
 
 
 def content_hash_function() -> Callable[[Path], str]:
-    """The content-hash function in use: iotools' when it exists, else the local fallback."""
-    try:
-        iotools = importlib.import_module("pipelines.iotools")
-    except ImportError:  # pragma: no cover - iotools is part of the package
-        return fallback_content_hash
-    function = getattr(iotools, "dataset_content_hash", None)
-    if callable(function):
-        return lambda path: str(function(path))
-    return fallback_content_hash
+    """The content-hash function in use: iotools' when it exists, else the local fallback.
+
+    iotools is imported on the first call, not here: it loads polars and dataframely, which a
+    nightly pass with nothing to hash should not pay for.
+    """
+    chosen: list[Callable[[Path], str]] = []
+
+    def content_hash(path: Path) -> str:
+        if not chosen:
+            try:
+                iotools = importlib.import_module("pipelines.iotools")
+            except ImportError:  # pragma: no cover - iotools is part of the package
+                iotools = None
+            function = getattr(iotools, "dataset_content_hash", None)
+            chosen.append(
+                (lambda p: str(function(p))) if callable(function) else fallback_content_hash
+            )
+        return chosen[0](path)
+
+    return content_hash
 
 
 def assess(
