@@ -1,16 +1,259 @@
-"""``microdisp nightly`` and ``microdisp schedule``.
+"""``microdisp nightly`` and ``microdisp schedule`` (the CLI layer over pipelines.nightly).
 
-Their parsers and handlers live in :mod:`pipelines.nightly.cli` for now (helper ``faults`` moves
-them here); this module only registers them.
+    microdisp nightly  --inbox /data/inbox --out /data/results            # once (cron, systemd)
+    microdisp schedule --cron "0 2 * * *" --inbox /data/inbox --out /data/results   # Prefect
+
+:func:`register` adds both sub-parsers. Prefect (``pipelines.flows``) is imported only by
+``schedule`` and by ``nightly --prefect``, after the environment is set.
 """
 
 from __future__ import annotations
 
+import argparse
+import contextlib
+import os
+import signal
+import sys
+from pathlib import Path
+from types import FrameType
 from typing import Any
 
+from pipelines.nightly.settings import NightlySettings
 
-def register(sub: Any) -> None:
-    """Add the ``nightly`` and ``schedule`` sub-parsers."""
-    from pipelines.nightly.cli import add_commands
+__all__ = ["cmd_nightly", "cmd_schedule", "register"]
 
-    add_commands(sub)
+# The runner (and through it polars) is imported inside the handlers: ``microdisp --help`` and a
+# nightly pass with nothing to do stay fast.
+
+PREFECT_SUBDIR = ".prefect"
+
+
+def _log(line: str) -> None:
+    print(f"microdisp nightly: {line}", file=sys.stderr, flush=True)
+
+
+def _add_common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--inbox", type=Path, required=True, help="folder searched for datasets")
+    parser.add_argument("--out", type=Path, required=True, help="output folder (results, registry)")
+    parser.add_argument(
+        "--settle-seconds",
+        type=float,
+        default=NightlySettings.settle_seconds,
+        metavar="S",
+        help="a dataset is ready when no file changed for S seconds [default %(default)s]",
+    )
+    parser.add_argument(
+        "--ready-marker",
+        action="store_true",
+        help="instead of the settle rule, a dataset is ready when a READY file exists in it",
+    )
+    parser.add_argument(
+        "--median-window",
+        type=int,
+        default=NightlySettings.median_window,
+        metavar="N",
+        help="drift reference: median of the last N runs [default %(default)s]",
+    )
+    parser.add_argument(
+        "--drift-k",
+        type=float,
+        default=NightlySettings.drift_k,
+        metavar="K",
+        help="flag a shift beyond K × the pooled repeatability SD [default %(default)s]",
+    )
+    parser.add_argument(
+        "--floor-o-um",
+        type=float,
+        default=NightlySettings.floor_o_um,
+        metavar="UM",
+        help="smallest threshold for a shift of O, in µm [default %(default)s]",
+    )
+    parser.add_argument(
+        "--floor-t-deg",
+        type=float,
+        default=NightlySettings.floor_t_deg,
+        metavar="DEG",
+        help="smallest threshold for a turn of t, in degrees [default %(default)s]",
+    )
+    parser.add_argument(
+        "--process",
+        metavar="MODULE:FUNCTION",
+        default=None,
+        help="alternative per-dataset pipeline (default: pipelines.flows.dataset)",
+    )
+
+
+def register(subparsers: Any) -> None:
+    """Register ``nightly`` and ``schedule`` on the ``microdisp`` sub-parsers.
+
+    Parameters
+    ----------
+    subparsers
+        The object returned by ``ArgumentParser.add_subparsers()``.
+    """
+    nightly = subparsers.add_parser(
+        "nightly",
+        help="process every new dataset of an inbox once (for cron or a systemd timer)",
+        description=(
+            "Process every dataset folder of the inbox that is ready and not yet processed "
+            "(identified by the content hash of its inputs), keep going past failures, record "
+            "everything in <out>/registry.sqlite and write drift.csv and details/history.csv. "
+            "Exit 0: all processed datasets ok; 2: a dataset failed, had failed sensors or "
+            "conflicted; 1: the run could not start."
+        ),
+    )
+    _add_common(nightly)
+    nightly.add_argument("--force", action="store_true", help="reprocess processed datasets too")
+    nightly.add_argument(
+        "--retry-failed", action="store_true", help="reprocess datasets whose last run failed"
+    )
+    nightly.add_argument(
+        "--prefect",
+        action="store_true",
+        help="run as the Prefect nightly flow (ephemeral API unless PREFECT_API_URL is set)",
+    )
+    nightly.set_defaults(handler=cmd_nightly)
+
+    schedule = subparsers.add_parser(
+        "schedule",
+        help="serve the nightly flow on a Prefect schedule (starts a local server if needed)",
+        description=(
+            "Serve the nightly flow on a cron or interval schedule until interrupted. Without "
+            "PREFECT_API_URL a local 'prefect server start' is run on 127.0.0.1 (PREFECT_HOME "
+            "under <out>/.prefect) and stopped on exit."
+        ),
+    )
+    _add_common(schedule)
+    when = schedule.add_mutually_exclusive_group(required=True)
+    when.add_argument("--cron", help='cron expression, e.g. "0 2 * * *" (server time zone)')
+    when.add_argument("--interval", type=float, metavar="SECONDS", help="run every SECONDS")
+    schedule.add_argument("--name", default="microdisp-nightly", help="deployment name")
+    schedule.set_defaults(handler=cmd_schedule)
+
+
+def _settings(args: argparse.Namespace) -> NightlySettings:
+    return NightlySettings(
+        readiness="marker" if args.ready_marker else "settle",
+        settle_seconds=args.settle_seconds,
+        force=getattr(args, "force", False),
+        retry_failed=getattr(args, "retry_failed", False),
+        median_window=args.median_window,
+        drift_k=getattr(args, "drift_k", NightlySettings.drift_k),
+        floor_o_um=getattr(args, "floor_o_um", NightlySettings.floor_o_um),
+        floor_t_deg=getattr(args, "floor_t_deg", NightlySettings.floor_t_deg),
+    )
+
+
+def cmd_nightly(args: argparse.Namespace) -> int:
+    """Handler of ``microdisp nightly``; returns the exit code."""
+    try:
+        settings = _settings(args)
+    except ValueError as exc:
+        _log(str(exc))
+        return 1
+    if args.prefect:
+        return _nightly_prefect(args, settings)
+    from pipelines.nightly.runner import NightlyLockedError, load_process, run_nightly
+    from pipelines.nightly.verdict import verdict_markdown
+
+    try:
+        # an ImportError here is the user's --process module; the product's own are not caught
+        process = load_process(args.process) if args.process else None
+    except (ImportError, AttributeError, ValueError, TypeError) as exc:
+        _log(f"cannot run: --process {args.process}: {type(exc).__name__}: {exc}")
+        return 1
+    try:
+        summary = run_nightly(args.inbox, args.out, settings=settings, process=process, log=_log)
+    except (NightlyLockedError, FileNotFoundError, ValueError) as exc:
+        _log(f"cannot run: {exc}")
+        return 1
+    print(verdict_markdown(summary), end="")
+    return summary.exit_code
+
+
+def _nightly_prefect(args: argparse.Namespace, settings: NightlySettings) -> int:
+    os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+    os.environ.setdefault("DO_NOT_TRACK", "1")
+    from pipelines.flows.nightly import nightly_flow
+    from pipelines.flows.server import start_ephemeral_server
+
+    start_ephemeral_server()  # from this thread, so that it dies with this process
+    state = nightly_flow(
+        inbox=str(args.inbox),
+        out=str(args.out),
+        force=settings.force,
+        retry_failed=settings.retry_failed,
+        readiness=settings.readiness,
+        settle_seconds=settings.settle_seconds,
+        median_window=settings.median_window,
+        drift_k=settings.drift_k,
+        floor_o_um=settings.floor_o_um,
+        floor_t_deg=settings.floor_t_deg,
+        process=args.process,
+        return_state=True,
+    )
+    data: Any = state.result(raise_on_failure=False)
+    if isinstance(data, dict) and "verdict_markdown" in data:
+        print(data["verdict_markdown"], end="")
+    if state.is_completed():
+        return 0
+    message = state.message or ""
+    _log(f"Prefect nightly flow ended {state.type.value}: {message}")
+    return 2 if "needs attention" in message else 1
+
+
+def _raise_on_sigterm(signum: int, frame: FrameType | None) -> None:
+    raise SystemExit(128 + signum)
+
+
+def cmd_schedule(args: argparse.Namespace) -> int:
+    """Handler of ``microdisp schedule``: serve the nightly flow until interrupted."""
+    from pipelines.nightly.server import local_prefect_server
+
+    try:
+        _settings(args)  # check the values before starting anything
+    except ValueError as exc:
+        _log(str(exc))
+        return 1
+    out = Path(args.out).resolve()
+    home = out / PREFECT_SUBDIR
+    os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+    os.environ.setdefault("DO_NOT_TRACK", "1")
+    # a SIGTERM before Prefect installs its own handler must still stop our server
+    previous = signal.signal(signal.SIGTERM, _raise_on_sigterm)
+    try:
+        with contextlib.ExitStack() as stack:
+            if not os.environ.get("PREFECT_API_URL"):
+                os.environ.setdefault("PREFECT_HOME", str(home))
+                api_url = stack.enter_context(local_prefect_server(home))
+                os.environ["PREFECT_API_URL"] = api_url
+                _log(f"PREFECT_API_URL was not set: using the local server at {api_url}")
+            else:
+                _log(f"using the Prefect server at {os.environ['PREFECT_API_URL']}")
+            from pipelines.flows.nightly import serve_nightly  # after PREFECT_API_URL is set
+
+            schedule = f"cron {args.cron!r}" if args.cron else f"every {args.interval:g} s"
+            _log(f"serving deployment {args.name!r} ({schedule}) on inbox {args.inbox}")
+            serve_nightly(
+                inbox=args.inbox,
+                out=out,
+                cron=args.cron,
+                interval_s=args.interval,
+                name=args.name,
+                parameters={
+                    "readiness": "marker" if args.ready_marker else "settle",
+                    "settle_seconds": args.settle_seconds,
+                    "median_window": args.median_window,
+                    "drift_k": args.drift_k,
+                    "floor_o_um": args.floor_o_um,
+                    "floor_t_deg": args.floor_t_deg,
+                    "process": args.process,
+                },
+            )
+    except RuntimeError as exc:
+        _log(f"cannot serve: {exc}")
+        return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    _log("schedule stopped")
+    return 0

@@ -21,7 +21,7 @@ from prefect.artifacts import create_markdown_artifact
 from prefect.states import Completed, Failed
 from prefect.types.entrypoint import EntrypointType
 
-from pipelines.nightly.runner import ProcessFn, load_process, run_nightly, without_report
+from pipelines.nightly.runner import Outcome, ProcessFn, load_process, run_nightly
 from pipelines.nightly.settings import NightlySettings
 from pipelines.nightly.verdict import verdict_markdown
 
@@ -35,6 +35,21 @@ def _process(spec: str | None) -> ProcessFn:
     from pipelines.flows.dataset import process_dataset
 
     return without_report(process_dataset)
+
+
+def without_report(process: ProcessFn) -> ProcessFn:
+    """Wrap a ``pipelines.flows.dataset`` process function so that it does not render a report
+    (the nightly run renders it once drift.csv is in place)."""
+    from pipelines.flows.dataset import using_progress
+    from pipelines.run import LogProgress
+
+    def process_without_report(
+        dataset_dir: Path, out_dir: Path, *, settings: Any = None
+    ) -> Outcome:
+        with using_progress(LogProgress(), render=None):
+            return process(dataset_dir, out_dir, settings=settings)
+
+    return process_without_report
 
 
 @flow(name="microdisp-nightly", validate_parameters=True)

@@ -28,13 +28,23 @@ from pathlib import Path
 
 from filelock import FileLock, Timeout
 
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+#: Mode of every result file: an ordinary new file under the process umask (0644 under the usual
+#: 022), as polars and open() create them; mkstemp's 0600 would hide the report from others.
+FILE_MODE = 0o666 & ~_umask()
 #: A lock file without its folder is removed only when older than this [s] (it may belong to a
 #: run that has just taken it and not yet made its folder).
 LONE_LOCK_AGE_S = 60.0
 _DECORATED = re.compile(r"\.(?P<id>.+)\.(?P<kind>tmp|lck|old)-(?P<token>[0-9a-f]{12})")
 
 
-def write_atomic(path: str | Path, data: bytes | str, *, mode: int = 0o644) -> Path:
+def write_atomic(path: str | Path, data: bytes | str, *, mode: int = FILE_MODE) -> Path:
     """Write ``data`` to ``path`` atomically (temporary file beside it, then ``os.replace``).
 
     Parameters
@@ -44,7 +54,7 @@ def write_atomic(path: str | Path, data: bytes | str, *, mode: int = 0o644) -> P
     data : bytes or str
         The content; text is written as UTF-8.
     mode : int
-        Permission bits of the file (default 0644, as every result file).
+        Permission bits of the file (default :data:`FILE_MODE`, as every result file).
 
     Returns
     -------

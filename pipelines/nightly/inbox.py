@@ -8,15 +8,13 @@ A dataset folder is a folder with ``dataset.toml`` directly inside (dataset.md).
 - ``marker``: a ``READY`` file exists in the folder and the manifest parses.
 
 The content hash that identifies a delivery is :func:`pipelines.iotools.dataset_content_hash`
-when that function exists, else :func:`fallback_content_hash` (sha256 over every file but the
-READY marker and hidden files).
+(the product's one content-hash formula; registries written before keep their hashes: the
+fallback formula that existed beside it was never used, since iotools always provides it).
 """
 
 from __future__ import annotations
 
 import contextlib
-import hashlib
-import importlib
 import os
 import time
 import tomllib
@@ -162,37 +160,16 @@ def missing_required_files(folder: Path) -> list[str]:
     return missing
 
 
-def fallback_content_hash(folder: Path) -> str:
-    """sha256 over every file of ``folder`` (relative path and content), READY and hidden excluded.
-
-    Returns
-    -------
-    str
-        ``"sha256:<hex>"``.
-    """
-    digest = hashlib.sha256()
-    for rel in sorted(take_snapshot(folder)):
-        parts = Path(rel).parts
-        if rel == READY_MARKER or any(part.startswith(".") for part in parts):
-            continue
-        file_digest = hashlib.sha256()
-        with (folder / rel).open("rb") as handle:
-            for block in iter(lambda: handle.read(1 << 20), b""):
-                file_digest.update(block)
-        digest.update(f"{Path(rel).as_posix()}\0{file_digest.hexdigest()}\n".encode())
-    return f"sha256:{digest.hexdigest()}"
-
-
 def content_hash_function() -> Callable[[Path], str]:
-    """The content-hash function in use: iotools' when it exists, else the local fallback."""
-    try:
-        iotools = importlib.import_module("pipelines.iotools")
-    except ImportError:  # pragma: no cover - iotools is part of the package
-        return fallback_content_hash
-    function = getattr(iotools, "dataset_content_hash", None)
-    if callable(function):
-        return lambda path: str(function(path))
-    return fallback_content_hash
+    """The content hash that identifies a delivery: :func:`pipelines.iotools.dataset_content_hash`.
+
+    The one content-hash formula of the product (sha256 over the input files, the same as
+    ``Dataset.content_hash``); imported here, when needed, so that a nightly pass with nothing
+    to do stays fast.
+    """
+    from pipelines.iotools.files import dataset_content_hash
+
+    return lambda path: str(dataset_content_hash(path))
 
 
 def assess(

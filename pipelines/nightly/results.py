@@ -9,7 +9,6 @@ module reads its public files (calibration.csv, repeatability.csv, accuracy.csv,
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ import numpy as np
 import polars as pl
 
 from pipelines.iotools import read_run_json, read_table
+from pipelines.iotools.atomic import write_atomic
 from pipelines.iotools.results import neutralise_formulas
 from pipelines.nightly.drift import Drift, ParameterSet, PooledRepeatability
 from pipelines.nightly.registry import HistoryRecord, SensorRecord
@@ -333,8 +333,5 @@ def write_csv_atomic(rows: Sequence[Mapping[str, Any]], path: Path, kind: str) -
     """
     schema = _SCHEMAS[kind]
     frame = pl.DataFrame([dict(r) for r in rows], schema=schema, orient="row")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    neutralise_formulas(frame).write_csv(tmp)  # spreadsheet-safe text cells (OWASP)
-    os.replace(tmp, path)
-    return path
+    text = neutralise_formulas(frame).write_csv()  # spreadsheet-safe text cells (OWASP)
+    return write_atomic(path, text)

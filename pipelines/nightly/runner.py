@@ -153,26 +153,26 @@ def new_run_id() -> str:
 
 
 def default_process() -> ProcessFn:
-    """``pipelines.flows.dataset.process_dataset_plain`` (no Prefect), without its report.
+    """:func:`pipelines.run.run_dataset` in this process (no Prefect), without its report.
 
     The nightly run renders the report itself once drift.csv and details/history.csv are in
-    the results folder, so the per-dataset render is switched off (``using_progress(...,
-    render=None)``) to render once, not twice.
+    the results folder, so the per-dataset render is off (``render=None``): rendered once, not
+    twice. (``pipelines.flows.nightly`` supplies the Prefect flow instead; this package never
+    imports the flows or the CLI: tests/test_layering.py.)
     """
-    module = importlib.import_module("pipelines.flows.dataset")
-    return without_report(module.process_dataset_plain)
-
-
-def without_report(process: ProcessFn) -> ProcessFn:
-    """Wrap a ``pipelines.flows.dataset`` process function so that it does not render a report."""
-    module = importlib.import_module("pipelines.flows.dataset")
-    progress_type = importlib.import_module("pipelines.run").LogProgress
+    run = importlib.import_module("pipelines.run")  # lazily: polars and the pipeline
 
     def process_without_report(
         dataset_dir: Path, out_dir: Path, *, settings: Any = None
     ) -> Outcome:
-        with module.using_progress(progress_type(), render=None):
-            return process(dataset_dir, out_dir, settings=settings)
+        outcome: Outcome = run.run_dataset(
+            Path(dataset_dir),
+            Path(out_dir),
+            settings=settings,
+            progress=run.LogProgress(),
+            render=None,
+        )
+        return outcome
 
     return process_without_report
 

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import logging
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -12,6 +10,7 @@ from jinja2 import Environment, PackageLoader, StrictUndefined
 
 from pipelines import __version__
 from pipelines.iotools import read_results
+from pipelines.iotools.atomic import write_atomic
 from pipelines.reporting.blocks import Section
 from pipelines.reporting.facts import Facts, gather_facts
 from pipelines.reporting.sections_checks import (
@@ -133,29 +132,6 @@ def build_html(results_dir: Path, *, tolerance_um: float | None = None) -> str:
     return build_documents(results_dir, tolerance_um=tolerance_um)[0]
 
 
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-#: Mode of an ordinary new file under the process umask (0644 under the usual 022): mkstemp
-#: creates 0600, which would make the report the one result that others cannot read.
-FILE_MODE = 0o666 & ~_umask()
-
-
-def _write_atomic_text(path: Path, text: str) -> None:
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.chmod(temporary, FILE_MODE)
-    try:
-        with os.fdopen(handle, "w", encoding="utf-8") as stream:
-            stream.write(text)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-
-
 def write_pdf(html: str, pdf_path: Path, base_dir: Path) -> None:
     """Lay out the HTML with WeasyPrint (print stylesheet, A4) and write the PDF atomically.
 
@@ -171,17 +147,8 @@ def write_pdf(html: str, pdf_path: Path, base_dir: Path) -> None:
     from weasyprint import HTML  # imported lazily: it loads Pango
 
     logging.getLogger("fontTools").setLevel(logging.WARNING)
-    handle, temporary = tempfile.mkstemp(
-        dir=pdf_path.parent, prefix=f".{pdf_path.name}.", suffix=".tmp"
-    )
-    os.close(handle)
-    try:
-        HTML(string=html, base_url=str(base_dir.resolve()) + "/").write_pdf(temporary)
-        os.chmod(temporary, FILE_MODE)
-        os.replace(temporary, pdf_path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    pdf = HTML(string=html, base_url=str(base_dir.resolve()) + "/").write_pdf()
+    write_atomic(pdf_path, pdf)  # the one atomic write (pipelines.iotools.atomic)
 
 
 def render_report(results_dir: Path, *, tolerance_um: float | None = None) -> ReportPaths:
@@ -207,6 +174,6 @@ def render_report(results_dir: Path, *, tolerance_um: float | None = None) -> Re
     root = Path(results_dir)
     html, print_html = build_documents(root, tolerance_um=tolerance_um)
     paths = ReportPaths(html=root / HTML_NAME, pdf=root / PDF_NAME)
-    _write_atomic_text(paths.html, html)
+    write_atomic(paths.html, html)
     write_pdf(print_html, paths.pdf, root)
     return paths
