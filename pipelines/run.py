@@ -523,6 +523,21 @@ def monitoring_problem(dataset: Dataset, settings: ResolvedSettings) -> str | No
     return None
 
 
+def plane_entries(dataset: Dataset) -> list[dict[str, Any]]:
+    """run.json ``planes``: where each calibration plane came from and how many points the
+    screening (plane_points.csv) or RANSAC (point clouds) rejected; ``sensor_id`` null = shared."""
+    return [
+        {
+            "sensor_id": key,
+            "file": source.file,
+            "n_points": source.n_points,
+            "n_outliers": source.n_outliers,
+            "rms_um": source.rms_um,
+        }
+        for key, source in dataset.plane_sources.items()
+    ]
+
+
 def monitoring_entry(dataset: Dataset, error: str | None) -> dict[str, str]:
     """run.json ``monitoring``: status ``ok`` / ``failed`` (with the reason) / ``absent``."""
     if error is not None:
@@ -693,6 +708,7 @@ def run_json(
         "frame": "wcs" if record.registrations else "cpcs",
         "sensors": sensors,
         "quarantine": quarantine,
+        "planes": plane_entries(dataset),
         "warnings": record.warnings,
         "timings_s": dict(timings.seconds),
         "results_dir": results_dir.name,  # relative to --out: the folder may be moved later

@@ -355,3 +355,6 @@ def test_plane_point_outlier_is_rejected_and_recorded(tmp_path: Path) -> None:
     assert [(q["rule"], q["rows"]) for q in entries] == [
         ("plane point is an outlier (farther from the fitted plane than the threshold)", 1)
     ]
+    planes = run_record(outcome)["planes"]
+    assert [(p["sensor_id"], p["n_points"], p["n_outliers"]) for p in planes] == [(None, 24, 1)]
+    assert planes[0]["rms_um"] == pytest.approx(0.0, abs=1e-6)  # the other points are exact
