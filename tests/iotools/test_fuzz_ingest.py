@@ -35,10 +35,11 @@ def _kit() -> ModuleType:
 base_files = _kit().base_files
 write_files = _kit().write_files
 
-#: Examples per fuzz test: each reads a whole small dataset (≈ 30 ms); the three tests together
-#: stay well under 20 s on the 2-core machine. A longer, random hunt:
+#: Examples per fuzz test: each reads a whole small dataset (≈ 30 ms); the fuzz tests together
+#: take ≈ 15 s on the idle 2-core machine (≈ 30 s under a load of 10), so they are marked slow:
+#: CI runs them, the quick suite does not. A longer, random hunt:
 #: ``MICRODISP_FUZZ_EXAMPLES=2000 pytest tests/iotools/test_fuzz_ingest.py``.
-EXAMPLES = int(os.environ.get("MICRODISP_FUZZ_EXAMPLES", "60"))
+EXAMPLES = int(os.environ.get("MICRODISP_FUZZ_EXAMPLES", "50"))
 FUZZ = settings(
     max_examples=EXAMPLES,
     derandomize="MICRODISP_FUZZ_EXAMPLES" not in os.environ,  # CI: the same examples everywhere
@@ -104,6 +105,7 @@ def text_of(rows: list[list[str]], delimiter: str = ",") -> str:
     return out.getvalue()
 
 
+@pytest.mark.slow
 @FUZZ
 @given(
     table=st.sampled_from([*TABLES, "dataset.toml"]),
@@ -115,6 +117,7 @@ def test_random_bytes_in_any_file(table: str, data: bytes) -> None:
     ingest(files)
 
 
+@pytest.mark.slow
 @FUZZ
 @given(
     table=st.sampled_from(TABLES),
@@ -156,6 +159,7 @@ def test_shuffled_renamed_retyped_reencoded_tables(
     ingest(files)
 
 
+@pytest.mark.slow
 @FUZZ
 @given(
     toml=st.fixed_dictionaries(
@@ -241,6 +245,7 @@ def _column(kind: str, n: int, original: pl.Series) -> pl.Series:
     return pl.Series(name, [datetime.date(2026, 12, 1)] * n)
 
 
+@pytest.mark.slow
 @FUZZ
 @given(
     kinds=st.lists(PARQUET_VALUES, min_size=10, max_size=10),
@@ -263,6 +268,7 @@ def test_parquet_columns_of_any_type(kinds: list[str], table: str) -> None:
     ingest(files)
 
 
+@pytest.mark.slow
 @settings(max_examples=10, derandomize=True, deadline=None, database=None)
 @given(
     cells=st.lists(CELLS, min_size=1, max_size=4),
