@@ -23,9 +23,14 @@ from pipelines.accuracy import (
     holdout_errors_um,
     projection_errors_um,
     repeatability,
+    robust_holdout_errors_um,
 )
 from pipelines.calibration import CalibrationResult, Method, calibrate, pose_planes
+from pipelines.calibration.characteristic import Characteristic
+from pipelines.calibration.robust import Geometry, RobustSettings, calibrate_robust
+from pipelines.calibration.surface import PlaneSurface, fit_surface
 from pipelines.errors import MicrodispError
+from pipelines.geometry.rotation import rotation_matrices
 from pipelines.iotools import Dataset
 from pipelines.monitoring import MonitoringResult, displacements_um, summarise_monitoring
 from pipelines.registration import Registration, register_station, to_wcs
@@ -33,7 +38,8 @@ from pipelines.settings import DEFAULT_BINS, RunSettings
 
 log = logging.getLogger("microdisp")
 
-METHODS: tuple[Method, Method] = ("weighted", "unweighted")
+METHODS: tuple[Method, ...] = ("weighted", "unweighted", "robust")
+"""Every run fits all three side by side: the paper's two methods and robust (issue 10)."""
 
 
 @dataclass(frozen=True)
@@ -138,6 +144,34 @@ def sensor_planes(
     return normals, offsets, run["delta_mm"].to_numpy()
 
 
+def station_surface(dataset: Dataset, sensor_id: str) -> PlaneSurface | None:
+    """The measured form of a station's plane from plane_points.csv; None without points."""
+    points = dataset.plane_points.get(sensor_id)
+    if points is None:
+        points = dataset.plane_points.get(None)
+    if points is None:
+        return None
+    return fit_surface(points, dataset.plane_for(sensor_id))
+
+
+def sensor_geometry(
+    dataset: Dataset, sensor_id: str, repeat: int, pivot_mm: Sequence[float]
+) -> Geometry:
+    """Poses of one calibration run (R of Eq. 6, T) and the station's surface, for robust."""
+    run = dataset.pose_runs[(sensor_id, repeat)]
+    return Geometry(
+        rotation_matrices(np.radians(run.select("alpha_deg", "beta_deg", "gamma_deg").to_numpy())),
+        run.select("l_mm", "m_mm", "n_mm").to_numpy().astype(np.float64),
+        np.asarray(pivot_mm, dtype=np.float64),
+        station_surface(dataset, sensor_id),
+    )
+
+
+def robust_settings(settings: ResolvedSettings) -> RobustSettings:
+    """The robust method's settings from the run's."""
+    return RobustSettings(max_order=settings.run.characteristic_max_order)
+
+
 class CalibrationDataError(MicrodispError, ValueError):
     """A sensor's remaining data cannot support a calibration."""
 
@@ -163,6 +197,16 @@ def calibrate_job(
         normals, offsets, delta = sensor_planes(
             dataset, job.sensor_id, job.repeat, settings.pivot_mm
         )
+        if job.method == "robust":
+            return calibrate_robust(
+                normals,
+                offsets,
+                delta,
+                range_mm=(spec.range_min_mm, spec.range_max_mm),
+                bins=settings.bins,
+                geometry=sensor_geometry(dataset, job.sensor_id, job.repeat, settings.pivot_mm),
+                settings=robust_settings(settings),
+            )
         seed = None
         if spec.nominal_origin_mm is not None and spec.nominal_direction is not None:
             seed = (spec.nominal_origin_mm, spec.nominal_direction)
@@ -233,6 +277,36 @@ class SensorParameters:
     direction_cpcs: NDArray[np.float64]
     origin_wcs_mm: NDArray[np.float64] | None
     direction_wcs: NDArray[np.float64] | None
+    characteristic: Characteristic | None = None
+
+    def true_delta_mm(self, delta_mm: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Readings corrected by the fitted characteristic (robust), else unchanged [mm]."""
+        if self.characteristic is None:
+            return delta_mm
+        return np.asarray(delta_mm + self.characteristic.correction_mm(delta_mm))
+
+
+def mean_characteristic(results: Sequence[CalibrationResult]) -> Characteristic | None:
+    """The repeats' characteristics averaged coefficient by coefficient (a lower order counts
+    as zero for the higher coefficients); covariance the mean covariance / n_repeats."""
+    fitted = [r.characteristic for r in results if r.characteristic is not None]
+    if not fitted:
+        return None
+    order = max(c.order for c in fitted)
+    coefficients = np.zeros((len(fitted), order))
+    covariance = np.zeros((order, order))
+    for row, c in zip(coefficients, fitted, strict=True):
+        row[: c.order] = c.coefficients
+        covariance[: c.order, : c.order] += c.covariance
+    refused = tuple(dict.fromkeys(reason for c in fitted for reason in c.refused))
+    return Characteristic(
+        centre_mm=fitted[0].centre_mm,
+        coefficients=coefficients.mean(axis=0),
+        covariance=covariance / len(fitted) ** 2,
+        max_order=fitted[0].max_order,
+        bic={},
+        refused=refused,
+    )
 
 
 def sensor_parameters(
@@ -249,7 +323,14 @@ def sensor_parameters(
     if registration is not None:
         origin_wcs, direction_wcs = to_wcs(rep.origin_mean_mm, rep.direction_mean, registration)
     return SensorParameters(
-        sensor_id, method, rep, rep.origin_mean_mm, rep.direction_mean, origin_wcs, direction_wcs
+        sensor_id,
+        method,
+        rep,
+        rep.origin_mean_mm,
+        rep.direction_mean,
+        origin_wcs,
+        direction_wcs,
+        mean_characteristic(results),
     )
 
 
@@ -274,7 +355,11 @@ def assess_accuracy(
         if readings is not None:
             normals, offsets, delta = readings
             errors = projection_errors_um(
-                params.origin_cpcs_mm, params.direction_cpcs, delta, normals, offsets
+                params.origin_cpcs_mm,
+                params.direction_cpcs,
+                params.true_delta_mm(delta),
+                normals,
+                offsets,
             )
             source = "validation"
         else:
@@ -285,6 +370,27 @@ def assess_accuracy(
                     dataset, params.sensor_id, repeat, settings.pivot_mm
                 )
                 inside = (delta >= spec.range_min_mm) & (delta <= spec.range_max_mm)
+                if params.method == "robust":
+                    geometry = sensor_geometry(dataset, params.sensor_id, repeat, settings.pivot_mm)
+                    parts.append(
+                        robust_holdout_errors_um(
+                            normals[inside],
+                            offsets[inside],
+                            delta[inside],
+                            Geometry(
+                                geometry.rotations[inside],
+                                geometry.translations_mm[inside],
+                                geometry.pivot_mm,
+                                geometry.surface,
+                            ),
+                            folds=settings.run.holdout_folds,
+                            seed=repeat,
+                            range_mm=(spec.range_min_mm, spec.range_max_mm),
+                            bins=settings.bins,
+                            settings=robust_settings(settings),
+                        )
+                    )
+                    continue
                 parts.append(
                     holdout_errors_um(
                         normals[inside],

@@ -11,6 +11,7 @@ DEFAULT_SETTLED_FRACTION = (
 DEFAULT_TOLERANCE_UM = 76.0  # tooling-inspection requirement quoted by the paper
 DEFAULT_HOLDOUT_FOLDS = 5
 DEFAULT_TRACKER_MPE_UM = (15.0, 6.0)  # laser tracker MPE ±(15 µm + 6 µm/m)
+DEFAULT_CHARACTERISTIC_MAX_ORDER = 3  # robust method: cubic at most (issue 10)
 DEFAULT_WORKING_RANGE_M = 7.0  # the paper's production-site range: 15 + 6 · 7 = 57 µm
 #: Largest K of Eq. 18: far above any useful histogram (the paper uses 20), far below the memory
 #: a histogram per fit would take (10⁹ bins asked numpy for 7 GiB).
@@ -62,6 +63,9 @@ class RunSettings:
         Laser-tracker MPE (constant [µm], per metre [µm/m]).
     working_range_m : float
         Range over which the tracker's MPE is evaluated for the error budget [m].
+    characteristic_max_order : int
+        Largest order p of the sensor characteristic the robust method may fit (0 = none);
+        the order itself is chosen by BIC [-].
     """
 
     bins: int | None = None
@@ -73,6 +77,7 @@ class RunSettings:
     holdout_folds: int = DEFAULT_HOLDOUT_FOLDS
     tracker_mpe_um: tuple[float, float] = DEFAULT_TRACKER_MPE_UM
     working_range_m: float = DEFAULT_WORKING_RANGE_M
+    characteristic_max_order: int = DEFAULT_CHARACTERISTIC_MAX_ORDER
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready view (tuples become lists)."""

@@ -34,6 +34,7 @@ CALIBRATION_SCHEMA = {
     "n_filtered": pl.Int64,
     "iterations": pl.Int64,
     "converged": pl.Boolean,
+    "n_outliers": pl.Int64,
 }
 ACCURACY_SCHEMA = {
     "sensor_id": pl.String,
@@ -115,6 +116,23 @@ SERIES_SCHEMA = {
     "dy_um": pl.Float64,
     "dz_um": pl.Float64,
 }
+OUTLIERS_SCHEMA = {
+    "sensor_id": pl.String,
+    "repeat": pl.Int64,
+    "method": pl.String,
+    "sample": pl.Int64,
+    "delta_mm": pl.Float64,
+    "residual_um": pl.Float64,
+}
+CHARACTERISTIC_SCHEMA = {
+    "sensor_id": pl.String,
+    "repeat": pl.Int64,
+    "method": pl.String,
+    "centre_mm": pl.Float64,
+    "k": pl.Int64,
+    "c_k": pl.Float64,
+    "u_c_k": pl.Float64,
+}
 STAGES_SCHEMA = {"stage": pl.String, "start_s": pl.Float64, "end_s": pl.Float64}
 UNCERTAINTY_SCHEMA = {
     "sensor_id": pl.String,
@@ -188,6 +206,7 @@ def calibration_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
                     "n_filtered": result.n_filtered + removed.get((sensor_id, repeat), 0),
                     "iterations": result.iterations,
                     "converged": result.converged,
+                    "n_outliers": result.n_outliers,
                 }
             )
     return frame_of(rows, CALIBRATION_SCHEMA)
@@ -267,8 +286,41 @@ def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame
     samples: list[pl.DataFrame] = []
     bins: list[dict[str, object]] = []
     uncertainty: list[dict[str, object]] = []
+    outliers: list[pl.DataFrame] = []
+    characteristic: list[dict[str, object]] = []
     for (sensor_id, repeat, method), result in sorted(record.calibrations.items()):
         n = result.n_used
+        if result.outlier_mask is not None and result.n_outliers:
+            mask = np.asarray(result.outlier_mask)
+            outliers.append(
+                pl.DataFrame(
+                    {
+                        "sensor_id": [sensor_id] * int(mask.sum()),
+                        "repeat": np.full(int(mask.sum()), repeat, dtype=np.int64),
+                        "method": [method] * int(mask.sum()),
+                        "sample": sample_keys(dataset, sensor_id, repeat, result.n_samples)[
+                            fitted_index(dataset, sensor_id, repeat, result)
+                        ][mask],
+                        "delta_mm": result.delta_mm[mask],
+                        "residual_um": result.residuals_um[mask],
+                    },
+                    schema=OUTLIERS_SCHEMA,
+                )
+            )
+        if result.characteristic is not None:
+            c = result.characteristic
+            characteristic.extend(
+                {
+                    "sensor_id": sensor_id,
+                    "repeat": repeat,
+                    "method": method,
+                    "centre_mm": c.centre_mm,
+                    "k": k + 1,
+                    "c_k": float(c.coefficients[k]),
+                    "u_c_k": float(c.sd_coefficients[k]),
+                }
+                for k in range(c.order)
+            )
         samples.append(
             pl.DataFrame(
                 {
@@ -362,6 +414,8 @@ def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame
         "details/monitoring_series.parquet": concat(series, SERIES_SCHEMA),
         "details/stages.csv": frame_of(stages, STAGES_SCHEMA),
         "details/uncertainty.csv": frame_of(uncertainty, UNCERTAINTY_SCHEMA),
+        "details/outliers.csv": concat(outliers, OUTLIERS_SCHEMA),
+        "details/characteristic.csv": frame_of(characteristic, CHARACTERISTIC_SCHEMA),
         **design_tables(record, dataset),
     }
 
@@ -402,6 +456,28 @@ def design_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame
             validation_sensitivity_rows(record, dataset), VALIDATION_SENSITIVITY_SCHEMA
         ),
     }
+
+
+def sample_keys(
+    dataset: Dataset, sensor_id: str, repeat: int, n_samples: int
+) -> np.ndarray[tuple[int], np.dtype[np.int64]]:
+    """The ``sample`` numbers of one run in fitting order (row order of Dataset.pose_runs)."""
+    run = dataset.pose_runs.get((sensor_id, repeat))
+    if run is None or run.height != n_samples:
+        return np.arange(n_samples, dtype=np.int64)
+    return run["sample"].to_numpy().astype(np.int64)
+
+
+def fitted_index(
+    dataset: Dataset, sensor_id: str, repeat: int, result: object
+) -> np.ndarray[tuple[int], np.dtype[np.bool_]]:
+    """Which of a run's samples were fitted (inside the sensor's window, as calibrate filters)."""
+    spec = dataset.sensors[sensor_id]
+    run = dataset.pose_runs.get((sensor_id, repeat))
+    if run is None:
+        return np.ones(0, dtype=bool)
+    delta = run["delta_mm"].to_numpy()
+    return np.asarray((delta >= spec.range_min_mm) & (delta <= spec.range_max_mm))
 
 
 def concat(frames: list[pl.DataFrame], schema: Mapping[str, PolarsType]) -> pl.DataFrame:

@@ -4,7 +4,7 @@ numpy only: never imports polars or prefect, never touches files.
 """
 
 from pipelines.accuracy.boxstats import BoxStats, box_stats
-from pipelines.accuracy.holdout import holdout_errors_um
+from pipelines.accuracy.holdout import holdout_errors_um, robust_holdout_errors_um
 from pipelines.accuracy.projection import projection_errors_um
 from pipelines.accuracy.repeatability import Repeatability, repeatability
 
@@ -15,4 +15,5 @@ __all__ = [
     "holdout_errors_um",
     "projection_errors_um",
     "repeatability",
+    "robust_holdout_errors_um",
 ]

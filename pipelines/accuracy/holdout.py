@@ -8,6 +8,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from pipelines.accuracy.projection import projection_errors_um
 from pipelines.calibration import Method, calibrate
+from pipelines.calibration.robust import (
+    Geometry,
+    RobustSettings,
+    calibrate_robust,
+    geometry_subset,
+    robust_residuals_mm,
+)
 
 
 def holdout_errors_um(
@@ -95,5 +102,45 @@ def holdout_errors_um(
         )
         errors_um[test] = projection_errors_um(
             result.origin_mm, result.direction, delta[test], normal_array[test], offsets[test]
+        )
+    return errors_um
+
+
+def robust_holdout_errors_um(
+    normals: NDArray[np.float64],
+    offsets_mm: NDArray[np.float64],
+    delta_mm: NDArray[np.float64],
+    geometry: Geometry | None,
+    *,
+    folds: int = 5,
+    seed: int = 0,
+    range_mm: tuple[float, float] = (-math.inf, math.inf),
+    bins: int = 20,
+    settings: RobustSettings | None = None,
+) -> NDArray[np.float64]:
+    """:func:`holdout_errors_um` for method robust: the same folds; each held-out sample's error
+    is its residual of the robust model (characteristic-corrected reading, measured surface) [µm].
+    """
+    low_mm, high_mm = range_mm
+    inside = np.flatnonzero((delta_mm >= low_mm) & (delta_mm <= high_mm))
+    if folds < 2 or inside.size < folds:
+        raise ValueError(f"{folds}-fold hold-out needs at least {folds} samples inside the range")
+    fold_of = np.full(delta_mm.size, -1)
+    fold_of[np.random.default_rng(seed).permutation(inside)] = np.arange(inside.size) % folds
+    errors_um = np.full(delta_mm.size, math.nan)
+    for fold in range(folds):
+        test = fold_of == fold
+        train = (fold_of >= 0) & ~test
+        result = calibrate_robust(
+            normals[train],
+            offsets_mm[train],
+            delta_mm[train],
+            range_mm=range_mm,
+            bins=bins,
+            geometry=geometry_subset(geometry, train),
+            settings=settings,
+        )
+        errors_um[test] = 1e3 * robust_residuals_mm(
+            result, normals[test], offsets_mm[test], delta_mm[test], geometry_subset(geometry, test)
         )
     return errors_um

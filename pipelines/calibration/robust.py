@@ -74,6 +74,7 @@ IRLS_MAX_ITERATIONS = 60
 STEP_TOL = 1e-12
 WEIGHT_TOL = 1e-5
 MIN_INDEPENDENT_SHARE = 0.01
+MAX_TERM_U_MM = 2e-3
 
 
 @dataclass(frozen=True)
@@ -142,6 +143,7 @@ class _Problem:
         self.offsets = offsets
         self.delta = delta
         self.all_powers = powers(delta, centre_mm, max_order)
+        self.centre_mm = centre_mm
         self.geometry = geometry if geometry is not None and geometry.surface is not None else None
         self.surface = None if self.geometry is None else self.geometry.surface
         if self.geometry is not None:
@@ -276,7 +278,7 @@ def _irls(
 
 
 def identifiable_order(
-    problem: _Problem, state: _State, max_order: int
+    problem: _Problem, state: _State, max_order: int, sigma_mm: float
 ) -> tuple[int, tuple[str, ...]]:
     """Largest order ≤ max_order the poses identify, and why the next one is refused.
 
@@ -285,6 +287,13 @@ def identifiable_order(
       at least MIN_INDEPENDENT_SHARE (module docstring).
     - Order k ≥ 2 needs (δ − δ_c)^k to be independent of the lower powers: at least k + 1
       distinct readings and a variance inflation of its column below MAX_CONDITION.
+    - The term must be determined: its predicted standard uncertainty at the window's edge,
+      s √(JᵀJ)⁻¹_kk h^k (s the MAD of the residuals of the least-squares fit at max_order, h
+      the largest |δ − δ_c|), must
+      not exceed MAX_TERM_U_MM (2 µm, the level of a vendor's linearity sheet). The gain also
+      trades against the inclination θ of t to the normal (n · t = cos θ scales like 1 + c_1),
+      so tilts that determine θ weakly make it useless even with normal moves: on the paper's
+      ±0.6° grid u(c_1) ≈ 1 % (≈ 16 µm at the edge), on ±3° tilts with 8000 samples ≈ 0.03 %.
     - And the column-scaled Jacobian of the whole model must have full rank and a condition
       number ≤ MAX_CONDITION.
     """
@@ -306,9 +315,27 @@ def identifiable_order(
     assert jac is not None
     gram = jac.T @ jac
     n_distinct = int(np.unique(problem.delta).size)
+    scale = 1.0 / np.sqrt(np.where(np.diag(gram) > 0, np.diag(gram), 1.0))
+    scaled = gram * np.outer(scale, scale)
+    half_width = float(np.max(np.abs(problem.delta - problem.centre_mm)))
     for order in range(1, max_order + 1):
         size = 5 + order
         rank, condition = scaled_spectrum(gram[:size, :size])
+        if rank == size:
+            covariance = np.linalg.inv(scaled[:size, :size]) * np.outer(scale[:size], scale[:size])
+            term_u_mm = sigma_mm * float(np.sqrt(covariance[-1, -1])) * half_width**order
+            if term_u_mm > MAX_TERM_U_MM:
+                why = (
+                    "the gain c_1 trades against the inclination θ of t to the plane's normal "
+                    "(n · t = cos θ scales like 1 + c_1), which these tilts determine too weakly"
+                    if order == 1
+                    else f"(δ − δ_c)^{order} trades against O and t on these poses"
+                )
+                return order - 1, (
+                    f"characteristic order {order} refused: its term would be uncertain by "
+                    f"{term_u_mm * 1e3:.3g} µm at the window's edge (limit "
+                    f"{MAX_TERM_U_MM * 1e3:g} µm): {why}",
+                )
         column = problem.all_powers[:, order - 1]
         lower = np.column_stack([np.ones_like(column), problem.all_powers[:, : order - 1]])
         rest = column - lower @ np.linalg.lstsq(lower, column, rcond=None)[0]
@@ -377,13 +404,7 @@ def calibrate_robust(
             f"least {MIN_SAMPLES + settings.max_order} are needed"
         )
     normal_array, offsets, delta = normal_array[inside], offsets[inside], delta[inside]
-    if geometry is not None:
-        geometry = Geometry(
-            geometry.rotations[inside],
-            geometry.translations_mm[inside],
-            np.asarray(geometry.pivot_mm, dtype=np.float64),
-            geometry.surface,
-        )
+    geometry = geometry_subset(geometry, inside)
     if centre_mm is None:
         centre_mm = (
             0.5 * (low + high)
@@ -395,10 +416,12 @@ def calibrate_robust(
     problem = _Problem(normal_array, offsets, delta, centre_mm, settings.max_order, geometry)
     origin0, direction0 = linear_start(system)
     start = _State(origin0, direction0, np.zeros(0))
-    max_order, refused = identifiable_order(problem, start, settings.max_order)
+    richest = _least_squares(problem, start.truncated(settings.max_order), np.ones(n_used))
+    sigma = mad_scale_mm(problem.evaluate(richest, jacobian=False)[0])
+    max_order, refused = identifiable_order(problem, richest, settings.max_order, sigma)
 
     # 1. Least squares, Huber with the MAD scale, then Tukey with the scale fixed, at max order.
-    state = _least_squares(problem, start.truncated(max_order), np.ones(n_used))
+    state = _least_squares(problem, richest.truncated(max_order), np.ones(n_used))
     state, scale = _irls(problem, state, "huber", None)
     state, scale = _irls(problem, state, "tukey", scale)
     f, _ = problem.evaluate(state, jacobian=False)
@@ -472,4 +495,34 @@ def calibrate_robust(
         n_outliers=int(outliers.sum()),
         outlier_mask=outliers,
         characteristic=characteristic,
+    )
+
+
+def robust_residuals_mm(
+    result: CalibrationResult,
+    normals: NDArray[np.float64],
+    offsets_mm: NDArray[np.float64],
+    delta_mm: NDArray[np.float64],
+    geometry: Geometry | None = None,
+) -> NDArray[np.float64]:
+    """f_i of the module docstring for new samples with a robust result's O, t, characteristic
+    (the flat plane when geometry or its surface is None), shape (n,) [mm]."""
+    characteristic = result.characteristic
+    order = 0 if characteristic is None else characteristic.order
+    centre = 0.0 if characteristic is None else characteristic.centre_mm
+    problem = _Problem(normals, offsets_mm, delta_mm, centre, order, geometry)
+    coefficients = np.zeros(0) if characteristic is None else characteristic.coefficients
+    state = _State(result.origin_mm, result.direction, np.asarray(coefficients))
+    return problem.evaluate(state, jacobian=False)[0]
+
+
+def geometry_subset(geometry: Geometry | None, mask: NDArray[np.bool_]) -> Geometry | None:
+    """The geometry of the samples selected by mask."""
+    if geometry is None:
+        return None
+    return Geometry(
+        geometry.rotations[mask],
+        geometry.translations_mm[mask],
+        geometry.pivot_mm,
+        geometry.surface,
     )

@@ -131,6 +131,9 @@ class Dataset:
         Why monitoring cannot be summarised (a fault in monitoring/stages.csv, stage and stream
         time types that differ, an unknown ``[monitoring] baseline_stage``); then
         :attr:`stages` is None and the calibrations go on without it.
+    plane_points : dict[str | None, array (m, 3)]
+        The CMM points of calibration/plane_points.csv per station (None: shared), CPCS [mm],
+        for the robust method's surface; empty when the plane came as coefficients or a cloud.
     """
 
     root: Path
@@ -153,6 +156,7 @@ class Dataset:
     plane_errors: dict[str, str] = field(default_factory=dict)
     invalid_sensors: dict[str, str] = field(default_factory=dict)
     monitoring_error: str | None = None
+    plane_points: dict[str | None, NDArray[np.float64]] = field(default_factory=dict)
 
     def plane_for(self, sensor_id: str) -> Plane:
         """The calibration plane at pose 0 for one sensor's station.
@@ -454,7 +458,7 @@ def read_dataset(path: str | Path) -> Dataset:
     poses = _check_sensor_ids(poses, rel, sensors, listed, quarantine)
     poses = _check_range(poses, rel, sensors, quarantine)
 
-    planes, sources, plane_errors = _read_planes(
+    planes, sources, plane_errors, plane_points = _read_planes(
         reader, sensors, listed, quarantine, warnings, named
     )
 
@@ -572,7 +576,30 @@ def read_dataset(path: str | Path) -> Dataset:
         plane_errors=plane_errors,
         invalid_sensors=_unregistered(invalid, named, sensors),
         monitoring_error=monitoring_error,
+        plane_points=plane_points,
     )
+
+
+def _station_points(
+    frame: pl.DataFrame, sources: dict[str | None, PlaneSource]
+) -> dict[str | None, NDArray[np.float64]]:
+    """The points of plane_points.csv per station (None when shared) that the plane fit used
+    (outlier screening's inliers, PlaneSource.screened), (m, 3) [mm]."""
+    xyz = ("x_mm", "y_mm", "z_mm")
+    if "sensor_id" not in frame.columns or frame["sensor_id"].null_count() == frame.height:
+        groups: list[tuple[str | None, pl.DataFrame]] = [(None, frame)]
+    else:
+        groups = [(str(k[0]), g) for k, g in frame.group_by("sensor_id", maintain_order=True)]
+    out: dict[str | None, NDArray[np.float64]] = {}
+    for key, group in groups:
+        source = sources.get(key)
+        if source is None:  # the station has no plane (too few or collinear points)
+            continue
+        points = group.select(xyz).to_numpy().astype(np.float64)
+        if source.screened is not None and source.screened.inliers.shape == (points.shape[0],):
+            points = points[source.screened.inliers]
+        out[key] = points
+    return out
 
 
 def _read_planes(
@@ -582,8 +609,14 @@ def _read_planes(
     quarantine: list[QuarantinedRows],
     warnings: list[str],
     named: list[Table] | None = None,
-) -> tuple[dict[str | None, Plane], dict[str | None, PlaneSource], dict[str, str]]:
-    """The calibration plane(s) from plane.csv, plane_points.csv or a point cloud."""
+) -> tuple[
+    dict[str | None, Plane],
+    dict[str | None, PlaneSource],
+    dict[str, str],
+    dict[str | None, NDArray[np.float64]],
+]:
+    """The calibration plane(s) from plane.csv, plane_points.csv or a point cloud, and the
+    points of plane_points.csv per station (empty for the other sources)."""
     for stem, build in (
         ("calibration/plane", planes_from_coefficients),
         ("calibration/plane_points", planes_from_points),
@@ -606,14 +639,16 @@ def _read_planes(
             )
             frame = _check_sensor_ids(frame, table.relpath, sensors, listed, quarantine)
         if build is planes_from_points:
-            return planes_from_points(frame, table.relpath, table.quarantine, quarantine)
-        return build(frame, table.relpath, table.quarantine)
+            result = planes_from_points(frame, table.relpath, table.quarantine, quarantine)
+            return (*result, _station_points(frame, result[1]))
+        return (*build(frame, table.relpath, table.quarantine), {})
     if reader.has(POINT_CLOUD):
         data = reader.read(POINT_CLOUD)  # hashed; open3d reads the path itself
         del data
-        return planes_from_cloud(
+        cloud = planes_from_cloud(
             reader.inputs.paths[POINT_CLOUD], reader.relpath(POINT_CLOUD), warnings
         )
+        return (*cloud, {})
     raise InputError(
         "required file is missing (the calibration plane: calibration/plane.csv, "
         "calibration/plane_points.csv or calibration/plane_points.ply|pcd|xyz)",

@@ -189,7 +189,7 @@ def read_plan_request(
     warnings.extend(sensors_table.warnings)
     specs = _sensor_specs(sensors_table.frame)
     quarantine: list[Any] = list(sensors_table.quarantine)
-    planes, _, plane_errors = _read_planes(
+    planes, _, plane_errors, _ = _read_planes(
         reader, specs, sensors_table.raw_ids, quarantine, warnings
     )
     for rows in quarantine:
