@@ -28,3 +28,4 @@ bench: setup
 	$(PY) benchmarks/bench_calibration.py
 	$(PY) benchmarks/bench_sensors.py
 	$(PY) benchmarks/bench_planning.py
+	$(PY) benchmarks/bench_robust.py

@@ -11,6 +11,7 @@ import polars as pl
 from pypdf import PdfReader
 
 from pipelines.cli import main
+from pipelines.pipeline import METHODS
 
 VALID = Path(__file__).parent / "data" / "broken" / "valid"
 STAT_COLUMNS = ("min_um", "q1_um", "median_um", "q3_um", "max_um", "rms_um")
@@ -41,7 +42,7 @@ def test_report_of_a_run_and_its_rerender(tmp_path: Path) -> None:
     assert "weighted" in text and "unweighted" in text
     tokens = set(re.findall(r"-?\d+\.\d+", text))
     accuracy = pl.read_csv(results / "accuracy.csv")
-    assert accuracy.height == 4
+    assert accuracy.height == 2 * len(METHODS)  # two sensors, every method
     missing = [
         f"{row[c]:.2f}"
         for row in accuracy.iter_rows(named=True)

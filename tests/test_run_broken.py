@@ -7,6 +7,7 @@ from pathlib import Path
 import polars as pl
 import pytest
 
+from pipelines.pipeline import METHODS
 from pipelines.run import EXIT_NOTHING_DONE, EXIT_OK, EXIT_SOME_FAILED, RunOutcome, run_dataset
 
 CORPUS = Path(__file__).parent / "data" / "broken"
@@ -105,7 +106,7 @@ def test_bad_sensor_fails_alone(case: str, failed: str, message: str, tmp_path: 
     assert good in calibrated_sensors(outcome, "wcs")
     assert outcome.results_dir is not None
     accuracy = pl.read_csv(outcome.results_dir / "accuracy.csv")
-    assert set(accuracy.filter(pl.col("sensor_id") == good)["method"]) == {"weighted", "unweighted"}
+    assert set(accuracy.filter(pl.col("sensor_id") == good)["method"]) == set(METHODS)
     monitoring = pl.read_csv(outcome.results_dir / "monitoring.csv")
     assert good in set(monitoring["sensor_id"])
     assert failed not in set(monitoring["sensor_id"])
@@ -116,7 +117,7 @@ def test_registration_failure_keeps_the_cpcs_calibration_in_run_json(tmp_path: P
     assert "S2" not in calibrated_sensors(outcome, "cpcs")  # dataset.md: failed → absent
     assert "S2" not in calibrated_sensors(outcome, "wcs")
     kept = run_record(outcome)["sensors"]["S2"]["cpcs_result"]
-    assert set(kept) == {"weighted", "unweighted"}
+    assert set(kept) == set(METHODS)
     # the same poses as valid/ (only the tracker file differs): the same CPCS calibration
     valid = run("valid", tmp_path / "valid")
     assert valid.results_dir is not None

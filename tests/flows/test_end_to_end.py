@@ -13,6 +13,7 @@ import numpy as np
 import polars as pl
 import pytest
 
+from pipelines.pipeline import METHODS
 from pipelines.run import EXIT_OK, run_dataset
 from pipelines.simulation import SCENARIOS, simulate
 from pipelines.simulation.writer import write_dataset
@@ -91,7 +92,7 @@ def test_prefect_flow_recovers_the_twin_exactly_and_writes_every_file(tmp_path: 
         task_runs = recorded_task_run_names(expected=6 * 1 * 2)
     # every stage ran as Prefect task runs; calibration as one per sensor × repeat × method
     calibrations = sorted(n for n in task_runs if n.startswith("calibrate["))
-    assert len(calibrations) == 6 * 1 * 2, task_runs
+    assert len(calibrations) == 6 * 1 * len(METHODS), task_runs
     assert "calibrate[SP1-0-weighted]" in calibrations
     assert {"ingest", "write"} <= set(task_runs)
     assert any(n.startswith("validate[") for n in task_runs)
@@ -107,7 +108,7 @@ def test_prefect_flow_recovers_the_twin_exactly_and_writes_every_file(tmp_path: 
         assert (results / name).stat().st_size > 0, name
 
     calibration = pl.read_csv(results / "calibration.csv")
-    assert set(calibration["method"]) == {"weighted", "unweighted"}
+    assert set(calibration["method"]) == set(METHODS)
     assert set(calibration["frame"]) == {"cpcs", "wcs"}
     check_recovery(calibration, truth, "cpcs", ATOL_ORIGIN_UM, ATOL_DIRECTION_DEG)
     check_recovery(calibration, truth, "wcs", ATOL_ORIGIN_UM, ATOL_DIRECTION_DEG)
