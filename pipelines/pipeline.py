@@ -515,6 +515,13 @@ class RunRecord:
         self.accuracy = {k: v for k, v in self.accuracy.items() if k[0] not in sensor_ids}
         self.monitoring = {k: v for k, v in self.monitoring.items() if k not in sensor_ids}
 
+    def registration_for(self, sensor_id: str, method: str) -> Registration | None:
+        """The station's registration for a method: robust's excludes a blunder datum hole."""
+        registration = self.registrations.get(sensor_id)
+        if method == "robust" and registration is not None and registration.without_blunder:
+            return registration.without_blunder
+        return registration
+
     def calibrated(self, sensor_id: str) -> bool:
         """A sensor is usable when at least one repeat succeeded for every method."""
         return all(self.results_for(sensor_id, method) for method in METHODS)

@@ -322,7 +322,7 @@ def derive_parameters(record: RunRecord, calibrated: Sequence[str]) -> None:
                 sid,
                 f"parameters ({method})",
                 lambda s=sid, m=method: sensor_parameters(  # type: ignore[misc]
-                    s, m, record.results_for(s, m), record.registrations.get(s)
+                    s, m, record.results_for(s, m), record.registration_for(s, m)
                 ),
             )
             if isinstance(params, Failure):
@@ -631,6 +631,22 @@ def library_versions() -> dict[str, str]:
     return versions
 
 
+def robust_summary(record: RunRecord, sensor_id: str) -> dict[str, Any]:
+    """What method robust did for one sensor, for run.json: outliers, characteristic, refusals."""
+    results = record.results_for(sensor_id, "robust")
+    refused = sorted(
+        {reason for r in results if r.characteristic for reason in r.characteristic.refused}
+    )
+    return {
+        "n_outliers": int(sum(r.n_outliers for r in results)),
+        "characteristic_orders": [
+            r.characteristic.order if r.characteristic else 0 for r in results
+        ],
+        "characteristic_refused": refused,
+        "messages": sorted({r.message for r in results}),
+    }
+
+
 def run_json(
     dataset: Dataset,
     record: RunRecord,
@@ -665,7 +681,14 @@ def run_json(
                 result.converged for (s, _, _), result in record.calibrations.items() if s == sid
             )
         if sid in record.registrations:
-            entry["registration_rms_um"] = float(record.registrations[sid].rms_um)
+            registration = record.registrations[sid]
+            entry["registration_rms_um"] = float(registration.rms_um)
+            if registration.hole_check is not None:
+                entry["datum_hole_check"] = registration.hole_check.message()
+                entry["datum_hole_blunder"] = registration.hole_check.blunder
+            if registration.without_blunder is not None:
+                entry["robust_registration_rms_um"] = float(registration.without_blunder.rms_um)
+        entry["robust"] = robust_summary(record, sid)
         acc = record.accuracy.get((sid, METHODS[0]))
         if acc is not None:
             entry["accuracy_source"] = acc.source

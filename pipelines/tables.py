@@ -178,7 +178,7 @@ def calibration_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
     rows: list[dict[str, object]] = []
     for (sensor_id, repeat, method), result in sorted(record.calibrations.items()):
         frames = [("cpcs", result.origin_mm, result.direction)]
-        registration = record.registrations.get(sensor_id)
+        registration = record.registration_for(sensor_id, method)
         if registration is not None:
             frames.append(
                 (

@@ -6,7 +6,7 @@ weighted least squares over the holes, and the calibrated O and t are carried in
 """
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -18,6 +18,7 @@ from pipelines.geometry.rigid import (
     fit_rigid,
     readonly_array,
 )
+from pipelines.registration.blunder import MIN_HOLES, HoleCheck, check_holes
 
 UM_PER_MM = 1000.0
 
@@ -39,6 +40,11 @@ class Registration:
     rms_um : float
         sqrt(mean(residual_norm_um²)): the RMS of the 3-D residual norms, unweighted, over the
         n holes (no correction for the 6 fitted degrees of freedom) [µm].
+    hole_check : HoleCheck or None
+        The leave-one-out datum-hole test (pipelines.registration.blunder); None with < 4 holes.
+    without_blunder : Registration or None
+        The registration without the flagged blunder hole (≥ 3 good holes left), which method
+        robust uses; None when no hole was flagged.
     """
 
     cpcs2wcs: RigidTransform
@@ -46,6 +52,8 @@ class Registration:
     residuals_um: NDArray[np.float64]
     residual_norm_um: NDArray[np.float64]
     rms_um: float
+    hole_check: "HoleCheck | None" = None
+    without_blunder: "Registration | None" = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "residuals_um", readonly_array(self.residuals_um))
@@ -119,12 +127,27 @@ def register_station(
     cpcs2wcs = fit_rigid(holes_cpcs, holes_wcs, weights=weights)
     residuals_um = (holes_wcs - cpcs2wcs.apply_points(holes_cpcs)) * UM_PER_MM
     norms_um = np.linalg.norm(residuals_um, axis=1)
+    check = without = None
+    if len(ids) >= MIN_HOLES:
+        u = None if u_mm is None else check_uncertainties(u_mm, len(ids))
+        check = check_holes(holes_cpcs, holes_wcs, hole_ids=ids, u_mm=u)
+        if check.blunder is not None:  # ≥ 3 good holes remain (MIN_HOLES − 1)
+            keep = [i for i, h in enumerate(ids) if h != check.blunder]
+            without = register_station(
+                holes_cpcs[keep],
+                holes_wcs[keep],
+                hole_ids=[ids[i] for i in keep],
+                u_mm=None if u is None else u[keep],
+            )
+            without = replace(without, hole_check=None, without_blunder=None)
     return Registration(
         cpcs2wcs=cpcs2wcs,
         hole_ids=ids,
         residuals_um=residuals_um,
         residual_norm_um=norms_um,
         rms_um=float(np.sqrt(np.mean(norms_um**2))),
+        hole_check=check,
+        without_blunder=without,
     )
 
 
