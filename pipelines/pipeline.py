@@ -141,7 +141,19 @@ def sensor_planes(
         run.select("l_mm", "m_mm", "n_mm").to_numpy(),
         pivot_mm,
     )
-    return normals, offsets, run["delta_mm"].to_numpy()
+    return normals, offsets, corrected_readings(dataset, sensor_id, run["delta_mm"].to_numpy())
+
+
+def corrected_readings(
+    dataset: Dataset, sensor_id: str, delta_mm: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Readings corrected by the sensor's vendor linearity table, δ − e(δ) [mm] (e interpolated
+    piecewise linearly, constant beyond the table's ends); unchanged without a table."""
+    table = dataset.linearity.get(sensor_id)
+    if table is None:
+        return delta_mm
+    grid_mm, error_um = table
+    return np.asarray(delta_mm - np.interp(delta_mm, grid_mm, error_um) / 1e3)
 
 
 def station_surface(dataset: Dataset, sensor_id: str) -> PlaneSurface | None:
@@ -425,7 +437,8 @@ def validation_readings(
         return None
     raw = joined.select("nx", "ny", "nz").to_numpy()
     norm = np.linalg.norm(raw, axis=1)
-    return raw / norm[:, None], joined["d_mm"].to_numpy() / norm, joined["delta_mm"].to_numpy()
+    delta = corrected_readings(dataset, sensor_id, joined["delta_mm"].to_numpy())
+    return raw / norm[:, None], joined["d_mm"].to_numpy() / norm, delta
 
 
 # --- monitoring ----------------------------------------------------------------------------------
@@ -459,7 +472,7 @@ def monitor_sensor(
             params.direction_wcs if params.direction_wcs is not None else params.direction_cpcs
         )
         time_s = stream["time_s"].to_numpy()
-        delta = stream["delta_mm"].to_numpy()
+        delta = corrected_readings(dataset, params.sensor_id, stream["delta_mm"].to_numpy())
         result = summarise_monitoring(
             time_s,
             delta,

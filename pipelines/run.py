@@ -689,6 +689,11 @@ def run_json(
             if registration.without_blunder is not None:
                 entry["robust_registration_rms_um"] = float(registration.without_blunder.rms_um)
         entry["robust"] = robust_summary(record, sid)
+        if sid in dataset.linearity:
+            entry["linearity"] = {
+                "file": dataset.linearity_file,
+                "points": int(dataset.linearity[sid][0].size),
+            }
         acc = record.accuracy.get((sid, METHODS[0]))
         if acc is not None:
             entry["accuracy_source"] = acc.source

@@ -12,7 +12,7 @@ import numpy as np
 import polars as pl
 
 from pipelines.iotools import Dataset
-from pipelines.pipeline import METHODS, RunRecord
+from pipelines.pipeline import METHODS, RunRecord, station_surface
 
 UM_PER_MM = 1e3
 PolarsType = pl.DataType | type[pl.DataType]
@@ -133,6 +133,23 @@ CHARACTERISTIC_SCHEMA = {
     "c_k": pl.Float64,
     "u_c_k": pl.Float64,
 }
+CURVE_SCHEMA = {
+    "sensor_id": pl.String,
+    "repeat": pl.Int64,
+    "method": pl.String,
+    "delta_mm": pl.Float64,
+    "error_um": pl.Float64,
+    "u_error_um": pl.Float64,
+}
+FORM_SCHEMA = {
+    "sensor_id": pl.String,
+    "u_mm": pl.Float64,
+    "v_mm": pl.Float64,
+    "height_um": pl.Float64,
+}
+LINEARITY_SCHEMA = {"sensor_id": pl.String, "delta_mm": pl.Float64, "error_um": pl.Float64}
+CURVE_POINTS = 41
+FORM_GRID = 21
 STAGES_SCHEMA = {"stage": pl.String, "start_s": pl.Float64, "end_s": pl.Float64}
 UNCERTAINTY_SCHEMA = {
     "sensor_id": pl.String,
@@ -288,6 +305,7 @@ def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame
     uncertainty: list[dict[str, object]] = []
     outliers: list[pl.DataFrame] = []
     characteristic: list[dict[str, object]] = []
+    curve: list[dict[str, object]] = []
     for (sensor_id, repeat, method), result in sorted(record.calibrations.items()):
         n = result.n_used
         if result.outlier_mask is not None and result.n_outliers:
@@ -305,6 +323,25 @@ def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame
                         "residual_um": result.residuals_um[mask],
                     },
                     schema=OUTLIERS_SCHEMA,
+                )
+            )
+        if result.characteristic is not None and result.characteristic.order:
+            low, high = float(result.delta_mm.min()), float(result.delta_mm.max())
+            grid = np.linspace(low, high, CURVE_POINTS)
+            curve.extend(
+                {
+                    "sensor_id": sensor_id,
+                    "repeat": repeat,
+                    "method": method,
+                    "delta_mm": float(d),
+                    "error_um": float(e),
+                    "u_error_um": float(u),
+                }
+                for d, e, u in zip(
+                    grid,
+                    result.characteristic.error_um(grid),
+                    result.characteristic.error_sd_um(grid),
+                    strict=True,
                 )
             )
         if result.characteristic is not None:
@@ -417,7 +454,47 @@ def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame
         "details/outliers.csv": concat(outliers, OUTLIERS_SCHEMA),
         "details/characteristic.csv": frame_of(characteristic, CHARACTERISTIC_SCHEMA),
         **design_tables(record, dataset),
+        "details/characteristic_curve.csv": frame_of(curve, CURVE_SCHEMA),
+        "details/plane_form.csv": plane_form_table(record, dataset),
+        "details/linearity.csv": frame_of(
+            [
+                {"sensor_id": sid, "delta_mm": float(d), "error_um": float(e)}
+                for sid, (grid, error) in dataset.linearity.items()
+                for d, e in zip(grid, error, strict=True)
+            ],
+            LINEARITY_SCHEMA,
+        ),
     }
+
+
+def plane_form_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
+    """The surface robust used per calibrated station, on a FORM_GRID² grid over its points."""
+    rows: list[dict[str, object]] = []
+    for sensor_id in sorted({sid for sid, _, m in record.calibrations if m == "robust"}):
+        try:
+            surface = station_surface(dataset, sensor_id)
+        except Exception:  # a station without a plane has no robust result either
+            surface = None
+        if surface is None:
+            continue
+        axis = np.linspace(-1.0, 1.0, FORM_GRID)
+        u, v = (g.ravel() for g in np.meshgrid(axis, axis, indexing="ij"))
+        points = (
+            surface.centre_mm
+            + (u * surface.scale_mm)[:, None] * surface.axes[0]
+            + (v * surface.scale_mm)[:, None] * surface.axes[1]
+        )
+        heights = surface.height_mm(points) * UM_PER_MM
+        rows.extend(
+            {
+                "sensor_id": sensor_id,
+                "u_mm": float(a * surface.scale_mm),
+                "v_mm": float(b * surface.scale_mm),
+                "height_um": float(h),
+            }
+            for a, b, h in zip(u, v, heights, strict=True)
+        )
+    return frame_of(rows, FORM_SCHEMA)
 
 
 POSE_DESIGN_SCHEMA = {

@@ -6,6 +6,7 @@ Each module exposes ``SPEC`` (a :class:`schemas._spec.TableSpec`), its dataframe
 
 from schemas import (
     datum_holes,
+    linearity,
     monitoring_distances,
     plane,
     plane_points,
@@ -31,6 +32,7 @@ TABLES: dict[str, TableSpec] = {
         validation_readings,
         monitoring_distances,
         stages,
+        linearity,
     )
 }
 

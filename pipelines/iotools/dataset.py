@@ -131,6 +131,11 @@ class Dataset:
         Why monitoring cannot be summarised (a fault in monitoring/stages.csv, stage and stream
         time types that differ, an unknown ``[monitoring] baseline_stage``); then
         :attr:`stages` is None and the calibrations go on without it.
+    linearity : dict[str, (delta_mm (k,), error_um (k,))]
+        Vendor linearity table per sensor (calibration/linearity.csv), sorted by δ; the readings
+        are corrected δ − e(δ) before every method (pipelines.pipeline.corrected_readings).
+    linearity_file : str or None
+        The table's path relative to the dataset, when given.
     plane_points : dict[str | None, array (m, 3)]
         The CMM points of calibration/plane_points.csv per station (None: shared), CPCS [mm],
         for the robust method's surface; empty when the plane came as coefficients or a cloud.
@@ -157,6 +162,10 @@ class Dataset:
     invalid_sensors: dict[str, str] = field(default_factory=dict)
     monitoring_error: str | None = None
     plane_points: dict[str | None, NDArray[np.float64]] = field(default_factory=dict)
+    linearity: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]] = field(
+        default_factory=dict
+    )
+    linearity_file: str | None = None
 
     def plane_for(self, sensor_id: str) -> Plane:
         """The calibration plane at pose 0 for one sensor's station.
@@ -517,6 +526,11 @@ def read_dataset(path: str | Path) -> Dataset:
         given = (vp_table or vr_table).relpath  # type: ignore[union-attr]
         warnings.append(f"{given} is given without its partner in validation/: no accuracy test")
 
+    linearity, linearity_file = _read_linearity(reader, sensors, listed, quarantine, warnings)
+    lin_table = reader.table("calibration/linearity")
+    if lin_table is not None:
+        named.append(lin_table)
+
     distances = stages = None
     monitoring_error: str | None = None
     time_kind: TimeKind | None = None
@@ -577,7 +591,38 @@ def read_dataset(path: str | Path) -> Dataset:
         invalid_sensors=_unregistered(invalid, named, sensors),
         monitoring_error=monitoring_error,
         plane_points=plane_points,
+        linearity=linearity,
+        linearity_file=linearity_file,
     )
+
+
+def _read_linearity(
+    reader: "_Reader",
+    sensors: dict[str, SensorSpec],
+    listed: frozenset[str],
+    quarantine: list[QuarantinedRows],
+    warnings: list[str],
+) -> tuple[dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]], str | None]:
+    """calibration/linearity.csv per sensor (δ sorted); a sensor with < 2 distinct δ is skipped
+    with a warning."""
+    table = reader.table("calibration/linearity")
+    if table is None:
+        return {}, None
+    quarantine.extend(table.quarantine)
+    warnings.extend(table.warnings)
+    frame = _check_sensor_ids(table.frame, table.relpath, sensors, listed, quarantine)
+    out: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+    for key, group in frame.group_by("sensor_id", maintain_order=True):
+        ordered = group.sort("delta_mm")
+        delta = ordered["delta_mm"].to_numpy().astype(np.float64)
+        if np.unique(delta).size < 2:
+            warnings.append(
+                f"{table.relpath}: sensor {key[0]} has fewer than 2 distinct delta_mm: its "
+                "readings are not corrected"
+            )
+            continue
+        out[str(key[0])] = (delta, ordered["error_um"].to_numpy().astype(np.float64))
+    return out, table.relpath
 
 
 def _station_points(

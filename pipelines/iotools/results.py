@@ -220,6 +220,10 @@ RESULT_TABLES: dict[str, str] = {
     "pose_design": "details/pose_design.csv",
     "validation_sensitivity": "details/validation_sensitivity.csv",
     "history": "details/history.csv",
+    "outliers": "details/outliers.csv",
+    "characteristic_curve": "details/characteristic_curve.csv",
+    "plane_form": "details/plane_form.csv",
+    "linearity": "details/linearity.csv",
 }
 
 
@@ -259,6 +263,10 @@ class ResultsFolder:
     pose_design: pl.DataFrame | None = None
     validation_sensitivity: pl.DataFrame | None = None
     history: pl.DataFrame | None = None
+    outliers: pl.DataFrame | None = None
+    characteristic_curve: pl.DataFrame | None = None
+    plane_form: pl.DataFrame | None = None
+    linearity: pl.DataFrame | None = None
     quarantine: dict[str, pl.DataFrame] = field(default_factory=dict)
     report_html: Path | None = None
     report_pdf: Path | None = None

@@ -27,6 +27,7 @@ from pipelines.reporting.sections_fit import (
     summary_section,
 )
 from pipelines.reporting.sections_monitoring import drift_section, monitoring_section
+from pipelines.reporting.sections_robust import robust_section
 from pipelines.reporting.sections_run import problems_section, report_notes, title_block
 
 HTML_NAME = "report.html"
@@ -65,6 +66,7 @@ def build_sections(facts: Facts) -> list[Section]:
         summary_section(facts),
         distribution_section(facts),
         residual_section(facts),
+        robust_section(facts),
         accuracy_section(facts),
         repeatability_section(facts),
         pose_design_section(facts),

@@ -88,7 +88,7 @@ def test_bookmarks_come_from_headings(full_pdf: PdfReader) -> None:
         "2. Reading distributions and histogram weights",
         "3. Residuals against reading",
     ]
-    assert "10. Problems" in titles
+    assert "11. Problems" in titles  # after method robust's section (4)
     nested = [
         str(getattr(child, "title", ""))
         for item in full_pdf.outline

@@ -10,6 +10,7 @@ from schemas.poses import PosesSchema
 from schemas.sensors import SensorsSchema
 
 DATASET_TABLES = {
+    "calibration/linearity",
     "sensors",
     "calibration/poses",
     "calibration/plane",
@@ -21,7 +22,7 @@ DATASET_TABLES = {
     "monitoring/distances",
     "monitoring/stages",
 }
-KNOWN_UNITS = {"mm", "deg", "s", "-", "id"}
+KNOWN_UNITS = {"mm", "deg", "s", "-", "id", "µm"}
 
 
 def test_every_dataset_table_has_a_spec() -> None:
