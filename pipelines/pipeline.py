@@ -24,9 +24,14 @@ from pipelines.accuracy import (
     holdout_errors_um,
     projection_errors_um,
     repeatability,
+    robust_holdout_errors_um,
 )
 from pipelines.calibration import CalibrationResult, Method, calibrate, pose_planes
+from pipelines.calibration.characteristic import Characteristic
+from pipelines.calibration.robust import Geometry, RobustSettings, calibrate_robust
+from pipelines.calibration.surface import PlaneSurface, fit_surface
 from pipelines.errors import MicrodispError
+from pipelines.geometry.rotation import rotation_matrices
 from pipelines.iotools import Dataset
 from pipelines.monitoring import MonitoringResult, displacements_um, summarise_statistics
 from pipelines.pipeline_uncertainty import SensorUncertainty
@@ -35,7 +40,8 @@ from pipelines.settings import DEFAULT_BINS, RunSettings
 
 log = logging.getLogger("microdisp")
 
-METHODS: tuple[Method, Method] = ("weighted", "unweighted")
+METHODS: tuple[Method, ...] = ("weighted", "unweighted", "robust")
+"""Every run fits all three side by side: the paper's two methods and robust (issue 10)."""
 
 
 @dataclass(frozen=True)
@@ -137,7 +143,47 @@ def sensor_planes(
         run.select("l_mm", "m_mm", "n_mm").to_numpy(),
         pivot_mm,
     )
-    return normals, offsets, run["delta_mm"].to_numpy()
+    return normals, offsets, corrected_readings(dataset, sensor_id, run["delta_mm"].to_numpy())
+
+
+def corrected_readings(
+    dataset: Dataset, sensor_id: str, delta_mm: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Readings corrected by the sensor's vendor linearity table, δ − e(δ) [mm] (e interpolated
+    piecewise linearly, constant beyond the table's ends); unchanged without a table."""
+    table = dataset.linearity.get(sensor_id)
+    if table is None:
+        return delta_mm
+    grid_mm, error_um = table
+    return np.asarray(delta_mm - np.interp(delta_mm, grid_mm, error_um) / 1e3)
+
+
+def station_surface(dataset: Dataset, sensor_id: str) -> PlaneSurface | None:
+    """The measured form of a station's plane from plane_points.csv; None without points."""
+    points = dataset.plane_points.get(sensor_id)
+    if points is None:
+        points = dataset.plane_points.get(None)
+    if points is None:
+        return None
+    return fit_surface(points, dataset.plane_for(sensor_id))
+
+
+def sensor_geometry(
+    dataset: Dataset, sensor_id: str, repeat: int, pivot_mm: Sequence[float]
+) -> Geometry:
+    """Poses of one calibration run (R of Eq. 6, T) and the station's surface, for robust."""
+    run = dataset.pose_runs[(sensor_id, repeat)]
+    return Geometry(
+        rotation_matrices(np.radians(run.select("alpha_deg", "beta_deg", "gamma_deg").to_numpy())),
+        run.select("l_mm", "m_mm", "n_mm").to_numpy().astype(np.float64),
+        np.asarray(pivot_mm, dtype=np.float64),
+        station_surface(dataset, sensor_id),
+    )
+
+
+def robust_settings(settings: ResolvedSettings) -> RobustSettings:
+    """The robust method's settings from the run's."""
+    return RobustSettings(max_order=settings.run.characteristic_max_order)
 
 
 class CalibrationDataError(MicrodispError, ValueError):
@@ -165,6 +211,16 @@ def calibrate_job(
         normals, offsets, delta = sensor_planes(
             dataset, job.sensor_id, job.repeat, settings.pivot_mm
         )
+        if job.method == "robust":
+            return calibrate_robust(
+                normals,
+                offsets,
+                delta,
+                range_mm=(spec.range_min_mm, spec.range_max_mm),
+                bins=settings.bins,
+                geometry=sensor_geometry(dataset, job.sensor_id, job.repeat, settings.pivot_mm),
+                settings=robust_settings(settings),
+            )
         seed = None
         if spec.nominal_origin_mm is not None and spec.nominal_direction is not None:
             seed = (spec.nominal_origin_mm, spec.nominal_direction)
@@ -236,6 +292,36 @@ class SensorParameters:
     direction_cpcs: NDArray[np.float64]
     origin_wcs_mm: NDArray[np.float64] | None
     direction_wcs: NDArray[np.float64] | None
+    characteristic: Characteristic | None = None
+
+    def true_delta_mm(self, delta_mm: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Readings corrected by the fitted characteristic (robust), else unchanged [mm]."""
+        if self.characteristic is None:
+            return delta_mm
+        return np.asarray(delta_mm + self.characteristic.correction_mm(delta_mm))
+
+
+def mean_characteristic(results: Sequence[CalibrationResult]) -> Characteristic | None:
+    """The repeats' characteristics averaged coefficient by coefficient (a lower order counts
+    as zero for the higher coefficients); covariance the mean covariance / n_repeats."""
+    fitted = [r.characteristic for r in results if r.characteristic is not None]
+    if not fitted:
+        return None
+    order = max(c.order for c in fitted)
+    coefficients = np.zeros((len(fitted), order))
+    covariance = np.zeros((order, order))
+    for row, c in zip(coefficients, fitted, strict=True):
+        row[: c.order] = c.coefficients
+        covariance[: c.order, : c.order] += c.covariance
+    refused = tuple(dict.fromkeys(reason for c in fitted for reason in c.refused))
+    return Characteristic(
+        centre_mm=fitted[0].centre_mm,
+        coefficients=coefficients.mean(axis=0),
+        covariance=covariance / len(fitted) ** 2,
+        max_order=fitted[0].max_order,
+        bic={},
+        refused=refused,
+    )
 
 
 def sensor_parameters(
@@ -252,7 +338,14 @@ def sensor_parameters(
     if registration is not None:
         origin_wcs, direction_wcs = to_wcs(rep.origin_mean_mm, rep.direction_mean, registration)
     return SensorParameters(
-        sensor_id, method, rep, rep.origin_mean_mm, rep.direction_mean, origin_wcs, direction_wcs
+        sensor_id,
+        method,
+        rep,
+        rep.origin_mean_mm,
+        rep.direction_mean,
+        origin_wcs,
+        direction_wcs,
+        mean_characteristic(results),
     )
 
 
@@ -277,7 +370,11 @@ def assess_accuracy(
         if readings is not None:
             normals, offsets, delta = readings
             errors = projection_errors_um(
-                params.origin_cpcs_mm, params.direction_cpcs, delta, normals, offsets
+                params.origin_cpcs_mm,
+                params.direction_cpcs,
+                params.true_delta_mm(delta),
+                normals,
+                offsets,
             )
             source = "validation"
         else:
@@ -288,6 +385,27 @@ def assess_accuracy(
                     dataset, params.sensor_id, repeat, settings.pivot_mm
                 )
                 inside = (delta >= spec.range_min_mm) & (delta <= spec.range_max_mm)
+                if params.method == "robust":
+                    geometry = sensor_geometry(dataset, params.sensor_id, repeat, settings.pivot_mm)
+                    parts.append(
+                        robust_holdout_errors_um(
+                            normals[inside],
+                            offsets[inside],
+                            delta[inside],
+                            Geometry(
+                                geometry.rotations[inside],
+                                geometry.translations_mm[inside],
+                                geometry.pivot_mm,
+                                geometry.surface,
+                            ),
+                            folds=settings.run.holdout_folds,
+                            seed=repeat,
+                            range_mm=(spec.range_min_mm, spec.range_max_mm),
+                            bins=settings.bins,
+                            settings=robust_settings(settings),
+                        )
+                    )
+                    continue
                 parts.append(
                     holdout_errors_um(
                         normals[inside],
@@ -322,7 +440,8 @@ def validation_readings(
         return None
     raw = joined.select("nx", "ny", "nz").to_numpy()
     norm = np.linalg.norm(raw, axis=1)
-    return raw / norm[:, None], joined["d_mm"].to_numpy() / norm, joined["delta_mm"].to_numpy()
+    delta = corrected_readings(dataset, sensor_id, joined["delta_mm"].to_numpy())
+    return raw / norm[:, None], joined["d_mm"].to_numpy() / norm, delta
 
 
 # --- monitoring ----------------------------------------------------------------------------------
@@ -359,20 +478,27 @@ def monitor_sensor(
         direction = (
             params.direction_wcs if params.direction_wcs is not None else params.direction_cpcs
         )
+        def corrected(values_mm: object) -> NDArray[np.float64]:
+            # The vendor correction δ − e(δ) is monotone (|de/dδ| ≪ 1), so it commutes with the
+            # order statistics the stream pass kept: correcting them is exact.
+            return corrected_readings(
+                dataset, params.sensor_id, np.asarray(values_mm, dtype=np.float64)
+            )
+
         medians = found.medians
         result = summarise_statistics(
             dataset.stages or (),
             direction,
             n_samples=found.n_samples.tolist(),
-            d_min_mm=found.d_min_mm.tolist(),
-            d_max_mm=found.d_max_mm.tolist(),
+            d_min_mm=corrected(found.d_min_mm).tolist(),
+            d_max_mm=corrected(found.d_max_mm).tolist(),
             settled_count=medians.settled_count[0].tolist(),
-            settled_middle_mm=medians.settled_middle_mm[0],
-            baseline_middle_mm=medians.baseline_middle_mm[0],
+            settled_middle_mm=corrected(medians.settled_middle_mm[0]),
+            baseline_middle_mm=corrected(medians.baseline_middle_mm[0]),
             baseline_stage=settings.baseline_stage,
             settled_fraction=settings.run.settled_fraction,
         )
-        delta = found.series_delta_mm
+        delta = corrected(found.series_delta_mm)
         offset_um = (delta - result.delta_ref_mm) * 1e3
         return MonitoringOutcome(
             params.sensor_id,
@@ -445,6 +571,13 @@ class RunRecord:
         """Self-diagnosis and uncertainty warnings of one sensor (status ok-with-warnings)."""
         found = self.uncertainty.get(sensor_id)
         return list(found.warnings) if found is not None else []
+
+    def registration_for(self, sensor_id: str, method: str) -> Registration | None:
+        """The station's registration for a method: robust's excludes a blunder datum hole."""
+        registration = self.registrations.get(sensor_id)
+        if method == "robust" and registration is not None and registration.without_blunder:
+            return registration.without_blunder
+        return registration
 
     def calibrated(self, sensor_id: str) -> bool:
         """A sensor is usable when at least one repeat succeeded for every method."""

@@ -13,7 +13,7 @@ import polars as pl
 from numpy.typing import NDArray
 
 from pipelines.iotools import Dataset
-from pipelines.pipeline import METHODS, RunRecord
+from pipelines.pipeline import METHODS, RunRecord, station_surface
 from pipelines.uncertainty.budget import Budget, direction_u_deg, origin_u_um
 
 UM_PER_MM = 1e3
@@ -40,6 +40,7 @@ CALIBRATION_SCHEMA = {
     "u_o_y_um": pl.Float64,
     "u_o_z_um": pl.Float64,
     "u_t_deg": pl.Float64,
+    "n_outliers": pl.Int64,
 }
 ACCURACY_SCHEMA = {
     "sensor_id": pl.String,
@@ -127,6 +128,40 @@ SERIES_SCHEMA = {
     "dy_um": pl.Float64,
     "dz_um": pl.Float64,
 }
+OUTLIERS_SCHEMA = {
+    "sensor_id": pl.String,
+    "repeat": pl.Int64,
+    "method": pl.String,
+    "sample": pl.Int64,
+    "delta_mm": pl.Float64,
+    "residual_um": pl.Float64,
+}
+CHARACTERISTIC_SCHEMA = {
+    "sensor_id": pl.String,
+    "repeat": pl.Int64,
+    "method": pl.String,
+    "centre_mm": pl.Float64,
+    "k": pl.Int64,
+    "c_k": pl.Float64,
+    "u_c_k": pl.Float64,
+}
+CURVE_SCHEMA = {
+    "sensor_id": pl.String,
+    "repeat": pl.Int64,
+    "method": pl.String,
+    "delta_mm": pl.Float64,
+    "error_um": pl.Float64,
+    "u_error_um": pl.Float64,
+}
+FORM_SCHEMA = {
+    "sensor_id": pl.String,
+    "u_mm": pl.Float64,
+    "v_mm": pl.Float64,
+    "height_um": pl.Float64,
+}
+LINEARITY_SCHEMA = {"sensor_id": pl.String, "delta_mm": pl.Float64, "error_um": pl.Float64}
+CURVE_POINTS = 41
+FORM_GRID = 21
 STAGES_SCHEMA = {"stage": pl.String, "start_s": pl.Float64, "end_s": pl.Float64}
 UNCERTAINTY_SCHEMA = {
     "sensor_id": pl.String,
@@ -218,7 +253,7 @@ def calibration_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
                 budgets.cpcs.covariance if budgets is not None else None,
             )
         ]
-        registration = record.registrations.get(sensor_id)
+        registration = record.registration_for(sensor_id, method)
         if registration is not None:
             frames.append(
                 (
@@ -250,6 +285,7 @@ def calibration_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
                     "iterations": result.iterations,
                     "converged": result.converged,
                     **u_columns(covariance),
+                    "n_outliers": result.n_outliers,
                 }
             )
     return frame_of(rows, CALIBRATION_SCHEMA)
@@ -338,8 +374,61 @@ def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame
     samples: list[pl.DataFrame] = []
     bins: list[dict[str, object]] = []
     uncertainty: list[dict[str, object]] = []
+    outliers: list[pl.DataFrame] = []
+    characteristic: list[dict[str, object]] = []
+    curve: list[dict[str, object]] = []
     for (sensor_id, repeat, method), result in sorted(record.calibrations.items()):
         n = result.n_used
+        if result.outlier_mask is not None and result.n_outliers:
+            mask = np.asarray(result.outlier_mask)
+            outliers.append(
+                pl.DataFrame(
+                    {
+                        "sensor_id": [sensor_id] * int(mask.sum()),
+                        "repeat": np.full(int(mask.sum()), repeat, dtype=np.int64),
+                        "method": [method] * int(mask.sum()),
+                        "sample": sample_keys(dataset, sensor_id, repeat, result.n_samples)[
+                            fitted_index(dataset, sensor_id, repeat, result)
+                        ][mask],
+                        "delta_mm": result.delta_mm[mask],
+                        "residual_um": result.residuals_um[mask],
+                    },
+                    schema=OUTLIERS_SCHEMA,
+                )
+            )
+        if result.characteristic is not None and result.characteristic.order:
+            low, high = float(result.delta_mm.min()), float(result.delta_mm.max())
+            grid = np.linspace(low, high, CURVE_POINTS)
+            curve.extend(
+                {
+                    "sensor_id": sensor_id,
+                    "repeat": repeat,
+                    "method": method,
+                    "delta_mm": float(d),
+                    "error_um": float(e),
+                    "u_error_um": float(u),
+                }
+                for d, e, u in zip(
+                    grid,
+                    result.characteristic.error_um(grid),
+                    result.characteristic.error_sd_um(grid),
+                    strict=True,
+                )
+            )
+        if result.characteristic is not None:
+            c = result.characteristic
+            characteristic.extend(
+                {
+                    "sensor_id": sensor_id,
+                    "repeat": repeat,
+                    "method": method,
+                    "centre_mm": c.centre_mm,
+                    "k": k + 1,
+                    "c_k": float(c.coefficients[k]),
+                    "u_c_k": float(c.sd_coefficients[k]),
+                }
+                for k in range(c.order)
+            )
         samples.append(
             pl.DataFrame(
                 {
@@ -433,10 +522,52 @@ def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame
         "details/monitoring_series.parquet": concat(series, SERIES_SCHEMA),
         "details/stages.csv": frame_of(stages, STAGES_SCHEMA),
         "details/uncertainty.csv": frame_of(uncertainty, UNCERTAINTY_SCHEMA),
+        "details/outliers.csv": concat(outliers, OUTLIERS_SCHEMA),
+        "details/characteristic.csv": frame_of(characteristic, CHARACTERISTIC_SCHEMA),
         **design_tables(record, dataset),
         "details/uncertainty_budget.csv": budget_table(record),
         "details/diagnosis.csv": diagnosis_table(record),
+        "details/characteristic_curve.csv": frame_of(curve, CURVE_SCHEMA),
+        "details/plane_form.csv": plane_form_table(record, dataset),
+        "details/linearity.csv": frame_of(
+            [
+                {"sensor_id": sid, "delta_mm": float(d), "error_um": float(e)}
+                for sid, (grid, error) in dataset.linearity.items()
+                for d, e in zip(grid, error, strict=True)
+            ],
+            LINEARITY_SCHEMA,
+        ),
     }
+
+
+def plane_form_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
+    """The surface robust used per calibrated station, on a FORM_GRID² grid over its points."""
+    rows: list[dict[str, object]] = []
+    for sensor_id in sorted({sid for sid, _, m in record.calibrations if m == "robust"}):
+        try:
+            surface = station_surface(dataset, sensor_id)
+        except Exception:  # a station without a plane has no robust result either
+            surface = None
+        if surface is None:
+            continue
+        axis = np.linspace(-1.0, 1.0, FORM_GRID)
+        u, v = (g.ravel() for g in np.meshgrid(axis, axis, indexing="ij"))
+        points = (
+            surface.centre_mm
+            + (u * surface.scale_mm)[:, None] * surface.axes[0]
+            + (v * surface.scale_mm)[:, None] * surface.axes[1]
+        )
+        heights = surface.height_mm(points) * UM_PER_MM
+        rows.extend(
+            {
+                "sensor_id": sensor_id,
+                "u_mm": float(a * surface.scale_mm),
+                "v_mm": float(b * surface.scale_mm),
+                "height_um": float(h),
+            }
+            for a, b, h in zip(u, v, heights, strict=True)
+        )
+    return frame_of(rows, FORM_SCHEMA)
 
 
 POSE_DESIGN_SCHEMA = {
@@ -550,6 +681,26 @@ def diagnosis_table(record: RunRecord) -> pl.DataFrame:
                 }
             )
     return frame_of(rows, DIAGNOSIS_SCHEMA)
+def sample_keys(
+    dataset: Dataset, sensor_id: str, repeat: int, n_samples: int
+) -> np.ndarray[tuple[int], np.dtype[np.int64]]:
+    """The ``sample`` numbers of one run in fitting order (row order of Dataset.pose_runs)."""
+    run = dataset.pose_runs.get((sensor_id, repeat))
+    if run is None or run.height != n_samples:
+        return np.arange(n_samples, dtype=np.int64)
+    return run["sample"].to_numpy().astype(np.int64)
+
+
+def fitted_index(
+    dataset: Dataset, sensor_id: str, repeat: int, result: object
+) -> np.ndarray[tuple[int], np.dtype[np.bool_]]:
+    """Which of a run's samples were fitted (inside the sensor's window, as calibrate filters)."""
+    spec = dataset.sensors[sensor_id]
+    run = dataset.pose_runs.get((sensor_id, repeat))
+    if run is None:
+        return np.ones(0, dtype=bool)
+    delta = run["delta_mm"].to_numpy()
+    return np.asarray((delta >= spec.range_min_mm) & (delta <= spec.range_max_mm))
 
 
 def concat(frames: list[pl.DataFrame], schema: Mapping[str, PolarsType]) -> pl.DataFrame:

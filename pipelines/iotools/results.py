@@ -222,6 +222,10 @@ RESULT_TABLES: dict[str, str] = {
     "uncertainty_budget": "details/uncertainty_budget.csv",
     "diagnosis": "details/diagnosis.csv",
     "history": "details/history.csv",
+    "outliers": "details/outliers.csv",
+    "characteristic_curve": "details/characteristic_curve.csv",
+    "plane_form": "details/plane_form.csv",
+    "linearity": "details/linearity.csv",
 }
 
 
@@ -263,6 +267,10 @@ class ResultsFolder:
     uncertainty_budget: pl.DataFrame | None = None
     diagnosis: pl.DataFrame | None = None
     history: pl.DataFrame | None = None
+    outliers: pl.DataFrame | None = None
+    characteristic_curve: pl.DataFrame | None = None
+    plane_form: pl.DataFrame | None = None
+    linearity: pl.DataFrame | None = None
     quarantine: dict[str, pl.DataFrame] = field(default_factory=dict)
     report_html: Path | None = None
     report_pdf: Path | None = None

@@ -6,7 +6,7 @@ weighted least squares over the holes, and the calibrated O and t are carried in
 """
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -18,6 +18,7 @@ from pipelines.geometry.rigid import (
     fit_rigid,
     readonly_array,
 )
+from pipelines.registration.blunder import MIN_HOLES, HoleCheck, check_holes
 from pipelines.registration.uncertainty import (
     LayoutCondition,
     check_layout,
@@ -54,6 +55,11 @@ class Registration:
         How well the hole layout determines the rotation (condition number, weak axis).
     u_source : str
         Where the hole variances came from: "u_mm", "residuals" or "none".
+    hole_check : HoleCheck or None
+        The leave-one-out datum-hole test (pipelines.registration.blunder); None with < 4 holes.
+    without_blunder : Registration or None
+        The registration without the flagged blunder hole (≥ 3 good holes left), which method
+        robust uses; None when no hole was flagged.
     """
 
     cpcs2wcs: RigidTransform
@@ -64,6 +70,8 @@ class Registration:
     covariance: NDArray[np.float64] | None = None
     layout: LayoutCondition | None = None
     u_source: str = "none"
+    hole_check: "HoleCheck | None" = None
+    without_blunder: "Registration | None" = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "residuals_um", readonly_array(self.residuals_um))
@@ -157,6 +165,20 @@ def register_station(
     covariance = None
     if variances is not None and np.all(variances > 0):
         covariance = registration_covariance(holes_cpcs, cpcs2wcs, variances)
+    check = without = None
+    if len(ids) >= MIN_HOLES:
+        u = None if u_mm is None else check_uncertainties(u_mm, len(ids))
+        check = check_holes(holes_cpcs, holes_wcs, hole_ids=ids, u_mm=u)
+        if check.blunder is not None:  # ≥ 3 good holes remain (MIN_HOLES − 1)
+            keep = [i for i, h in enumerate(ids) if h != check.blunder]
+            without = register_station(
+                holes_cpcs[keep],
+                holes_wcs[keep],
+                hole_ids=[ids[i] for i in keep],
+                u_mm=None if u is None else u[keep],
+                u_cpcs_mm=u_cpcs_mm,
+            )
+            without = replace(without, hole_check=None, without_blunder=None)
     return Registration(
         cpcs2wcs=cpcs2wcs,
         hole_ids=ids,
@@ -166,6 +188,8 @@ def register_station(
         covariance=covariance,
         layout=layout,
         u_source=source,
+        hole_check=check,
+        without_blunder=without,
     )
 
 

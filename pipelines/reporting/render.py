@@ -30,6 +30,7 @@ from pipelines.reporting.sections_fit import (
     summary_section,
 )
 from pipelines.reporting.sections_monitoring import drift_section, monitoring_section
+from pipelines.reporting.sections_robust import robust_section
 from pipelines.reporting.sections_run import problems_section, report_notes, title_block
 from pipelines.reporting.sections_uncertainty import uncertainty_section
 
@@ -67,6 +68,7 @@ def _environment() -> Environment:
 FIGURE_SECTIONS: tuple[Callable[[Facts], Section | None], ...] = (
     distribution_section,
     residual_section,
+    robust_section,
     accuracy_section,
     monitoring_section,
     drift_section,
@@ -99,6 +101,7 @@ def build_sections(facts: Facts, *, workers: int | None = None) -> list[Section]
         summary_section,
         distribution_section,
         residual_section,
+        robust_section,
         accuracy_section,
         repeatability_section,
         pose_design_section,
