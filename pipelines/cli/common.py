@@ -177,8 +177,9 @@ def print_outcome(outcome: Any) -> None:
         else:
             reason = reasons.get(sensor_id, "")
             print(f"  {name:<12} {status:<7} {reason}".rstrip(), file=out)
-        if calibrated and notes.get(sensor_id):
-            print(f"  {'':<12} {notes[sensor_id]}", file=out)
+    for sensor_id, note in notes.items():  # verdicts (ISO 14253-1) and warnings, after the table
+        if outcome.sensor_status.get(sensor_id) in ("ok", "ok-with-warnings"):
+            print(f"  {_printable(sensor_id):<12} {note}", file=out)
     print(f"results: {outcome.results_dir}", file=out)
 
 
