@@ -1,6 +1,6 @@
 """A robust check of a station's datum holes: leave-one-out residuals and a normalised test.
 
-For each hole i the rigid transform is fitted to the other holes (METHOD.md §5, weights 1/u²),
+For each hole i the rigid transform is fitted to the other holes (docs/method.md, weights 1/u²),
 and the hole's leave-one-out residual r_i = x_i^W − (R_w x_i^CP + T_w) is tested by
 
     T_i = ‖r_i‖² / (u_i² (1 + 2/(n − 1)))  ~  χ²₃  for a good hole,
