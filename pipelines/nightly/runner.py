@@ -161,11 +161,11 @@ def default_process() -> ProcessFn:
     twice. (``pipelines.flows.nightly`` supplies the Prefect flow instead; this package never
     imports the flows or the CLI: tests/test_layering.py.)
     """
-    run = importlib.import_module("pipelines.run")  # lazily: polars and the pipeline
 
     def process_without_report(
         dataset_dir: Path, out_dir: Path, *, settings: Any = None
     ) -> Outcome:
+        run = importlib.import_module("pipelines.run")  # on the first call: polars, the pipeline
         outcome: Outcome = run.run_dataset(
             Path(dataset_dir),
             Path(out_dir),
