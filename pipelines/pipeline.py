@@ -478,6 +478,7 @@ def monitor_sensor(
         direction = (
             params.direction_wcs if params.direction_wcs is not None else params.direction_cpcs
         )
+
         def corrected(values_mm: object) -> NDArray[np.float64]:
             # The vendor correction δ − e(δ) is monotone (|de/dδ| ≪ 1), so it commutes with the
             # order statistics the stream pass kept: correcting them is exact.

@@ -558,9 +558,7 @@ def monitoring(run: Run, record: RunRecord) -> None:
                 record.fail(outcome)
 
 
-def decide(
-    dataset: Dataset, record: RunRecord, monitoring_error: str | None = None
-) -> Verdict:
+def decide(dataset: Dataset, record: RunRecord, monitoring_error: str | None = None) -> Verdict:
     """Each sensor's status and the exit code; withdraws failed sensors' results from the tables.
 
     A failed sensor's results are absent from the tables (dataset.md); a valid CPCS calibration

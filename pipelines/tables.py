@@ -681,6 +681,8 @@ def diagnosis_table(record: RunRecord) -> pl.DataFrame:
                 }
             )
     return frame_of(rows, DIAGNOSIS_SCHEMA)
+
+
 def sample_keys(
     dataset: Dataset, sensor_id: str, repeat: int, n_samples: int
 ) -> np.ndarray[tuple[int], np.dtype[np.int64]]:

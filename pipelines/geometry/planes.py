@@ -71,8 +71,10 @@ def transport_plane(
     translations = np.asarray(translations_mm, dtype=np.float64).reshape(-1, 3)
     pivot = np.asarray(pivot_mm, dtype=np.float64).reshape(3)
     normals = rotations @ plane0.normal  # n_i = R n_0
-    offsets = plane0.offset_mm + plane0.normal @ pivot - np.einsum(
-        "ij,ij->i", normals, pivot + translations
+    offsets = (
+        plane0.offset_mm
+        + plane0.normal @ pivot
+        - np.einsum("ij,ij->i", normals, pivot + translations)
     )  # d_i = d_0 + n_0·c − n_i·(c + T)
     return normals, offsets
 
@@ -100,9 +102,7 @@ def fit_plane(points_mm: ArrayLike) -> Plane:
             f"(first: point {first}, {points[first].tolist()})"
         )
     if points.shape[0] < 3:
-        raise DegenerateGeometryError(
-            f"a plane needs at least 3 points, got {points.shape[0]}"
-        )
+        raise DegenerateGeometryError(f"a plane needs at least 3 points, got {points.shape[0]}")
     centroid = points.mean(axis=0)
     _, singular, vt = np.linalg.svd(points - centroid, full_matrices=False)
     scale = max(float(singular[0]), 1e-300)

@@ -12,6 +12,11 @@ from pipelines.monitoring.stages import (
     summarise_statistics,
 )
 
-__all__ = ["MonitoringResult", "Stage", "StageSummary", "displacements_um", "summarise_monitoring",
+__all__ = [
+    "MonitoringResult",
+    "Stage",
+    "StageSummary",
+    "displacements_um",
+    "summarise_monitoring",
     "summarise_statistics",
 ]

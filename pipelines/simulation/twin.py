@@ -298,9 +298,7 @@ def _station_form(
     return make_plane_form(rng, scenario.errors.plane_form_um, spot, (e1, e2), PLANE_PATCH_HALF_MM)
 
 
-def _plane_patch(
-    plane: Plane, sensor: SensorTruth, flatness: SurfaceError
-) -> NDArray[np.float64]:
+def _plane_patch(plane: Plane, sensor: SensorTruth, flatness: SurfaceError) -> NDArray[np.float64]:
     """True points of the real surface probed by the CMM at pose 0, shape (m, 3) [mm]."""
     spot, e1, e2 = _patch_frame(plane, sensor)
     grid = np.linspace(-PLANE_PATCH_HALF_MM, PLANE_PATCH_HALF_MM, PLANE_PATCH_POINTS)

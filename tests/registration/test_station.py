@@ -82,9 +82,7 @@ def test_noise_free_registration_is_exact() -> None:
     origin_wcs, direction_wcs = to_wcs(ORIGIN_CPCS_MM, DIRECTION_CPCS, registration)
     expected_origin = truth.rotation @ ORIGIN_CPCS_MM + truth.translation_mm  # O^W = R O + T
     expected_direction = truth.rotation @ DIRECTION_CPCS  # t^W = R t
-    np.testing.assert_allclose(
-        (origin_wcs - expected_origin) * 1000.0, 0.0, atol=ATOL_EXACT_UM
-    )
+    np.testing.assert_allclose((origin_wcs - expected_origin) * 1000.0, 0.0, atol=ATOL_EXACT_UM)
     np.testing.assert_allclose(direction_wcs, expected_direction, atol=ATOL_DIRECTION)
     assert np.linalg.norm(direction_wcs) == pytest.approx(1.0, abs=1e-14)
     # The measured point moves with the frame: O^W + δ t^W is the image of O^CP + δ t^CP.
