@@ -216,6 +216,11 @@ MC_COLUMNS = (
 )
 
 
+#: Methods the Monte Carlo refits: the paper's two. Method robust (its characteristic, IRLS and
+#: surface) is not re-simulated yet; its uncertainty is the linearised one only.
+MC_METHODS = ("weighted", "unweighted")
+
+
 def monte_carlo_rows(
     dataset: Dataset,
     settings: object,
@@ -249,7 +254,7 @@ def monte_carlo_rows(
         if isinstance(registration, Failure):
             registration = None
         holes = _hole_model(dataset, sid, registration, inputs) if registration else None
-        for method in METHODS:
+        for method in (m for m in METHODS if m in MC_METHODS):
             result = calibrate_job(dataset, CalibrationJob(sid, repeat, method), settings)
             if isinstance(result, Failure):
                 continue
