@@ -51,32 +51,32 @@ def fail(message: str) -> int:
     return 1
 
 
+def _by_rule[V](
+    text: str, convert: Callable[[str], V], problem_of: Callable[[object], str | None]
+) -> V:
+    """Convert a CLI value and check it with the manifest's own rule (one message for both)."""
+    try:
+        value: object = convert(text)
+    except ValueError:
+        value = text
+    problem = problem_of(value)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(problem)
+    return convert(text)
+
+
 def bins_arg(text: str) -> int:
     """``--bins``: a whole number from 1 to MAX_BINS (the manifest's rule)."""
     from pipelines.settings import bins_problem
 
-    try:
-        value: object = int(text)
-    except ValueError:
-        value = text
-    problem = bins_problem(value)
-    if problem is not None:
-        raise argparse.ArgumentTypeError(problem)
-    return int(text)
+    return _by_rule(text, int, bins_problem)
 
 
 def epsilon_arg(text: str) -> float:
     """``--epsilon-mm``: a finite number ≥ 0 [mm] (the manifest's rule)."""
     from pipelines.settings import epsilon_problem
 
-    try:
-        value: object = float(text)
-    except ValueError:
-        value = text
-    problem = epsilon_problem(value)
-    if problem is not None:
-        raise argparse.ArgumentTypeError(problem)
-    return float(text)
+    return _by_rule(text, float, epsilon_problem)
 
 
 def positive_um_arg(text: str) -> float:
