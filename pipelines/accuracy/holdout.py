@@ -78,15 +78,9 @@ def holdout_errors_um(
             "normals, offsets_mm and delta_mm must have shapes (n, 3), (n,), (n,), got "
             f"{normal_array.shape}, {offsets.shape}, {delta.shape}"
         )
-    low_mm, high_mm = calibrate_kwargs.get("range_mm", (-math.inf, math.inf))
-    inside = np.flatnonzero((delta >= low_mm) & (delta <= high_mm))
-    if inside.size < folds:
-        raise ValueError(
-            f"{folds}-fold hold-out needs at least {folds} samples inside the range, "
-            f"got {inside.size}"
-        )
-    fold_of = np.full(delta.size, -1)
-    fold_of[np.random.default_rng(seed).permutation(inside)] = np.arange(inside.size) % folds
+    fold_of = fold_labels(
+        delta, calibrate_kwargs.get("range_mm", (-math.inf, math.inf)), folds, seed
+    )
 
     errors_um = np.full(delta.size, math.nan)
     for fold in range(folds):  # one fit per fold; the samples themselves are vectorised
@@ -106,6 +100,30 @@ def holdout_errors_um(
     return errors_um
 
 
+def fold_labels(
+    delta_mm: NDArray[np.float64], range_mm: tuple[float, float], folds: int, seed: int
+) -> NDArray[np.int64]:
+    """Fold of each sample, shape (n,): the in-range samples shuffled by ``default_rng(seed)``
+    and dealt round-robin into ``folds`` folds; −1 for samples outside ``range_mm`` (bounds
+    included, as in ``calibrate``).
+
+    Raises
+    ------
+    ValueError
+        Fewer in-range samples than folds.
+    """
+    low_mm, high_mm = range_mm
+    inside = np.flatnonzero((delta_mm >= low_mm) & (delta_mm <= high_mm))
+    if inside.size < folds:
+        raise ValueError(
+            f"{folds}-fold hold-out needs at least {folds} samples inside the range, "
+            f"got {inside.size}"
+        )
+    fold_of = np.full(delta_mm.size, -1, dtype=np.int64)
+    fold_of[np.random.default_rng(seed).permutation(inside)] = np.arange(inside.size) % folds
+    return fold_of
+
+
 def robust_holdout_errors_um(
     normals: NDArray[np.float64],
     offsets_mm: NDArray[np.float64],
@@ -121,12 +139,9 @@ def robust_holdout_errors_um(
     """:func:`holdout_errors_um` for method robust: the same folds; each held-out sample's error
     is its residual of the robust model (characteristic-corrected reading, measured surface) [µm].
     """
-    low_mm, high_mm = range_mm
-    inside = np.flatnonzero((delta_mm >= low_mm) & (delta_mm <= high_mm))
-    if folds < 2 or inside.size < folds:
+    if folds < 2:
         raise ValueError(f"{folds}-fold hold-out needs at least {folds} samples inside the range")
-    fold_of = np.full(delta_mm.size, -1)
-    fold_of[np.random.default_rng(seed).permutation(inside)] = np.arange(inside.size) % folds
+    fold_of = fold_labels(delta_mm, range_mm, folds, seed)
     errors_um = np.full(delta_mm.size, math.nan)
     for fold in range(folds):
         test = fold_of == fold
