@@ -34,7 +34,7 @@ from pipelines.errors import MicrodispError
 from pipelines.geometry.rotation import rotation_matrices
 from pipelines.iotools import Dataset
 from pipelines.monitoring import MonitoringResult, displacements_um, summarise_statistics
-from pipelines.pipeline_uncertainty import SensorUncertainty
+from pipelines.pipeline_uncertainty import SensorUncertainty, registration_of
 from pipelines.registration import Registration, register_station, to_wcs
 from pipelines.settings import DEFAULT_BINS, RunSettings
 
@@ -575,10 +575,7 @@ class RunRecord:
 
     def registration_for(self, sensor_id: str, method: str) -> Registration | None:
         """The station's registration for a method: robust's excludes a blunder datum hole."""
-        registration = self.registrations.get(sensor_id)
-        if method == "robust" and registration is not None and registration.without_blunder:
-            return registration.without_blunder
-        return registration
+        return registration_of(self.registrations.get(sensor_id), method)
 
     def calibrated(self, sensor_id: str) -> bool:
         """A sensor is usable when at least one repeat succeeded for every method."""

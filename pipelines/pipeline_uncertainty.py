@@ -94,6 +94,14 @@ def run_geometry(
     return geometry, tilt
 
 
+def registration_of(registration: Registration | None, method: str) -> Registration | None:
+    """The registration a method's WCS result is carried with: robust's leaves out a datum
+    hole flagged as a blunder (docs/robust.md), the paper's methods use every hole."""
+    if method == "robust" and registration is not None and registration.without_blunder:
+        return registration.without_blunder
+    return registration
+
+
 def sensor_uncertainty(
     dataset: Dataset,
     sensor_id: str,
@@ -102,7 +110,10 @@ def sensor_uncertainty(
     pivot_mm: Sequence[float],
     inputs: TypeBInputs,
 ) -> SensorUncertainty:
-    """Budgets, mean budgets, repeat consistency and diagnosis of one sensor's calibrations."""
+    """Budgets, mean budgets, repeat consistency and diagnosis of one sensor's calibrations.
+
+    Each method's WCS budget uses the registration that method's WCS result uses: robust's
+    leaves out a datum hole flagged as a blunder (:func:`registration_of`)."""
     runs: dict[tuple[int, str], RunUncertainty] = {}
     warnings: list[str] = []
     geometries: dict[int, tuple[RunGeometry, NDArray[np.float64]]] = {}
@@ -112,13 +123,10 @@ def sensor_uncertainty(
         geometry, tilt = geometries[repeat]
         cpcs = run_budget(result, geometry, inputs)
         wcs = None
-        if registration is not None:
+        station = registration_of(registration, method)
+        if station is not None:
             wcs = wcs_budget(
-                cpcs,
-                result.origin_mm,
-                result.direction,
-                registration.cpcs2wcs,
-                registration.covariance,
+                cpcs, result.origin_mm, result.direction, station.cpcs2wcs, station.covariance
             )
         diagnosis = diagnose_fit(result.residuals_um, result.delta_mm, tilt)
         runs[(repeat, method)] = RunUncertainty(cpcs, wcs, diagnosis)
@@ -135,13 +143,14 @@ def sensor_uncertainty(
         directions = np.array([r.direction for r in chosen])
         mean_t = directions.mean(axis=0)
         mean_t /= np.linalg.norm(mean_t)
-        if registration is not None:
+        station = registration_of(registration, method)
+        if station is not None:
             mean_wcs[method] = wcs_budget(
                 mean_cpcs[method],
                 origins.mean(axis=0),
                 mean_t,
-                registration.cpcs2wcs,
-                registration.covariance,
+                station.cpcs2wcs,
+                station.covariance,
             )
         test = repeat_consistency(origins, directions, budgets)
         consistency[method] = test
