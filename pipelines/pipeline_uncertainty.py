@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -36,6 +36,7 @@ from pipelines.uncertainty.diagnosis import (
     diagnose_fit,
     scatter_warning,
 )
+from pipelines.uncertainty.plane_fit import PlaneFitUncertainty, plane_fit_uncertainty
 
 if TYPE_CHECKING:
     from pipelines.uncertainty.montecarlo import HoleModel
@@ -91,7 +92,31 @@ def run_geometry(
         pivot_mm=np.asarray(pivot_mm, dtype=np.float64),
         reading_window_mm=spec.range_mm,
     )
+    from_points = plane_points_uncertainty(dataset, sensor_id)
+    if from_points is not None:
+        geometry = replace(
+            geometry,
+            plane_tilt_covariance_rad2=from_points.tilt_covariance_rad2,
+            plane_offset_sd_mm=from_points.offset_sd_mm,
+            plane_reference_mm=from_points.centroid_mm,
+        )
     return geometry, tilt
+
+
+def plane_points_uncertainty(dataset: Dataset, sensor_id: str) -> PlaneFitUncertainty | None:
+    """The calibration plane's uncertainty from its CMM points (calibration/plane_points.csv)
+    and the declared per-point u ``cmm_point_um``, through the plane fit
+    (pipelines.uncertainty.plane_fit); None when the plane did not come from points, when
+    ``cmm_point_um`` is not declared, or when ``plane_normal_urad`` or ``plane_offset_um`` is
+    declared (a stated plane uncertainty wins over the one derived from points)."""
+    declared = dataset.manifest.uncertainty
+    u_point_um = float(declared.get("cmm_point_um", 0.0))
+    if u_point_um <= 0 or {"plane_normal_urad", "plane_offset_um"} & set(declared):
+        return None
+    points = dataset.plane_points.get(sensor_id, dataset.plane_points.get(None))
+    if points is None or points.shape[0] < 3:
+        return None
+    return plane_fit_uncertainty(points, dataset.plane_for(sensor_id).normal, u_point_um * 1e-3)
 
 
 def registration_of(registration: Registration | None, method: str) -> Registration | None:

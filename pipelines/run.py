@@ -57,6 +57,7 @@ from pipelines.pipeline import (
 from pipelines.pipeline_uncertainty import (
     COVERAGE_K,
     SensorUncertainty,
+    plane_points_uncertainty,
     prediction_u_um,
     sensor_uncertainty,
     type_b_inputs,
@@ -975,11 +976,24 @@ def run_json(
 def uncertainty_json(dataset: Dataset) -> dict[str, Any]:
     """run.json ``uncertainty``: k, the Type B inputs used and their sources, what is modelled."""
     inputs = type_b_inputs(dataset)
+    from_points = {}
+    for sid in sorted(dataset.sensors):
+        try:
+            found = plane_points_uncertainty(dataset, sid)
+        except (InputError, ValueError):  # no usable plane: the sensor fails and says why
+            continue
+        if found is not None:
+            from_points[sid] = {
+                "tilt_urad": [round(float(u), 6) for u in found.tilt_sd_urad()],
+                "offset_um": round(found.offset_sd_mm * 1e3, 6),
+                "n_points": found.n_points,
+            }
     return {
         "k": COVERAGE_K,
         "u_columns": "standard uncertainties (k = 1); U = k u in the report and the verdicts",
         "inputs": inputs.declared(),
         "input_sources": dict(inputs.sources),
+        "plane_from_points": from_points,
         "tracker_u": "tracker/datum_holes.csv u_mm (or the registration residuals without it)",
         "modelled": dict(SOURCES),
         "not_modelled": list(NOT_MODELLED),

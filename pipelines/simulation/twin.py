@@ -736,7 +736,8 @@ def declared_uncertainty(scenario: Scenario) -> dict[str, float]:
     σ/√Σ u_k² per tilt axis for the 5 × 5 grid of ±50 mm), the sensor's non-linearity bound and
     the plane's flatness (peak to valley: the flatness PV plus twice the peak of the plane form).
     Sensor noise is Type A (the fit's residuals); the tracker's u is in its file. Zero entries
-    are not written.
+    are not written. A dataset that delivers the raw CMM points (plane_format "points") declares
+    no plane u: the run derives it from the points and cmm_point_um.
     """
     errors = scenario.errors
     grid = np.linspace(-PLANE_PATCH_HALF_MM, PLANE_PATCH_HALF_MM, PLANE_PATCH_POINTS)
@@ -751,6 +752,8 @@ def declared_uncertainty(scenario: Scenario) -> dict[str, float]:
         "linearity_um": errors.nonlinearity_um,
         "plane_form_um": errors.flatness_pv_um + 2.0 * errors.plane_form_um,
     }
+    if scenario.plane_format == "points":
+        del values["plane_normal_urad"], values["plane_offset_um"]
     return {key: round(float(value), 6) for key, value in values.items() if value > 0}
 
 

@@ -118,6 +118,17 @@ def simulate_trials(
     spot = origin + float(np.median(result.delta_mm)) * direction
     spot = spot - plane.signed_distance_mm(spot[np.newaxis])[0] * plane.normal
     basis = tangent_basis(plane.normal)
+    # The plane's tilts and offset: from its CMM points when the geometry carries them (about
+    # their centroid), else the declared u per tilt axis and along the normal (at the spot).
+    tilt_root = np.eye(2) * inputs.plane_normal_urad * 1e-6
+    offset_sd, about = inputs.plane_offset_um * 1e-3, spot
+    if geometry.plane_tilt_covariance_rad2 is not None:
+        tilt_root = np.linalg.cholesky(np.asarray(geometry.plane_tilt_covariance_rad2))
+    if geometry.plane_offset_sd_mm is not None:
+        offset_sd = geometry.plane_offset_sd_mm
+    if geometry.plane_reference_mm is not None:
+        about = np.asarray(geometry.plane_reference_mm, dtype=np.float64)
+        about = about - plane.signed_distance_mm(about[np.newaxis])[0] * plane.normal
     low, high = geometry.reading_window_mm
     mid, half = 0.5 * (low + high), 0.5 * (high - low)
     method = result.method
@@ -134,11 +145,11 @@ def simulate_trials(
         actual_moves = (
             moves + rng.normal(0.0, inputs.hexapod_translation_um * 1e-3, (n_poses, 3))[pose_index]
         )
-        tilt = rng.normal(0.0, inputs.plane_normal_urad * 1e-6, 2)
+        tilt = tilt_root @ rng.normal(0.0, 1.0, 2)
         normal = plane.normal + basis @ tilt
         normal /= np.linalg.norm(normal)
-        shift = rng.normal(0.0, inputs.plane_offset_um * 1e-3)
-        true_plane = Plane(normal=normal, offset_mm=float(-normal @ (spot + shift * plane.normal)))
+        shift = rng.normal(0.0, offset_sd)
+        true_plane = Plane(normal=normal, offset_mm=float(-normal @ (about + shift * plane.normal)))
         true_normals, true_offsets = pose_planes(true_plane, actual_angles, actual_moves, pivot)
         delta = exact_readings_mm(origin, direction, true_normals, true_offsets)
         a_lin = inputs.linearity_um * 1e-3
