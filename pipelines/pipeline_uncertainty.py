@@ -39,7 +39,7 @@ from pipelines.uncertainty.diagnosis import (
 from pipelines.uncertainty.plane_fit import PlaneFitUncertainty, plane_fit_uncertainty
 
 if TYPE_CHECKING:
-    from pipelines.uncertainty.montecarlo import HoleModel
+    from pipelines.uncertainty.montecarlo import HoleModel, Refit
 
 #: Coverage factor of the expanded uncertainties U = k u in the report and the verdicts.
 COVERAGE_K = 2.0
@@ -250,11 +250,6 @@ MC_COLUMNS = (
 )
 
 
-#: Methods the Monte Carlo refits: the paper's two. Method robust (its characteristic, IRLS and
-#: surface) is not re-simulated yet; its uncertainty is the linearised one only.
-MC_METHODS = ("weighted", "unweighted")
-
-
 def monte_carlo_rows(
     dataset: Dataset,
     settings: object,
@@ -266,6 +261,8 @@ def monte_carlo_rows(
     """JCGM 101 check of the first repeat of every sensor × method: one row per component.
 
     Components o_x, o_y, o_z compare standard uncertainties in µm, t the RMS angle in degrees.
+    Every method is refitted as it was fitted: robust with its characteristic, loss and the
+    station's surface, and in WCS with its own registration (:func:`registration_of`).
     """
     from pipelines.pipeline import (
         METHODS,
@@ -284,20 +281,23 @@ def monte_carlo_rows(
     rows: list[dict[str, object]] = []
     for sid in sensors if sensors is not None else list(dataset.sensors):
         repeat = sensor_repeats(dataset, sid)[0]
-        registration = register_sensor(dataset, sid)
-        if isinstance(registration, Failure):
-            registration = None
-        holes = _hole_model(dataset, sid, registration, inputs) if registration else None
-        for method in (m for m in METHODS if m in MC_METHODS):
+        station = register_sensor(dataset, sid)
+        full = None if isinstance(station, Failure) else station
+        for method in METHODS:
             result = calibrate_job(dataset, CalibrationJob(sid, repeat, method), settings)
             if isinstance(result, Failure):
                 continue
             found = sensor_uncertainty(
-                dataset, sid, {(repeat, method): result}, registration, settings.pivot_mm, inputs
+                dataset, sid, {(repeat, method): result}, full, settings.pivot_mm, inputs
             )
             linear = found.runs[(repeat, method)]
+            registration = registration_of(full, method)
+            holes = _hole_model(dataset, sid, registration, inputs) if registration else None
             geometry, _ = run_geometry(dataset, sid, repeat, settings.pivot_mm)
-            cpcs, wcs = simulate_trials(result, geometry, inputs, trials, rng, holes, advance)
+            refit = _robust_refit(dataset, sid, repeat, settings) if method == "robust" else None
+            cpcs, wcs = simulate_trials(
+                result, geometry, inputs, trials, rng, holes, advance, refit=refit
+            )
             frames = [("cpcs", np.hstack([result.origin_mm, result.direction]), linear.cpcs, cpcs)]
             if wcs is not None and linear.wcs is not None and registration is not None:
                 transform = registration.cpcs2wcs
@@ -327,6 +327,33 @@ def monte_carlo_rows(
                         }
                     )
     return rows
+
+
+def _robust_refit(dataset: Dataset, sensor_id: str, repeat: int, settings: object) -> Refit:
+    """Refit a trial's samples (the run's fitted samples, in order) as calibrate_job fits robust."""
+    from pipelines.calibration.robust import calibrate_robust, geometry_subset
+    from pipelines.pipeline import ResolvedSettings, robust_settings, sensor_geometry
+
+    assert isinstance(settings, ResolvedSettings)
+    spec = dataset.sensors[sensor_id]
+    delta = dataset.pose_runs[(sensor_id, repeat)]["delta_mm"].to_numpy()
+    inside = (delta >= spec.range_min_mm) & (delta <= spec.range_max_mm)  # as run_geometry
+    poses = geometry_subset(sensor_geometry(dataset, sensor_id, repeat, settings.pivot_mm), inside)
+
+    def refit(
+        normals: NDArray[np.float64], offsets_mm: NDArray[np.float64], delta_mm: NDArray[np.float64]
+    ) -> CalibrationResult:
+        return calibrate_robust(
+            normals,
+            offsets_mm,
+            delta_mm,
+            range_mm=(spec.range_min_mm, spec.range_max_mm),
+            bins=settings.bins,
+            geometry=poses,
+            settings=robust_settings(settings),
+        )
+
+    return refit
 
 
 def _hole_model(

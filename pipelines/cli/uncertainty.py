@@ -66,7 +66,9 @@ def cmd_uncertainty(args: argparse.Namespace) -> int:
         return 1
     statuses = run.get("sensors", {})
     sensors = [sid for sid in dataset.sensors if statuses.get(sid, {}).get("status") != "failed"]
-    total = 2 * len(sensors) * args.trials
+    from pipelines.pipeline import METHODS
+
+    total = len(METHODS) * len(sensors) * args.trials
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
     with Progress(

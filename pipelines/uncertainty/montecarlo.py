@@ -37,6 +37,8 @@ from pipelines.simulation.forward import exact_readings_mm
 from pipelines.uncertainty.budget import RunGeometry, TypeBInputs
 
 Array = NDArray[np.float64]
+#: Refits one trial's samples: (normals (n, 3), offsets (n,) [mm], readings (n,) [mm]) → result.
+Refit = Callable[[Array, Array, Array], CalibrationResult]
 COVERAGE_95 = 1.96
 SIGNIFICANT_DIGITS = 1
 
@@ -101,8 +103,13 @@ def simulate_trials(
     rng: np.random.Generator,
     holes: HoleModel | None = None,
     advance: Callable[[], None] | None = None,
+    refit: Refit | None = None,
 ) -> tuple[Array, Array | None]:
-    """Refitted (O, t) of each trial, shape (trials, 6), in CPCS and (when holes) WCS."""
+    """Refitted (O, t) of each trial, shape (trials, 6), in CPCS and (when holes) WCS.
+
+    ``refit(normals, offsets_mm, delta_mm)`` refits one trial's samples; default the paper's
+    method of ``result`` (:func:`pipelines.calibration.calibrate` with its ε). Method robust
+    passes its own (its characteristic, loss and surface need the run's poses)."""
     angles = np.asarray(geometry.angles_deg)
     moves = np.asarray(geometry.translations_mm)
     pivot = np.asarray(geometry.pivot_mm)
@@ -160,8 +167,13 @@ def simulate_trials(
         # Reading noise: a wild bootstrap of the fit's own residuals (Rademacher signs), the
         # distribution the Type A estimate (least squares or sandwich) is computed from.
         delta = delta + residuals_mm * rng.choice((-1.0, 1.0), n) / along
-        refit = calibrate(logged_normals, logged_offsets, delta, method=method, epsilon_mm=epsilon)
-        cpcs[trial] = np.hstack([refit.origin_mm, refit.direction])
+        if refit is None:
+            fitted = calibrate(
+                logged_normals, logged_offsets, delta, method=method, epsilon_mm=epsilon
+            )
+        else:
+            fitted = refit(logged_normals, logged_offsets, delta)
+        cpcs[trial] = np.hstack([fitted.origin_mm, fitted.direction])
         if holes is not None and wcs is not None:
             truth = holes.registration.cpcs2wcs
             source = holes.holes_cpcs_mm + rng.normal(
@@ -175,8 +187,8 @@ def simulate_trials(
             transform = fit_rigid(source, target, weights=1.0 / holes.u_tracker_mm**2)
             wcs[trial] = np.hstack(
                 [
-                    transform.apply_points(refit.origin_mm),
-                    transform.apply_directions(refit.direction),
+                    transform.apply_points(fitted.origin_mm),
+                    transform.apply_directions(fitted.direction),
                 ]
             )
         if advance is not None:

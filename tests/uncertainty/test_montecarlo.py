@@ -7,7 +7,12 @@ import pytest
 
 from pipelines.iotools import read_dataset
 from pipelines.pipeline import CalibrationJob, calibrate_job, resolve_settings
-from pipelines.pipeline_uncertainty import run_geometry, sensor_uncertainty, type_b_inputs
+from pipelines.pipeline_uncertainty import (
+    _robust_refit,
+    run_geometry,
+    sensor_uncertainty,
+    type_b_inputs,
+)
 from pipelines.uncertainty.montecarlo import (
     agreement,
     compare,
@@ -33,7 +38,7 @@ def test_agreement_of_a_normal_sample_with_its_own_sd() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["weighted", "unweighted"])
+@pytest.mark.parametrize("method", ["weighted", "unweighted", "robust"])
 def test_linearised_sds_agree_with_monte_carlo_on_the_demo(method: str) -> None:
     dataset = read_dataset(DEMO)
     settings = resolve_settings(dataset, None)
@@ -49,7 +54,15 @@ def test_linearised_sds_agree_with_monte_carlo_on_the_demo(method: str) -> None:
         settings.pivot_mm,
         inputs,  # type: ignore[dict-item]
     ).runs[(0, method)]
-    samples, _ = simulate_trials(result, geometry, inputs, TRIALS, np.random.default_rng(7))  # type: ignore[arg-type]
+    refit = _robust_refit(dataset, "AP1", 0, settings) if method == "robust" else None
+    samples, _ = simulate_trials(
+        result,  # type: ignore[arg-type]
+        geometry,
+        inputs,
+        TRIALS,
+        np.random.default_rng(7),
+        refit=refit,
+    )
     estimate = np.hstack([result.origin_mm, result.direction])  # type: ignore[union-attr]
     ratios = {k: v.ratio for k, v in compare(estimate, budget.cpcs.covariance, samples).items()}
     # Within 10 % (the issue), allowing 3 sampling SDs (12 %) on any one component.
