@@ -5,7 +5,11 @@ Run:  .venv/bin/python benchmarks/bench_monitoring.py [--small 2e6] [--large 2e7
 Data: data/demo with its monitoring stream replaced by a synthetic one of N samples (6 sensors,
 the demo's six stages, a slow drift, a vibration and 0.5 µm noise), written to a temporary folder
 in /tmp (never the repository). Each measurement runs in its own subprocess and reports that
-process's peak RSS (``resource.getrusage``, ``ru_maxrss``) and wall time:
+process's peak RSS and wall time. The peak is ``VmHWM`` of /proc/self/status, the high-water mark
+of the process's own address space: ``getrusage``'s ``ru_maxrss`` is not, because Linux carries
+it over ``fork``/``exec`` from the parent — a child started by this script, which has just built
+a 2·10⁷-row stream in memory, would report the script's RSS (659 MiB against 457 MiB measured).
+
 
 - ingest + monitoring: ``read_dataset`` (the row checks, duplicates, ranges, quarantine, the scan)
   and the monitoring passes (exact medians, decimated series) for every sensor;
@@ -32,7 +36,24 @@ ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "data" / "demo"
 SHIFT_SAMPLES = 50 * 8 * 3600 * 1000
 
-CHILD_OURS = """
+PEAK_RSS = """
+import resource
+
+
+def peak_rss():  # VmHWM [bytes]: the peak RSS of this process's own memory (not inherited)
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+"""
+
+CHILD_OURS = (
+    PEAK_RSS
+    + """
 import json, resource, sys, time
 began = time.perf_counter()
 from pipelines.iotools import read_dataset
@@ -49,12 +70,15 @@ for sid, f in found.items():
     )
 total = time.perf_counter() - began
 usage = resource.getrusage(resource.RUSAGE_SELF)
-rss, cpu = usage.ru_maxrss * 1024, usage.ru_utime + usage.ru_stime
+rss, cpu = peak_rss(), usage.ru_utime + usage.ru_stime
 out = {"seconds": total, "ingest_s": ingest, "rss": rss, "cpu": cpu, "sensors": len(found)}
 print(json.dumps(out))
 """
+)
 
-CHILD_POLARS = """
+CHILD_POLARS = (
+    PEAK_RSS
+    + """
 import json, resource, sys, time
 import polars as pl
 began = time.perf_counter()
@@ -76,9 +100,10 @@ out = (
 )
 total = time.perf_counter() - began
 usage = resource.getrusage(resource.RUSAGE_SELF)
-rss, cpu = usage.ru_maxrss * 1024, usage.ru_utime + usage.ru_stime
+rss, cpu = peak_rss(), usage.ru_utime + usage.ru_stime
 print(json.dumps({"seconds": total, "rss": rss, "cpu": cpu, "groups": out.height}))
 """
+)
 
 
 def make_dataset(folder: Path, n_samples: int, fmt: str) -> tuple[Path, list[tuple[float, float]]]:
