@@ -14,20 +14,31 @@ No prefect import here: this module must stay cheap.
 from __future__ import annotations
 
 import contextlib
+import importlib.metadata
 import os
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from types import FrameType
 
 from pipelines.children import die_with_parent_hook
 from pipelines.nightly.server import free_port, is_healthy, stop_process_group
 
 STARTUP_TIMEOUT_S = 90.0
+
+
+#: Starts the server process on a fresh free port: (api_url, process).
+Spawn = Callable[[], tuple[str, "subprocess.Popen[bytes]"]]
+#: Starts tried when the server exits while booting: two commands started at once share
+#: Prefect's SQLite database (PREFECT_HOME), and one may fail its start-up migration, or lose
+#: its free port to the other.
+START_ATTEMPTS = 3
 
 
 @dataclass
@@ -37,21 +48,32 @@ class ApiServer:
     api_url: str
     process: subprocess.Popen[bytes]
     timeout_s: float = STARTUP_TIMEOUT_S
+    spawn: Spawn | None = None
+    log_path: Path | None = None
 
     def wait(self) -> None:
-        """Wait until the server is healthy.
+        """Wait until the server is healthy; start it again (a new port) when it exits while
+        booting, up to START_ATTEMPTS starts in all.
 
         Raises
         ------
         RuntimeError
-            When the server exits, or is not healthy within ``timeout_s``.
+            When the server exits on every attempt (with the last lines of its log), or is not
+            healthy within ``timeout_s``.
         """
         deadline = time.monotonic() + self.timeout_s
+        attempts = 1
         while not is_healthy(self.api_url, timeout_s=1.0):
             if self.process.poll() is not None:
-                raise RuntimeError(
-                    f"the temporary Prefect server exited with code {self.process.returncode}"
-                )
+                if self.spawn is None or attempts >= START_ATTEMPTS:
+                    raise RuntimeError(
+                        f"the temporary Prefect server exited with code "
+                        f"{self.process.returncode}{self._last_log_lines()}"
+                    )
+                attempts += 1
+                self.api_url, self.process = self.spawn()
+                os.environ["PREFECT_API_URL"] = self.api_url
+                deadline = time.monotonic() + self.timeout_s
             if time.monotonic() > deadline:
                 raise RuntimeError(
                     f"the temporary Prefect server at {self.api_url} was not healthy after "
@@ -59,12 +81,41 @@ class ApiServer:
                 )
             time.sleep(0.05)
 
+    def _last_log_lines(self, n: int = 3) -> str:
+        if self.log_path is None:
+            return ""
+        try:
+            lines = self.log_path.read_text(errors="replace").strip().splitlines()
+        except OSError:
+            return ""
+        return f": {' | '.join(lines[-n:])}" if lines else ""
+
 
 def _timeout_s() -> float:
     try:
         return float(os.environ.get("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", ""))
     except ValueError:
         return STARTUP_TIMEOUT_S
+
+
+def database_env(env: Mapping[str, str]) -> dict[str, str]:
+    """The temporary server's database: one SQLite file per Prefect version under PREFECT_HOME
+    (``microdisp-prefect-<version>.db``), unless a database is configured.
+
+    Prefect's default ``prefect.db`` there is shared by every Prefect on the machine; once a
+    newer one has migrated it, an older one cannot start ("Can't locate revision"), and this
+    package's Prefect is whatever its environment resolved."""
+    names = ("PREFECT_SERVER_DATABASE_CONNECTION_URL", "PREFECT_API_DATABASE_CONNECTION_URL")
+    if any(env.get(name) for name in names):
+        return {}
+    try:
+        version = importlib.metadata.version("prefect")
+    except importlib.metadata.PackageNotFoundError:
+        return {}
+    home = Path(env.get("PREFECT_HOME") or Path.home() / ".prefect").expanduser()
+    home.mkdir(parents=True, exist_ok=True)
+    database = home / f"microdisp-prefect-{version}.db"
+    return {names[0]: f"sqlite+aiosqlite:///{database}"}
 
 
 def _exit_on_sigterm(signum: int, frame: FrameType | None) -> None:
@@ -81,8 +132,6 @@ def temporary_api_server() -> Iterator[ApiServer | None]:
     if os.environ.get("PREFECT_API_URL"):
         yield None
         return
-    port = free_port()
-    api_url = f"http://127.0.0.1:{port}/api"
     env = {
         **os.environ,
         "PREFECT_UI_ENABLED": "0",
@@ -90,38 +139,50 @@ def temporary_api_server() -> Iterator[ApiServer | None]:
         "PREFECT__SERVER_FINAL": "1",
         "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
     }
-    command = [
-        sys.executable,
-        "-m",
-        "uvicorn",
-        "--factory",
-        "prefect.server.api.server:create_app",
-        "--host",
-        "127.0.0.1",
-        "--port",
-        str(port),
-        "--log-level",
-        "error",
-        "--lifespan",
-        "on",
-    ]
-    process = subprocess.Popen(
-        command,
-        env=env,
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,  # its own process group, stopped as a whole
-        preexec_fn=die_with_parent_hook(),  # and killed with this process, even on SIGKILL
-    )
+    env.update(database_env(env))
+    logs = tempfile.TemporaryDirectory(prefix="microdisp-prefect-server-")
+    log_path = Path(logs.name) / "server.log"
+
+    def spawn() -> tuple[str, subprocess.Popen[bytes]]:
+        port = free_port()
+        command = [
+            sys.executable,
+            "-m",
+            "uvicorn",
+            "--factory",
+            "prefect.server.api.server:create_app",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--log-level",
+            "error",
+            "--lifespan",
+            "on",
+        ]
+        with log_path.open("ab") as log:
+            process = subprocess.Popen(
+                command,
+                env=env,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=log,  # why it failed, if it does (ApiServer.wait quotes it)
+                start_new_session=True,  # its own process group, stopped as a whole
+                preexec_fn=die_with_parent_hook(),  # killed with this process, even on SIGKILL
+            )
+        return f"http://127.0.0.1:{port}/api", process
+
+    api_url, process = spawn()
     os.environ["PREFECT_API_URL"] = api_url
+    server = ApiServer(api_url, process, _timeout_s(), spawn, log_path)
     # SIGTERM must unwind this block too, or the server would outlive the command
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _exit_on_sigterm) if main_thread else None
     try:
-        yield ApiServer(api_url, process, _timeout_s())
+        yield server
     finally:
         os.environ.pop("PREFECT_API_URL", None)
-        stop_process_group(process, timeout_s=10.0)
+        stop_process_group(server.process, timeout_s=10.0)
+        logs.cleanup()
         if main_thread:
             signal.signal(signal.SIGTERM, previous)
