@@ -3,6 +3,7 @@ group, strict test and type settings, and a CI that lints, type-checks and refus
 
 from __future__ import annotations
 
+import re
 import tomllib
 from pathlib import Path
 
@@ -36,7 +37,8 @@ def test_changelog_has_an_unreleased_section_and_the_first_version() -> None:
 def test_dev_tools_are_a_dependency_group_that_bootstrap_installs() -> None:
     assert "dev" not in PYPROJECT["project"].get("optional-dependencies", {})
     dev = PYPROJECT["dependency-groups"]["dev"]
-    assert {d.split(">")[0] for d in dev} >= {"pytest", "ruff", "mypy", "hypothesis", "pypdf"}
+    names = {re.split(r"[<>=!~ ;\[]", d, maxsplit=1)[0] for d in dev}
+    assert names >= {"pytest", "ruff", "mypy", "hypothesis", "pypdf"}
     bootstrap = (ROOT / "scripts" / "bootstrap.sh").read_text(encoding="utf-8")
     assert '-e ".[pointcloud]" --group dev' in bootstrap
     assert '"pip>=25.1"' in bootstrap  # the first pip that installs dependency groups

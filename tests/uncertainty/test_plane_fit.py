@@ -1,5 +1,5 @@
 """The calibration plane's uncertainty from its CMM points (issue 8, part 1: "per-point u for
-plane_points"): the closed form on a grid, the fit repeated on noisy points, and the run's wiring."""
+plane_points"): the closed form on a grid, the fit repeated on noisy points, the run's wiring."""
 
 from dataclasses import replace
 from pathlib import Path
