@@ -9,6 +9,10 @@ from __future__ import annotations
 
 import errno
 import os
+import shutil
+import subprocess
+import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -117,3 +121,166 @@ def test_cli_report_failure_exits_1_with_one_line(
     assert "Traceback" not in captured.err + captured.out
     assert [line for line in captured.err.splitlines() if "report could not be rendered" in line]
     assert leftovers(tmp_path / "r") == []
+
+
+# --- Real read-only and full file systems (a small tmpfs mounted per test) -----------------------
+#
+# The tests above inject the fault (a monkeypatched ENOSPC) or use permission bits, which root
+# ignores (CI runs as root). These mount a real tmpfs, read-only or a few hundred KiB small, and
+# run the real CLI on it: the kernel refuses the writes (EROFS refuses root too).
+
+#: A tmpfs this small cannot hold the tables of DATASET (about 25 files of one 4 KiB page or more).
+TABLES_DO_NOT_FIT_KIB = 64
+#: Holds the tables (about 110 KiB) but not the report (report.html alone is about 300 KiB).
+REPORT_DOES_NOT_FIT_KIB = 256
+
+
+class Tmpfs:
+    """Mount small tmpfs file systems under one folder; :meth:`unmount_all` at teardown."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.mounted: list[Path] = []
+
+    def mount(self, size_kib: int, name: str = "disk") -> Path:
+        """A fresh tmpfs of ``size_kib`` KiB at ``root/name``; skips the test if not permitted."""
+        if sys.platform != "linux" or shutil.which("mount") is None:
+            pytest.skip("a real full or read-only disk needs Linux's mount(8) to mount a tmpfs")
+        if os.geteuid() != 0:
+            pytest.skip("mounting a tmpfs needs root with CAP_SYS_ADMIN (not running as root)")
+        where = self.root / name
+        where.mkdir(parents=True)
+        options = f"size={size_kib}k,mode=0755"
+        done = subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(where)],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        if done.returncode != 0:
+            refused = ("permission denied", "not permitted", "must be superuser", "only root")
+            if any(word in done.stderr.lower() for word in refused):
+                pytest.skip(f"mounting a tmpfs is not permitted here: {done.stderr.strip()}")
+            pytest.fail(f"mount -t tmpfs failed: {done.stderr.strip()}")
+        self.mounted.append(where)
+        return where
+
+    def remount(self, where: Path, options: str) -> None:
+        """``mount -o remount,<options>`` (``ro``, ``size=...``)."""
+        subprocess.run(
+            ["mount", "-o", f"remount,{options}", str(where)], check=True, capture_output=True
+        )
+
+    def used_kib(self, where: Path) -> int:
+        stat = os.statvfs(where)
+        return (stat.f_blocks - stat.f_bfree) * stat.f_frsize // 1024
+
+    def unmount_all(self) -> None:
+        for where in reversed(self.mounted):
+            done = subprocess.run(["umount", str(where)], capture_output=True, check=False)
+            if done.returncode != 0:  # still busy: detach it now, the kernel frees it when idle
+                subprocess.run(["umount", "-l", str(where)], capture_output=True, check=False)
+        self.mounted.clear()
+
+
+@pytest.fixture
+def tmpfs(tmp_path: Path) -> Iterator[Tmpfs]:
+    """Small tmpfs mounts under tmp_path, unmounted at teardown whatever the test did."""
+    mounts = Tmpfs(tmp_path / "mnt")
+    try:
+        yield mounts
+    finally:
+        mounts.unmount_all()
+
+
+def files_of(folder: Path) -> dict[str, bytes]:
+    return {
+        p.relative_to(folder).as_posix(): p.read_bytes()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
+
+
+def cli_fails_in_one_line(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
+    """``microdisp <argv>`` exits 1 with exactly one ``microdisp:`` line and no traceback."""
+    code = main(argv)
+    captured = capsys.readouterr()
+    assert code == 1, captured.err
+    assert "Traceback" not in captured.err + captured.out
+    lines = [line for line in captured.err.splitlines() if line.startswith("microdisp")]
+    assert len(lines) == 1, captured.err
+    return lines[0]
+
+
+@pytest.mark.parametrize("state", ["absent", "empty", "earlier-result"])
+def test_real_read_only_out(state: str, tmpfs: Tmpfs, capsys: pytest.CaptureFixture[str]) -> None:
+    """--out on a file system mounted read-only: absent (its parent is read-only), an empty
+    folder, or a folder holding an earlier result and a stale temporary folder of a killed run
+    (which the run would sweep on a writable disk)."""
+    disk = tmpfs.mount(1024)
+    out = disk / "reports"
+    if state != "absent":
+        out.mkdir()
+    if state == "earlier-result":
+        assert main(["run", str(DATASET), "--out", str(out), "--no-prefect", "--no-report"]) == 0
+        (out / f".{DATASET_ID}.tmp-killed01").mkdir()
+    before = files_of(disk)
+    tmpfs.remount(disk, "ro")
+    argv = ["run", str(DATASET), "--out", str(out), "--no-prefect", "--no-report"]
+    line = cli_fails_in_one_line(argv, capsys)
+    where = out if state != "absent" else disk
+    assert line == f"microdisp: --out {out} is not writable ({where}: read-only file system)"
+    assert files_of(disk) == before  # an earlier result untouched, nothing new
+    if state != "earlier-result":
+        assert leftovers(out) == []
+
+
+def test_real_full_disk_while_writing_the_tables(
+    tmpfs: Tmpfs, capsys: pytest.CaptureFixture[str]
+) -> None:
+    disk = tmpfs.mount(TABLES_DO_NOT_FIT_KIB)
+    out = disk / "reports"
+    argv = ["run", str(DATASET), "--out", str(out), "--no-prefect", "--no-report"]
+    line = cli_fails_in_one_line(argv, capsys)
+    assert line.startswith(
+        f"microdisp: nothing could be done: could not write the results into {out}: "
+        "No space left on device"
+    ), line
+    assert leftovers(out) == []  # no results folder, no temporary folder
+    assert tmpfs.used_kib(disk) == 0  # the partial write was removed
+
+
+def test_real_full_disk_keeps_the_earlier_result(
+    tmpfs: Tmpfs, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The rerun stages its results beside the earlier ones: a disk with room for one result
+    and a half refuses the second, and the first is untouched."""
+    disk = tmpfs.mount(1024)
+    out = disk / "reports"
+    argv = ["run", str(DATASET), "--out", str(out), "--no-prefect", "--no-report"]
+    assert main(argv) == 0
+    capsys.readouterr()
+    one_result_kib = tmpfs.used_kib(disk)
+    tmpfs.remount(disk, f"size={one_result_kib * 3 // 2}k")
+    before = files_of(out)
+    line = cli_fails_in_one_line(argv, capsys)
+    assert "No space left on device" in line, line
+    assert files_of(out) == before
+    assert leftovers(out) == [DATASET_ID]
+    assert tmpfs.used_kib(disk) == one_result_kib
+
+
+@pytest.mark.slow
+def test_real_full_disk_while_writing_the_report(
+    tmpfs: Tmpfs, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The tables fit, the report does not: exit 1, and no results folder without its report."""
+    disk = tmpfs.mount(REPORT_DOES_NOT_FIT_KIB)
+    out = disk / "reports"
+    line = cli_fails_in_one_line(["run", str(DATASET), "--out", str(out), "--no-prefect"], capsys)
+    assert line.startswith(
+        "microdisp: nothing could be done: the report could not be rendered: OSError: "
+        "No space left on device"
+    ), line
+    assert leftovers(out) == []
+    assert tmpfs.used_kib(disk) == 0

@@ -100,8 +100,17 @@ def out_dir_problem(out: Path) -> str | None:
     if not existing.is_dir():
         return f"--out {out}: {existing} is not a folder"
     if not os.access(existing, os.W_OK | os.X_OK):
-        return f"--out {out} is not writable ({existing}: permission denied)"
+        reason = "read-only file system" if _read_only(existing) else "permission denied"
+        return f"--out {out} is not writable ({existing}: {reason})"
     return None
+
+
+def _read_only(folder: Path) -> bool:
+    """Whether ``folder`` is on a file system mounted read-only (EROFS refuses root too)."""
+    try:
+        return bool(os.statvfs(folder).f_flag & os.ST_RDONLY)
+    except (AttributeError, OSError):  # no statvfs (Windows), or the folder went away
+        return False
 
 
 def prefect_api_problem(url: str, timeout_s: float = PREFECT_PROBE_TIMEOUT_S) -> str | None:
