@@ -2,7 +2,8 @@
 
 The same dataset, read from two different paths, run once in sequence and once with its
 per-sensor work on a thread pool (as Prefect's ThreadPoolTaskRunner runs it), into two different
-out folders: every results file is identical byte for byte, except what legitimately differs:
+out folders, and once through the real Prefect flow (``microdisp run`` with its API server):
+every results file is identical byte for byte, except what legitimately differs:
 
 - run.json: ``started_at``, ``finished_at`` and ``timings_s`` (wall clock), ``dataset.path`` and
   ``results_dir`` (where the run read and wrote); every other key is compared;
@@ -13,10 +14,14 @@ from __future__ import annotations
 
 import json
 import shutil
+import subprocess
+import sys
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, TypeVar
+
+import pytest
 
 from pipelines.run import EXIT_OK, Progress, run_dataset
 
@@ -25,6 +30,8 @@ U = TypeVar("U")
 DATASET = Path(__file__).parent / "data" / "broken" / "valid"
 #: run.json keys that name the wall clock or the paths of one run.
 RUN_SPECIFIC = ("started_at", "finished_at", "timings_s", "results_dir")
+MICRODISP = str(Path(sys.executable).parent / "microdisp")
+PREFECT_RUN_TIMEOUT_S = 180.0  # the temporary API server starts in ~5-10 s on a loaded machine
 
 
 class ThreadedExecutor:
@@ -70,4 +77,27 @@ def test_two_runs_give_the_same_bytes(tmp_path: Path) -> None:
     assert len(a) > 5  # the tables, the details and run.json
     differing = [name for name in a if a[name] != b[name]]
     assert differing == ["run.json"]  # its clock and paths, nothing else
+    assert comparable(a["run.json"]) == comparable(b["run.json"])
+
+
+@pytest.mark.prefect
+@pytest.mark.slow
+def test_the_prefect_flow_gives_the_same_bytes_as_the_plain_run(tmp_path: Path) -> None:
+    """``microdisp run`` through the real per-dataset Prefect flow (its temporary API server,
+    ``calibrate-dataset`` with one task per sensor on ThreadPoolTaskRunner) writes the same bytes
+    as :func:`run_dataset` without Prefect (``--no-prefect``), dataset read from another path."""
+    elsewhere = shutil.copytree(DATASET, tmp_path / "copied" / "valid")
+    plain = run_dataset(DATASET, tmp_path / "out-plain")
+    command = [MICRODISP, "run", str(elsewhere), "--out", str(tmp_path / "out-prefect")]
+    flowed = subprocess.run(
+        [*command, "--no-report"], capture_output=True, text=True, timeout=PREFECT_RUN_TIMEOUT_S
+    )
+    assert flowed.returncode == EXIT_OK, flowed.stderr
+    assert "microdisp: starting Prefect..." in flowed.stderr  # not the plain path
+    assert plain.exit_code == EXIT_OK and plain.results_dir is not None
+    a, b = files(plain.results_dir), files(tmp_path / "out-prefect" / "valid")
+    assert sorted(a) == sorted(b)
+    assert len(a) > 5
+    differing = [name for name in a if a[name] != b[name]]
+    assert differing == ["run.json"]
     assert comparable(a["run.json"]) == comparable(b["run.json"])
