@@ -46,6 +46,11 @@ def start_ephemeral_server() -> str | None:
         return None
     from prefect.server.api import server as server_module
 
+    from pipelines.flows.api_server import database_env
+
+    for key, value in database_env(os.environ).items():  # its own SQLite file per version
+        os.environ.setdefault(key, value)
+
     hook = die_with_parent_hook()
     seen = getattr(server_module, "subprocess", None)
     if hook is not None and seen is subprocess:  # Prefect's module as we read it (3.4-3.9)
