@@ -20,6 +20,10 @@ from typing import Any
 
 from pipelines.nightly.settings import NightlySettings
 
+#: ``--max-datasets`` default (``pipelines.nightly.runner.CLI_MAX_DATASETS``, not imported: the
+#: runner loads more than ``--help`` needs; tests/nightly/test_nightly_concurrent.py checks them).
+CLI_MAX_DATASETS = 2
+
 __all__ = ["cmd_nightly", "cmd_schedule", "register"]
 
 # The runner (and through it polars) is imported inside the handlers: ``microdisp --help`` and a
@@ -81,6 +85,58 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="alternative per-dataset pipeline (default: pipelines.flows.dataset)",
     )
+    parser.add_argument(
+        "--max-datasets",
+        type=_at_least_one,
+        default=CLI_MAX_DATASETS,
+        metavar="N",
+        help=(
+            "process up to N datasets at once (threads of this process; each dataset's drift, "
+            "report and registry record still follow tonight's order) [default %(default)s]"
+        ),
+    )
+    parser.add_argument(
+        "--runner",
+        choices=("threads", "dask"),
+        default="threads",
+        help=(
+            "with Prefect: task runner of every dataset's per-sensor tasks, threads in this "
+            "process (default) or one Dask cluster for the whole night (a local one unless "
+            "--dask-address; docs/operations.md)"
+        ),
+    )
+    parser.add_argument(
+        "--dask-address",
+        metavar="tcp://HOST:PORT",
+        help="scheduler of an existing Dask cluster for --runner dask (default: a local cluster)",
+    )
+    parser.add_argument(
+        "--dask-workers",
+        type=_at_least_one,
+        metavar="N",
+        help="worker processes of the local Dask cluster (default: the CPU count)",
+    )
+
+
+def _at_least_one(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def _runner_problem(args: argparse.Namespace, *, prefect: bool) -> str | None:
+    """Why the runner options do not fit together, or None."""
+    if args.dask_address and args.runner != "dask":
+        return "--dask-address needs --runner dask"
+    if args.dask_workers and (args.runner != "dask" or args.dask_address):
+        return "--dask-workers is for the local cluster of --runner dask (without --dask-address)"
+    if args.runner == "dask" and not prefect:
+        return "--runner dask needs --prefect (the per-sensor tasks are Prefect tasks)"
+    return None
 
 
 def register(subparsers: Any) -> None:
@@ -151,6 +207,10 @@ def cmd_nightly(args: argparse.Namespace) -> int:
     except ValueError as exc:
         _log(str(exc))
         return 1
+    problem = _runner_problem(args, prefect=args.prefect)
+    if problem is not None:
+        _log(problem)
+        return 1
     if args.prefect:
         return _nightly_prefect(args, settings)
     from pipelines.nightly.runner import NightlyLockedError, load_process, run_nightly
@@ -163,7 +223,14 @@ def cmd_nightly(args: argparse.Namespace) -> int:
         _log(f"cannot run: --process {args.process}: {type(exc).__name__}: {exc}")
         return 1
     try:
-        summary = run_nightly(args.inbox, args.out, settings=settings, process=process, log=_log)
+        summary = run_nightly(
+            args.inbox,
+            args.out,
+            settings=settings,
+            process=process,
+            log=_log,
+            max_datasets=args.max_datasets,
+        )
     except (NightlyLockedError, FileNotFoundError, ValueError) as exc:
         _log(f"cannot run: {exc}")
         return 1
@@ -174,24 +241,31 @@ def cmd_nightly(args: argparse.Namespace) -> int:
 def _nightly_prefect(args: argparse.Namespace, settings: NightlySettings) -> int:
     os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
     os.environ.setdefault("DO_NOT_TRACK", "1")
-    from pipelines.flows.nightly import nightly_flow
-    from pipelines.flows.server import start_ephemeral_server
+    parameters: dict[str, Any] = {
+        "inbox": str(args.inbox),
+        "out": str(args.out),
+        "force": settings.force,
+        "retry_failed": settings.retry_failed,
+        "readiness": settings.readiness,
+        "settle_seconds": settings.settle_seconds,
+        "median_window": settings.median_window,
+        "drift_k": settings.drift_k,
+        "floor_o_um": settings.floor_o_um,
+        "floor_t_deg": settings.floor_t_deg,
+        "process": args.process,
+        "max_datasets": args.max_datasets,
+        "runner": args.runner,
+        "dask_address": args.dask_address,
+        "dask_workers": args.dask_workers,
+    }
+    if args.runner == "dask":
+        state = _nightly_flow_on_dask(parameters)
+    else:
+        from pipelines.flows.nightly import nightly_flow
+        from pipelines.flows.server import start_ephemeral_server
 
-    start_ephemeral_server()  # from this thread, so that it dies with this process
-    state = nightly_flow(
-        inbox=str(args.inbox),
-        out=str(args.out),
-        force=settings.force,
-        retry_failed=settings.retry_failed,
-        readiness=settings.readiness,
-        settle_seconds=settings.settle_seconds,
-        median_window=settings.median_window,
-        drift_k=settings.drift_k,
-        floor_o_um=settings.floor_o_um,
-        floor_t_deg=settings.floor_t_deg,
-        process=args.process,
-        return_state=True,
-    )
+        start_ephemeral_server()  # from this thread, so that it dies with this process
+        state = nightly_flow(**parameters, return_state=True)
     data: Any = state.result(raise_on_failure=False)
     if isinstance(data, dict) and "verdict_markdown" in data:
         print(data["verdict_markdown"], end="")
@@ -200,6 +274,35 @@ def _nightly_prefect(args: argparse.Namespace, settings: NightlySettings) -> int
     message = state.message or ""
     _log(f"Prefect nightly flow ended {state.type.value}: {message}")
     return 2 if "needs attention" in message else 1
+
+
+def _nightly_flow_on_dask(parameters: dict[str, Any]) -> Any:
+    """The nightly flow with its datasets' tasks on Dask, and a Prefect API the workers reach.
+
+    As ``microdisp run --runner dask``: without ``PREFECT_API_URL`` a temporary API server is
+    started and named in the settings in force (the Dask workers get it from the context shipped
+    with each task; in Prefect's ephemeral mode each worker would start a server of its own).
+    """
+    from pipelines.cli.common import PREFECT_DEFAULTS
+    from pipelines.flows.api_server import temporary_api_server
+
+    for key, value in PREFECT_DEFAULTS.items():
+        os.environ.setdefault(key, value)
+    with temporary_api_server() as server:
+        from prefect.settings import PREFECT_API_URL, temporary_settings
+
+        from pipelines.flows.dataset import drain_prefect
+        from pipelines.flows.nightly import nightly_flow
+
+        if server is not None:
+            server.wait()
+        api = {PREFECT_API_URL: server.api_url} if server is not None else {}
+        try:
+            with temporary_settings(updates=api):
+                return nightly_flow(**parameters, return_state=True)
+        finally:
+            if server is not None:
+                drain_prefect()  # while the temporary server still listens
 
 
 def _raise_on_sigterm(signum: int, frame: FrameType | None) -> None:
@@ -214,6 +317,10 @@ def cmd_schedule(args: argparse.Namespace) -> int:
         _settings(args)  # check the values before starting anything
     except ValueError as exc:
         _log(str(exc))
+        return 1
+    problem = _runner_problem(args, prefect=True)
+    if problem is not None:
+        _log(problem)
         return 1
     out = Path(args.out).resolve()
     home = out / PREFECT_SUBDIR
@@ -248,6 +355,10 @@ def cmd_schedule(args: argparse.Namespace) -> int:
                     "floor_o_um": args.floor_o_um,
                     "floor_t_deg": args.floor_t_deg,
                     "process": args.process,
+                    "max_datasets": args.max_datasets,
+                    "runner": args.runner,
+                    "dask_address": args.dask_address,
+                    "dask_workers": args.dask_workers,
                 },
             )
     except RuntimeError as exc:

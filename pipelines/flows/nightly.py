@@ -12,6 +12,8 @@ in a Failed state, so it shows red in the UI; its artifact and the registry say 
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from datetime import timedelta
 from pathlib import Path
 from typing import Any
@@ -21,20 +23,64 @@ from prefect.artifacts import create_markdown_artifact
 from prefect.states import Completed, Failed
 from prefect.types.entrypoint import EntrypointType
 
-from pipelines.nightly.runner import Outcome, ProcessFn, load_process, run_nightly
+from pipelines.nightly.runner import (
+    CLI_MAX_DATASETS,
+    Outcome,
+    ProcessFn,
+    load_process,
+    run_nightly,
+)
 from pipelines.nightly.settings import NightlySettings
 from pipelines.nightly.verdict import verdict_markdown
 
 ARTIFACT_KEY = "microdisp-nightly"
 DEPLOYMENT_NAME = "microdisp-nightly"
+RUNNERS = ("threads", "dask")
 
 
-def _process(spec: str | None) -> ProcessFn:
+def _process(
+    spec: str | None, *, runner: str = "threads", dask_address: str | None = None
+) -> ProcessFn:
     if spec:
         return load_process(spec)
-    from pipelines.flows.dataset import process_dataset
+    from pipelines.flows.dataset import dask_task_runner, process_dataset
 
+    if runner == "dask":
+        assert dask_address, "the night's cluster is started before the datasets"
+        return without_report(
+            process_dataset.with_options(task_runner=dask_task_runner(dask_address))
+        )
     return without_report(process_dataset)
+
+
+@contextmanager
+def night_cluster(
+    runner: str, dask_address: str | None, n_workers: int | None = None
+) -> Iterator[str | None]:
+    """The Dask scheduler every dataset of tonight's run sends its per-sensor tasks to.
+
+    Yields None for the ``threads`` runner, ``dask_address`` when it names a cluster, else the
+    address of a ``distributed.LocalCluster`` started for the whole night (``n_workers``
+    processes, default the CPU count, one thread each) and closed at the end: one cluster for
+    all datasets, not one per dataset.
+    """
+    if runner not in RUNNERS:
+        raise ValueError(f"runner must be one of {', '.join(RUNNERS)}, got {runner!r}")
+    if runner != "dask":
+        yield None
+        return
+    if dask_address:
+        yield dask_address
+        return
+    import os
+
+    from distributed import LocalCluster
+
+    workers = n_workers or max(1, min(os.cpu_count() or 1, 8))
+    with LocalCluster(  # type: ignore[no-untyped-call]
+        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        yield str(cluster.scheduler_address)
 
 
 def without_report(process: ProcessFn) -> ProcessFn:
@@ -65,6 +111,10 @@ def nightly_flow(
     floor_o_um: float = NightlySettings.floor_o_um,
     floor_t_deg: float = NightlySettings.floor_t_deg,
     process: str | None = None,
+    max_datasets: int = CLI_MAX_DATASETS,
+    runner: str = "threads",
+    dask_address: str | None = None,
+    dask_workers: int | None = None,
 ) -> State[dict[str, Any]]:
     """Process the inbox once: every ready dataset not yet processed, then drift and verdict.
 
@@ -89,6 +139,16 @@ def nightly_flow(
     process
         ``"package.module:function"`` of an alternative per-dataset pipeline; default the
         per-dataset flow ``pipelines.flows.dataset.process_dataset``.
+    max_datasets
+        Datasets processed at once (each a subflow, in its own thread).
+    runner
+        Task runner of every dataset's per-sensor tasks: ``"threads"`` (in this process) or
+        ``"dask"`` (one Dask cluster for the whole night: :func:`night_cluster`).
+    dask_address
+        Scheduler of an existing Dask cluster (``tcp://HOST:PORT``) for ``runner="dask"``;
+        default a local cluster started for this run.
+    dask_workers
+        Worker processes of that local cluster (default the CPU count).
 
     Returns
     -------
@@ -106,9 +166,17 @@ def nightly_flow(
         floor_o_um=floor_o_um,
         floor_t_deg=floor_t_deg,
     )
-    summary = run_nightly(
-        Path(inbox), Path(out), settings=settings, process=_process(process), log=logger.info
-    )
+    with night_cluster(runner, dask_address, dask_workers) as address:
+        if address is not None:
+            logger.info("per-sensor tasks go to the Dask cluster at %s", address)
+        summary = run_nightly(
+            Path(inbox),
+            Path(out),
+            settings=settings,
+            process=_process(process, runner=runner, dask_address=address),
+            log=logger.info,
+            max_datasets=max_datasets,
+        )
     markdown = verdict_markdown(summary)
     create_markdown_artifact(
         markdown=markdown,
@@ -143,7 +211,8 @@ def serve_nightly(
     name
         Deployment name.
     parameters
-        Further flow parameters (force, readiness, settle_seconds, median_window, process).
+        Further flow parameters (force, readiness, settle_seconds, median_window, process,
+        max_datasets, runner, dask_address, dask_workers).
     """
     if (cron is None) == (interval_s is None):
         raise ValueError("give exactly one of cron and interval_s")

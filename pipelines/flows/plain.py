@@ -9,40 +9,43 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from contextvars import ContextVar
 from pathlib import Path
 from typing import Any
 
 from pipelines.run import LogProgress, Progress, RunOutcome, run_dataset
 from pipelines.settings import RunSettings
 
-_progress: list[Progress] = []
-_render: list[Callable[[Path], Any] | None] = []
+Render = Callable[[Path], Any] | None
+#: The (progress, renderer) pairs handed over, innermost last. A context variable, not a global:
+#: the nightly run processes several datasets at once, each in its own thread.
+_handed: ContextVar[tuple[tuple[Progress, Render], ...]] = ContextVar(
+    "microdisp_progress", default=()
+)
 
 
 @contextmanager
-def using_progress(
-    progress: Progress, render: Callable[[Path], Any] | None = None
-) -> Iterator[None]:
+def using_progress(progress: Progress, render: Render = None) -> Iterator[None]:
     """Hand a progress display and a report renderer to the flow without making them parameters."""
-    _progress.append(progress)
-    _render.append(render)
+    token = _handed.set((*_handed.get(), (progress, render)))
     try:
         yield
     finally:
-        _progress.pop()
-        _render.pop()
+        _handed.reset(token)
 
 
 def current_progress() -> Progress:
     """The progress display handed over by :func:`using_progress`, else log lines."""
-    return _progress[-1] if _progress else LogProgress()
+    handed = _handed.get()
+    return handed[-1][0] if handed else LogProgress()
 
 
 def current_render(report: bool = True) -> Callable[[Path], Any] | None:
     """The renderer handed over by :func:`using_progress`, else the default; None without report."""
     if not report:
         return None
-    return _render[-1] if _render else default_render
+    handed = _handed.get()
+    return handed[-1][1] if handed else default_render
 
 
 def process_dataset_plain(

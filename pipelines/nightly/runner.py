@@ -9,10 +9,12 @@ the pipeline for its tests. Only one nightly run may use an output folder at a t
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import importlib
 import secrets
 import sys
-from collections.abc import Callable, Iterator
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -30,6 +32,12 @@ from pipelines.nightly.settings import NightlySettings
 
 LOCK_NAME = "nightly.lock"
 SUPERSEDED_DIR = ".superseded"
+#: Datasets :func:`run_nightly` processes at once unless told (``microdisp nightly`` defaults to
+#: :data:`CLI_MAX_DATASETS`); 1 is the sequential run.
+DEFAULT_MAX_DATASETS = 1
+CLI_MAX_DATASETS = 2
+#: How often a waiting worker or the main thread looks whether the run was stopped [s].
+_POLL_S = 0.2
 
 
 class Outcome(Protocol):
@@ -151,6 +159,17 @@ def utc_now() -> str:
 def new_run_id() -> str:
     """A sortable unique run id: ``YYYYmmddTHHMMSSZ-<6 hex>``."""
     return f"{datetime.now(UTC):%Y%m%dT%H%M%SZ}-{secrets.token_hex(3)}"
+
+
+def _whole_lines(log: Callable[[str], None]) -> Callable[[str], None]:
+    """``log`` behind a lock: lines from datasets processed at once never interleave."""
+    lock = threading.Lock()
+
+    def emit(line: str) -> None:
+        with lock:
+            log(line)
+
+    return emit
 
 
 def default_process() -> ProcessFn:
@@ -344,9 +363,68 @@ def _drift(
     return tuple(flagged)
 
 
+def _start_one(decision: plan.Decision, *, registry: Registry, run_id: str) -> int:
+    """Record a dataset ``running`` (before its processing starts); return its registry row."""
+    candidate = decision.candidate
+    assert candidate.dataset_id is not None and candidate.content_hash is not None
+    return registry.start_dataset(
+        run_id,
+        dataset_id=candidate.dataset_id,
+        content_hash=candidate.content_hash,
+        path=str(candidate.path),
+        started_at=utc_now(),
+    )
+
+
+WaitTurn = Callable[[frozenset[str] | None], None]
+"""``wait_turn(sensor_ids)`` of :func:`_process_one` (None: the sensors are not known)."""
+
+
+def _no_wait(sensor_ids: frozenset[str] | None) -> None:
+    pass
+
+
+def declared_sensor_ids(folder: Path) -> frozenset[str] | None:
+    """The ``sensor_id`` column of a dataset folder's sensors table; None when it cannot be read.
+
+    Read before the dataset is processed, to tell which datasets of tonight share sensors (only
+    those wait for each other: :func:`_process_concurrently`). None makes every later dataset
+    wait for this one, as in a sequential run.
+    """
+    import csv
+
+    try:
+        if (folder / "sensors.csv").is_file():
+            with (folder / "sensors.csv").open(encoding="utf-8-sig", newline="") as handle:
+                ids = {str(row["sensor_id"]).strip() for row in csv.DictReader(handle)}
+        elif (folder / "sensors.parquet").is_file():
+            import polars as pl
+
+            column = pl.read_parquet(folder / "sensors.parquet", columns=["sensor_id"])
+            ids = {str(value).strip() for value in column["sensor_id"].to_list()}
+        else:
+            return None
+    except Exception:  # unreadable now: processing will say why; meanwhile assume the worst
+        return None
+    return frozenset(ids) or None
+
+
+def _sensor_ids(staged: Path | None) -> frozenset[str] | None:
+    """The sensors of a staged results folder (whose history its drift reads); None if unknown."""
+    from pipelines.nightly import results
+
+    if staged is None or not staged.is_dir():
+        return frozenset()
+    try:
+        return frozenset(r.sensor_id for r in results.read_sensor_records(staged))
+    except Exception:  # the later, real read reports the problem
+        return None
+
+
 def _process_one(
     decision: plan.Decision,
     *,
+    row: int,
     registry: Registry,
     run_id: str,
     out_dir: Path,
@@ -355,7 +433,15 @@ def _process_one(
     content_hash: Callable[[Path], str],
     render: Callable[[Path], object] | None,
     log: Callable[[str], None],
+    wait_turn: WaitTurn = _no_wait,
 ) -> DatasetReport:
+    """Process one dataset (registry row ``row``, already ``running``) into ``<out>/<id>``.
+
+    ``wait_turn(sensor_ids)`` is called once ``process`` has returned, before anything else is
+    recorded or written: with several datasets at once it returns when every dataset before
+    this one (in tonight's order) that shares a sensor with it is finished, so that the drift of
+    this one compares with them, as in a sequential run.
+    """
     from pipelines.iotools.atomic import held_folder
     from pipelines.nightly import results
 
@@ -363,13 +449,6 @@ def _process_one(
     assert candidate.dataset_id is not None and candidate.content_hash is not None
     dataset_id = candidate.dataset_id
     final = out_dir / dataset_id
-    row = registry.start_dataset(
-        run_id,
-        dataset_id=dataset_id,
-        content_hash=candidate.content_hash,
-        path=str(candidate.path),
-        started_at=utc_now(),
-    )
 
     def unfinished(status: DatasetStatus, exit_code: int, message: str, line: str) -> DatasetReport:
         """Record a dataset that ended without usable results, log it, report it."""
@@ -400,8 +479,10 @@ def _process_one(
             outcome = process(candidate.path, staging, settings=None)
         except Exception as exc:  # keep going past a dataset that fails
             message = f"{type(exc).__name__}: {exc}"
+            wait_turn(frozenset())
             return unfinished("failed", 1, message, f"failed: {message}")
         staged = None if outcome.results_dir is None else staging / dataset_id
+        wait_turn(_sensor_ids(staged))
         try:
             changed = content_hash(candidate.path) != candidate.content_hash
         except OSError:
@@ -460,6 +541,130 @@ def _process_one(
     )
 
 
+class _Stopped(Exception):
+    """A worker's dataset was abandoned: the run is stopping (an earlier dataset raised)."""
+
+
+@dataclass
+class _Slot:
+    """One dataset of a concurrent run: its decision, the caller's context, its outcome."""
+
+    decision: plan.Decision
+    #: A copy of the caller's context (Prefect's flow run: the dataset flows stay its subflows).
+    context: contextvars.Context
+    #: Its sensors, from its sensors table when it is taken (None: unknown, so every later
+    #: dataset waits for it to finish).
+    sensor_ids: frozenset[str] | None = None
+    finished: threading.Event = field(default_factory=threading.Event)
+    report: DatasetReport | None = None
+    error: BaseException | None = None
+
+    def blocks(self, sensor_ids: frozenset[str] | None) -> bool:
+        """Whether a later dataset with ``sensor_ids`` must wait for this one to finish."""
+        if self.finished.is_set():
+            return False
+        if sensor_ids is None or self.sensor_ids is None:
+            return True
+        return bool(self.sensor_ids & sensor_ids)
+
+
+def _process_concurrently(
+    decisions: Sequence[plan.Decision],
+    *,
+    workers: int,
+    out_dir: Path,
+    start: Callable[[plan.Decision, Registry], int],
+    work: Callable[[plan.Decision, int, Registry, WaitTurn], DatasetReport],
+) -> list[DatasetReport]:
+    """Process ``decisions`` on ``workers`` threads; return their reports in decision order.
+
+    Each worker thread opens its own registry connection (SQLite connections stay in the thread
+    that made them; WAL and the busy timeout serialise the writers). Datasets are taken in
+    order, and recorded ``running`` under one lock, so registry rows keep tonight's order. A
+    dataset's processing (``process``, the heavy part) overlaps with the others'. What follows
+    it (drift, report, publication, the registry's record) waits for every earlier dataset
+    that shares a sensor with it (``work``'s ``wait_turn``): its drift then compares with the
+    same history as in a sequential run, so the results equal the sequential run's; datasets
+    of different sensors (another line) do not wait for each other at all.
+
+    The threads are daemons: on SIGTERM or Ctrl-C the main thread unwinds at once (the nightly
+    lock is released with it) and the process exits without waiting for them; the datasets they
+    held stay ``running`` in the registry and are retried by the next run, as after a kill.
+    """
+    slots = [_Slot(d, contextvars.copy_context()) for d in decisions]
+    taking = threading.Lock()
+    taken = iter(range(len(slots)))
+    stop = threading.Event()
+
+    def turn_of(index: int) -> WaitTurn:
+        def wait_turn(sensor_ids: frozenset[str] | None) -> None:
+            declared = slots[index].sensor_ids
+            mine = None if sensor_ids is None or declared is None else sensor_ids | declared
+            for earlier in slots[:index]:  # all taken already: datasets are taken in order
+                while earlier.blocks(mine):
+                    if stop.is_set():
+                        raise _Stopped
+                    earlier.finished.wait(_POLL_S)
+            if stop.is_set():
+                raise _Stopped
+
+        return wait_turn
+
+    def worker() -> None:
+        with Registry.open(out_dir) as registry:
+            while not stop.is_set():
+                with taking:
+                    index = next(taken, None)
+                    if index is None:
+                        return
+                    slot = slots[index]
+                    slot.sensor_ids = declared_sensor_ids(slot.decision.candidate.path)
+                    try:
+                        row = slot.context.run(start, slot.decision, registry)
+                    except BaseException as exc:
+                        slot.error = exc
+                        stop.set()
+                        slot.finished.set()
+                        return
+                try:
+                    slot.report = slot.context.run(
+                        work, slot.decision, row, registry, turn_of(index)
+                    )
+                except _Stopped:
+                    pass
+                except BaseException as exc:  # the sequential run would have stopped here
+                    slot.error = exc
+                    stop.set()
+                finally:
+                    slot.finished.set()
+
+    threads = [
+        threading.Thread(target=worker, name=f"nightly-{n + 1}", daemon=True)
+        for n in range(max(1, min(workers, len(slots))))
+    ]
+    for thread in threads:
+        thread.start()
+    reports: list[DatasetReport] = []
+    try:
+        for slot in slots:
+            while not slot.finished.wait(_POLL_S):
+                pass
+            if slot.report is None:  # it raised, or was abandoned because a later one raised
+                raise next(s.error for s in slots if s.error is not None)
+            reports.append(slot.report)
+    except Exception:
+        stop.set()  # the others abandon their datasets at their next turn
+        for thread in threads:
+            thread.join()
+        raise
+    except BaseException:  # SIGTERM, Ctrl-C: leave at once
+        stop.set()
+        raise
+    for thread in threads:
+        thread.join()
+    return reports
+
+
 def run_nightly(
     inbox_dir: Path,
     out_dir: Path,
@@ -469,6 +674,7 @@ def run_nightly(
     log: Callable[[str], None] | None = None,
     sleep: Callable[[float], None] | None = None,
     render: Callable[[Path], object] | Literal["default"] | None = "default",
+    max_datasets: int = DEFAULT_MAX_DATASETS,
 ) -> NightlySummary:
     """Process every ready, not yet processed dataset of ``inbox_dir`` into ``out_dir``.
 
@@ -490,6 +696,11 @@ def run_nightly(
     render
         Report renderer called on each results folder once the drift files are written;
         default :func:`default_render`; None renders nothing.
+    max_datasets
+        Datasets processed at once (threads of this process; each dataset's own per-sensor
+        work goes to ``process``'s task runner). 1 processes them one after the other. The
+        results, the registry and the summary are the same either way (the drift, report and
+        registry record of a dataset wait for the datasets before it: docs/operations.md).
 
     Returns
     -------
@@ -503,7 +714,9 @@ def run_nightly(
         When ``inbox_dir`` is not a folder.
     """
     settings = settings or NightlySettings()
-    emit = log or (lambda line: print(line, file=sys.stderr))
+    if max_datasets < 1:
+        raise ValueError(f"max_datasets must be at least 1, got {max_datasets}")
+    emit = _whole_lines(log or (lambda line: print(line, file=sys.stderr)))
     inbox_dir, out_dir = Path(inbox_dir).resolve(), Path(out_dir).resolve()
     if not inbox_dir.is_dir():
         raise FileNotFoundError(f"inbox {inbox_dir} is not a folder")
@@ -528,28 +741,48 @@ def run_nightly(
             assess_kwargs["sleep"] = sleep
         candidates = inbox.assess(folders, settings, **assess_kwargs)
         decisions = plan.decide(candidates, registry.outcomes_by_hash(), settings)
-        reports: list[DatasetReport] = []
-        for decision in decisions:
+
+        def start(decision: plan.Decision, db: Registry) -> int:
+            return _start_one(decision, registry=db, run_id=run_id)
+
+        def work(
+            decision: plan.Decision, row: int, db: Registry, wait_turn: WaitTurn
+        ) -> DatasetReport:
+            return _process_one(
+                decision,
+                row=row,
+                registry=db,
+                run_id=run_id,
+                out_dir=out_dir,
+                process=process_fn,
+                settings=settings,
+                content_hash=hasher,
+                render=renderer,
+                log=emit,
+                wait_turn=wait_turn,
+            )
+
+        def not_processed(decision: plan.Decision) -> DatasetReport:
             c = decision.candidate
-            if decision.action != "process":
-                emit(f"{c.dataset_id or c.path}: {decision.action}: {decision.reason}")
-                reports.append(
-                    DatasetReport(c.path, c.dataset_id, decision.action, decision.reason)
-                )
-                continue
-            reports.append(
-                _process_one(
-                    decision,
-                    registry=registry,
-                    run_id=run_id,
-                    out_dir=out_dir,
-                    process=process_fn,
-                    settings=settings,
-                    content_hash=hasher,
-                    render=renderer,
-                    log=emit,
+            emit(f"{c.dataset_id or c.path}: {decision.action}: {decision.reason}")
+            return DatasetReport(c.path, c.dataset_id, decision.action, decision.reason)
+
+        to_process = [d for d in decisions if d.action == "process"]
+        reports: list[DatasetReport] = []
+        if max_datasets == 1 or len(to_process) <= 1:  # in this thread, one after the other
+            for d in decisions:
+                if d.action != "process":
+                    reports.append(not_processed(d))
+                else:
+                    reports.append(work(d, start(d, registry), registry, _no_wait))
+        else:
+            others = {id(d): not_processed(d) for d in decisions if d.action != "process"}
+            done = iter(
+                _process_concurrently(
+                    to_process, workers=max_datasets, out_dir=out_dir, start=start, work=work
                 )
             )
+            reports = [others[id(d)] if id(d) in others else next(done) for d in decisions]
         summary = NightlySummary(
             run_id=run_id,
             started_at=started_at,
