@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sqlite3
 from pathlib import Path
 
 import pytest
@@ -30,8 +31,10 @@ def _inbox(root: Path) -> Path:
 @pytest.mark.prefect
 @pytest.mark.slow
 def test_nightly_on_dask_writes_the_calibration_of_the_plain_run(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    # no capsys: Prefect's console log handler would keep the captured stream, closed after
+    # this test, and fail the Prefect tests that follow in the same session
     distributed = pytest.importorskip("distributed")
     pytest.importorskip("prefect")
     monkeypatch.delenv("PREFECT_API_URL", raising=False)
@@ -49,10 +52,11 @@ def test_nightly_on_dask_writes_the_calibration_of_the_plain_run(
             [*common, "--out", str(dask), "--prefect", "--runner", "dask",
              "--dask-address", cluster.scheduler_address]
         )  # fmt: skip
-    verdict = capsys.readouterr().out
-    assert code == 0, verdict
+    assert code == 0
     assert "PREFECT_API_URL" not in os.environ  # the command's temporary server is gone
+    with sqlite3.connect(dask / "registry.sqlite") as db:
+        rows = list(db.execute("SELECT dataset_id, status, exit_code FROM datasets"))
+    assert rows == [("line-a", "done", 0), ("line-b", "done", 0)]
     for name in ("line-a", "line-b"):
-        assert f"| {name} | process | done | 0 |" in verdict
         for table in ("calibration.csv", "accuracy.csv", "repeatability.csv"):
             assert (dask / name / table).read_bytes() == (plain / name / table).read_bytes()
