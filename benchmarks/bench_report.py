@@ -1,81 +1,203 @@
-"""Time report generation for the test fixture (a script, not a timed test).
+"""Time report generation (a script, not a timed test).
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_report.py [--repeats 3]
+    .venv/bin/python benchmarks/bench_report.py [--repeats 3] [--copies 8] [--skip-demo]
 
-Builds the full fixture folder of tests/reporting/conftest.py (six sensors, three repeats, both
-methods and frames, monitoring through six stages) in a temporary directory, then times, in one
-process: the imports, building the HTML (reading the folder, figures, template), writing the PDF
-with WeasyPrint, and the whole ``render_report`` call. Prints the median of the repeats and the
-output sizes.
+Folders: the fixture of tests/reporting/conftest.py (six sensors, three repeats, both methods and
+frames, monitoring through six stages); the demo (``microdisp run data/demo --no-prefect
+--no-report`` into a temporary folder: 6 sensors, three methods, uncertainty); and, with
+``--copies N``, the demo with every sensor replicated N times (``bench_sensors.replicate``).
+
+For each folder, in this process: the split of one in-process report (read + build the sections,
+draw the figures, WeasyPrint layout, drawing the PDF and stamping the figures, HTML), then
+``render_report`` end to end as ``microdisp report`` runs it (figures drawn in a worker process
+while WeasyPrint lays out here). Prints medians of the repeats: wall time, CPU time of this
+process and of its descendants (the forkserver's workers, sampled with psutil), the load
+average, output sizes. Target (issue 11): demo report ≤ 4 s; cost at most linear in sensors.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
 import statistics
+import subprocess
 import sys
 import tempfile
+import threading
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _fixture_module() -> object:
-    spec = importlib.util.spec_from_file_location(
-        "report_fixture", ROOT / "tests" / "reporting" / "conftest.py"
-    )
+def _load(name: str, path: Path) -> object:
+    spec = importlib.util.spec_from_file_location(name, path)
     if spec is None or spec.loader is None:
-        raise RuntimeError("cannot load tests/reporting/conftest.py")
+        raise RuntimeError(f"cannot load {path}")
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # dataclasses look their module up
     spec.loader.exec_module(module)
     return module
 
 
+class ChildCpu:
+    """CPU seconds of this process's descendants, sampled every 20 ms (they die unwaited)."""
+
+    def __init__(self) -> None:
+        import psutil
+
+        self._me = psutil.Process()
+        self._seen: dict[int, float] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+
+    def _sample(self) -> None:
+        import psutil
+
+        while not self._stop.is_set():
+            for child in self._me.children(recursive=True):
+                try:
+                    times = child.cpu_times()
+                except psutil.Error:
+                    continue
+                self._seen[child.pid] = times.user + times.system
+            self._stop.wait(0.02)
+
+    @contextmanager
+    def measure(self) -> Iterator[None]:
+        before = dict(self._seen)
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+        self._stop.clear()
+        self._thread.start()
+        try:
+            yield
+        finally:
+            self._stop.set()
+            self._thread.join()
+        self.last_s = sum(v - before.get(pid, 0.0) for pid, v in self._seen.items())
+
+
+def _timed(fn: Callable[[], object], children: ChildCpu) -> tuple[float, float, float]:
+    wall, cpu = time.perf_counter(), time.process_time()
+    with children.measure():
+        fn()
+    return time.perf_counter() - wall, time.process_time() - cpu, children.last_s
+
+
+def bench_folder(label: str, folder: Path, repeats: int, children: ChildCpu) -> None:
+    """Print the split and the end-to-end timings of one results folder."""
+    from pypdf import PdfReader
+
+    from pipelines.iotools import read_results
+    from pipelines.reporting.facts import gather_facts
+    from pipelines.reporting.render import (
+        _render_template,
+        build_sections,
+        draw_sections,
+        figure_workers,
+        finish_pdf,
+        layout_pdf,
+        pending_figures,
+        render_report,
+    )
+
+    split: dict[str, list[float]] = {}
+
+    def note(name: str, began: float) -> float:
+        now = time.process_time()
+        split.setdefault(name, []).append(now - began)
+        return now
+
+    for _ in range(repeats):
+        t = time.process_time()
+        facts = gather_facts(read_results(folder, require_run_json=False), None)
+        sections = build_sections(facts)
+        t = note("read + sections (figures made, not drawn)", t)
+        n_figures = len(pending_figures(sections))
+        sections = draw_sections(sections, workers=0)
+        t = note(f"draw {n_figures} figures (SVG + PDF each)", t)
+        document = layout_pdf(_render_template(facts, sections, "img"), folder)
+        t = note("WeasyPrint layout", t)
+        figures = {b.name: b.pdf for s in sections for b in s.blocks if getattr(b, "pdf", None)}
+        finish_pdf(document, figures)  # type: ignore[arg-type]
+        t = note("WeasyPrint drawing + stamping the figures", t)
+        _render_template(facts, sections, "inline")
+        note("HTML template", t)
+    print(f"{label}: {len(facts.sensors)} sensors; split of one in-process report (CPU s):")
+    for name, values in split.items():
+        print(f"  {name:44s} {statistics.median(values):6.2f}")
+
+    runs = [_timed(lambda: render_report(folder), children) for _ in range(repeats)]
+    wall, cpu, child = (statistics.median(v) for v in zip(*runs, strict=True))
+    paths = render_report(folder)
+    pages = len(PdfReader(paths.pdf).pages)
+    print(
+        f"  render_report, {figure_workers()} figure worker(s): wall {wall:5.2f} s, CPU "
+        f"{cpu:5.2f} s here + {child:5.2f} s in workers; load {os.getloadavg()[0]:.1f}; "
+        f"report.html {paths.html.stat().st_size / 1e3:.0f} kB, "
+        f"report.pdf {paths.pdf.stat().st_size / 1e3:.0f} kB, {pages} pages"
+    )
+
+
+def _demo_results(scratch: Path, dataset: Path) -> Path:
+    out = scratch / f"out-{dataset.name}"
+    subprocess.run(
+        [
+            str(Path(sys.executable).with_name("microdisp")),
+            "run",
+            str(dataset),
+            "--out",
+            str(out),
+            "--no-prefect",
+            "--no-report",
+        ],
+        check=True,
+        capture_output=True,
+    )
+    (folder,) = [p for p in out.iterdir() if (p / "calibration.csv").exists()]
+    return folder
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print the timings [s]."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument(
+        "--copies", type=int, default=0, help="also the demo with each sensor copied N times"
+    )
+    parser.add_argument("--skip-demo", action="store_true", help="the test fixture only")
     args = parser.parse_args(argv)
 
     started = time.perf_counter()
     import weasyprint  # noqa: F401  (its import is part of the cost)
 
-    from pipelines.reporting.render import build_documents, render_report, write_pdf
+    import pipelines.reporting.render  # noqa: F401
 
-    imports_s = time.perf_counter() - started
-    fixture = _fixture_module()
-    with tempfile.TemporaryDirectory() as scratch:
-        folder = fixture.write_full_results(Path(scratch) / "tailplane-2026-12-01")  # type: ignore[attr-defined]
-        build, pdf, total = [], [], []
-        for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            _, print_html = build_documents(folder)
-            t1 = time.perf_counter()
-            write_pdf(print_html, folder / "bench.pdf", folder)
-            t2 = time.perf_counter()
-            paths = render_report(folder)
-            t3 = time.perf_counter()
-            build.append(t1 - t0)
-            pdf.append(t2 - t1)
-            total.append(t3 - t2)
-        from pypdf import PdfReader
-
-        pages = len(PdfReader(paths.pdf).pages)
-        print(f"imports (pipelines.reporting + weasyprint): {imports_s:6.2f} s")
-        print(f"build HTML (read folder, 4 figures, template): {statistics.median(build):6.2f} s")
-        print(f"write PDF (WeasyPrint layout + drawing):       {statistics.median(pdf):6.2f} s")
-        print(f"render_report (both files, end to end):        {statistics.median(total):6.2f} s")
-        print(
-            f"median of {args.repeats}; report.html {paths.html.stat().st_size / 1e3:.0f} kB, "
-            f"report.pdf {paths.pdf.stat().st_size / 1e3:.0f} kB, {pages} pages"
-        )
+    print(f"imports (pipelines.reporting + weasyprint): {time.perf_counter() - started:6.2f} s")
+    children = ChildCpu()
+    fixture = _load("report_fixture", ROOT / "tests" / "reporting" / "conftest.py")
+    with tempfile.TemporaryDirectory() as name:
+        scratch = Path(name)
+        folder = fixture.write_full_results(scratch / "tailplane-2026-12-01")  # type: ignore[attr-defined]
+        bench_folder("test fixture", folder, args.repeats, children)
+        if not args.skip_demo:
+            bench_folder(
+                "demo", _demo_results(scratch, ROOT / "data" / "demo"), args.repeats, children
+            )
+        if args.copies > 1:
+            sensors = _load("bench_sensors", ROOT / "benchmarks" / "bench_sensors.py")
+            copied = scratch / "demo-copies"
+            sensors.replicate(ROOT / "data" / "demo", copied, args.copies)  # type: ignore[attr-defined]
+            bench_folder(
+                f"demo × {args.copies}", _demo_results(scratch, copied), args.repeats, children
+            )
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

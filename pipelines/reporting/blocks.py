@@ -65,22 +65,31 @@ class Table:
 
 @dataclass(frozen=True)
 class Figure:
-    """An inline SVG figure with its caption.
+    """A figure with its caption: inline SVG in the HTML, a stamped PDF page in the PDF.
+
+    A section builder makes the figure (:func:`pipelines.reporting.sections_fit.make_figure`)
+    with ``drawing`` set and nothing drawn yet; :mod:`pipelines.reporting.render` draws it
+    (:func:`pipelines.reporting.figures.draw_figure`, possibly in a worker process while
+    WeasyPrint lays out the PDF around its placeholder) and replaces the block by a drawn one.
 
     Attributes
     ----------
     svg : Markup
-        The ``<svg>`` element.
+        The ``<svg>`` element (empty until drawn).
     caption : str
         Caption text, numbered by the template.
     name : str
         HTML id; the SVG is labelled by ``<name>-caption``.
     size_bytes : int
         Size of the SVG text.
-    print_svg : Markup or None
-        The PDF's variant: the same figure with its dense per-sample artists as embedded raster
-        images at print resolution (``figures.to_svg(rasterize_dense=True)``); None when it
-        would equal ``svg``.
+    width_in, height_in : float
+        The figure's size [in]: the PDF placeholder has its aspect ratio.
+    pdf : bytes or None
+        The PDF's variant (:func:`pipelines.reporting.figures.to_pdf`: dense per-sample artists
+        as raster images at print resolution, the rest vector and text as text); None until
+        drawn.
+    drawing : object or None
+        The matplotlib figure still to draw; None once drawn.
     """
 
     svg: Markup
@@ -88,13 +97,26 @@ class Figure:
     name: str
     size_bytes: int
     kind: Literal["figure"] = "figure"
-    print_svg: Markup | None = None
+    width_in: float = 7.0
+    height_in: float = 3.0
+    pdf: bytes | None = None
+    drawing: object | None = field(default=None, compare=False, repr=False)
 
     @property
-    def data_uri(self) -> str:
-        """The print SVG as a ``data:`` URI, for ``<img>`` embedding (the PDF path)."""
-        svg = self.print_svg if self.print_svg is not None else self.svg
-        return "data:image/svg+xml;base64," + base64.b64encode(str(svg).encode()).decode()
+    def print_id(self) -> str:
+        """Id of the PDF placeholder: where the figure's PDF page is stamped."""
+        return f"{self.name}-print"
+
+    @property
+    def placeholder_uri(self) -> str:
+        """An empty SVG of the figure's size as a ``data:`` URI: WeasyPrint lays it out (the
+        figure's box) and draws nothing."""
+        width_pt, height_pt = 72.0 * self.width_in, 72.0 * self.height_in
+        svg = (
+            f'<svg xmlns="http://www.w3.org/2000/svg" width="{width_pt:.3f}pt" '
+            f'height="{height_pt:.3f}pt" viewBox="0 0 {width_pt:.3f} {height_pt:.3f}"></svg>'
+        )
+        return "data:image/svg+xml;base64," + base64.b64encode(svg.encode()).decode()
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,11 @@
-"""Report figures: matplotlib (no pyplot, no global backend) → inline vector SVG.
+"""Report figures: matplotlib (no pyplot, no global backend) → inline vector SVG and PDF.
 
 Each ``*_figure`` function takes tables of the results folder and returns a
 :class:`matplotlib.figure.Figure` (so tests can inspect its artists) or ``None`` when there is
 nothing to draw. Artists that stand for a method carry ``gid = "method:<name>"``.
-:func:`to_svg` serialises a figure to an ``<svg>`` element ready to inline.
+:func:`to_svg` serialises a figure to an ``<svg>`` element ready to inline (report.html);
+:func:`to_pdf` to a one-page PDF with its dense artists as raster images (report.pdf);
+:func:`draw_figure` does both, laying the figure out once.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import math
 import re
 from collections.abc import Callable
 from contextlib import AbstractContextManager
+from functools import partial
 from typing import Any
 
 import matplotlib as mpl
@@ -97,27 +100,6 @@ def _compact(svg: str) -> str:
     return _LONG_DECIMAL.sub(shorten, svg)
 
 
-_SINGLE_CHILD_GROUP = re.compile(
-    r'<g(?: id="[^"]*")?>\s*'
-    r"(<(?:path|use|rect|image)\b[^<>]*/>|<text\b[^<>]*>[^<]*</text>)"
-    r"\s*</g>"
-)
-
-
-def flatten_groups(svg: str) -> str:
-    """Replace each bare ``<g>`` (at most an id) that wraps one element by that element.
-
-    matplotlib wraps every artist in such a group; WeasyPrint pays per node when it draws the
-    SVG, and these groups carry nothing else (no transform, style or clip). The print variant
-    only: the HTML keeps its ids.
-    """
-    while True:
-        flat = _SINGLE_CHILD_GROUP.sub(r"\1", svg)
-        if flat == svg:
-            return svg
-        svg = flat
-
-
 #: A line with at least this many points is "dense": drawn as a raster image in the PDF.
 DENSE_POINTS = 50
 #: Resolution of the raster images of dense artists in the PDF (print resolution).
@@ -138,7 +120,7 @@ def dense_artists(figure: Figure) -> list[Artist]:
     ]
 
 
-def to_svg(figure: Figure, name: str, *, rasterize_dense: bool = False) -> str:
+def to_svg(figure: Figure, name: str) -> str:
     """Serialise a figure to an inline ``<svg>`` element (no XML prolog, stable ids).
 
     Parameters
@@ -148,33 +130,81 @@ def to_svg(figure: Figure, name: str, *, rasterize_dense: bool = False) -> str:
     name : str
         Unique name of the figure in the report; salts the SVG ids so two inlined figures never
         share an id.
-    rasterize_dense : bool
-        Draw :func:`dense_artists` as embedded PNG images at :data:`PRINT_DPI` (the PDF's
-        variant: WeasyPrint lays out one image instead of thousands of marker nodes); axes,
-        ticks and text stay vector, and text stays text.
 
     Returns
     -------
     str
-        The ``<svg …>…</svg>`` text.
+        The ``<svg …>…</svg>`` text, all vector (the HTML's variant; :func:`to_pdf` is the PDF's).
     """
     buffer = io.StringIO()
-    dense = dense_artists(figure) if rasterize_dense else []
+    with _style({"svg.hashsalt": f"microdisp-{name}"}):
+        figure.savefig(buffer, format="svg", metadata={"Date": None})
+    text = _prefix_ids(_compact(buffer.getvalue()), name)
+    text = text[text.index("<svg") :]
+    return re.sub(r"<svg ", f'<svg role="img" aria-labelledby="{name}-caption" ', text, count=1)
+
+
+def to_pdf(figure: Figure) -> bytes:
+    """Serialise a figure to a one-page PDF: the report PDF's variant of the figure.
+
+    :func:`dense_artists` become raster images at :data:`PRINT_DPI` (one image per axes); axes,
+    ticks, reference lines and bars stay vector, and text stays text (TrueType, ``pdf.fonttype``
+    42: selectable and searchable). :func:`pipelines.reporting.overlay.place_figures` stamps the
+    page onto the report PDF where WeasyPrint laid out the figure's placeholder, so WeasyPrint
+    never draws the figure (drawing a matplotlib SVG was about half of its time).
+
+    Parameters
+    ----------
+    figure : Figure
+        The figure; its page is ``figure.get_size_inches()`` × 72 pt.
+
+    Returns
+    -------
+    bytes
+        The PDF file, deterministic (no creation date).
+    """
+    buffer = io.BytesIO()
+    dense = dense_artists(figure)
     before = [artist.get_rasterized() for artist in dense]
     try:
         for artist in dense:
             artist.set_rasterized(True)
-        with _style({"svg.hashsalt": f"microdisp-{name}"}):
-            figure.savefig(buffer, format="svg", metadata={"Date": None}, dpi=PRINT_DPI)
+        with _style({"pdf.fonttype": 42}):
+            figure.savefig(
+                buffer,
+                format="pdf",
+                dpi=PRINT_DPI,
+                metadata={"CreationDate": None, "Creator": None, "Producer": None},
+            )
     finally:
         for artist, was in zip(dense, before, strict=True):
             artist.set_rasterized(was)
-    text = _compact(buffer.getvalue())
-    if rasterize_dense:
-        text = flatten_groups(text)
-    text = _prefix_ids(text, name)
-    text = text[text.index("<svg") :]
-    return re.sub(r"<svg ", f'<svg role="img" aria-labelledby="{name}-caption" ', text, count=1)
+    return buffer.getvalue()
+
+
+def draw_figure(figure: Figure, name: str) -> tuple[str, bytes]:
+    """Both variants of a report figure: the HTML's vector SVG and the PDF's page.
+
+    The SVG is drawn first, with the figure's layout engine (constrained layout); the engine is
+    then switched off so that the PDF reuses the positions it computed instead of laying the
+    figure out again (the layout costs about as much as a draw). Module level and
+    argument-picklable: :mod:`pipelines.reporting.render` calls it in a worker process.
+
+    Parameters
+    ----------
+    figure : Figure
+        The figure (its layout engine is switched off afterwards).
+    name : str
+        The figure's name in the report (salts the SVG ids).
+
+    Returns
+    -------
+    (str, bytes)
+        :func:`to_svg` text and :func:`to_pdf` bytes.
+    """
+    svg = to_svg(figure, name)
+    figure.set_layout_engine("none")
+    return svg, to_pdf(figure)
 
 
 def reading_distribution_figure(bins: pl.DataFrame, sensors: list[str]) -> Figure | None:
@@ -245,16 +275,21 @@ def reading_distribution_figure(bins: pl.DataFrame, sensors: list[str]) -> Figur
     return figure
 
 
+def _count_to_weight(count: ArrayLike, peak: float) -> ArrayLike:
+    return np.asarray(count, dtype=float) / peak
+
+
+def _weight_to_count(weight: ArrayLike, peak: float) -> ArrayLike:
+    return np.asarray(weight, dtype=float) * peak
+
+
 def _count_weight_scale(peak: float) -> tuple[Callable[[ArrayLike], ArrayLike], ...]:
-    """Forward/inverse maps count ↔ weight λ = c / max(c) (Eq. 18) for the secondary axis."""
+    """Forward/inverse maps count ↔ weight λ = c / max(c) (Eq. 18) for the secondary axis.
 
-    def to_weight(count: ArrayLike) -> ArrayLike:
-        return np.asarray(count, dtype=float) / peak
-
-    def to_count(weight: ArrayLike) -> ArrayLike:
-        return np.asarray(weight, dtype=float) * peak
-
-    return to_weight, to_count
+    Partials of module functions, not closures: the figure must pickle, to be drawn in a worker
+    process (:func:`draw_figure`).
+    """
+    return partial(_count_to_weight, peak=peak), partial(_weight_to_count, peak=peak)
 
 
 def _subsample(frame: pl.DataFrame, limit: int, seed: int) -> pl.DataFrame:

@@ -5,18 +5,23 @@ from __future__ import annotations
 import logging
 import multiprocessing
 import os
-from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 from jinja2 import Environment, PackageLoader, StrictUndefined
+from markupsafe import Markup
 
 from pipelines import __version__
 from pipelines.iotools import read_results
 from pipelines.iotools.atomic import write_atomic
-from pipelines.reporting.blocks import Section
+from pipelines.reporting.blocks import Block, Figure, Section
 from pipelines.reporting.facts import Facts, gather_facts
+from pipelines.reporting.figures import draw_figure
+from pipelines.reporting.overlay import figure_placements, place_figures
 from pipelines.reporting.sections_checks import (
     accuracy_section,
     budget_section,
@@ -33,6 +38,10 @@ from pipelines.reporting.sections_monitoring import drift_section, monitoring_se
 from pipelines.reporting.sections_robust import robust_section
 from pipelines.reporting.sections_run import problems_section, report_notes, title_block
 from pipelines.reporting.sections_uncertainty import uncertainty_section
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure as MplFigure
+    from weasyprint.document import Document
 
 HTML_NAME = "report.html"
 PDF_NAME = "report.pdf"
@@ -64,38 +73,32 @@ def _environment() -> Environment:
     )
 
 
-#: Sections that draw figures: built in worker processes when the report is large enough.
-FIGURE_SECTIONS: tuple[Callable[[Facts], Section | None], ...] = (
-    distribution_section,
-    residual_section,
-    robust_section,
-    accuracy_section,
-    monitoring_section,
-    drift_section,
-)
-#: From this many sensors on, the figures are drawn in a process pool: below it, starting the
-#: workers (each imports matplotlib and polars, ~1 s) costs more than drawing them here.
-PARALLEL_MIN_SENSORS = 12
+#: The module a figure-drawing worker process imports before it forks (matplotlib, numpy).
+WORKER_PRELOAD = "pipelines.reporting.figures"
 
 
-def figure_workers(facts: Facts) -> int:
-    """Worker processes for the figures: one per figure section up to the CPU count, 1 if small."""
+def figure_workers() -> int:
+    """Worker processes drawing the figures: one core is left to WeasyPrint (this process).
+
+    0 means "draw in this process": a single core, or this process is itself a daemonic worker
+    (which may not start children).
+    """
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    if len(facts.sensors) < PARALLEL_MIN_SENSORS or (cores or 1) < 2:
-        return 1
-    return max(1, min(cores or 1, len(FIGURE_SECTIONS)))
+    if (cores or 1) < 2 or multiprocessing.current_process().daemon:
+        return 0
+    return max(1, (cores or 1) - 1)
 
 
-def build_sections(facts: Facts, *, workers: int | None = None) -> list[Section]:
+def build_sections(facts: Facts) -> list[Section]:
     """The report's sections in order (History and drift only for nightly folders).
+
+    Figure blocks come back undrawn (``Figure.drawing`` set): :func:`draw_sections` or
+    :class:`FigureDrawer` draws them.
 
     Parameters
     ----------
     facts : Facts
         What the report says.
-    workers : int, optional
-        Processes drawing the figure sections in parallel; default :func:`figure_workers`.
-        1 draws everything in this process. The sections are the same either way.
     """
     builders: list[Callable[[Facts], Section | None]] = [
         summary_section,
@@ -111,20 +114,99 @@ def build_sections(facts: Facts, *, workers: int | None = None) -> list[Section]
         uncertainty_section,
         drift_section,
     ]
-    count = figure_workers(facts) if workers is None else workers
-    built: list[Section | None]
-    if count <= 1:
-        built = [builder(facts) for builder in builders]
-    else:
-        context = multiprocessing.get_context("forkserver")  # never fork: polars' threads
-        context.set_forkserver_preload(["pipelines.reporting.render"])
-        with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
-            pending = {b: pool.submit(b, facts) for b in builders if b in FIGURE_SECTIONS}
-            here = {b: b(facts) for b in builders if b not in FIGURE_SECTIONS}
-            built = [pending[b].result() if b in pending else here[b] for b in builders]
-    sections = [section for section in built if section is not None]
+    sections = [section for section in (b(facts) for b in builders) if section is not None]
     sections.append(problems_section(facts, report_notes(facts)))
     return sections
+
+
+def pending_figures(sections: list[Section]) -> list[Figure]:
+    """The figure blocks of the sections still to draw, in report order."""
+    return [
+        block
+        for section in sections
+        for block in section.blocks
+        if isinstance(block, Figure) and block.drawing is not None
+    ]
+
+
+def with_drawings(sections: list[Section], drawn: Mapping[str, tuple[str, bytes]]) -> list[Section]:
+    """The sections with each figure block replaced by its drawn version (SVG and PDF)."""
+
+    def drawn_block(block: Block) -> Block:
+        if not isinstance(block, Figure) or block.name not in drawn:
+            return block
+        svg, pdf = drawn[block.name]
+        return replace(block, svg=Markup(svg), size_bytes=len(svg.encode()), pdf=pdf, drawing=None)
+
+    return [
+        replace(section, blocks=tuple(drawn_block(b) for b in section.blocks))
+        for section in sections
+    ]
+
+
+class FigureDrawer:
+    """Draws figure blocks in worker processes (or here), started before they are needed.
+
+    ``with FigureDrawer(workers) as drawer:`` starts the workers at once (forkserver, each
+    imports :data:`WORKER_PRELOAD`: about a second, while this process reads the results
+    folder); :meth:`submit` hands the figures over (pickled) and returns at once, so WeasyPrint
+    can lay the PDF out here meanwhile; :meth:`results` waits for them. A worker pool that
+    breaks falls back to drawing here.
+
+    Parameters
+    ----------
+    workers : int
+        Worker processes; 0 draws in this process (in :meth:`results`).
+    """
+
+    def __init__(self, workers: int) -> None:
+        self._pool: ProcessPoolExecutor | None = None
+        self._futures: dict[str, Future[tuple[str, bytes]]] = {}
+        self._figures: list[Figure] = []
+        if workers > 0:
+            context = multiprocessing.get_context("forkserver")  # never fork: polars' threads
+            context.set_forkserver_preload([WORKER_PRELOAD])
+            self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=context)
+            self._pool.submit(os.getpid)  # start a worker now, not at the first figure
+
+    def __enter__(self) -> FigureDrawer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def submit(self, figures: list[Figure]) -> None:
+        """Start drawing ``figures`` (:func:`pipelines.reporting.figures.draw_figure`)."""
+        self._figures = list(figures)
+        if self._pool is None:
+            return
+        # the largest first: the last figure to finish is then a small one
+        for block in sorted(self._figures, key=lambda b: -b.height_in):
+            self._futures[block.name] = self._pool.submit(
+                draw_figure, cast("MplFigure", block.drawing), block.name
+            )
+
+    def results(self) -> dict[str, tuple[str, bytes]]:
+        """Every submitted figure drawn: name → (SVG text, PDF bytes)."""
+        drawn: dict[str, tuple[str, bytes]] = {}
+        for block in self._figures:
+            future = self._futures.get(block.name)
+            try:
+                if future is not None:
+                    drawn[block.name] = future.result()
+                    continue
+            except BrokenProcessPool:
+                pass  # e.g. a worker killed by the OOM killer: draw it here instead
+            drawn[block.name] = draw_figure(cast("MplFigure", block.drawing), block.name)
+        return drawn
+
+
+def draw_sections(sections: list[Section], *, workers: int = 0) -> list[Section]:
+    """Draw every pending figure of the sections (in ``workers`` processes; 0: here)."""
+    with FigureDrawer(workers) as drawer:
+        drawer.submit(pending_figures(sections))
+        return with_drawings(sections, drawer.results())
 
 
 def _render_template(facts: Facts, sections: list[Section], embed: str) -> str:
@@ -138,13 +220,14 @@ def _render_template(facts: Facts, sections: list[Section], embed: str) -> str:
     )
 
 
-def build_documents(results_dir: Path, *, tolerance_um: float | None = None) -> tuple[str, str]:
-    """Build the report twice from one template and one set of sections.
+def build_documents(
+    results_dir: Path, *, tolerance_um: float | None = None, workers: int = 0
+) -> tuple[str, str, dict[str, bytes]]:
+    """Build the report's two HTML documents from one template and one set of sections.
 
-    The HTML inlines each figure as an ``<svg>`` element. The PDF source embeds the same SVG
-    text as ``<img src="data:image/svg+xml…">``: WeasyPrint still draws it as vectors, but does
-    not push every SVG node through the HTML cascade (a flood of "unknown property" warnings
-    and about a third of the layout time).
+    The HTML inlines each figure as an ``<svg>`` element. The PDF source has, in its place, an
+    empty ``<img>`` of the figure's size (id ``<name>-print``): WeasyPrint lays it out and draws
+    nothing, and :func:`write_pdf` stamps the figure's own PDF page there.
 
     Parameters
     ----------
@@ -152,15 +235,27 @@ def build_documents(results_dir: Path, *, tolerance_um: float | None = None) -> 
         The results folder ``<out>/<dataset id>/``.
     tolerance_um : float or None
         Tolerance ± [µm] overriding run.json settings.tolerance_um (default ±76 µm).
+    workers : int
+        Processes drawing the figures; 0 (default) draws them here.
 
     Returns
     -------
-    (str, str)
-        The standalone HTML document and the HTML source of the PDF.
+    (str, str, dict)
+        The standalone HTML document, the HTML source of the PDF, and the figures' PDF pages by
+        figure name (for :func:`write_pdf`).
     """
     facts = gather_facts(read_results(Path(results_dir), require_run_json=False), tolerance_um)
-    sections = build_sections(facts)
-    return _render_template(facts, sections, "inline"), _render_template(facts, sections, "img")
+    sections = draw_sections(build_sections(facts), workers=workers)
+    figures = {b.name: b.pdf for b in _figures(sections) if b.pdf is not None}
+    return (
+        _render_template(facts, sections, "inline"),
+        _render_template(facts, sections, "img"),
+        figures,
+    )
+
+
+def _figures(sections: list[Section]) -> list[Figure]:
+    return [b for s in sections for b in s.blocks if isinstance(b, Figure)]
 
 
 def build_html(results_dir: Path, *, tolerance_um: float | None = None) -> str:
@@ -181,27 +276,50 @@ def build_html(results_dir: Path, *, tolerance_um: float | None = None) -> str:
     return build_documents(results_dir, tolerance_um=tolerance_um)[0]
 
 
-def write_pdf(html: str, pdf_path: Path, base_dir: Path) -> None:
-    """Lay out the HTML with WeasyPrint (print stylesheet, A4) and write the PDF atomically.
+def layout_pdf(html: str, base_dir: Path) -> Document:
+    """Lay the PDF source out with WeasyPrint (print stylesheet, A4): the pages, not drawn."""
+    from weasyprint import HTML  # imported lazily: it loads Pango
+
+    logging.getLogger("fontTools").setLevel(logging.WARNING)
+    return HTML(string=html, base_url=str(base_dir.resolve()) + "/").render()
+
+
+def finish_pdf(document: Document, figures: Mapping[str, bytes]) -> bytes:
+    """Draw the laid-out pages to PDF and stamp each figure onto its placeholder."""
+    placements = figure_placements(document, tuple(f"{name}-print" for name in figures))
+    return place_figures(
+        document.write_pdf(), {placements[f"{n}-print"]: pdf for n, pdf in figures.items()}
+    )
+
+
+def write_pdf(
+    html: str, pdf_path: Path, base_dir: Path, figures: Mapping[str, bytes] | None = None
+) -> None:
+    """Lay out the PDF source, stamp the figures, and write the PDF atomically.
 
     Parameters
     ----------
     html : str
-        The report HTML.
+        The PDF source (second document of :func:`build_documents`).
     pdf_path : Path
         Target file.
     base_dir : Path
         Base for relative URLs (the results folder).
+    figures : mapping, optional
+        Figure name → its PDF page (third item of :func:`build_documents`).
     """
-    from weasyprint import HTML  # imported lazily: it loads Pango
-
-    logging.getLogger("fontTools").setLevel(logging.WARNING)
-    pdf = HTML(string=html, base_url=str(base_dir.resolve()) + "/").write_pdf()
+    pdf = finish_pdf(layout_pdf(html, base_dir), figures or {})
     write_atomic(pdf_path, pdf)  # the one atomic write (pipelines.iotools.atomic)
 
 
-def render_report(results_dir: Path, *, tolerance_um: float | None = None) -> ReportPaths:
+def render_report(
+    results_dir: Path, *, tolerance_um: float | None = None, workers: int | None = None
+) -> ReportPaths:
     """Write report.html and report.pdf into a results folder, reading only its files.
+
+    The figures are drawn in worker processes (:class:`FigureDrawer`) while WeasyPrint lays the
+    PDF out here around placeholders of their size; the drawn figures are then inlined in the
+    HTML and stamped onto the PDF.
 
     Parameters
     ----------
@@ -209,6 +327,8 @@ def render_report(results_dir: Path, *, tolerance_um: float | None = None) -> Re
         The results folder ``<out>/<dataset id>/`` (docs/INTERNAL_API.md, "The results folder").
     tolerance_um : float or None
         Tolerance ± [µm] overriding run.json settings.tolerance_um (default ±76 µm).
+    workers : int, optional
+        Processes drawing the figures; default :func:`figure_workers`; 0 draws them here.
 
     Returns
     -------
@@ -221,8 +341,15 @@ def render_report(results_dir: Path, *, tolerance_um: float | None = None) -> Re
         When the folder is missing or one of its files cannot be parsed.
     """
     root = Path(results_dir)
-    html, print_html = build_documents(root, tolerance_um=tolerance_um)
+    with FigureDrawer(figure_workers() if workers is None else workers) as drawer:
+        facts = gather_facts(read_results(root, require_run_json=False), tolerance_um)
+        sections = build_sections(facts)
+        drawer.submit(pending_figures(sections))
+        document = layout_pdf(_render_template(facts, sections, "img"), root)
+        drawn = drawer.results()
+    sections = with_drawings(sections, drawn)
     paths = ReportPaths(html=root / HTML_NAME, pdf=root / PDF_NAME)
-    write_atomic(paths.html, html)
-    write_pdf(print_html, paths.pdf, root)
+    write_atomic(paths.html, _render_template(facts, sections, "inline"))
+    pdf = finish_pdf(document, {name: pdf for name, (_, pdf) in drawn.items()})
+    write_atomic(paths.pdf, pdf)  # the one atomic write (pipelines.iotools.atomic)
     return paths

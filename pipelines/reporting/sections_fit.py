@@ -13,11 +13,8 @@ from pipelines.reporting.blocks import Block, Cell, Figure, Paragraph, Section, 
 from pipelines.reporting.facts import WEIGHTED, Facts
 from pipelines.reporting.figures import (
     MAX_POINTS_PER_METHOD,
-    dense_artists,
-    flatten_groups,
     reading_distribution_figure,
     residual_figure,
-    to_svg,
 )
 from pipelines.reporting.formatting import fmt, fmt_q, fmt_vector
 
@@ -29,21 +26,24 @@ FIRST_REPEAT_NOTE = (
 
 
 def make_figure(figure_obj: object, name: str, caption: str) -> Figure:
-    """Wrap a matplotlib figure as an inline-SVG block."""
+    """Wrap a matplotlib figure as a figure block, to be drawn later (``Figure.drawing``).
+
+    :func:`pipelines.reporting.render.draw_sections` draws it: both variants, SVG for the HTML
+    and PDF for the report PDF (:func:`pipelines.reporting.figures.draw_figure`).
+    """
     from matplotlib.figure import Figure as MplFigure
 
     if not isinstance(figure_obj, MplFigure):
         raise TypeError(f"expected a matplotlib Figure, got {type(figure_obj).__name__}")
-    svg = to_svg(figure_obj, name)
-    # the PDF's variant: dense artists as raster images, and fewer SVG nodes to lay out
-    dense = bool(dense_artists(figure_obj))
-    print_svg = to_svg(figure_obj, name, rasterize_dense=True) if dense else flatten_groups(svg)
+    width_in, height_in = (float(v) for v in figure_obj.get_size_inches())
     return Figure(
-        svg=Markup(svg),
+        svg=Markup(""),
         caption=caption,
         name=name,
-        size_bytes=len(svg.encode()),
-        print_svg=Markup(print_svg),
+        size_bytes=0,
+        width_in=width_in,
+        height_in=height_in,
+        drawing=figure_obj,
     )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from collections import defaultdict
 from pathlib import Path
 
@@ -12,16 +13,18 @@ from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
+from pypdf import PdfReader
 
 from pipelines.iotools import ResultsFolder, read_results
 from pipelines.reporting.figures import (
     accuracy_figure,
     dense_artists,
-    flatten_groups,
+    draw_figure,
     method_of,
     monitoring_figure,
     reading_distribution_figure,
     residual_figure,
+    to_pdf,
     to_svg,
 )
 from pipelines.reporting.style import METHOD_STYLES, method_style, mpl_text
@@ -160,33 +163,35 @@ def test_no_data_gives_no_figure(tables: ResultsFolder) -> None:
     assert residual_figure(_table(tables.samples).clear(), SENSORS, {})[0] is None
 
 
-def test_print_variant_rasterises_dense_points_but_keeps_axes_and_text_vector(
+def test_pdf_variant_rasterises_dense_points_but_keeps_axes_and_text_vector(
     tables: ResultsFolder,
 ) -> None:
-    figure, plotted, _ = residual_figure(_table(tables.samples), SENSORS, {"SP1": 3.0})
+    figure, _, _ = residual_figure(_table(tables.samples), SENSORS, {"SP1": 3.0})
     assert figure is not None
-    vector = to_svg(figure, "fig-r")
-    raster = to_svg(figure, "fig-r", rasterize_dense=True)
     n_dense = len(dense_artists(figure))
     assert n_dense == 6 * 2  # one point set per sensor and method (120 points each)
-    assert "<image" not in vector
+    page = PdfReader(io.BytesIO(to_pdf(figure))).pages[0]
     # matplotlib draws consecutive rasterised artists as one image: one per panel
-    assert raster.count("<image") == len({artist.axes for artist in dense_artists(figure)})
-    # the tick labels and titles are <text> in both; markers left the vector drawing
-    assert raster.count("<text") == vector.count("<text") > 0
-    assert raster.count("<use") < vector.count("<use") - plotted // 2
+    assert len(page.images) == len({artist.axes for artist in dense_artists(figure)})
+    text = page.extract_text()
+    assert "reading δ (mm)" in text and "residual f (µm)" in text and "SP2" in text
+    width_in, height_in = figure.get_size_inches()
+    assert float(page.mediabox.width) == pytest.approx(72.0 * width_in)
+    assert float(page.mediabox.height) == pytest.approx(72.0 * height_in)
     # the figure's artists are left as they were (the HTML variant stays vector)
     assert not any(artist.get_rasterized() for artist in dense_artists(figure))
     assert "<image" not in to_svg(figure, "fig-r")
 
 
-def test_flattening_groups_keeps_every_drawn_element() -> None:
-    svg = (
-        '<svg><g id="a"><path d="M 0 0"/></g><g><g id="b"><use x="1"/></g></g>'
-        '<g id="t"><text x="1">1.0</text></g><g clip-path="url(#c)"><path d="M 1 1"/></g></svg>'
-    )
-    flat = flatten_groups(svg)
-    assert flat == (
-        '<svg><path d="M 0 0"/><use x="1"/><text x="1">1.0</text>'
-        '<g clip-path="url(#c)"><path d="M 1 1"/></g></svg>'
-    )
+def test_drawing_both_variants_lays_the_figure_out_once(tables: ResultsFolder) -> None:
+    """The PDF reuses the positions constrained layout computed for the SVG."""
+    figure, _, _ = residual_figure(_table(tables.samples), SENSORS, {})
+    again, _, _ = residual_figure(_table(tables.samples), SENSORS, {})
+    assert figure is not None and again is not None
+    svg, pdf = draw_figure(figure, "fig-r")
+    assert svg == to_svg(again, "fig-r")
+    assert figure.get_layout_engine() is None or not figure.get_constrained_layout()
+    assert [ax.get_position().bounds for ax in figure.axes] == [
+        ax.get_position().bounds for ax in again.axes
+    ]
+    assert pdf.startswith(b"%PDF") and to_pdf(figure) == pdf

@@ -1,34 +1,62 @@
-"""Figures drawn in worker processes give the same sections as drawn in this process."""
+"""Figures drawn in a worker process (while WeasyPrint lays the PDF out) equal those drawn here."""
 
 from __future__ import annotations
 
+import multiprocessing
 from pathlib import Path
 
 import pytest
 
 from pipelines.iotools import read_results
+from pipelines.reporting import render
 from pipelines.reporting.blocks import Figure
 from pipelines.reporting.facts import gather_facts
-from pipelines.reporting.render import PARALLEL_MIN_SENSORS, build_sections, figure_workers
+from pipelines.reporting.render import build_sections, draw_sections, figure_workers
+
+
+def _figures(sections: list[render.Section]) -> list[Figure]:
+    return [b for s in sections for b in s.blocks if isinstance(b, Figure)]
+
+
+def test_sections_come_back_with_their_figures_undrawn(full_results: Path) -> None:
+    facts = gather_facts(read_results(full_results, require_run_json=False), None)
+    figures = _figures(build_sections(facts))
+    assert [f.name for f in figures] == [
+        "fig-distributions",
+        "fig-residuals",
+        "fig-accuracy",
+        "fig-monitoring",
+    ]
+    for figure in figures:
+        assert figure.drawing is not None and figure.pdf is None and figure.svg == ""
+        assert figure.width_in == pytest.approx(7.0) and figure.height_in > 1.0
 
 
 @pytest.mark.slow
-def test_parallel_figures_give_the_same_sections(full_results: Path) -> None:
+def test_figures_drawn_in_a_worker_equal_those_drawn_here(full_results: Path) -> None:
     facts = gather_facts(read_results(full_results, require_run_json=False), None)
-    here = build_sections(facts, workers=1)
-    pooled = build_sections(facts, workers=2)
-    assert [s.title for s in pooled] == [s.title for s in here]
-    figures_here = [b for s in here for b in s.blocks if isinstance(b, Figure)]
-    figures_pooled = [b for s in pooled for b in s.blocks if isinstance(b, Figure)]
-    assert [f.name for f in figures_pooled] == [f.name for f in figures_here]
-    assert len(figures_here) == 4
-    for a, b in zip(figures_here, figures_pooled, strict=True):
-        assert a.caption == b.caption
-        assert a.svg.count("<text") == b.svg.count("<text")
-        assert (a.print_svg or "").count("<image") == (b.print_svg or "").count("<image")
+    here = _figures(draw_sections(build_sections(facts), workers=0))
+    pooled = _figures(draw_sections(build_sections(facts), workers=1))
+    assert [f.name for f in pooled] == [f.name for f in here]
+    for a, b in zip(here, pooled, strict=True):
+        assert a.drawing is None and b.drawing is None
+        assert a.svg == b.svg and a.svg.startswith("<svg ")
+        assert a.size_bytes == len(a.svg.encode())
+        assert a.pdf is not None and a.pdf.startswith(b"%PDF")
+        assert a.pdf == b.pdf
 
 
-def test_small_reports_draw_their_figures_in_this_process(full_results: Path) -> None:
-    facts = gather_facts(read_results(full_results, require_run_json=False), None)
-    assert len(facts.sensors) < PARALLEL_MIN_SENSORS
-    assert figure_workers(facts) == 1
+def test_one_core_is_left_to_weasyprint(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(render.os, "sched_getaffinity", lambda _pid: {0, 1}, raising=False)
+    assert figure_workers() == 1
+    monkeypatch.setattr(render.os, "sched_getaffinity", lambda _pid: {0, 1, 2, 3}, raising=False)
+    assert figure_workers() == 3
+    monkeypatch.setattr(render.os, "sched_getaffinity", lambda _pid: {0}, raising=False)
+    assert figure_workers() == 0
+
+
+def test_a_daemonic_process_draws_its_figures_itself(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A daemonic process (e.g. a pool worker running a nightly pass) may not start children."""
+    monkeypatch.setattr(render.os, "sched_getaffinity", lambda _pid: {0, 1}, raising=False)
+    monkeypatch.setattr(multiprocessing.current_process(), "_config", {"daemon": True})
+    assert figure_workers() == 0
