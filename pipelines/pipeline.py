@@ -450,6 +450,7 @@ def validation_readings(
 @dataclass(frozen=True)
 class MonitoringOutcome:
     sensor_id: str
+    method: str
     frame: str
     result: MonitoringResult
     time_s: NDArray[np.float64]
@@ -503,6 +504,7 @@ def monitor_sensor(
         offset_um = (delta - result.delta_ref_mm) * 1e3
         return MonitoringOutcome(
             params.sensor_id,
+            params.method,
             frame,
             result,
             found.series_time_s,
@@ -510,7 +512,8 @@ def monitor_sensor(
             displacements_um(delta, result.delta_ref_mm, direction),
         )
 
-    return guarded(params.sensor_id, "monitoring", work)
+    stage = "monitoring" if params.method == METHODS[0] else f"monitoring ({params.method})"
+    return guarded(params.sensor_id, stage, work)
 
 
 # --- the whole run's outcome ---------------------------------------------------------------------
@@ -524,14 +527,15 @@ class RunRecord:
     registrations: dict[str, Registration] = field(default_factory=dict)
     parameters: dict[tuple[str, str], SensorParameters] = field(default_factory=dict)
     accuracy: dict[tuple[str, str], AccuracyOutcome] = field(default_factory=dict)
-    monitoring: dict[str, MonitoringOutcome] = field(default_factory=dict)
+    #: (sensor_id, method) → the monitoring with that method's t (monitoring.csv rows).
+    monitoring: dict[tuple[str, str], MonitoringOutcome] = field(default_factory=dict)
     failures: dict[str, list[Failure]] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     uncertainty: dict[str, SensorUncertainty] = field(default_factory=dict)
     #: (sensor_id, method) → the accuracy verdict (error_um, expanded_um, tolerance_um, verdict).
     verdicts: dict[tuple[str, str], dict[str, Any]] = field(default_factory=dict)
-    #: sensor_id → u_displacement_um per stage (monitoring.csv order).
-    monitoring_u_um: dict[str, NDArray[np.float64]] = field(default_factory=dict)
+    #: (sensor_id, method) → u_displacement_um per stage (monitoring.csv order).
+    monitoring_u_um: dict[tuple[str, str], NDArray[np.float64]] = field(default_factory=dict)
 
     def fail(self, failure: Failure) -> None:
         self.failures.setdefault(failure.sensor_id, []).append(failure)
@@ -561,11 +565,11 @@ class RunRecord:
         self.registrations = {k: v for k, v in self.registrations.items() if k not in sensor_ids}
         self.parameters = {k: v for k, v in self.parameters.items() if k[0] not in sensor_ids}
         self.accuracy = {k: v for k, v in self.accuracy.items() if k[0] not in sensor_ids}
-        self.monitoring = {k: v for k, v in self.monitoring.items() if k not in sensor_ids}
+        self.monitoring = {k: v for k, v in self.monitoring.items() if k[0] not in sensor_ids}
         self.uncertainty = {k: v for k, v in self.uncertainty.items() if k not in sensor_ids}
         self.verdicts = {k: v for k, v in self.verdicts.items() if k[0] not in sensor_ids}
         self.monitoring_u_um = {
-            k: v for k, v in self.monitoring_u_um.items() if k not in sensor_ids
+            k: v for k, v in self.monitoring_u_um.items() if k[0] not in sensor_ids
         }
 
     def sensor_warnings(self, sensor_id: str) -> list[str]:

@@ -498,20 +498,20 @@ def conformity(run: Run, record: RunRecord) -> None:
             "tolerance_um": tolerance,
             "verdict": verdict_of(error, expanded, tolerance),
         }
-    for sid, monitored in record.monitoring.items():
+    for (sid, method), monitored in record.monitoring.items():
         found = record.uncertainty.get(sid)
-        if found is None or METHODS[0] not in found.mean_cpcs:
+        if found is None or method not in found.mean_cpcs:
             continue
         budget = (
-            found.mean_wcs.get(METHODS[0]) if monitored.frame == "wcs" else None
-        ) or found.mean_cpcs[METHODS[0]]
-        params = record.parameters[(sid, METHODS[0])]
+            found.mean_wcs.get(method) if monitored.frame == "wcs" else None
+        ) or found.mean_cpcs[method]
+        params = record.parameters[(sid, method)]
         direction = (
             params.direction_wcs
             if monitored.frame == "wcs" and params.direction_wcs is not None
             else params.direction_cpcs
         )
-        record.monitoring_u_um[sid] = stage_displacement_u_um(
+        record.monitoring_u_um[(sid, method)] = stage_displacement_u_um(
             monitored.time_s,
             monitored.offset_um,
             run.dataset.stages or (),
@@ -539,22 +539,26 @@ def accuracy(run: Run, record: RunRecord) -> None:
 
 
 def monitoring(run: Run, record: RunRecord) -> None:
-    """Stage 6: displacements of the monitoring measurements, with each sensor's weighted result."""
-    weighted = sorted(
-        (p for p in record.parameters.values() if p.method == METHODS[0]),
-        key=lambda p: p.sensor_id,
+    """Stage 6: displacements of the monitoring measurements, with each method's result.
+
+    One outcome per sensor and method that calibrated it (weighted, unweighted, robust): the
+    offsets δ − δ_ref are the same, D = (δ − δ_ref) t^W uses that method's t (issue 10).
+    """
+    order = {method: index for index, method in enumerate(METHODS)}
+    params_list = sorted(
+        record.parameters.values(), key=lambda p: (p.sensor_id, order.get(p.method, len(order)))
     )
     if run.monitoring_error is not None:
-        weighted = []  # monitoring fails alone: the calibrations are written without it
-    with run.stage("monitoring", len(weighted)):
+        params_list = []  # monitoring fails alone: the calibrations are written without it
+    with run.stage("monitoring", len(params_list)):
         for outcome in run.executor.map(
             "monitoring",
             lambda p: monitor_sensor(run.dataset, p, run.settings),
-            weighted,
+            params_list,
             run.progress,
         ):
             if isinstance(outcome, MonitoringOutcome):
-                record.monitoring[outcome.sensor_id] = outcome
+                record.monitoring[(outcome.sensor_id, outcome.method)] = outcome
             elif isinstance(outcome, Failure):
                 record.fail(outcome)
 
@@ -939,8 +943,8 @@ def run_json(
         acc = record.accuracy.get((sid, METHODS[0]))
         if acc is not None:
             entry["accuracy_source"] = acc.source
-        if sid in record.monitoring:
-            entry["monitoring_frame"] = record.monitoring[sid].frame
+        if (sid, METHODS[0]) in record.monitoring:
+            entry["monitoring_frame"] = record.monitoring[(sid, METHODS[0])].frame
         sensors[sid] = entry
     return {
         "schema_version": 1,
@@ -1005,8 +1009,10 @@ def verdicts_json(record: RunRecord, tolerance_um: float) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for (sid, method), entry in sorted(record.verdicts.items()):
         out.setdefault(sid, {})[method] = entry
-    for sid, u_um in sorted(record.monitoring_u_um.items()):
-        stages = record.monitoring[sid].result.stages
+    for (sid, method), u_um in sorted(record.monitoring_u_um.items()):
+        if method != METHODS[0]:
+            continue  # the stage verdicts judge the weighted result (monitoring.csv has all)
+        stages = record.monitoring[(sid, method)].result.stages
         out.setdefault(sid, {})["monitoring"] = {
             stage.stage.name: {
                 "displacement_um": float(np.linalg.norm(stage.displacement_um)),

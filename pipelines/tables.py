@@ -78,6 +78,7 @@ REPEATABILITY_SCHEMA = {
 MONITORING_SCHEMA = {
     "sensor_id": pl.String,
     "positioner": pl.String,
+    "method": pl.String,
     "stage": pl.String,
     "d_min_um": pl.Float64,
     "d_max_um": pl.Float64,
@@ -346,15 +347,16 @@ def repeatability_table(record: RunRecord) -> pl.DataFrame:
 
 
 def monitoring_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
-    """Table 4 of the paper: per sensor and stage, d (Dur.) and D (Aft.)."""
+    """Table 4 of the paper: per sensor, method and stage, d (Dur.) and D (Aft.)."""
     rows: list[dict[str, object]] = []
-    for sensor_id, outcome in record.monitoring.items():
-        u_um = record.monitoring_u_um.get(sensor_id)
+    for (sensor_id, method), outcome in record.monitoring.items():
+        u_um = record.monitoring_u_um.get((sensor_id, method))
         for k, stage in enumerate(outcome.result.stages):
             rows.append(
                 {
                     "sensor_id": sensor_id,
                     "positioner": dataset.sensors[sensor_id].positioner,
+                    "method": method,
                     "stage": stage.stage.name,
                     "d_min_um": stage.d_min_um,
                     "d_max_um": stage.d_max_um,
@@ -509,7 +511,8 @@ def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame
             },
             schema=SERIES_SCHEMA,
         )
-        for sensor_id, outcome in record.monitoring.items()
+        for (sensor_id, method), outcome in record.monitoring.items()
+        if method == METHODS[0]  # the series shown in the report: the weighted method's D
     ]
     stages = [
         {"stage": s.name, "start_s": s.start_s, "end_s": s.end_s} for s in (dataset.stages or ())

@@ -10,6 +10,8 @@ from pipelines.reporting.figures import MAX_POINTS_PER_SERIES, drift_figure, mon
 from pipelines.reporting.formatting import fmt, fmt_range, fmt_vector
 from pipelines.reporting.sections_fit import make_figure
 
+ROBUST = "robust"
+
 
 def _stage_order(facts: Facts, monitoring: pl.DataFrame) -> list[str]:
     stages = facts.tables.stages
@@ -17,6 +19,14 @@ def _stage_order(facts: Facts, monitoring: pl.DataFrame) -> list[str]:
     return order + [
         s for s in monitoring["stage"].unique(maintain_order=True).to_list() if s not in order
     ]
+
+
+def _method_rows(monitoring: pl.DataFrame, method: str) -> pl.DataFrame:
+    """monitoring.csv's rows of one method; a folder without the ``method`` column (written
+    before monitoring had a row per method) holds the weighted method's rows only."""
+    if "method" not in monitoring.columns:
+        return monitoring if method == WEIGHTED else monitoring.clear()
+    return monitoring.filter(pl.col("method") == method)
 
 
 def monitoring_section(facts: Facts) -> Section:
@@ -77,21 +87,28 @@ def monitoring_section(facts: Facts) -> Section:
         return Section("monitoring", title, tuple(blocks))
     groups = []
     rank = {sensor: index for index, sensor in enumerate(facts.ok_sensors)}
-    for stage in _stage_order(facts, monitoring):
+    weighted, robust = _method_rows(monitoring, WEIGHTED), _method_rows(monitoring, ROBUST)
+    robust_d = {
+        (r["sensor_id"], r["stage"]): [r["dx_um"], r["dy_um"], r["dz_um"]]
+        for r in robust.iter_rows(named=True)
+    }
+    for stage in _stage_order(facts, weighted):
         group = []
-        rows = monitoring.filter(pl.col("stage") == stage)
+        rows = weighted.filter(pl.col("stage") == stage)
         for row in sorted(
             rows.iter_rows(named=True), key=lambda r: rank.get(r["sensor_id"], 10**6)
         ):
-            group.append(
-                (
-                    Cell(stage, header=True),
-                    Cell(row["sensor_id"]),
-                    Cell(row["positioner"] or "—"),
-                    num(fmt_range(row["d_min_um"], row["d_max_um"], "um")),
-                    num(fmt_vector([row["dx_um"], row["dy_um"], row["dz_um"]], "um")),
-                )
-            )
+            cells = [
+                Cell(stage, header=True),
+                Cell(row["sensor_id"]),
+                Cell(row["positioner"] or "—"),
+                num(fmt_range(row["d_min_um"], row["d_max_um"], "um")),
+                num(fmt_vector([row["dx_um"], row["dy_um"], row["dz_um"]], "um")),
+            ]
+            if robust_d:
+                found = robust_d.get((row["sensor_id"], stage))
+                cells.append(num(fmt_vector(found, "um")) if found else Cell("—"))
+            group.append(tuple(cells))
         groups.append(tuple(group))
     settled_text = (
         f"the final {fmt(100 * float(settled), 'count')} % of the stage"
@@ -102,8 +119,21 @@ def monitoring_section(facts: Facts) -> Section:
         Table(
             "Online monitoring results per stage (the paper's Table 4; monitoring.csv): d (Dur.) = "
             "min … max of the offset during the stage; D (Aft.) = 3-D displacement after the stage "
-            f"from the median offset over {settled_text}.",
-            ("Stage", "Sensor", "Positioner", "d (Dur.) min … max (µm)", "D (Aft.) [x y z] (µm)"),
+            f"from the median offset over {settled_text}, with the weighted method's t"
+            + (
+                "; D (Aft.) robust: the same offsets with method robust's t (monitoring.csv "
+                "has a row per method)."
+                if robust_d
+                else "."
+            ),
+            (
+                "Stage",
+                "Sensor",
+                "Positioner",
+                "d (Dur.) min … max (µm)",
+                "D (Aft.) [x y z] (µm)",
+                *(("D (Aft.) robust [x y z] (µm)",) if robust_d else ()),
+            ),
             tuple(groups),
             "table-monitoring",
         )

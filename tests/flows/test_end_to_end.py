@@ -135,6 +135,7 @@ def test_prefect_flow_recovers_the_twin_exactly_and_writes_every_file(tmp_path: 
     check_recovery(calibration, truth, "wcs", ATOL_ORIGIN_UM, ATOL_DIRECTION_DEG)
 
     monitoring = pl.read_csv(results / "monitoring.csv")
+    assert set(monitoring["method"]) == set(METHODS)  # a row per method, each against truth
     for row in monitoring.iter_rows(named=True):
         stage = truth["sensors"][row["sensor_id"]]["monitoring"]["stages"][row["stage"]]
         measured = np.array([row["dx_um"], row["dy_um"], row["dz_um"]])

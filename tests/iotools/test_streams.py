@@ -239,7 +239,7 @@ def test_tdms_and_parquet_give_identical_monitoring_csv(
         outcome = run_dataset(root, tmp_path / f"out-{name}")
         assert outcome.results_dir is not None
         outputs[name] = (outcome.results_dir / "monitoring.csv").read_text()
-    assert outputs["parquet"].count("\n") == 5  # header + 2 sensors × 2 stages
+    assert outputs["parquet"].count("\n") == 13  # header + 2 sensors × 3 methods × 2 stages
     assert outputs["tdms"] == outputs["parquet"]
     assert outputs["mapped"] == outputs["parquet"]
 
