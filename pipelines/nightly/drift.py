@@ -28,12 +28,36 @@ exceeds
   judged against one calibration's scatter; a single-repeat night (f > 1) against more.
 - The floors stand for the between-night effects of the order of the paper's repeatability;
   without any repeatability the floors alone apply.
+
+A second, independent test compares each shift with the combined standard uncertainty of the
+two results (issue 8, the GUM's normalised difference, ISO 13528 §9.7 E_n with k):
+
+    flagged_u  when  |ΔO_i| > k · sqrt(u_tonight,i² + u_ref,i²)   for an axis i of x, y, z
+               or    angle(t_tonight, t_ref) > k · sqrt(u_t,tonight² + u_t,ref²)
+
+- u_i [µm] is the standard uncertainty (k = 1) of the mean O over a night's repeats, per axis in
+  the row's frame, u_t [deg] the RMS angle of the mean t (calibration's uncertainty budget,
+  docs/uncertainty.md). Per axis, because a shift along one well-determined axis (O_z, u ≈ 3 µm)
+  stands out of its own u long before it moves the norm past a threshold set by the poorly
+  determined lateral axes.
+- u_ref of ``previous`` is that run's u. u_ref of ``median`` over N runs is
+  u_ref² = c · mean_j(u_j²) / N, c as in f: π/2 (the median's asymptotic variance factor) for
+  N ≥ 3, 1 otherwise (the median of one or two runs is their mean). This treats nights as
+  independent, which is what a night's u says (each night is a new calibration); common-mode
+  parts that the nights really share (the same plane, the same non-linearity) cancel in the
+  difference, so the test errs on the side of not flagging.
+- When any of the eight u (three axes and t, tonight and reference) is unknown (NaN: results
+  written before the uncertainty existed, or a failed budget) the test does not apply:
+  ``flagged_u`` is False and ``u_test`` says why.
+
+The sensor is flagged when either test flags; ``flag_reason`` names which.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -61,6 +85,10 @@ class ParameterSet:
         Angular repeatability SD of t [deg]; NaN when unknown.
     n_repeats
         Number of calibration repeats the mean is taken over.
+    u_origin_um
+        Standard uncertainty (k = 1) of the mean O per axis, shape (3,) [µm]; NaN when unknown.
+    u_direction_deg
+        Standard uncertainty of the mean t as an RMS angle [deg]; NaN when unknown.
     """
 
     origin_mm: FloatArray
@@ -68,6 +96,8 @@ class ParameterSet:
     sd_origin_um: FloatArray
     sd_direction_deg: float
     n_repeats: int
+    u_origin_um: FloatArray = field(default_factory=lambda: np.full(3, np.nan))
+    u_direction_deg: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -115,9 +145,25 @@ class Drift:
         f = max(1, sqrt(1/r_tonight + c/R_reference)) [-] (module docstring); NaN without
         history.
     threshold_o_um, threshold_t_deg
-        The thresholds [µm], [deg].
+        The thresholds of the repeatability test [µm], [deg].
     flagged
-        Whether either shift exceeds its threshold.
+        Whether either test flags (``flagged_repeatability or flagged_u``).
+    flagged_repeatability
+        Whether |ΔO| or Δt exceeds its repeatability threshold.
+    u_shift_o_xyz_um
+        sqrt(u_tonight² + u_ref²) per axis of O, shape (3,) [µm]; NaN when the u test does not
+        apply.
+    u_shift_t_deg
+        sqrt(u_t,tonight² + u_t,ref²) [deg]; NaN when the u test does not apply.
+    k
+        Coverage factor of the u test [-].
+    ratio_u
+        The largest of |ΔO_i| / u_shift_o_i and Δt / u_shift_t [-]: the u test flags when it
+        exceeds k; NaN when the test does not apply.
+    flagged_u
+        Whether the u test flags (False when it does not apply).
+    u_test
+        ``"applied"`` or ``"not applied: <why>"``.
     """
 
     reference: Reference
@@ -129,6 +175,25 @@ class Drift:
     threshold_o_um: float
     threshold_t_deg: float
     flagged: bool
+    flagged_repeatability: bool = False
+    u_shift_o_xyz_um: FloatArray = field(default_factory=lambda: np.full(3, np.nan))
+    u_shift_t_deg: float = math.nan
+    k: float = math.nan
+    ratio_u: float = math.nan
+    flagged_u: bool = False
+    u_test: str = "not applied: no earlier run to compare with"
+
+    @property
+    def flag_reason(self) -> str:
+        """Which test flagged: ``repeatability``, ``uncertainty``, both joined by ``+``, or ""."""
+        return "+".join(
+            name
+            for name, hit in (
+                ("repeatability", self.flagged_repeatability),
+                ("uncertainty", self.flagged_u),
+            )
+            if hit
+        )
 
 
 def unit(vector: FloatArray) -> FloatArray:
@@ -231,6 +296,61 @@ def thresholds(
     )
 
 
+def reference_u(basis: Sequence[ParameterSet], *, median: bool) -> tuple[FloatArray, float]:
+    """u of the reference: (u_origin_um per axis [µm], u_direction_deg [deg]).
+
+    ``previous`` (one run): that run's u. ``median`` of N runs: u² = c · mean_j(u_j²) / N with
+    c = π/2 for N ≥ 3, else 1 (module docstring). NaN when any run's u is unknown.
+
+    Parameters
+    ----------
+    basis
+        The runs behind the reference (one for ``previous``).
+    median
+        Whether the reference is their median.
+    """
+    n = len(basis)
+    if n == 0:
+        return np.full(3, np.nan), math.nan
+    if not median:  # the previous run alone
+        return np.asarray(basis[-1].u_origin_um, dtype=np.float64), basis[-1].u_direction_deg
+    u_o = np.stack([np.asarray(b.u_origin_um, dtype=np.float64) for b in basis])
+    u_t = np.array([b.u_direction_deg for b in basis], dtype=np.float64)
+    scale = (np.pi / 2.0 if n >= 3 else 1.0) / n
+    return np.sqrt(scale * np.mean(u_o**2, axis=0)), float(np.sqrt(scale * np.mean(u_t**2)))
+
+
+def uncertainty_test(
+    shift_xyz_um: FloatArray,
+    shift_t_deg: float,
+    tonight: ParameterSet,
+    u_ref_origin_um: FloatArray,
+    u_ref_direction_deg: float,
+    k: float,
+) -> tuple[FloatArray, float, float, bool, str]:
+    """The shift against the combined u of the two results (module docstring).
+
+    Returns
+    -------
+    (u_shift_o_xyz_um, u_shift_t_deg, ratio_u, flagged_u, u_test)
+        NaNs, False and the reason when a u is unknown or not positive.
+    """
+    u_tonight = np.asarray(tonight.u_origin_um, dtype=np.float64)
+    values = np.concatenate(
+        [u_tonight, [tonight.u_direction_deg], u_ref_origin_um, [u_ref_direction_deg]]
+    )
+    nan3 = np.full(3, np.nan)
+    if not np.all(np.isfinite(values)):
+        side = "tonight's results" if not np.all(np.isfinite(values[:4])) else "the reference"
+        return nan3, math.nan, math.nan, False, f"not applied: no u in {side}"
+    u_shift_o = np.sqrt(u_tonight**2 + u_ref_origin_um**2)
+    u_shift_t = float(np.hypot(tonight.u_direction_deg, u_ref_direction_deg))
+    if not (np.all(u_shift_o > 0.0) and u_shift_t > 0.0):
+        return u_shift_o, u_shift_t, math.nan, False, "not applied: u is zero"
+    ratio = float(max(np.max(np.abs(shift_xyz_um) / u_shift_o), shift_t_deg / u_shift_t))
+    return u_shift_o, u_shift_t, ratio, ratio > k, "applied"
+
+
 def _shift(
     reference: Reference,
     tonight: ParameterSet,
@@ -251,7 +371,11 @@ def _shift(
     shift_xyz_um = (np.asarray(tonight.origin_mm) - origin_ref_mm) * 1000.0
     shift_o_um = float(np.linalg.norm(shift_xyz_um))
     shift_t_deg = angle_deg(tonight.direction, direction_ref)
-    flagged = shift_o_um > threshold_o_um or shift_t_deg > threshold_t_deg
+    flagged_repeatability = shift_o_um > threshold_o_um or shift_t_deg > threshold_t_deg
+    u_ref_o, u_ref_t = reference_u(basis, median=reference == "median")
+    u_shift_o, u_shift_t, ratio, flagged_u, u_test = uncertainty_test(
+        shift_xyz_um, shift_t_deg, tonight, u_ref_o, u_ref_t, settings.drift_k
+    )
     return Drift(
         reference,
         len(basis),
@@ -261,7 +385,14 @@ def _shift(
         factor,
         threshold_o_um,
         threshold_t_deg,
-        flagged,
+        flagged_repeatability or flagged_u,
+        flagged_repeatability=flagged_repeatability,
+        u_shift_o_xyz_um=u_shift_o,
+        u_shift_t_deg=u_shift_t,
+        k=settings.drift_k,
+        ratio_u=ratio,
+        flagged_u=flagged_u,
+        u_test=u_test,
     )
 
 
@@ -291,8 +422,8 @@ def compare(
         nan3 = np.full(3, np.nan)
         floors = (settings.floor_o_um, settings.floor_t_deg)
         return (
-            Drift("previous", 0, nan3, np.nan, np.nan, np.nan, *floors, False),
-            Drift("median", 0, nan3, np.nan, np.nan, np.nan, *floors, False),
+            Drift("previous", 0, nan3, np.nan, np.nan, np.nan, *floors, False, k=settings.drift_k),
+            Drift("median", 0, nan3, np.nan, np.nan, np.nan, *floors, False, k=settings.drift_k),
         ), pooled
     previous = _shift("previous", tonight, window, pooled, settings)
     median = _shift("median", tonight, window, pooled, settings)

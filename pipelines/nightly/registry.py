@@ -14,8 +14,11 @@ Tables (units in the column names):
   (running/done/failed/interrupted), exit_code, results_dir, message, started_at, finished_at.
 - ``sensors``: dataset_row, run_id, dataset_id, content_hash, sensor_id, method, frame,
   o_x_mm, o_y_mm, o_z_mm, t_x, t_y, t_z, n_repeats, residual_rms_um, sd_o_x_um, sd_o_y_um,
-  sd_o_z_um, sd_t_deg, accuracy_rms_um, accuracy_min_um, accuracy_max_um, status, message.
-  A failed sensor has one row with NULL method, frame and parameters.
+  sd_o_z_um, sd_t_deg, accuracy_rms_um, accuracy_min_um, accuracy_max_um, status, message,
+  u_o_x_um, u_o_y_um, u_o_z_um, u_t_deg (u of the mean over repeats, schema 2; NULL in rows
+  recorded before). A failed sensor has one row with NULL method, frame and parameters.
+
+Schema 2 added the u columns; a schema-1 registry is migrated in place (ALTER TABLE ADD COLUMN).
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 REGISTRY_NAME = "registry.sqlite"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 BUSY_TIMEOUT_S = 30.0
 
 DatasetStatus = Literal["running", "done", "failed", "interrupted"]
@@ -78,6 +81,7 @@ CREATE TABLE IF NOT EXISTS sensors (
     accuracy_rms_um REAL, accuracy_min_um REAL, accuracy_max_um REAL,
     status           TEXT NOT NULL CHECK (status IN ('ok', 'failed')),
     message          TEXT NOT NULL DEFAULT '',
+    u_o_x_um REAL, u_o_y_um REAL, u_o_z_um REAL, u_t_deg REAL,
     UNIQUE (dataset_row, sensor_id, method, frame)
 );
 CREATE INDEX IF NOT EXISTS sensors_by_key ON sensors(sensor_id, method, frame);
@@ -104,7 +108,13 @@ SENSOR_COLUMNS: tuple[str, ...] = (
     "accuracy_max_um",
     "status",
     "message",
+    "u_o_x_um",
+    "u_o_y_um",
+    "u_o_z_um",
+    "u_t_deg",
 )
+#: Columns schema 2 added to ``sensors`` (NULL in rows recorded by schema 1).
+U_COLUMNS: tuple[str, ...] = ("u_o_x_um", "u_o_y_um", "u_o_z_um", "u_t_deg")
 
 
 @dataclass(frozen=True)
@@ -135,6 +145,10 @@ class SensorRecord:
     accuracy_max_um: float | None = None
     status: Literal["ok", "failed"] = "ok"
     message: str = ""
+    u_o_x_um: float | None = None
+    u_o_y_um: float | None = None
+    u_o_z_um: float | None = None
+    u_t_deg: float | None = None
 
     def values(self) -> tuple[Any, ...]:
         """Values in :data:`SENSOR_COLUMNS` order, NaN stored as NULL."""
@@ -227,6 +241,10 @@ class Registry:
                 for statement in _SCHEMA.split(";"):
                     if statement.strip():
                         db.execute(statement)
+                present = {str(r[1]) for r in db.execute("PRAGMA table_info(sensors)")}
+                for column in U_COLUMNS:  # schema 1 → 2: the u of the mean over repeats
+                    if column not in present:
+                        db.execute(f"ALTER TABLE sensors ADD COLUMN {column} REAL")
                 db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
 
     # -- runs -----------------------------------------------------------------------------

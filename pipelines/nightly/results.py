@@ -36,6 +36,16 @@ DRIFT_COLUMNS: tuple[str, ...] = (
     "threshold_o_um",
     "threshold_t_deg",
     "flagged",
+    "u_shift_o_x_um",
+    "u_shift_o_y_um",
+    "u_shift_o_z_um",
+    "u_shift_t_deg",
+    "k",
+    "ratio_u",
+    "flagged_repeatability",
+    "flagged_u",
+    "flag_reason",
+    "u_test",
 )
 HISTORY_COLUMNS: tuple[str, ...] = (
     "run_id",
@@ -49,6 +59,10 @@ HISTORY_COLUMNS: tuple[str, ...] = (
     "t_x",
     "t_y",
     "t_z",
+    "u_o_x_um",
+    "u_o_y_um",
+    "u_o_z_um",
+    "u_t_deg",
 )
 BASIS_COLUMNS: tuple[str, ...] = (
     "sensor_id",
@@ -72,9 +86,11 @@ BASIS_COLUMNS: tuple[str, ...] = (
     "threshold_o_um",
     "threshold_t_deg",
     "basis",
+    "basis_u",
 )
 
 _PARAMS = ("o_x_mm", "o_y_mm", "o_z_mm", "t_x", "t_y", "t_z")
+_U = ("u_o_x_um", "u_o_y_um", "u_o_z_um", "u_t_deg")
 
 
 def _read_if_present(path: Path) -> pl.DataFrame | None:
@@ -88,13 +104,41 @@ def _float(value: Any) -> float | None:
     return None if math.isnan(number) else number
 
 
+def _mean_u(
+    results_dir: Path, calibration: pl.DataFrame | None
+) -> dict[tuple[str, str, str], dict[str, Any]]:
+    """u of the mean over repeats per (sensor, method, frame): u_o_x_um … u_t_deg.
+
+    From details/uncertainty_budget.csv's ``combined`` rows of repeat −1 (the mean's budget,
+    CPCS and WCS); where those are absent, the root mean square over the repeats of
+    calibration.csv's u (a single calibration's u, an upper bound of the mean's: the test then
+    errs on the side of not flagging); where neither holds u, nothing (the drift test's u part
+    does not apply).
+    """
+    found: dict[tuple[str, str, str], dict[str, Any]] = {}
+    keys = ("sensor_id", "method", "frame")
+    if calibration is not None and calibration.height and set(_U) <= set(calibration.columns):
+        rms = calibration.group_by(*keys).agg(
+            (pl.col(c).cast(pl.Float64) ** 2).mean().sqrt() for c in _U
+        )
+        for row in rms.iter_rows(named=True):
+            found[(str(row["sensor_id"]), str(row["method"]), str(row["frame"]))] = row
+    budget = _read_if_present(results_dir / "details" / "uncertainty_budget.csv")
+    if budget is not None and budget.height and set(_U) <= set(budget.columns):
+        mean_rows = budget.filter((pl.col("repeat") == -1) & (pl.col("source") == "combined"))
+        for row in mean_rows.iter_rows(named=True):
+            found[(str(row["sensor_id"]), str(row["method"]), str(row["frame"]))] = row
+    return found
+
+
 def read_sensor_records(results_dir: Path) -> list[SensorRecord]:
     """Summarise a results folder per sensor × method × frame (means over repeats).
 
     O is the mean of the repeats [mm], t the mean renormalised, the residual RMS the root mean
     square over repeats [µm]. Repeatability SDs come from repeatability.csv (per sensor ×
     method; the 3-D SD and the angular SD do not depend on the frame), accuracy from
-    accuracy.csv. A sensor that run.json marks ``failed`` gets one row with its message.
+    accuracy.csv, the u of the mean from details/uncertainty_budget.csv (:func:`_mean_u`).
+    A sensor that run.json marks ``failed`` gets one row with its message.
 
     Parameters
     ----------
@@ -122,6 +166,7 @@ def read_sensor_records(results_dir: Path) -> list[SensorRecord]:
     if accuracy is not None:
         for row in accuracy.iter_rows(named=True):
             accuracy_by[(str(row["sensor_id"]), str(row["method"]))] = row
+    u_by = _mean_u(results_dir, calibration)
     seen: set[str] = set()
     if calibration is not None and calibration.height:
         summary = (
@@ -142,6 +187,7 @@ def read_sensor_records(results_dir: Path) -> list[SensorRecord]:
             direction = direction / np.linalg.norm(direction)
             sd = repeat_sd.get((sensor_id, method), {})
             acc = accuracy_by.get((sensor_id, method), {})
+            u = u_by.get((sensor_id, method, str(row["frame"])), {})
             records.append(
                 SensorRecord(
                     sensor_id=sensor_id,
@@ -164,6 +210,7 @@ def read_sensor_records(results_dir: Path) -> list[SensorRecord]:
                     accuracy_max_um=_float(acc.get("max_um")),
                     status="ok",
                     message=str(status_by_sensor.get(sensor_id, {}).get("message", "")),
+                    **{c: _float(u.get(c)) for c in _U},
                 )
             )
     for sensor_id, info in sorted(status_by_sensor.items()):
@@ -190,6 +237,8 @@ def parameter_set(record: SensorRecord) -> ParameterSet:
         ),
         sd_direction_deg=_nan(record.sd_t_deg),
         n_repeats=int(record.n_repeats or 0),
+        u_origin_um=np.array([_nan(record.u_o_x_um), _nan(record.u_o_y_um), _nan(record.u_o_z_um)]),
+        u_direction_deg=_nan(record.u_t_deg),
     )
 
 
@@ -210,6 +259,16 @@ def drift_rows(record: SensorRecord, drifts: Sequence[Drift]) -> list[dict[str, 
             "threshold_o_um": d.threshold_o_um,
             "threshold_t_deg": d.threshold_t_deg,
             "flagged": d.flagged,
+            "u_shift_o_x_um": float(d.u_shift_o_xyz_um[0]),
+            "u_shift_o_y_um": float(d.u_shift_o_xyz_um[1]),
+            "u_shift_o_z_um": float(d.u_shift_o_xyz_um[2]),
+            "u_shift_t_deg": d.u_shift_t_deg,
+            "k": d.k,
+            "ratio_u": d.ratio_u,
+            "flagged_repeatability": d.flagged_repeatability,
+            "flagged_u": d.flagged_u,
+            "flag_reason": d.flag_reason,
+            "u_test": d.u_test,
         }
         for d in drifts
     ]
@@ -259,6 +318,16 @@ def basis_rows(
                 "threshold_o_um": d.threshold_o_um,
                 "threshold_t_deg": d.threshold_t_deg,
                 "basis": basis,
+                "basis_u": (
+                    f"k x sqrt(u_tonight^2 + u_{d.reference}^2) per axis of O and for t"
+                    + (
+                        " (median's u^2 = c x mean(u^2) / N)"
+                        if d.reference == "median"
+                        else " (the previous run's u)"
+                    )
+                    if d.u_test == "applied"
+                    else d.u_test
+                ),
             }
         )
     return rows
@@ -279,7 +348,7 @@ def history_rows(
             "sensor_id": sensor.sensor_id,
             "method": sensor.method,
             "frame": sensor.frame,
-            **{c: getattr(sensor, c) for c in _PARAMS},
+            **{c: getattr(sensor, c) for c in (*_PARAMS, *_U)},
         }
         for entry_run_id, entry_finished_at, sensor in entries
     ]
@@ -294,6 +363,10 @@ _SCHEMAS: dict[str, dict[str, type[pl.DataType]]] = {
         "reference": pl.String,
         "n_history": pl.Int64,
         "flagged": pl.Boolean,
+        "flagged_repeatability": pl.Boolean,
+        "flagged_u": pl.Boolean,
+        "flag_reason": pl.String,
+        "u_test": pl.String,
     },
     "history": {
         **dict.fromkeys(HISTORY_COLUMNS, pl.Float64),
@@ -315,6 +388,7 @@ _SCHEMAS: dict[str, dict[str, type[pl.DataType]]] = {
         "n_runs_pooled": pl.Int64,
         "dof": pl.Int64,
         "basis": pl.String,
+        "basis_u": pl.String,
     },
 }
 

@@ -39,7 +39,10 @@ class NightlySettings:
     history_rows
         How many earlier runs ``details/history.csv`` lists per sensor, method and frame.
     drift_methods
-        Calibration methods whose parameters are compared (the paper's weighted method).
+        Calibration methods whose parameters are compared: every method of a run (the
+        paper's weighted and unweighted, and robust), the same as ``pipelines.pipeline.METHODS``
+        (spelt out here so that importing the settings does not import the pipeline; a test
+        keeps the two equal).
     drift_k
         k in ``threshold = max(floor, k × pooled repeatability SD)`` [-].
     floor_o_um
@@ -54,7 +57,7 @@ class NightlySettings:
     retry_failed: bool = False
     median_window: int = 5
     history_rows: int = 30
-    drift_methods: tuple[str, ...] = ("weighted",)
+    drift_methods: tuple[str, ...] = ("weighted", "unweighted", "robust")
     drift_k: float = 3.0
     floor_o_um: float = 10.0
     floor_t_deg: float = 0.07

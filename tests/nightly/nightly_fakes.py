@@ -3,7 +3,10 @@
 ``fake_process`` has the signature of ``pipelines.flows.dataset.process_dataset``: it reads the
 manifest and the nominal O/t of sensors.csv and writes a results folder whose calibrated
 parameters are those nominal values plus a small deterministic repeat scatter. A manifest with
-``[fake] fail = true`` makes it raise; ``[fake] exit_code = 2`` marks the last sensor failed.
+``[fake] fail = true`` makes it raise; ``[fake] exit_code = 2`` marks the last sensor failed;
+``[fake] u_um = 2.0`` (and ``u_t_deg``) writes details/uncertainty_budget.csv with that u of
+the mean for every sensor, method and frame (without it the results carry no u, like results
+written before the uncertainty existed).
 
 Importable as a module (``PYTHONPATH=tests/nightly``) so subprocess tests and the Prefect
 flow-run subprocesses can load it by ``nightly_fakes:fake_process``.
@@ -46,10 +49,13 @@ def write_dataset(
     *,
     fail: bool = False,
     exit_code: int = 0,
+    u_um: float | None = None,
+    u_t_deg: float = 0.01,
 ) -> Path:
     """Write a minimal dataset folder the fake pipeline understands."""
     (folder / "calibration").mkdir(parents=True, exist_ok=True)
     flags = (["fail = true"] if fail else []) + ([f"exit_code = {exit_code}"] if exit_code else [])
+    flags += [f"u_um = {u_um!r}", f"u_t_deg = {u_t_deg!r}"] if u_um is not None else []
     fake = "\n[fake]\n" + "\n".join(flags) + "\n" if flags else ""
     (folder / "dataset.toml").write_text(f'[dataset]\nid = "{dataset_id}"\n{fake}')
     with (folder / "sensors.csv").open("w", newline="") as handle:
@@ -111,6 +117,7 @@ def fake_process(dataset_dir: Path, out_dir: Path, *, settings: Any = None) -> F
         "sd_o_x_um,sd_o_y_um,sd_o_z_um,sd_t_deg"
     ]
     acc = ["sensor_id,method,n,min_um,q1_um,median_um,q3_um,max_um,rms_um"]
+    budget = ["sensor_id,repeat,method,frame,source,u_o_x_um,u_o_y_um,u_o_z_um,u_t_deg,in_type_a"]
     status: dict[str, dict[str, str]] = {}
     for s in sensors:
         sid = s["sensor_id"]
@@ -133,9 +140,16 @@ def fake_process(dataset_dir: Path, out_dir: Path, *, settings: Any = None) -> F
                 "1.0,0.0,0.0,0.001"
             )
             acc.append(f"{sid},{method},40,-9.8,-2,0,2,14.1,5.5")
+            if "u_um" in fake:
+                u, u_t = float(fake["u_um"]), float(fake["u_t_deg"])
+                for frame in ("cpcs", "wcs"):
+                    budget.append(f"{sid},-1,{method},{frame},combined,{u},{u},{u},{u_t},false")
     (tmp / "calibration.csv").write_text("\n".join(cal) + "\n")
     (tmp / "repeatability.csv").write_text("\n".join(rep) + "\n")
     (tmp / "accuracy.csv").write_text("\n".join(acc) + "\n")
+    if "u_um" in fake:
+        (tmp / "details").mkdir()
+        (tmp / "details" / "uncertainty_budget.csv").write_text("\n".join(budget) + "\n")
     run = {
         "schema_version": 1,
         "dataset": {"id": dataset_id, "content_hash": "sha256:fake"},

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -11,6 +13,8 @@ from pipelines.nightly.drift import (
     compare,
     noise_factor,
     pool_repeatability,
+    reference_u,
+    unit,
 )
 from pipelines.nightly.settings import NightlySettings
 
@@ -108,3 +112,101 @@ def test_settings_reject_bad_values() -> None:
         NightlySettings(median_window=0)
     with pytest.raises(ValueError, match="readiness must be 'settle' or 'marker'"):
         NightlySettings(readiness="later")  # type: ignore[arg-type]
+
+
+# --- the test against the combined uncertainty of the two results (issue 8 part 8) -----------
+
+U_UM = 2.0  # u of each night's mean O per axis [µm]
+U_T_DEG = 0.01  # u of each night's mean t [deg]
+
+
+def _u_run(o_um: tuple[float, float, float], *, tilt_deg: float = 0.0, u_um: float = U_UM,
+           u_t_deg: float = U_T_DEG, sd_um: float = 2.0) -> ParameterSet:  # fmt: skip
+    run = _run(o_um, tilt_deg=tilt_deg, sd_um=sd_um)
+    return dataclasses.replace(
+        run, u_origin_um=np.full(3, u_um, dtype=np.float64), u_direction_deg=u_t_deg
+    )
+
+
+def test_a_shift_along_one_axis_beyond_k_u_is_flagged_that_the_norm_threshold_misses() -> None:
+    # O_z moves by 10 µm: the repeatability threshold on |ΔO| is 3 × 1 × √3 × 2 µm = 10.39 µm,
+    # which 10 µm does not exceed; the u test's limit on z alone is 3 × √(2² + 2²) = 8.49 µm.
+    tonight = _u_run((0, 0, 10.0))
+    (previous, _), _ = compare(tonight, [_u_run((0, 0, 0))], NightlySettings())
+    assert previous.threshold_o_um == pytest.approx(3 * 2.0 * np.sqrt(3))
+    assert not previous.flagged_repeatability
+    np.testing.assert_allclose(previous.u_shift_o_xyz_um, [U_UM * np.sqrt(2)] * 3)
+    assert previous.ratio_u == pytest.approx(10.0 / (U_UM * np.sqrt(2)))
+    assert previous.flagged_u and previous.flagged
+    assert previous.flag_reason == "uncertainty"
+    assert previous.u_test == "applied" and previous.k == 3.0
+
+
+def test_a_shift_of_half_the_combined_u_is_not_flagged() -> None:
+    u_shift_um = U_UM * np.sqrt(2)
+    tonight = _u_run((0.5 * u_shift_um, 0.5 * u_shift_um, 0.5 * u_shift_um))
+    (previous, _), _ = compare(tonight, [_u_run((0, 0, 0))], NightlySettings())
+    assert previous.ratio_u == pytest.approx(0.5)
+    assert not previous.flagged_u and not previous.flagged and previous.flag_reason == ""
+
+
+def test_a_tilt_beyond_k_u_t_is_flagged_by_both_tests() -> None:
+    # 0.1° > 0.07° floor, and > 3 × √(0.01² + 0.01²) = 0.042°
+    (previous, median), _ = compare(
+        _u_run((0, 0, 0), tilt_deg=0.1), [_u_run((0, 0, 0))] * 3, NightlySettings()
+    )
+    assert previous.u_shift_t_deg == pytest.approx(U_T_DEG * np.sqrt(2))
+    assert previous.flag_reason == "repeatability+uncertainty"
+    # the median of 3 runs: u_ref² = (π/2) · u² / 3
+    assert median.u_shift_t_deg == pytest.approx(U_T_DEG * np.sqrt(1 + np.pi / 6))
+    np.testing.assert_allclose(median.u_shift_o_xyz_um, [U_UM * np.sqrt(1 + np.pi / 6)] * 3)
+
+
+def test_median_reference_u_follows_the_stated_rule() -> None:
+    assert reference_u([_u_run((0, 0, 0), u_um=3.0)], median=False)[0] == pytest.approx([3.0] * 3)
+    # two runs: the median is their mean, u² = mean(u²) / 2
+    two = [_u_run((0, 0, 0), u_um=1.0), _u_run((0, 0, 0), u_um=3.0)]
+    np.testing.assert_allclose(reference_u(two, median=True)[0], [np.sqrt(5.0 / 2.0)] * 3)
+    five = [_u_run((0, 0, 0), u_um=2.0) for _ in range(5)]
+    u_o, u_t = reference_u(five, median=True)
+    np.testing.assert_allclose(u_o, [2.0 * np.sqrt(np.pi / 10.0)] * 3)
+    assert u_t == pytest.approx(U_T_DEG * np.sqrt(np.pi / 10.0))
+
+
+def test_without_u_the_test_does_not_apply_and_says_why() -> None:
+    old = _run((0, 0, 0))  # a history row recorded before u existed: NaN
+    (previous, median), _ = compare(_u_run((0, 0, 50.0)), [old, old], NightlySettings())
+    for d in (previous, median):
+        assert d.u_test == "not applied: no u in the reference"
+        assert not d.flagged_u and np.isnan(d.ratio_u) and np.all(np.isnan(d.u_shift_o_xyz_um))
+        assert d.flagged_repeatability and d.flag_reason == "repeatability"  # 50 µm > 10 µm
+    (previous, _), _ = compare(_run((0, 0, 0)), [_u_run((0, 0, 0))], NightlySettings())
+    assert previous.u_test == "not applied: no u in tonight's results"
+    (previous, _), _ = compare(_u_run((0, 0, 0)), [], NightlySettings())
+    assert previous.u_test == "not applied: no earlier run to compare with"
+
+
+def test_false_flag_rate_of_the_u_test_on_noise_matches_the_normal_law() -> None:
+    # Both nights scatter about the same truth with exactly their stated u: per comparison the
+    # chance of a flag is 1 − (1 − p₁)³ · (1 − p_t), p₁ = P(|z| > 3) = 0.27 % per axis and
+    # p_t = exp(−k²) = 0.012 % (t's angle is Rayleigh with RMS u_shift_t: P(> 3 RMS) = e^−9).
+    rng = np.random.default_rng(2021)
+    n = 4000
+    flags = 0
+    for _ in range(n):
+        a = _u_run(tuple(rng.normal(0.0, U_UM, 3)), sd_um=50.0)
+        b = _u_run(tuple(rng.normal(0.0, U_UM, 3)), sd_um=50.0)
+        tilt = rng.normal(0.0, U_T_DEG / np.sqrt(2), 2)  # 2-D, RMS angle U_T_DEG
+        b = dataclasses.replace(b, direction=unit(np.array([*np.radians(tilt), 1.0])))
+        (previous, _), _ = compare(a, [b], NightlySettings())
+        flags += previous.flagged_u
+    p_axis = 0.0026998
+    expected = 1.0 - (1.0 - p_axis) ** 3 * (1.0 - np.exp(-9.0))
+    sigma = np.sqrt(expected * (1 - expected) / n)
+    assert abs(flags / n - expected) < 4 * sigma, (flags / n, expected)
+
+
+def test_default_drift_methods_are_every_method_of_the_pipeline() -> None:
+    from pipelines.pipeline import METHODS
+
+    assert NightlySettings().drift_methods == METHODS

@@ -70,7 +70,8 @@ def test_moved_mount_is_flagged_and_repeat_noise_is_not(
         _night(inbox, out, n)
     quiet_nights = [pl.read_csv(out / f"night-{n}" / "drift.csv") for n in (2, 3)]
     for frame in quiet_nights:
-        assert frame.filter(pl.col("n_history") > 0).height == 6 * 2 * 2  # sensors×frames×refs
+        # sensors × methods × frames × references
+        assert frame.filter(pl.col("n_history") > 0).height == 6 * 3 * 2 * 2
         assert not frame["flagged"].any(), str(frame.filter(pl.col("flagged")).to_dicts())
 
     moved = tuple(
@@ -80,21 +81,22 @@ def test_moved_mount_is_flagged_and_repeat_noise_is_not(
     monkeypatch.setattr(truths, "PAPER_TABLE3", moved)
     summary = _night(inbox, out, 4)
 
-    import shutil
-
-    shutil.copytree(out, "/tmp/nx/keep", dirs_exist_ok=True)
     drift = pl.read_csv(out / "night-4" / "drift.csv")
     flagged = drift.filter(pl.col("flagged"))
-    assert sorted(flagged.select("sensor_id", "frame", "reference").rows()) == [
-        (MOVED_SENSOR, "wcs", "median"),
-        (MOVED_SENSOR, "wcs", "previous"),
+    # every method sees the move (issue 10: robust is in the drift test like the paper's two)
+    assert sorted(flagged.select("sensor_id", "method", "frame", "reference").rows()) == [
+        (MOVED_SENSOR, method, "wcs", reference)
+        for method in sorted(SETTINGS.drift_methods)
+        for reference in ("median", "previous")
     ]
     assert sorted(summary.datasets[-1].flagged) == [
-        f"{MOVED_SENSOR}/weighted/wcs/median",
-        f"{MOVED_SENSOR}/weighted/wcs/previous",
+        f"{MOVED_SENSOR}/{method}/wcs/{reference}"
+        for method in sorted(SETTINGS.drift_methods)
+        for reference in ("median", "previous")
     ]
     row = drift.filter(
-        (pl.col("sensor_id") == MOVED_SENSOR)
+        (pl.col("method") == "weighted")
+        & (pl.col("sensor_id") == MOVED_SENSOR)
         & (pl.col("frame") == "wcs")
         & (pl.col("reference") == "median")
     ).row(0, named=True)
@@ -103,7 +105,7 @@ def test_moved_mount_is_flagged_and_repeat_noise_is_not(
     assert row["shift_o_um"] > row["threshold_o_um"] >= SETTINGS.floor_o_um
     # thresholds come from the pooled repeatability when it exceeds the floor
     basis = pl.read_csv(out / "night-4" / "details" / "drift_basis.csv")
-    assert basis.height == 6 * 2 * 2
+    assert basis.height == 6 * 3 * 2 * 2
     assert (basis["dof"] == 4 * 4).all()  # tonight + 3 earlier nights, 5 repeats each
     previous = basis.filter(pl.col("reference") == "previous")
     median = basis.filter(pl.col("reference") == "median")
@@ -123,7 +125,11 @@ def test_moved_mount_is_flagged_and_repeat_noise_is_not(
     assert run_json["results_dir"] == str(out / "night-4")
 
     history = pl.read_csv(out / "night-4" / "details" / "history.csv")
-    sp1 = history.filter((pl.col("sensor_id") == MOVED_SENSOR) & (pl.col("frame") == "wcs"))
+    sp1 = history.filter(
+        (pl.col("sensor_id") == MOVED_SENSOR)
+        & (pl.col("frame") == "wcs")
+        & (pl.col("method") == "weighted")
+    )
     assert sp1.height == 4  # three earlier nights and tonight, oldest first
     assert sp1["run_id"][-1] == summary.run_id
     assert (sp1["finished_at"].sort() == sp1["finished_at"]).all()
