@@ -193,12 +193,16 @@ TEXT_COLUMNS = frozenset(
         "run_id",
         "finished_at",
         "rule",
+        "flag_reason",
+        "u_test",
     }
 )
 INT_COLUMNS = frozenset(
     {"repeat", "n", "n_samples", "n_filtered", "n_repeats", "bin", "count", "n_history", "line"}
 )
-BOOL_COLUMNS = frozenset({"flagged", "converged", "in_type_a"})
+BOOL_COLUMNS = frozenset(
+    {"flagged", "converged", "in_type_a", "flagged_repeatability", "flagged_u"}
+)
 NUMERIC_SUFFIXES = ("_mm", "_um", "_deg", "_s", "_m")
 NUMERIC_COLUMNS = frozenset({"t_x", "t_y", "t_z", "weight", "nx", "ny", "nz"})
 

@@ -24,7 +24,7 @@ import polars as pl
 from matplotlib.artist import Artist
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from pipelines.reporting.style import (
     RC_PARAMS,
@@ -557,50 +557,109 @@ def _shade_stages(
             )
 
 
+#: Sensors the history figure draws at most (flagged first): four small panels per sensor, so
+#: the figure's cost is bounded whatever the number of sensors (drift.csv lists them all).
+MAX_DRIFT_SENSORS = 8
+DRIFT_COVERAGE_K = 2.0  # the bands are U = k u, k = 2, like every U of the report
+
+
+def _angles_deg(
+    directions: NDArray[np.float64], reference: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Angle of each row of ``directions`` from ``reference`` [deg] (atan2: small-angle safe)."""
+    unit = directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    ref = reference / np.linalg.norm(reference)
+    cross = np.linalg.norm(np.cross(unit, ref), axis=1)
+    return np.asarray(np.degrees(np.arctan2(cross, unit @ ref)), dtype=np.float64)
+
+
 def drift_figure(
-    history: pl.DataFrame, sensors: list[str], method: str, frame: str
-) -> Figure | None:
-    """Trend of O per sensor over the nightly history: O − median(O) per axis, in µm.
+    history: pl.DataFrame, sensors: list[str], methods: list[str] | tuple[str, ...], frame: str
+) -> tuple[Figure | None, list[str]]:
+    """O (per axis) and t per sensor over the nightly history, each night with its U (k = 2) band.
+
+    One row of four small panels per sensor: O_x, O_y, O_z minus the method's median over the
+    runs [µm], and the angle of t from the method's median direction [deg]; one line per method
+    (the report's main method first), a band of ±2u around each night's value (details/history.csv
+    u columns; no band where u is absent), so a trend shows before it crosses a threshold.
 
     Parameters
     ----------
     history : polars.DataFrame
-        details/history.csv: run_id, finished_at, sensor_id, method, frame, o_x_mm, ….
+        details/history.csv: run_id, finished_at, sensor_id, method, frame, o_x_mm, …, t_z and,
+        when recorded, u_o_x_um, u_o_y_um, u_o_z_um, u_t_deg.
     sensors : list of str
-        Sensors in report order.
-    method, frame : str
-        Which rows to draw (the report shows the weighted method in the run's frame).
+        Sensors in drawing order (the caller puts flagged ones first); at most
+        :data:`MAX_DRIFT_SENSORS` are drawn.
+    methods : sequence of str
+        Methods to draw, in legend order.
+    frame : str
+        Which frame's rows to draw (the report's).
 
     Returns
     -------
-    Figure or None
-        None when the history has no matching rows.
+    (Figure or None, list of str)
+        The figure (None when the history has no matching rows) and the sensors drawn.
     """
-    rows = history.filter((pl.col("method") == method) & (pl.col("frame") == frame))
+    rows = history.filter((pl.col("frame") == frame) & pl.col("method").is_in(list(methods)))
     present = [s for s in sensors if rows.filter(pl.col("sensor_id") == s).height > 0]
+    present = present[:MAX_DRIFT_SENSORS]
     if not present:
-        return None
-    markers = {"o_x_mm": ("o", "-"), "o_y_mm": ("s", "--"), "o_z_mm": ("^", ":")}
+        return None, []
+    has_u = {"u_o_x_um", "u_o_y_um", "u_o_z_um", "u_t_deg"} <= set(rows.columns)
+    titles = ("O_x − median (µm)", "O_y − median (µm)", "O_z − median (µm)", "t from median (°)")
     with _style():
-        figure, axes = _grid(len(present), 2, 1.45)
-        for ax, sensor in zip(axes, present, strict=True):
-            own = rows.filter(pl.col("sensor_id") == sensor).sort("finished_at")
-            runs = np.arange(own.height)
-            for (column, (marker, linestyle)), color in zip(
-                markers.items(), SERIES_COLORS, strict=False
-            ):
-                values_mm = own[column].to_numpy()
-                ax.plot(
-                    runs,
-                    (values_mm - np.median(values_mm)) * 1000.0,
-                    marker=marker,
-                    linestyle=linestyle,
-                    color=color,
-                    markersize=2.5,
-                    label=column[2].upper() if column[2] != "_" else column,
+        figure = Figure(figsize=(FIGURE_WIDTH_IN, 0.5 + 1.05 * len(present)), layout="constrained")
+        grid = figure.subplots(len(present), 4, squeeze=False, sharex="row")
+        for row_axes, sensor in zip(grid, present, strict=True):
+            own = rows.filter(pl.col("sensor_id") == sensor)
+            for method in methods:
+                mine = own.filter(pl.col("method") == method).sort("finished_at")
+                if mine.height == 0:
+                    continue
+                style = method_style(method, list(methods))
+                runs = np.arange(mine.height)
+                o_mm = mine.select("o_x_mm", "o_y_mm", "o_z_mm").to_numpy().astype(np.float64)
+                t = mine.select("t_x", "t_y", "t_z").to_numpy().astype(np.float64)
+                median_t = np.median(t / np.linalg.norm(t, axis=1, keepdims=True), axis=0)
+                values = [
+                    *((o_mm[:, i] - np.median(o_mm[:, i])) * 1000.0 for i in range(3)),
+                    _angles_deg(t, median_t),
+                ]
+                u = (
+                    mine.select("u_o_x_um", "u_o_y_um", "u_o_z_um", "u_t_deg")
+                    .to_numpy()
+                    .astype(np.float64)
+                    if has_u
+                    else np.full((mine.height, 4), np.nan)
                 )
-            ax.set_title(mpl_text(sensor))
-            ax.set_xlabel("run (oldest first)")
-            ax.set_ylabel("O − median (µm)")
-        axes[0].legend(title="axis", loc="upper left", frameon=True)
-    return figure
+                for column, (ax, value) in enumerate(zip(row_axes, values, strict=True)):
+                    half = DRIFT_COVERAGE_K * u[:, column]
+                    low = value - half
+                    if column == 3:
+                        low = np.maximum(low, 0.0)  # an angle is never negative
+                    if np.any(np.isfinite(half)):
+                        band = ax.fill_between(
+                            runs, low, value + half, color=style.color, alpha=0.18, linewidth=0
+                        )
+                        tag_method(band, method, f"band-{sensor}-{column}")
+                    (line,) = ax.plot(
+                        runs,
+                        value,
+                        color=style.color,
+                        marker=style.marker,
+                        linestyle=style.linestyle,
+                        markersize=2.5,
+                        linewidth=0.8,
+                        label=mpl_text(method),
+                    )
+                    tag_method(line, method, f"line-{sensor}-{column}")
+            row_axes[0].set_ylabel(mpl_text(sensor), fontsize=7.0)
+            for ax in row_axes:
+                ax.tick_params(labelsize=6.0)
+        for ax, title in zip(grid[0], titles, strict=True):
+            ax.set_title(title, fontsize=7.0)
+        for ax in grid[-1]:
+            ax.set_xlabel("run (oldest first)", fontsize=6.5)
+        grid[0][0].legend(loc="upper left", frameon=True, fontsize=6.0)
+    return figure, present

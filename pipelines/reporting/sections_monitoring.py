@@ -141,8 +141,48 @@ def monitoring_section(facts: Facts) -> Section:
     return Section("monitoring", title, tuple(blocks))
 
 
+_FLAG_TEXT = {
+    "repeatability": "FLAGGED (repeatability)",
+    "uncertainty": "FLAGGED (u)",
+    "repeatability+uncertainty": "FLAGGED (both)",
+}
+
+
+def _with_u_columns(drift: pl.DataFrame) -> pl.DataFrame:
+    """drift.csv with the u test's columns (NaN / "not applied" in a file written before)."""
+    missing: list[pl.Expr] = [
+        pl.lit(float("nan")).alias(c)
+        for c in ("u_shift_o_x_um", "u_shift_o_y_um", "u_shift_o_z_um", "u_shift_t_deg", "k")
+        if c not in drift.columns
+    ]
+    if "flagged_u" not in drift.columns:
+        missing.append(pl.lit(False).alias("flagged_u"))
+    if "flag_reason" not in drift.columns:
+        missing.append(
+            pl.when(pl.col("flagged"))
+            .then(pl.lit("repeatability"))
+            .otherwise(pl.lit(""))
+            .alias("flag_reason")
+        )
+    if "u_test" not in drift.columns:
+        missing.append(pl.lit("not applied: drift.csv has no u columns").alias("u_test"))
+    return drift.with_columns(missing) if missing else drift
+
+
+def _limit_vector(row: dict[str, object]) -> str:
+    k = row["k"]
+    values = [row["u_shift_o_x_um"], row["u_shift_o_y_um"], row["u_shift_o_z_um"]]
+    if row["u_test"] != "applied" or not isinstance(k, float):
+        return "—"
+    return fmt_vector([k * float(v) for v in values if isinstance(v, float)], "um")
+
+
 def drift_section(facts: Facts) -> Section | None:
     """History and drift (nightly runs only): flagged shifts first, a trend plot per sensor.
+
+    The table shows every flagged row of drift.csv and the unflagged rows of the report's frame
+    against the ``median`` reference (the others are counted); each row has both tests: the
+    repeatability threshold of |ΔO| and Δt, and the limits k·u of the uncertainty test per axis.
 
     Returns
     -------
@@ -157,10 +197,23 @@ def drift_section(facts: Facts) -> Section | None:
         return Section(
             "drift", title, empty_reason="drift.csv has no rows: no history to compare with yet."
         )
-    ordered = drift.sort(["flagged", "shift_o_um"], descending=[True, True])
+    drift = _with_u_columns(drift)
+    method_rank = {m: i for i, m in enumerate(facts.methods)}
+    shown = drift.filter(
+        pl.col("flagged") | ((pl.col("frame") == facts.frame) & (pl.col("reference") == "median"))
+    )
+    ordered = sorted(
+        shown.iter_rows(named=True),
+        key=lambda r: (
+            not r["flagged"],
+            -(r["shift_o_um"] if r["shift_o_um"] == r["shift_o_um"] else -1.0),
+            method_rank.get(r["method"], 99),
+        ),
+    )
     groups = []
-    for row in ordered.iter_rows(named=True):
+    for row in ordered:
         flagged = bool(row["flagged"])
+        applied = row["u_test"] == "applied"
         groups.append(
             (
                 (
@@ -169,61 +222,101 @@ def drift_section(facts: Facts) -> Section | None:
                     Cell(row["frame"]),
                     Cell(row["reference"]),
                     num(fmt(row["n_history"], "count")),
-                    num(fmt(row["shift_o_um"], "um")),
                     num(
                         fmt_vector(
                             [row["shift_o_x_um"], row["shift_o_y_um"], row["shift_o_z_um"]], "um"
                         )
                     ),
-                    num(fmt(row["threshold_o_um"], "um")),
-                    num(fmt(row["shift_t_deg"], "deg")),
-                    num(fmt(row["threshold_t_deg"], "deg")),
-                    Cell("FLAGGED" if flagged else "no", "fail" if flagged else "pass"),
+                    num(f"{fmt(row['shift_o_um'], 'um')} / {fmt(row['threshold_o_um'], 'um')}"),
+                    num(_limit_vector(row)),
+                    num(f"{fmt(row['shift_t_deg'], 'deg')} / {fmt(row['threshold_t_deg'], 'deg')}"),
+                    num(fmt(row["k"] * row["u_shift_t_deg"], "deg") if applied else "—"),
+                    Cell(
+                        _FLAG_TEXT.get(str(row["flag_reason"]), "FLAGGED") if flagged else "no",
+                        "fail" if flagged else "pass",
+                    ),
                 ),
             )
         )
     n_flagged = int(drift["flagged"].sum())
+    n_by_u = int(drift["flagged_u"].sum())
+    not_applied = drift.filter((pl.col("u_test") != "applied") & (pl.col("n_history") > 0))
+    reasons = sorted(set(not_applied["u_test"].to_list()))
     blocks: list[Block] = [
         Paragraph(
-            f"{n_flagged} of {drift.height} sensor/method/frame combinations shifted beyond "
-            "their threshold against the nightly history (flagged first).",
+            f"{n_flagged} of {drift.height} sensor/method/frame/reference combinations shifted "
+            f"beyond a limit against the nightly history ({n_by_u} by the uncertainty test; "
+            "flagged first).",
             "fail" if n_flagged else "note",
         ),
         Table(
-            "Shift of O and t against the reference of the history (drift.csv).",
+            "Shift of O and t against the reference of the history (drift.csv): flagged rows, "
+            f"and the {facts.frame.upper()} rows against the median of the last runs "
+            f"({drift.height - len(ordered)} more unflagged rows in drift.csv). Two tests: "
+            "|ΔO| and Δt against the repeatability thresholds, and each axis of ΔO and Δt "
+            "against k·√(u₁² + u₂²), the combined standard uncertainty of the two results "
+            "(docs/operations.md)."
+            + (
+                f" The u test did not apply to {not_applied.height} rows: "
+                + "; ".join(r.removeprefix("not applied: ") for r in reasons)
+                + "."
+                if not_applied.height
+                else ""
+            ),
             (
                 "Sensor",
                 "Method",
                 "Frame",
                 "Reference",
                 "History runs",
-                "|ΔO| (µm)",
                 "ΔO [x y z] (µm)",
-                "Threshold O (µm)",
-                "Δt (°)",
-                "Threshold t (°)",
+                "|ΔO| / threshold (µm)",
+                "k·u limit O [x y z] (µm)",
+                "Δt / threshold (°)",
+                "k·u limit t (°)",
                 "Flagged",
             ),
             tuple(groups),
             "table-drift",
         ),
     ]
-    figure = drift_figure(history, facts.ok_sensors, WEIGHTED, facts.frame)
+    flagged_first = [
+        *drift.filter(pl.col("flagged"))["sensor_id"].unique(maintain_order=True).to_list(),
+        *facts.ok_sensors,
+    ]
+    sensors = list(dict.fromkeys(flagged_first))
+    in_history = history["method"].unique(maintain_order=True).to_list()
+    methods = [
+        *(m for m in facts.methods if m in in_history),  # the report's order, main method first
+        *(m for m in in_history if m not in facts.methods),
+    ]
+    figure, drawn = drift_figure(history, sensors, methods, facts.frame)
     if figure is not None:
+        skipped = [s for s in sensors if s not in drawn and s in set(history["sensor_id"])]
         blocks.append(
             make_figure(
                 figure,
                 "fig-drift",
                 (
-                    f"Trend of O over the history (details/history.csv), weighted method, "
-                    f"{facts.frame.upper()}: each axis minus its median over the runs, in µm."
+                    f"O and t over the history (details/history.csv), {facts.frame.upper()}, "
+                    f"per method ({', '.join(methods)}): each axis of O minus the method's median "
+                    "over the runs (µm), and t's angle from the method's median direction (°); "
+                    "the bands are U = 2u around each night's value (no band for runs recorded "
+                    "without u)."
+                    + (
+                        f" Not drawn (at most {len(drawn)} sensors, flagged first): "
+                        + ", ".join(skipped)
+                        + "."
+                        if skipped
+                        else ""
+                    )
                 ),
             )
         )
     else:
         blocks.append(
             Paragraph(
-                f"details/history.csv has no weighted {facts.frame.upper()} rows: no trend plot.",
+                f"details/history.csv has no {facts.frame.upper()} rows: no trend plot.",
                 "empty",
             )
         )

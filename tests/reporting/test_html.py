@@ -174,46 +174,69 @@ def test_summary_uses_first_repeat(full_report: ReportPaths, full_results: Path)
     assert "first calibration repeat" in _section(html, "summary")
 
 
-def _write_nightly_files(folder: Path, flagged_sensor: str) -> None:
+def _write_nightly_files(
+    folder: Path, flagged_sensor: str, *, with_u: bool = False, by_u: str = ""
+) -> None:
+    """drift.csv and history.csv; ``with_u``: as written since the u test (``by_u`` is a
+    sensor flagged by the u test only), else as written before it (no u columns)."""
     rows = []
     for sensor in ("SP1", "AP1", "AP2", "HP1", "HP2", "SP2"):
         flagged = sensor == flagged_sensor
-        rows.append(
-            {
-                "sensor_id": sensor,
-                "method": "weighted",
-                "frame": "wcs",
-                "reference": "median",
-                "n_history": 5,
-                "shift_o_um": 31.5 if flagged else 2.0,
-                "shift_o_x_um": 1.0,
-                "shift_o_y_um": 2.0,
-                "shift_o_z_um": 0.5,
-                "shift_t_deg": 0.01,
-                "threshold_o_um": 20.0,
-                "threshold_t_deg": 0.05,
-                "flagged": flagged,
+        row: dict[str, object] = {
+            "sensor_id": sensor,
+            "method": "weighted",
+            "frame": "wcs",
+            "reference": "median",
+            "n_history": 5,
+            "shift_o_um": 31.5 if flagged else 2.0,
+            "shift_o_x_um": 1.0,
+            "shift_o_y_um": 2.0,
+            "shift_o_z_um": 0.5,
+            "shift_t_deg": 0.01,
+            "threshold_o_um": 20.0,
+            "threshold_t_deg": 0.05,
+            "flagged": flagged or sensor == by_u,
+        }
+        if with_u:
+            hit_u = sensor == by_u
+            row |= {
+                "u_shift_o_x_um": 5.0,
+                "u_shift_o_y_um": 5.0,
+                "u_shift_o_z_um": 0.1 if hit_u else 2.5,
+                "u_shift_t_deg": 0.02,
+                "k": 3.0,
+                "ratio_u": 5.0 if hit_u else 0.4,
+                "flagged_repeatability": flagged,
+                "flagged_u": hit_u,
+                "flag_reason": "uncertainty" if hit_u else ("repeatability" if flagged else ""),
+                "u_test": "applied",
             }
-        )
+        rows.append(row)
     pl.DataFrame(rows).write_csv(folder / "drift.csv")
     history = []
     for run in range(5):
         for sensor in ("SP1", "AP1"):
-            history.append(
-                {
-                    "run_id": f"r{run}",
-                    "finished_at": f"2026-11-2{run}T02:00:00Z",
-                    "sensor_id": sensor,
-                    "method": "weighted",
-                    "frame": "wcs",
-                    "o_x_mm": -1680.0 + 0.002 * run,
-                    "o_y_mm": -748.0,
-                    "o_z_mm": 123.8,
-                    "t_x": 0.0,
-                    "t_y": 1.0,
-                    "t_z": 0.0,
-                }
-            )
+            for method in ("weighted", "robust") if with_u else ("weighted",):
+                history.append(
+                    {
+                        "run_id": f"r{run}",
+                        "finished_at": f"2026-11-2{run}T02:00:00Z",
+                        "sensor_id": sensor,
+                        "method": method,
+                        "frame": "wcs",
+                        "o_x_mm": -1680.0 + 0.002 * run,
+                        "o_y_mm": -748.0,
+                        "o_z_mm": 123.8,
+                        "t_x": 0.0,
+                        "t_y": 1.0,
+                        "t_z": 0.0,
+                        **(
+                            {"u_o_x_um": 20.0, "u_o_y_um": 15.0, "u_o_z_um": 3.0, "u_t_deg": 0.5}
+                            if with_u
+                            else {}
+                        ),
+                    }
+                )
     pl.DataFrame(history).write_csv(folder / "details" / "history.csv")
 
 
@@ -225,10 +248,30 @@ def test_history_and_drift_section_when_nightly(
     html = build_html(folder)
     drift = _section(html, "drift")
     assert html.index('id="drift"') < html.index('id="problems"')
-    assert "1 of 6 sensor/method/frame combinations shifted" in drift
+    assert "1 of 6 sensor/method/frame/reference combinations shifted" in drift
+    assert "(0 by the uncertainty test" in drift
     first_row = re.search(r"<tbody class=\"group\">\s*<tr><th scope=\"row\">(\w+)</th>", drift)
     assert first_row and first_row.group(1) == "HP1"  # flagged first
     assert 'id="fig-drift"' in drift
+    # written before the u test: it did not apply, and the report says so
+    assert "The u test did not apply to 6 rows: drift.csv has no u columns." in drift
+    assert "FLAGGED (repeatability)" in drift
+
+
+def test_drift_section_shows_the_u_test_and_the_u_bands(
+    results_copy: Callable[[Path], Path], full_results: Path
+) -> None:
+    folder = results_copy(full_results)
+    _write_nightly_files(folder, flagged_sensor="HP1", with_u=True, by_u="AP2")
+    drift = _section(build_html(folder), "drift")
+    assert "2 of 6 sensor/method/frame/reference combinations shifted" in drift
+    assert "(1 by the uncertainty test" in drift
+    assert "FLAGGED (u)" in drift and "FLAGGED (repeatability)" in drift
+    assert "did not apply" not in drift
+    assert "[15.00 15.00 0.30]" in drift  # AP2's k·u limits per axis: 3 × (5, 5, 0.1) µm
+    # the figure: per method a line and a U band per panel (2 sensors × 4 panels × 2 methods)
+    assert drift.count('id="fig-drift-method:weighted:band-') == 2 * 4
+    assert drift.count('id="fig-drift-method:robust:line-') == 2 * 4
 
 
 def test_missing_folder_raises_input_error(tmp_path: Path) -> None:
