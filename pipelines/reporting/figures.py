@@ -24,6 +24,7 @@ import polars as pl
 from matplotlib.artist import Artist
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 from numpy.typing import ArrayLike, NDArray
 
 from pipelines.reporting.style import (
@@ -610,7 +611,7 @@ def drift_figure(
     titles = ("O_x − median (µm)", "O_y − median (µm)", "O_z − median (µm)", "t from median (°)")
     with _style():
         figure = Figure(figsize=(FIGURE_WIDTH_IN, 0.5 + 1.05 * len(present)), layout="constrained")
-        grid = figure.subplots(len(present), 4, squeeze=False, sharex="row")
+        grid = figure.subplots(len(present), 4, squeeze=False, sharex=True)
         for row_axes, sensor in zip(grid, present, strict=True):
             own = rows.filter(pl.col("sensor_id") == sensor)
             for method in methods:
@@ -643,11 +644,12 @@ def drift_figure(
                             runs, low, value + half, color=style.color, alpha=0.18, linewidth=0
                         )
                         tag_method(band, method, f"band-{sensor}-{column}")
-                    (line,) = ax.plot(
+                    (line,) = ax.plot(  # a marker on tonight's value only: few SVG nodes
                         runs,
                         value,
                         color=style.color,
                         marker=style.marker,
+                        markevery=[runs.size - 1],
                         linestyle=style.linestyle,
                         markersize=2.5,
                         linewidth=0.8,
@@ -657,6 +659,8 @@ def drift_figure(
             row_axes[0].set_ylabel(mpl_text(sensor), fontsize=7.0)
             for ax in row_axes:
                 ax.tick_params(labelsize=6.0)
+                ax.yaxis.set_major_locator(MaxNLocator(3))
+                ax.xaxis.set_major_locator(MaxNLocator(4, integer=True))
         for ax, title in zip(grid[0], titles, strict=True):
             ax.set_title(title, fontsize=7.0)
         for ax in grid[-1]:
