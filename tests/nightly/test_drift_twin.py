@@ -133,3 +133,48 @@ def test_moved_mount_is_flagged_and_repeat_noise_is_not(
     assert sp1.height == 4  # three earlier nights and tonight, oldest first
     assert sp1["run_id"][-1] == summary.run_id
     assert (sp1["finished_at"].sort() == sp1["finished_at"]).all()
+
+
+MOVE_Z_UM = 8.0  # along WCS z, where u_shift_z ≈ 1.6 µm (k·u ≈ 4.8 µm) and the floor is 10 µm
+MOVED_Z_SENSOR = "SP2"
+
+
+@pytest.mark.slow
+def test_a_small_move_along_z_is_flagged_by_the_u_test_alone(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Two nights; on the second SP2's mount is 8 µm higher in the world frame.
+
+    Measured on these seeds (quiet budget, 5 repeats): u_shift_z of SP2 in WCS 1.5-1.6 µm per
+    method, the other components' |shift| / u_shift at most 2.45 over all 36 keys of a quiet
+    night. |ΔO| ≈ 6.5 µm stays under the repeatability test's 10 µm floor, so only the per-axis
+    u test can see the move.
+    """
+    inbox, out = tmp_path / "inbox", tmp_path / "out"
+    for n in (1, 2):
+        if n == 2:
+            moved = tuple(
+                (
+                    sid,
+                    pos,
+                    (o[0], o[1], o[2] + MOVE_Z_UM / 1000.0) if sid == MOVED_Z_SENSOR else o,
+                    t,
+                )
+                for sid, pos, o, t in truths.PAPER_TABLE3
+            )
+            monkeypatch.setattr(truths, "PAPER_TABLE3", moved)
+        sim = simulation.simulate(_scenario(f"night-{n}"), seed=1000 + n)
+        simulation.write_dataset(sim, inbox / f"night-{n}")
+        run_nightly(inbox, out, settings=SETTINGS, log=lambda _: None, render=None)
+    drift = pl.read_csv(out / "night-2" / "drift.csv").filter(pl.col("reference") == "previous")
+    assert set(drift["u_test"]) == {"applied"}
+    flagged = drift.filter(pl.col("flagged"))
+    assert sorted(flagged.select("sensor_id", "method", "frame").rows()) == [
+        (MOVED_Z_SENSOR, method, "wcs") for method in sorted(SETTINGS.drift_methods)
+    ]
+    assert set(flagged["flag_reason"]) == {"uncertainty"}  # the norm-based test misses it
+    assert (flagged["shift_o_um"] < flagged["threshold_o_um"]).all()
+    assert (flagged["shift_o_z_um"] > SETTINGS.drift_k * flagged["u_shift_o_z_um"]).all()
+    np.testing.assert_allclose(flagged["shift_o_z_um"], MOVE_Z_UM, atol=3 * 1.6)  # the move ± 3u
+    history = pl.read_csv(out / "night-2" / "details" / "history.csv")
+    assert history.filter(pl.col("frame") == "wcs")["u_o_z_um"].is_finite().all()
