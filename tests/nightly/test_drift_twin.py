@@ -89,6 +89,8 @@ def test_moved_mount_is_flagged_and_repeat_noise_is_not(
         for method in sorted(SETTINGS.drift_methods)
         for reference in ("median", "previous")
     ]
+    # 30 µm against u_shift_x of 2-3 µm and a threshold of 10-14 µm: both tests see it
+    assert set(flagged["flag_reason"]) == {"repeatability+uncertainty"}
     assert sorted(summary.datasets[-1].flagged) == [
         f"{MOVED_SENSOR}/{method}/wcs/{reference}"
         for method in sorted(SETTINGS.drift_methods)

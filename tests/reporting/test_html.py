@@ -286,3 +286,18 @@ def test_unreadable_run_json_raises_input_error(
     (folder / "run.json").write_text("[1, 2]", encoding="utf-8")
     with pytest.raises(InputError, match=r"run\.json must hold an object, got list"):
         build_html(folder)
+
+
+def test_monitoring_table_shows_weighted_with_robust_beside_it(
+    results_copy: Callable[[Path], Path], full_results: Path
+) -> None:
+    folder = results_copy(full_results)
+    before = _section(build_html(folder), "monitoring")
+    assert "D (Aft.) robust" not in before  # a folder without the method column: weighted only
+    weighted = pl.read_csv(folder / "monitoring.csv").with_columns(method=pl.lit("weighted"))
+    robust = weighted.with_columns(method=pl.lit("robust"), dx_um=pl.lit(123.456))
+    pl.concat([weighted, robust]).write_csv(folder / "monitoring.csv")
+    section = _section(build_html(folder), "monitoring")
+    assert "D (Aft.) robust [x y z] (µm)" in section
+    assert section.count("<tr><th") == before.count("<tr><th")  # one row per sensor and stage
+    assert "123.46" in section  # robust's D, beside weighted's
