@@ -70,7 +70,8 @@ def test_moved_mount_is_flagged_and_repeat_noise_is_not(
         _night(inbox, out, n)
     quiet_nights = [pl.read_csv(out / f"night-{n}" / "drift.csv") for n in (2, 3)]
     for frame in quiet_nights:
-        assert frame.filter(pl.col("n_history") > 0).height == 6 * 2 * 2  # sensors×frames×refs
+        # sensors × methods × frames × references
+        assert frame.filter(pl.col("n_history") > 0).height == 6 * 3 * 2 * 2
         assert not frame["flagged"].any(), str(frame.filter(pl.col("flagged")).to_dicts())
 
     moved = tuple(
@@ -80,21 +81,24 @@ def test_moved_mount_is_flagged_and_repeat_noise_is_not(
     monkeypatch.setattr(truths, "PAPER_TABLE3", moved)
     summary = _night(inbox, out, 4)
 
-    import shutil
-
-    shutil.copytree(out, "/tmp/nx/keep", dirs_exist_ok=True)
     drift = pl.read_csv(out / "night-4" / "drift.csv")
     flagged = drift.filter(pl.col("flagged"))
-    assert sorted(flagged.select("sensor_id", "frame", "reference").rows()) == [
-        (MOVED_SENSOR, "wcs", "median"),
-        (MOVED_SENSOR, "wcs", "previous"),
+    # every method sees the move (issue 10: robust is in the drift test like the paper's two)
+    assert sorted(flagged.select("sensor_id", "method", "frame", "reference").rows()) == [
+        (MOVED_SENSOR, method, "wcs", reference)
+        for method in sorted(SETTINGS.drift_methods)
+        for reference in ("median", "previous")
     ]
+    # 30 µm against u_shift_x of 2-3 µm and a threshold of 10-14 µm: both tests see it
+    assert set(flagged["flag_reason"]) == {"repeatability+uncertainty"}
     assert sorted(summary.datasets[-1].flagged) == [
-        f"{MOVED_SENSOR}/weighted/wcs/median",
-        f"{MOVED_SENSOR}/weighted/wcs/previous",
+        f"{MOVED_SENSOR}/{method}/wcs/{reference}"
+        for method in sorted(SETTINGS.drift_methods)
+        for reference in ("median", "previous")
     ]
     row = drift.filter(
-        (pl.col("sensor_id") == MOVED_SENSOR)
+        (pl.col("method") == "weighted")
+        & (pl.col("sensor_id") == MOVED_SENSOR)
         & (pl.col("frame") == "wcs")
         & (pl.col("reference") == "median")
     ).row(0, named=True)
@@ -103,7 +107,7 @@ def test_moved_mount_is_flagged_and_repeat_noise_is_not(
     assert row["shift_o_um"] > row["threshold_o_um"] >= SETTINGS.floor_o_um
     # thresholds come from the pooled repeatability when it exceeds the floor
     basis = pl.read_csv(out / "night-4" / "details" / "drift_basis.csv")
-    assert basis.height == 6 * 2 * 2
+    assert basis.height == 6 * 3 * 2 * 2
     assert (basis["dof"] == 4 * 4).all()  # tonight + 3 earlier nights, 5 repeats each
     previous = basis.filter(pl.col("reference") == "previous")
     median = basis.filter(pl.col("reference") == "median")
@@ -123,7 +127,56 @@ def test_moved_mount_is_flagged_and_repeat_noise_is_not(
     assert run_json["results_dir"] == str(out / "night-4")
 
     history = pl.read_csv(out / "night-4" / "details" / "history.csv")
-    sp1 = history.filter((pl.col("sensor_id") == MOVED_SENSOR) & (pl.col("frame") == "wcs"))
+    sp1 = history.filter(
+        (pl.col("sensor_id") == MOVED_SENSOR)
+        & (pl.col("frame") == "wcs")
+        & (pl.col("method") == "weighted")
+    )
     assert sp1.height == 4  # three earlier nights and tonight, oldest first
     assert sp1["run_id"][-1] == summary.run_id
     assert (sp1["finished_at"].sort() == sp1["finished_at"]).all()
+
+
+MOVE_Z_UM = 8.0  # along WCS z, where u_shift_z ≈ 1.6 µm (k·u ≈ 4.8 µm) and the floor is 10 µm
+MOVED_Z_SENSOR = "SP2"
+
+
+@pytest.mark.slow
+def test_a_small_move_along_z_is_flagged_by_the_u_test_alone(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Two nights; on the second SP2's mount is 8 µm higher in the world frame.
+
+    Measured on these seeds (quiet budget, 5 repeats): u_shift_z of SP2 in WCS 1.5-1.6 µm per
+    method, the other components' |shift| / u_shift at most 2.45 over all 36 keys of a quiet
+    night. |ΔO| ≈ 6.5 µm stays under the repeatability test's 10 µm floor, so only the per-axis
+    u test can see the move.
+    """
+    inbox, out = tmp_path / "inbox", tmp_path / "out"
+    for n in (1, 2):
+        if n == 2:
+            moved = tuple(
+                (
+                    sid,
+                    pos,
+                    (o[0], o[1], o[2] + MOVE_Z_UM / 1000.0) if sid == MOVED_Z_SENSOR else o,
+                    t,
+                )
+                for sid, pos, o, t in truths.PAPER_TABLE3
+            )
+            monkeypatch.setattr(truths, "PAPER_TABLE3", moved)
+        sim = simulation.simulate(_scenario(f"night-{n}"), seed=1000 + n)
+        simulation.write_dataset(sim, inbox / f"night-{n}")
+        run_nightly(inbox, out, settings=SETTINGS, log=lambda _: None, render=None)
+    drift = pl.read_csv(out / "night-2" / "drift.csv").filter(pl.col("reference") == "previous")
+    assert set(drift["u_test"]) == {"applied"}
+    flagged = drift.filter(pl.col("flagged"))
+    assert sorted(flagged.select("sensor_id", "method", "frame").rows()) == [
+        (MOVED_Z_SENSOR, method, "wcs") for method in sorted(SETTINGS.drift_methods)
+    ]
+    assert set(flagged["flag_reason"]) == {"uncertainty"}  # the norm-based test misses it
+    assert (flagged["shift_o_um"] < flagged["threshold_o_um"]).all()
+    assert (flagged["shift_o_z_um"] > SETTINGS.drift_k * flagged["u_shift_o_z_um"]).all()
+    np.testing.assert_allclose(flagged["shift_o_z_um"], MOVE_Z_UM, atol=3 * 1.6)  # the move ± 3u
+    history = pl.read_csv(out / "night-2" / "details" / "history.csv")
+    assert history.filter(pl.col("frame") == "wcs")["u_o_z_um"].is_finite().all()
