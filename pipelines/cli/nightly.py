@@ -259,13 +259,13 @@ def _nightly_prefect(args: argparse.Namespace, settings: NightlySettings) -> int
         "dask_workers": args.dask_workers,
     }
     if args.runner == "dask":
-        state = _nightly_flow_on_dask(parameters)
-    else:
-        from pipelines.flows.nightly import nightly_flow
-        from pipelines.flows.server import start_ephemeral_server
+        from pipelines.cli.common import PREFECT_DEFAULTS
 
-        start_ephemeral_server()  # from this thread, so that it dies with this process
-        state = nightly_flow(**parameters, return_state=True)
+        for key, value in PREFECT_DEFAULTS.items():
+            os.environ.setdefault(key, value)
+    state = _nightly_flow_with_api(parameters)
+    if state is None:
+        return 1
     data: Any = state.result(raise_on_failure=False)
     if isinstance(data, dict) and "verdict_markdown" in data:
         print(data["verdict_markdown"], end="")
@@ -276,33 +276,48 @@ def _nightly_prefect(args: argparse.Namespace, settings: NightlySettings) -> int
     return 2 if "needs attention" in message else 1
 
 
-def _nightly_flow_on_dask(parameters: dict[str, Any]) -> Any:
-    """The nightly flow with its datasets' tasks on Dask, and a Prefect API the workers reach.
+def _nightly_flow_with_api(parameters: dict[str, Any]) -> Any | None:
+    """The nightly flow's final state, on a Prefect API; None when no API could be started.
 
-    As ``microdisp run --runner dask``: without ``PREFECT_API_URL`` a temporary API server is
-    started and named in the settings in force (the Dask workers get it from the context shipped
-    with each task; in Prefect's ephemeral mode each worker would start a server of its own).
+    As ``microdisp run``: without a named API (``PREFECT_API_URL``, or the settings in force) a
+    temporary API server is started first, so that it boots while this process imports prefect
+    and the pipeline (each takes seconds), and it dies with this process, even on SIGKILL
+    (pipelines.flows.api_server). It is named in the settings in force: Dask workers get it from
+    the context shipped with each task (in Prefect's ephemeral mode each would start its own).
     """
-    from pipelines.cli.common import PREFECT_DEFAULTS
     from pipelines.flows.api_server import temporary_api_server
 
-    for key, value in PREFECT_DEFAULTS.items():
-        os.environ.setdefault(key, value)
-    with temporary_api_server() as server:
+    named = _named_prefect_api()
+    if not named:
+        _log("starting Prefect...")
+    with contextlib.nullcontext(None) if named else temporary_api_server() as server:
         from prefect.settings import PREFECT_API_URL, temporary_settings
 
         from pipelines.flows.dataset import drain_prefect
         from pipelines.flows.nightly import nightly_flow
 
         if server is not None:
-            server.wait()
+            try:
+                server.wait()
+            except RuntimeError as exc:
+                _log(f"cannot run: {exc}")
+                return None
         api = {PREFECT_API_URL: server.api_url} if server is not None else {}
         try:
             with temporary_settings(updates=api):
                 return nightly_flow(**parameters, return_state=True)
         finally:
             if server is not None:
-                drain_prefect()  # while the temporary server still listens
+                drain_prefect()  # the queued logs, while the temporary server still listens
+
+
+def _named_prefect_api() -> bool:
+    """Whether a Prefect API is named: PREFECT_API_URL, or the settings in force when prefect is
+    already imported (an embedding program, prefect_test_harness)."""
+    if os.environ.get("PREFECT_API_URL"):
+        return True
+    settings = sys.modules.get("prefect.settings")
+    return settings is not None and bool(settings.PREFECT_API_URL.value())
 
 
 def _raise_on_sigterm(signum: int, frame: FrameType | None) -> None:
