@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import errno
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -16,10 +17,14 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import polars as pl
 import pytest
 
 from pipelines.cli import main
+from pipelines.iotools.results import write_table
+from pipelines.nightly.runner import run_nightly
+from pipelines.nightly.settings import NightlySettings
 from pipelines.run import EXIT_NOTHING_DONE, EXIT_OK, run_dataset
 
 DATASET = Path(__file__).parent / "data" / "broken" / "valid"
@@ -284,3 +289,82 @@ def test_real_full_disk_while_writing_the_report(
     ), line
     assert leftovers(out) == []
     assert tmpfs.used_kib(disk) == 0
+
+
+#: Holds nightly's registry (registry.sqlite and its WAL and shared-memory files, up to about
+#: 130 KiB) but not the results of DATASET beside it.
+REGISTRY_ONLY_KIB = 160
+#: Too small for the registry itself.
+NOTHING_FITS_KIB = 64
+
+
+def test_real_full_disk_fails_the_nightly_dataset_and_a_retry_finishes(
+    tmp_path: Path, tmpfs: Tmpfs, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """nightly on a disk that fills while the dataset's results are staged: the dataset is
+    recorded failed with the reason (exit 2), nothing at <out>/<id>; once there is room,
+    ``--retry-failed`` finishes it."""
+    inbox = tmp_path / "inbox"
+    shutil.copytree(DATASET, inbox / DATASET_ID)
+    disk = tmpfs.mount(REGISTRY_ONLY_KIB)
+    out = disk / "out"
+    argv = ["nightly", "--inbox", str(inbox), "--out", str(out), "--settle-seconds", "0"]
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    assert "Traceback" not in captured.err + captured.out
+    assert re.search(
+        r"\| valid \| process \| failed \| 1 \|.*could not write the results .*No space left",
+        captured.out,
+    ), captured.out
+    assert DATASET_ID not in leftovers(out)
+    assert not [name for name in leftovers(out) if ".tmp-" in name]
+    tmpfs.remount(disk, "size=8m")  # room again
+    settings = NightlySettings(settle_seconds=0.0, retry_failed=True)
+    summary = run_nightly(inbox, out, settings=settings, render=None)  # the report: see above
+    assert summary.exit_code == 0, summary.as_dict()
+    assert {"calibration.csv", "run.json", "drift.csv"} <= set(leftovers(out / DATASET_ID))
+
+
+def test_real_full_disk_before_the_nightly_registry(
+    tmp_path: Path, tmpfs: Tmpfs, capsys: pytest.CaptureFixture[str]
+) -> None:
+    inbox = tmp_path / "inbox"
+    shutil.copytree(DATASET, inbox / DATASET_ID)
+    out = tmpfs.mount(NOTHING_FITS_KIB) / "out"
+    argv = ["nightly", "--inbox", str(inbox), "--out", str(out), "--settle-seconds", "0"]
+    line = cli_fails_in_one_line(argv, capsys)
+    # SQLite says one or the other, depending on the write that meets the full disk
+    assert re.fullmatch(
+        r"microdisp: the run registry \(<out>/registry\.sqlite\): "
+        r"(database or disk is full|disk I/O error)",
+        line,
+    ), line
+    assert DATASET_ID not in leftovers(out)
+
+
+def test_real_full_disk_while_writing_a_parquet_table(tmpfs: Tmpfs) -> None:
+    """polars' Parquet writer wraps ENOSPC in a ComputeError ("internal error" to the user
+    before): write_table raises the OSError, naming the file, as the CSV writer does."""
+    disk = tmpfs.mount(8)
+    table = pl.DataFrame({"x": np.random.default_rng(1).normal(size=20_000)})
+    with pytest.raises(OSError, match=r"No space left on device") as raised:
+        write_table(table, disk / "samples.parquet")
+    assert raised.value.errno == errno.ENOSPC
+    assert raised.value.filename == str(disk / "samples.parquet")
+
+
+@pytest.mark.parametrize("size_kib", [8, 24, 48])
+def test_real_full_disk_at_any_table_is_one_line(
+    size_kib: int, tmpfs: Tmpfs, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Disks that fill at different tables of the results (a Parquet one at 8, 24 and 48 KiB
+    when measured): the same one line, never an internal error."""
+    out = tmpfs.mount(size_kib) / "reports"
+    argv = ["run", str(DATASET), "--out", str(out), "--no-prefect", "--no-report"]
+    line = cli_fails_in_one_line(argv, capsys)
+    assert re.fullmatch(
+        rf"microdisp: nothing could be done: could not write the results into {re.escape(str(out))}"
+        r": No space left on device.*",
+        line,
+    ), line
+    assert leftovers(out) == []

@@ -25,6 +25,7 @@ import importlib
 import logging
 import os
 import signal
+import sqlite3
 import sys
 import threading
 from collections.abc import Iterator, Sequence
@@ -96,6 +97,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             log.debug("I/O error", exc_info=True)
             where = f" ({error.filename})" if error.filename else ""
             return fail(f"{error.strerror or error}{where}")
+        except sqlite3.Error as error:  # nightly's registry.sqlite: a full disk, a broken file
+            log.debug("registry error", exc_info=True)
+            return fail(f"the run registry (<out>/registry.sqlite): {error}")
         except Exception as error:  # a bug: one line for the user, the traceback with -v
             log.debug("internal error", exc_info=True)
             return fail(

@@ -5,6 +5,8 @@ The layout is dataset.md's "Results" plus docs/INTERNAL_API.md "The results fold
 
 import json
 import math
+import os
+import re
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -86,13 +88,31 @@ def write_table(df: pl.DataFrame, path: str | Path, parquet: bool = False) -> li
     target.parent.mkdir(parents=True, exist_ok=True)
     written = [target]
     if target.suffix == ".parquet":
-        df.write_parquet(target)
+        _write_parquet(df, target)
         return written
     neutralise_formulas(df).write_csv(target)
     if parquet:
         written.append(target.with_suffix(".parquet"))
-        df.write_parquet(written[-1])
+        _write_parquet(df, written[-1])
     return written
+
+
+#: polars' Parquet writer wraps a failed write in a ComputeError ("parquet: File out of
+#: specification: underlying IO error: No space left on device (os error 28)").
+_WRAPPED_OS_ERROR = re.compile(r"\(os error (\d+)\)\s*$")
+
+
+def _write_parquet(df: pl.DataFrame, path: Path) -> None:
+    """``df.write_parquet(path)``; a failed write raises OSError (as the CSV writer's does), so a
+    full or read-only disk is told as such, with the file, not as an internal error."""
+    try:
+        df.write_parquet(path)
+    except pl.exceptions.ComputeError as error:
+        found = _WRAPPED_OS_ERROR.search(str(error))
+        if found is None:
+            raise
+        code = int(found.group(1))
+        raise OSError(code, os.strerror(code), str(path)) from error
 
 
 def _plain(value: Any) -> Any:
