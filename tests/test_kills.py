@@ -247,9 +247,10 @@ def test_kill_nightly(tmp_path: Path, sig: signal.Signals, seed: int) -> None:
 
 #: When ``nightly --prefect`` is killed, counted from a line of its log: the subflow's first
 #: stage, or its last (the results are staged; drift, the report and publishing follow: the
-#: window in which issue 12 found half-done folders). Prefect's ephemeral server runs in both.
-#: (A kill while that server boots is not repeated here: the server is tied to its parent from
-#: its spawn, and ``run``'s kills cover the boot; each nightly --prefect kill costs 10-30 s.)
+#: window in which issue 12 found half-done folders). The command's temporary Prefect API
+#: server (uvicorn, a session of its own) runs in both. (A kill while it boots is not repeated
+#: here: it is the server ``run`` starts, tied to its parent from its spawn, and ``run``'s kills
+#: cover the boot; each nightly --prefect kill costs 15-35 s on a loaded two-core machine.)
 NIGHTLY_PREFECT_MOMENTS = {
     "subflow": {"after_line": "ingest: 1 item(s)"},
     "publishing": {"after_line": "write: done"},
@@ -268,8 +269,8 @@ NIGHTLY_PREFECT_MOMENTS = {
 def test_kill_nightly_with_prefect(
     tmp_path: Path, sig: signal.Signals, moment: str, seed: int, span_s: float
 ) -> None:
-    """``nightly --prefect``: the nightly flow, a subflow per dataset and Prefect's ephemeral API
-    server, killed at a seeded moment of one phase."""
+    """``nightly --prefect``: the nightly flow, a subflow per dataset and the temporary Prefect
+    API server, killed at a seeded moment of one phase."""
     inbox, out = tmp_path / "inbox", tmp_path / "out"
     shutil.copytree(DATASET, inbox / DATASET_ID)
     delay = random.Random(seed).uniform(0.0, span_s)
