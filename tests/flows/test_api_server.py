@@ -38,6 +38,12 @@ def _healthy(root: Path) -> tuple[str, subprocess.Popen[bytes]]:
     return f"http://127.0.0.1:{port}/api", process
 
 
+@pytest.fixture(autouse=True)
+def _api_url_restored(monkeypatch: pytest.MonkeyPatch) -> None:
+    """ApiServer.wait exports the URL of a restarted server: undo it after each test."""
+    monkeypatch.delenv("PREFECT_API_URL", raising=False)
+
+
 def test_a_start_that_fails_while_booting_is_retried(tmp_path: Path) -> None:
     log = tmp_path / "server.log"
     started: list[subprocess.Popen[bytes]] = []
