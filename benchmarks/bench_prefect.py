@@ -20,6 +20,7 @@ import argparse
 import importlib.util
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -41,9 +42,21 @@ def _replicate() -> Any:
     return module.replicate
 
 
+#: CPU seconds (user + system) of every finished ``microdisp run`` and its children (the API
+#: server included: the command waits for it), by output folder: on a shared machine the wall
+#: time follows the load, the CPU time much less.
+CPU_S: dict[str, float] = {}
+
+
+def _children_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
 def run(dataset: Path, out: Path, *extra: str) -> tuple[float, dict[str, Any]]:
-    """Wall time [s] of one ``microdisp run`` and its run.json."""
+    """Wall time [s] of one ``microdisp run`` and its run.json (its CPU time goes to CPU_S)."""
     env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
+    cpu_before = _children_cpu_s()
     began = time.perf_counter()
     completed = subprocess.run(
         [MICRODISP, "run", str(dataset), "--out", str(out), *extra],
@@ -53,6 +66,7 @@ def run(dataset: Path, out: Path, *extra: str) -> tuple[float, dict[str, Any]]:
         check=False,
     )
     wall = time.perf_counter() - began
+    CPU_S[out.name] = _children_cpu_s() - cpu_before
     if completed.returncode not in (0, 2):
         raise RuntimeError(f"microdisp run failed ({completed.returncode}):\n{completed.stderr}")
     record_path = next(out.glob("*/run.json"))
@@ -84,6 +98,11 @@ def main() -> int:
             print(f"  Prefect flow         {flow_s:7.2f} s  (stages {stages_s(flow):6.2f} s)")
             print(f"  ratio (whole process) {flow_s / plain_s:5.2f}  (target <= 1.3)")
             print(f"  ratio (stages only)   {stages_s(flow) / stages_s(plain):5.2f}")
+            cpu_plain, cpu_flow = CPU_S["o-plain"], CPU_S["o-prefect"]
+            print(
+                f"  CPU (with children)   {cpu_plain:6.1f} s vs {cpu_flow:6.1f} s: ratio "
+                f"{cpu_flow / cpu_plain:5.2f} (less sensitive to the machine's load)"
+            )
         if not args.skip_scaling:
             replicate = _replicate()
             small = tmp / "six"

@@ -291,10 +291,11 @@ def _nightly_flow_on_dask(parameters: dict[str, Any]) -> Any:
     with temporary_api_server() as server:
         from prefect.settings import PREFECT_API_URL, temporary_settings
 
-        from pipelines.flows.dataset import drain_prefect
+        from pipelines.flows.dataset import drain_prefect, warm_up
         from pipelines.flows.nightly import nightly_flow
 
         if server is not None:
+            warm_up()  # while the server boots
             server.wait()
         api = {PREFECT_API_URL: server.api_url} if server is not None else {}
         try:

@@ -143,6 +143,7 @@ def _run_prefect(args: argparse.Namespace, server: Any) -> int:
         drain_prefect,
         process_dataset,
         using_progress,
+        warm_up,
     )
     from pipelines.flows.server import start_ephemeral_server
 
@@ -154,6 +155,7 @@ def _run_prefect(args: argparse.Namespace, server: Any) -> int:
             task_runner=dask_task_runner(args.dask_address, n_workers=args.dask_workers)
         )
     if server is not None:
+        warm_up()  # while the server boots: the first flow call would import these itself
         server.wait()
     else:
         start_ephemeral_server()  # only when no server is named: it then dies with this process

@@ -18,7 +18,8 @@ report's path. Parameters are JSON (paths as text, settings as a dict of
 :class:`pipelines.settings.RunSettings` fields), so a served deployment (``microdisp serve``,
 :func:`serve_dataset_flow`) can rerun any dataset from the Prefect UI.
 
-Task runners: ``threads`` (default; the ephemeral API suffices) or ``dask``
+Task runners: ``threads`` (default, one worker thread: :data:`THREAD_WORKERS`; the ephemeral
+API suffices) or ``dask``
 (:func:`dask_task_runner`, prefect-dask's ``DaskTaskRunner`` on a cluster at an address or a
 local one).
 """
@@ -291,10 +292,18 @@ def _publish(outcome: RunOutcome) -> None:
     )
 
 
+#: Worker threads of the default task runner. One: the per-sensor work is CPU-bound Python and
+#: numpy that holds the GIL most of the time, so a second thread gains nothing and costs a lot
+#: (paper scenario, 6 sensors × 100 repeats: the sensors stage took 78 s with two threads,
+#: 66 s with one, 70 s without Prefect; each sensor's task took twice as long beside another).
+#: For parallel fits use ``--runner dask`` (processes).
+THREAD_WORKERS = 1
+
+
 @flow(
     name="calibrate-dataset",
     flow_run_name=_flow_run_name,
-    task_runner=ThreadPoolTaskRunner(max_workers=2),
+    task_runner=ThreadPoolTaskRunner(max_workers=THREAD_WORKERS),
     validate_parameters=False,
     log_prints=True,
 )
@@ -360,6 +369,34 @@ def serve_dataset_flow(*, name: str = "microdisp-dataset", out_dir: Path | None 
         entrypoint_type=EntrypointType.MODULE_PATH,
         print_starting_message=False,
     )
+
+
+#: What the first flow call imports besides the engine: the flow-call path's visualisation
+#: helpers (graphviz), the parameter encoder (fastapi, starlette), and the readers the pipeline
+#: imports lazily (pyarrow). About 2 s on a loaded 2-core machine.
+WARM_MODULES = (
+    "prefect.flow_engine",
+    "prefect.task_engine",
+    "prefect.utilities.visualization",
+    "fastapi.encoders",
+    "pyarrow",
+)
+
+
+def warm_up() -> None:
+    """Import now what the first flow run would import: call it while the API server boots.
+
+    The command waits for its temporary server anyway (it takes longer to boot than this
+    process takes to import prefect), so these imports cost no wall time there, instead of
+    delaying the flow run by their import time.
+    """
+    import importlib
+
+    for name in WARM_MODULES:
+        try:
+            importlib.import_module(name)
+        except ImportError:  # an optional dependency; the flow imports what it needs itself
+            log.debug("could not import %s ahead of the flow", name, exc_info=True)
 
 
 def drain_prefect(timeout_s: float = 10.0) -> None:
