@@ -293,10 +293,11 @@ def _nightly_flow_with_api(parameters: dict[str, Any]) -> Any | None:
     with contextlib.nullcontext(None) if named else temporary_api_server() as server:
         from prefect.settings import PREFECT_API_URL, temporary_settings
 
-        from pipelines.flows.dataset import drain_prefect
+        from pipelines.flows.dataset import drain_prefect, warm_up
         from pipelines.flows.nightly import nightly_flow
 
         if server is not None:
+            warm_up()  # while the server boots
             try:
                 server.wait()
             except RuntimeError as exc:

@@ -41,7 +41,8 @@ def _healthy(root: Path) -> tuple[str, subprocess.Popen[bytes]]:
 @pytest.fixture(autouse=True)
 def _api_url_restored(monkeypatch: pytest.MonkeyPatch) -> None:
     """ApiServer.wait exports the URL of a restarted server: undo it after each test."""
-    monkeypatch.delenv("PREFECT_API_URL", raising=False)
+    monkeypatch.setenv("PREFECT_API_URL", "")  # recorded, so that undoing removes it again
+    monkeypatch.delenv("PREFECT_API_URL")
 
 
 def test_a_start_that_fails_while_booting_is_retried(tmp_path: Path) -> None:
