@@ -49,3 +49,18 @@ def die_with_parent_hook() -> Callable[[], None] | None:
             os._exit(1)
 
     return die_with_parent
+
+
+def die_with_parent_now() -> None:
+    """Tie this (already started) process's life to its parent: a worker pool's ``initializer``.
+
+    A report's figure workers block on their task queue, whose write end they hold themselves,
+    so they never see microdisp go; without this they would live on as orphans (and keep
+    multiprocessing's resource tracker alive) after a SIGKILL of microdisp.
+    """
+    prctl = _libc_prctl()
+    if prctl is None:
+        return
+    prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() == 1:  # the parent died before prctl took effect: we were re-parented
+        os._exit(1)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import logging
 import multiprocessing
 import os
@@ -16,6 +17,7 @@ from jinja2 import Environment, PackageLoader, StrictUndefined
 from markupsafe import Markup
 
 from pipelines import __version__
+from pipelines.children import die_with_parent_now
 from pipelines.iotools import read_results
 from pipelines.iotools.atomic import write_atomic
 from pipelines.reporting.blocks import Block, Figure, Section
@@ -75,6 +77,12 @@ def _environment() -> Environment:
 
 #: The module a figure-drawing worker process imports before it forks (matplotlib, numpy).
 WORKER_PRELOAD = "pipelines.reporting.figures"
+
+
+def start_worker() -> None:
+    """A figure worker's first act: die with microdisp, then import the figure code."""
+    die_with_parent_now()
+    importlib.import_module(WORKER_PRELOAD)
 
 
 def figure_workers() -> int:
@@ -147,7 +155,7 @@ def with_drawings(sections: list[Section], drawn: Mapping[str, tuple[str, bytes]
 class FigureDrawer:
     """Draws figure blocks in worker processes (or here), started before they are needed.
 
-    ``with FigureDrawer(workers) as drawer:`` starts the workers at once (forkserver, each
+    ``with FigureDrawer(workers) as drawer:`` starts the workers at once (spawned, each
     imports :data:`WORKER_PRELOAD`: about a second, while this process reads the results
     folder); :meth:`submit` hands the figures over (pickled) and returns at once, so WeasyPrint
     can lay the PDF out here meanwhile; :meth:`results` waits for them. A worker pool that
@@ -164,9 +172,13 @@ class FigureDrawer:
         self._futures: dict[str, Future[tuple[str, bytes]]] = {}
         self._figures: list[Figure] = []
         if workers > 0:
-            context = multiprocessing.get_context("forkserver")  # never fork: polars' threads
-            context.set_forkserver_preload([WORKER_PRELOAD])
-            self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=context)
+            # spawn, never fork (polars' threads); not forkserver either: a forkserver outlives a
+            # SIGKILLed microdisp, and so do the workers it forks. Spawned workers are this
+            # process's children and die with it (PR_SET_PDEATHSIG, pipelines.children).
+            context = multiprocessing.get_context("spawn")
+            self._pool = ProcessPoolExecutor(
+                max_workers=workers, mp_context=context, initializer=start_worker
+            )
             self._pool.submit(os.getpid)  # start a worker now, not at the first figure
 
     def __enter__(self) -> FigureDrawer:
