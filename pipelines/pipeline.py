@@ -11,7 +11,7 @@ import logging
 import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import polars as pl
@@ -32,11 +32,14 @@ from pipelines.calibration.robust import Geometry, RobustSettings, calibrate_rob
 from pipelines.calibration.surface import PlaneSurface, fit_surface
 from pipelines.errors import MicrodispError
 from pipelines.geometry.rotation import rotation_matrices
-from pipelines.iotools import Dataset
+from pipelines.iotools import Dataset, SensorSpec
 from pipelines.monitoring import MonitoringResult, displacements_um, summarise_statistics
 from pipelines.pipeline_uncertainty import SensorUncertainty, registration_of
 from pipelines.registration import Registration, register_station, to_wcs
 from pipelines.settings import DEFAULT_BINS, RunSettings
+
+if TYPE_CHECKING:
+    from pipelines.uncertainty.montecarlo import Refit
 
 log = logging.getLogger("microdisp")
 
@@ -181,6 +184,26 @@ def sensor_geometry(
     )
 
 
+def robust_fit(spec: SensorSpec, settings: ResolvedSettings, poses: Geometry | None) -> Refit:
+    """Method robust on a sensor's samples (normals, offsets [mm], readings [mm]) with the poses
+    and surface ``poses`` of those samples, as a run fits it."""
+
+    def fit(
+        normals: NDArray[np.float64], offsets_mm: NDArray[np.float64], delta_mm: NDArray[np.float64]
+    ) -> CalibrationResult:
+        return calibrate_robust(
+            normals,
+            offsets_mm,
+            delta_mm,
+            range_mm=(spec.range_min_mm, spec.range_max_mm),
+            bins=settings.bins,
+            geometry=poses,
+            settings=robust_settings(settings),
+        )
+
+    return fit
+
+
 def robust_settings(settings: ResolvedSettings) -> RobustSettings:
     """The robust method's settings from the run's."""
     return RobustSettings(max_order=settings.run.characteristic_max_order)
@@ -212,15 +235,8 @@ def calibrate_job(
             dataset, job.sensor_id, job.repeat, settings.pivot_mm
         )
         if job.method == "robust":
-            return calibrate_robust(
-                normals,
-                offsets,
-                delta,
-                range_mm=(spec.range_min_mm, spec.range_max_mm),
-                bins=settings.bins,
-                geometry=sensor_geometry(dataset, job.sensor_id, job.repeat, settings.pivot_mm),
-                settings=robust_settings(settings),
-            )
+            poses = sensor_geometry(dataset, job.sensor_id, job.repeat, settings.pivot_mm)
+            return robust_fit(spec, settings, poses)(normals, offsets, delta)
         seed = None
         if spec.nominal_origin_mm is not None and spec.nominal_direction is not None:
             seed = (spec.nominal_origin_mm, spec.nominal_direction)

@@ -331,29 +331,15 @@ def monte_carlo_rows(
 
 def _robust_refit(dataset: Dataset, sensor_id: str, repeat: int, settings: object) -> Refit:
     """Refit a trial's samples (the run's fitted samples, in order) as calibrate_job fits robust."""
-    from pipelines.calibration.robust import calibrate_robust, geometry_subset
-    from pipelines.pipeline import ResolvedSettings, robust_settings, sensor_geometry
+    from pipelines.calibration.robust import geometry_subset
+    from pipelines.pipeline import ResolvedSettings, robust_fit, sensor_geometry
 
     assert isinstance(settings, ResolvedSettings)
     spec = dataset.sensors[sensor_id]
     delta = dataset.pose_runs[(sensor_id, repeat)]["delta_mm"].to_numpy()
     inside = (delta >= spec.range_min_mm) & (delta <= spec.range_max_mm)  # as run_geometry
     poses = geometry_subset(sensor_geometry(dataset, sensor_id, repeat, settings.pivot_mm), inside)
-
-    def refit(
-        normals: NDArray[np.float64], offsets_mm: NDArray[np.float64], delta_mm: NDArray[np.float64]
-    ) -> CalibrationResult:
-        return calibrate_robust(
-            normals,
-            offsets_mm,
-            delta_mm,
-            range_mm=(spec.range_min_mm, spec.range_max_mm),
-            bins=settings.bins,
-            geometry=poses,
-            settings=robust_settings(settings),
-        )
-
-    return refit
+    return robust_fit(spec, settings, poses)
 
 
 def _hole_model(
