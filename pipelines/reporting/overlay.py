@@ -82,6 +82,11 @@ def figure_placements(document: Document, ids: Iterable[str]) -> dict[str, Place
 def place_figures(pdf: bytes, figures: Mapping[Placement, bytes]) -> bytes:
     """Draw each figure's first PDF page into its placement, scaled to the box's width.
 
+    Each figure page becomes a form XObject of its target page, drawn by a content stream
+    appended to the page (``q <scale, translate> cm /Name Do Q``, the page's own content wrapped
+    in ``q … Q`` first). No content stream is parsed, and the output is an incremental update of
+    ``pdf``: only the changed pages and the figures' objects are written.
+
     Parameters
     ----------
     pdf : bytes
@@ -98,21 +103,61 @@ def place_figures(pdf: bytes, figures: Mapping[Placement, bytes]) -> bytes:
     """
     if not figures:
         return pdf
-    from pypdf import PdfReader, PdfWriter, Transformation
+    from pypdf import PdfReader, PdfWriter
+    from pypdf.generic import (
+        ArrayObject,
+        DecodedStreamObject,
+        DictionaryObject,
+        FloatObject,
+        NameObject,
+    )
 
-    writer = PdfWriter(clone_from=io.BytesIO(pdf))
-    for where, figure_pdf in figures.items():
-        page = PdfReader(io.BytesIO(figure_pdf)).pages[0]
-        box = page.mediabox
-        scale = where.width_pt / float(box.width)
-        bottom_pt = where.page_height_pt - where.top_pt - float(box.height) * scale
-        transform = (
-            Transformation()
-            .translate(-float(box.left), -float(box.bottom))
-            .scale(scale)
-            .translate(where.left_pt, bottom_pt)
+    writer = PdfWriter(io.BytesIO(pdf), incremental=True)
+    for number, (where, figure_pdf) in enumerate(figures.items()):
+        source = PdfReader(io.BytesIO(figure_pdf)).pages[0]
+        box = [float(v) for v in source.mediabox]
+        form = DecodedStreamObject()
+        contents = source.get_contents()  # a stream is a dictionary: test for None, not falsiness
+        form.set_data(contents.get_data() if contents is not None else b"")
+        form.update(
+            {
+                NameObject("/Type"): NameObject("/XObject"),
+                NameObject("/Subtype"): NameObject("/Form"),
+                NameObject("/BBox"): ArrayObject(FloatObject(v) for v in box),
+                NameObject("/Resources"): source["/Resources"].clone(writer),
+            }
         )
-        writer.pages[where.page].merge_transformed_page(page, transform)
+        form_ref = writer._add_object(form.flate_encode())
+        page = writer.pages[where.page]
+        resources = page.setdefault(NameObject("/Resources"), DictionaryObject()).get_object()
+        xobjects = resources.setdefault(NameObject("/XObject"), DictionaryObject()).get_object()
+        name = NameObject(f"/MicrodispFigure{number}")
+        xobjects[name] = form_ref
+        scale = where.width_pt / (box[2] - box[0])
+        left = where.left_pt - box[0] * scale
+        bottom = where.page_height_pt - where.top_pt - (box[3] - box[1]) * scale - box[1] * scale
+        draw = f"Q q {scale:.6f} 0 0 {scale:.6f} {left:.4f} {bottom:.4f} cm {name} Do Q\n"
+        _wrap_contents(writer, page, b"q\n", draw.encode("ascii"))
     out = io.BytesIO()
     writer.write(out)
     return out.getvalue()
+
+
+def _wrap_contents(writer: object, page: object, before: bytes, after: bytes) -> None:
+    """Page contents := [before, *the page's streams, after] (pypdf objects, nothing parsed)."""
+    from pypdf.generic import ArrayObject, DecodedStreamObject, NameObject
+
+    def stream(data: bytes) -> object:
+        obj = DecodedStreamObject()
+        obj.set_data(data)
+        return writer._add_object(obj)  # type: ignore[attr-defined]
+
+    contents = page.get(NameObject("/Contents"))  # type: ignore[attr-defined]
+    existing = contents.get_object() if contents is not None else None
+    if existing is None:
+        streams: list[object] = []
+    elif isinstance(existing, ArrayObject):
+        streams = list(existing)
+    else:
+        streams = [contents]
+    page[NameObject("/Contents")] = ArrayObject([stream(before), *streams, stream(after)])  # type: ignore[index]
