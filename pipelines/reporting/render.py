@@ -6,6 +6,7 @@ import importlib
 import logging
 import multiprocessing
 import os
+import pickle
 from collections.abc import Callable, Mapping
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -158,8 +159,8 @@ class FigureDrawer:
     ``with FigureDrawer(workers) as drawer:`` starts the workers at once (spawned, each
     imports :data:`WORKER_PRELOAD`: about a second, while this process reads the results
     folder); :meth:`submit` hands the figures over (pickled) and returns at once, so WeasyPrint
-    can lay the PDF out here meanwhile; :meth:`results` waits for them. A worker pool that
-    breaks falls back to drawing here.
+    can lay the PDF out here meanwhile; :meth:`results` waits for them. A figure whose worker
+    died or that does not pickle is drawn here instead.
 
     Parameters
     ----------
@@ -208,8 +209,10 @@ class FigureDrawer:
                 if future is not None:
                     drawn[block.name] = future.result()
                     continue
-            except BrokenProcessPool:
-                pass  # e.g. a worker killed by the OOM killer: draw it here instead
+            except (BrokenProcessPool, pickle.PicklingError, AttributeError, TypeError) as error:
+                # a worker killed (OOM killer), or a figure that does not pickle (a closure in
+                # an axis function): draw it here instead; a drawing error repeats here
+                logging.getLogger(__name__).debug("drawing %s here: %r", block.name, error)
             drawn[block.name] = draw_figure(cast("MplFigure", block.drawing), block.name)
         return drawn
 

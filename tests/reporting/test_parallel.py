@@ -60,3 +60,15 @@ def test_a_daemonic_process_draws_its_figures_itself(monkeypatch: pytest.MonkeyP
     monkeypatch.setattr(render.os, "sched_getaffinity", lambda _pid: {0, 1}, raising=False)
     monkeypatch.setattr(multiprocessing.current_process(), "_config", {"daemon": True})
     assert figure_workers() == 0
+
+
+def test_a_figure_that_does_not_pickle_is_drawn_here(full_results: Path) -> None:
+    """A closure in an axis function cannot go to a worker: the drawer draws it itself."""
+    facts = gather_facts(read_results(full_results, require_run_json=False), None)
+    sections = build_sections(facts)
+    (accuracy,) = [f for f in _figures(sections) if f.name == "fig-accuracy"]
+    axes = accuracy.drawing.axes[0]  # type: ignore[attr-defined]
+    axes.secondary_yaxis("right", functions=(lambda v: v, lambda v: v))
+    drawn = {f.name: f for f in _figures(draw_sections(sections, workers=1))}
+    assert drawn["fig-accuracy"].svg.startswith("<svg ")
+    assert drawn["fig-accuracy"].pdf is not None
