@@ -69,7 +69,7 @@ class Figure:
 
     A section builder makes the figure (:func:`pipelines.reporting.sections_fit.make_figure`)
     with ``drawing`` set and nothing drawn yet; :mod:`pipelines.reporting.render` draws it
-    (:func:`pipelines.reporting.figures.draw_figure`, possibly in a worker process while
+    (:func:`pipelines.reporting.drawing.draw_figure`, possibly in a worker process while
     WeasyPrint lays out the PDF around its placeholder) and replaces the block by a drawn one.
 
     Attributes
@@ -85,7 +85,7 @@ class Figure:
     width_in, height_in : float
         The figure's size [in]: the PDF placeholder has its aspect ratio.
     pdf : bytes or None
-        The PDF's variant (:func:`pipelines.reporting.figures.to_pdf`: dense per-sample artists
+        The PDF's variant (:func:`pipelines.reporting.drawing.to_pdf`: dense per-sample artists
         as raster images at print resolution, the rest vector and text as text); None until
         drawn.
     drawing : object or None

@@ -10,15 +10,10 @@ nothing to draw. Artists that stand for a method carry ``gid = "method:<name>"``
 
 from __future__ import annotations
 
-import io
 import math
-import re
 from collections.abc import Callable
-from contextlib import AbstractContextManager
 from functools import partial
-from typing import Any
 
-import matplotlib as mpl
 import numpy as np
 import polars as pl
 from matplotlib.artist import Artist
@@ -27,8 +22,8 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 from numpy.typing import ArrayLike, NDArray
 
+from pipelines.reporting.drawing import _style, count_to_weight, weight_to_count
 from pipelines.reporting.style import (
-    RC_PARAMS,
     SERIES_COLORS,
     SERIES_LINESTYLES,
     method_style,
@@ -38,12 +33,6 @@ from pipelines.reporting.style import (
 FIGURE_WIDTH_IN = 7.0
 MAX_POINTS_PER_METHOD = 120  # residual scatter: per sensor and method
 MAX_POINTS_PER_SERIES = 1200  # monitoring: min-max envelope points per sensor
-
-
-def _style(extra: dict[str, Any] | None = None) -> AbstractContextManager[None]:
-    """matplotlib settings of every report figure (scoped: no global state is changed)."""
-    params: Any = {**RC_PARAMS, **(extra or {})}
-    return mpl.rc_context(params)
 
 
 def _grid(n_panels: int, ncols: int, row_height_in: float) -> tuple[Figure, list[Axes]]:
@@ -70,143 +59,6 @@ def method_of(artist: Artist) -> str | None:
     if not gid or not gid.startswith("method:"):
         return None
     return gid.split(":")[1]
-
-
-_ID = re.compile(r'\bid="([^"]+)"')
-
-
-def _prefix_ids(svg: str, prefix: str) -> str:
-    """Prefix every id of an SVG and the references to it, so inlined figures never clash."""
-    ids = set(_ID.findall(svg))
-
-    def rename(match: re.Match[str]) -> str:
-        head, name, tail = match.group(1), match.group(2), match.group(3)
-        return f"{head}{prefix}-{name}{tail}" if name in ids else match.group(0)
-
-    svg = re.sub(r'(\bid=")([^"]+)(")', rename, svg)
-    svg = re.sub(r"(url\(#)([^)]+)(\))", rename, svg)
-    return re.sub(r'(href="#)([^"]+)(")', rename, svg)
-
-
-_LONG_DECIMAL = re.compile(r"-?\d+\.\d{3,}")
-
-
-def _compact(svg: str) -> str:
-    """Round coordinates to 0.01 pt (3.5 µm on paper): a third smaller, visually identical."""
-
-    def shorten(match: re.Match[str]) -> str:
-        text = f"{float(match.group()):.2f}".rstrip("0").rstrip(".")
-        return "0" if text in ("-0", "") else text
-
-    return _LONG_DECIMAL.sub(shorten, svg)
-
-
-#: A line with at least this many points is "dense": drawn as a raster image in the PDF.
-DENSE_POINTS = 50
-#: Resolution of the raster images of dense artists in the PDF (print resolution).
-PRINT_DPI = 300
-
-
-def dense_artists(figure: Figure) -> list[Artist]:
-    """The per-sample artists of a figure: lines (markers or curves) of ≥ DENSE_POINTS points.
-
-    These are what make a vector figure expensive to lay out (one SVG node per marker); axes,
-    ticks, reference lines, bars and text are few and stay vector.
-    """
-    return [
-        line
-        for ax in figure.axes
-        for line in ax.get_lines()
-        if len(np.atleast_1d(line.get_xdata(orig=False))) >= DENSE_POINTS
-    ]
-
-
-def to_svg(figure: Figure, name: str) -> str:
-    """Serialise a figure to an inline ``<svg>`` element (no XML prolog, stable ids).
-
-    Parameters
-    ----------
-    figure : Figure
-        The figure.
-    name : str
-        Unique name of the figure in the report; salts the SVG ids so two inlined figures never
-        share an id.
-
-    Returns
-    -------
-    str
-        The ``<svg …>…</svg>`` text, all vector (the HTML's variant; :func:`to_pdf` is the PDF's).
-    """
-    buffer = io.StringIO()
-    with _style({"svg.hashsalt": f"microdisp-{name}"}):
-        figure.savefig(buffer, format="svg", metadata={"Date": None})
-    text = _prefix_ids(_compact(buffer.getvalue()), name)
-    text = text[text.index("<svg") :]
-    return re.sub(r"<svg ", f'<svg role="img" aria-labelledby="{name}-caption" ', text, count=1)
-
-
-def to_pdf(figure: Figure) -> bytes:
-    """Serialise a figure to a one-page PDF: the report PDF's variant of the figure.
-
-    :func:`dense_artists` become raster images at :data:`PRINT_DPI` (one image per axes); axes,
-    ticks, reference lines and bars stay vector, and text stays text (``pdf.fonttype`` 3 with a
-    ToUnicode map: selectable and searchable; half the cost of embedding TrueType subsets).
-    :func:`pipelines.reporting.overlay.place_figures` stamps the page onto the report PDF where
-    WeasyPrint laid out the figure's placeholder, so WeasyPrint never draws the figure (drawing
-    a matplotlib SVG was about half of its time).
-
-    Parameters
-    ----------
-    figure : Figure
-        The figure; its page is ``figure.get_size_inches()`` × 72 pt.
-
-    Returns
-    -------
-    bytes
-        The PDF file, deterministic (no creation date).
-    """
-    buffer = io.BytesIO()
-    dense = dense_artists(figure)
-    before = [artist.get_rasterized() for artist in dense]
-    try:
-        for artist in dense:
-            artist.set_rasterized(True)
-        with _style({"pdf.fonttype": 3}):
-            figure.savefig(
-                buffer,
-                format="pdf",
-                dpi=PRINT_DPI,
-                metadata={"CreationDate": None, "Creator": None, "Producer": None},
-            )
-    finally:
-        for artist, was in zip(dense, before, strict=True):
-            artist.set_rasterized(was)
-    return buffer.getvalue()
-
-
-def draw_figure(figure: Figure, name: str) -> tuple[str, bytes]:
-    """Both variants of a report figure: the HTML's vector SVG and the PDF's page.
-
-    The SVG is drawn first, with the figure's layout engine (constrained layout); the engine is
-    then switched off so that the PDF reuses the positions it computed instead of laying the
-    figure out again (the layout costs about as much as a draw). Module level and
-    argument-picklable: :mod:`pipelines.reporting.render` calls it in a worker process.
-
-    Parameters
-    ----------
-    figure : Figure
-        The figure (its layout engine is switched off afterwards).
-    name : str
-        The figure's name in the report (salts the SVG ids).
-
-    Returns
-    -------
-    (str, bytes)
-        :func:`to_svg` text and :func:`to_pdf` bytes.
-    """
-    svg = to_svg(figure, name)
-    figure.set_layout_engine("none")
-    return svg, to_pdf(figure)
 
 
 def reading_distribution_figure(bins: pl.DataFrame, sensors: list[str]) -> Figure | None:
@@ -277,21 +129,13 @@ def reading_distribution_figure(bins: pl.DataFrame, sensors: list[str]) -> Figur
     return figure
 
 
-def _count_to_weight(count: ArrayLike, peak: float) -> ArrayLike:
-    return np.asarray(count, dtype=float) / peak
-
-
-def _weight_to_count(weight: ArrayLike, peak: float) -> ArrayLike:
-    return np.asarray(weight, dtype=float) * peak
-
-
 def _count_weight_scale(peak: float) -> tuple[Callable[[ArrayLike], ArrayLike], ...]:
     """Forward/inverse maps count ↔ weight λ = c / max(c) (Eq. 18) for the secondary axis.
 
     Partials of module functions, not closures: the figure must pickle, to be drawn in a worker
     process (:func:`draw_figure`).
     """
-    return partial(_count_to_weight, peak=peak), partial(_weight_to_count, peak=peak)
+    return partial(count_to_weight, peak=peak), partial(weight_to_count, peak=peak)
 
 
 def _subsample(frame: pl.DataFrame, limit: int, seed: int) -> pl.DataFrame:

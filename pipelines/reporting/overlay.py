@@ -4,7 +4,7 @@ The PDF source holds, for each figure, an empty ``<img>`` of the figure's aspect
 (:attr:`pipelines.reporting.blocks.Figure.placeholder_uri`). WeasyPrint lays it out like the
 figure and draws nothing; its box is read back from the laid-out document
 (:func:`figure_placements`) and the figure's own one-page PDF
-(:func:`pipelines.reporting.figures.to_pdf`) is drawn into that box (:func:`place_figures`,
+(:func:`pipelines.reporting.drawing.to_pdf`) is drawn into that box (:func:`place_figures`,
 pypdf). The figure stays vector with real text; WeasyPrint never parses its SVG, which was about
 half of the PDF's drawing time, and the figure can be drawn in another process meanwhile.
 """

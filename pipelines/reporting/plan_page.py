@@ -13,7 +13,8 @@ from typing import Any
 
 from matplotlib.figure import Figure
 
-from pipelines.reporting.figures import FIGURE_WIDTH_IN, _style, to_svg
+from pipelines.reporting.drawing import _style, to_svg
+from pipelines.reporting.figures import FIGURE_WIDTH_IN
 from pipelines.reporting.style import SERIES_COLORS
 
 _CSS = """

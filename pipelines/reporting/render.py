@@ -22,8 +22,8 @@ from pipelines.children import die_with_parent_now
 from pipelines.iotools import read_results
 from pipelines.iotools.atomic import write_atomic
 from pipelines.reporting.blocks import Block, Figure, Section
+from pipelines.reporting.drawing import draw_figure
 from pipelines.reporting.facts import Facts, gather_facts
-from pipelines.reporting.figures import draw_figure
 from pipelines.reporting.overlay import figure_placements, place_figures
 from pipelines.reporting.sections_checks import (
     accuracy_section,
@@ -76,8 +76,8 @@ def _environment() -> Environment:
     )
 
 
-#: The module a figure-drawing worker process imports before it forks (matplotlib, numpy).
-WORKER_PRELOAD = "pipelines.reporting.figures"
+#: The module a figure-drawing worker process imports before it forks (matplotlib, no polars).
+WORKER_PRELOAD = "pipelines.reporting.drawing"
 
 
 def start_worker() -> None:
@@ -172,6 +172,7 @@ class FigureDrawer:
         self._pool: ProcessPoolExecutor | None = None
         self._futures: dict[str, Future[tuple[str, bytes]]] = {}
         self._figures: list[Figure] = []
+        self._order: list[Figure] = []
         if workers > 0:
             # spawn, never fork (polars' threads); not forkserver either: a forkserver outlives a
             # SIGKILLed microdisp, and so do the workers it forks. Spawned workers are this
@@ -190,20 +191,37 @@ class FigureDrawer:
             self._pool.shutdown(wait=True, cancel_futures=True)
 
     def submit(self, figures: list[Figure]) -> None:
-        """Start drawing ``figures`` (:func:`pipelines.reporting.figures.draw_figure`)."""
+        """Start drawing ``figures`` (:func:`pipelines.reporting.drawing.draw_figure`)."""
         self._figures = list(figures)
         if self._pool is None:
             return
         # the largest first: the last figure to finish is then a small one
-        for block in sorted(self._figures, key=lambda b: -b.height_in):
+        self._order = sorted(self._figures, key=lambda b: -b.height_in)
+        for block in self._order:
             self._futures[block.name] = self._pool.submit(
                 draw_figure, cast("MplFigure", block.drawing), block.name
             )
 
     def results(self) -> dict[str, tuple[str, bytes]]:
-        """Every submitted figure drawn: name → (SVG text, PDF bytes)."""
+        """Every submitted figure drawn: name → (SVG text, PDF bytes).
+
+        This process is free by now (WeasyPrint has laid out): it takes the queued figures no
+        worker has started yet, the smallest first, one at a time, and draws them itself.
+        """
         drawn: dict[str, tuple[str, bytes]] = {}
+        stealing = True
+        while stealing:
+            stealing = False
+            for block in reversed(self._order):
+                future = self._futures.get(block.name)
+                if future is not None and future.cancel():  # not started by a worker
+                    del self._futures[block.name]
+                    drawn[block.name] = draw_figure(cast("MplFigure", block.drawing), block.name)
+                    stealing = True
+                    break
         for block in self._figures:
+            if block.name in drawn:
+                continue
             future = self._futures.get(block.name)
             try:
                 if future is not None:

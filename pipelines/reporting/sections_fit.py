@@ -29,7 +29,7 @@ def make_figure(figure_obj: object, name: str, caption: str) -> Figure:
     """Wrap a matplotlib figure as a figure block, to be drawn later (``Figure.drawing``).
 
     :func:`pipelines.reporting.render.draw_sections` draws it: both variants, SVG for the HTML
-    and PDF for the report PDF (:func:`pipelines.reporting.figures.draw_figure`).
+    and PDF for the report PDF (:func:`pipelines.reporting.drawing.draw_figure`).
     """
     from matplotlib.figure import Figure as MplFigure
 

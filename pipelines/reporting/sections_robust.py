@@ -11,8 +11,9 @@ import numpy as np
 import polars as pl
 
 from pipelines.reporting.blocks import Block, Cell, Paragraph, Section, Table, num
+from pipelines.reporting.drawing import _style
 from pipelines.reporting.facts import Facts
-from pipelines.reporting.figures import _grid, _style
+from pipelines.reporting.figures import _grid
 from pipelines.reporting.formatting import fmt
 from pipelines.reporting.sections_fit import make_figure
 

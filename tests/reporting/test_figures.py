@@ -16,16 +16,13 @@ from matplotlib.patches import Patch
 from pypdf import PdfReader
 
 from pipelines.iotools import ResultsFolder, read_results
+from pipelines.reporting.drawing import dense_artists, draw_figure, to_pdf, to_svg
 from pipelines.reporting.figures import (
     accuracy_figure,
-    dense_artists,
-    draw_figure,
     method_of,
     monitoring_figure,
     reading_distribution_figure,
     residual_figure,
-    to_pdf,
-    to_svg,
 )
 from pipelines.reporting.style import METHOD_STYLES, method_style, mpl_text
 

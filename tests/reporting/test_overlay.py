@@ -14,7 +14,7 @@ from matplotlib.image import imread
 from pypdf import PdfReader
 
 from pipelines.reporting.blocks import Figure
-from pipelines.reporting.figures import to_pdf
+from pipelines.reporting.drawing import to_pdf
 from pipelines.reporting.overlay import figure_placements, place_figures
 from pipelines.reporting.render import layout_pdf
 
