@@ -19,7 +19,17 @@ from matplotlib.artist import Artist
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 
+from pipelines.children import die_with_parent_now
 from pipelines.reporting.style import RC_PARAMS
+
+
+def start_worker() -> None:
+    """A figure worker's first act: die with microdisp (``PR_SET_PDEATHSIG``).
+
+    The pool's initializer. It lives in this module so that unpickling it in a spawned worker
+    imports this module only (matplotlib), not the report's section builders (polars, Jinja2).
+    """
+    die_with_parent_now()
 
 
 def _style(extra: dict[str, Any] | None = None) -> AbstractContextManager[None]:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
 import logging
 import multiprocessing
 import os
@@ -18,11 +17,10 @@ from jinja2 import Environment, PackageLoader, StrictUndefined
 from markupsafe import Markup
 
 from pipelines import __version__
-from pipelines.children import die_with_parent_now
 from pipelines.iotools import read_results
 from pipelines.iotools.atomic import write_atomic
 from pipelines.reporting.blocks import Block, Figure, Section
-from pipelines.reporting.drawing import draw_figure
+from pipelines.reporting.drawing import draw_figure, start_worker
 from pipelines.reporting.facts import Facts, gather_facts
 from pipelines.reporting.overlay import figure_placements, place_figures
 from pipelines.reporting.sections_checks import (
@@ -76,14 +74,9 @@ def _environment() -> Environment:
     )
 
 
-#: The module a figure-drawing worker process imports before it forks (matplotlib, no polars).
+#: The module a figure-drawing worker imports (matplotlib, no polars): its initializer
+#: :func:`pipelines.reporting.drawing.start_worker` lives there, so unpickling it imports it.
 WORKER_PRELOAD = "pipelines.reporting.drawing"
-
-
-def start_worker() -> None:
-    """A figure worker's first act: die with microdisp, then import the figure code."""
-    die_with_parent_now()
-    importlib.import_module(WORKER_PRELOAD)
 
 
 def figure_workers() -> int:
@@ -157,7 +150,7 @@ class FigureDrawer:
     """Draws figure blocks in worker processes (or here), started before they are needed.
 
     ``with FigureDrawer(workers) as drawer:`` starts the workers at once (spawned, each
-    imports :data:`WORKER_PRELOAD`: about a second, while this process reads the results
+    imports :data:`WORKER_PRELOAD` only: under a second, while this process reads the results
     folder); :meth:`submit` hands the figures over (pickled) and returns at once, so WeasyPrint
     can lay the PDF out here meanwhile; :meth:`results` waits for them. A figure whose worker
     died or that does not pickle is drawn here instead.

@@ -72,3 +72,15 @@ def test_a_figure_that_does_not_pickle_is_drawn_here(full_results: Path) -> None
     drawn = {f.name: f for f in _figures(draw_sections(sections, workers=1))}
     assert drawn["fig-accuracy"].svg.startswith("<svg ")
     assert drawn["fig-accuracy"].pdf is not None
+
+
+def test_a_figure_worker_imports_matplotlib_but_not_the_report_builders() -> None:
+    """The spawned worker unpickles its initializer and figures: drawing.py only, no polars."""
+    from pipelines.reporting.render import FigureDrawer
+
+    probe = "sorted(m for m in ('polars', 'jinja2', 'pipelines.reporting.render', "
+    probe += "'matplotlib.figure') if m in __import__('sys').modules)"
+    with FigureDrawer(1) as drawer:
+        assert drawer._pool is not None
+        loaded = drawer._pool.submit(eval, probe).result(timeout=120)
+    assert loaded == ["matplotlib.figure"]
