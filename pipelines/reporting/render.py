@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import importlib
 import logging
 import multiprocessing
 import os
+import pickle
 from collections.abc import Callable, Mapping
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -17,12 +17,11 @@ from jinja2 import Environment, PackageLoader, StrictUndefined
 from markupsafe import Markup
 
 from pipelines import __version__
-from pipelines.children import die_with_parent_now
 from pipelines.iotools import read_results
 from pipelines.iotools.atomic import write_atomic
 from pipelines.reporting.blocks import Block, Figure, Section
+from pipelines.reporting.drawing import draw_figure, start_worker
 from pipelines.reporting.facts import Facts, gather_facts
-from pipelines.reporting.figures import draw_figure
 from pipelines.reporting.overlay import figure_placements, place_figures
 from pipelines.reporting.sections_checks import (
     accuracy_section,
@@ -75,14 +74,9 @@ def _environment() -> Environment:
     )
 
 
-#: The module a figure-drawing worker process imports before it forks (matplotlib, numpy).
-WORKER_PRELOAD = "pipelines.reporting.figures"
-
-
-def start_worker() -> None:
-    """A figure worker's first act: die with microdisp, then import the figure code."""
-    die_with_parent_now()
-    importlib.import_module(WORKER_PRELOAD)
+#: The module a figure-drawing worker imports (matplotlib, no polars): its initializer
+#: :func:`pipelines.reporting.drawing.start_worker` lives there, so unpickling it imports it.
+WORKER_PRELOAD = "pipelines.reporting.drawing"
 
 
 def figure_workers() -> int:
@@ -156,10 +150,10 @@ class FigureDrawer:
     """Draws figure blocks in worker processes (or here), started before they are needed.
 
     ``with FigureDrawer(workers) as drawer:`` starts the workers at once (spawned, each
-    imports :data:`WORKER_PRELOAD`: about a second, while this process reads the results
+    imports :data:`WORKER_PRELOAD` only: under a second, while this process reads the results
     folder); :meth:`submit` hands the figures over (pickled) and returns at once, so WeasyPrint
-    can lay the PDF out here meanwhile; :meth:`results` waits for them. A worker pool that
-    breaks falls back to drawing here.
+    can lay the PDF out here meanwhile; :meth:`results` waits for them. A figure whose worker
+    died or that does not pickle is drawn here instead.
 
     Parameters
     ----------
@@ -171,6 +165,7 @@ class FigureDrawer:
         self._pool: ProcessPoolExecutor | None = None
         self._futures: dict[str, Future[tuple[str, bytes]]] = {}
         self._figures: list[Figure] = []
+        self._order: list[Figure] = []
         if workers > 0:
             # spawn, never fork (polars' threads); not forkserver either: a forkserver outlives a
             # SIGKILLed microdisp, and so do the workers it forks. Spawned workers are this
@@ -189,27 +184,46 @@ class FigureDrawer:
             self._pool.shutdown(wait=True, cancel_futures=True)
 
     def submit(self, figures: list[Figure]) -> None:
-        """Start drawing ``figures`` (:func:`pipelines.reporting.figures.draw_figure`)."""
+        """Start drawing ``figures`` (:func:`pipelines.reporting.drawing.draw_figure`)."""
         self._figures = list(figures)
         if self._pool is None:
             return
         # the largest first: the last figure to finish is then a small one
-        for block in sorted(self._figures, key=lambda b: -b.height_in):
+        self._order = sorted(self._figures, key=lambda b: -b.height_in)
+        for block in self._order:
             self._futures[block.name] = self._pool.submit(
                 draw_figure, cast("MplFigure", block.drawing), block.name
             )
 
     def results(self) -> dict[str, tuple[str, bytes]]:
-        """Every submitted figure drawn: name → (SVG text, PDF bytes)."""
+        """Every submitted figure drawn: name → (SVG text, PDF bytes).
+
+        This process is free by now (WeasyPrint has laid out): it takes the queued figures no
+        worker has started yet, the smallest first, one at a time, and draws them itself.
+        """
         drawn: dict[str, tuple[str, bytes]] = {}
+        stealing = True
+        while stealing:
+            stealing = False
+            for block in reversed(self._order):
+                future = self._futures.get(block.name)
+                if future is not None and future.cancel():  # not started by a worker
+                    del self._futures[block.name]
+                    drawn[block.name] = draw_figure(cast("MplFigure", block.drawing), block.name)
+                    stealing = True
+                    break
         for block in self._figures:
+            if block.name in drawn:
+                continue
             future = self._futures.get(block.name)
             try:
                 if future is not None:
                     drawn[block.name] = future.result()
                     continue
-            except BrokenProcessPool:
-                pass  # e.g. a worker killed by the OOM killer: draw it here instead
+            except (BrokenProcessPool, pickle.PicklingError, AttributeError, TypeError) as error:
+                # a worker killed (OOM killer), or a figure that does not pickle (a closure in
+                # an axis function): draw it here instead; a drawing error repeats here
+                logging.getLogger(__name__).debug("drawing %s here: %r", block.name, error)
             drawn[block.name] = draw_figure(cast("MplFigure", block.drawing), block.name)
         return drawn
 
