@@ -46,13 +46,23 @@ def test_figures_drawn_in_a_worker_equal_those_drawn_here(full_results: Path) ->
         assert a.pdf == b.pdf
 
 
-def test_one_core_is_left_to_weasyprint(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_one_idle_core_is_left_to_weasyprint(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(render.os, "getloadavg", lambda: (0.2, 0.2, 0.2))
     monkeypatch.setattr(render.os, "sched_getaffinity", lambda _pid: {0, 1}, raising=False)
     assert figure_workers() == 1
     monkeypatch.setattr(render.os, "sched_getaffinity", lambda _pid: {0, 1, 2, 3}, raising=False)
     assert figure_workers() == 3
     monkeypatch.setattr(render.os, "sched_getaffinity", lambda _pid: {0}, raising=False)
     assert figure_workers() == 0
+
+
+def test_a_busy_machine_draws_in_this_process(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Other processes keep the cores busy: a worker would only share them."""
+    monkeypatch.setattr(render.os, "sched_getaffinity", lambda _pid: {0, 1}, raising=False)
+    monkeypatch.setattr(render.os, "getloadavg", lambda: (1.5, 1.0, 1.0))
+    assert figure_workers() == 0
+    monkeypatch.setattr(render.os, "sched_getaffinity", lambda _pid: {0, 1, 2, 3}, raising=False)
+    assert figure_workers() == 1
 
 
 def test_a_daemonic_process_draws_its_figures_itself(monkeypatch: pytest.MonkeyPatch) -> None:
