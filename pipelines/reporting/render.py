@@ -82,7 +82,8 @@ WORKER_PRELOAD = "pipelines.reporting.drawing"
 def figure_workers() -> int:
     """Worker processes drawing the figures: one core is left to WeasyPrint (this process).
 
-    Only idle cores count: the cores minus the 1-minute load average, rounded. A worker
+    Only idle cores count: the cores minus the 1-minute load average, rounded (the load
+    includes this process once it has run for a while, e.g. through a run's stages). A worker
     pays only on a free core: on a busy machine (measured: 2 cores, load 3.5) the two processes
     share the same cores, the worker's start-up and the pickling are extra work, and drawing
     here is faster (13.5 s against 16-18 s wall). 0 means "draw in this process": no idle core
@@ -93,7 +94,7 @@ def figure_workers() -> int:
     if (cores or 1) < 2 or multiprocessing.current_process().daemon:
         return 0
     idle = (cores or 1) - (os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0)
-    return max(0, min((cores or 1) - 1, round(idle) - 1))
+    return max(0, min((cores or 1) - 1, round(idle)))
 
 
 def build_sections(facts: Facts) -> list[Section]:

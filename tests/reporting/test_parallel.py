@@ -59,9 +59,16 @@ def test_one_idle_core_is_left_to_weasyprint(monkeypatch: pytest.MonkeyPatch) ->
 def test_a_busy_machine_draws_in_this_process(monkeypatch: pytest.MonkeyPatch) -> None:
     """Other processes keep the cores busy: a worker would only share them."""
     monkeypatch.setattr(render.os, "sched_getaffinity", lambda _pid: {0, 1}, raising=False)
-    monkeypatch.setattr(render.os, "getloadavg", lambda: (1.5, 1.0, 1.0))
+    monkeypatch.setattr(render.os, "getloadavg", lambda: (1.6, 1.0, 1.0))
     assert figure_workers() == 0
     monkeypatch.setattr(render.os, "sched_getaffinity", lambda _pid: {0, 1, 2, 3}, raising=False)
+    assert figure_workers() == 2
+
+
+def test_this_process_alone_leaves_a_core_to_a_worker(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The load average counts this process too (it ran the stages before the report)."""
+    monkeypatch.setattr(render.os, "sched_getaffinity", lambda _pid: {0, 1}, raising=False)
+    monkeypatch.setattr(render.os, "getloadavg", lambda: (1.0, 1.0, 1.0))
     assert figure_workers() == 1
 
 
