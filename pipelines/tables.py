@@ -616,30 +616,19 @@ def budget_table(record: RunRecord) -> pl.DataFrame:
     rows: list[dict[str, object]] = []
 
     def add(sid: str, repeat: int, method: str, frame: str, budget: Budget) -> None:
-        for source, covariance in budget.contributions().items():
-            rows.append(
-                {
-                    "sensor_id": sid,
-                    "repeat": repeat,
-                    "method": method,
-                    "frame": frame,
-                    "source": source,
-                    **u_columns(covariance),
-                    "in_type_a": False,
-                }
-            )
-        for source, covariance in budget.in_type_a.items():
-            rows.append(
-                {
-                    "sensor_id": sid,
-                    "repeat": repeat,
-                    "method": method,
-                    "frame": frame,
-                    "source": source,
-                    **u_columns(covariance),
-                    "in_type_a": True,
-                }
-            )
+        for in_type_a, sources in ((False, budget.contributions()), (True, budget.in_type_a)):
+            for source, covariance in sources.items():
+                rows.append(
+                    {
+                        "sensor_id": sid,
+                        "repeat": repeat,
+                        "method": method,
+                        "frame": frame,
+                        "source": source,
+                        **u_columns(covariance),
+                        "in_type_a": in_type_a,
+                    }
+                )
         rows.append(
             {
                 "sensor_id": sid,

@@ -41,7 +41,7 @@ loadings (common-mode terms do not average down) and the covariances (they do, 1
 """
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -119,17 +119,9 @@ class TypeBInputs:
     sources: Mapping[str, str] = field(default_factory=dict)
 
     def declared(self) -> dict[str, float]:
-        """The inputs that are not zero, by name."""
-        names = (
-            "hexapod_rotation_urad",
-            "hexapod_translation_um",
-            "plane_normal_urad",
-            "plane_offset_um",
-            "cmm_point_um",
-            "linearity_um",
-            "plane_form_um",
-        )
-        return {name: float(getattr(self, name)) for name in names if getattr(self, name)}
+        """The inputs that are not zero, by name (every field but ``sources``, in order)."""
+        values = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "sources"}
+        return {name: float(value) for name, value in values.items() if value}
 
 
 @dataclass(frozen=True)
