@@ -63,7 +63,10 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=NightlySettings.drift_k,
         metavar="K",
-        help="flag a shift beyond K × the pooled repeatability SD [default %(default)s]",
+        help=(
+            "flag a shift beyond K × the pooled repeatability SD, or beyond K × the combined u "
+            "of the two results on an axis of O or for t [default %(default)s]"
+        ),
     )
     parser.add_argument(
         "--floor-o-um",
