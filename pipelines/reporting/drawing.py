@@ -150,18 +150,34 @@ def to_pdf(figure: Figure) -> bytes:
     return buffer.getvalue()
 
 
+def freeze_ticks(figure: Figure) -> None:
+    """Fix every axis's ticks and labels at those of the last draw.
+
+    The next draw then places them instead of running the locators and formatters again (about
+    a tenth of a draw); what it shows is unchanged.
+    """
+    from matplotlib.ticker import FixedFormatter, FixedLocator
+
+    for ax in [a for parent in figure.axes for a in (parent, *parent.child_axes)]:
+        for axis in ax._axis_map.values():
+            locations = [float(v) for v in axis.get_majorticklocs()]
+            labels = FixedFormatter([label.get_text() for label in axis.get_majorticklabels()])
+            labels.set_offset_string(axis.get_major_formatter().get_offset())  # e.g. "+1.68e3"
+            axis.set_major_locator(FixedLocator(locations))
+            axis.set_major_formatter(labels)
+
+
 def draw_figure(figure: Figure, name: str) -> tuple[str, bytes]:
     """Both variants of a report figure: the HTML's vector SVG and the PDF's page.
 
-    The SVG is drawn first, with the figure's layout engine (constrained layout); the engine is
-    then switched off so that the PDF reuses the positions it computed instead of laying the
-    figure out again (the layout costs about as much as a draw). Module level and
-    argument-picklable: :mod:`pipelines.reporting.render` calls it in a worker process.
+    The SVG is drawn first; its ticks are then frozen (:func:`freeze_ticks`) so that the PDF
+    draws the same ticks without computing them again. Module level and argument-picklable:
+    :mod:`pipelines.reporting.render` calls it in a worker process.
 
     Parameters
     ----------
     figure : Figure
-        The figure (its layout engine is switched off afterwards).
+        The figure (its ticks are fixed afterwards).
     name : str
         The figure's name in the report (salts the SVG ids).
 
@@ -171,7 +187,8 @@ def draw_figure(figure: Figure, name: str) -> tuple[str, bytes]:
         :func:`to_svg` text and :func:`to_pdf` bytes.
     """
     svg = to_svg(figure, name)
-    figure.set_layout_engine("none")
+    with _style():  # the locators read the tick label size from the report's settings
+        freeze_ticks(figure)
     return svg, to_pdf(figure)
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
@@ -35,10 +36,67 @@ MAX_POINTS_PER_METHOD = 120  # residual scatter: per sensor and method
 MAX_POINTS_PER_SERIES = 1200  # monitoring: min-max envelope points per sensor
 
 
-def _grid(n_panels: int, ncols: int, row_height_in: float) -> tuple[Figure, list[Axes]]:
+@dataclass(frozen=True)
+class Margins:
+    """Fixed space around and between a figure's panels [in], sized for its labels.
+
+    Report figures have no layout engine: constrained layout measured every text by drawing
+    the figure twice more, about 40 % of a figure's cost. Each figure says instead how much room
+    its labels take (at the report's 7–8 pt type); ``tests/reporting/test_figure_layout.py``
+    draws every figure and checks that no text leaves the canvas or overlaps another panel's.
+
+    Attributes
+    ----------
+    left_in, right_in : float
+        Left of the first column (y tick labels and label), right of the last (a right axis).
+    top_in, bottom_in : float
+        Above the first row (titles, stage names), below the last (x tick labels and label).
+    wspace_in, hspace_in : float
+        Between columns (the next panel's y labels), between rows (x labels, then titles).
+    """
+
+    left_in: float = 0.55
+    right_in: float = 0.1
+    top_in: float = 0.25
+    bottom_in: float = 0.4
+    wspace_in: float = 0.55
+    hspace_in: float = 0.55
+
+
+#: Panels with a title, x and y labels (residuals, the robust section's panels).
+PANEL_MARGINS = Margins()
+#: Distributions: a right axis (weight λ, its label) on every panel.
+RIGHT_AXIS_MARGINS = Margins(right_in=0.45, wspace_in=0.95)
+#: Monitoring: two-line y labels, no titles or x labels between rows (stage names on top).
+SERIES_MARGINS = Margins(left_in=0.72, top_in=0.22, hspace_in=0.22, wspace_in=0.75)
+#: A single panel (accuracy box plots): legend inside, nothing above.
+SINGLE_MARGINS = Margins(top_in=0.08)
+#: History: four small panels per sensor row, shared x (tick labels on the last row only).
+DRIFT_MARGINS = Margins(top_in=0.22, wspace_in=0.45, hspace_in=0.1)
+
+
+def fix_layout(figure: Figure, nrows: int, ncols: int, margins: Margins) -> None:
+    """Place a figure's ``nrows`` × ``ncols`` subplot grid by ``margins`` (inches → fractions)."""
+    width_in, height_in = (float(v) for v in figure.get_size_inches())
+    inner_w = width_in - margins.left_in - margins.right_in - margins.wspace_in * (ncols - 1)
+    inner_h = height_in - margins.top_in - margins.bottom_in - margins.hspace_in * (nrows - 1)
+    figure.subplots_adjust(
+        left=margins.left_in / width_in,
+        right=1.0 - margins.right_in / width_in,
+        top=1.0 - margins.top_in / height_in,
+        bottom=margins.bottom_in / height_in,
+        wspace=margins.wspace_in / (inner_w / ncols),  # fractions of the mean panel size
+        hspace=margins.hspace_in / (inner_h / nrows) if nrows > 1 else 0.0,
+    )
+
+
+def _grid(
+    n_panels: int, ncols: int, row_height_in: float, margins: Margins = PANEL_MARGINS
+) -> tuple[Figure, list[Axes]]:
     ncols = max(1, min(ncols, n_panels))
     nrows = math.ceil(n_panels / ncols)
-    figure = Figure(figsize=(FIGURE_WIDTH_IN, 0.4 + row_height_in * nrows), layout="constrained")
+    figure = Figure(figsize=(FIGURE_WIDTH_IN, 0.4 + row_height_in * nrows))
+    fix_layout(figure, nrows, ncols, margins)
     axes = figure.subplots(nrows, ncols, squeeze=False).ravel().tolist()
     for extra in axes[n_panels:]:
         extra.set_visible(False)
@@ -82,7 +140,7 @@ def reading_distribution_figure(bins: pl.DataFrame, sensors: list[str]) -> Figur
     if not present:
         return None
     with _style():
-        figure, axes = _grid(len(present), 2, 1.55)
+        figure, axes = _grid(len(present), 2, 1.55, RIGHT_AXIS_MARGINS)
         for ax, sensor in zip(axes, present, strict=True):
             rows = bins.filter(pl.col("sensor_id") == sensor).sort("repeat", "bin")
             first = rows.filter(pl.col("repeat") == rows["repeat"].min())
@@ -234,7 +292,8 @@ def accuracy_figure(accuracy: pl.DataFrame, sensors: list[str]) -> Figure | None
     methods = accuracy["method"].unique(maintain_order=True).to_list()
     width = 0.8 / len(methods)
     with _style():
-        figure = Figure(figsize=(FIGURE_WIDTH_IN, 3.0), layout="constrained")
+        figure = Figure(figsize=(FIGURE_WIDTH_IN, 3.0))
+        fix_layout(figure, 1, 1, SINGLE_MARGINS)
         ax = figure.subplots()
         for m_index, method in enumerate(methods):
             style = method_style(method, methods)
@@ -344,7 +403,7 @@ def monitoring_figure(
     plotted = available = 0
     with _style():
         n_cols = 1 if len(positioners) <= 6 else 2
-        figure, axes = _grid(len(positioners), n_cols, 1.05)
+        figure, axes = _grid(len(positioners), n_cols, 1.05, SERIES_MARGINS)
         for ax, positioner in zip(axes, positioners, strict=True):
             if stages is not None:
                 _shade_stages(ax, stages, origin_s, scale, label=ax is axes[0])
@@ -455,7 +514,8 @@ def drift_figure(
     has_u = {"u_o_x_um", "u_o_y_um", "u_o_z_um", "u_t_deg"} <= set(rows.columns)
     titles = ("O_x − median (µm)", "O_y − median (µm)", "O_z − median (µm)", "t from median (°)")
     with _style():
-        figure = Figure(figsize=(FIGURE_WIDTH_IN, 0.5 + 1.05 * len(present)), layout="constrained")
+        figure = Figure(figsize=(FIGURE_WIDTH_IN, 0.5 + 1.05 * len(present)))
+        fix_layout(figure, len(present), 4, DRIFT_MARGINS)
         grid = figure.subplots(len(present), 4, squeeze=False, sharex=True)
         for row_axes, sensor in zip(grid, present, strict=True):
             own = rows.filter(pl.col("sensor_id") == sensor)

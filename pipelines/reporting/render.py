@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import logging
 import multiprocessing
 import os
@@ -64,6 +65,7 @@ class ReportPaths:
     pdf: Path
 
 
+@functools.cache
 def _environment() -> Environment:
     return Environment(
         loader=PackageLoader("pipelines.reporting", "templates"),
@@ -187,7 +189,9 @@ class FigureDrawer:
 
     def __exit__(self, *exc: object) -> None:
         if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
+            # not waiting for the workers to exit (0.3 s, measured): every result is in by now,
+            # or no longer wanted; they exit on their own (and die with this process)
+            self._pool.shutdown(wait=False, cancel_futures=True)
 
     def submit(self, figures: list[Figure]) -> None:
         """Start drawing ``figures`` (:func:`pipelines.reporting.drawing.draw_figure`)."""
@@ -316,11 +320,17 @@ def layout_pdf(html: str, base_dir: Path) -> Document:
     return HTML(string=html, base_url=str(base_dir.resolve()) + "/").render()
 
 
-def finish_pdf(document: Document, figures: Mapping[str, bytes]) -> bytes:
-    """Draw the laid-out pages to PDF and stamp each figure onto its placeholder."""
+def finish_pdf(document: Document, figures: Mapping[str, bytes], pdf: bytes | None = None) -> bytes:
+    """Stamp each figure onto its placeholder of the laid-out pages.
+
+    ``pdf`` is the document already drawn (``document.write_pdf()``, which needs no figure:
+    :func:`render_report` draws it while the figures are still being drawn); drawn here when
+    not given.
+    """
     placements = figure_placements(document, tuple(f"{name}-print" for name in figures))
     return place_figures(
-        document.write_pdf(), {placements[f"{n}-print"]: pdf for n, pdf in figures.items()}
+        document.write_pdf() if pdf is None else pdf,
+        {placements[f"{n}-print"]: figure for n, figure in figures.items()},
     )
 
 
@@ -378,10 +388,11 @@ def render_report(
         sections = build_sections(facts)
         drawer.submit(pending_figures(sections))
         document = layout_pdf(_render_template(facts, sections, "img"), root)
+        unstamped = document.write_pdf()  # the pages need no figure: drawn while they are
         drawn = drawer.results()
     sections = with_drawings(sections, drawn)
     paths = ReportPaths(html=root / HTML_NAME, pdf=root / PDF_NAME)
     write_atomic(paths.html, _render_template(facts, sections, "inline"))
-    pdf = finish_pdf(document, {name: pdf for name, (_, pdf) in drawn.items()})
+    pdf = finish_pdf(document, {name: pdf for name, (_, pdf) in drawn.items()}, unstamped)
     write_atomic(paths.pdf, pdf)  # the one atomic write (pipelines.iotools.atomic)
     return paths

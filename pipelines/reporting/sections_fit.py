@@ -58,6 +58,43 @@ def epsilon_by_sensor(facts: Facts) -> dict[str, float]:
     return dict(zip(weighted["sensor_id"].to_list(), weighted["epsilon_um"].to_list(), strict=True))
 
 
+#: A per-sensor figure draws at most this many panels (the HTML's and the PDF's alike), so its
+#: cost is bounded whatever the number of sensors (measured at 48 sensors: 53 CPU-s of drawing
+#: for all panels); the tables list every sensor, and details/ holds every sample.
+MAX_FIGURE_SENSORS = 12
+
+
+def figure_sensors(facts: Facts, sensors: list[str]) -> list[str]:
+    """The sensors a per-sensor figure draws, in report order: at most MAX_FIGURE_SENSORS.
+
+    When there are more, those that need a look come first: sensors with warnings, then the
+    largest ε of the weighted fit (the worst fits).
+    """
+    if len(sensors) <= MAX_FIGURE_SENSORS:
+        return list(sensors)
+    epsilon_um = epsilon_by_sensor(facts)
+
+    def need(sensor: str) -> tuple[bool, float]:
+        info = facts.sensor(sensor)
+        eps = epsilon_um.get(sensor)
+        worst = eps if eps is not None and math.isfinite(eps) else -math.inf
+        return (not (info is not None and info.warnings), -worst)
+
+    chosen = set(sorted(sensors, key=need)[:MAX_FIGURE_SENSORS])
+    return [s for s in sensors if s in chosen]
+
+
+def shown_note(shown: list[str], sensors: list[str]) -> str:
+    """The caption's sentence saying which sensors a capped figure draws ('' when all)."""
+    if len(shown) >= len(sensors):
+        return ""
+    return (
+        f" {len(shown)} of {len(sensors)} sensors drawn (at most {MAX_FIGURE_SENSORS}: those "
+        "with warnings first, then the largest ε of the weighted fit); the tables list every "
+        "sensor."
+    )
+
+
 def _value(rows: pl.DataFrame, column: str) -> float | None:
     if rows.height == 0 or column not in rows.columns:
         return None
@@ -209,7 +246,8 @@ def distribution_section(facts: Facts) -> Section:
         reason = "details/bins.csv is absent" if bins is None else "details/bins.csv has no rows"
         return Section("distributions", title, empty_reason=f"{reason}: no histogram to show.")
     k_bins = bins.group_by("sensor_id", "repeat").len()["len"].to_list()
-    figure = reading_distribution_figure(bins, facts.ok_sensors)
+    shown = figure_sensors(facts, facts.ok_sensors)
+    figure = reading_distribution_figure(bins, shown)
     if figure is None:
         return Section(
             "distributions",
@@ -224,6 +262,7 @@ def distribution_section(facts: Facts) -> Section:
         "(Eq. 18; details/bins.csv). Bars: sample counts c_k of the first repeat; whiskers: "
         "min–max count over repeats. Right axis: the weight λ = c_k / max(c) the bin gives its "
         f"samples (smallest non-zero λ in the folder: {fmt(low, 'ratio')})."
+        + shown_note(shown, facts.ok_sensors)
     )
     return Section("distributions", title, (make_figure(figure, "fig-distributions", caption),))
 
@@ -239,9 +278,8 @@ def residual_section(facts: Facts) -> Section:
             else "details/samples.parquet has no rows"
         )
         return Section("residuals", title, empty_reason=f"{reason}: no residuals to plot.")
-    figure, plotted, available = residual_figure(
-        samples, facts.ok_sensors, epsilon_by_sensor(facts)
-    )
+    shown = figure_sensors(facts, facts.ok_sensors)
+    figure, plotted, available = residual_figure(samples, shown, epsilon_by_sensor(facts))
     if figure is None:
         return Section(
             "residuals",
@@ -257,7 +295,9 @@ def residual_section(facts: Facts) -> Section:
     caption = (
         "Signed point-to-plane residual f_i (Eq. 15, µm) against the reading δ, first repeat, "
         "weighted (filled circles, solid) vs unweighted (open triangles); dotted lines at ±ε of "
-        "the weighted fit (Eq. 19 dead band for λ = 1)." + subsampled
+        "the weighted fit (Eq. 19 dead band for λ = 1)."
+        + subsampled
+        + shown_note(shown, facts.ok_sensors)
     )
     return Section("residuals", title, (make_figure(figure, "fig-residuals", caption),))
 

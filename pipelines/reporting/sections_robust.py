@@ -13,9 +13,9 @@ import polars as pl
 from pipelines.reporting.blocks import Block, Cell, Paragraph, Section, Table, num
 from pipelines.reporting.drawing import _style
 from pipelines.reporting.facts import Facts
-from pipelines.reporting.figures import _grid
+from pipelines.reporting.figures import Margins, _grid
 from pipelines.reporting.formatting import fmt
-from pipelines.reporting.sections_fit import make_figure
+from pipelines.reporting.sections_fit import figure_sensors, make_figure, shown_note
 
 ROBUST = "robust"
 MAX_POINTS = 3000
@@ -31,9 +31,11 @@ def robust_section(facts: Facts) -> Section:
     sensors = [s for s in facts.ok_sensors if s in set(calibration["sensor_id"].to_list())]
     blocks: list[Block] = [Paragraph(_differences(facts, calibration, sensors))]
     blocks.append(_outlier_table(calibration, sensors))
+    shown = figure_sensors(facts, sensors)
+    capped = shown_note(shown, sensors)
     curve = tables.characteristic_curve
     if curve is not None and curve.height:
-        figure = _characteristic_figure(curve, tables.linearity, sensors)
+        figure = _characteristic_figure(curve, tables.linearity, shown)
         if figure is not None:
             blocks.append(
                 make_figure(
@@ -41,7 +43,7 @@ def robust_section(facts: Facts) -> Section:
                     "fig-characteristic",
                     "Fitted reading error e(δ) = δ − δ_true of each sensor (first repeat, "
                     "µm) with its ±1 standard-uncertainty band (details/characteristic_curve.csv)"
-                    "; crosses: the vendor's linearity table where one is given.",
+                    "; crosses: the vendor's linearity table where one is given." + capped,
                 )
             )
     else:
@@ -54,7 +56,7 @@ def robust_section(facts: Facts) -> Section:
         )
     form = tables.plane_form
     if form is not None and form.height:
-        figure = _form_figure(form, sensors)
+        figure = _form_figure(form, shown)
         if figure is not None:
             blocks.append(
                 make_figure(
@@ -62,14 +64,14 @@ def robust_section(facts: Facts) -> Section:
                     "fig-plane-form",
                     "Form h of each station's calibration plane fitted to the CMM's points "
                     "(details/plane_form.csv, µm, in the plane's own frame u, v [mm]); "
-                    "robust evaluates it where the beam meets the plane.",
+                    "robust evaluates it where the beam meets the plane." + capped,
                 )
             )
     else:
         blocks.append(Paragraph("No plane points were given: robust used the flat plane.", "note"))
     samples = tables.samples
     if samples is not None and samples.height:
-        figure = _outlier_figure(samples, tables.outliers, sensors)
+        figure = _outlier_figure(samples, tables.outliers, shown)
         if figure is not None:
             blocks.append(
                 make_figure(
@@ -77,7 +79,7 @@ def robust_section(facts: Facts) -> Section:
                     "fig-robust-residuals",
                     "Residuals of method robust against the reading (first repeat, µm); red "
                     "crosses: samples flagged as outliers (details/outliers.csv), which get "
-                    "zero weight.",
+                    "zero weight." + capped,
                 )
             )
     return Section("robust", title, tuple(blocks))
@@ -149,6 +151,10 @@ def _outlier_table(calibration: pl.DataFrame, sensors: list[str]) -> Table:
     )
 
 
+#: Plane form maps: each panel's colour bar and its label right of it.
+COLORBAR_MARGINS = Margins(right_in=0.45, wspace_in=0.95)
+
+
 def _characteristic_figure(
     curve: pl.DataFrame, linearity: pl.DataFrame | None, sensors: list[str]
 ) -> object | None:
@@ -180,7 +186,7 @@ def _form_figure(form: pl.DataFrame, sensors: list[str]) -> object | None:
     if not shown:
         return None
     with _style():
-        figure, axes = _grid(len(shown), 3, 2.0)
+        figure, axes = _grid(len(shown), 3, 2.0, COLORBAR_MARGINS)
         for ax, sid in zip(axes, shown, strict=True):
             own = form.filter(pl.col("sensor_id") == sid)
             u = np.unique(own["u_mm"].to_numpy())

@@ -13,6 +13,7 @@ from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
+from matplotlib.ticker import FixedLocator
 from pypdf import PdfReader
 
 from pipelines.iotools import ResultsFolder, read_results
@@ -180,15 +181,13 @@ def test_pdf_variant_rasterises_dense_points_but_keeps_axes_and_text_vector(
     assert "<image" not in to_svg(figure, "fig-r")
 
 
-def test_drawing_both_variants_lays_the_figure_out_once(tables: ResultsFolder) -> None:
-    """The PDF reuses the positions constrained layout computed for the SVG."""
+def test_drawing_both_variants_draws_the_svgs_ticks_into_the_pdf(tables: ResultsFolder) -> None:
+    """The PDF reuses the ticks the SVG computed (frozen) and is the page a fresh figure gives."""
     figure, _, _ = residual_figure(_table(tables.samples), SENSORS, {})
     again, _, _ = residual_figure(_table(tables.samples), SENSORS, {})
     assert figure is not None and again is not None
     svg, pdf = draw_figure(figure, "fig-r")
     assert svg == to_svg(again, "fig-r")
-    assert figure.get_layout_engine() is None or not figure.get_constrained_layout()
-    assert [ax.get_position().bounds for ax in figure.axes] == [
-        ax.get_position().bounds for ax in again.axes
-    ]
-    assert pdf.startswith(b"%PDF") and to_pdf(figure) == pdf
+    assert figure.get_layout_engine() is None  # fixed margins: nothing to lay out twice
+    assert all(isinstance(ax.yaxis.get_major_locator(), FixedLocator) for ax in figure.axes)
+    assert pdf.startswith(b"%PDF") and to_pdf(again) == pdf == to_pdf(figure)
