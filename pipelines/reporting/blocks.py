@@ -12,6 +12,10 @@ from typing import Literal
 
 from markupsafe import Markup
 
+#: Where a block appears: both documents, report.html only ("screen") or report.pdf only
+#: ("print"); :mod:`pipelines.reporting.capping` uses the last two.
+Medium = Literal["all", "screen", "print"]
+
 
 @dataclass(frozen=True)
 class Cell:
@@ -54,6 +58,8 @@ class Table:
         Each group is a tuple of rows; each row a tuple of cells.
     name : str
         HTML id.
+    media : Medium
+        Where it appears (both documents unless :mod:`pipelines.reporting.capping` splits it).
     """
 
     caption: str
@@ -61,6 +67,7 @@ class Table:
     groups: tuple[tuple[tuple[Cell, ...], ...], ...]
     name: str
     kind: Literal["table"] = "table"
+    media: Medium = "all"
 
 
 @dataclass(frozen=True)
@@ -101,6 +108,7 @@ class Figure:
     height_in: float = 3.0
     pdf: bytes | None = None
     drawing: object | None = field(default=None, compare=False, repr=False)
+    media: Medium = "all"
 
     @property
     def print_id(self) -> str:
@@ -126,6 +134,7 @@ class Paragraph:
     text: str
     cls: str = ""
     kind: Literal["paragraph"] = "paragraph"
+    media: Medium = "all"
 
 
 @dataclass(frozen=True)
@@ -134,6 +143,7 @@ class Items:
 
     items: tuple[str, ...]
     kind: Literal["items"] = "items"
+    media: Medium = "all"
 
 
 @dataclass(frozen=True)
@@ -142,6 +152,7 @@ class Subheading:
 
     text: str
     kind: Literal["subheading"] = "subheading"
+    media: Medium = "all"
 
 
 Block = Table | Figure | Paragraph | Items | Subheading

@@ -234,3 +234,14 @@ def gather_facts(tables: ResultsFolder, tolerance_um: float | None = None) -> Fa
         first_repeat=_first_repeat(tables.calibration),
         worst=worst_accuracy(tables.accuracy),
     )
+
+
+def epsilon_by_sensor(facts: Facts) -> dict[str, float]:
+    """ε of the weighted fit per sensor in the first repeat [µm], from calibration.csv."""
+    rows = facts.first_repeat
+    if rows is None:
+        return {}
+    weighted = rows.filter(pl.col("method") == WEIGHTED).unique(
+        "sensor_id", keep="first", maintain_order=True
+    )
+    return dict(zip(weighted["sensor_id"].to_list(), weighted["epsilon_um"].to_list(), strict=True))

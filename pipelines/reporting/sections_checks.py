@@ -8,6 +8,7 @@ import polars as pl
 
 from pipelines.reporting.blocks import Block, Cell, Paragraph, Section, Subheading, Table, num
 from pipelines.reporting.budget import error_budget
+from pipelines.reporting.capping import print_capped
 from pipelines.reporting.facts import WEIGHTED, Facts
 from pipelines.reporting.figures import accuracy_figure
 from pipelines.reporting.formatting import fmt, fmt_q
@@ -145,6 +146,7 @@ def registration_section(facts: Facts) -> Section:
         )
     else:
         groups = []
+        station_rms_um: dict[str, float] = {}
         for sensor in [s for s in facts.ok_sensors if s in set(holes["sensor_id"].to_list())]:
             own = holes.filter(pl.col("sensor_id") == sensor)
             group: list[tuple[Cell, ...]] = [
@@ -157,6 +159,7 @@ def registration_section(facts: Facts) -> Section:
             ]
             norms = own["residual_um"].to_numpy()
             rms_um = math.sqrt(float((norms**2).mean()))
+            station_rms_um[sensor] = rms_um
             group.append(
                 (
                     Cell(sensor, header=True),
@@ -169,17 +172,16 @@ def registration_section(facts: Facts) -> Section:
             )
             groups.append(tuple(group))
         blocks.append(Subheading("Datum-hole residuals per station"))
-        blocks.append(
-            Table(
-                "Residual of each datum hole after the rigid fit CPCS → WCS (measured WCS − "
-                "transformed CPCS, details/registration.csv), and the station RMS of the residual "
-                "norms.",
-                ("Sensor", "Hole", "dx (µm)", "dy (µm)", "dz (µm)", "|r| (µm)"),
-                tuple(groups),
-                "table-registration",
-            )
+        table = Table(
+            "Residual of each datum hole after the rigid fit CPCS → WCS (measured WCS − "
+            "transformed CPCS, details/registration.csv), and the station RMS of the residual "
+            "norms.",
+            ("Sensor", "Hole", "dx (µm)", "dy (µm)", "dz (µm)", "|r| (µm)"),
+            tuple(groups),
+            "table-registration",
         )
-    table = parameter_table(
+        blocks += print_capped(table, station_rms_um, "station RMS")
+    wcs = parameter_table(
         facts,
         "wcs",
         "table-wcs",
@@ -189,8 +191,8 @@ def registration_section(facts: Facts) -> Section:
     )
     blocks.append(Subheading("Calibrated parameters in the WCS"))
     blocks.append(
-        table
-        if table is not None
+        wcs
+        if wcs is not None
         else Paragraph("calibration.csv has no WCS rows for the weighted method.", "empty")
     )
     return Section("registration", title, tuple(blocks))

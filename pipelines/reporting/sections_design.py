@@ -11,6 +11,7 @@ from __future__ import annotations
 import polars as pl
 
 from pipelines.reporting.blocks import Block, Cell, Paragraph, Section, Table, num
+from pipelines.reporting.capping import print_capped
 from pipelines.reporting.facts import WEIGHTED, Facts
 from pipelines.reporting.formatting import fmt, fmt_vector
 
@@ -93,7 +94,15 @@ def pose_design_section(facts: Facts) -> Section:
         "unweighted fit's residual RMS, details/pose_design.csv), beside the SD observed over "
         "repeats (repeatability.csv, weighted, CPCS). microdisp plan designs poses that lower it."
     )
-    blocks: list[Block] = [Table(caption, columns, tuple(groups), "table-pose-design")]
+    across_um = {  # the worst predicted SD across the beam of each sensor's designs
+        str(sensor): float(value)
+        for sensor, value in design.group_by("sensor_id")
+        .agg(pl.col("sd_o_across_um").max())
+        .iter_rows()
+        if value is not None
+    }
+    table = Table(caption, columns, tuple(groups), "table-pose-design")
+    blocks: list[Block] = [*print_capped(table, across_um, "predicted SD across the beam")]
     blocks.extend(_validation_blocks(facts))
     return Section("pose-design", TITLE, tuple(blocks))
 

@@ -10,7 +10,8 @@ import polars as pl
 from markupsafe import Markup
 
 from pipelines.reporting.blocks import Block, Cell, Figure, Paragraph, Section, Table, num
-from pipelines.reporting.facts import WEIGHTED, Facts
+from pipelines.reporting.capping import figure_sensors, shown_note
+from pipelines.reporting.facts import WEIGHTED, Facts, epsilon_by_sensor
 from pipelines.reporting.figures import (
     MAX_POINTS_PER_METHOD,
     reading_distribution_figure,
@@ -44,54 +45,6 @@ def make_figure(figure_obj: object, name: str, caption: str) -> Figure:
         width_in=width_in,
         height_in=height_in,
         drawing=figure_obj,
-    )
-
-
-def epsilon_by_sensor(facts: Facts) -> dict[str, float]:
-    """ε of the weighted fit per sensor in the first repeat [µm], from calibration.csv."""
-    rows = facts.first_repeat
-    if rows is None:
-        return {}
-    weighted = rows.filter(pl.col("method") == WEIGHTED).unique(
-        "sensor_id", keep="first", maintain_order=True
-    )
-    return dict(zip(weighted["sensor_id"].to_list(), weighted["epsilon_um"].to_list(), strict=True))
-
-
-#: A per-sensor figure draws at most this many panels (the HTML's and the PDF's alike), so its
-#: cost is bounded whatever the number of sensors (measured at 48 sensors: 53 CPU-s of drawing
-#: for all panels); the tables list every sensor, and details/ holds every sample.
-MAX_FIGURE_SENSORS = 12
-
-
-def figure_sensors(facts: Facts, sensors: list[str]) -> list[str]:
-    """The sensors a per-sensor figure draws, in report order: at most MAX_FIGURE_SENSORS.
-
-    When there are more, those that need a look come first: sensors with warnings, then the
-    largest ε of the weighted fit (the worst fits).
-    """
-    if len(sensors) <= MAX_FIGURE_SENSORS:
-        return list(sensors)
-    epsilon_um = epsilon_by_sensor(facts)
-
-    def need(sensor: str) -> tuple[bool, float]:
-        info = facts.sensor(sensor)
-        eps = epsilon_um.get(sensor)
-        worst = eps if eps is not None and math.isfinite(eps) else -math.inf
-        return (not (info is not None and info.warnings), -worst)
-
-    chosen = set(sorted(sensors, key=need)[:MAX_FIGURE_SENSORS])
-    return [s for s in sensors if s in chosen]
-
-
-def shown_note(shown: list[str], sensors: list[str]) -> str:
-    """The caption's sentence saying which sensors a capped figure draws ('' when all)."""
-    if len(shown) >= len(sensors):
-        return ""
-    return (
-        f" {len(shown)} of {len(sensors)} sensors drawn (at most {MAX_FIGURE_SENSORS}: those "
-        "with warnings first, then the largest ε of the weighted fit); the tables list every "
-        "sensor."
     )
 
 

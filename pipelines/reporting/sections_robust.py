@@ -11,11 +11,12 @@ import numpy as np
 import polars as pl
 
 from pipelines.reporting.blocks import Block, Cell, Paragraph, Section, Table, num
+from pipelines.reporting.capping import figure_sensors, shown_note
 from pipelines.reporting.drawing import _style
 from pipelines.reporting.facts import Facts
 from pipelines.reporting.figures import Margins, _grid
 from pipelines.reporting.formatting import fmt
-from pipelines.reporting.sections_fit import figure_sensors, make_figure, shown_note
+from pipelines.reporting.sections_fit import make_figure
 
 ROBUST = "robust"
 MAX_POINTS = 3000

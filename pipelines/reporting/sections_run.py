@@ -12,9 +12,8 @@ from typing import Any
 import polars as pl
 
 from pipelines.reporting.blocks import Block, Cell, Items, Paragraph, Section, Table, num
-from pipelines.reporting.facts import Facts, as_dict
+from pipelines.reporting.facts import Facts, as_dict, epsilon_by_sensor
 from pipelines.reporting.formatting import fmt, fmt_q, fmt_vector
-from pipelines.reporting.sections_fit import epsilon_by_sensor
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ from pipelines.reporting.blocks import (
     Table,
     num,
 )
+from pipelines.reporting.capping import print_capped_blocks
 from pipelines.reporting.facts import WEIGHTED, Facts
 from pipelines.reporting.formatting import fmt, fmt_vector
 
@@ -69,12 +70,24 @@ def uncertainty_section(facts: Facts) -> Section:
         mean = budget.filter(
             (pl.col("repeat") == -1) & (pl.col("method") == WEIGHTED) & (pl.col("frame") == frame)
         )
+        per_sensor: dict[str, tuple[Block, ...]] = {}
+        combined_um: dict[str, float] = {}
         for sensor_id in facts.ok_sensors:
             own = mean.filter(pl.col("sensor_id") == sensor_id)
             if own.height == 0:
                 continue
-            blocks.append(Subheading(f"Budget of {sensor_id}"))
-            blocks.append(_budget_table(sensor_id, own, frame))
+            per_sensor[sensor_id] = (
+                Subheading(f"Budget of {sensor_id}"),
+                _budget_table(sensor_id, own, frame),
+            )
+            total = own.filter(pl.col("source") == "combined")
+            if total.height:
+                combined_um[sensor_id] = math.hypot(
+                    *(float(total[f"u_o_{a}_um"][0] or math.nan) for a in "xyz")
+                )
+        blocks += print_capped_blocks(
+            per_sensor, combined_um, "combined U(O)", "details/uncertainty_budget.csv"
+        )
     not_modelled = info.get("not_modelled") if isinstance(info, dict) else None
     if isinstance(not_modelled, list) and not_modelled:
         blocks.append(Paragraph("Not modelled (not in any U above):"))

@@ -508,6 +508,18 @@ def minimal_results(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def run_results(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real run of tests/data/broken/valid (two sensors, all three methods, registration,
+    uncertainty), without a report."""
+    from pipelines.cli import main
+
+    out = tmp_path_factory.mktemp("run")
+    valid = Path(__file__).parents[1] / "data" / "broken" / "valid"
+    assert main(["run", str(valid), "--out", str(out), "--no-prefect", "--no-report"]) == 0
+    return next(p for p in out.iterdir() if p.is_dir())
+
+
+@pytest.fixture(scope="session")
 def full_report(full_results: Path) -> ReportPaths:
     """The full folder rendered once per session (HTML + PDF)."""
     return render_report(full_results)

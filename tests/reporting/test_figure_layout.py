@@ -14,15 +14,13 @@ from matplotlib.figure import Figure
 from matplotlib.text import Text
 from matplotlib.transforms import Bbox
 
-from pipelines.cli import main
 from pipelines.iotools import read_results
-from pipelines.reporting import sections_fit
+from pipelines.reporting import capping
 from pipelines.reporting.blocks import Figure as FigureBlock
-from pipelines.reporting.facts import gather_facts
+from pipelines.reporting.facts import epsilon_by_sensor, gather_facts
 from pipelines.reporting.figures import drift_figure, monitoring_figure
 from pipelines.reporting.render import build_sections, pending_figures
 
-VALID = Path(__file__).parents[1] / "data" / "broken" / "valid"
 SLACK_PX = 0.5  # at 100 dpi: 0.005 in, rounding of text extents
 
 
@@ -67,14 +65,6 @@ def _layout_problems(name: str, figure: Figure) -> list[str]:
                 if inner.overlaps(area) or any(inner.overlaps(b) for b in other_boxes):
                     problems.append(f"{name}: a text of panel {i} overlaps panel {j}")
     return problems
-
-
-@pytest.fixture(scope="module")
-def run_results(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A real run (all three methods: the robust section's figures too), without a report."""
-    out = tmp_path_factory.mktemp("layout")
-    assert main(["run", str(VALID), "--out", str(out), "--no-prefect", "--no-report"]) == 0
-    return next(p for p in out.iterdir() if p.is_dir())
 
 
 def _report_figures(folder: Path) -> dict[str, Figure]:
@@ -143,10 +133,10 @@ def test_a_figure_draws_at_most_the_cap_the_worst_fits_first(
     full_results: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     facts = gather_facts(read_results(full_results, require_run_json=False), None)
-    epsilon_um = sections_fit.epsilon_by_sensor(facts)
+    epsilon_um = epsilon_by_sensor(facts)
     worst = sorted(facts.ok_sensors, key=lambda s: -epsilon_um[s])[:3]
-    monkeypatch.setattr(sections_fit, "MAX_FIGURE_SENSORS", 3)
-    assert sections_fit.figure_sensors(facts, facts.ok_sensors) == [
+    monkeypatch.setattr(capping, "MAX_FIGURE_SENSORS", 3)
+    assert capping.figure_sensors(facts, facts.ok_sensors) == [
         s for s in facts.ok_sensors if s in worst
     ]  # the three largest ε, in report order
     sections = {s.name: s for s in build_sections(facts)}
