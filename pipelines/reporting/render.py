@@ -7,6 +7,7 @@ import logging
 import multiprocessing
 import os
 import pickle
+import time
 from collections.abc import Callable, Mapping
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -81,22 +82,51 @@ def _environment() -> Environment:
 WORKER_PRELOAD = "pipelines.reporting.drawing"
 
 
-def figure_workers() -> int:
-    """Worker processes drawing the figures: one core is left to WeasyPrint (this process).
+#: How long :func:`busy_cores` watches the machine [s].
+BUSY_SAMPLE_S = 0.05
 
-    Only idle cores count: the cores minus the 1-minute load average, rounded (the load
-    includes this process once it has run for a while, e.g. through a run's stages). A worker
-    pays only on a free core: on a busy machine (measured: 2 cores, load 3.5) the two processes
-    share the same cores, the worker's start-up and the pickling are extra work, and drawing
-    here is faster (13.5 s against 16-18 s wall). 0 means "draw in this process": no idle core
-    besides this one, or this process is itself a daemonic worker (which may not start
+
+def busy_cores(sample_s: float = BUSY_SAMPLE_S) -> float:
+    """Cores the other processes keep busy now: /proc/stat over ``sample_s`` (this process
+    sleeps meanwhile), or the 1-minute load average where there is no /proc/stat.
+
+    Not the load average alone: it trails by a minute, so it counts this process's own stages
+    just run (and a benchmark's previous report) as others' work: measured, it switched the
+    worker off every other report in a loop of reports (7 s instead of 5 s each).
+    """
+    try:
+        before = _cpu_jiffies()
+        time.sleep(sample_s)
+        after = _cpu_jiffies()
+    except OSError:
+        return os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+    busy, total = (a - b for a, b in zip(after, before, strict=True))
+    return (os.cpu_count() or 1) * busy / total if total > 0 else 0.0
+
+
+def _cpu_jiffies() -> tuple[int, int]:
+    """(busy, total) jiffies of all CPUs since boot (/proc/stat; idle and iowait are not busy)."""
+    with open("/proc/stat", encoding="ascii") as stat:
+        fields = [int(v) for v in stat.readline().split()[1:]]
+    idle = fields[3] + (fields[4] if len(fields) > 4 else 0)
+    total = sum(fields[:8])  # user … steal (guest time is already in user)
+    return total - idle, total
+
+
+def figure_workers() -> int:
+    """Worker processes drawing the figures: the idle cores but one, left to WeasyPrint here.
+
+    A worker pays only on a free core: on a busy machine (measured: 2 cores, load 3.5) the two
+    processes share the same cores, the worker's start-up and the pickling are extra work, and
+    drawing here is faster (13.5 s against 16-18 s wall). 0 means "draw in this process": no
+    idle core besides this one, or this process is itself a daemonic worker (which may not start
     children).
     """
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     if (cores or 1) < 2 or multiprocessing.current_process().daemon:
         return 0
-    idle = (cores or 1) - (os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0)
-    return max(0, min((cores or 1) - 1, round(idle)))
+    idle = (cores or 1) - busy_cores()
+    return max(0, min((cores or 1) - 1, round(idle) - 1))
 
 
 def build_sections(facts: Facts) -> list[Section]:

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import multiprocessing
+import os
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -47,7 +51,7 @@ def test_figures_drawn_in_a_worker_equal_those_drawn_here(full_results: Path) ->
 
 
 def test_one_idle_core_is_left_to_weasyprint(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(render.os, "getloadavg", lambda: (0.2, 0.2, 0.2))
+    monkeypatch.setattr(render, "busy_cores", lambda: 0.1)
     monkeypatch.setattr(render.os, "sched_getaffinity", lambda _pid: {0, 1}, raising=False)
     assert figure_workers() == 1
     monkeypatch.setattr(render.os, "sched_getaffinity", lambda _pid: {0, 1, 2, 3}, raising=False)
@@ -59,17 +63,30 @@ def test_one_idle_core_is_left_to_weasyprint(monkeypatch: pytest.MonkeyPatch) ->
 def test_a_busy_machine_draws_in_this_process(monkeypatch: pytest.MonkeyPatch) -> None:
     """Other processes keep the cores busy: a worker would only share them."""
     monkeypatch.setattr(render.os, "sched_getaffinity", lambda _pid: {0, 1}, raising=False)
-    monkeypatch.setattr(render.os, "getloadavg", lambda: (1.6, 1.0, 1.0))
+    monkeypatch.setattr(render, "busy_cores", lambda: 0.9)
     assert figure_workers() == 0
     monkeypatch.setattr(render.os, "sched_getaffinity", lambda _pid: {0, 1, 2, 3}, raising=False)
     assert figure_workers() == 2
 
 
-def test_this_process_alone_leaves_a_core_to_a_worker(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The load average counts this process too (it ran the stages before the report)."""
-    monkeypatch.setattr(render.os, "sched_getaffinity", lambda _pid: {0, 1}, raising=False)
-    monkeypatch.setattr(render.os, "getloadavg", lambda: (1.0, 1.0, 1.0))
-    assert figure_workers() == 1
+def test_busy_cores_sees_another_process_spin_not_this_ones_past() -> None:
+    """/proc/stat over a short window: a spinning child counts, this process's own earlier
+    work (which the 1-minute load average would still count) does not."""
+    if not Path("/proc/stat").exists():
+        pytest.skip("no /proc/stat: the load average is used")
+    deadline = time.perf_counter() + 0.3
+    while time.perf_counter() < deadline:  # this process's own past work
+        pass
+    quiet = render.busy_cores(0.2)
+    spinner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(0.2)
+        spinning = render.busy_cores(0.2)
+    finally:
+        spinner.kill()
+        spinner.wait()
+    assert 0.0 <= quiet < spinning <= (os.cpu_count() or 1)
+    assert spinning - quiet > 0.5  # one core more (other processes of a shared machine aside)
 
 
 def test_a_daemonic_process_draws_its_figures_itself(monkeypatch: pytest.MonkeyPatch) -> None:
