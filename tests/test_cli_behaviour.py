@@ -219,3 +219,42 @@ def test_validate_names_invalid_sensors_and_the_monitoring_fault(
         r"^  S/2 +0 samples, 0 repeat\(s\)  WILL FAIL: no valid row in sensors", out, re.M
     )
     assert re.search(r"^  S2 +0 samples, 0 repeat\(s\)  WILL FAIL: not in sensors\.csv", out, re.M)
+
+
+def test_sigterm_wrapped_by_a_library_still_exits_143(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A library may catch what the SIGTERM handler raises and raise its own error instead
+    (pydantic did, while Prefect started: exit 1, "internal error"). It is still a SIGTERM."""
+    import argparse
+    import os
+    import signal
+
+    import pipelines.cli as cli
+
+    def handler(args: argparse.Namespace) -> int:
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5.0)
+        except cli.Terminated as error:
+            raise RuntimeError("Error calling function `_ser_model`: SystemExit: 143") from error
+        return 0
+
+    monkeypatch.setattr(
+        argparse.ArgumentParser,
+        "parse_args",
+        lambda self, argv=None: argparse.Namespace(verbose=False, handler=handler),
+    )
+    assert main(["run"]) == 143
+    assert "terminated (SIGTERM)" in capsys.readouterr().err
+
+    def failing(args: argparse.Namespace) -> int:
+        raise RuntimeError("a bug")
+
+    monkeypatch.setattr(  # the next command starts without the signal seen: a bug is a bug
+        argparse.ArgumentParser,
+        "parse_args",
+        lambda self, argv=None: argparse.Namespace(verbose=False, handler=failing),
+    )
+    assert main(["run"]) == 1
+    assert "internal error: RuntimeError: a bug" in capsys.readouterr().err

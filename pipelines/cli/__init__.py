@@ -88,8 +88,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             code: int = handler(args)
         except Terminated:
-            log.error("terminated (SIGTERM): no results folder was left half-written")
-            return EXIT_TERMINATED
+            return _terminated()
         except KeyboardInterrupt:
             log.error("interrupted: no results folder was left half-written")
             return EXIT_INTERRUPTED
@@ -102,6 +101,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return fail(f"the run registry (<out>/registry.sqlite): {error}")
         except Exception as error:  # a bug: one line for the user, the traceback with -v
             log.debug("internal error", exc_info=True)
+            if _SIGTERM_SEEN.is_set():  # raised inside a library that wrapped it (pydantic)
+                return _terminated()
             return fail(
                 f"internal error: {type(error).__name__}: {error} (run with -v for the traceback)"
             )
@@ -119,8 +120,19 @@ class Terminated(KeyboardInterrupt):
     """
 
 
+#: Set by the SIGTERM handler: a library may catch the exception it raises and raise its own
+#: instead (measured: pydantic wrapped it in a PydanticSerializationError while Prefect started).
+_SIGTERM_SEEN = threading.Event()
+
+
 def _raise_terminated(signum: int, frame: FrameType | None) -> None:
+    _SIGTERM_SEEN.set()
     raise Terminated
+
+
+def _terminated() -> int:
+    log.error("terminated (SIGTERM): no results folder was left half-written")
+    return EXIT_TERMINATED
 
 
 @contextlib.contextmanager
@@ -129,6 +141,7 @@ def terminate_as_interrupt() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    _SIGTERM_SEEN.clear()
     previous = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
         yield

@@ -122,6 +122,14 @@ def _exit_on_sigterm(signum: int, frame: FrameType | None) -> None:
     raise SystemExit(128 + signum)
 
 
+def _sigterm_handler(previous: object) -> Callable[[int, FrameType | None], None]:
+    """The handler for the server's block: the caller's own (microdisp's CLI raises Terminated
+    and remembers the signal), else SystemExit(143); either unwinds the block."""
+    if callable(previous):
+        return previous
+    return _exit_on_sigterm
+
+
 @contextlib.contextmanager
 def temporary_api_server() -> Iterator[ApiServer | None]:
     """Start a temporary API server unless ``PREFECT_API_URL`` is set; stop it on exit.
@@ -177,12 +185,14 @@ def temporary_api_server() -> Iterator[ApiServer | None]:
     server = ApiServer(api_url, process, _timeout_s(), spawn, log_path)
     # SIGTERM must unwind this block too, or the server would outlive the command
     main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, _exit_on_sigterm) if main_thread else None
+    previous = signal.getsignal(signal.SIGTERM) if main_thread else None
+    if main_thread:
+        signal.signal(signal.SIGTERM, _sigterm_handler(previous))
     try:
         yield server
     finally:
         os.environ.pop("PREFECT_API_URL", None)
         stop_process_group(server.process, timeout_s=10.0)
         logs.cleanup()
-        if main_thread:
+        if main_thread and previous is not None:
             signal.signal(signal.SIGTERM, previous)

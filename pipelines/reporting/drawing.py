@@ -1,9 +1,10 @@
 """Serialising report figures: matplotlib only (no polars), so a worker process is cheap.
 
 :func:`to_svg` (report.html, vector), :func:`to_pdf` (report.pdf, dense artists as raster),
-:func:`draw_figure` (both, one layout pass). A forkserver worker preloads this module
-(``render.WORKER_PRELOAD``) and unpickles the figures that :mod:`pipelines.reporting.figures`
-made; every function a pickled figure refers to lives here too (:func:`count_to_weight`).
+:func:`draw_figure` (both; the PDF reuses the SVG draw's ticks). A spawned worker imports this
+module (``render.WORKER_PRELOAD``) and unpickles the figures that
+:mod:`pipelines.reporting.figures` made; every function a pickled figure refers to lives here
+too (:func:`count_to_weight`).
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ Each ``*_figure`` function takes tables of the results folder and returns a
 nothing to draw. Artists that stand for a method carry ``gid = "method:<name>"``.
 :func:`to_svg` serialises a figure to an ``<svg>`` element ready to inline (report.html);
 :func:`to_pdf` to a one-page PDF with its dense artists as raster images (report.pdf);
-:func:`draw_figure` does both, laying the figure out once.
+:func:`draw_figure` does both. Panels sit at fixed margins (:class:`Margins`): no layout engine.
 """
 
 from __future__ import annotations
