@@ -280,3 +280,38 @@ def test_kill_nightly_with_prefect(
     assert code is not None, "the nightly run ended before the signal: nothing was tested"
     assert_complete_or_absent(out, report=True)
     nightly_rerun_finishes(inbox, out)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("sig", "seed"), [(signal.SIGKILL, 11), (signal.SIGTERM, 12)], ids=ids)
+def test_kill_nightly_with_two_datasets_in_flight(
+    tmp_path: Path, sig: signal.Signals, seed: int
+) -> None:
+    """``nightly --max-datasets 2`` with two datasets processed at once, killed while both are
+    in flight: neither leaves a half-done folder, and a rerun finishes both."""
+    inbox, out = tmp_path / "inbox", tmp_path / "out"
+    dataset_ids = (DATASET_ID, f"{DATASET_ID}-b")
+    shutil.copytree(DATASET, inbox / dataset_ids[0])
+    shutil.copytree(DATASET, inbox / dataset_ids[1])
+    manifest = inbox / dataset_ids[1] / "dataset.toml"
+    text = manifest.read_text(encoding="utf-8")
+    manifest.write_text(
+        text.replace(f'id = "{dataset_ids[0]}"', f'id = "{dataset_ids[1]}"', 1), encoding="utf-8"
+    )
+    delay = random.Random(seed).uniform(2.0, 6.0)  # both datasets' fits and reports
+    command = [*MICRODISP, "nightly", "--inbox", str(inbox), "--out", str(out)]
+    command += ["--settle-seconds", "0", "--max-datasets", "2"]
+    code = kill_at(command, sig, delay)
+    assert code is not None, "the nightly run ended before the signal: nothing was tested"
+    expected = set(COMPLETE) | {"report.pdf", "report.html"}
+    for dataset_id in dataset_ids:
+        final = out / dataset_id
+        if final.exists():
+            names = {p.name for p in final.iterdir()}
+            assert expected <= names, f"half-done folder at {final}: {sorted(names)}"
+    summary = run_nightly(inbox, out, settings=NightlySettings(settle_seconds=0.0), render=None)
+    assert summary.exit_code == 0, summary.as_dict()
+    for dataset_id in dataset_ids:
+        assert (out / dataset_id / "drift.csv").is_file(), dataset_id
+    assert not (out / ".superseded").exists()
+    assert not [p.name for p in out.iterdir() if ".tmp-" in p.name or ".lck-" in p.name]
