@@ -13,7 +13,7 @@ For each folder, in this process: the split of one in-process report (read + bui
 draw the figures, WeasyPrint layout, drawing the PDF and stamping the figures, HTML), then
 ``render_report`` end to end as ``microdisp report`` runs it (figures drawn in a worker process
 while WeasyPrint lays out here). Prints medians of the repeats: wall time, CPU time of this
-process and of its descendants (the forkserver's workers, sampled with psutil), the load
+process and of its descendants (the figure workers, once they exited), the load
 average, output sizes. Target (issue 11): demo report ≤ 4 s; cost at most linear in sensors.
 """
 
@@ -22,11 +22,11 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import os
+import resource
 import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -46,47 +46,42 @@ def _load(name: str, path: Path) -> object:
 
 
 class ChildCpu:
-    """CPU seconds of this process's descendants, sampled every 20 ms (they die unwaited)."""
+    """CPU seconds of this process's children (the figure workers), read after they exited.
+
+    Not sampled while the report renders: a sampling thread here competes with WeasyPrint for
+    the GIL (measured: +1.3 s wall on the demo). The workers exit after ``render_report``
+    returns (it does not wait for them); their time is in RUSAGE_CHILDREN once
+    multiprocessing has reaped them.
+    """
 
     def __init__(self) -> None:
-        import psutil
+        self.last_s = 0.0
 
-        self._me = psutil.Process()
-        self._seen: dict[int, float] = {}
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._sample, daemon=True)
-
-    def _sample(self) -> None:
-        import psutil
-
-        while not self._stop.is_set():
-            for child in self._me.children(recursive=True):
-                try:
-                    times = child.cpu_times()
-                except psutil.Error:
-                    continue
-                self._seen[child.pid] = times.user + times.system
-            self._stop.wait(0.02)
+    @staticmethod
+    def _reaped_s() -> float:
+        usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return usage.ru_utime + usage.ru_stime
 
     @contextmanager
     def measure(self) -> Iterator[None]:
-        before = dict(self._seen)
-        self._thread = threading.Thread(target=self._sample, daemon=True)
-        self._stop.clear()
-        self._thread.start()
-        try:
-            yield
-        finally:
-            self._stop.set()
-            self._thread.join()
-        self.last_s = sum(v - before.get(pid, 0.0) for pid, v in self._seen.items())
+        before = self._reaped_s()
+        yield
+        import psutil
+
+        me = psutil.Process()
+        deadline = time.monotonic() + 10.0
+        while me.children() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.1)  # the executor's thread reaps them
+        self.last_s = self._reaped_s() - before
 
 
 def _timed(fn: Callable[[], object], children: ChildCpu) -> tuple[float, float, float]:
-    wall, cpu = time.perf_counter(), time.process_time()
     with children.measure():
+        wall, cpu = time.perf_counter(), time.process_time()
         fn()
-    return time.perf_counter() - wall, time.process_time() - cpu, children.last_s
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    return wall, cpu, children.last_s
 
 
 def bench_folder(label: str, folder: Path, repeats: int, children: ChildCpu) -> None:
@@ -163,6 +158,14 @@ def _demo_results(scratch: Path, dataset: Path) -> Path:
     return folder
 
 
+def cpu_reference_s() -> float:
+    """Seconds of a fixed pure-Python loop (2·10⁷ squares summed), printed beside the timings:
+    this shared host's single-core speed varied by ±25 % within an hour (1.4–2.2 s)."""
+    began = time.perf_counter()
+    sum(i * i for i in range(20_000_000))
+    return time.perf_counter() - began
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print the timings [s]."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -179,6 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     import pipelines.reporting.render  # noqa: F401
 
     print(f"imports (pipelines.reporting + weasyprint): {time.perf_counter() - started:6.2f} s")
+    print(f"CPU reference (the host's speed varies by ±25 %): {cpu_reference_s():.2f} s")
     children = ChildCpu()
     fixture = _load("report_fixture", ROOT / "tests" / "reporting" / "conftest.py")
     with tempfile.TemporaryDirectory() as name:

@@ -9,6 +9,7 @@ too (:func:`count_to_weight`).
 
 from __future__ import annotations
 
+import gc
 import io
 import re
 from contextlib import AbstractContextManager
@@ -25,12 +26,14 @@ from pipelines.reporting.style import RC_PARAMS
 
 
 def start_worker() -> None:
-    """A figure worker's first act: die with microdisp (``PR_SET_PDEATHSIG``).
+    """A figure worker's first act: die with microdisp (``PR_SET_PDEATHSIG``), and collect
+    cycles rarely (the worker lives for one report).
 
     The pool's initializer. It lives in this module so that unpickling it in a spawned worker
     imports this module only (matplotlib), not the report's section builders (polars, Jinja2).
     """
     die_with_parent_now()
+    gc.set_threshold(100_000, 50, 100)  # as render.fewer_collections: drawing allocates millions
 
 
 def _style(extra: dict[str, Any] | None = None) -> AbstractContextManager[None]:

@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -118,3 +119,28 @@ def test_a_figure_worker_imports_matplotlib_but_not_the_report_builders() -> Non
         assert drawer._pool is not None
         loaded = drawer._pool.submit(eval, probe).result(timeout=120)
     assert loaded == ["matplotlib.figure"]
+
+
+def test_a_report_collects_cycles_rarely_and_restores_the_thresholds(
+    full_results: Path, results_copy: Callable[[Path], Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """WeasyPrint's garbage ran a collection every 700 allocations (20 % of the demo report)."""
+    import gc
+
+    before = gc.get_threshold()
+    seen: list[tuple[int, ...]] = []
+    layout = render.layout_pdf
+
+    def watched(html: str, base_dir: Path) -> object:
+        seen.append(gc.get_threshold())
+        return layout(html, base_dir)
+
+    monkeypatch.setattr(render, "layout_pdf", watched)
+    render.render_report(results_copy(full_results), workers=0)
+    assert seen == [render.REPORT_GC_THRESHOLD]
+    assert gc.get_threshold() == before
+    with render.fewer_collections():  # nested (or another thread's report): the last one out
+        with render.fewer_collections():
+            assert gc.get_threshold() == render.REPORT_GC_THRESHOLD
+        assert gc.get_threshold() == render.REPORT_GC_THRESHOLD
+    assert gc.get_threshold() == before
