@@ -18,7 +18,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import replace
 
-from pipelines.reporting.blocks import Block, Paragraph, Table
+from pipelines.reporting.blocks import Block, Cell, Paragraph, Table
 from pipelines.reporting.facts import Facts, epsilon_by_sensor
 
 #: Panels of a per-sensor figure at most: four rows of two fit an A4 page with the caption.
@@ -62,8 +62,8 @@ def shown_note(shown: list[str], sensors: list[str]) -> str:
     )
 
 
-def _group_sensor(group: tuple[tuple[object, ...], ...]) -> str:
-    return str(getattr(group[0][0], "text", ""))
+def _group_sensor(group: tuple[tuple[Cell, ...], ...]) -> str:
+    return group[0][0].text
 
 
 def print_capped(table: Table, score: Mapping[str, float], what: str) -> tuple[Table, ...]:

@@ -24,6 +24,10 @@ from numpy.typing import ArrayLike
 from pipelines.children import die_with_parent_now
 from pipelines.reporting.style import RC_PARAMS
 
+#: gc thresholds while a report renders (Python's default: 700, 10, 10); see
+#: :func:`pipelines.reporting.render.fewer_collections`. Here, so a worker need not import render.
+REPORT_GC_THRESHOLD = (100_000, 50, 100)
+
 
 def start_worker() -> None:
     """A figure worker's first act: die with microdisp (``PR_SET_PDEATHSIG``), and collect
@@ -33,7 +37,7 @@ def start_worker() -> None:
     imports this module only (matplotlib), not the report's section builders (polars, Jinja2).
     """
     die_with_parent_now()
-    gc.set_threshold(100_000, 50, 100)  # as render.fewer_collections: drawing allocates millions
+    gc.set_threshold(*REPORT_GC_THRESHOLD)  # as render.fewer_collections: drawing allocates a lot
 
 
 def _style(extra: dict[str, Any] | None = None) -> AbstractContextManager[None]:

@@ -25,7 +25,7 @@ from pipelines import __version__
 from pipelines.iotools import read_results
 from pipelines.iotools.atomic import write_atomic
 from pipelines.reporting.blocks import Block, Figure, Section
-from pipelines.reporting.drawing import draw_figure, start_worker
+from pipelines.reporting.drawing import REPORT_GC_THRESHOLD, draw_figure, start_worker
 from pipelines.reporting.facts import Facts, gather_facts
 from pipelines.reporting.overlay import figure_placements, place_figures
 from pipelines.reporting.sections_checks import (
@@ -85,8 +85,6 @@ def _environment() -> Environment:
 WORKER_PRELOAD = "pipelines.reporting.drawing"
 
 
-#: gc thresholds while a report renders (Python's default: 700, 10, 10).
-REPORT_GC_THRESHOLD = (100_000, 50, 100)
 _gc_lock = threading.Lock()
 _gc_depth = 0
 _gc_saved: tuple[int, int, int] = (700, 10, 10)
