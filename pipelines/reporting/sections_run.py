@@ -34,7 +34,7 @@ class TitleBlock:
 
     dataset_id: str
     description: str
-    rows: tuple[tuple[str, str], ...]
+    rows: tuple[tuple[str, str, bool], ...]  # key, value, value is one long token (a path)
     settings: tuple[tuple[str, str], ...]
     verdict: Verdict
 
@@ -83,12 +83,12 @@ def title_block(facts: Facts) -> TitleBlock:
         f"{k} {v}" for k, v in software.items() if k not in ("name", "version") and v
     )
     rows = (
-        ("Dataset", facts.dataset_id),
-        ("Run", f"{run.get('started_at', '—')} → {run.get('finished_at', '—')} (UTC)"),
-        ("Software", f"{soft or 'unknown'}" + (f" ({libs})" if libs else "")),
-        ("Input content hash", str(dataset.get("content_hash") or "— (run.json absent)")),
-        ("Results frame", facts.frame.upper()),
-        ("Results folder", results_folder_text(facts.tables.root, run)),
+        ("Dataset", facts.dataset_id, True),
+        ("Run", f"{run.get('started_at', '—')} → {run.get('finished_at', '—')} (UTC)", False),
+        ("Software", f"{soft or 'unknown'}" + (f" ({libs})" if libs else ""), False),
+        ("Input content hash", str(dataset.get("content_hash") or "— (run.json absent)"), True),
+        ("Results frame", facts.frame.upper(), False),
+        ("Results folder", results_folder_text(facts.tables.root, run), True),
     )
     pivot = settings.get("pivot_mm")
     settings_rows = (

@@ -156,3 +156,28 @@ def test_figures_stay_vector_in_the_pdf(full_text: str) -> None:
     """SVG text is drawn as PDF text (a raster figure would have none)."""
     for label in ("reading δ (mm)", "projection error e (µm)", "elapsed time (min)"):
         assert label in full_text
+
+
+@pytest.mark.skipif(shutil.which("pdftotext") is None, reason="poppler-utils not installed")
+def test_a_long_results_path_wraps_inside_the_title_page(
+    full_results: Path, tmp_path: Path
+) -> None:
+    """Only one-token values (paths, hashes) may break anywhere; a folder name of 200 characters
+    without a break still wraps inside the page's text column."""
+    deep = tmp_path / ("x" * 120) / ("y" * 80)
+    shutil.copytree(full_results, deep)
+    pdf = render_report(deep, workers=0).pdf
+    page = PdfReader(pdf).pages[0]
+    right_pt = float(page.mediabox.width) - 14.0 * 72.0 / 25.4  # the @page right margin, 14 mm
+    listing = subprocess.run(
+        ["pdftotext", "-f", "1", "-l", "1", "-bbox", str(pdf), "-"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    words = re.findall(
+        r'<word xMin="[^"]+" yMin="[^"]+" xMax="([^"]+)" yMax="[^"]+">([^<]*)<', listing
+    )
+    assert any("xxxxxxxx" in text for _, text in words), "the folder is on the title page"
+    overflow = [(text[:20], float(x)) for x, text in words if float(x) > right_pt + 1.0]
+    assert overflow == []
