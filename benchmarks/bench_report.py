@@ -160,7 +160,7 @@ def _demo_results(scratch: Path, dataset: Path) -> Path:
 
 def cpu_reference_s() -> float:
     """Seconds of a fixed pure-Python loop (2·10⁷ squares summed), printed beside the timings:
-    this shared host's single-core speed varied by ±25 % within an hour (1.4–2.2 s)."""
+    this shared host's single-core speed varied by ±25 % within an hour (1.4–2.6 s)."""
     began = time.perf_counter()
     sum(i * i for i in range(20_000_000))
     return time.perf_counter() - began
