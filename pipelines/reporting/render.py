@@ -276,16 +276,11 @@ class FigureDrawer:
         worker has started yet, the smallest first, one at a time, and draws them itself.
         """
         drawn: dict[str, tuple[str, bytes]] = {}
-        stealing = True
-        while stealing:
-            stealing = False
-            for block in reversed(self._order):
-                future = self._futures.get(block.name)
-                if future is not None and future.cancel():  # not started by a worker
-                    del self._futures[block.name]
-                    drawn[block.name] = draw_figure(cast("MplFigure", block.drawing), block.name)
-                    stealing = True
-                    break
+        for block in reversed(self._order):  # one pass: a figure running now stays running
+            future = self._futures.get(block.name)
+            if future is not None and future.cancel():  # not started by a worker
+                del self._futures[block.name]
+                drawn[block.name] = draw_figure(cast("MplFigure", block.drawing), block.name)
         for block in self._figures:
             if block.name in drawn:
                 continue

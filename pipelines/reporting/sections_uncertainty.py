@@ -82,8 +82,9 @@ def uncertainty_section(facts: Facts) -> Section:
             )
             total = own.filter(pl.col("source") == "combined")
             if total.height:
-                combined_um[sensor_id] = math.hypot(
-                    *(float(total[f"u_o_{a}_um"][0] or math.nan) for a in "xyz")
+                u_um = total.select("u_o_x_um", "u_o_y_um", "u_o_z_um").row(0)
+                combined_um[sensor_id] = math.hypot(  # a 0 µm u stays 0, an absent one is NaN
+                    *(math.nan if u is None else float(u) for u in u_um)
                 )
         blocks += print_capped_blocks(
             per_sensor, combined_um, "combined U(O)", "details/uncertainty_budget.csv"
