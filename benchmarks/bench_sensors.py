@@ -24,8 +24,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import polars as pl
 
 from pipelines.iotools import read_dataset
-from pipelines.pipeline import calibrate_job, calibration_jobs, resolve_settings
-from pipelines.run import validate_sensor
+from pipelines.run.record import resolve_settings
+from pipelines.run.stages import calibrate_job, calibration_jobs, validate_sensor
 
 DEMO = Path(__file__).resolve().parents[1] / "data" / "demo"
 

@@ -9,9 +9,10 @@ import time
 from pathlib import Path
 
 from pipelines.iotools import read_dataset
-from pipelines.pipeline import calibrate_job, calibration_jobs, register_sensor, resolve_settings
-from pipelines.pipeline_uncertainty import sensor_uncertainty, type_b_inputs
 from pipelines.registration import Registration
+from pipelines.run.record import resolve_settings
+from pipelines.run.stages import calibrate_job, calibration_jobs, register_sensor
+from pipelines.run.uncertainty import sensor_uncertainty, type_b_inputs
 
 DEMO = Path(__file__).resolve().parents[1] / "data" / "demo"
 

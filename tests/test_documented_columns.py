@@ -1,7 +1,7 @@
 """docs/dataset.md is the authoritative description of the files: its column tables must equal
 
 - the schema modules of ``schemas/`` (every input table: columns and dtypes),
-- the result table definitions (``pipelines/tables.py``, the nightly tables), and
+- the result table definitions (``schemas/results.py``: the run's and the nightly tables), and
 - the columns a real run on a small twin dataset actually writes, file by file.
 
 When one of these tests fails, the message names the file and the columns that differ: document a
@@ -19,8 +19,7 @@ import polars as pl
 import pytest
 
 import schemas
-from pipelines import tables
-from pipelines.nightly import results as nightly_results
+from schemas import results as results_schemas
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "dataset.md"
 HINT = "document it in docs/dataset.md (the column table under the file's heading)"
@@ -123,29 +122,7 @@ def test_every_input_table_is_documented_as_its_schema_declares() -> None:
     assert not problems, "\n".join(problems)
 
 
-RESULT_SCHEMAS: dict[str, Mapping[str, object]] = {
-    "calibration.csv": tables.CALIBRATION_SCHEMA,
-    "accuracy.csv": tables.ACCURACY_SCHEMA,
-    "repeatability.csv": tables.REPEATABILITY_SCHEMA,
-    "monitoring.csv": tables.MONITORING_SCHEMA,
-    "details/samples.parquet": tables.SAMPLES_SCHEMA,
-    "details/bins.csv": tables.BINS_SCHEMA,
-    "details/registration.csv": tables.REGISTRATION_SCHEMA,
-    "details/accuracy_errors.parquet": tables.ACCURACY_ERRORS_SCHEMA,
-    "details/monitoring_series.parquet": tables.SERIES_SCHEMA,
-    "details/stages.csv": tables.STAGES_SCHEMA,
-    "details/uncertainty.csv": tables.UNCERTAINTY_SCHEMA,
-    "details/outliers.csv": tables.OUTLIERS_SCHEMA,
-    "details/characteristic.csv": tables.CHARACTERISTIC_SCHEMA,
-    "details/characteristic_curve.csv": tables.CURVE_SCHEMA,
-    "details/plane_form.csv": tables.FORM_SCHEMA,
-    "details/linearity.csv": tables.LINEARITY_SCHEMA,
-    "details/pose_design.csv": tables.POSE_DESIGN_SCHEMA,
-    "details/validation_sensitivity.csv": tables.VALIDATION_SENSITIVITY_SCHEMA,
-    "drift.csv": nightly_results._SCHEMAS["drift"],
-    "details/history.csv": nightly_results._SCHEMAS["history"],
-    "details/drift_basis.csv": nightly_results._SCHEMAS["basis"],
-}
+RESULT_SCHEMAS: Mapping[str, Mapping[str, object]] = results_schemas.RESULTS
 
 
 def _as_dtypes(schema: Mapping[str, object]) -> dict[str, pl.DataType]:

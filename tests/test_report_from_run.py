@@ -11,7 +11,7 @@ import polars as pl
 from pypdf import PdfReader
 
 from pipelines.cli import main
-from pipelines.pipeline import METHODS
+from pipelines.run.record import METHODS
 
 VALID = Path(__file__).parent / "data" / "broken" / "valid"
 STAT_COLUMNS = ("min_um", "q1_um", "median_um", "q3_um", "max_um", "rms_um")

@@ -7,8 +7,8 @@ from pathlib import Path
 import polars as pl
 import pytest
 
-from pipelines.pipeline import METHODS
 from pipelines.run import EXIT_NOTHING_DONE, EXIT_OK, EXIT_SOME_FAILED, RunOutcome, run_dataset
+from pipelines.run.record import METHODS
 
 CORPUS = Path(__file__).parent / "data" / "broken"
 

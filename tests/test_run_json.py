@@ -11,7 +11,8 @@ from typing import Any
 
 import pytest
 
-from pipelines.run import LIBRARIES, run_dataset
+from pipelines.run import run_dataset
+from pipelines.run.run_json import LIBRARIES
 
 VALID = Path(__file__).parent / "data" / "broken" / "valid"
 DOC = Path(__file__).resolve().parents[1] / "docs" / "dataset.md"

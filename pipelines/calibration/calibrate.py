@@ -18,7 +18,7 @@ from pipelines.calibration.solver import SolverOutcome, SolverSettings, dead_ban
 from pipelines.calibration.start import is_global_minimum, linear_start
 from pipelines.calibration.weights import histogram_weights
 from pipelines.errors import CalibrationError, ObservabilityError
-from pipelines.uncertainty.linear import sandwich_from_moments, scaled_inverse
+from pipelines.geometry.covariance import sandwich_from_moments, scaled_inverse
 
 MIN_SAMPLES = 6
 """Samples needed after the range filter: 5 DOF plus one degree of freedom for σ²."""
@@ -259,7 +259,7 @@ def _type_a_covariance(
 
     Least squares (no band): σ² (JᵀJ)⁻¹, σ² = Σ f² / (n − 5). Dead band (Eq. 19): the sandwich
     n/(n − 5) A⁻¹ B A⁻¹ with A = Jᵀ diag(ψ′) J, B = Jᵀ diag(ψ²) J, ψ the signed dead-band
-    residual, ψ′ its active mask (pipelines.uncertainty.linear); with fewer than 5 independent
+    residual, ψ′ its active mask (pipelines.geometry.covariance); with fewer than 5 independent
     active samples (A singular) the least-squares formula is kept. A and B are moment matrices
     (no (n, 5) Jacobian is stored).
 

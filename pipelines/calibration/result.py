@@ -61,7 +61,7 @@ class CalibrationResult:
         the 5-DOF (O, u) problem through blockdiag(I, B): unweighted σ² (JᵀJ)⁻¹ (J of f over every
         fitted sample, σ² = Σ f_i² / (n_used − 5)); weighted the M-estimator sandwich
         n/(n − 5) A⁻¹ B A⁻¹ with A = Jᵀ diag(ψ′) J, B = Jᵀ diag(ψ²) J, ψ the dead-band residual of
-        Eq. 19 (pipelines.uncertainty.sandwich_covariance).
+        Eq. 19 (pipelines.geometry.covariance.sandwich_covariance).
     effective_weights : array, shape (n_used,), or None
         W = ψ′(f_i), the diagonal of the fit's linearised normal equations Jᵀ W J dθ =
         −Jᵀ W df (1 for least squares, the dead band's active mask for weighted, the robust

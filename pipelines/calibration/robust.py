@@ -31,7 +31,7 @@ deviation δ_c · u(c_1) on top of what the paper's methods give.
 Order p: the Bayesian information criterion BIC = n ln(RSS/n) + (5 + p) ln n over the
 non-outlying samples (Schwarz 1978), p = 0 … max_order.
 
-Covariance: the M-estimator sandwich A⁻¹ B A⁻¹ (pipelines.uncertainty.sandwich_covariance, with
+Covariance: the M-estimator sandwich A⁻¹ B A⁻¹ (geometry.covariance.sandwich_covariance, with
 ψ = s ψ(z) in mm and ψ′(z)) over all of θ; the
 (O, u) block is the covariance of (O, t) with the characteristic marginalised, mapped to
 (O, t) by blockdiag(I, B) as for the other methods; the c block is the characteristic's.
@@ -65,7 +65,7 @@ from pipelines.calibration.start import linear_start
 from pipelines.calibration.surface import PlaneSurface
 from pipelines.calibration.weights import histogram_weights
 from pipelines.errors import CalibrationError, ObservabilityError
-from pipelines.uncertainty import sandwich_covariance
+from pipelines.geometry.covariance import sandwich_covariance
 
 DEFAULT_MAX_ORDER = 3
 MIN_SAMPLES = 6

@@ -45,8 +45,8 @@ def cmd_uncertainty(args: argparse.Namespace) -> int:
     from pipelines.errors import InputError
     from pipelines.iotools import read_dataset, write_table
     from pipelines.iotools.results import read_run_json
-    from pipelines.pipeline import resolve_settings
-    from pipelines.pipeline_uncertainty import MC_COLUMNS, monte_carlo_rows
+    from pipelines.run.record import resolve_settings
+    from pipelines.run.uncertainty import MC_COLUMNS, monte_carlo_rows
 
     if args.trials < 10:
         print("microdisp: --trials must be at least 10", file=sys.stderr)
@@ -66,7 +66,7 @@ def cmd_uncertainty(args: argparse.Namespace) -> int:
         return 1
     statuses = run.get("sensors", {})
     sensors = [sid for sid in dataset.sensors if statuses.get(sid, {}).get("status") != "failed"]
-    from pipelines.pipeline import METHODS
+    from pipelines.run.record import METHODS
 
     total = len(METHODS) * len(sensors) * args.trials
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn

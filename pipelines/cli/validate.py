@@ -27,7 +27,7 @@ def register(sub: Any) -> None:
 def cmd_validate(args: argparse.Namespace) -> int:
     """Handler of ``microdisp validate``; returns the exit code."""
     from pipelines.errors import InputError
-    from pipelines.validate import summarise_validation, validate_dataset
+    from pipelines.run.validate import summarise_validation, validate_dataset
 
     try:
         summary = validate_dataset(args.dataset)

@@ -139,7 +139,7 @@ class Dataset:
         :attr:`stages` is None and the calibrations go on without it.
     linearity : dict[str, (delta_mm (k,), error_um (k,))]
         Vendor linearity table per sensor (calibration/linearity.csv), sorted by δ; the readings
-        are corrected δ − e(δ) before every method (pipelines.pipeline.corrected_readings).
+        are corrected δ − e(δ) before every method (pipelines.run.stages.corrected_readings).
     linearity_file : str or None
         The table's path relative to the dataset, when given.
     plane_points : dict[str | None, array (m, 3)]

@@ -21,73 +21,7 @@ from pipelines.iotools.atomic import write_atomic
 from pipelines.iotools.results import neutralise_formulas
 from pipelines.nightly.drift import Drift, ParameterSet, PooledRepeatability
 from pipelines.nightly.registry import HistoryRecord, SensorRecord
-
-DRIFT_COLUMNS: tuple[str, ...] = (
-    "sensor_id",
-    "method",
-    "frame",
-    "reference",
-    "n_history",
-    "shift_o_um",
-    "shift_o_x_um",
-    "shift_o_y_um",
-    "shift_o_z_um",
-    "shift_t_deg",
-    "threshold_o_um",
-    "threshold_t_deg",
-    "flagged",
-    "u_shift_o_x_um",
-    "u_shift_o_y_um",
-    "u_shift_o_z_um",
-    "u_shift_t_deg",
-    "k",
-    "ratio_u",
-    "flagged_repeatability",
-    "flagged_u",
-    "flag_reason",
-    "u_test",
-)
-HISTORY_COLUMNS: tuple[str, ...] = (
-    "run_id",
-    "finished_at",
-    "sensor_id",
-    "method",
-    "frame",
-    "o_x_mm",
-    "o_y_mm",
-    "o_z_mm",
-    "t_x",
-    "t_y",
-    "t_z",
-    "u_o_x_um",
-    "u_o_y_um",
-    "u_o_z_um",
-    "u_t_deg",
-)
-BASIS_COLUMNS: tuple[str, ...] = (
-    "sensor_id",
-    "method",
-    "frame",
-    "reference",
-    "n_history",
-    "n_repeats_tonight",
-    "n_repeats_reference",
-    "noise_factor",
-    "n_runs_pooled",
-    "dof",
-    "pooled_sd_o_x_um",
-    "pooled_sd_o_y_um",
-    "pooled_sd_o_z_um",
-    "pooled_sd_o_3d_um",
-    "pooled_sd_t_deg",
-    "k",
-    "floor_o_um",
-    "floor_t_deg",
-    "threshold_o_um",
-    "threshold_t_deg",
-    "basis",
-    "basis_u",
-)
+from schemas.results import NIGHTLY_SCHEMAS
 
 _PARAMS = ("o_x_mm", "o_y_mm", "o_z_mm", "t_x", "t_y", "t_z")
 _U = ("u_o_x_um", "u_o_y_um", "u_o_z_um", "u_t_deg")
@@ -354,45 +288,6 @@ def history_rows(
     ]
 
 
-_SCHEMAS: dict[str, dict[str, type[pl.DataType]]] = {
-    "drift": {
-        **dict.fromkeys(DRIFT_COLUMNS, pl.Float64),
-        "sensor_id": pl.String,
-        "method": pl.String,
-        "frame": pl.String,
-        "reference": pl.String,
-        "n_history": pl.Int64,
-        "flagged": pl.Boolean,
-        "flagged_repeatability": pl.Boolean,
-        "flagged_u": pl.Boolean,
-        "flag_reason": pl.String,
-        "u_test": pl.String,
-    },
-    "history": {
-        **dict.fromkeys(HISTORY_COLUMNS, pl.Float64),
-        "run_id": pl.String,
-        "finished_at": pl.String,
-        "sensor_id": pl.String,
-        "method": pl.String,
-        "frame": pl.String,
-    },
-    "basis": {
-        **dict.fromkeys(BASIS_COLUMNS, pl.Float64),
-        "sensor_id": pl.String,
-        "method": pl.String,
-        "frame": pl.String,
-        "reference": pl.String,
-        "n_history": pl.Int64,
-        "n_repeats_tonight": pl.Int64,
-        "n_repeats_reference": pl.Int64,
-        "n_runs_pooled": pl.Int64,
-        "dof": pl.Int64,
-        "basis": pl.String,
-        "basis_u": pl.String,
-    },
-}
-
-
 def write_csv_atomic(rows: Sequence[Mapping[str, Any]], path: Path, kind: str) -> Path:
     """Write ``rows`` as CSV (header even when empty) via a temporary file and a rename.
 
@@ -405,7 +300,7 @@ def write_csv_atomic(rows: Sequence[Mapping[str, Any]], path: Path, kind: str) -
     kind
         ``"drift"``, ``"history"`` or ``"basis"`` (fixes columns and dtypes).
     """
-    schema = _SCHEMAS[kind]
+    schema = NIGHTLY_SCHEMAS[kind]
     frame = pl.DataFrame([dict(r) for r in rows], schema=schema, orient="row")
     text = neutralise_formulas(frame).write_csv()  # spreadsheet-safe text cells (OWASP)
     return write_atomic(path, text)

@@ -40,7 +40,7 @@ class NightlySettings:
         How many earlier runs ``details/history.csv`` lists per sensor, method and frame.
     drift_methods
         Calibration methods whose parameters are compared: every method of a run (the
-        paper's weighted and unweighted, and robust), the same as ``pipelines.pipeline.METHODS``
+        paper's weighted and unweighted, and robust), the same as ``pipelines.run.record.METHODS``
         (spelt out here so that importing the settings does not import the pipeline; a test
         keeps the two equal).
     drift_k

@@ -3,6 +3,11 @@
 numpy only: never imports polars or prefect, never touches files.
 """
 
-from pipelines.registration.station import Registration, register_station, to_wcs
+from pipelines.registration.station import (
+    Registration,
+    register_station,
+    registration_of,
+    to_wcs,
+)
 
-__all__ = ["Registration", "register_station", "to_wcs"]
+__all__ = ["Registration", "register_station", "registration_of", "to_wcs"]

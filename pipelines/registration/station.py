@@ -221,3 +221,11 @@ def to_wcs(
             raise ValueError(f"{name} must be 3 finite numbers, got {value.tolist()!r}")
     transform = registration.cpcs2wcs
     return transform.apply_points(origin), transform.apply_directions(direction)
+
+
+def registration_of(registration: Registration | None, method: str) -> Registration | None:
+    """The registration a method's WCS result is carried with: robust's leaves out a datum
+    hole flagged as a blunder (docs/robust.md), the paper's methods use every hole."""
+    if method == "robust" and registration is not None and registration.without_blunder:
+        return registration.without_blunder
+    return registration

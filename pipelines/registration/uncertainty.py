@@ -23,8 +23,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pipelines.errors import DegenerateGeometryError
+from pipelines.geometry.covariance import scaled_inverse
 from pipelines.geometry.rigid import RigidTransform
-from pipelines.uncertainty.linear import scaled_inverse
 
 Array = NDArray[np.float64]
 

@@ -2,7 +2,7 @@
 beside what the repeats delivered and what the paper's grid would give at the same number of
 samples, and the smallest O and t errors each validation set could detect.
 
-Reads details/pose_design.csv and details/validation_sensitivity.csv (pipelines.pose_design) and
+Reads details/pose_design.csv and details/validation_sensitivity.csv (pipelines.run.pose_design) and
 repeatability.csv.
 """
 

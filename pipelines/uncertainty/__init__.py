@@ -2,12 +2,13 @@
 
 Pure numpy/scipy: no files, no polars, no prefect.
 
-- :mod:`.linear` — the Type A sandwich covariance of an M-estimator and the linear propagation
-  C_y = S C_x Sᵀ (JCGM 100 §5, JCGM 102 §6).
+- :mod:`pipelines.geometry.covariance` (below calibration, re-exported here) — the Type A
+  sandwich covariance of an M-estimator and the linear propagation C_y = S C_x Sᵀ (JCGM 100 §5,
+  JCGM 102 §6).
 - :mod:`.jacobian` — the 5-DOF point-to-plane Jacobian of Eq. 15, shared with the calibration.
 """
 
+from pipelines.geometry.covariance import propagate, sandwich_covariance
 from pipelines.uncertainty.jacobian import point_to_plane_jacobian
-from pipelines.uncertainty.linear import propagate, sandwich_covariance
 
 __all__ = ["point_to_plane_jacobian", "propagate", "sandwich_covariance"]

@@ -50,11 +50,11 @@ from scipy import stats
 from pipelines.calibration.constraint import expansion, tangent_basis
 from pipelines.calibration.poses import pose_planes
 from pipelines.calibration.result import CalibrationResult
+from pipelines.geometry.covariance import scaled_inverse
 from pipelines.geometry.planes import Plane
 from pipelines.geometry.rigid import RigidTransform
 from pipelines.geometry.rotation import rotation_matrices
 from pipelines.uncertainty.jacobian import point_to_plane_jacobian
-from pipelines.uncertainty.linear import scaled_inverse
 
 Array = NDArray[np.float64]
 MM_PER_UM = 1e-3

@@ -13,8 +13,8 @@ import numpy as np
 import polars as pl
 import pytest
 
-from pipelines.pipeline import METHODS
 from pipelines.run import EXIT_OK, run_dataset
+from pipelines.run.record import METHODS
 from pipelines.simulation import SCENARIOS, simulate
 from pipelines.simulation.writer import write_dataset
 

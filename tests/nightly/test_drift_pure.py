@@ -207,6 +207,6 @@ def test_false_flag_rate_of_the_u_test_on_noise_matches_the_normal_law() -> None
 
 
 def test_default_drift_methods_are_every_method_of_the_pipeline() -> None:
-    from pipelines.pipeline import METHODS
+    from pipelines.run.record import METHODS
 
     assert NightlySettings().drift_methods == METHODS

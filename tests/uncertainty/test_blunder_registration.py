@@ -8,15 +8,10 @@ import numpy as np
 import pytest
 
 from pipelines.iotools import read_dataset
-from pipelines.pipeline import (
-    CalibrationJob,
-    Failure,
-    calibrate_job,
-    register_sensor,
-    resolve_settings,
-    sensor_repeats,
-)
-from pipelines.pipeline_uncertainty import registration_of, sensor_uncertainty, type_b_inputs
+from pipelines.registration import registration_of
+from pipelines.run.record import CalibrationJob, Failure, resolve_settings
+from pipelines.run.stages import calibrate_job, register_sensor, sensor_repeats
+from pipelines.run.uncertainty import sensor_uncertainty, type_b_inputs
 from pipelines.simulation import SCENARIOS, simulate, write_dataset
 from pipelines.uncertainty.budget import wcs_budget
 

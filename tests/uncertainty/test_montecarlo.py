@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from pipelines.iotools import read_dataset
-from pipelines.pipeline import CalibrationJob, calibrate_job, resolve_settings
-from pipelines.pipeline_uncertainty import (
+from pipelines.run.record import CalibrationJob, resolve_settings
+from pipelines.run.stages import calibrate_job
+from pipelines.run.uncertainty import (
     _robust_refit,
     run_geometry,
     sensor_uncertainty,

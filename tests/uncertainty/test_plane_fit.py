@@ -10,8 +10,8 @@ import pytest
 from pipelines.calibration.constraint import tangent_basis
 from pipelines.geometry.planes import fit_plane
 from pipelines.iotools import read_dataset
-from pipelines.pipeline_uncertainty import plane_points_uncertainty, run_geometry
-from pipelines.run import uncertainty_json
+from pipelines.run.run_json import uncertainty_json
+from pipelines.run.uncertainty import plane_points_uncertainty, run_geometry
 from pipelines.simulation import SCENARIOS, simulate, write_dataset
 from pipelines.simulation.twin import declared_uncertainty
 from pipelines.uncertainty.plane_fit import plane_fit_uncertainty

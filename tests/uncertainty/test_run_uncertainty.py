@@ -9,8 +9,8 @@ import numpy as np
 import polars as pl
 import pytest
 
-from pipelines.pipeline_uncertainty import verdict
 from pipelines.run import run_dataset
+from pipelines.run.conformity import conformity_verdict as verdict
 from pipelines.settings import RunSettings
 from pipelines.simulation import SCENARIOS, simulate, write_dataset
 

@@ -10,7 +10,7 @@ Per calibrated sensor, from its first calibration run and its weighted O/t:
 - for the validation set (validation/planes.csv + readings.csv), the smallest O and t errors it
   could detect (pipelines.planning.validation.detectable_errors).
 
-Rows are plain dicts; pipelines.tables turns them into details/pose_design.csv and
+Rows are plain dicts; pipelines.run.tables turns them into details/pose_design.csv and
 details/validation_sensitivity.csv.
 """
 
@@ -23,11 +23,11 @@ import polars as pl
 
 from pipelines.calibration import pose_planes
 from pipelines.iotools import Dataset
-from pipelines.pipeline import METHODS, RunRecord
 from pipelines.planning.design import SensorNominal, design_precision
 from pipelines.planning.grid import paper_pose_grid
 from pipelines.planning.information import NoiseModel, fisher_information, predicted_precision
 from pipelines.planning.validation import detectable_errors
+from pipelines.run.record import METHODS, RunRecord
 
 POSE_COLUMNS = ("alpha_deg", "beta_deg", "gamma_deg", "l_mm", "m_mm", "n_mm")
 UNWEIGHTED = "unweighted"

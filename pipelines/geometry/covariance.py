@@ -1,4 +1,4 @@
-"""Linear uncertainty propagation: the M-estimator sandwich and C_y = S C_x Sᵀ.
+"""The pure covariance kernel: the M-estimator sandwich, a scaled inverse and C_y = S C_x Sᵀ.
 
 An estimator θ̂ that solves Σ_i ψ(f_i(θ)) ∂f_i/∂θ = 0 (least squares: ψ(f) = f; the dead band of
 Eq. 19: ψ(f) = f − clip(f, −b, b)) has, to first order (Huber 1967; Stefanski & Boos 2002, "The

@@ -1,115 +1,58 @@
-"""The stages of one run on a dataset, as plain functions (no Prefect).
+"""The per-sensor stages of a run as plain functions (no Prefect): validate, calibrate one job,
+register a station, derive the parameters, assess accuracy, monitor.
 
-``pipelines.flows.dataset`` wraps these in Prefect tasks; ``process_dataset_plain`` there calls them
-in sequence. Each per-sensor stage returns its result or a :class:`Failure` carrying the reason, so
-one bad sensor fails alone and every other sensor is still processed.
+Each returns its result or a :class:`~pipelines.run.record.Failure` carrying the reason, so one bad
+sensor fails alone and every other sensor is still processed.
 """
 
 from __future__ import annotations
 
 import logging
-import traceback
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 import polars as pl
 from numpy.typing import NDArray
 
 from pipelines.accuracy import (
-    BoxStats,
-    Repeatability,
     box_stats,
     holdout_errors_um,
     projection_errors_um,
     repeatability,
     robust_holdout_errors_um,
 )
-from pipelines.calibration import CalibrationResult, Method, calibrate, pose_planes
+from pipelines.calibration import (
+    CalibrationResult,
+    Method,
+    calibrate,
+    check_observability,
+    pose_planes,
+)
 from pipelines.calibration.characteristic import Characteristic
 from pipelines.calibration.robust import Geometry, RobustSettings, calibrate_robust
 from pipelines.calibration.surface import PlaneSurface, fit_surface
 from pipelines.errors import MicrodispError
 from pipelines.geometry.rotation import rotation_matrices
 from pipelines.iotools import Dataset, SensorSpec
-from pipelines.monitoring import MonitoringResult, displacements_um, summarise_statistics
-from pipelines.pipeline_uncertainty import SensorUncertainty, registration_of
+from pipelines.monitoring import displacements_um, summarise_statistics
 from pipelines.registration import Registration, register_station, to_wcs
-from pipelines.settings import DEFAULT_BINS, RunSettings
+from pipelines.run.record import (
+    METHODS,
+    AccuracyOutcome,
+    CalibrationJob,
+    Failure,
+    MonitoringOutcome,
+    ResolvedSettings,
+    SensorParameters,
+    guarded,
+)
 
 if TYPE_CHECKING:
     from pipelines.uncertainty.montecarlo import Refit
 
+
 log = logging.getLogger("microdisp")
-
-METHODS: tuple[Method, ...] = ("weighted", "unweighted", "robust")
-"""Every run fits all three side by side: the paper's two methods and robust (issue 10)."""
-
-
-@dataclass(frozen=True)
-class Failure:
-    """Why a stage could not produce its result for one sensor."""
-
-    sensor_id: str
-    stage: str
-    message: str
-
-
-@dataclass(frozen=True)
-class ResolvedSettings:
-    """Settings after dataset.toml and defaults have filled every ``None`` of RunSettings."""
-
-    bins: int
-    epsilon_mm: float | None
-    pivot_mm: tuple[float, float, float]
-    baseline_stage: str | None
-    run: RunSettings
-
-    def as_dict(self) -> dict[str, object]:
-        out = self.run.as_dict()
-        out.update(
-            bins=self.bins,
-            epsilon_mm=self.epsilon_mm,
-            pivot_mm=list(self.pivot_mm),
-            baseline_stage=self.baseline_stage,
-        )
-        return out
-
-
-def resolve_settings(dataset: Dataset, settings: RunSettings | None) -> ResolvedSettings:
-    """Fill the settings a run was not told from the manifest, then from the defaults."""
-    run = settings or RunSettings()
-    manifest = dataset.manifest
-    pivot = run.pivot_mm if run.pivot_mm is not None else tuple(manifest.pivot_mm)
-    return ResolvedSettings(
-        bins=run.bins or manifest.bins or DEFAULT_BINS,
-        epsilon_mm=run.epsilon_mm if run.epsilon_mm is not None else manifest.epsilon_mm,
-        pivot_mm=(float(pivot[0]), float(pivot[1]), float(pivot[2])),
-        baseline_stage=run.baseline_stage or manifest.baseline_stage,
-        run=run,
-    )
-
-
-def guarded[T](sensor_id: str, stage: str, work: Callable[[], T]) -> T | Failure:
-    """Run one sensor's stage; a deliberate error or a bug becomes a Failure, never a crash."""
-    try:
-        return work()
-    except MicrodispError as error:
-        return Failure(sensor_id, stage, str(error))
-    except Exception as error:  # a bug must not take the other sensors down with it
-        log.error("internal error in %s of %s:\n%s", stage, sensor_id, traceback.format_exc())
-        return Failure(sensor_id, stage, f"internal error: {type(error).__name__}: {error}")
-
-
-# --- calibration ---------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class CalibrationJob:
-    sensor_id: str
-    repeat: int
-    method: Method
 
 
 def calibration_jobs(dataset: Dataset) -> list[CalibrationJob]:
@@ -224,6 +167,23 @@ def quarantine_hint(dataset: Dataset, sensor_id: str) -> str:
     return f" (quarantined: {', '.join(rules)})" if rules else ""
 
 
+def validate_sensor(dataset: Dataset, sensor_id: str, settings: ResolvedSettings) -> Failure | None:
+    """Decide before fitting whether every calibration run of a sensor can determine (O, t)."""
+
+    def work() -> None:
+        spec = dataset.sensors[sensor_id]
+        for repeat in sensor_repeats(dataset, sensor_id):
+            normals, offsets, delta = sensor_planes(dataset, sensor_id, repeat, settings.pivot_mm)
+            inside = (delta >= spec.range_min_mm) & (delta <= spec.range_max_mm)
+            try:
+                check_observability(normals[inside], delta[inside], offsets[inside])
+            except MicrodispError as error:
+                raise type(error)(f"repeat {repeat}: {error}") from error
+
+    outcome = guarded(sensor_id, "validation", work)
+    return outcome if isinstance(outcome, Failure) else None
+
+
 def calibrate_job(
     dataset: Dataset, job: CalibrationJob, settings: ResolvedSettings
 ) -> CalibrationResult | Failure:
@@ -252,9 +212,6 @@ def calibrate_job(
         )
 
     return guarded(job.sensor_id, f"calibration (repeat {job.repeat}, {job.method})", work)
-
-
-# --- registration --------------------------------------------------------------------------------
 
 
 def register_sensor(dataset: Dataset, sensor_id: str) -> Registration | Failure | None:
@@ -292,29 +249,6 @@ def register_sensor(dataset: Dataset, sensor_id: str) -> Registration | Failure 
 
 class RegistrationDataError(MicrodispError, ValueError):
     """A station's datum holes cannot determine its CPCS → WCS transform."""
-
-
-# --- final parameters, accuracy, repeatability ---------------------------------------------------
-
-
-@dataclass(frozen=True)
-class SensorParameters:
-    """A sensor's calibrated parameters for one method: the mean over its repeats (Table 2)."""
-
-    sensor_id: str
-    method: Method
-    repeatability: Repeatability
-    origin_cpcs_mm: NDArray[np.float64]
-    direction_cpcs: NDArray[np.float64]
-    origin_wcs_mm: NDArray[np.float64] | None
-    direction_wcs: NDArray[np.float64] | None
-    characteristic: Characteristic | None = None
-
-    def true_delta_mm(self, delta_mm: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Readings corrected by the fitted characteristic (robust), else unchanged [mm]."""
-        if self.characteristic is None:
-            return delta_mm
-        return np.asarray(delta_mm + self.characteristic.correction_mm(delta_mm))
 
 
 def mean_characteristic(results: Sequence[CalibrationResult]) -> Characteristic | None:
@@ -363,15 +297,6 @@ def sensor_parameters(
         direction_wcs,
         mean_characteristic(results),
     )
-
-
-@dataclass(frozen=True)
-class AccuracyOutcome:
-    sensor_id: str
-    method: str
-    source: str  # "validation" (CMM planes) or "holdout" (k-fold on the calibration samples)
-    errors_um: NDArray[np.float64]
-    stats: BoxStats
 
 
 def assess_accuracy(
@@ -460,20 +385,6 @@ def validation_readings(
     return raw / norm[:, None], joined["d_mm"].to_numpy() / norm, delta
 
 
-# --- monitoring ----------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class MonitoringOutcome:
-    sensor_id: str
-    method: str
-    frame: str
-    result: MonitoringResult
-    time_s: NDArray[np.float64]
-    offset_um: NDArray[np.float64]
-    displacement_um: NDArray[np.float64]
-
-
 def monitor_sensor(
     dataset: Dataset, params: SensorParameters, settings: ResolvedSettings
 ) -> MonitoringOutcome | Failure | None:
@@ -530,73 +441,3 @@ def monitor_sensor(
 
     stage = "monitoring" if params.method == METHODS[0] else f"monitoring ({params.method})"
     return guarded(params.sensor_id, stage, work)
-
-
-# --- the whole run's outcome ---------------------------------------------------------------------
-
-
-@dataclass
-class RunRecord:
-    """Everything one run produced, gathered stage by stage (mutable while the run goes on)."""
-
-    calibrations: dict[tuple[str, int, str], CalibrationResult] = field(default_factory=dict)
-    registrations: dict[str, Registration] = field(default_factory=dict)
-    parameters: dict[tuple[str, str], SensorParameters] = field(default_factory=dict)
-    accuracy: dict[tuple[str, str], AccuracyOutcome] = field(default_factory=dict)
-    #: (sensor_id, method) → the monitoring with that method's t (monitoring.csv rows).
-    monitoring: dict[tuple[str, str], MonitoringOutcome] = field(default_factory=dict)
-    failures: dict[str, list[Failure]] = field(default_factory=dict)
-    warnings: list[str] = field(default_factory=list)
-    uncertainty: dict[str, SensorUncertainty] = field(default_factory=dict)
-    #: (sensor_id, method) → the accuracy verdict (error_um, expanded_um, tolerance_um, verdict).
-    verdicts: dict[tuple[str, str], dict[str, Any]] = field(default_factory=dict)
-    #: (sensor_id, method) → u_displacement_um per stage (monitoring.csv order).
-    monitoring_u_um: dict[tuple[str, str], NDArray[np.float64]] = field(default_factory=dict)
-
-    def fail(self, failure: Failure) -> None:
-        self.failures.setdefault(failure.sensor_id, []).append(failure)
-
-    def results_for(self, sensor_id: str, method: str) -> list[CalibrationResult]:
-        """The successful repeats of one sensor and method, in repeat order."""
-        return [
-            result
-            for (sid, _, m), result in sorted(self.calibrations.items(), key=lambda kv: kv[0][1])
-            if sid == sensor_id and m == method
-        ]
-
-    def merge(self, part: RunRecord) -> None:
-        """Add another record's results (one sensor's, from ``pipelines.run.process_sensor``)."""
-        self.calibrations.update(part.calibrations)
-        self.registrations.update(part.registrations)
-        self.parameters.update(part.parameters)
-        self.accuracy.update(part.accuracy)
-        self.monitoring.update(part.monitoring)
-        for sensor_id, failures in part.failures.items():
-            self.failures.setdefault(sensor_id, []).extend(failures)
-        self.warnings.extend(part.warnings)
-
-    def withdraw(self, sensor_ids: set[str]) -> None:
-        """Remove failed sensors' partial results: dataset.md says their results are absent."""
-        self.calibrations = {k: v for k, v in self.calibrations.items() if k[0] not in sensor_ids}
-        self.registrations = {k: v for k, v in self.registrations.items() if k not in sensor_ids}
-        self.parameters = {k: v for k, v in self.parameters.items() if k[0] not in sensor_ids}
-        self.accuracy = {k: v for k, v in self.accuracy.items() if k[0] not in sensor_ids}
-        self.monitoring = {k: v for k, v in self.monitoring.items() if k[0] not in sensor_ids}
-        self.uncertainty = {k: v for k, v in self.uncertainty.items() if k not in sensor_ids}
-        self.verdicts = {k: v for k, v in self.verdicts.items() if k[0] not in sensor_ids}
-        self.monitoring_u_um = {
-            k: v for k, v in self.monitoring_u_um.items() if k[0] not in sensor_ids
-        }
-
-    def sensor_warnings(self, sensor_id: str) -> list[str]:
-        """Self-diagnosis and uncertainty warnings of one sensor (status ok-with-warnings)."""
-        found = self.uncertainty.get(sensor_id)
-        return list(found.warnings) if found is not None else []
-
-    def registration_for(self, sensor_id: str, method: str) -> Registration | None:
-        """The station's registration for a method: robust's excludes a blunder datum hole."""
-        return registration_of(self.registrations.get(sensor_id), method)
-
-    def calibrated(self, sensor_id: str) -> bool:
-        """A sensor is usable when at least one repeat succeeded for every method."""
-        return all(self.results_for(sensor_id, method) for method in METHODS)

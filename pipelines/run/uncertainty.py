@@ -1,4 +1,4 @@
-"""The uncertainty stage of a run (issue 8): budgets, diagnosis and verdicts per sensor.
+"""The uncertainty stage of a run: budgets, diagnosis and Monte Carlo per sensor.
 
 Per sensor × repeat × method: the 6 × 6 covariance of (O, t) with its budget in CPCS and, when
 registered, WCS (pipelines.uncertainty.budget, pipelines.registration.uncertainty); per sensor ×
@@ -8,18 +8,34 @@ the goodness-of-fit diagnosis (pipelines.uncertainty.diagnosis). Plain functions
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from typing import TYPE_CHECKING
 
 import numpy as np
+import polars as pl
 from numpy.typing import NDArray
 
 from pipelines.calibration import CalibrationResult, tangent_basis
 from pipelines.calibration.poses import pose_planes
+from pipelines.calibration.robust import geometry_subset
 from pipelines.iotools import Dataset
-from pipelines.registration import Registration
+from pipelines.registration import Registration, registration_of
+from pipelines.run.record import (
+    METHODS,
+    CalibrationJob,
+    Failure,
+    ResolvedSettings,
+    RunUncertainty,
+    SensorUncertainty,
+)
+from pipelines.run.stages import (
+    calibrate_job,
+    register_sensor,
+    robust_fit,
+    sensor_geometry,
+    sensor_repeats,
+)
 from pipelines.uncertainty.budget import (
     Budget,
     Consistency,
@@ -30,19 +46,13 @@ from pipelines.uncertainty.budget import (
     run_budget,
     wcs_budget,
 )
-from pipelines.uncertainty.diagnosis import (
-    RESOLUTION_UM,
-    FitDiagnosis,
-    diagnose_fit,
-    scatter_warning,
-)
+from pipelines.uncertainty.diagnosis import RESOLUTION_UM, diagnose_fit, scatter_warning
 from pipelines.uncertainty.plane_fit import PlaneFitUncertainty, plane_fit_uncertainty
 
 if TYPE_CHECKING:
     from pipelines.uncertainty.montecarlo import HoleModel, Refit
 
-#: Coverage factor of the expanded uncertainties U = k u in the report and the verdicts.
-COVERAGE_K = 2.0
+
 MANIFEST_SOURCE = "dataset.toml [uncertainty]"
 
 
@@ -50,26 +60,6 @@ def type_b_inputs(dataset: Dataset) -> TypeBInputs:
     """The Type B inputs the dataset declares ([uncertainty] of dataset.toml)."""
     declared = dict(dataset.manifest.uncertainty)
     return TypeBInputs(**declared, sources={key: MANIFEST_SOURCE for key in declared})
-
-
-@dataclass(frozen=True)
-class RunUncertainty:
-    """One calibration run's budgets and diagnosis."""
-
-    cpcs: Budget
-    wcs: Budget | None
-    diagnosis: FitDiagnosis
-
-
-@dataclass(frozen=True)
-class SensorUncertainty:
-    """A sensor's uncertainties: per (repeat, method), per method for the mean, and warnings."""
-
-    runs: dict[tuple[int, str], RunUncertainty]
-    mean_cpcs: dict[str, Budget]
-    mean_wcs: dict[str, Budget]
-    consistency: dict[str, Consistency | None]
-    warnings: list[str] = field(default_factory=list)
 
 
 def run_geometry(
@@ -117,14 +107,6 @@ def plane_points_uncertainty(dataset: Dataset, sensor_id: str) -> PlaneFitUncert
     if points is None or points.shape[0] < 3:
         return None
     return plane_fit_uncertainty(points, dataset.plane_for(sensor_id).normal, u_point_um * 1e-3)
-
-
-def registration_of(registration: Registration | None, method: str) -> Registration | None:
-    """The registration a method's WCS result is carried with: robust's leaves out a datum
-    hole flagged as a blunder (docs/robust.md), the paper's methods use every hole."""
-    if method == "robust" and registration is not None and registration.without_blunder:
-        return registration.without_blunder
-    return registration
 
 
 def sensor_uncertainty(
@@ -209,31 +191,6 @@ def _fit_warnings(runs: dict[tuple[int, str], RunUncertainty]) -> list[str]:
     return out
 
 
-def verdict(error_um: float, expanded_um: float, tolerance_um: float) -> str:
-    """ISO 14253-1 decision: pass when |e| + U ≤ T, fail when |e| − U > T, else undecided."""
-    if not (math.isfinite(error_um) and math.isfinite(expanded_um)):
-        return "undecided"
-    magnitude = abs(error_um)
-    if magnitude + expanded_um <= tolerance_um:
-        return "pass"
-    if magnitude - expanded_um > tolerance_um:
-        return "fail"
-    return "undecided"
-
-
-def prediction_u_um(
-    covariance: NDArray[np.float64],
-    normals: NDArray[np.float64],
-    delta_mm: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    """u of the predicted point-to-plane value n · (O + δ t) per reading, from Cov(O, t) [µm]."""
-    rows = np.hstack([normals, delta_mm[:, np.newaxis] * normals])  # ∂e/∂(O, t)
-    variance = np.einsum("ij,jk,ik->i", rows, covariance, rows)
-    return np.asarray(np.sqrt(np.clip(variance, 0.0, None)) * 1e3)
-
-
-# --- Monte Carlo validation (microdisp uncertainty) ----------------------------------------------
-
 MC_COLUMNS = (
     "sensor_id",
     "repeat",
@@ -252,7 +209,7 @@ MC_COLUMNS = (
 
 def monte_carlo_rows(
     dataset: Dataset,
-    settings: object,
+    settings: ResolvedSettings,
     trials: int,
     seed: int,
     advance: Callable[[], None] | None = None,
@@ -264,18 +221,8 @@ def monte_carlo_rows(
     Every method is refitted as it was fitted: robust with its characteristic, loss and the
     station's surface, and in WCS with its own registration (:func:`registration_of`).
     """
-    from pipelines.pipeline import (
-        METHODS,
-        CalibrationJob,
-        Failure,
-        ResolvedSettings,
-        calibrate_job,
-        register_sensor,
-        sensor_repeats,
-    )
     from pipelines.uncertainty.montecarlo import compare, simulate_trials
 
-    assert isinstance(settings, ResolvedSettings)
     inputs = type_b_inputs(dataset)
     rng = np.random.default_rng(seed)
     rows: list[dict[str, object]] = []
@@ -329,12 +276,10 @@ def monte_carlo_rows(
     return rows
 
 
-def _robust_refit(dataset: Dataset, sensor_id: str, repeat: int, settings: object) -> Refit:
+def _robust_refit(
+    dataset: Dataset, sensor_id: str, repeat: int, settings: ResolvedSettings
+) -> Refit:
     """Refit a trial's samples (the run's fitted samples, in order) as calibrate_job fits robust."""
-    from pipelines.calibration.robust import geometry_subset
-    from pipelines.pipeline import ResolvedSettings, robust_fit, sensor_geometry
-
-    assert isinstance(settings, ResolvedSettings)
     spec = dataset.sensors[sensor_id]
     delta = dataset.pose_runs[(sensor_id, repeat)]["delta_mm"].to_numpy()
     inside = (delta >= spec.range_min_mm) & (delta <= spec.range_max_mm)  # as run_geometry
@@ -345,8 +290,6 @@ def _robust_refit(dataset: Dataset, sensor_id: str, repeat: int, settings: objec
 def _hole_model(
     dataset: Dataset, sensor_id: str, registration: Registration, inputs: TypeBInputs
 ) -> HoleModel | None:
-    import polars as pl
-
     from pipelines.uncertainty.montecarlo import HoleModel
 
     if dataset.holes_cpcs is None or dataset.holes_wcs is None:

@@ -8,8 +8,8 @@ from pathlib import Path
 import polars as pl
 
 from pipelines.iotools import Dataset, read_dataset
-from pipelines.pipeline import Failure, register_sensor, resolve_settings
-from pipelines.run import validate_sensor
+from pipelines.run.record import Failure, resolve_settings
+from pipelines.run.stages import register_sensor, validate_sensor
 
 
 @dataclass(frozen=True)

@@ -13,189 +13,38 @@ import polars as pl
 from numpy.typing import NDArray
 
 from pipelines.iotools import Dataset
-from pipelines.pipeline import METHODS, RunRecord, station_surface
+from pipelines.run.pose_design import pose_design_rows, validation_sensitivity_rows
+from pipelines.run.record import METHODS, RunRecord
+from pipelines.run.stages import station_surface
 from pipelines.uncertainty.budget import Budget, direction_u_deg, origin_u_um
+from schemas.results import (
+    ACCURACY_ERRORS_SCHEMA,
+    ACCURACY_SCHEMA,
+    BINS_SCHEMA,
+    BUDGET_SCHEMA,
+    CALIBRATION_SCHEMA,
+    CHARACTERISTIC_SCHEMA,
+    CURVE_SCHEMA,
+    DIAGNOSIS_SCHEMA,
+    FORM_SCHEMA,
+    LINEARITY_SCHEMA,
+    MONITORING_SCHEMA,
+    OUTLIERS_SCHEMA,
+    POSE_DESIGN_SCHEMA,
+    REGISTRATION_SCHEMA,
+    REPEATABILITY_SCHEMA,
+    SAMPLES_SCHEMA,
+    SERIES_SCHEMA,
+    STAGES_SCHEMA,
+    UNCERTAINTY_SCHEMA,
+    VALIDATION_SENSITIVITY_SCHEMA,
+    PolarsType,
+)
 
 UM_PER_MM = 1e3
-PolarsType = pl.DataType | type[pl.DataType]
 
-CALIBRATION_SCHEMA = {
-    "sensor_id": pl.String,
-    "repeat": pl.Int64,
-    "method": pl.String,
-    "frame": pl.String,
-    "o_x_mm": pl.Float64,
-    "o_y_mm": pl.Float64,
-    "o_z_mm": pl.Float64,
-    "t_x": pl.Float64,
-    "t_y": pl.Float64,
-    "t_z": pl.Float64,
-    "residual_rms_um": pl.Float64,
-    "n_samples": pl.Int64,
-    "epsilon_um": pl.Float64,
-    "n_filtered": pl.Int64,
-    "iterations": pl.Int64,
-    "converged": pl.Boolean,
-    "u_o_x_um": pl.Float64,
-    "u_o_y_um": pl.Float64,
-    "u_o_z_um": pl.Float64,
-    "u_t_deg": pl.Float64,
-    "n_outliers": pl.Int64,
-}
-ACCURACY_SCHEMA = {
-    "sensor_id": pl.String,
-    "method": pl.String,
-    "n": pl.Int64,
-    "min_um": pl.Float64,
-    "q1_um": pl.Float64,
-    "median_um": pl.Float64,
-    "q3_um": pl.Float64,
-    "max_um": pl.Float64,
-    "rms_um": pl.Float64,
-    "source": pl.String,
-    "verdict": pl.String,
-}
-REPEATABILITY_SCHEMA = {
-    "sensor_id": pl.String,
-    "method": pl.String,
-    "frame": pl.String,
-    "n_repeats": pl.Int64,
-    "o_x_mm": pl.Float64,
-    "o_y_mm": pl.Float64,
-    "o_z_mm": pl.Float64,
-    "t_x": pl.Float64,
-    "t_y": pl.Float64,
-    "t_z": pl.Float64,
-    "sd_o_x_um": pl.Float64,
-    "sd_o_y_um": pl.Float64,
-    "sd_o_z_um": pl.Float64,
-    "sd_t_deg": pl.Float64,
-    "u_o_x_um": pl.Float64,
-    "u_o_y_um": pl.Float64,
-    "u_o_z_um": pl.Float64,
-    "u_t_deg": pl.Float64,
-}
-MONITORING_SCHEMA = {
-    "sensor_id": pl.String,
-    "positioner": pl.String,
-    "method": pl.String,
-    "stage": pl.String,
-    "d_min_um": pl.Float64,
-    "d_max_um": pl.Float64,
-    "dx_um": pl.Float64,
-    "dy_um": pl.Float64,
-    "dz_um": pl.Float64,
-    "frame": pl.String,
-    "n_samples": pl.Int64,
-    "u_displacement_um": pl.Float64,
-}
-SAMPLES_SCHEMA = {
-    "sensor_id": pl.String,
-    "repeat": pl.Int64,
-    "method": pl.String,
-    "delta_mm": pl.Float64,
-    "weight": pl.Float64,
-    "residual_um": pl.Float64,
-}
-BINS_SCHEMA = {
-    "sensor_id": pl.String,
-    "repeat": pl.Int64,
-    "bin": pl.Int64,
-    "lo_mm": pl.Float64,
-    "hi_mm": pl.Float64,
-    "count": pl.Int64,
-    "weight": pl.Float64,
-}
-REGISTRATION_SCHEMA = {
-    "sensor_id": pl.String,
-    "hole_id": pl.String,
-    "dx_um": pl.Float64,
-    "dy_um": pl.Float64,
-    "dz_um": pl.Float64,
-    "residual_um": pl.Float64,
-}
-ACCURACY_ERRORS_SCHEMA = {
-    "sensor_id": pl.String,
-    "method": pl.String,
-    "source": pl.String,
-    "error_um": pl.Float64,
-}
-SERIES_SCHEMA = {
-    "sensor_id": pl.String,
-    "positioner": pl.String,
-    "time_s": pl.Float64,
-    "offset_um": pl.Float64,
-    "dx_um": pl.Float64,
-    "dy_um": pl.Float64,
-    "dz_um": pl.Float64,
-}
-OUTLIERS_SCHEMA = {
-    "sensor_id": pl.String,
-    "repeat": pl.Int64,
-    "method": pl.String,
-    "sample": pl.Int64,
-    "delta_mm": pl.Float64,
-    "residual_um": pl.Float64,
-}
-CHARACTERISTIC_SCHEMA = {
-    "sensor_id": pl.String,
-    "repeat": pl.Int64,
-    "method": pl.String,
-    "centre_mm": pl.Float64,
-    "k": pl.Int64,
-    "c_k": pl.Float64,
-    "u_c_k": pl.Float64,
-}
-CURVE_SCHEMA = {
-    "sensor_id": pl.String,
-    "repeat": pl.Int64,
-    "method": pl.String,
-    "delta_mm": pl.Float64,
-    "error_um": pl.Float64,
-    "u_error_um": pl.Float64,
-}
-FORM_SCHEMA = {
-    "sensor_id": pl.String,
-    "u_mm": pl.Float64,
-    "v_mm": pl.Float64,
-    "height_um": pl.Float64,
-}
-LINEARITY_SCHEMA = {"sensor_id": pl.String, "delta_mm": pl.Float64, "error_um": pl.Float64}
 CURVE_POINTS = 41
 FORM_GRID = 21
-STAGES_SCHEMA = {"stage": pl.String, "start_s": pl.Float64, "end_s": pl.Float64}
-UNCERTAINTY_SCHEMA = {
-    "sensor_id": pl.String,
-    "repeat": pl.Int64,
-    "method": pl.String,
-    "sd_o_x_um": pl.Float64,
-    "sd_o_y_um": pl.Float64,
-    "sd_o_z_um": pl.Float64,
-    "sd_t_deg": pl.Float64,
-}
-BUDGET_SCHEMA = {
-    "sensor_id": pl.String,
-    "repeat": pl.Int64,
-    "method": pl.String,
-    "frame": pl.String,
-    "source": pl.String,
-    "u_o_x_um": pl.Float64,
-    "u_o_y_um": pl.Float64,
-    "u_o_z_um": pl.Float64,
-    "u_t_deg": pl.Float64,
-    "in_type_a": pl.Boolean,
-}
-DIAGNOSIS_SCHEMA = {
-    "sensor_id": pl.String,
-    "repeat": pl.Int64,
-    "method": pl.String,
-    "rms_um": pl.Float64,
-    "robust_sigma_um": pl.Float64,
-    "scatter_ratio": pl.Float64,
-    "n_outliers": pl.Int64,
-    "reading_p": pl.Float64,
-    "tilt_p": pl.Float64,
-}
 NAN = float("nan")
 
 
@@ -573,36 +422,8 @@ def plane_form_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
     return frame_of(rows, FORM_SCHEMA)
 
 
-POSE_DESIGN_SCHEMA = {
-    "sensor_id": pl.String,
-    "design": pl.String,
-    "n_samples": pl.Int64,
-    "sigma_um": pl.Float64,
-    "max_tilt_deg": pl.Float64,
-    "reading_min_mm": pl.Float64,
-    "reading_max_mm": pl.Float64,
-    "sd_o_x_um": pl.Float64,
-    "sd_o_y_um": pl.Float64,
-    "sd_o_z_um": pl.Float64,
-    "sd_o_across_um": pl.Float64,
-    "sd_t_deg": pl.Float64,
-}
-VALIDATION_SENSITIVITY_SCHEMA = {
-    "sensor_id": pl.String,
-    "n_poses": pl.Int64,
-    "n_readings": pl.Int64,
-    "max_tilt_deg": pl.Float64,
-    "mde_o_x_um": pl.Float64,
-    "mde_o_y_um": pl.Float64,
-    "mde_o_z_um": pl.Float64,
-    "mde_t_deg": pl.Float64,
-}
-
-
 def design_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame]:
-    """details/pose_design.csv and details/validation_sensitivity.csv (pipelines.pose_design)."""
-    from pipelines.pose_design import pose_design_rows, validation_sensitivity_rows
-
+    """details/pose_design.csv and details/validation_sensitivity.csv (run.pose_design)."""
     return {
         "details/pose_design.csv": frame_of(pose_design_rows(record, dataset), POSE_DESIGN_SCHEMA),
         "details/validation_sensitivity.csv": frame_of(
