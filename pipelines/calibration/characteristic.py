@@ -1,6 +1,6 @@
 """The sensor characteristic: the true distance as a polynomial correction of the reading.
 
-    δ_true = δ + Σ_{k=1..p} c_k (δ − δ_c)^k                      (robust method, issue 10)
+    δ_true = δ + Σ_{k=1..p} c_k (δ − δ_c)^k                      (robust method, docs/robust.md)
 
 δ_c is the centre of the sensor's measurable window. There is no c_0: a constant error of the
 reading is a shift of O along t (P = O + δ_true t, Eq. 4) and cannot be told apart from it, so

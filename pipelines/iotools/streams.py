@@ -1,4 +1,4 @@
-"""Monitoring streams read batch by batch in bounded memory (issue 11, docs/dataset.md).
+"""Monitoring streams read batch by batch in bounded memory (docs/streams.md, docs/dataset.md).
 
 A stream is ``monitoring/distances.parquet|csv``, or split over ``monitoring/distances/*.parquet``
 (else ``*.csv``; one per hour or per sensor, read in name order), or ``monitoring/*.tdms`` (NI DAQ,

@@ -30,7 +30,7 @@ exceeds
   without any repeatability the floors alone apply.
 
 A second, independent test compares each shift with the combined standard uncertainty of the
-two results (issue 8, the GUM's normalised difference, ISO 13528 §9.7 E_n with k):
+two results (docs/uncertainty.md; the GUM's normalised difference, ISO 13528 §9.7 E_n with k):
 
     flagged_u  when  |ΔO_i| > k · sqrt(u_tonight,i² + u_ref,i²)   for an axis i of x, y, z
                or    angle(t_tonight, t_ref) > k · sqrt(u_t,tonight² + u_t,ref²)

@@ -1,6 +1,7 @@
-"""Planned calibration poses (issue 9): Fisher information of the 5-DOF point-to-plane model,
-D-optimal designs by exchange within every limit, rotations about the nominal beam spot, a spread
-share for linearity, short hexapod moves, and validation poses that see lateral errors.
+"""Planned calibration poses (docs/planning.md): Fisher information of the 5-DOF
+point-to-plane model, D-optimal designs by exchange within every limit, rotations about the nominal
+beam spot, a spread share for linearity, short hexapod moves, and validation poses that see lateral
+errors.
 
 Pure numpy: no files, no polars, no prefect (pipelines.iotools.plans reads requests and writes
 plans; the CLI command is pipelines.cli.plan).

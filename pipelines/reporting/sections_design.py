@@ -1,6 +1,7 @@
-"""The "Pose design" section (issue 9): what the dataset's poses could deliver (Cramér–Rao bound)
-beside what the repeats delivered and what the paper's grid would give at the same number of
-samples, and the smallest O and t errors each validation set could detect.
+"""The "Pose design" section (planned calibration poses, docs/planning.md): what the dataset's
+poses could deliver (Cramér–Rao bound) beside what the repeats delivered and what the paper's grid
+would give at the same number of samples, and the smallest O and t errors each validation set could
+detect.
 
 Reads details/pose_design.csv and details/validation_sensitivity.csv (pipelines.pose_design) and
 repeatability.csv.

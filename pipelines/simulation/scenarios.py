@@ -232,7 +232,7 @@ SCENARIOS: dict[str, Scenario] = {
         _DEMO,
         name="planning",
         description=(
-            "Pose planning set-up (issue 9): reading and hexapod noise, plane form error "
+            "Pose planning set-up (docs/planning.md): reading and hexapod noise, plane form error "
             "(2.5 µm PV flatness and a 2 µm polynomial form per station), no non-linearity, no "
             "saturation; the paper's grid with 5 samples per pose (2,625 samples), one run, no "
             "monitoring. simulate --plan replaces the grid by a plan's poses."

@@ -69,7 +69,7 @@ ISO_EPOCH = np.datetime64("2021-06-01T08:00:00.000", "ms")
 
 @dataclass(frozen=True)
 class PlannedPoses:
-    """A plan for the twin to execute (`microdisp simulate --plan`, issue 9).
+    """A plan for the twin to execute (`microdisp simulate --plan`, docs/planning.md).
 
     Attributes
     ----------
