@@ -141,3 +141,22 @@ def test_no_issue_numbers_outside_the_modules_being_moved() -> None:
 def test_no_issue_numbers_in_code_or_documents() -> None:
     offenders = _issue_references()
     assert not offenders, "say what the thing is, not its issue number:\n" + "\n".join(offenders)
+
+
+#: Loose modules moving into pipelines/run/ (README's layout names their new home instead).
+MOVED_MODULES = {"run", "pipeline", "pipeline_uncertainty", "tables", "pose_design", "validate"}
+
+
+def test_readme_layout_names_every_package() -> None:
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    layout = readme.split("## Layout", 1)[1].split("\n## ", 1)[0]
+    listed = set(re.findall(r"^(pipelines/[\w./]+|schemas/)", layout, re.MULTILINE))
+    pipelines = ROOT / "pipelines"
+    present = {f"pipelines/{p.name}/" for p in pipelines.iterdir() if (p / "__init__.py").is_file()}
+    present |= {
+        f"pipelines/{p.name}"
+        for p in pipelines.glob("*.py")
+        if p.stem not in {"__init__", *MOVED_MODULES}
+    }
+    missing = sorted(present - listed)
+    assert not missing, "README.md's ## Layout has no line for:\n" + "\n".join(missing)
