@@ -88,28 +88,6 @@ def test_user_documents_ship_in_the_source_distribution(name: str) -> None:
 
 #: An in-house issue number ("issue 9", "Issues 8"): a reader has no tracker to resolve it.
 ISSUE = re.compile(r"\b[Ii]ssues? #?\d+")
-#: Modules being moved into pipelines/run/ (or edited beside the move) whose issue numbers their
-#: editors remove; while one remains the last test may fail without failing the suite. Once none
-#: is left: drop MOVING and the xfail mark.
-MOVING_PACKAGES = ("pipelines/run/",)
-MOVING = {
-    "pipelines/uncertainty/linear.py",
-    "pipelines/geometry/covariance.py",
-    "pipelines/run.py",
-    "pipelines/pipeline.py",
-    "pipelines/pipeline_uncertainty.py",
-    "pipelines/tables.py",
-    "pipelines/pose_design.py",
-    "pipelines/validate.py",
-    "pipelines/calibration/robust.py",
-    "pipelines/iotools/plans.py",
-    "pipelines/iotools/dataset.py",
-    "pipelines/nightly/runner.py",
-    "pipelines/uncertainty/budget.py",
-    "pipelines/reporting/sections_monitoring.py",
-}
-
-
 def _issue_references() -> list[str]:
     sources = [*_product_files(), *DOCS.glob("*.md"), ROOT / "README.md"]
     return [
@@ -126,18 +104,6 @@ def test_issue_pattern() -> None:
     assert not ISSUE.search("no issue here, 9 sensors") and not ISSUE.search("tissue 3")
 
 
-def _moving(reference: str) -> bool:
-    path = reference.split(":", 1)[0]
-    return path in MOVING or path.startswith(MOVING_PACKAGES)
-
-
-def test_no_issue_numbers_outside_the_modules_being_moved() -> None:
-    """Outside the modules being moved none is left (this part is strict already)."""
-    offenders = [r for r in _issue_references() if not _moving(r)]
-    assert not offenders, "say what the thing is, not its issue number:\n" + "\n".join(offenders)
-
-
-@pytest.mark.xfail(strict=False, reason="remaining references in modules being moved")
 def test_no_issue_numbers_in_code_or_documents() -> None:
     offenders = _issue_references()
     assert not offenders, "say what the thing is, not its issue number:\n" + "\n".join(offenders)

@@ -1,6 +1,6 @@
 """Method ``robust``: O, t, the sensor characteristic and a robust loss, on the measured surface.
 
-Model (Eq. 4 and Eq. 15 with the plane's form and the characteristic, issue 10)
+Model (Eq. 4 and Eq. 15 with the plane's form and the characteristic, docs/robust.md)
 
     δ*_i = δ_i + Σ_{k=1..p} c_k (δ_i − δ_c)^k                      (characteristic.py)
     P_i  = O + δ*_i t                                                (Eq. 4)

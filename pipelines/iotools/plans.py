@@ -1,4 +1,4 @@
-"""Plan requests and plan folders (issue 9): the only code that reads or writes them.
+"""Plan requests and plan folders (docs/planning.md): the only code that reads or writes them.
 
 A request folder is a dataset folder without the logs: dataset.toml (with [hexapod] travel_mm,
 tilt_deg and a [plan] table, docs/dataset.md), sensors.csv with the nominal o_*/t_* columns, and

@@ -20,6 +20,7 @@ import polars as pl
 from pipelines.errors import InputError
 from pipelines.iotools.atomic import held_folder, publish_folder, write_atomic
 from pipelines.iotools.ids import DATASET_ID_RULE, dataset_id_problem
+from schemas.results import RESULTS, PolarsType
 
 if TYPE_CHECKING:
     from pipelines.iotools.dataset import Dataset
@@ -314,65 +315,97 @@ def _cast_extra(series: pl.Series) -> pl.Series:
         return series.cast(pl.String)
 
 
-def _cast_columns(frame: pl.DataFrame) -> pl.DataFrame:
+def _cast_column(series: pl.Series, dtype: PolarsType) -> pl.Series:
+    """One column cast strictly to its schema dtype (CSV text in: booleans read as words)."""
+    if dtype == pl.String:
+        return series.cast(pl.String)
+    if dtype == pl.Boolean:
+        if series.dtype == pl.Boolean:
+            return series
+        text = series.cast(pl.String).str.to_lowercase()
+        return text.is_in(["true", "1", "yes"]).alias(series.name)
+    if dtype == pl.Int64:
+        return series.cast(pl.Float64).cast(pl.Int64)
+    return series.cast(dtype)
+
+
+def _guessed_dtype(name: str) -> PolarsType | None:
+    """The dtype of a column of a table without a results schema (quarantine/), by its name."""
+    if name in TEXT_COLUMNS:
+        return pl.String
+    if name in BOOL_COLUMNS:
+        return pl.Boolean
+    if name in INT_COLUMNS:
+        return pl.Int64
+    if _is_numeric_name(name):
+        return pl.Float64
+    return None
+
+
+def _cast_columns(
+    frame: pl.DataFrame, schema: Mapping[str, PolarsType] | None = None
+) -> pl.DataFrame:
     """Give text, integer, boolean and float columns their dtypes (CSV text in, typed out).
 
-    Known columns are cast strictly (text in a length column is an error); extra columns are
-    kept, as numbers when every value parses and as text otherwise.
+    With the file's results schema (schemas.results) every column it names takes its dtype;
+    without one (quarantine files) the dtype follows the column's name. Known columns are cast
+    strictly (text in a length column is an error); extra columns are kept, as numbers when every
+    value parses and as text otherwise.
     """
     columns: list[pl.Series] = []
     for name in frame.columns:
+        dtype = schema.get(name) if schema is not None else _guessed_dtype(name)
         series = frame[name]
-        if name in TEXT_COLUMNS:
-            columns.append(series.cast(pl.String))
-        elif name in BOOL_COLUMNS:
-            if series.dtype == pl.Boolean:
-                columns.append(series)
-            else:
-                text = series.cast(pl.String).str.to_lowercase()
-                columns.append(text.is_in(["true", "1", "yes"]).alias(name))
-        elif name in INT_COLUMNS:
-            columns.append(series.cast(pl.Float64).cast(pl.Int64))
-        elif _is_numeric_name(name):
-            columns.append(series.cast(pl.Float64))
-        else:
-            columns.append(_cast_extra(series))
+        columns.append(_cast_extra(series) if dtype is None else _cast_column(series, dtype))
     return pl.DataFrame(columns)
 
 
-def _read_table(path: Path, file: str) -> pl.DataFrame:
+def _read_table(
+    path: Path, file: str, schema: Mapping[str, PolarsType] | None = None
+) -> pl.DataFrame:
     try:
         if path.suffix == ".parquet":
             frame = pl.read_parquet(path)
         else:
             frame = restore_formulas(pl.read_csv(path, infer_schema=False))
-        return _cast_columns(frame)
+        return _cast_columns(frame, schema)
     except (pl.exceptions.PolarsError, OSError) as error:
         raise InputError(f"cannot read results table: {error}", file=file) from error
 
 
-def read_table(path: str | Path) -> pl.DataFrame:
+def read_table(path: str | Path, schema: str | None = None) -> pl.DataFrame:
     """Read one CSV or Parquet results table with typed columns.
 
     Parameters
     ----------
     path : str or Path
         A ``.csv`` or ``.parquet`` file.
+    schema : str, optional
+        The file's name in the results folder (``calibration.csv``, ``details/history.csv``:
+        a key of :data:`schemas.results.RESULTS`), whose schema gives the dtypes; by default
+        the file's own name when it is a results file at the top of a results folder.
 
     Returns
     -------
     polars.DataFrame
-        :data:`TEXT_COLUMNS` as strings (an id ``001`` stays text), :data:`INT_COLUMNS` as
-        Int64, :data:`BOOL_COLUMNS` as Boolean, names in :data:`NUMERIC_COLUMNS` or ending in
-        :data:`NUMERIC_SUFFIXES` as Float64; other columns kept, Float64 when every value parses,
-        else text.
+        The schema's columns with its dtypes (an id ``001`` stays text); without a schema
+        :data:`TEXT_COLUMNS` as strings, :data:`INT_COLUMNS` as Int64, :data:`BOOL_COLUMNS` as
+        Boolean, names in :data:`NUMERIC_COLUMNS` or ending in :data:`NUMERIC_SUFFIXES` as
+        Float64; other columns kept, Float64 when every value parses, else text.
 
     Raises
     ------
     InputError
         When the file cannot be parsed or a known numeric column holds text.
     """
-    return _read_table(Path(path), str(path))
+    name = schema if schema is not None else Path(path).name
+    return _read_table(Path(path), str(path), _results_schema(name))
+
+
+def _results_schema(relative: str) -> Mapping[str, PolarsType] | None:
+    """The schema of a results file (or of its CSV/Parquet twin), None for other files."""
+    twin = str(Path(relative).with_suffix(".parquet" if relative.endswith(".csv") else ".csv"))
+    return RESULTS.get(relative, RESULTS.get(twin))
 
 
 def _read_run_json(path: Path, file: str, *, required: bool) -> dict[str, Any]:
@@ -421,7 +454,9 @@ def _read_result_table(root: Path, relative: str) -> pl.DataFrame | None:
     twin = path.with_suffix(".parquet" if path.suffix == ".csv" else ".csv")
     for candidate in (path, twin):
         if candidate.is_file():
-            return _read_table(candidate, candidate.relative_to(root).as_posix())
+            return _read_table(
+                candidate, candidate.relative_to(root).as_posix(), _results_schema(relative)
+            )
     return None
 
 

@@ -27,8 +27,10 @@ _PARAMS = ("o_x_mm", "o_y_mm", "o_z_mm", "t_x", "t_y", "t_z")
 _U = ("u_o_x_um", "u_o_y_um", "u_o_z_um", "u_t_deg")
 
 
-def _read_if_present(path: Path) -> pl.DataFrame | None:
-    return read_table(path) if path.is_file() else None
+def _read_if_present(results_dir: Path, relative: str) -> pl.DataFrame | None:
+    """A results file of a results folder with its schema's dtypes, None when absent."""
+    path = results_dir / relative
+    return read_table(path, relative) if path.is_file() else None
 
 
 def _float(value: Any) -> float | None:
@@ -57,7 +59,7 @@ def _mean_u(
         )
         for row in rms.iter_rows(named=True):
             found[(str(row["sensor_id"]), str(row["method"]), str(row["frame"]))] = row
-    budget = _read_if_present(results_dir / "details" / "uncertainty_budget.csv")
+    budget = _read_if_present(results_dir, "details/uncertainty_budget.csv")
     if budget is not None and budget.height and set(_U) <= set(budget.columns):
         mean_rows = budget.filter((pl.col("repeat") == -1) & (pl.col("source") == "combined"))
         for row in mean_rows.iter_rows(named=True):
@@ -89,14 +91,14 @@ def read_sensor_records(results_dir: Path) -> list[SensorRecord]:
         str(k): v for k, v in (run.get("sensors") or {}).items() if isinstance(v, Mapping)
     }
     records: list[SensorRecord] = []
-    calibration = _read_if_present(results_dir / "calibration.csv")
+    calibration = _read_if_present(results_dir, "calibration.csv")
     repeat_sd: dict[tuple[str, str], dict[str, Any]] = {}
-    repeatability = _read_if_present(results_dir / "repeatability.csv")
+    repeatability = _read_if_present(results_dir, "repeatability.csv")
     if repeatability is not None:
         for row in repeatability.iter_rows(named=True):
             repeat_sd[(str(row["sensor_id"]), str(row["method"]))] = row
     accuracy_by: dict[tuple[str, str], dict[str, Any]] = {}
-    accuracy = _read_if_present(results_dir / "accuracy.csv")
+    accuracy = _read_if_present(results_dir, "accuracy.csv")
     if accuracy is not None:
         for row in accuracy.iter_rows(named=True):
             accuracy_by[(str(row["sensor_id"]), str(row["method"]))] = row

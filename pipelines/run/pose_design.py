@@ -1,4 +1,4 @@
-"""What a dataset's pose design could deliver, for the report's "Pose design" section (issue 9).
+"""What a dataset's pose design could deliver, for the report's "Pose design" section.
 
 Per calibrated sensor, from its first calibration run and its weighted O/t:
 

@@ -27,7 +27,7 @@ log = logging.getLogger("microdisp")
 
 
 METHODS: tuple[Method, ...] = ("weighted", "unweighted", "robust")
-"""Every run fits all three side by side: the paper's two methods and robust (issue 10)."""
+"""Every run fits all three side by side: the paper's two methods and robust (docs/robust.md)."""
 
 
 @dataclass(frozen=True)
