@@ -88,6 +88,8 @@ def test_user_documents_ship_in_the_source_distribution(name: str) -> None:
 
 #: An in-house issue number ("issue 9", "Issues 8"): a reader has no tracker to resolve it.
 ISSUE = re.compile(r"\b[Ii]ssues? #?\d+")
+
+
 def _issue_references() -> list[str]:
     sources = [*_product_files(), *DOCS.glob("*.md"), ROOT / "README.md"]
     return [
