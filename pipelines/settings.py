@@ -11,7 +11,7 @@ DEFAULT_SETTLED_FRACTION = (
 DEFAULT_TOLERANCE_UM = 76.0  # tooling-inspection requirement quoted by the paper
 DEFAULT_HOLDOUT_FOLDS = 5
 DEFAULT_TRACKER_MPE_UM = (15.0, 6.0)  # laser tracker MPE ±(15 µm + 6 µm/m)
-DEFAULT_CHARACTERISTIC_MAX_ORDER = 3  # robust method: cubic at most (issue 10)
+DEFAULT_CHARACTERISTIC_MAX_ORDER = 3  # robust method: cubic at most
 DEFAULT_WORKING_RANGE_M = 7.0  # the paper's production-site range: 15 + 6 · 7 = 57 µm
 #: Largest K of Eq. 18: far above any useful histogram (the paper uses 20), far below the memory
 #: a histogram per fit would take (10⁹ bins asked numpy for 7 GiB).

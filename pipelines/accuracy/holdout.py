@@ -15,6 +15,7 @@ from pipelines.calibration.robust import (
     geometry_subset,
     robust_residuals_mm,
 )
+from pipelines.settings import DEFAULT_BINS, DEFAULT_HOLDOUT_FOLDS
 
 
 def holdout_errors_um(
@@ -23,7 +24,7 @@ def holdout_errors_um(
     delta_mm: ArrayLike,
     *,
     method: Method,
-    folds: int = 5,
+    folds: int = DEFAULT_HOLDOUT_FOLDS,
     seed: int = 0,
     calibration_start: tuple[ArrayLike, ArrayLike] | None = None,
     **calibrate_kwargs: Any,
@@ -130,10 +131,10 @@ def robust_holdout_errors_um(
     delta_mm: NDArray[np.float64],
     geometry: Geometry | None,
     *,
-    folds: int = 5,
+    folds: int = DEFAULT_HOLDOUT_FOLDS,
     seed: int = 0,
     range_mm: tuple[float, float] = (-math.inf, math.inf),
-    bins: int = 20,
+    bins: int = DEFAULT_BINS,
     settings: RobustSettings | None = None,
 ) -> NDArray[np.float64]:
     """:func:`holdout_errors_um` for method robust: the same folds; each held-out sample's error

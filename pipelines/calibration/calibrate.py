@@ -18,6 +18,7 @@ from pipelines.calibration.solver import SolverOutcome, SolverSettings, dead_ban
 from pipelines.calibration.start import is_global_minimum, linear_start
 from pipelines.calibration.weights import histogram_weights
 from pipelines.errors import CalibrationError, ObservabilityError
+from pipelines.settings import DEFAULT_BINS
 from pipelines.uncertainty.linear import sandwich_from_moments, scaled_inverse
 
 MIN_SAMPLES = 6
@@ -33,7 +34,7 @@ def calibrate(
     *,
     method: Method = "weighted",
     range_mm: tuple[float, float] = (-math.inf, math.inf),
-    bins: int = 20,
+    bins: int = DEFAULT_BINS,
     epsilon_mm: float | None = None,
     seed: tuple[ArrayLike, ArrayLike] | None = None,
     settings: SolverSettings | None = None,

@@ -5,6 +5,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from pipelines.settings import DEFAULT_BINS
+
 
 @dataclass(frozen=True)
 class HistogramWeights:
@@ -25,7 +27,7 @@ class HistogramWeights:
     counts: NDArray[np.int64]
 
 
-def histogram_weights(delta_mm: ArrayLike, bins: int = 20) -> HistogramWeights:
+def histogram_weights(delta_mm: ArrayLike, bins: int = DEFAULT_BINS) -> HistogramWeights:
     """Eq. 18: K equal-width bins over [min δ, max δ], λ_i = c_k / max(c).
 
     Parameters

@@ -18,11 +18,8 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from pipelines.nightly.settings import CLI_MAX_DATASETS as CLI_MAX_DATASETS
 from pipelines.nightly.settings import NightlySettings
-
-#: ``--max-datasets`` default (``pipelines.nightly.runner.CLI_MAX_DATASETS``, not imported: the
-#: runner loads more than ``--help`` needs; tests/nightly/test_nightly_concurrent.py checks them).
-CLI_MAX_DATASETS = 2
 
 __all__ = ["cmd_nightly", "cmd_schedule", "register"]
 

@@ -22,6 +22,7 @@ from pipelines.cli.common import (
     progress_display,
     renderer,
 )
+from pipelines.settings import DEFAULT_TOLERANCE_UM
 
 
 def register(sub: Any) -> None:
@@ -56,8 +57,8 @@ def register(sub: Any) -> None:
     run.add_argument(
         "--tolerance-um",
         type=positive_um_arg,
-        default=76.0,
-        help="accuracy requirement in µm, > 0 (default 76)",
+        default=DEFAULT_TOLERANCE_UM,
+        help=f"accuracy requirement in µm, > 0 (default {DEFAULT_TOLERANCE_UM:g})",
     )
     run.add_argument("--no-report", action="store_true", help="write the tables and run.json only")
     run.add_argument(

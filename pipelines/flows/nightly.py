@@ -23,14 +23,8 @@ from prefect.artifacts import create_markdown_artifact
 from prefect.states import Completed, Failed
 from prefect.types.entrypoint import EntrypointType
 
-from pipelines.nightly.runner import (
-    CLI_MAX_DATASETS,
-    Outcome,
-    ProcessFn,
-    load_process,
-    run_nightly,
-)
-from pipelines.nightly.settings import NightlySettings
+from pipelines.nightly.runner import Outcome, ProcessFn, load_process, run_nightly
+from pipelines.nightly.settings import CLI_MAX_DATASETS, NightlySettings
 from pipelines.nightly.verdict import verdict_markdown
 
 ARTIFACT_KEY = "microdisp-nightly"
@@ -104,9 +98,9 @@ def nightly_flow(
     out: str,
     force: bool = False,
     retry_failed: bool = False,
-    readiness: str = "settle",
-    settle_seconds: float = 30.0,
-    median_window: int = 5,
+    readiness: str = NightlySettings.readiness,
+    settle_seconds: float = NightlySettings.settle_seconds,
+    median_window: int = NightlySettings.median_window,
     drift_k: float = NightlySettings.drift_k,
     floor_o_um: float = NightlySettings.floor_o_um,
     floor_t_deg: float = NightlySettings.floor_t_deg,

@@ -37,7 +37,7 @@ from pipelines.iotools.planes import (
     planes_from_points,
 )
 from pipelines.iotools.streams import Kind, MonitoringStream, StreamFile
-from pipelines.iotools.tables import LINE, QuarantinedRows, Table, TimeKind, read_table, split_rows
+from pipelines.iotools.tables import LINE, QuarantinedRows, Table, TimeKind, parse_table, split_rows
 from pipelines.monitoring import Stage
 from pipelines.settings import RunSettings
 
@@ -282,7 +282,7 @@ class _Reader:
     def table(self, stem: str) -> Table | None:
         if not self.has(stem):
             return None
-        return read_table(self.read(stem), self.relpath(stem), schemas.TABLES[stem])
+        return parse_table(self.read(stem), self.relpath(stem), schemas.TABLES[stem])
 
 
 def _stream_files(reader: _Reader) -> list[StreamFile]:
@@ -499,7 +499,7 @@ def read_dataset(path: str | Path, monitoring: RunSettings | None = None) -> Dat
     named.append(poses_table)
     rel = poses_table.relpath
     poses = collect(poses_table)
-    # The table's own rules have run; read_table dropped duplicates among rows valid so far.
+    # The table's own rules have run; parse_table dropped duplicates among rows valid so far.
     poses = _check_sensor_ids(poses, rel, sensors, listed, quarantine)
     poses = _check_range(poses, rel, sensors, quarantine)
 

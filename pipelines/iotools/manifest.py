@@ -8,12 +8,11 @@ from typing import Any
 
 from pipelines.errors import InputError
 from pipelines.iotools.ids import check_dataset_id
-from pipelines.settings import bins_problem, epsilon_problem
+from pipelines.settings import DEFAULT_BINS, bins_problem, epsilon_problem
 from schemas import ID_PATTERN, ID_PATTERN_TEXT
 from schemas._spec import MAX_TEXT_LENGTH
 
 FILE = "dataset.toml"
-DEFAULT_BINS = 20
 DEFAULT_PIVOT_MM = (0.0, 0.0, 0.0)
 #: Free text (description, baseline_stage) is bounded by MAX_TEXT_LENGTH (10 000 characters,
 #: a page): a 10 MB description kept the PDF renderer busy for more than 10 minutes.
@@ -85,7 +84,8 @@ class Manifest:
     pivot_mm : tuple[float, float, float]
         Hexapod rotation centre c in CPCS [mm] (method.md §2); default (0, 0, 0).
     bins : int
-        K of Eq. 18 (1 ≤ K ≤ :data:`pipelines.settings.MAX_BINS`); default 20.
+        K of Eq. 18 (1 ≤ K ≤ :data:`pipelines.settings.MAX_BINS`); default
+        :data:`pipelines.settings.DEFAULT_BINS` (20).
     epsilon_mm : float or None
         ε of Eq. 19 [mm] (≥ 0); None = the RMS of the unweighted residuals (method.md §4).
     baseline_stage : str or None

@@ -52,6 +52,7 @@ from pipelines.monitoring.streaming import (
     grouped,
     stage_of,
 )
+from pipelines.settings import DEFAULT_SETTLED_FRACTION
 
 STEM = "monitoring/distances"
 SPEC = schemas.TABLES[STEM]
@@ -156,7 +157,7 @@ def _encode(series: pl.Series) -> tuple[list[str], NDArray[np.int64]]:
 
 
 def _batch_from_frame(raw: pl.DataFrame, relpath: str) -> tuple[_Batch, TimeKind | None]:
-    """File columns (any types) → a batch, with read_table's casting and its messages."""
+    """File columns (any types) → a batch, with parse_table's casting and its messages."""
     missing = [c for c in SPEC.required_file_columns if c not in raw.columns]
     if missing:
         file_columns = [c for c in raw.columns if c != LINE]
@@ -191,7 +192,7 @@ def _batch_from_frame(raw: pl.DataFrame, relpath: str) -> tuple[_Batch, TimeKind
 class _Checker:
     """Row checks of the stream, batch by batch, with the state carried between batches.
 
-    In rule order (as read_table and read_dataset): the table's row rules (missing, NaN, inf, id
+    In rule order (as parse_table and read_dataset): the table's row rules (missing, NaN, inf, id
     pattern; only rows a cheap test flags are blamed rule by rule), a duplicate (sensor_id, time)
     (against the previous valid sample of the sensor: keep the first), unknown or quarantined
     sensor_id, δ outside the sensor's range.
@@ -605,7 +606,7 @@ class MonitoringStream:
         stage_time_kind: TimeKind | None,
         *,
         baseline_stage: str | None = None,
-        settled_fraction: float = 0.25,
+        settled_fraction: float = DEFAULT_SETTLED_FRACTION,
     ) -> None:
         self.files = tuple(files)
         self.sensors = list(ranges)

@@ -463,7 +463,7 @@ def drop_duplicates(
 # --------------------------------------------------------------------------- one table
 
 
-def read_table(data: bytes, relpath: str, spec: TableSpec) -> Table:
+def parse_table(data: bytes, relpath: str, spec: TableSpec) -> Table:
     """Parse, check and cast one table; split off rows that break its row rules and keys.
 
     Parameters

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pipelines.geometry.rigid import readonly_array
+from pipelines.settings import DEFAULT_SETTLED_FRACTION
 
 UM_PER_MM = 1000.0
 
@@ -189,7 +190,7 @@ def summarise_monitoring(
     direction: ArrayLike,
     *,
     baseline_stage: str | None = None,
-    settled_fraction: float = 0.25,
+    settled_fraction: float = DEFAULT_SETTLED_FRACTION,
 ) -> MonitoringResult:
     """Per-stage d (Dur.) and D (Aft.) of one sensor's reading stream (method.md §6, Table 4).
 
@@ -294,7 +295,7 @@ def summarise_statistics(
     settled_middle_mm: ArrayLike,
     baseline_middle_mm: ArrayLike,
     baseline_stage: str | None = None,
-    settled_fraction: float = 0.25,
+    settled_fraction: float = DEFAULT_SETTLED_FRACTION,
 ) -> MonitoringResult:
     """:func:`summarise_monitoring` from per-stage statistics of a stream read in passes.
 

@@ -28,14 +28,12 @@ from pipelines.nightly import inbox, plan
 # pipelines.iotools, .results and .drift (polars, numpy) are imported inside the functions that
 # process a dataset: a nightly pass with nothing to do imports neither (tests/test_cli_imports.py).
 from pipelines.nightly.registry import DatasetStatus, Registry, SensorRecord
+from pipelines.nightly.settings import CLI_MAX_DATASETS as CLI_MAX_DATASETS
+from pipelines.nightly.settings import DEFAULT_MAX_DATASETS as DEFAULT_MAX_DATASETS
 from pipelines.nightly.settings import NightlySettings
 
 LOCK_NAME = "nightly.lock"
 SUPERSEDED_DIR = ".superseded"
-#: Datasets :func:`run_nightly` processes at once unless told (``microdisp nightly`` defaults to
-#: :data:`CLI_MAX_DATASETS`); 1 is the sequential run.
-DEFAULT_MAX_DATASETS = 1
-CLI_MAX_DATASETS = 2
 #: How often a waiting worker or the main thread looks whether the run was stopped [s].
 _POLL_S = 0.2
 

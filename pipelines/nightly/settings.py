@@ -14,6 +14,12 @@ Readiness = Literal["settle", "marker"]
 READY_MARKER = "READY"
 """Name of the marker file the acquisition side writes last when ``readiness="marker"``."""
 
+#: Datasets :func:`pipelines.nightly.runner.run_nightly` processes at once unless told
+#: (``microdisp nightly`` and the nightly flow default to :data:`CLI_MAX_DATASETS`); 1 is the
+#: sequential run.
+DEFAULT_MAX_DATASETS = 1
+CLI_MAX_DATASETS = 2
+
 
 @dataclass(frozen=True)
 class NightlySettings:

@@ -11,9 +11,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-DEFAULT_TOLERANCE_UM = 76.0  # tooling inspection requirement, the paper's ±76 µm
-DEFAULT_TRACKER_MPE_UM = (15.0, 6.0)  # MPE = 15 µm + 6 µm/m (Leica AT960 class)
-DEFAULT_WORKING_RANGE_M = 7.0  # the paper's production-site range
+from pipelines.settings import (
+    DEFAULT_TOLERANCE_UM,
+    DEFAULT_TRACKER_MPE_UM,
+    DEFAULT_WORKING_RANGE_M,
+)
 
 
 @dataclass(frozen=True)

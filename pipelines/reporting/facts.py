@@ -14,7 +14,7 @@ from typing import Any
 import polars as pl
 
 from pipelines.iotools import ResultsFolder
-from pipelines.reporting.budget import (
+from pipelines.settings import (
     DEFAULT_TOLERANCE_UM,
     DEFAULT_TRACKER_MPE_UM,
     DEFAULT_WORKING_RANGE_M,

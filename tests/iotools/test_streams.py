@@ -14,7 +14,7 @@ import schemas
 from pipelines.errors import InputError
 from pipelines.iotools import Dataset, read_dataset
 from pipelines.iotools import streams as streams_module
-from pipelines.iotools.tables import read_table
+from pipelines.iotools.tables import parse_table
 from pipelines.monitoring import MonitoringResult, summarise_monitoring, summarise_statistics
 from pipelines.run import run_dataset
 
@@ -61,7 +61,7 @@ def demo_stream() -> pl.DataFrame:
     """The demo's stream read whole by the table reader (the path monitoring used before)."""
     relpath = "monitoring/distances.csv"
     data = (DEMO / relpath).read_bytes()
-    return read_table(data, relpath, schemas.TABLES["monitoring/distances"]).frame
+    return parse_table(data, relpath, schemas.TABLES["monitoring/distances"]).frame
 
 
 def test_demo_streamed_equals_the_in_memory_summary(demo_stream: pl.DataFrame) -> None:
