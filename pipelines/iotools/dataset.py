@@ -448,6 +448,263 @@ def _unregistered(
     return out
 
 
+@dataclass
+class _Ingest:
+    """What one read_dataset pass collects while it reads the tables, in reading order.
+
+    Attributes
+    ----------
+    reader : _Reader
+        The dataset's files (read once each, hashed).
+    warnings : list of str
+        Notes for run.json, in the order the tables are read.
+    quarantine : list of QuarantinedRows
+        Excluded rows per table and rule, in the order they were excluded.
+    named : list of Table
+        The tables whose sensor ids must be in sensors.csv (:func:`_unregistered`).
+    sensors : dict of str to SensorSpec
+        Valid rows of sensors.csv (filled by :func:`_read_sensors`).
+    listed : frozenset of str
+        Every sensor id sensors.csv names, valid row or not.
+    """
+
+    reader: _Reader
+    warnings: list[str]
+    quarantine: list[QuarantinedRows] = field(default_factory=list)
+    named: list[Table] = field(default_factory=list)
+    sensors: dict[str, SensorSpec] = field(default_factory=dict)
+    listed: frozenset[str] = frozenset()
+
+    def collect(self, table: Table) -> pl.DataFrame:
+        """Keep a table's own quarantine and warnings; return its valid rows."""
+        self.quarantine.extend(table.quarantine)
+        self.warnings.extend(table.warnings)
+        return table.frame
+
+    def check(self, frame: pl.DataFrame, bad: pl.Expr, rule: str, relpath: str) -> pl.DataFrame:
+        """Quarantine the rows of ``frame`` where ``bad`` holds under ``rule``."""
+        return _check(frame, bad, rule, relpath, self.quarantine)
+
+    def check_ids(self, frame: pl.DataFrame, relpath: str) -> pl.DataFrame:
+        """Quarantine rows of unknown or quarantined sensors."""
+        return _check_sensor_ids(frame, relpath, self.sensors, self.listed, self.quarantine)
+
+    def check_range(self, frame: pl.DataFrame, relpath: str) -> pl.DataFrame:
+        """Quarantine readings outside their sensor's window."""
+        return _check_range(frame, relpath, self.sensors, self.quarantine)
+
+
+@dataclass(frozen=True)
+class _Monitoring:
+    """The monitoring part of a dataset: its stream, its stages and why they cannot be used."""
+
+    stream: MonitoringStream | None = None
+    stages: tuple[Stage, ...] | None = None
+    time_kind: TimeKind | None = None
+    error: str | None = None
+
+
+def _open(path: str | Path) -> tuple[Path, _Ingest]:
+    """The dataset folder and a pass over its files (the resolver's notes as first warnings)."""
+    root = Path(path)
+    if not root.is_dir():
+        raise InputError(f"dataset folder not found: {root}")
+    reader = _Reader(resolve_input_files(root))
+    return root, _Ingest(reader, list(reader.inputs.ignored))
+
+
+def _read_manifest(ingest: _Ingest) -> Manifest:
+    """dataset.toml (required); its unknown keys become warnings."""
+    if not ingest.reader.has(MANIFEST):
+        raise InputError("required file is missing (the manifest)", file=MANIFEST)
+    manifest, manifest_warnings = parse_manifest(ingest.reader.read(MANIFEST))
+    ingest.warnings += manifest_warnings
+    return manifest
+
+
+def _read_sensors(ingest: _Ingest) -> dict[str, str]:
+    """sensors.csv (required) into ``ingest.sensors``; return why refused sensors have no row."""
+    table = _required(ingest.reader, "sensors", "the sensor registry")
+    if table.frame.is_empty() and not table.quarantine:
+        raise InputError("nothing to do: sensors.csv has no sensors")
+    ingest.sensors = _sensor_specs(ingest.collect(table))
+    ingest.listed = table.raw_ids
+    return _registry_problems(table, ingest.sensors)
+
+
+def _read_poses(ingest: _Ingest) -> pl.DataFrame:
+    """calibration/poses.csv (required): known sensors' in-range readings."""
+    table = _required(ingest.reader, "calibration/poses", "the pose–distance log")
+    ingest.named.append(table)
+    poses = ingest.collect(table)
+    # The table's own rules have run; parse_table dropped duplicates among rows valid so far.
+    poses = ingest.check_ids(poses, table.relpath)
+    return ingest.check_range(poses, table.relpath)
+
+
+def _read_holes(ingest: _Ingest) -> tuple[pl.DataFrame | None, pl.DataFrame | None]:
+    """The datum holes in CPCS and WCS (both or neither; one alone is a warning)."""
+    cpcs_table = ingest.reader.table("calibration/datum_holes")
+    wcs_table = ingest.reader.table("tracker/datum_holes")
+    ingest.named += [t for t in (wcs_table,) if t is not None]
+    if cpcs_table is not None and wcs_table is not None:
+        holes_cpcs = ingest.collect(cpcs_table)
+        return holes_cpcs, _check_wcs_holes(ingest, wcs_table, cpcs_table, holes_cpcs)
+    if cpcs_table is not None or wcs_table is not None:
+        given = (cpcs_table or wcs_table).relpath  # type: ignore[union-attr]
+        other = "tracker/datum_holes.csv" if wcs_table is None else "calibration/datum_holes.csv"
+        ingest.warnings.append(f"{given} is given without {other}: results stay in CPCS")
+    return None, None
+
+
+def _check_wcs_holes(
+    ingest: _Ingest, wcs_table: Table, cpcs_table: Table, holes_cpcs: pl.DataFrame
+) -> pl.DataFrame:
+    """The WCS holes of known sensors whose hole_id is valid (not refused) in CPCS."""
+    holes_wcs = ingest.collect(wcs_table)
+    rel = wcs_table.relpath
+    holes_wcs = ingest.check_ids(holes_wcs, rel)
+    known = holes_cpcs["hole_id"].to_list()
+    refused = {
+        hid
+        for entry in cpcs_table.quarantine
+        if entry.rule.startswith("conflicting rows")
+        for hid in entry.rows["hole_id"].to_list()
+    }
+    holes_wcs = ingest.check(holes_wcs, pl.col("hole_id").is_in(sorted(refused)), REFUSED_HOLE, rel)
+    return ingest.check(holes_wcs, ~pl.col("hole_id").is_in(known), UNKNOWN_HOLE, rel)
+
+
+def _read_validation(ingest: _Ingest) -> tuple[pl.DataFrame | None, pl.DataFrame | None]:
+    """validation/planes and validation/readings (both or neither; one alone is a warning)."""
+    vp_table = ingest.reader.table("validation/planes")
+    vr_table = ingest.reader.table("validation/readings")
+    ingest.named += [t for t in (vp_table, vr_table) if t is not None]
+    if vp_table is not None and vr_table is not None:
+        planes = _validation_planes(ingest, vp_table)
+        return planes, _validation_readings(ingest, vr_table, planes)
+    if vp_table is not None or vr_table is not None:
+        given = (vp_table or vr_table).relpath  # type: ignore[union-attr]
+        ingest.warnings.append(
+            f"{given} is given without its partner in validation/: no accuracy test"
+        )
+    return None, None
+
+
+def _validation_planes(ingest: _Ingest, table: Table) -> pl.DataFrame:
+    """The validation planes of known sensors, normalised to ‖n‖ = 1 (d_mm scaled alike)."""
+    planes = ingest.check_ids(ingest.collect(table), table.relpath)
+    norm = (pl.col("nx") ** 2 + pl.col("ny") ** 2 + pl.col("nz") ** 2).sqrt()
+    return planes.with_columns(
+        pl.col("nx") / norm, pl.col("ny") / norm, pl.col("nz") / norm, pl.col("d_mm") / norm
+    )
+
+
+def _validation_readings(ingest: _Ingest, table: Table, planes: pl.DataFrame) -> pl.DataFrame:
+    """The validation readings of known sensors that have a plane, within the sensor's window."""
+    rel = table.relpath
+    readings = ingest.check_ids(ingest.collect(table), rel)
+    has_plane = pl.struct("sensor_id", "pose_id").is_in(
+        planes.select(pl.struct("sensor_id", "pose_id")).to_series().implode()
+    )
+    readings = ingest.check(readings, ~has_plane, NO_VALIDATION_PLANE, rel)
+    return ingest.check_range(readings, rel)
+
+
+def _read_stages_table(
+    ingest: _Ingest,
+) -> tuple[Table | None, tuple[Stage, ...] | None, str | None]:
+    """monitoring/stages: (its table, its stages checked on their own, why they are unusable).
+
+    Stages are optional: a fault there costs the monitoring only (no calibration).
+    """
+    if not ingest.reader.has("monitoring/stages"):
+        return None, None, None
+    try:
+        table = ingest.reader.table("monitoring/stages")
+    except InputError as error:
+        return None, None, str(error)
+    assert table is not None  # reader.has said so
+    ingest.warnings.extend(table.warnings)
+    try:
+        return table, _stages(table, None), None  # the stream's time type is compared later
+    except InputError as error:
+        return table, None, str(error)
+
+
+def _open_stream(
+    ingest: _Ingest,
+    files: list[StreamFile],
+    manifest: Manifest,
+    settings: RunSettings,
+    stages: tuple[Table | None, tuple[Stage, ...] | None],
+) -> tuple[MonitoringStream, Table]:
+    """The monitoring stream, scanned once; and a stand-in table (name, ids, time type)."""
+    s_table, checked = stages
+    ranges = {sid: (s.range_min_mm, s.range_max_mm) for sid, s in ingest.sensors.items()}
+    stream = MonitoringStream(
+        files,
+        ranges,
+        ingest.listed,
+        checked or (),
+        manifest.tdms,
+        s_table.time_kind if s_table is not None else None,
+        baseline_stage=settings.baseline_stage or manifest.baseline_stage,
+        settled_fraction=settings.settled_fraction,
+    )
+    ingest.quarantine.extend(stream.scan_files(ingest.warnings))
+    # the stream as a table for the checks that need only its name, ids and time type
+    d_table = Table(
+        relpath=files[0].relpath,
+        frame=pl.DataFrame(),
+        quarantine=(),
+        warnings=(),
+        time_kind=stream.time_kind,
+        raw_ids=stream.raw_ids,
+    )
+    ingest.named.append(d_table)
+    return stream, d_table
+
+
+def _final_stages(
+    s_table: Table, d_table: Table | None, manifest: Manifest
+) -> tuple[tuple[Stage, ...] | None, str | None]:
+    """The stages checked against the stream's time type and the manifest's baseline stage."""
+    try:
+        stages = _stages(s_table, d_table)
+    except InputError as error:
+        return None, str(error)
+    names = [s.name for s in stages]
+    if manifest.baseline_stage is not None and manifest.baseline_stage not in names:
+        return None, (
+            f"file {MANIFEST}: [monitoring] baseline_stage '{manifest.baseline_stage}' is "
+            f"not a stage of {s_table.relpath} (stages: {', '.join(names)})"
+        )
+    return stages, None
+
+
+def _read_monitoring(ingest: _Ingest, manifest: Manifest, settings: RunSettings) -> _Monitoring:
+    """The monitoring stream and stages (both optional; one alone is a warning)."""
+    s_table, checked, error = _read_stages_table(ingest)
+    files = _stream_files(ingest.reader)
+    stream = d_table = None
+    time_kind: TimeKind | None = None
+    if files:
+        stream, d_table = _open_stream(ingest, files, manifest, settings, (s_table, checked))
+        time_kind = stream.time_kind
+    stages = None
+    if s_table is not None and checked is not None:
+        stages, error = _final_stages(s_table, d_table, manifest)
+        time_kind = time_kind or s_table.time_kind
+    s_given = ingest.reader.has("monitoring/stages")
+    if (stream is None) != (not s_given):
+        given = files[0].relpath if files else ingest.reader.relpath("monitoring/stages")
+        ingest.warnings.append(
+            f"{given} is given without its partner in monitoring/: no stage summary"
+        )
+    return _Monitoring(stream, stages, time_kind, error)
+
+
 def read_dataset(path: str | Path, monitoring: RunSettings | None = None) -> Dataset:
     """Read, validate and normalise a dataset folder (dataset.md).
 
@@ -469,188 +726,51 @@ def read_dataset(path: str | Path, monitoring: RunSettings | None = None) -> Dat
         A required file is missing, or a file is unreadable or structurally wrong; the message
         names the file (relative to the dataset), the column and the line where there is one.
     """
-    monitoring = monitoring or RunSettings()
-    root = Path(path)
-    if not root.is_dir():
-        raise InputError(f"dataset folder not found: {root}")
-    reader = _Reader(resolve_input_files(root))
-    warnings: list[str] = list(reader.inputs.ignored)
-    quarantine: list[QuarantinedRows] = []
-
-    if not reader.has(MANIFEST):
-        raise InputError("required file is missing (the manifest)", file=MANIFEST)
-    manifest, manifest_warnings = parse_manifest(reader.read(MANIFEST))
-    warnings += manifest_warnings
-
-    def collect(table: Table) -> pl.DataFrame:
-        quarantine.extend(table.quarantine)
-        warnings.extend(table.warnings)
-        return table.frame
-
-    sensors_table = _required(reader, "sensors", "the sensor registry")
-    if sensors_table.frame.is_empty() and not sensors_table.quarantine:
-        raise InputError("nothing to do: sensors.csv has no sensors")
-    sensors = _sensor_specs(collect(sensors_table))
-    listed = sensors_table.raw_ids
-    invalid = _registry_problems(sensors_table, sensors)
-    named: list[Table] = []
-
-    poses_table = _required(reader, "calibration/poses", "the pose–distance log")
-    named.append(poses_table)
-    rel = poses_table.relpath
-    poses = collect(poses_table)
-    # The table's own rules have run; parse_table dropped duplicates among rows valid so far.
-    poses = _check_sensor_ids(poses, rel, sensors, listed, quarantine)
-    poses = _check_range(poses, rel, sensors, quarantine)
-
+    root, ingest = _open(path)
+    manifest = _read_manifest(ingest)
+    invalid = _read_sensors(ingest)
+    poses = _read_poses(ingest)
     planes, sources, plane_errors, plane_points = _read_planes(
-        reader, sensors, listed, quarantine, warnings, named
+        ingest.reader,
+        ingest.sensors,
+        ingest.listed,
+        ingest.quarantine,
+        ingest.warnings,
+        ingest.named,
     )
-
-    holes_cpcs = holes_wcs = None
-    cpcs_table = reader.table("calibration/datum_holes")
-    wcs_table = reader.table("tracker/datum_holes")
-    named += [t for t in (wcs_table,) if t is not None]
-    if cpcs_table is not None and wcs_table is not None:
-        holes_cpcs = collect(cpcs_table)
-        holes_wcs = collect(wcs_table)
-        rel = wcs_table.relpath
-        holes_wcs = _check_sensor_ids(holes_wcs, rel, sensors, listed, quarantine)
-        known = holes_cpcs["hole_id"].to_list()
-        refused = {
-            hid
-            for entry in cpcs_table.quarantine
-            if entry.rule.startswith("conflicting rows")
-            for hid in entry.rows["hole_id"].to_list()
-        }
-        holes_wcs = _check(
-            holes_wcs,
-            pl.col("hole_id").is_in(sorted(refused)),
-            REFUSED_HOLE,
-            rel,
-            quarantine,
-        )
-        holes_wcs = _check(
-            holes_wcs, ~pl.col("hole_id").is_in(known), UNKNOWN_HOLE, rel, quarantine
-        )
-    elif cpcs_table is not None or wcs_table is not None:
-        given = (cpcs_table or wcs_table).relpath  # type: ignore[union-attr]
-        other = "tracker/datum_holes.csv" if wcs_table is None else "calibration/datum_holes.csv"
-        warnings.append(f"{given} is given without {other}: results stay in CPCS")
-
-    validation_planes = validation_readings = None
-    vp_table = reader.table("validation/planes")
-    vr_table = reader.table("validation/readings")
-    named += [t for t in (vp_table, vr_table) if t is not None]
-    if vp_table is not None and vr_table is not None:
-        rel = vp_table.relpath
-        validation_planes = _check_sensor_ids(collect(vp_table), rel, sensors, listed, quarantine)
-        norm = (pl.col("nx") ** 2 + pl.col("ny") ** 2 + pl.col("nz") ** 2).sqrt()
-        validation_planes = validation_planes.with_columns(
-            pl.col("nx") / norm, pl.col("ny") / norm, pl.col("nz") / norm, pl.col("d_mm") / norm
-        )
-        rel = vr_table.relpath
-        validation_readings = _check_sensor_ids(collect(vr_table), rel, sensors, listed, quarantine)
-        has_plane = pl.struct("sensor_id", "pose_id").is_in(
-            validation_planes.select(pl.struct("sensor_id", "pose_id")).to_series().implode()
-        )
-        validation_readings = _check(
-            validation_readings, ~has_plane, NO_VALIDATION_PLANE, rel, quarantine
-        )
-        validation_readings = _check_range(validation_readings, rel, sensors, quarantine)
-    elif vp_table is not None or vr_table is not None:
-        given = (vp_table or vr_table).relpath  # type: ignore[union-attr]
-        warnings.append(f"{given} is given without its partner in validation/: no accuracy test")
-
-    linearity, linearity_file = _read_linearity(reader, sensors, listed, quarantine, warnings)
-    lin_table = reader.table("calibration/linearity")
-    if lin_table is not None:
-        named.append(lin_table)
-
-    stream = stages = None
-    monitoring_error: str | None = None
-    time_kind: TimeKind | None = None
-    s_table: Table | None = None
-    s_given = reader.has("monitoring/stages")
-    if s_given:
-        try:  # stages are optional: a fault there costs the monitoring only (no calibration)
-            s_table = reader.table("monitoring/stages")
-        except InputError as error:
-            monitoring_error = str(error)
-    checked: tuple[Stage, ...] | None = None
-    if s_table is not None:
-        warnings.extend(s_table.warnings)
-        try:
-            checked = _stages(s_table, None)  # the stream's time type is compared below
-        except InputError as error:
-            monitoring_error = str(error)
-    files = _stream_files(reader)
-    d_table: Table | None = None
-    if files:
-        ranges = {sid: (s.range_min_mm, s.range_max_mm) for sid, s in sensors.items()}
-        stream = MonitoringStream(
-            files,
-            ranges,
-            listed,
-            checked or (),
-            manifest.tdms,
-            s_table.time_kind if s_table is not None else None,
-            baseline_stage=monitoring.baseline_stage or manifest.baseline_stage,
-            settled_fraction=monitoring.settled_fraction,
-        )
-        quarantine.extend(stream.scan_files(warnings))
-        time_kind = stream.time_kind
-        # the stream as a table for the checks that need only its name, ids and time type
-        d_table = Table(
-            relpath=files[0].relpath,
-            frame=pl.DataFrame(),
-            quarantine=(),
-            warnings=(),
-            time_kind=stream.time_kind,
-            raw_ids=stream.raw_ids,
-        )
-        named.append(d_table)
-    if s_table is not None and checked is not None:
-        try:
-            stages = _stages(s_table, d_table)
-        except InputError as error:
-            monitoring_error = str(error)
-            stages = None
-        time_kind = time_kind or s_table.time_kind
-    if stages is not None:
-        names = [s.name for s in stages]
-        if manifest.baseline_stage is not None and manifest.baseline_stage not in names:
-            monitoring_error = (
-                f"file {MANIFEST}: [monitoring] baseline_stage '{manifest.baseline_stage}' is "
-                f"not a stage of {s_table.relpath if s_table else 'monitoring/stages.csv'} "
-                f"(stages: {', '.join(names)})"
-            )
-            stages = None
-    if (stream is None) != (not s_given):
-        given = files[0].relpath if files else reader.relpath("monitoring/stages")
-        warnings.append(f"{given} is given without its partner in monitoring/: no stage summary")
-
+    holes_cpcs, holes_wcs = _read_holes(ingest)
+    validation_planes, validation_readings = _read_validation(ingest)
+    linearity, linearity_file = _read_linearity(
+        ingest.reader,
+        ingest.sensors,
+        ingest.listed,
+        ingest.quarantine,
+        ingest.warnings,
+        ingest.named,
+    )
+    found = _read_monitoring(ingest, manifest, monitoring or RunSettings())
+    reader = ingest.reader
     return Dataset(
         root=root,
         manifest=manifest,
-        sensors=sensors,
+        sensors=ingest.sensors,
         poses=poses,
         planes=planes,
         holes_cpcs=holes_cpcs,
         holes_wcs=holes_wcs,
         validation_planes=validation_planes,
         validation_readings=validation_readings,
-        monitoring_stream=stream,
-        stages=stages,
-        quarantine=tuple(quarantine),
-        warnings=tuple(warnings),
+        monitoring_stream=found.stream,
+        stages=found.stages,
+        quarantine=tuple(ingest.quarantine),
+        warnings=tuple(ingest.warnings),
         files=dict(sorted(reader.files.items())),
         content_hash=combine_hashes(reader.files),
-        time_kind=time_kind,
+        time_kind=found.time_kind,
         plane_sources=sources,
         plane_errors=plane_errors,
-        invalid_sensors=_unregistered(invalid, named, sensors),
-        monitoring_error=monitoring_error,
+        invalid_sensors=_unregistered(invalid, ingest.named, ingest.sensors),
+        monitoring_error=found.error,
         plane_points=plane_points,
         linearity=linearity,
         linearity_file=linearity_file,
@@ -663,12 +783,15 @@ def _read_linearity(
     listed: frozenset[str],
     quarantine: list[QuarantinedRows],
     warnings: list[str],
+    named: list[Table] | None = None,
 ) -> tuple[dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]], str | None]:
     """calibration/linearity.csv per sensor (δ sorted); a sensor with < 2 distinct δ is skipped
-    with a warning."""
+    with a warning. The table goes to ``named`` (its sensor ids must be registered)."""
     table = reader.table("calibration/linearity")
     if table is None:
         return {}, None
+    if named is not None:
+        named.append(table)
     quarantine.extend(table.quarantine)
     warnings.extend(table.warnings)
     frame = _check_sensor_ids(table.frame, table.relpath, sensors, listed, quarantine)
