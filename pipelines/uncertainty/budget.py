@@ -214,18 +214,58 @@ class Budget:
         )
 
 
-def run_budget(result: CalibrationResult, geometry: RunGeometry, inputs: TypeBInputs) -> Budget:
-    """The uncertainty budget of one calibration run in CPCS.
+@dataclass(frozen=True)
+class _Linearisation:
+    """One run's fit linearised about its solution: what every budget term propagates through.
 
-    Parameters
+    Attributes
     ----------
-    result : CalibrationResult
-        Any method's result; its effective_weights and covariance are used.
-    geometry : RunGeometry
-        Plane, logged poses and pivot of the fitted samples (same order as result.delta_mm).
-    inputs : TypeBInputs
-        The declared inputs.
+    delta : array, shape (n,)
+        The fitted readings δ_i [mm].
+    angles, moves : array, shape (n, 3)
+        Logged pose angles [deg] and translations [mm].
+    pivot : array, shape (3,)
+        Hexapod rotation centre c [mm].
+    normals : array, shape (n, 3)
+        Plane normals n_i at each sample's pose.
+    direction : array, shape (3,)
+        The fitted t.
+    weighted : array, shape (n, 5)
+        W J, the constraint Jacobian J scaled by the effective weights.
+    solve_map : array, shape (6, 5)
+        dθ₆ = solve_map · Jᵀ W df.
+    rotations : array, shape (n, 3, 3)
+        R_i of the logged poses (Eq. 6).
+    lever : array, shape (n, 3)
+        x_i − c − T_i [mm].
+    back : array, shape (n, 3)
+        y_i, the hit points carried back to pose 0 [mm].
     """
+
+    delta: Array
+    angles: Array
+    moves: Array
+    pivot: Array
+    normals: Array
+    direction: Array
+    weighted: Array
+    solve_map: Array
+    rotations: Array
+    lever: Array
+    back: Array
+
+    @property
+    def n(self) -> int:
+        """Samples fitted."""
+        return int(self.delta.shape[0])
+
+    def loading(self, per_sample: Array) -> Array:
+        """(6, m) loading of inputs with ∂f/∂p = per_sample (n, m), unit-variance inputs."""
+        return np.asarray(self.solve_map @ (self.weighted.T @ per_sample))
+
+
+def _linearise(result: CalibrationResult, geometry: RunGeometry) -> _Linearisation:
+    """The fit of ``result`` linearised about its solution (module docstring: dθ/dp)."""
     delta = np.asarray(result.delta_mm, dtype=np.float64)
     n = delta.shape[0]
     angles = np.asarray(geometry.angles_deg, dtype=np.float64)
@@ -251,53 +291,66 @@ def run_budget(result: CalibrationResult, geometry: RunGeometry, inputs: TypeBIn
     bread_inverse = scaled_inverse(bread)
     jacobian_map = expansion(t)
     solve_map = -jacobian_map @ bread_inverse  # (6, 5): dθ₆ = solve_map · Jᵀ W df
-
-    def loading(per_sample: Array) -> Array:
-        """(6, m) loading of inputs with ∂f/∂p = per_sample (n, m), unit-variance inputs."""
-        return np.asarray(solve_map @ (weighted.T @ per_sample))
-
     hits = origin + delta[:, np.newaxis] * t  # x_i
     rotations = rotation_matrices(np.radians(angles))
     lever = hits - pivot - moves  # x_i − c − T_i
     back = np.einsum("nji,nj->ni", rotations, lever) + pivot  # y_i in pose-0 coordinates
-    n0 = geometry.plane0.normal
-    e = tangent_basis(n0)  # (3, 2)
+    return _Linearisation(
+        delta, angles, moves, pivot, normals, t, weighted, solve_map, rotations, lever, back
+    )
 
-    random: dict[str, Array] = {}
-    common: dict[str, Array] = {}
-    in_type_a: dict[str, Array] = {}
 
+def _hexapod_sensitivities(lin: _Linearisation, n0: Array, u_rot: float, u_tr: float) -> Array:
+    """(n, 6): ∂f_i/∂(α, β, γ) × u_rot and ∂f_i/∂T × u_tr of every sample."""
+    # ∂R/∂α = [e_x]× R, ∂R/∂β = R_x [e_y]× R_xᵀ R, ∂R/∂γ = R [e_z]× (R = Rx Ry Rz, Eq. 6), so
+    # (∂R/∂a_j n_0) · lever = (axis_j × n_i) · lever with axis_j = e_x, R_x e_y, and for γ
+    # (R (e_z × n_0)) · lever.
+    n, normals, lever = lin.n, lin.normals, lin.lever
+    alpha = np.radians(lin.angles[:, 0])
+    axis_beta = np.column_stack([np.zeros(n), np.cos(alpha), np.sin(alpha)])
+    per_pose = np.empty((n, 6))
+    per_pose[:, 0] = np.einsum("ni,ni->n", np.cross([1.0, 0.0, 0.0], normals), lever)
+    per_pose[:, 1] = np.einsum("ni,ni->n", np.cross(axis_beta, normals), lever)
+    per_pose[:, 2] = np.einsum("nij,j,ni->n", lin.rotations, np.cross([0.0, 0.0, 1.0], n0), lever)
+    per_pose[:, :3] *= u_rot
+    per_pose[:, 3:] = -normals * u_tr
+    return per_pose
+
+
+def _hexapod_terms(
+    lin: _Linearisation, n0: Array, inputs: TypeBInputs
+) -> tuple[Array | None, Array | None]:
+    """Hexapod pose repeatability: (the part Type A holds, the same-pose correlation added).
+
+    (None, None) without the input; the added part is None with one sample per pose.
+    """
     u_rot = inputs.hexapod_rotation_urad * RAD_PER_URAD
     u_tr = inputs.hexapod_translation_um * MM_PER_UM
-    if u_rot > 0 or u_tr > 0:
-        # ∂R/∂α = [e_x]× R, ∂R/∂β = R_x [e_y]× R_xᵀ R, ∂R/∂γ = R [e_z]× (R = Rx Ry Rz, Eq. 6), so
-        # (∂R/∂a_j n_0) · lever = (axis_j × n_i) · lever with axis_j = e_x, R_x e_y, and for γ
-        # (R (e_z × n_0)) · lever.
-        alpha = np.radians(angles[:, 0])
-        axis_beta = np.column_stack([np.zeros(n), np.cos(alpha), np.sin(alpha)])
-        per_pose = np.empty((n, 6))
-        per_pose[:, 0] = np.einsum("ni,ni->n", np.cross([1.0, 0.0, 0.0], normals), lever)
-        per_pose[:, 1] = np.einsum("ni,ni->n", np.cross(axis_beta, normals), lever)
-        per_pose[:, 2] = np.einsum("nij,j,ni->n", rotations, np.cross([0.0, 0.0, 1.0], n0), lever)
-        per_pose[:, :3] *= u_rot
-        per_pose[:, 3:] = -normals * u_tr
-        pose_ids = _pose_groups(angles, moves)
-        independent = np.sum(per_pose**2, axis=1)  # variance of f_i from its own pose
-        held = solve_map @ (weighted.T @ (weighted * independent[:, np.newaxis])) @ solve_map.T
-        in_type_a["hexapod"] = np.asarray(held)
-        if pose_ids.max() + 1 < n:  # several samples per pose: add their correlation
-            groups = int(pose_ids.max()) + 1
-            sums = np.empty((groups, 5, 6))
-            for a in range(5):
-                for b in range(6):
-                    sums[:, a, b] = np.bincount(
-                        pose_ids, weights=weighted[:, a] * per_pose[:, b], minlength=groups
-                    )
-            full = np.einsum("kab,kcb->ac", sums, sums)
-            own = weighted.T @ (weighted * independent[:, np.newaxis])
-            extra = solve_map @ (full - own) @ solve_map.T
-            random["hexapod"] = _psd(extra)
+    if not (u_rot > 0 or u_tr > 0):
+        return None, None
+    per_pose = _hexapod_sensitivities(lin, n0, u_rot, u_tr)
+    weighted, solve_map = lin.weighted, lin.solve_map
+    pose_ids = _pose_groups(lin.angles, lin.moves)
+    independent = np.sum(per_pose**2, axis=1)  # variance of f_i from its own pose
+    held = solve_map @ (weighted.T @ (weighted * independent[:, np.newaxis])) @ solve_map.T
+    if not pose_ids.max() + 1 < lin.n:  # one sample per pose: nothing to add
+        return np.asarray(held), None
+    # several samples per pose: add their correlation
+    groups = int(pose_ids.max()) + 1
+    sums = np.empty((groups, 5, 6))
+    for a in range(5):
+        for b in range(6):
+            sums[:, a, b] = np.bincount(
+                pose_ids, weights=weighted[:, a] * per_pose[:, b], minlength=groups
+            )
+    full = np.einsum("kab,kcb->ac", sums, sums)
+    own = weighted.T @ (weighted * independent[:, np.newaxis])
+    extra = solve_map @ (full - own) @ solve_map.T
+    return np.asarray(held), _psd(extra)
 
+
+def _plane_loading(lin: _Linearisation, geometry: RunGeometry, inputs: TypeBInputs) -> Array | None:
+    """The CMM plane at pose 0 (tilts about p_ref, shift along n_0): its (6, 3) loading."""
     tilt_cov = geometry.plane_tilt_covariance_rad2
     offset_sd = geometry.plane_offset_sd_mm
     if tilt_cov is None:
@@ -305,31 +358,73 @@ def run_budget(result: CalibrationResult, geometry: RunGeometry, inputs: TypeBIn
         tilt_cov = np.eye(2) * u_tilt**2
     if offset_sd is None:
         offset_sd = inputs.plane_offset_um * MM_PER_UM
-    if np.any(tilt_cov) or offset_sd > 0:
-        reference = (
-            geometry.plane_reference_mm
-            if geometry.plane_reference_mm is not None
-            else _on_plane(geometry.plane0, back.mean(axis=0))
-        )
-        arms = (back - reference) @ e  # (n, 2): e_k · (y_i − p_ref)
-        tilt_root = _sqrt_psd(np.asarray(tilt_cov, dtype=np.float64))
-        per_sample = np.column_stack([arms @ tilt_root, np.full(n, offset_sd)])
-        common["plane"] = loading(per_sample)
+    if not (np.any(tilt_cov) or offset_sd > 0):
+        return None
+    reference = (
+        geometry.plane_reference_mm
+        if geometry.plane_reference_mm is not None
+        else _on_plane(geometry.plane0, lin.back.mean(axis=0))
+    )
+    e = tangent_basis(geometry.plane0.normal)  # (3, 2)
+    arms = (lin.back - reference) @ e  # (n, 2): e_k · (y_i − p_ref)
+    tilt_root = _sqrt_psd(np.asarray(tilt_cov, dtype=np.float64))
+    per_sample = np.column_stack([arms @ tilt_root, np.full(lin.n, offset_sd)])
+    return lin.loading(per_sample)
 
-    if inputs.linearity_um > 0:
-        low, high = geometry.reading_window_mm
-        if not (np.isfinite(low) and np.isfinite(high) and high > low):
-            low, high = float(delta.min()), float(delta.max())
-        mid, half = 0.5 * (low + high), 0.5 * (high - low)
-        along = normals @ t  # ∂f_i/∂δ_i
-        u_lin = inputs.linearity_um * MM_PER_UM / SQRT3
-        shapes = np.column_stack([along, along * (delta - mid) / half]) * u_lin
-        common["linearity"] = loading(shapes)
 
-    if inputs.plane_form_um > 0:
-        u_form = 0.5 * inputs.plane_form_um * MM_PER_UM / SQRT3
-        common["form"] = loading(np.full((n, 1), u_form))
+def _linearity_loading(
+    lin: _Linearisation, geometry: RunGeometry, inputs: TypeBInputs
+) -> Array | None:
+    """Sensor linearity (offset and slope over the reading window): its (6, 2) loading."""
+    if not inputs.linearity_um > 0:
+        return None
+    delta = lin.delta
+    low, high = geometry.reading_window_mm
+    if not (np.isfinite(low) and np.isfinite(high) and high > low):
+        low, high = float(delta.min()), float(delta.max())
+    mid, half = 0.5 * (low + high), 0.5 * (high - low)
+    along = lin.normals @ lin.direction  # ∂f_i/∂δ_i
+    u_lin = inputs.linearity_um * MM_PER_UM / SQRT3
+    shapes = np.column_stack([along, along * (delta - mid) / half]) * u_lin
+    return lin.loading(shapes)
 
+
+def _form_loading(lin: _Linearisation, inputs: TypeBInputs) -> Array | None:
+    """Plane form error (its height where the beam meets the plane): its (6, 1) loading."""
+    if not inputs.plane_form_um > 0:
+        return None
+    u_form = 0.5 * inputs.plane_form_um * MM_PER_UM / SQRT3
+    return lin.loading(np.full((lin.n, 1), u_form))
+
+
+def run_budget(result: CalibrationResult, geometry: RunGeometry, inputs: TypeBInputs) -> Budget:
+    """The uncertainty budget of one calibration run in CPCS.
+
+    Parameters
+    ----------
+    result : CalibrationResult
+        Any method's result; its effective_weights and covariance are used.
+    geometry : RunGeometry
+        Plane, logged poses and pivot of the fitted samples (same order as result.delta_mm).
+    inputs : TypeBInputs
+        The declared inputs.
+    """
+    lin = _linearise(result, geometry)
+    random: dict[str, Array] = {}
+    common: dict[str, Array] = {}
+    in_type_a: dict[str, Array] = {}
+    held, correlated = _hexapod_terms(lin, geometry.plane0.normal, inputs)
+    if held is not None:
+        in_type_a["hexapod"] = held
+    if correlated is not None:
+        random["hexapod"] = correlated
+    for name, loading in (
+        ("plane", _plane_loading(lin, geometry, inputs)),
+        ("linearity", _linearity_loading(lin, geometry, inputs)),
+        ("form", _form_loading(lin, inputs)),
+    ):
+        if loading is not None:
+            common[name] = loading
     return Budget(
         type_a=np.asarray(result.covariance),
         random=random,
