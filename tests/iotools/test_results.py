@@ -177,7 +177,8 @@ def test_text_in_a_numeric_column_is_an_input_error(tmp_path: Path) -> None:
 
 
 def test_extra_columns_are_kept_with_a_fitting_type(tmp_path: Path) -> None:
-    """The real pipeline adds iterations and converged to calibration.csv."""
+    """Columns of the results schema take its dtypes (iterations is a count: Int64, not the
+    Float64 a guess from its name gave); a column the schema does not name is kept."""
     path = tmp_path / "calibration.csv"
     path.write_text(
         "sensor_id,repeat,o_x_mm,iterations,converged,operator\nS1,0,1.5,7,true,J. Doe\n",
@@ -185,5 +186,5 @@ def test_extra_columns_are_kept_with_a_fitting_type(tmp_path: Path) -> None:
     )
     table = read_table(path)
     assert table.schema["converged"] == pl.Boolean and table["converged"][0] is True
-    assert table.schema["iterations"] == pl.Float64
+    assert table.schema["iterations"] == pl.Int64 and table["iterations"][0] == 7
     assert table["operator"].to_list() == ["J. Doe"]
