@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import polars as pl
 
 from pipelines.reporting.blocks import Block, Cell, Paragraph, Section, Table, num
@@ -177,6 +179,22 @@ def _limit_vector(row: dict[str, object]) -> str:
     return fmt_vector([k * float(v) for v in values if isinstance(v, float)], "um")
 
 
+#: Column headings of the drift table (one row per :func:`_drift_cells`).
+_DRIFT_HEADINGS = (
+    "Sensor",
+    "Method",
+    "Frame",
+    "Reference",
+    "History runs",
+    "ΔO [x y z] (µm)",
+    "|ΔO| / threshold (µm)",
+    "k·u limit O [x y z] (µm)",
+    "Δt / threshold (°)",
+    "k·u limit t (°)",
+    "Flagged",
+)
+
+
 def drift_section(facts: Facts) -> Section | None:
     """History and drift (nightly runs only): flagged shifts first, a trend plot per sensor.
 
@@ -198,11 +216,23 @@ def drift_section(facts: Facts) -> Section | None:
             "drift", title, empty_reason="drift.csv has no rows: no history to compare with yet."
         )
     drift = _with_u_columns(drift)
+    ordered = _shown_drift_rows(drift, facts)
+    blocks: list[Block] = [
+        _drift_summary(drift),
+        _drift_table(drift, ordered, facts.frame),
+        _drift_trend(drift, history, facts),
+    ]
+    return Section("drift", title, tuple(blocks))
+
+
+def _shown_drift_rows(drift: pl.DataFrame, facts: Facts) -> list[dict[str, Any]]:
+    """The rows of the table: every flagged row, and the report frame's rows against the median;
+    flagged first, then by falling |ΔO| (NaN last), then in the report's method order."""
     method_rank = {m: i for i, m in enumerate(facts.methods)}
     shown = drift.filter(
         pl.col("flagged") | ((pl.col("frame") == facts.frame) & (pl.col("reference") == "median"))
     )
-    ordered = sorted(
+    return sorted(
         shown.iter_rows(named=True),
         key=lambda r: (
             not r["flagged"],
@@ -210,76 +240,73 @@ def drift_section(facts: Facts) -> Section | None:
             method_rank.get(r["method"], 99),
         ),
     )
-    groups = []
-    for row in ordered:
-        flagged = bool(row["flagged"])
-        applied = row["u_test"] == "applied"
-        groups.append(
-            (
-                (
-                    Cell(row["sensor_id"], header=True),
-                    Cell(row["method"]),
-                    Cell(row["frame"]),
-                    Cell(row["reference"]),
-                    num(fmt(row["n_history"], "count")),
-                    num(
-                        fmt_vector(
-                            [row["shift_o_x_um"], row["shift_o_y_um"], row["shift_o_z_um"]], "um"
-                        )
-                    ),
-                    num(f"{fmt(row['shift_o_um'], 'um')} / {fmt(row['threshold_o_um'], 'um')}"),
-                    num(_limit_vector(row)),
-                    num(f"{fmt(row['shift_t_deg'], 'deg')} / {fmt(row['threshold_t_deg'], 'deg')}"),
-                    num(fmt(row["k"] * row["u_shift_t_deg"], "deg") if applied else "—"),
-                    Cell(
-                        _FLAG_TEXT.get(str(row["flag_reason"]), "FLAGGED") if flagged else "no",
-                        "fail" if flagged else "pass",
-                    ),
-                ),
-            )
-        )
+
+
+def _drift_cells(row: dict[str, Any]) -> tuple[Cell, ...]:
+    """One row of drift.csv as the table's cells (:data:`_DRIFT_HEADINGS`)."""
+    flagged = bool(row["flagged"])
+    applied = row["u_test"] == "applied"
+    return (
+        Cell(row["sensor_id"], header=True),
+        Cell(row["method"]),
+        Cell(row["frame"]),
+        Cell(row["reference"]),
+        num(fmt(row["n_history"], "count")),
+        num(fmt_vector([row["shift_o_x_um"], row["shift_o_y_um"], row["shift_o_z_um"]], "um")),
+        num(f"{fmt(row['shift_o_um'], 'um')} / {fmt(row['threshold_o_um'], 'um')}"),
+        num(_limit_vector(row)),
+        num(f"{fmt(row['shift_t_deg'], 'deg')} / {fmt(row['threshold_t_deg'], 'deg')}"),
+        num(fmt(row["k"] * row["u_shift_t_deg"], "deg") if applied else "—"),
+        Cell(
+            _FLAG_TEXT.get(str(row["flag_reason"]), "FLAGGED") if flagged else "no",
+            "fail" if flagged else "pass",
+        ),
+    )
+
+
+def _drift_summary(drift: pl.DataFrame) -> Paragraph:
+    """How many combinations shifted beyond a limit (and how many by the u test)."""
     n_flagged = int(drift["flagged"].sum())
     n_by_u = int(drift["flagged_u"].sum())
+    return Paragraph(
+        f"{n_flagged} of {drift.height} sensor/method/frame/reference combinations shifted "
+        f"beyond a limit against the nightly history ({n_by_u} by the uncertainty test; "
+        "flagged first).",
+        "fail" if n_flagged else "note",
+    )
+
+
+def _drift_table(drift: pl.DataFrame, ordered: list[dict[str, Any]], frame: str) -> Table:
+    """The drift table: the shown rows with both tests, and its caption."""
+    groups = tuple((_drift_cells(row),) for row in ordered)
+    return Table(
+        _drift_table_caption(drift, len(ordered), frame), _DRIFT_HEADINGS, groups, "table-drift"
+    )
+
+
+def _drift_table_caption(drift: pl.DataFrame, n_shown: int, frame: str) -> str:
+    """The drift table's caption: what it shows, the two tests, where the u test did not apply."""
     not_applied = drift.filter((pl.col("u_test") != "applied") & (pl.col("n_history") > 0))
     reasons = sorted(set(not_applied["u_test"].to_list()))
-    blocks: list[Block] = [
-        Paragraph(
-            f"{n_flagged} of {drift.height} sensor/method/frame/reference combinations shifted "
-            f"beyond a limit against the nightly history ({n_by_u} by the uncertainty test; "
-            "flagged first).",
-            "fail" if n_flagged else "note",
-        ),
-        Table(
-            "Shift of O and t against the reference of the history (drift.csv): flagged rows, "
-            f"and the {facts.frame.upper()} rows against the median of the last runs "
-            f"({drift.height - len(ordered)} more unflagged rows in drift.csv). Two tests: "
-            "|ΔO| and Δt against the repeatability thresholds, and each axis of ΔO and Δt "
-            "against k·√(u₁² + u₂²), the combined standard uncertainty of the two results "
-            "(docs/operations.md)."
-            + (
-                f" The u test did not apply to {not_applied.height} rows: "
-                + "; ".join(r.removeprefix("not applied: ") for r in reasons)
-                + "."
-                if not_applied.height
-                else ""
-            ),
-            (
-                "Sensor",
-                "Method",
-                "Frame",
-                "Reference",
-                "History runs",
-                "ΔO [x y z] (µm)",
-                "|ΔO| / threshold (µm)",
-                "k·u limit O [x y z] (µm)",
-                "Δt / threshold (°)",
-                "k·u limit t (°)",
-                "Flagged",
-            ),
-            tuple(groups),
-            "table-drift",
-        ),
-    ]
+    return (
+        "Shift of O and t against the reference of the history (drift.csv): flagged rows, "
+        f"and the {frame.upper()} rows against the median of the last runs "
+        f"({drift.height - n_shown} more unflagged rows in drift.csv). Two tests: "
+        "|ΔO| and Δt against the repeatability thresholds, and each axis of ΔO and Δt "
+        "against k·√(u₁² + u₂²), the combined standard uncertainty of the two results "
+        "(docs/operations.md)."
+        + (
+            f" The u test did not apply to {not_applied.height} rows: "
+            + "; ".join(r.removeprefix("not applied: ") for r in reasons)
+            + "."
+            if not_applied.height
+            else ""
+        )
+    )
+
+
+def _drift_trend(drift: pl.DataFrame, history: pl.DataFrame, facts: Facts) -> Block:
+    """The trend plot of O and t over the history (flagged sensors first), or why there is none."""
     flagged_first = [
         *drift.filter(pl.col("flagged"))["sensor_id"].unique(maintain_order=True).to_list(),
         *facts.ok_sensors,
@@ -291,33 +318,27 @@ def drift_section(facts: Facts) -> Section | None:
         *(m for m in in_history if m not in facts.methods),
     ]
     figure, drawn = drift_figure(history, sensors, methods, facts.frame)
-    if figure is not None:
-        skipped = [s for s in sensors if s not in drawn and s in set(history["sensor_id"])]
-        blocks.append(
-            make_figure(
-                figure,
-                "fig-drift",
-                (
-                    f"O and t over the history (details/history.csv), {facts.frame.upper()}, "
-                    f"per method ({', '.join(methods)}): each axis of O minus the method's median "
-                    "over the runs (µm), and t's angle from the method's median direction (°); "
-                    "the bands are U = 2u around each night's value (no band for runs recorded "
-                    "without u)."
-                    + (
-                        f" Not drawn (at most {len(drawn)} sensors, flagged first): "
-                        + ", ".join(skipped)
-                        + "."
-                        if skipped
-                        else ""
-                    )
-                ),
-            )
+    if figure is None:
+        return Paragraph(
+            f"details/history.csv has no {facts.frame.upper()} rows: no trend plot.", "empty"
         )
-    else:
-        blocks.append(
-            Paragraph(
-                f"details/history.csv has no {facts.frame.upper()} rows: no trend plot.",
-                "empty",
-            )
+    skipped = [s for s in sensors if s not in drawn and s in set(history["sensor_id"])]
+    return make_figure(
+        figure, "fig-drift", _drift_figure_caption(facts.frame, methods, len(drawn), skipped)
+    )
+
+
+def _drift_figure_caption(frame: str, methods: list[str], n_drawn: int, skipped: list[str]) -> str:
+    """The trend plot's caption: what is drawn, the bands, the sensors not drawn."""
+    return (
+        f"O and t over the history (details/history.csv), {frame.upper()}, "
+        f"per method ({', '.join(methods)}): each axis of O minus the method's median "
+        "over the runs (µm), and t's angle from the method's median direction (°); "
+        "the bands are U = 2u around each night's value (no band for runs recorded "
+        "without u)."
+        + (
+            f" Not drawn (at most {n_drawn} sensors, flagged first): " + ", ".join(skipped) + "."
+            if skipped
+            else ""
         )
-    return Section("drift", title, tuple(blocks))
+    )
