@@ -27,7 +27,7 @@ from pipelines.nightly import inbox, plan
 
 # pipelines.iotools, .results and .drift (polars, numpy) are imported inside the functions that
 # process a dataset: a nightly pass with nothing to do imports neither (tests/test_cli_imports.py).
-from pipelines.nightly.registry import DatasetStatus, Registry, SensorRecord
+from pipelines.nightly.registry import DatasetRow, DatasetStatus, Registry, SensorRecord
 from pipelines.nightly.settings import CLI_MAX_DATASETS as CLI_MAX_DATASETS
 from pipelines.nightly.settings import DEFAULT_MAX_DATASETS as DEFAULT_MAX_DATASETS
 from pipelines.nightly.settings import NightlySettings
@@ -361,21 +361,8 @@ def _drift(
     return tuple(flagged)
 
 
-def _start_one(decision: plan.Decision, *, registry: Registry, run_id: str) -> int:
-    """Record a dataset ``running`` (before its processing starts); return its registry row."""
-    candidate = decision.candidate
-    assert candidate.dataset_id is not None and candidate.content_hash is not None
-    return registry.start_dataset(
-        run_id,
-        dataset_id=candidate.dataset_id,
-        content_hash=candidate.content_hash,
-        path=str(candidate.path),
-        started_at=utc_now(),
-    )
-
-
 WaitTurn = Callable[[frozenset[str] | None], None]
-"""``wait_turn(sensor_ids)`` of :func:`_process_one` (None: the sensors are not known)."""
+"""``wait_turn(sensor_ids)`` of :meth:`_DatasetJob.run` (None: the sensors are not known)."""
 
 
 def _no_wait(sensor_ids: frozenset[str] | None) -> None:
@@ -419,124 +406,170 @@ def _sensor_ids(staged: Path | None) -> frozenset[str] | None:
         return None
 
 
-def _process_one(
-    decision: plan.Decision,
-    *,
-    row: int,
-    registry: Registry,
-    run_id: str,
-    out_dir: Path,
-    process: ProcessFn,
-    settings: NightlySettings,
-    content_hash: Callable[[Path], str],
-    render: Callable[[Path], object] | None,
-    log: Callable[[str], None],
-    wait_turn: WaitTurn = _no_wait,
-) -> DatasetReport:
-    """Process one dataset (registry row ``row``, already ``running``) into ``<out>/<id>``.
+@dataclass(frozen=True)
+class _DatasetJob:
+    """One dataset of a nightly pass (registry row ``row``, already ``running``).
 
-    ``wait_turn(sensor_ids)`` is called once ``process`` has returned, before anything else is
-    recorded or written: with several datasets at once it returns when every dataset before
-    this one (in tonight's order) that shares a sensor with it is finished, so that the drift of
-    this one compares with them, as in a sequential run.
+    ``registry`` is the connection of the thread that processes it (SQLite connections stay in
+    the thread that made them).
     """
-    from pipelines.iotools.atomic import held_folder
-    from pipelines.nightly import results
 
-    candidate = decision.candidate
-    assert candidate.dataset_id is not None and candidate.content_hash is not None
-    dataset_id = candidate.dataset_id
-    final = out_dir / dataset_id
+    night: NightlyPass
+    decision: plan.Decision
+    row: int
+    registry: Registry
 
-    def unfinished(status: DatasetStatus, exit_code: int, message: str, line: str) -> DatasetReport:
+    @property
+    def dataset_id(self) -> str:
+        """The dataset's id (a dataset to process always has one)."""
+        dataset_id = self.decision.candidate.dataset_id
+        assert dataset_id is not None
+        return dataset_id
+
+    @property
+    def final(self) -> Path:
+        """Where its results folder is published: ``<out>/<id>``."""
+        return self.night.out_dir / self.dataset_id
+
+    def run(self, wait_turn: WaitTurn = _no_wait) -> DatasetReport:
+        """Process the dataset into ``<out>/<id>``; record and report how it ended.
+
+        ``wait_turn(sensor_ids)`` is called once ``process`` has returned, before anything else
+        is recorded or written: with several datasets at once it returns when every dataset
+        before this one (in tonight's order) that shares a sensor with it is finished, so that
+        the drift of this one compares with them, as in a sequential run.
+        """
+        from pipelines.iotools.atomic import held_folder
+
+        candidate = self.decision.candidate
+        assert candidate.dataset_id is not None and candidate.content_hash is not None
+        # Everything (tables, run.json, drift, the report) is finished in a hidden staging
+        # folder; only then is it renamed into place, so no folder at <out>/<id> is ever half
+        # done.
+        with held_folder(self.night.out_dir, self.dataset_id) as staging:
+            try:
+                outcome = self.night.process(candidate.path, staging, settings=None)
+            except Exception as exc:  # keep going past a dataset that fails
+                message = f"{type(exc).__name__}: {exc}"
+                wait_turn(frozenset())
+                return self.unfinished("failed", 1, message, f"failed: {message}")
+            staged = None if outcome.results_dir is None else staging / self.dataset_id
+            wait_turn(_sensor_ids(staged))
+            refused = self.refusal(outcome, staged)
+            if refused is not None:
+                return refused
+            assert staged is not None  # refusal() refuses a missing results folder
+            records, flagged, finished_at = self.drift(staged)
+            failure = _render_report(self.night.render, staged)
+            if failure:
+                message = f"{failure}; the results were not published"
+                return self.unfinished("failed", 1, message, f"failed: {message}")
+            _publish(
+                staged,
+                self.final,
+                staging=staging,
+                out_dir=self.night.out_dir,
+                registry=self.registry,
+                log=self.night.log,
+            )
+        return self.done(outcome, records, flagged, finished_at)
+
+    def refusal(self, outcome: Outcome, staged: Path | None) -> DatasetReport | None:
+        """The report of a dataset whose results cannot be used (inputs changed while it was
+        processed, or the pipeline failed); None when they can."""
+        candidate = self.decision.candidate
+        try:
+            changed = self.night.content_hash(candidate.path) != candidate.content_hash
+        except OSError:
+            changed = True
+        if changed:
+            message = "inputs changed while processing; it will be processed again next run"
+            return self.unfinished("interrupted", outcome.exit_code, message, message)
+        if outcome.exit_code == 1 or staged is None or not staged.is_dir():
+            message = outcome.message or "nothing could be done"
+            line = f"failed (exit {outcome.exit_code}): {message}"
+            return self.unfinished("failed", outcome.exit_code, message, line)
+        return None
+
+    def drift(self, staged: Path) -> tuple[list[SensorRecord], tuple[str, ...], str]:
+        """Point run.json at the final folder, write the drift files: (records, flagged, when)."""
+        from pipelines.nightly import results
+
+        _point_run_json_at(staged, self.final)
+        records = results.read_sensor_records(staged)
+        finished_at = utc_now()
+        flagged = _drift(
+            self.registry,
+            records,
+            dataset_id=self.dataset_id,
+            run_id=self.night.run_id,
+            finished_at=finished_at,
+            results_dir=staged,
+            settings=self.night.settings,
+        )
+        return records, flagged, finished_at
+
+    def unfinished(
+        self, status: DatasetStatus, exit_code: int, message: str, line: str
+    ) -> DatasetReport:
         """Record a dataset that ended without usable results, log it, report it."""
-        registry.finish_dataset(
-            row,
+        self.registry.finish_dataset(
+            self.row,
             status=status,
             exit_code=exit_code,
             results_dir=None,
             message=message,
             finished_at=utc_now(),
         )
-        log(f"{dataset_id}: {line}")
+        self.night.log(f"{self.dataset_id}: {line}")
+        candidate = self.decision.candidate
         return DatasetReport(
             candidate.path,
-            dataset_id,
+            self.dataset_id,
             "process",
-            decision.reason,
+            self.decision.reason,
             status,
             exit_code,
             None,
             message=message,
         )
 
-    # Everything (tables, run.json, drift, the report) is finished in a hidden staging folder;
-    # only then is it renamed into place, so no folder at <out>/<id> is ever half done.
-    with held_folder(out_dir, dataset_id) as staging:
-        try:
-            outcome = process(candidate.path, staging, settings=None)
-        except Exception as exc:  # keep going past a dataset that fails
-            message = f"{type(exc).__name__}: {exc}"
-            wait_turn(frozenset())
-            return unfinished("failed", 1, message, f"failed: {message}")
-        staged = None if outcome.results_dir is None else staging / dataset_id
-        wait_turn(_sensor_ids(staged))
-        try:
-            changed = content_hash(candidate.path) != candidate.content_hash
-        except OSError:
-            changed = True
-        if changed:
-            message = "inputs changed while processing; it will be processed again next run"
-            return unfinished("interrupted", outcome.exit_code, message, message)
-        if outcome.exit_code == 1 or staged is None or not staged.is_dir():
-            message = outcome.message or "nothing could be done"
-            line = f"failed (exit {outcome.exit_code}): {message}"
-            return unfinished("failed", outcome.exit_code, message, line)
-        _point_run_json_at(staged, final)
-        records = results.read_sensor_records(staged)
-        finished_at = utc_now()
-        flagged = _drift(
-            registry,
-            records,
-            dataset_id=dataset_id,
-            run_id=run_id,
+    def done(
+        self,
+        outcome: Outcome,
+        records: list[SensorRecord],
+        flagged: tuple[str, ...],
+        finished_at: str,
+    ) -> DatasetReport:
+        """Record a published dataset ``done`` with its sensors, log it, report it."""
+        notes = [outcome.message] if outcome.message else []
+        if flagged:
+            notes.append(f"drift flagged: {', '.join(flagged)}")
+        message = "; ".join(notes)
+        self.registry.finish_dataset(
+            self.row,
+            status="done",
+            exit_code=outcome.exit_code,
+            results_dir=str(self.final),
+            message=message,
             finished_at=finished_at,
-            results_dir=staged,
-            settings=settings,
+            sensors=records,
         )
-        failure = _render_report(render, staged)
-        if failure:
-            message = f"{failure}; the results were not published"
-            return unfinished("failed", 1, message, f"failed: {message}")
-        _publish(staged, final, staging=staging, out_dir=out_dir, registry=registry, log=log)
-    notes = [outcome.message] if outcome.message else []
-    if flagged:
-        notes.append(f"drift flagged: {', '.join(flagged)}")
-    message = "; ".join(notes)
-    registry.finish_dataset(
-        row,
-        status="done",
-        exit_code=outcome.exit_code,
-        results_dir=str(final),
-        message=message,
-        finished_at=finished_at,
-        sensors=records,
-    )
-    log(
-        f"{dataset_id}: done (exit {outcome.exit_code}) -> {final}"
-        + (f"; DRIFT {', '.join(flagged)}" if flagged else "")
-    )
-    return DatasetReport(
-        candidate.path,
-        dataset_id,
-        "process",
-        decision.reason,
-        "done",
-        outcome.exit_code,
-        final,
-        flagged,
-        message,
-    )
+        self.night.log(
+            f"{self.dataset_id}: done (exit {outcome.exit_code}) -> {self.final}"
+            + (f"; DRIFT {', '.join(flagged)}" if flagged else "")
+        )
+        return DatasetReport(
+            self.decision.candidate.path,
+            self.dataset_id,
+            "process",
+            self.decision.reason,
+            "done",
+            outcome.exit_code,
+            self.final,
+            flagged,
+            message,
+        )
 
 
 class _Stopped(Exception):
@@ -663,6 +696,135 @@ def _process_concurrently(
     return reports
 
 
+@dataclass(frozen=True)
+class NightlyPass:
+    """One nightly run over an inbox, inside its lock: its settings, collaborators and output.
+
+    :func:`run_nightly` builds it once the lock is held and calls :meth:`run`; each step of the
+    run is a method (begin, decide, process every dataset, finish).
+
+    Attributes
+    ----------
+    run_id, started_at
+        The run's id (:func:`new_run_id`) and start (:func:`utc_now`).
+    inbox_dir, out_dir
+        The inbox searched and the output folder (both resolved).
+    settings
+        Readiness, force, history and drift settings.
+    process
+        The per-dataset pipeline.
+    content_hash
+        The dataset content hash (to tell a dataset that changed while it was processed).
+    render
+        The report renderer, or None.
+    log
+        Receives one whole line per event.
+    sleep
+        Wait function of the settle rule; None: ``time.sleep``.
+    max_datasets
+        Datasets processed at once.
+    """
+
+    run_id: str
+    started_at: str
+    inbox_dir: Path
+    out_dir: Path
+    settings: NightlySettings
+    process: ProcessFn
+    content_hash: Callable[[Path], str]
+    render: Callable[[Path], object] | None
+    log: Callable[[str], None]
+    sleep: Callable[[float], None] | None = None
+    max_datasets: int = DEFAULT_MAX_DATASETS
+
+    def run(self, registry: Registry) -> NightlySummary:
+        """Every step of the run, recorded in ``registry`` (the main thread's connection)."""
+        interrupted = self.begin(registry)
+        reports = self.process_all(self.decide(registry), registry)
+        summary = NightlySummary(
+            run_id=self.run_id,
+            started_at=self.started_at,
+            finished_at=utc_now(),
+            out_dir=self.out_dir,
+            datasets=tuple(reports),
+            interrupted=tuple(row.dataset_id for row in interrupted),
+        )
+        registry.finish_run(self.run_id, finished_at=summary.finished_at, summary=summary.as_dict())
+        return summary
+
+    def begin(self, registry: Registry) -> list[DatasetRow]:
+        """Mark the datasets a dead run left ``running`` interrupted; record this run begun."""
+        interrupted = registry.mark_interrupted(current_run_id=self.run_id, at=self.started_at)
+        for row in interrupted:
+            self.log(f"{row.dataset_id}: interrupted in run {row.run_id}; it will be retried")
+        registry.begin_run(
+            self.run_id,
+            started_at=self.started_at,
+            software_version=__version__,
+            settings=self.settings.as_dict(),
+            inbox=str(self.inbox_dir),
+        )
+        return interrupted
+
+    def decide(self, registry: Registry) -> list[plan.Decision]:
+        """What to do with every dataset folder of the inbox (readiness, then the registry)."""
+        folders = inbox.find_dataset_dirs(self.inbox_dir, exclude=[self.out_dir])
+        assess_kwargs: dict[str, Any] = {"content_hash": self.content_hash}
+        if self.sleep is not None:
+            assess_kwargs["sleep"] = self.sleep
+        candidates = inbox.assess(folders, self.settings, **assess_kwargs)
+        return plan.decide(candidates, registry.outcomes_by_hash(), self.settings)
+
+    def process_all(
+        self, decisions: Sequence[plan.Decision], registry: Registry
+    ) -> list[DatasetReport]:
+        """Every decision's report in order: the datasets to process one after the other in
+        this thread, or ``max_datasets`` at once (:func:`_process_concurrently`)."""
+        to_process = [d for d in decisions if d.action == "process"]
+        if self.max_datasets == 1 or len(to_process) <= 1:  # in this thread, one after another
+            return [
+                self.not_processed(d)
+                if d.action != "process"
+                else self.work(d, self.start(d, registry), registry, _no_wait)
+                for d in decisions
+            ]
+        others = {id(d): self.not_processed(d) for d in decisions if d.action != "process"}
+        done = iter(
+            _process_concurrently(
+                to_process,
+                workers=self.max_datasets,
+                out_dir=self.out_dir,
+                start=self.start,
+                work=self.work,
+            )
+        )
+        return [others[id(d)] if id(d) in others else next(done) for d in decisions]
+
+    def start(self, decision: plan.Decision, registry: Registry) -> int:
+        """Record a dataset ``running`` (before its processing starts); return its row."""
+        candidate = decision.candidate
+        assert candidate.dataset_id is not None and candidate.content_hash is not None
+        return registry.start_dataset(
+            self.run_id,
+            dataset_id=candidate.dataset_id,
+            content_hash=candidate.content_hash,
+            path=str(candidate.path),
+            started_at=utc_now(),
+        )
+
+    def work(
+        self, decision: plan.Decision, row: int, registry: Registry, wait_turn: WaitTurn
+    ) -> DatasetReport:
+        """Process one dataset (registry row ``row``, already ``running``): :class:`_DatasetJob`."""
+        return _DatasetJob(self, decision, row, registry).run(wait_turn)
+
+    def not_processed(self, decision: plan.Decision) -> DatasetReport:
+        """Log and report a dataset left alone tonight (skip, pending, conflict)."""
+        c = decision.candidate
+        self.log(f"{c.dataset_id or c.path}: {decision.action}: {decision.reason}")
+        return DatasetReport(c.path, c.dataset_id, decision.action, decision.reason)
+
+
 def run_nightly(
     inbox_dir: Path,
     out_dir: Path,
@@ -722,72 +884,18 @@ def run_nightly(
     hasher = inbox.content_hash_function()
     renderer = default_render() if render == "default" else render
     with nightly_lock(out_dir), Registry.open(out_dir) as registry:
-        run_id, started_at = new_run_id(), utc_now()
-        interrupted = registry.mark_interrupted(current_run_id=run_id, at=started_at)
-        for row in interrupted:
-            emit(f"{row.dataset_id}: interrupted in run {row.run_id}; it will be retried")
-        registry.begin_run(
-            run_id,
-            started_at=started_at,
-            software_version=__version__,
-            settings=settings.as_dict(),
-            inbox=str(inbox_dir),
-        )
-        folders = inbox.find_dataset_dirs(inbox_dir, exclude=[out_dir])
-        assess_kwargs: dict[str, Any] = {"content_hash": hasher}
-        if sleep is not None:
-            assess_kwargs["sleep"] = sleep
-        candidates = inbox.assess(folders, settings, **assess_kwargs)
-        decisions = plan.decide(candidates, registry.outcomes_by_hash(), settings)
-
-        def start(decision: plan.Decision, db: Registry) -> int:
-            return _start_one(decision, registry=db, run_id=run_id)
-
-        def work(
-            decision: plan.Decision, row: int, db: Registry, wait_turn: WaitTurn
-        ) -> DatasetReport:
-            return _process_one(
-                decision,
-                row=row,
-                registry=db,
-                run_id=run_id,
-                out_dir=out_dir,
-                process=process_fn,
-                settings=settings,
-                content_hash=hasher,
-                render=renderer,
-                log=emit,
-                wait_turn=wait_turn,
-            )
-
-        def not_processed(decision: plan.Decision) -> DatasetReport:
-            c = decision.candidate
-            emit(f"{c.dataset_id or c.path}: {decision.action}: {decision.reason}")
-            return DatasetReport(c.path, c.dataset_id, decision.action, decision.reason)
-
-        to_process = [d for d in decisions if d.action == "process"]
-        reports: list[DatasetReport] = []
-        if max_datasets == 1 or len(to_process) <= 1:  # in this thread, one after the other
-            for d in decisions:
-                if d.action != "process":
-                    reports.append(not_processed(d))
-                else:
-                    reports.append(work(d, start(d, registry), registry, _no_wait))
-        else:
-            others = {id(d): not_processed(d) for d in decisions if d.action != "process"}
-            done = iter(
-                _process_concurrently(
-                    to_process, workers=max_datasets, out_dir=out_dir, start=start, work=work
-                )
-            )
-            reports = [others[id(d)] if id(d) in others else next(done) for d in decisions]
-        summary = NightlySummary(
-            run_id=run_id,
-            started_at=started_at,
-            finished_at=utc_now(),
+        night = NightlyPass(
+            run_id=new_run_id(),
+            started_at=utc_now(),
+            inbox_dir=inbox_dir,
             out_dir=out_dir,
-            datasets=tuple(reports),
-            interrupted=tuple(row.dataset_id for row in interrupted),
+            settings=settings,
+            process=process_fn,
+            content_hash=hasher,
+            render=renderer,
+            log=emit,
+            sleep=sleep,
+            max_datasets=max_datasets,
         )
-        registry.finish_run(run_id, finished_at=summary.finished_at, summary=summary.as_dict())
+        summary = night.run(registry)
     return summary
