@@ -448,6 +448,12 @@ def _unregistered(
     return out
 
 
+_Shared = tuple[
+    _Reader, dict[str, SensorSpec], frozenset[str], list[QuarantinedRows], list[str], list[Table]
+]
+"""(reader, sensors, listed, quarantine, warnings, named): :func:`_read_planes`' arguments."""
+
+
 @dataclass
 class _Ingest:
     """What one read_dataset pass collects while it reads the tables, in reading order.
@@ -474,6 +480,11 @@ class _Ingest:
     named: list[Table] = field(default_factory=list)
     sensors: dict[str, SensorSpec] = field(default_factory=dict)
     listed: frozenset[str] = frozenset()
+
+    def shared(self) -> _Shared:
+        """The arguments of :func:`_read_planes` (pipelines.iotools.plans calls it too) and
+        :func:`_read_linearity`, in their order."""
+        return self.reader, self.sensors, self.listed, self.quarantine, self.warnings, self.named
 
     def collect(self, table: Table) -> pl.DataFrame:
         """Keep a table's own quarantine and warnings; return its valid rows."""
@@ -730,24 +741,10 @@ def read_dataset(path: str | Path, monitoring: RunSettings | None = None) -> Dat
     manifest = _read_manifest(ingest)
     invalid = _read_sensors(ingest)
     poses = _read_poses(ingest)
-    planes, sources, plane_errors, plane_points = _read_planes(
-        ingest.reader,
-        ingest.sensors,
-        ingest.listed,
-        ingest.quarantine,
-        ingest.warnings,
-        ingest.named,
-    )
+    planes, sources, plane_errors, plane_points = _read_planes(*ingest.shared())
     holes_cpcs, holes_wcs = _read_holes(ingest)
     validation_planes, validation_readings = _read_validation(ingest)
-    linearity, linearity_file = _read_linearity(
-        ingest.reader,
-        ingest.sensors,
-        ingest.listed,
-        ingest.quarantine,
-        ingest.warnings,
-        ingest.named,
-    )
+    linearity, linearity_file = _read_linearity(*ingest.shared())
     found = _read_monitoring(ingest, manifest, monitoring or RunSettings())
     reader = ingest.reader
     return Dataset(
