@@ -221,107 +221,157 @@ def monitoring_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
 
 
 def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame]:
-    """Per-sample detail for the report and the registry, keyed by path in the results folder."""
-    samples: list[pl.DataFrame] = []
-    bins: list[dict[str, object]] = []
-    uncertainty: list[dict[str, object]] = []
-    outliers: list[pl.DataFrame] = []
-    characteristic: list[dict[str, object]] = []
-    curve: list[dict[str, object]] = []
+    """Per-sample detail for the report and the registry, keyed by path in the results folder:
+    one builder per details file."""
+    return {
+        "details/samples.parquet": samples_table(record),
+        "details/bins.csv": bins_table(record),
+        "details/registration.csv": registration_table(record),
+        "details/accuracy_errors.parquet": accuracy_errors_table(record),
+        "details/monitoring_series.parquet": series_table(record, dataset),
+        "details/stages.csv": stages_table(dataset),
+        "details/uncertainty.csv": fit_sd_table(record),
+        "details/outliers.csv": outliers_table(record, dataset),
+        "details/characteristic.csv": characteristic_table(record),
+        **design_tables(record, dataset),
+        "details/uncertainty_budget.csv": budget_table(record),
+        "details/diagnosis.csv": diagnosis_table(record),
+        "details/characteristic_curve.csv": characteristic_curve_table(record),
+        "details/plane_form.csv": plane_form_table(record, dataset),
+        "details/linearity.csv": linearity_table(dataset),
+    }
+
+
+def samples_table(record: RunRecord) -> pl.DataFrame:
+    """details/samples.parquet: every fitted sample's reading, weight and residual."""
+    frames = [
+        pl.DataFrame(
+            {
+                "sensor_id": [sensor_id] * result.n_used,
+                "repeat": np.full(result.n_used, repeat, dtype=np.int64),
+                "method": [method] * result.n_used,
+                "delta_mm": result.delta_mm,
+                "weight": result.weights,
+                "residual_um": result.residuals_um,
+            },
+            schema=SAMPLES_SCHEMA,
+        )
+        for (sensor_id, repeat, method), result in sorted(record.calibrations.items())
+    ]
+    return concat(frames, SAMPLES_SCHEMA)
+
+
+def bins_table(record: RunRecord) -> pl.DataFrame:
+    """details/bins.csv: the weighted fits' reading histogram and its weights λ (Eq. 18)."""
+    rows: list[dict[str, object]] = []
     for (sensor_id, repeat, method), result in sorted(record.calibrations.items()):
-        n = result.n_used
-        if result.outlier_mask is not None and result.n_outliers:
-            mask = np.asarray(result.outlier_mask)
-            outliers.append(
-                pl.DataFrame(
-                    {
-                        "sensor_id": [sensor_id] * int(mask.sum()),
-                        "repeat": np.full(int(mask.sum()), repeat, dtype=np.int64),
-                        "method": [method] * int(mask.sum()),
-                        "sample": sample_keys(dataset, sensor_id, repeat, result.n_samples)[
-                            fitted_index(dataset, sensor_id, repeat, result)
-                        ][mask],
-                        "delta_mm": result.delta_mm[mask],
-                        "residual_um": result.residuals_um[mask],
-                    },
-                    schema=OUTLIERS_SCHEMA,
-                )
-            )
-        if result.characteristic is not None and result.characteristic.order:
-            low, high = float(result.delta_mm.min()), float(result.delta_mm.max())
-            grid = np.linspace(low, high, CURVE_POINTS)
-            curve.extend(
-                {
-                    "sensor_id": sensor_id,
-                    "repeat": repeat,
-                    "method": method,
-                    "delta_mm": float(d),
-                    "error_um": float(e),
-                    "u_error_um": float(u),
-                }
-                for d, e, u in zip(
-                    grid,
-                    result.characteristic.error_um(grid),
-                    result.characteristic.error_sd_um(grid),
-                    strict=True,
-                )
-            )
-        if result.characteristic is not None:
-            c = result.characteristic
-            characteristic.extend(
-                {
-                    "sensor_id": sensor_id,
-                    "repeat": repeat,
-                    "method": method,
-                    "centre_mm": c.centre_mm,
-                    "k": k + 1,
-                    "c_k": float(c.coefficients[k]),
-                    "u_c_k": float(c.sd_coefficients[k]),
-                }
-                for k in range(c.order)
-            )
-        samples.append(
+        if method != METHODS[0]:
+            continue
+        counts = np.asarray(result.bin_counts)
+        edges = np.asarray(result.bin_edges_mm)
+        peak = max(int(counts.max()), 1) if counts.size else 1
+        rows.extend(
+            {
+                "sensor_id": sensor_id,
+                "repeat": repeat,
+                "bin": k,
+                "lo_mm": float(edges[k]),
+                "hi_mm": float(edges[k + 1]),
+                "count": int(counts[k]),
+                "weight": float(counts[k]) / peak,  # λ of Eq. 18
+            }
+            for k in range(counts.size)
+        )
+    return frame_of(rows, BINS_SCHEMA)
+
+
+def fit_sd_table(record: RunRecord) -> pl.DataFrame:
+    """details/uncertainty.csv: each fit's predicted SD of O [µm] and t [°] (Type A)."""
+    rows = [
+        {
+            "sensor_id": sensor_id,
+            "repeat": repeat,
+            "method": method,
+            "sd_o_x_um": float(result.sd_origin_um[0]),
+            "sd_o_y_um": float(result.sd_origin_um[1]),
+            "sd_o_z_um": float(result.sd_origin_um[2]),
+            "sd_t_deg": float(result.sd_direction_deg),
+        }
+        for (sensor_id, repeat, method), result in sorted(record.calibrations.items())
+    ]
+    return frame_of(rows, UNCERTAINTY_SCHEMA)
+
+
+def outliers_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
+    """details/outliers.csv: the samples robust's loss rejected, with their sample key."""
+    frames: list[pl.DataFrame] = []
+    for (sensor_id, repeat, method), result in sorted(record.calibrations.items()):
+        if result.outlier_mask is None or not result.n_outliers:
+            continue
+        mask = np.asarray(result.outlier_mask)
+        n = int(mask.sum())
+        keys = sample_keys(dataset, sensor_id, repeat, result.n_samples)
+        frames.append(
             pl.DataFrame(
                 {
                     "sensor_id": [sensor_id] * n,
                     "repeat": np.full(n, repeat, dtype=np.int64),
                     "method": [method] * n,
-                    "delta_mm": result.delta_mm,
-                    "weight": result.weights,
-                    "residual_um": result.residuals_um,
+                    "sample": keys[fitted_index(dataset, sensor_id, repeat, result)][mask],
+                    "delta_mm": result.delta_mm[mask],
+                    "residual_um": result.residuals_um[mask],
                 },
-                schema=SAMPLES_SCHEMA,
+                schema=OUTLIERS_SCHEMA,
             )
         )
-        sd_o = result.sd_origin_um
-        uncertainty.append(
+    return concat(frames, OUTLIERS_SCHEMA)
+
+
+def characteristic_table(record: RunRecord) -> pl.DataFrame:
+    """details/characteristic.csv: robust's characteristic coefficients c_k with their u."""
+    rows = [
+        {
+            "sensor_id": sensor_id,
+            "repeat": repeat,
+            "method": method,
+            "centre_mm": c.centre_mm,
+            "k": k + 1,
+            "c_k": float(c.coefficients[k]),
+            "u_c_k": float(c.sd_coefficients[k]),
+        }
+        for (sensor_id, repeat, method), result in sorted(record.calibrations.items())
+        if (c := result.characteristic) is not None
+        for k in range(c.order)
+    ]
+    return frame_of(rows, CHARACTERISTIC_SCHEMA)
+
+
+def characteristic_curve_table(record: RunRecord) -> pl.DataFrame:
+    """details/characteristic_curve.csv: a fitted characteristic's error and u on a grid of
+    CURVE_POINTS readings over the fitted span."""
+    rows: list[dict[str, object]] = []
+    for (sensor_id, repeat, method), result in sorted(record.calibrations.items()):
+        c = result.characteristic
+        if c is None or not c.order:
+            continue
+        grid = np.linspace(float(result.delta_mm.min()), float(result.delta_mm.max()), CURVE_POINTS)
+        rows.extend(
             {
                 "sensor_id": sensor_id,
                 "repeat": repeat,
                 "method": method,
-                "sd_o_x_um": float(sd_o[0]),
-                "sd_o_y_um": float(sd_o[1]),
-                "sd_o_z_um": float(sd_o[2]),
-                "sd_t_deg": float(result.sd_direction_deg),
+                "delta_mm": float(d),
+                "error_um": float(e),
+                "u_error_um": float(u),
             }
+            for d, e, u in zip(grid, c.error_um(grid), c.error_sd_um(grid), strict=True)
         )
-        if method == METHODS[0]:
-            counts = np.asarray(result.bin_counts)
-            edges = np.asarray(result.bin_edges_mm)
-            peak = max(int(counts.max()), 1) if counts.size else 1
-            bins.extend(
-                {
-                    "sensor_id": sensor_id,
-                    "repeat": repeat,
-                    "bin": k,
-                    "lo_mm": float(edges[k]),
-                    "hi_mm": float(edges[k + 1]),
-                    "count": int(counts[k]),
-                    "weight": float(counts[k]) / peak,  # λ of Eq. 18
-                }
-                for k in range(counts.size)
-            )
-    registration = [
+    return frame_of(rows, CURVE_SCHEMA)
+
+
+def registration_table(record: RunRecord) -> pl.DataFrame:
+    """details/registration.csv: every datum hole's residual after its station's registration."""
+    rows = [
         {
             "sensor_id": sensor_id,
             "hole_id": hole_id,
@@ -335,7 +385,12 @@ def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame
             reg.hole_ids, reg.residuals_um, reg.residual_norm_um, strict=True
         )
     ]
-    errors = [
+    return frame_of(rows, REGISTRATION_SCHEMA)
+
+
+def accuracy_errors_table(record: RunRecord) -> pl.DataFrame:
+    """details/accuracy_errors.parquet: every projection (or hold-out) error of every method."""
+    frames = [
         pl.DataFrame(
             {
                 "sensor_id": [sensor_id] * outcome.errors_um.size,
@@ -347,7 +402,12 @@ def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame
         )
         for (sensor_id, method), outcome in sorted(record.accuracy.items())
     ]
-    series = [
+    return concat(frames, ACCURACY_ERRORS_SCHEMA)
+
+
+def series_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
+    """details/monitoring_series.parquet: the weighted method's displacement series D."""
+    frames = [
         pl.DataFrame(
             {
                 "sensor_id": [sensor_id] * outcome.time_s.size,
@@ -363,33 +423,23 @@ def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame
         for (sensor_id, method), outcome in record.monitoring.items()
         if method == METHODS[0]  # the series shown in the report: the weighted method's D
     ]
-    stages = [
-        {"stage": s.name, "start_s": s.start_s, "end_s": s.end_s} for s in (dataset.stages or ())
+    return concat(frames, SERIES_SCHEMA)
+
+
+def stages_table(dataset: Dataset) -> pl.DataFrame:
+    """details/stages.csv: the assembly stages' time windows [s]."""
+    rows = [{"stage": s.name, "start_s": s.start_s, "end_s": s.end_s} for s in dataset.stages or ()]
+    return frame_of(rows, STAGES_SCHEMA)
+
+
+def linearity_table(dataset: Dataset) -> pl.DataFrame:
+    """details/linearity.csv: each vendor linearity table the readings were corrected with."""
+    rows = [
+        {"sensor_id": sid, "delta_mm": float(d), "error_um": float(e)}
+        for sid, (grid, error) in dataset.linearity.items()
+        for d, e in zip(grid, error, strict=True)
     ]
-    return {
-        "details/samples.parquet": concat(samples, SAMPLES_SCHEMA),
-        "details/bins.csv": frame_of(bins, BINS_SCHEMA),
-        "details/registration.csv": frame_of(registration, REGISTRATION_SCHEMA),
-        "details/accuracy_errors.parquet": concat(errors, ACCURACY_ERRORS_SCHEMA),
-        "details/monitoring_series.parquet": concat(series, SERIES_SCHEMA),
-        "details/stages.csv": frame_of(stages, STAGES_SCHEMA),
-        "details/uncertainty.csv": frame_of(uncertainty, UNCERTAINTY_SCHEMA),
-        "details/outliers.csv": concat(outliers, OUTLIERS_SCHEMA),
-        "details/characteristic.csv": frame_of(characteristic, CHARACTERISTIC_SCHEMA),
-        **design_tables(record, dataset),
-        "details/uncertainty_budget.csv": budget_table(record),
-        "details/diagnosis.csv": diagnosis_table(record),
-        "details/characteristic_curve.csv": frame_of(curve, CURVE_SCHEMA),
-        "details/plane_form.csv": plane_form_table(record, dataset),
-        "details/linearity.csv": frame_of(
-            [
-                {"sensor_id": sid, "delta_mm": float(d), "error_um": float(e)}
-                for sid, (grid, error) in dataset.linearity.items()
-                for d, e in zip(grid, error, strict=True)
-            ],
-            LINEARITY_SCHEMA,
-        ),
-    }
+    return frame_of(rows, LINEARITY_SCHEMA)
 
 
 def plane_form_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
