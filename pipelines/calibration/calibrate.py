@@ -6,6 +6,7 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from pipelines.calibration.closed_form import sphere_least_squares
 from pipelines.calibration.constraint import (
     ConstraintSystem,
     Workspace,
@@ -16,7 +17,7 @@ from pipelines.calibration.observability import MAX_CONDITION, check_system
 from pipelines.calibration.result import CalibrationResult, Method
 from pipelines.calibration.solver import SolverOutcome, SolverSettings, dead_band, solve
 from pipelines.calibration.start import is_global_minimum, linear_start
-from pipelines.calibration.weights import histogram_weights
+from pipelines.calibration.weights import histogram_counts, histogram_weights
 from pipelines.errors import CalibrationError, ObservabilityError
 from pipelines.uncertainty.linear import sandwich_from_moments, scaled_inverse
 
@@ -93,41 +94,25 @@ def calibrate(
         normal_array, offsets, delta = normal_array[inside], offsets[inside], delta[inside]
     system = ConstraintSystem.build(normal_array, offsets, delta)
     check_system(system)
-    histogram = histogram_weights(delta, bins)
-    origin0, direction0 = linear_start(system) if seed is None else _check_seed(seed)
-    work = Workspace(n_used)  # buffers shared by both stages
-    unweighted = _global(
-        system, _finished(solve(system, origin0, direction0, None, settings, work))
-    )
-    if unweighted is None and seed is not None:  # the seed led to a local minimum: restart
-        origin0, direction0 = linear_start(system)
-        restarted = _global(
-            system, _finished(solve(system, origin0, direction0, None, settings, work))
-        )
-        if restarted is not None:
-            unweighted = replace(
-                restarted,
-                message=restarted.message + "; the seed led to a "
-                "local minimum, restarted from the linear solution of Eq. 15",
-            )
-    if unweighted is None:
-        raise CalibrationError(
-            "optimizer exited unsuccessfully: it stopped at a local minimum of Σ f², not the "
-            "global least-squares solution (multiplier of ‖t‖ = 1 above λ_min)"
-        )
+    unweighted = _least_squares(system, None if seed is None else _check_seed(seed), settings)
     band: NDArray[np.float64] | None = None
-    if method == "unweighted":
+    if method == "unweighted":  # no per-sample weights: only the histogram's counts
         outcome, epsilon, weights = unweighted, 0.0, np.ones(n_used)
+        edges, counts = histogram_counts(delta, bins)
     else:
-        residuals = system.residuals_mm(unweighted.origin_mm, unweighted.direction)
-        epsilon = float(np.sqrt(np.mean(residuals**2))) if epsilon_mm is None else epsilon_mm
-        weights = histogram.weights
+        histogram = histogram_weights(delta, bins)
+        edges, counts, weights = histogram.edges_mm, histogram.counts, histogram.weights
+        if epsilon_mm is None:
+            residuals = system.residuals_mm(unweighted.origin_mm, unweighted.direction)
+            epsilon = float(np.sqrt(np.mean(residuals**2)))
+        else:
+            epsilon = epsilon_mm
         if epsilon == 0.0:  # Eq. 19 with ε = 0 is ordinary least squares
             outcome = unweighted
         else:
             band = weights * epsilon  # b_i = λ_i ε, Eq. 19
             outcome = _finished(
-                solve(system, unweighted.origin_mm, unweighted.direction, band, settings, work)
+                solve(system, unweighted.origin_mm, unweighted.direction, band, settings)
             )
     return _result(
         system,
@@ -135,8 +120,8 @@ def calibrate(
         method,
         epsilon,
         weights,
-        histogram.edges_mm,
-        histogram.counts,
+        edges,
+        counts,
         n_samples=inside.size,
         band_mm=band,
     )
@@ -155,10 +140,17 @@ def _check_samples(
         if values.shape != (n,):
             raise ValueError(f"{name} must have shape ({n},), got {values.shape}")
     for name, values in (("normals", normal_array), ("offsets_mm", offsets), ("delta_mm", delta)):
+        if math.isfinite(float(np.sum(values))):  # one reduction; a NaN or ±inf propagates
+            continue
         bad = int(np.count_nonzero(~np.isfinite(values).reshape(n, -1).all(axis=1)))
         if bad:
             raise ValueError(f"{name} has {bad} samples with NaN or infinite values")
-    worst = float(np.max(np.abs(np.linalg.norm(normal_array, axis=1) - 1.0), initial=0.0))
+    squared = np.einsum("ij,ij->i", normal_array, normal_array)  # ‖n_i‖²
+    worst = (  # max |‖n‖ − 1| from the extremes of ‖n‖² (the square root is monotonic)
+        max(math.sqrt(float(squared.max())) - 1.0, 1.0 - math.sqrt(float(squared.min())))
+        if n
+        else 0.0
+    )
     if worst > UNIT_TOLERANCE:
         raise ValueError(f"normals must be unit vectors: | ‖n‖ − 1 | reaches {worst:.3g}")
     return normal_array, offsets, delta
@@ -178,6 +170,53 @@ def _check_seed(
     if not (np.all(np.isfinite(origin)) and math.isfinite(norm) and norm > 0.0):
         raise ValueError(f"seed must be finite with a non-zero direction, got {seed!r}")
     return origin, direction / norm
+
+
+def _least_squares(
+    system: ConstraintSystem,
+    seed: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
+    settings: SolverSettings,
+) -> SolverOutcome:
+    """The global least-squares optimum of Eq. 15 on ‖t‖ = 1 (ε = 0).
+
+    From the moment matrix in closed form (closed_form.py: O eliminated, the secular equation
+    for ‖t‖ = 1, one Newton step on the residuals), which needs no start; the seed is then not
+    used. Only in the hard case of that equation (exactly degenerate data) Levenberg–Marquardt
+    runs, from the seed if one is given, checked to be the global optimum and restarted from
+    the linear solution of Eq. 15 when the seed led to the other local minimum.
+    """
+    closed = sphere_least_squares(system)
+    if closed is not None:
+        return SolverOutcome(
+            closed.origin_mm,
+            closed.direction,
+            closed.cost_mm2,
+            closed.steps,
+            True,
+            "least squares in closed form from the moment matrix (secular equation for "
+            f"‖t‖ = 1, {closed.steps} Newton steps)",
+        )
+    work = Workspace(system.n_samples)
+    origin0, direction0 = linear_start(system) if seed is None else seed
+    unweighted = _global(
+        system, _finished(solve(system, origin0, direction0, None, settings, work))
+    )
+    if unweighted is None and seed is not None:  # the seed led to a local minimum: restart
+        restarted = _global(
+            system, _finished(solve(system, *linear_start(system), None, settings, work))
+        )
+        if restarted is not None:
+            unweighted = replace(
+                restarted,
+                message=restarted.message + "; the seed led to a "
+                "local minimum, restarted from the linear solution of Eq. 15",
+            )
+    if unweighted is None:
+        raise CalibrationError(
+            "optimizer exited unsuccessfully: it stopped at a local minimum of Σ f², not the "
+            "global least-squares solution (multiplier of ‖t‖ = 1 above λ_min)"
+        )
+    return unweighted
 
 
 def _global(system: ConstraintSystem, outcome: SolverOutcome) -> SolverOutcome | None:

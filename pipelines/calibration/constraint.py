@@ -13,7 +13,7 @@ as one matrix product with the cached products n_j n_k, so no per-sample Python 
 (n, 5) Jacobian is ever stored.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,6 +41,9 @@ class ConstraintSystem:
         n_j n_k for (j, k) in (xx, xy, xz, yy, yz, zz) [-].
     powers : array, shape (3, n)
         (1, δ_i, δ_i²) [1, mm, mm²].
+
+    The unmasked moment matrix AᵀA and Aᵀd are computed on first use and kept (one pass over
+    the samples per system, however many stages of a fit ask for them).
     """
 
     normals: NDArray[np.float64]
@@ -49,6 +52,9 @@ class ConstraintSystem:
     normal_rows: NDArray[np.float64]
     normal_products: NDArray[np.float64]
     powers: NDArray[np.float64]
+    _cache: dict[str, NDArray[np.float64]] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
 
     @classmethod
     def build(
@@ -121,12 +127,17 @@ class ConstraintSystem:
             Preallocated buffers.
         """
         if mask is None:
-            weighted = self.powers
-        else:
-            weighted = np.multiply(self.powers, mask, out=None if work is None else work.weighted)
-        sums = self.normal_products @ weighted.T  # (6, 3): Σ w δ^p n_j n_k
-        blocks = [sums[_SYMMETRIC, p] for p in range(3)]  # S_p = Σ w δ^p n nᵀ
-        return np.block([[blocks[0], blocks[1]], [blocks[1], blocks[2]]])
+            if "moments" not in self._cache:  # computed once per system (AᵀA is read often)
+                self._cache["moments"] = _assemble(self.normal_products @ self.powers.T)
+            return self._cache["moments"].copy()
+        weighted = np.multiply(self.powers, mask, out=None if work is None else work.weighted)
+        return _assemble(self.normal_products @ weighted.T)
+
+    def offset_moments(self) -> NDArray[np.float64]:
+        """Aᵀd = [Σ d_i n_i, Σ d_i δ_i n_i], shape (6,) [mm, mm²], computed once per system."""
+        if "offset_moments" not in self._cache:
+            self._cache["offset_moments"] = self.moment_vector(self.offsets_mm)
+        return self._cache["offset_moments"].copy()
 
     def moment_vector(
         self, values: NDArray[np.float64], work: "Workspace | None" = None
@@ -134,6 +145,12 @@ class ConstraintSystem:
         """Aᵀv = [Σ v_i n_i, Σ v_i δ_i n_i], shape (6,), for v of shape (n,)."""
         scaled = np.multiply(values, self.delta_mm, out=None if work is None else work.scratch)
         return np.concatenate([self.normal_rows @ values, self.normal_rows @ scaled])
+
+
+def _assemble(sums: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The 6 × 6 moment matrix from sums (6, 3) of Σ w δ^p n_j n_k (j ≤ k, p = 0, 1, 2)."""
+    blocks = [sums[_SYMMETRIC, p] for p in range(3)]  # S_p = Σ w δ^p n nᵀ
+    return np.block([[blocks[0], blocks[1]], [blocks[1], blocks[2]]])
 
 
 class Workspace:

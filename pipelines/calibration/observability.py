@@ -19,6 +19,8 @@ MIN_READING_SPREAD_MM = 0.01
 MIN_NORMAL_MOTION_MM = 1e-3
 """RMS distance of the planes from their best common point below which the plane counts as
 never moving along its normal [mm] (1 µm)."""
+POSE_PREFIX = 4096
+"""Samples the pose count looks at first (all of them only when these show too few poses)."""
 MAX_CONDITION = 1e6
 """Largest acceptable condition number of the column-scaled Jacobian [-]. Its Gram matrix
 resolves singular-value ratios to about 1e-7, so the limit stays well inside that."""
@@ -75,14 +77,20 @@ def check_observability(
 
 
 def check_system(system: ConstraintSystem, *, offsets_known: bool = True) -> None:
-    """check_observability on an assembled system (calibrate's path: no second copy)."""
+    """check_observability on an assembled system (calibrate's path: no second copy).
+
+    The tilt, normal-motion and rank checks read the system's moment matrix (computed once per
+    system, and used by the fit itself), so only the pose count and the reading spread pass
+    over the samples again.
+    """
     normal_array, delta, offsets = system.normals, system.delta_mm, system.offsets_mm
     _check_pose_count(normal_array, offsets if offsets_known else delta, not offsets_known)
-    _check_tilts(normal_array)
+    moments = system.moment_matrix()
+    _check_tilts(system.normal_rows.sum(axis=1), moments[:3, :3], system.n_samples)
     _check_readings(delta)
     if offsets_known:
-        _check_normal_motion(normal_array, offsets)
-    rank, condition = scaled_spectrum(system.moment_matrix())
+        _check_normal_motion(system, moments[:3, :3])
+    rank, condition = scaled_spectrum(moments)
     if rank < 6 or condition > MAX_CONDITION:
         raise ObservabilityError(
             f"the poses do not separate the unknowns of Eq. 15: Jacobian rank {rank} of 6, "
@@ -120,7 +128,11 @@ def count_distinct_poses(
 def _check_pose_count(
     normals: NDArray[np.float64], second: NDArray[np.float64], by_reading: bool
 ) -> None:
-    found = count_distinct_poses(normals, second, MIN_POSES)
+    # Poses distinct among the first samples are distinct among all: try a prefix first.
+    prefix = min(normals.shape[0], POSE_PREFIX)
+    found = count_distinct_poses(normals[:prefix], second[:prefix], MIN_POSES)
+    if found < MIN_POSES and prefix < normals.shape[0]:
+        found = count_distinct_poses(normals, second, MIN_POSES)
     if found < MIN_POSES:
         told = "(normal, reading)" if by_reading else "(normal, offset)"
         raise ObservabilityError(
@@ -129,14 +141,17 @@ def _check_pose_count(
         )
 
 
-def _check_tilts(normals: NDArray[np.float64]) -> None:
-    mean_normal = normals.mean(axis=0)
+def _check_tilts(
+    normal_sum: NDArray[np.float64], normal_moments: NDArray[np.float64], n_samples: int
+) -> None:
+    """From Σ n_i (3,) and Σ n_i n_iᵀ (3, 3) of n samples."""
+    mean_normal = normal_sum / n_samples
     mean = mean_normal / np.linalg.norm(mean_normal)
     # Change of the normals within the tangent plane of their mean: a tilt about one axis moves
     # them along a great circle, whose second-order bend lies along the mean and is projected out.
     # Scatter of P (n_i − n̄) with P = I − m mᵀ, from 3 × 3 moments (no per-sample temporaries).
     projector = np.eye(3) - np.outer(mean, mean)
-    scatter = normals.T @ normals / normals.shape[0] - np.outer(mean_normal, mean_normal)
+    scatter = normal_moments / n_samples - np.outer(mean_normal, mean_normal)
     eigenvalues, vectors = np.linalg.eigh(projector @ scatter @ projector)
     spread_rad = np.sqrt(np.clip(eigenvalues[::-1], 0.0, None))  # RMS tilt, largest first
     if spread_rad[0] < MIN_TILT_RAD:
@@ -164,10 +179,19 @@ def _check_readings(delta: NDArray[np.float64]) -> None:
         )
 
 
-def _check_normal_motion(normals: NDArray[np.float64], offsets: NDArray[np.float64]) -> None:
-    # Best common point q of all planes: least squares of n_i · q + d_i = 0.
-    point_mm = np.linalg.lstsq(normals.T @ normals, -(offsets @ normals), rcond=None)[0]
-    rms_mm = float(np.sqrt(np.mean((normals @ point_mm + offsets) ** 2)))
+def _check_normal_motion(system: ConstraintSystem, normal_moments: NDArray[np.float64]) -> None:
+    # Best common point q of all planes: least squares of n_i · q + d_i = 0, from the moments
+    # Σ n nᵀ and Σ d n; its mean square (qᵀ Σ n nᵀ q + 2 q · Σ d n + Σ d²) / n is checked first
+    # and the residuals themselves evaluated only when that is near the limit.
+    offsets = system.offsets_mm
+    offset_normal = system.offset_moments()[:3]
+    point_mm = np.linalg.lstsq(normal_moments, -offset_normal, rcond=None)[0]
+    mean_square = float(
+        point_mm @ normal_moments @ point_mm + 2.0 * point_mm @ offset_normal + offsets @ offsets
+    ) / max(system.n_samples, 1)
+    if mean_square > (4.0 * MIN_NORMAL_MOTION_MM) ** 2:
+        return
+    rms_mm = float(np.sqrt(np.mean((system.normals @ point_mm + offsets) ** 2)))
     if rms_mm < MIN_NORMAL_MOTION_MM:
         raise ObservabilityError(
             "the plane never moves along its normal: every pose passes through the point "

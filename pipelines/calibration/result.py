@@ -47,7 +47,9 @@ class CalibrationResult:
     n_filtered : int
         Samples removed by the range filter (n_used = n_samples − n_filtered).
     iterations : int
-        Levenberg–Marquardt iterations of the final fit (for weighted, the dead-band stage).
+        Iterations of the final fit: Levenberg–Marquardt for weighted (the dead-band stage),
+        Newton steps on the secular equation plus one refinement for unweighted (closed_form),
+        Gauss–Newton steps for robust.
     converged : bool
         Whether a stopping rule other than the iteration limit ended the fit.
     message : str

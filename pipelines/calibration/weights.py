@@ -25,6 +25,20 @@ class HistogramWeights:
     counts: NDArray[np.int64]
 
 
+def histogram_counts(
+    delta_mm: NDArray[np.float64], bins: int = 20
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Edges (K + 1,) [mm] and counts (K,) of Eq. 18's histogram, without per-sample weights.
+
+    numpy.histogram's equal-width path: the same bins (half-open, the last closed) as
+    :func:`histogram_weights`, for the methods that only report the distribution. delta_mm
+    must already be checked (finite, non-empty, 1-D).
+    """
+    _check_bins(bins)
+    counts, edges = np.histogram(delta_mm, bins=int(bins), range=(delta_mm.min(), delta_mm.max()))
+    return edges, counts.astype(np.int64)
+
+
 def histogram_weights(delta_mm: ArrayLike, bins: int = 20) -> HistogramWeights:
     """Eq. 18: K equal-width bins over [min δ, max δ], λ_i = c_k / max(c).
 
@@ -45,9 +59,7 @@ def histogram_weights(delta_mm: ArrayLike, bins: int = 20) -> HistogramWeights:
         raise ValueError(f"delta_mm must be a non-empty 1-D array, got shape {delta.shape}")
     if not np.all(np.isfinite(delta)):
         raise ValueError("delta_mm contains NaN or infinite readings")
-    given: object = bins  # checked as whatever a caller passed at run time
-    if isinstance(given, bool) or not isinstance(given, int | np.integer) or bins < 1:
-        raise ValueError(f"bins must be a positive integer, got {bins!r}")
+    _check_bins(bins)
     edges = np.histogram_bin_edges(delta, bins=int(bins), range=(delta.min(), delta.max()))
     # Bin index of every sample; the last edge belongs to the last bin (numpy.histogram rule).
     index = np.searchsorted(edges, delta, side="right") - 1
@@ -55,3 +67,9 @@ def histogram_weights(delta_mm: ArrayLike, bins: int = 20) -> HistogramWeights:
     counts = np.bincount(index, minlength=int(bins)).astype(np.int64)
     weights = counts[index] / counts.max()  # Eq. 18: λ_i = c_k / max(c)
     return HistogramWeights(weights=weights, edges_mm=edges, counts=counts)
+
+
+def _check_bins(bins: int) -> None:
+    given: object = bins  # checked as whatever a caller passed at run time
+    if isinstance(given, bool) or not isinstance(given, int | np.integer) or bins < 1:
+        raise ValueError(f"bins must be a positive integer, got {bins!r}")

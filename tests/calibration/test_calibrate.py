@@ -1,5 +1,6 @@
 """Known-truth recovery and agreement with an independent constrained least-squares solution."""
 
+import importlib
 from typing import Any
 
 import numpy as np
@@ -16,6 +17,8 @@ from calibration_twin import (
 from pipelines.calibration import Method, SolverSettings, calibrate
 from pipelines.errors import CalibrationError
 from pipelines.simulation.poses import paper_pose_grid, random_pose_design
+
+calibrate_module = importlib.import_module("pipelines.calibration.calibrate")  # not the function
 
 ATOL_ORIGIN_UM = 0.01  # noise-free recovery of O, and LM vs independent solution [µm]
 ATOL_DIRECTION_DEG = 1e-5  # noise-free recovery of t [deg]
@@ -126,6 +129,8 @@ def test_range_filter_leaving_too_few_samples_is_refused(sensor: Sensor) -> None
 
 
 def test_optimizer_failure_raises_with_its_reason() -> None:
+    # The dead-band stage iterates (the least-squares stage is closed-form): one iteration
+    # allowed is not enough from the least-squares optimum.
     sensor = SENSORS["table2"]
     normals, offsets, delta = simulate(
         sensor,
@@ -133,20 +138,12 @@ def test_optimizer_failure_raises_with_its_reason() -> None:
         np.random.default_rng(4),
         PAPER_BUDGET,
     )
-    seed = (sensor.origin_mm + 5.0, sensor.direction + 0.2)
     with pytest.raises(
         CalibrationError,
         match=r"optimizer exited unsuccessfully: maximum number "
         r"of iterations \(1\) reached",
     ):
-        calibrate(
-            normals,
-            offsets,
-            delta,
-            method="unweighted",
-            seed=seed,
-            settings=SolverSettings(max_iterations=1),
-        )
+        calibrate(normals, offsets, delta, settings=SolverSettings(max_iterations=1))
 
 
 @pytest.mark.parametrize(
@@ -183,10 +180,10 @@ def test_bad_samples_are_refused_with_what_was_wrong() -> None:
         calibrate(normals[:, :2], offsets, delta)
 
 
-def test_seed_pointing_the_wrong_way_is_caught_and_restarted() -> None:
-    # t seeded upward, 162° from the truth: LM alone stops at the sphere problem's local minimum,
-    # 270 mm away. The global-optimality test (multiplier ≤ λ_min) rejects it and the fit
-    # restarts from the linear solution of Eq. 15.
+def test_seed_pointing_the_wrong_way_is_caught_and_restarted(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # The closed form needs no start: a seed 162° from the truth changes nothing.
     sensor = SENSORS["table2"]
     normals, offsets, delta = simulate(
         sensor, paper_pose_grid(), np.random.default_rng(3), PAPER_BUDGET
@@ -195,8 +192,16 @@ def test_seed_pointing_the_wrong_way_is_caught_and_restarted() -> None:
     seeded = calibrate(
         normals, offsets, delta, method="unweighted", seed=(sensor.origin_mm, [0.0, 0.0, 1.0])
     )
-    np.testing.assert_allclose(seeded.origin_mm, reference.origin_mm, rtol=0, atol=1e-9)
-    assert seeded.message.endswith(
+    np.testing.assert_array_equal(seeded.origin_mm, reference.origin_mm)
+    # The iterative fallback (the closed form's hard case, forced here): LM alone stops at the
+    # sphere problem's local minimum, 270 mm away. The global-optimality test (multiplier ≤
+    # λ_min) rejects it and the fit restarts from the linear solution of Eq. 15.
+    monkeypatch.setattr(calibrate_module, "sphere_least_squares", lambda system: None)
+    restarted = calibrate(
+        normals, offsets, delta, method="unweighted", seed=(sensor.origin_mm, [0.0, 0.0, 1.0])
+    )
+    np.testing.assert_allclose(restarted.origin_mm, reference.origin_mm, rtol=0, atol=1e-9)
+    assert restarted.message.endswith(
         "; the seed led to a local minimum, restarted from the linear solution of Eq. 15"
     )
     weighted = calibrate(normals, offsets, delta, seed=(sensor.origin_mm, [0.0, 0.0, 1.0]))
