@@ -62,5 +62,10 @@ def rho(z: NDArray[np.float64], loss: Loss) -> NDArray[np.float64]:
     a = np.abs(z)
     if loss == "huber":
         return np.where(a <= HUBER_K, 0.5 * z**2, HUBER_K * a - 0.5 * HUBER_K**2)
-    u = np.minimum((z / TUKEY_C) ** 2, 1.0)
-    return np.asarray(TUKEY_C**2 / 6.0 * (1.0 - (1.0 - u) ** 3))
+    rest = z / TUKEY_C
+    rest *= rest
+    np.minimum(rest, 1.0, out=rest)
+    np.subtract(1.0, rest, out=rest)  # 1 − u, u = min((z/c)², 1)
+    cube = rest * rest
+    cube *= rest
+    return np.asarray(TUKEY_C**2 / 6.0 * (1.0 - cube))

@@ -63,7 +63,7 @@ from pipelines.calibration.observability import MAX_CONDITION, check_system
 from pipelines.calibration.result import CalibrationResult
 from pipelines.calibration.start import linear_start
 from pipelines.calibration.surface import PlaneSurface
-from pipelines.calibration.weights import histogram_weights
+from pipelines.calibration.weights import histogram_counts
 from pipelines.errors import CalibrationError, ObservabilityError
 from pipelines.uncertainty import sandwich_covariance
 
@@ -127,8 +127,27 @@ class _State:
         return _State(self.origin.copy(), self.direction.copy(), c)
 
 
+@dataclass(frozen=True)
+class _Evaluation:
+    """f at one state and the per-sample factors its Jacobian is built from."""
+
+    state: _State
+    f: NDArray[np.float64]  # (n,) [mm]
+    true_delta: NDArray[np.float64]  # δ*_i (n,) [mm]
+    along: NDArray[np.float64]  # n_i · t (n,) [-]
+
+
 class _Problem:
-    """The samples and the model of the module docstring."""
+    """The samples and the model of the module docstring.
+
+    Everything that does not depend on (O, t, c) is computed once here: the normals as rows, the
+    powers of the reading, and the beam's spot in the surface's own coordinates reduced to
+    ũ_i = ũ⁰_i + (O + δ*_i t) · r_i and ṽ_i likewise, with r_i = R_i e1 / s (since
+    (R_iᵀ x) · e1 = x · R_i e1) and ũ⁰_i = ((−c − T_i) · R_i e1 + (c − q) · e1) / s: an evaluation
+    of f is then a few products over (3, n) rows, with no (n, 3) temporaries. The Jacobian is
+    kept transposed, (5 + p, n) rows, in one buffer reused by every evaluation (its first three
+    rows, the normals, never change).
+    """
 
     def __init__(
         self,
@@ -146,66 +165,80 @@ class _Problem:
         self.centre_mm = centre_mm
         self.geometry = geometry if geometry is not None and geometry.surface is not None else None
         self.surface = None if self.geometry is None else self.geometry.surface
-        if self.geometry is not None:
-            # Rows of R_i as contiguous (n, 3) arrays: Rᵀ v = Σ_j R[:, j, :] v_j, no einsum.
-            self._rows = [np.ascontiguousarray(self.geometry.rotations[:, j, :]) for j in range(3)]
-            self._shifted = -(self.geometry.pivot_mm + self.geometry.translations_mm)
+        self._normal_rows = np.ascontiguousarray(normals.T)
+        self._power_rows = np.ascontiguousarray(self.all_powers.T)
+        self._jacobian_rows = np.empty((5 + max_order, delta.shape[0]))
+        self._jacobian_rows[:3] = self._normal_rows
+        self._spot: tuple[NDArray[np.float64], ...] | None = None
+        if self.geometry is not None and self.surface is not None:
+            self._spot = _spot_terms(self.geometry, self.surface)
         self.iterations = 0  # Gauss–Newton steps taken, over every stage
 
-    def evaluate(
-        self, state: _State, jacobian: bool = True
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
-        """f (n,) [mm] and ∂f/∂θ (n, 5 + p).
-
-        The surface's slope (∇h ≤ 1e-4 for µm of form over tens of mm) is left out of the
-        Jacobian: Gauss–Newton then converges to the same solution, only slightly more slowly.
-        """
+    def evaluate(self, state: _State) -> _Evaluation:
+        """f (n,) [mm] at a state (Eq. 15 with Eq. 4 and the surface h)."""
         order = state.coefficients.shape[0]
-        basis_c = self.all_powers[:, :order]
-        true_delta = self.delta + basis_c @ state.coefficients
-        origin_part = self.normals @ state.origin
-        along = self.normals @ state.direction
-        f = origin_part + true_delta * along + self.offsets  # Eq. 15 with Eq. 4
-        if self.surface is not None:
-            f -= self.surface.height_mm(
-                self._body_points(state.origin, state.direction, true_delta)
-            )
-        if not jacobian:
-            return f, None
-        basis = tangent_basis(state.direction)
-        columns = [
-            self.normals,
-            true_delta[:, None] * (self.normals @ basis),
-            basis_c * along[:, None],
-        ]
-        return f, np.concatenate(columns, axis=1)
+        true_delta = (
+            self.delta + state.coefficients @ self._power_rows[:order] if order else self.delta
+        )
+        along = state.direction @ self._normal_rows
+        f = state.origin @ self._normal_rows
+        f += true_delta * along
+        f += self.offsets
+        if self._spot is not None and self.surface is not None:
+            u0, v0, u_rows, v_rows = self._spot
+            u = u0 + state.origin @ u_rows
+            u += true_delta * (state.direction @ u_rows)
+            v = v0 + state.origin @ v_rows
+            v += true_delta * (state.direction @ v_rows)
+            f -= self.surface.height_local_mm(u, v)
+        return _Evaluation(state, f, true_delta, along)
 
-    def _body_points(
-        self,
-        origin: NDArray[np.float64],
-        direction: NDArray[np.float64],
-        true_delta: NDArray[np.float64],
-    ) -> NDArray[np.float64]:
-        """b_i = R_iᵀ (O + δ*_i t − c − T_i) + c, shape (n, 3) [mm]."""
-        assert self.geometry is not None
-        relative = self._shifted + true_delta[:, None] * direction + origin  # P − c − T
-        body = self._rows[0] * relative[:, 0:1]
-        body += self._rows[1] * relative[:, 1:2]
-        body += self._rows[2] * relative[:, 2:3]
-        return body + self.geometry.pivot_mm
+    def residuals(self, state: _State) -> NDArray[np.float64]:
+        """f (n,) [mm] at a state."""
+        return self.evaluate(state).f
+
+    def jacobian_rows(self, evaluation: _Evaluation) -> NDArray[np.float64]:
+        """(∂f/∂θ)ᵀ, shape (5 + p, n), in the shared buffer (valid until the next call).
+
+        The surface's slope (∇h ≤ 1e-4 for µm of form over tens of mm) is left out: Gauss–Newton
+        then converges to the same solution, only slightly more slowly.
+        """
+        order = evaluation.state.coefficients.shape[0]
+        rows = self._jacobian_rows[: 5 + order]
+        basis = tangent_basis(evaluation.state.direction)
+        np.matmul(basis.T, self._normal_rows, out=rows[3:5])
+        rows[3:5] *= evaluation.true_delta
+        if order:
+            np.multiply(self._power_rows[:order], evaluation.along, out=rows[5:])
+        return rows
+
+
+def _spot_terms(geometry: Geometry, surface: PlaneSurface) -> tuple[NDArray[np.float64], ...]:
+    """ũ⁰, ṽ⁰ (n,) and the rows r_i = R_i e / s, (3, n), of the beam's spot (see _Problem)."""
+    out: list[NDArray[np.float64]] = []
+    for axis in surface.axes:
+        rotated = np.einsum("njk,k->jn", geometry.rotations, axis) / surface.scale_mm  # (3, n)
+        start = -(geometry.pivot_mm + geometry.translations_mm)  # −c − T_i, (n, 3)
+        base = np.einsum("nj,jn->n", start, rotated)
+        base += float((geometry.pivot_mm - surface.centre_mm) @ axis) / surface.scale_mm
+        out += [base, np.ascontiguousarray(rotated)]
+    return out[0], out[2], out[1], out[3]
 
 
 def _weighted_step(
-    f: NDArray[np.float64], jac: NDArray[np.float64], w: NDArray[np.float64]
+    f: NDArray[np.float64], rows: NDArray[np.float64], w: NDArray[np.float64]
 ) -> NDArray[np.float64]:
-    """Gauss–Newton step of Σ w f² with columns scaled to unit norm."""
-    root = np.sqrt(w)
-    a = jac * root[:, None]
-    norms = np.sqrt(np.einsum("ij,ij->j", a, a))
+    """Gauss–Newton step of Σ w f² for Jᵀ given as rows (k, n), columns scaled to unit norm.
+
+    JᵀWJ and JᵀW f in one product each; the column scaling is applied to the k × k matrix.
+    """
+    weighted = rows * w
+    gram = weighted @ rows.T
+    right = -(weighted @ f)
+    norms = np.sqrt(np.diag(gram))
     norms = np.where(norms > 0, norms, 1.0)
-    scaled = a / norms
-    gram = scaled.T @ scaled
-    right = -(scaled.T @ (f * root))
+    gram /= np.outer(norms, norms)
+    right /= norms
     try:
         solution = np.linalg.solve(gram, right)
     except np.linalg.LinAlgError:
@@ -222,25 +255,22 @@ def _small(step: NDArray[np.float64], state: _State) -> bool:
 
 def _least_squares(problem: _Problem, state: _State, w: NDArray[np.float64]) -> _State:
     """Minimise Σ w_i f_i² by Gauss–Newton with step halving."""
-    f, jac = problem.evaluate(state)
-    cost = float(w @ f**2)
+    current = problem.evaluate(state)
+    cost = float(w @ (current.f * current.f))
     for _ in range(GN_MAX_ITERATIONS):
-        assert jac is not None
-        step = _weighted_step(f, jac, w)
+        step = _weighted_step(current.f, problem.jacobian_rows(current), w)
         if _small(step, state):
             return state
         for _ in range(30):
-            trial = state.moved(step)
-            f_new, _ = problem.evaluate(trial, jacobian=False)
-            new_cost = float(w @ f_new**2)
+            trial = problem.evaluate(state.moved(step))
+            new_cost = float(w @ (trial.f * trial.f))
             if new_cost <= cost * (1.0 + 1e-12) or new_cost == 0.0:
                 break
             step = 0.5 * step
         else:
             return state
-        state, cost = trial, new_cost
+        current, state, cost = trial, trial.state, new_cost
         problem.iterations += 1
-        f, jac = problem.evaluate(state)
         if _small(step, state):
             return state
     return state
@@ -251,25 +281,24 @@ def _irls(
 ) -> tuple[_State, float]:
     """IRLS for Σ ρ(f/s): one Gauss–Newton step per reweighting (halved until Σ ρ does not
     grow); s re-estimated by the MAD at each step when scale_mm is None, else fixed."""
-    f, jac = problem.evaluate(state)
-    s = mad_scale_mm(f) if scale_mm is None else scale_mm
-    previous = np.full_like(f, -1.0)
+    current = problem.evaluate(state)
+    s = mad_scale_mm(current.f) if scale_mm is None else scale_mm
+    previous = np.full_like(current.f, -1.0)
     for _ in range(IRLS_MAX_ITERATIONS):
-        assert jac is not None
         if scale_mm is None:
-            s = mad_scale_mm(f)
-        w = weights(f / s, loss)
-        objective = float(np.sum(rho(f / s, loss)))
-        step = _weighted_step(f, jac, w)
+            s = mad_scale_mm(current.f)
+        z = current.f / s
+        w = weights(z, loss)
+        objective = float(np.sum(rho(z, loss)))
+        step = _weighted_step(current.f, problem.jacobian_rows(current), w)
         for _ in range(30):
-            trial = state.moved(step)
-            f_new, jac_new = problem.evaluate(trial)
-            if float(np.sum(rho(f_new / s, loss))) <= objective * (1.0 + 1e-12):
+            trial = problem.evaluate(state.moved(step))
+            if float(np.sum(rho(trial.f / s, loss))) <= objective * (1.0 + 1e-12):
                 break
             step = 0.5 * step
         else:
             break
-        state, f, jac = trial, f_new, jac_new
+        current, state = trial, trial.state
         problem.iterations += 1
         if _small(step, state) and float(np.max(np.abs(w - previous))) <= WEIGHT_TOL:
             break
@@ -311,9 +340,8 @@ def identifiable_order(
             "gain c_1 is confounded with O across the beam and the scale of t: the plane offsets "
             "must move along its normal independently of the tilts",
         )
-    _, jac = problem.evaluate(state.truncated(max_order))
-    assert jac is not None
-    gram = jac.T @ jac
+    rows = problem.jacobian_rows(problem.evaluate(state.truncated(max_order)))
+    gram = rows @ rows.T
     n_distinct = int(np.unique(problem.delta).size)
     scale = 1.0 / np.sqrt(np.where(np.diag(gram) > 0, np.diag(gram), 1.0))
     scaled = gram * np.outer(scale, scale)
@@ -389,105 +417,160 @@ def calibrate_robust(
     ObservabilityError
         The poses cannot determine O and t.
     """
-    from pipelines.calibration.calibrate import _check_samples
-
     settings = settings or RobustSettings()
     if settings.max_order < 0:
         raise ValueError(f"max_order must be ≥ 0, got {settings.max_order}")
-    normal_array, offsets, delta = _check_samples(normals, offsets_mm, delta_mm)
-    low, high = float(range_mm[0]), float(range_mm[1])
-    inside = (delta >= low) & (delta <= high)
-    n_used = int(np.count_nonzero(inside))
-    if n_used < MIN_SAMPLES + settings.max_order:
-        raise CalibrationError(
-            f"{n_used} of {delta.size} samples inside the range [{low:g}, {high:g}] mm: at "
-            f"least {MIN_SAMPLES + settings.max_order} are needed"
-        )
-    normal_array, offsets, delta = normal_array[inside], offsets[inside], delta[inside]
-    geometry = geometry_subset(geometry, inside)
-    if centre_mm is None:
-        centre_mm = (
-            0.5 * (low + high)
-            if math.isfinite(low) and math.isfinite(high)
-            else 0.5 * float(delta.min() + delta.max())
-        )
-    system = ConstraintSystem.build(normal_array, offsets, delta)
+    samples = _Samples.select(normals, offsets_mm, delta_mm, range_mm, settings.max_order)
+    centre = samples.centre_mm(range_mm) if centre_mm is None else float(centre_mm)
+    system = ConstraintSystem.build(samples.normals, samples.offsets, samples.delta)
     check_system(system)
-    problem = _Problem(normal_array, offsets, delta, centre_mm, settings.max_order, geometry)
+    problem = _Problem(
+        samples.normals,
+        samples.offsets,
+        samples.delta,
+        centre,
+        settings.max_order,
+        geometry_subset(geometry, samples.inside),
+    )
+    fit = _fit(problem, system, settings)
+    return _robust_result(problem, fit, samples, settings, bins)
+
+
+@dataclass(frozen=True)
+class _Samples:
+    """The samples inside the window, and which of the given ones they are."""
+
+    normals: NDArray[np.float64]
+    offsets: NDArray[np.float64]
+    delta: NDArray[np.float64]
+    inside: NDArray[np.bool_]
+
+    @classmethod
+    def select(
+        cls,
+        normals: ArrayLike,
+        offsets_mm: ArrayLike,
+        delta_mm: ArrayLike,
+        range_mm: tuple[float, float],
+        max_order: int,
+    ) -> "_Samples":
+        """Checked samples inside range_mm (CalibrationError when too few remain)."""
+        from pipelines.calibration.calibrate import _check_samples
+
+        normal_array, offsets, delta = _check_samples(normals, offsets_mm, delta_mm)
+        low, high = float(range_mm[0]), float(range_mm[1])
+        inside = (delta >= low) & (delta <= high)
+        n_used = int(np.count_nonzero(inside))
+        if n_used < MIN_SAMPLES + max_order:
+            raise CalibrationError(
+                f"{n_used} of {delta.size} samples inside the range [{low:g}, {high:g}] mm: at "
+                f"least {MIN_SAMPLES + max_order} are needed"
+            )
+        return cls(normal_array[inside], offsets[inside], delta[inside], inside)
+
+    def centre_mm(self, range_mm: tuple[float, float]) -> float:
+        """δ_c: the centre of the window, or of the readings when the window is unbounded."""
+        low, high = float(range_mm[0]), float(range_mm[1])
+        if math.isfinite(low) and math.isfinite(high):
+            return 0.5 * (low + high)
+        return 0.5 * float(self.delta.min() + self.delta.max())
+
+
+@dataclass(frozen=True)
+class _Fit:
+    """Where the stages of the robust fit ended."""
+
+    state: _State
+    scale_mm: float
+    order: int
+    bic: dict[int, float]
+    refused: tuple[str, ...]
+
+
+def _fit(problem: _Problem, system: ConstraintSystem, settings: RobustSettings) -> _Fit:
+    """The stages of the module docstring: least squares at the largest order, the identifiable
+    order, Huber then Tukey, the order by BIC over the good samples, the final robust fit."""
+    everyone = np.ones(problem.delta.shape[0])
     origin0, direction0 = linear_start(system)
     start = _State(origin0, direction0, np.zeros(0))
-    richest = _least_squares(problem, start.truncated(settings.max_order), np.ones(n_used))
-    sigma = mad_scale_mm(problem.evaluate(richest, jacobian=False)[0])
+    richest = _least_squares(problem, start.truncated(settings.max_order), everyone)
+    sigma = mad_scale_mm(problem.residuals(richest))
     max_order, refused = identifiable_order(problem, richest, settings.max_order, sigma)
-
     # 1. Least squares, Huber with the MAD scale, then Tukey with the scale fixed, at max order.
-    state = _least_squares(problem, richest.truncated(max_order), np.ones(n_used))
+    state = _least_squares(problem, richest.truncated(max_order), everyone)
     state, scale = _irls(problem, state, "huber", None)
     state, scale = _irls(problem, state, "tukey", scale)
-    f, _ = problem.evaluate(state, jacobian=False)
-    good = np.abs(f) <= settings.outlier_threshold * scale
+    good = np.abs(problem.residuals(state)) <= settings.outlier_threshold * scale
     # 2. The order by BIC over the good samples.
+    order, bic, fits = _bic_order(problem, state, good, max_order)
+    # 3. Final robust fit at that order, from the least-squares fit to the good samples.
+    state = fits[order]
+    state, scale = _irls(problem, state, settings.loss, mad_scale_mm(problem.residuals(state)))
+    return _Fit(state, scale, order, bic, refused)
+
+
+def _bic_order(
+    problem: _Problem, state: _State, good: NDArray[np.bool_], max_order: int
+) -> tuple[int, dict[int, float], dict[int, _State]]:
+    """The order p ≤ max_order of least BIC = n ln(RSS/n) + (5 + p) ln n over the good samples,
+    the BIC of each and the least-squares fit of each."""
     n_good = int(good.sum())
     bic: dict[int, float] = {}
     fits: dict[int, _State] = {}
     for order in range(max_order + 1):
         fits[order] = _least_squares(problem, state.truncated(order), good.astype(np.float64))
-        residual, _ = problem.evaluate(fits[order], jacobian=False)
-        rss = max(float(residual[good] @ residual[good]), 1e-300)
+        residual = problem.residuals(fits[order])[good]
+        rss = max(float(residual @ residual), 1e-300)
         bic[order] = n_good * math.log(rss / n_good) + (5 + order) * math.log(n_good)
-    order = min(bic, key=lambda q: (bic[q], q))
-    # 3. Final robust fit at that order, from the least-squares fit to the good samples.
-    state = fits[order]
-    final_loss = settings.loss
-    state, scale = _irls(
-        problem, state, final_loss, mad_scale_mm(problem.evaluate(state, False)[0])
-    )
-    f, jac = problem.evaluate(state)
-    assert jac is not None
-    z = f / scale
+    return min(bic, key=lambda q: (bic[q], q)), bic, fits
+
+
+def _robust_result(
+    problem: _Problem, fit: _Fit, samples: _Samples, settings: RobustSettings, bins: int
+) -> CalibrationResult:
+    """The CalibrationResult of a finished fit: outliers, rank, the sandwich covariance."""
+    state, scale, loss = fit.state, fit.scale_mm, settings.loss
+    evaluation = problem.evaluate(state)
+    rows = problem.jacobian_rows(evaluation)
+    z = evaluation.f / scale
     outliers = np.abs(z) > settings.outlier_threshold
-    w = weights(z, final_loss)
-    rank, condition = scaled_spectrum(jac.T @ jac)
-    if rank < jac.shape[1] or condition > MAX_CONDITION:
+    rank, condition = scaled_spectrum(rows @ rows.T)
+    if rank < rows.shape[0] or condition > MAX_CONDITION:
         raise ObservabilityError(
-            f"the robust fit's Jacobian at the solution has rank {rank} of {jac.shape[1]}, "
+            f"the robust fit's Jacobian at the solution has rank {rank} of {rows.shape[0]}, "
             f"condition number {condition:.3g} (limit {MAX_CONDITION:.0e})"
         )
-    slopes = psi_prime(z, final_loss)
-    try:
-        covariance = sandwich_covariance(jac, scale * psi(z, final_loss), slopes)
-    except ValueError:  # Tukey's descending part made A indefinite: drop its negative ψ′
-        slopes = np.maximum(slopes, 0.0)
-        covariance = sandwich_covariance(jac, scale * psi(z, final_loss), slopes)
+    covariance, slopes = _sandwich(rows.T, z, scale, loss)
     jacobian_map = expansion(state.direction)
     covariance_ot = jacobian_map @ covariance[:5, :5] @ jacobian_map.T
     characteristic = Characteristic(
-        centre_mm=float(centre_mm),
+        centre_mm=float(problem.centre_mm),
         coefficients=state.coefficients.copy(),
         covariance=np.array(covariance[5:, 5:]),
         max_order=settings.max_order,
-        bic=bic,
-        refused=refused,
+        bic=fit.bic,
+        refused=fit.refused,
     )
-    histogram = histogram_weights(delta, bins)
-    residuals_um = f * 1e3
+    edges, counts = histogram_counts(samples.delta, bins)
+    residuals_um = evaluation.f * 1e3
+    n_given = int(samples.inside.size)
     return CalibrationResult(
         method="robust",
         origin_mm=state.origin.copy(),
         direction=state.direction.copy(),
         epsilon_mm=0.0,
-        delta_mm=delta.copy(),
-        weights=np.asarray(w, dtype=np.float64),
-        bin_edges_mm=histogram.edges_mm,
-        bin_counts=histogram.counts,
+        delta_mm=samples.delta.copy(),
+        weights=np.asarray(weights(z, loss), dtype=np.float64),
+        bin_edges_mm=edges,
+        bin_counts=counts,
         residuals_um=residuals_um,
         residual_rms_um=float(np.sqrt(np.mean(residuals_um[~outliers] ** 2))),
-        n_samples=int(inside.size),
-        n_filtered=int(inside.size - n_used),
+        n_samples=n_given,
+        n_filtered=n_given - int(samples.delta.size),
         iterations=problem.iterations,
         converged=True,
-        message=f"IRLS ({final_loss}) converged; characteristic order {order} by BIC"
-        + (f"; {refused[0]}" if refused else ""),
+        message=f"IRLS ({loss}) converged; characteristic order {fit.order} by BIC"
+        + (f"; {fit.refused[0]}" if fit.refused else ""),
         jacobian_rank=rank,
         condition_number=condition,
         covariance=0.5 * (covariance_ot + covariance_ot.T),
@@ -496,6 +579,18 @@ def calibrate_robust(
         outlier_mask=outliers,
         characteristic=characteristic,
     )
+
+
+def _sandwich(
+    jacobian: NDArray[np.float64], z: NDArray[np.float64], scale_mm: float, loss: Loss
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The M-estimator sandwich over θ and the ψ′ it used (module docstring)."""
+    slopes = psi_prime(z, loss)
+    try:
+        return sandwich_covariance(jacobian, scale_mm * psi(z, loss), slopes), slopes
+    except ValueError:  # Tukey's descending part made A indefinite: drop its negative ψ′
+        slopes = np.maximum(slopes, 0.0)
+        return sandwich_covariance(jacobian, scale_mm * psi(z, loss), slopes), slopes
 
 
 def robust_residuals_mm(
@@ -513,7 +608,7 @@ def robust_residuals_mm(
     problem = _Problem(normals, offsets_mm, delta_mm, centre, order, geometry)
     coefficients = np.zeros(0) if characteristic is None else characteristic.coefficients
     state = _State(result.origin_mm, result.direction, np.asarray(coefficients))
-    return problem.evaluate(state, jacobian=False)[0]
+    return problem.residuals(state)
 
 
 def geometry_subset(geometry: Geometry | None, mask: NDArray[np.bool_]) -> Geometry | None:

@@ -79,14 +79,21 @@ class PlaneSurface:
     def height_mm(self, points_mm: NDArray[np.float64]) -> NDArray[np.float64]:
         """h at points (..., 3) at pose 0 [mm] (Horner in v inside Horner in u)."""
         u, v = self.local(points_mm)
+        return self.height_local_mm(u, v)
+
+    def height_local_mm(
+        self, u: NDArray[np.float64], v: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """h at local coordinates (ũ, ṽ) of equal shape [mm] (Horner in ṽ inside Horner in ũ)."""
         coefficient = dict(zip(monomials(self.order), self.coefficients_mm, strict=True))
-        out = np.zeros(np.shape(u))
+        out: NDArray[np.float64] | None = None
         for a in range(self.order, -1, -1):
-            inner = np.full(np.shape(u), coefficient[(a, self.order - a)])
+            inner: NDArray[np.float64] | float = float(coefficient[(a, self.order - a)])
             for b in range(self.order - a - 1, -1, -1):
                 inner = inner * v + coefficient[(a, b)]
-            out = out * u + inner
-        return np.asarray(out)
+            out = np.asarray(inner) if out is None else out * u + inner
+        assert out is not None  # order ≥ 0: the loop ran at least once
+        return out if out.ndim else np.full(np.shape(u), float(out))
 
     def gradient(self, points_mm: NDArray[np.float64]) -> NDArray[np.float64]:
         """∇h at points (..., 3), in the pose-0 frame, shape (..., 3) [-] (in the plane)."""
