@@ -6,7 +6,9 @@ Data: the twin's error models for one sensor (tests/calibration/robust_twin.py):
 ±3° tilts and the reading window covered, cubic non-linearity ±10 µm, plane form 3 µm (surface
 fitted from 9 × 9 CMM points), 2 µm probe noise and 1 % glitches of 50–300 µm. Printed: median
 wall time of each method, the ratio, robust's Gauss–Newton steps, its outliers, and both
-methods' errors against the truth. OPENBLAS_NUM_THREADS is pinned to 1 (see bench_calibration).
+methods' errors against the truth, and each method's time over one moment pass over the same
+samples (ConstraintSystem.build and its 6 × 6 moment matrix, bench_calibration's floor).
+OPENBLAS_NUM_THREADS is pinned to 1 (see bench_calibration).
 """
 
 import argparse
@@ -19,7 +21,9 @@ from pathlib import Path
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "calibration"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from bench_calibration import moment_pass_s
 from robust_twin import WINDOW_MM, errors, large_tilt_samples
 
 from pipelines.calibration import calibrate
@@ -47,11 +51,16 @@ def main() -> None:
         )
         times["robust"].append(time.perf_counter() - began)
     median = {k: statistics.median(v) for k, v in times.items()}
-    print(f"samples: {args.samples}, runs: {args.runs}")
+    one_pass = moment_pass_s(s.normals, s.offsets_mm, s.delta_mm)
+    print(
+        f"samples: {args.samples}, runs: {args.runs}, load average {os.getloadavg()[0]:.2f}, "
+        f"one moment pass {one_pass:.4f} s"
+    )
     for name, result in (("unweighted", plain), ("robust", robust)):
         o, t = errors(result.origin_mm, result.direction)
         print(
-            f"{name:>10}: {median[name]:7.3f} s   |O error| per axis {abs(o[0]):6.1f} "
+            f"{name:>10}: {median[name]:7.3f} s ({median[name] / one_pass:5.1f} passes)   "
+            f"|O error| per axis {abs(o[0]):6.1f} "
             f"{abs(o[1]):6.1f} {abs(o[2]):6.1f} µm   t error {t:.3f}°"
         )
     order = robust.characteristic.order if robust.characteristic else 0
