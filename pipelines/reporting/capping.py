@@ -2,7 +2,9 @@
 
 - A per-sensor figure draws at most :data:`MAX_FIGURE_SENSORS` panels (report.html and
   report.pdf alike): measured at 48 sensors, drawing every panel cost 53 CPU-s and made figures
-  taller than a page.
+  taller than a page. The monitoring figure (a panel per positioner) draws at most
+  MAX_FIGURE_SENSORS sensors too (:func:`monitoring_sensors`): at 200 sensors, a panel per
+  positioner was 100 panels, 53 inches tall, and 12.7 GiB while drawn.
 - A per-sensor *detail* table (uncertainty budgets, datum-hole residuals, pose design) prints at
   most :data:`MAX_PRINTED_SENSORS` sensors' rows in report.pdf; report.html and the results files
   keep every sensor. The tables of results (parameters, accuracy, repeatability, monitoring, U)
@@ -49,6 +51,33 @@ def figure_sensors(facts: Facts, sensors: list[str]) -> list[str]:
     warned = {s for s in sensors if (info := facts.sensor(s)) is not None and info.warnings}
     score = {s: (math.inf if s in warned else epsilon_um.get(s, math.nan)) for s in sensors}
     return _largest(sensors, score, MAX_FIGURE_SENSORS)
+
+
+def monitoring_sensors(facts: Facts, sensors: list[str], peak_um: Mapping[str, float]) -> list[str]:
+    """The sensors the monitoring figure draws, in report order: at most MAX_FIGURE_SENSORS.
+
+    When there are more, sensors with warnings come first, then (among those with and those
+    without) the largest |offset| of the series (``peak_um``, µm): the sensors that moved most.
+    """
+    warned = {s for s in sensors if (info := facts.sensor(s)) is not None and info.warnings}
+
+    def key(sensor: str) -> tuple[bool, float]:
+        value = peak_um.get(sensor)
+        return sensor not in warned, -value if value is not None and math.isfinite(value) else 0.0
+
+    chosen = set(sorted(sensors, key=key)[:MAX_FIGURE_SENSORS])
+    return [s for s in sensors if s in chosen]
+
+
+def monitoring_note(shown: list[str], sensors: list[str]) -> str:
+    """The monitoring caption's sentence saying which sensors it draws ('' when all)."""
+    if len(shown) >= len(sensors):
+        return ""
+    return (
+        f" {len(shown)} of {len(sensors)} sensors drawn (at most {MAX_FIGURE_SENSORS}: those "
+        "with warnings first, then the largest |offset|); the table and monitoring.csv list "
+        "every sensor."
+    )
 
 
 def shown_note(shown: list[str], sensors: list[str]) -> str:

@@ -34,6 +34,9 @@ from pipelines.reporting.style import (
 FIGURE_WIDTH_IN = 7.0
 MAX_POINTS_PER_METHOD = 120  # residual scatter: per sensor and method
 MAX_POINTS_PER_SERIES = 1200  # monitoring: min-max envelope points per sensor
+#: Panels (positioners) of the monitoring figure at most, whatever the sensors given: the report
+#: chooses at most capping.MAX_FIGURE_SENSORS sensors; this bounds the figure for any caller.
+MAX_MONITORING_PANELS = 8
 
 
 @dataclass(frozen=True)
@@ -380,21 +383,24 @@ def monitoring_figure(
     stages : polars.DataFrame or None
         details/stages.csv: stage, start_s, end_s.
     sensors : list of str
-        Sensors in report order; panels follow the first appearance of each positioner.
+        Sensors in report order; panels follow the first appearance of each positioner, at
+        most MAX_MONITORING_PANELS of them (the sensors of later positioners are not drawn).
 
     Returns
     -------
     (Figure or None, int, int)
         The figure, the points plotted and the points available.
     """
-    ordered = [s for s in sensors if series.filter(pl.col("sensor_id") == s).height > 0]
+    by_sensor = {
+        str(key[0]): rows
+        for key, rows in series.partition_by("sensor_id", as_dict=True, maintain_order=True).items()
+    }  # one pass over the series, not a filter per sensor and panel
+    ordered = [s for s in sensors if s in by_sensor and by_sensor[s].height > 0]
     if not ordered:
         return None, 0, 0
-    positioners: list[str] = []
-    for sensor in ordered:
-        name = series.filter(pl.col("sensor_id") == sensor)["positioner"][0]
-        if name not in positioners:
-            positioners.append(name)
+    positioner_of = {s: str(by_sensor[s]["positioner"][0]) for s in ordered}
+    positioners = list(dict.fromkeys(positioner_of[s] for s in ordered))[:MAX_MONITORING_PANELS]
+    ordered = [s for s in ordered if positioner_of[s] in positioners]
     times_s = series["time_s"].to_numpy()
     origin_s = float(times_s.min())
     if stages is not None and stages.height > 0:
@@ -407,13 +413,9 @@ def monitoring_figure(
         for ax, positioner in zip(axes, positioners, strict=True):
             if stages is not None:
                 _shade_stages(ax, stages, origin_s, scale, label=ax is axes[0])
-            members = [
-                s
-                for s in ordered
-                if series.filter(pl.col("sensor_id") == s)["positioner"][0] == positioner
-            ]
+            members = [s for s in ordered if positioner_of[s] == positioner]
             for index, sensor in enumerate(members):
-                rows = series.filter(pl.col("sensor_id") == sensor).sort("time_s")
+                rows = by_sensor[sensor].sort("time_s")
                 time_s, offset_um = _envelope(
                     rows["time_s"].to_numpy(), rows["offset_um"].to_numpy(), MAX_POINTS_PER_SERIES
                 )

@@ -273,14 +273,16 @@ class FigureDrawer:
         """Every submitted figure drawn: name → (SVG text, PDF bytes).
 
         This process is free by now (WeasyPrint has laid out): it takes the queued figures no
-        worker has started yet, the smallest first, one at a time, and draws them itself.
+        worker has started yet, the smallest first, one at a time, and draws them itself. Each
+        matplotlib figure is released (its artists cleared) as soon as it is drawn, so the
+        drawn figures do not accumulate while the others are drawn.
         """
         drawn: dict[str, tuple[str, bytes]] = {}
         for block in reversed(self._order):  # one pass: a figure running now stays running
             future = self._futures.get(block.name)
             if future is not None and future.cancel():  # not started by a worker
                 del self._futures[block.name]
-                drawn[block.name] = draw_figure(cast("MplFigure", block.drawing), block.name)
+                drawn[block.name] = _draw_and_release(block)
         for block in self._figures:
             if block.name in drawn:
                 continue
@@ -288,13 +290,22 @@ class FigureDrawer:
             try:
                 if future is not None:
                     drawn[block.name] = future.result()
+                    cast("MplFigure", block.drawing).clear()
                     continue
             except (BrokenProcessPool, pickle.PicklingError, AttributeError, TypeError) as error:
                 # a worker killed (OOM killer), or a figure that does not pickle (a closure in
                 # an axis function): draw it here instead; a drawing error repeats here
                 logging.getLogger(__name__).debug("drawing %s here: %r", block.name, error)
-            drawn[block.name] = draw_figure(cast("MplFigure", block.drawing), block.name)
+            drawn[block.name] = _draw_and_release(block)
         return drawn
+
+
+def _draw_and_release(block: Figure) -> tuple[str, bytes]:
+    """draw_figure on a block's matplotlib figure, then clear the figure (free its artists)."""
+    figure = cast("MplFigure", block.drawing)
+    result = draw_figure(figure, block.name)
+    figure.clear()
+    return result
 
 
 def draw_sections(sections: list[Section], *, workers: int = 0) -> list[Section]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import polars as pl
 
 from pipelines.reporting.blocks import Block, Cell, Paragraph, Section, Table, num
+from pipelines.reporting.capping import monitoring_note, monitoring_sensors
 from pipelines.reporting.facts import WEIGHTED, Facts
 from pipelines.reporting.figures import MAX_POINTS_PER_SERIES, drift_figure, monitoring_figure
 from pipelines.reporting.formatting import fmt, fmt_range, fmt_vector
@@ -59,8 +60,13 @@ def monitoring_section(facts: Facts) -> Section:
         )
     ]
     if series is not None and series.height > 0:
+        peak_um = dict(
+            series.group_by("sensor_id").agg(pl.col("offset_um").abs().max()).iter_rows()
+        )
+        in_series = [s for s in facts.ok_sensors if s in peak_um]
+        shown = monitoring_sensors(facts, in_series, peak_um)
         figure, plotted, available = monitoring_figure(
-            series, facts.tables.stages, facts.ok_sensors
+            series.filter(pl.col("sensor_id").is_in(shown)), facts.tables.stages, shown
         )
         if figure is not None:
             decimated = (
@@ -78,7 +84,7 @@ def monitoring_section(facts: Facts) -> Section:
                         "Offset per positioner over the elapsed time "
                         "(details/monitoring_series.parquet); "
                         "stages shaded alternately grey and white, names on the top panel "
-                        "(details/stages.csv)." + decimated
+                        "(details/stages.csv)." + decimated + monitoring_note(shown, in_series)
                     ),
                 )
             )

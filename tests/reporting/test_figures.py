@@ -191,3 +191,52 @@ def test_drawing_both_variants_draws_the_svgs_ticks_into_the_pdf(tables: Results
     assert figure.get_layout_engine() is None  # fixed margins: nothing to lay out twice
     assert all(isinstance(ax.yaxis.get_major_locator(), FixedLocator) for ax in figure.axes)
     assert pdf.startswith(b"%PDF") and to_pdf(again) == pdf == to_pdf(figure)
+
+
+def test_monitoring_figure_stays_bounded_at_many_positioners() -> None:
+    # 200 sensors on 100 positioners: a panel each would be 100 panels, 53 inches tall.
+    from pipelines.reporting.figures import MAX_MONITORING_PANELS
+
+    rng = np.random.default_rng(7)
+    time_s = np.arange(0.0, 600.0, 2.0)
+    sensors = [f"S{k}" for k in range(200)]
+    series = pl.concat(
+        pl.DataFrame(
+            {
+                "sensor_id": sensor,
+                "positioner": f"P{k // 2}",
+                "time_s": time_s,
+                "offset_um": rng.normal(0.0, 5.0, time_s.size),
+            }
+        )
+        for k, sensor in enumerate(sensors)
+    )
+    figure, plotted, available = monitoring_figure(series, None, sensors)
+    assert figure is not None
+    panels = [ax for ax in figure.axes if ax.get_visible()]
+    assert len(panels) == MAX_MONITORING_PANELS
+    assert figure.get_size_inches()[1] <= 0.4 + 1.05 * MAX_MONITORING_PANELS  # [in]
+    assert available == 2 * MAX_MONITORING_PANELS * time_s.size  # the first 8 positioners' sensors
+    assert plotted == available
+
+
+def test_monitoring_section_draws_the_sensors_that_moved_most_and_says_so(
+    full_results: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from pipelines.reporting import capping
+    from pipelines.reporting.blocks import Figure as FigureBlock
+    from pipelines.reporting.facts import gather_facts
+    from pipelines.reporting.sections_monitoring import monitoring_section
+
+    facts = gather_facts(read_results(full_results, require_run_json=False), None)
+    series = facts.tables.monitoring_series
+    assert series is not None
+    peak = dict(series.group_by("sensor_id").agg(pl.col("offset_um").abs().max()).iter_rows())
+    warned = {s for s in facts.ok_sensors if (i := facts.sensor(s)) and i.warnings}
+    monkeypatch.setattr(capping, "MAX_FIGURE_SENSORS", 2)
+    ranked = sorted(peak, key=lambda s: (s not in warned, -peak[s]))[:2]
+    (figure,) = [b for b in monitoring_section(facts).blocks if isinstance(b, FigureBlock)]
+    assert figure.drawing is not None
+    drawn = {line.get_label() for ax in figure.drawing.axes for line in ax.get_lines()}
+    assert drawn & set(peak) == set(ranked)
+    assert f"2 of {len(peak)} sensors drawn (at most 2: those with warnings first" in figure.caption
