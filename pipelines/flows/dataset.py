@@ -34,7 +34,7 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 from prefect import Flow, Task, flow, get_run_logger, task
 from prefect.artifacts import create_markdown_artifact, create_table_artifact
@@ -48,6 +48,7 @@ from pipelines.flows.plain import (
     process_dataset_plain,
     using_progress,
 )
+from pipelines.flows.slices import sliced_work
 from pipelines.run import Progress, RunOutcome, run_dataset
 from pipelines.settings import RunSettings
 
@@ -167,8 +168,28 @@ class PrefectExecutor:
     def map(
         self, name: str, fn: Callable[[T], U], items: Sequence[T], progress: Progress
     ) -> list[U]:
+        """One task run per item, its results gathered in item order.
+
+        On a task runner of processes (``--runner dask``) a task's arguments are pickled to its
+        worker: the sensors stage then hands each task its own sensor's slice of the dataset
+        (:func:`pipelines.flows.slices.sliced_work`), never the whole dataset, and the
+        monitoring stage's tasks run here in the flow's process, which reads the monitoring
+        stream once for every sensor (and holds the dataset already).
+        """
+        distributed = _runs_in_other_processes()
+        out: list[U] = []
         if name == "sensors":
-            futures = [calibrate_sensor.submit(fn, str(item)) for item in items]  # type: ignore[arg-type]
+            ids = [str(item) for item in items]
+            sensor_fn = cast("Callable[[str], U]", fn)
+            works = sliced_work(sensor_fn, ids) if distributed else [sensor_fn] * len(ids)
+            futures = [
+                calibrate_sensor.submit(work, sid) for work, sid in zip(works, ids, strict=True)
+            ]
+        elif name == "monitoring" and distributed:
+            for item in items:
+                out.append(cast("U", monitor_sensor(fn, item, _sensor_of(item))))
+                progress.advance(name)
+            return out
         elif name == "monitoring":
             futures = [monitor_sensor.submit(fn, item, _sensor_of(item)) for item in items]
         else:
@@ -178,11 +199,19 @@ class PrefectExecutor:
                 )
                 for i in items
             ]
-        out: list[U] = []
         for future in futures:
             out.append(future.result())
             progress.advance(name)
         return out
+
+
+def _runs_in_other_processes() -> bool:
+    """Whether the current flow's task runner runs tasks outside this process (not threads)."""
+    from prefect.context import FlowRunContext
+
+    context = FlowRunContext.get()
+    runner = getattr(context, "task_runner", None)
+    return runner is not None and not isinstance(runner, ThreadPoolTaskRunner)
 
 
 def dataset_id_of(dataset_dir: str | Path) -> str:

@@ -1,0 +1,70 @@
+"""Per-sensor slices of a dataset (pipelines.flows.slices): a run whose sensor tasks each get
+only their sensor's slice, pickled as a Dask worker would receive it, writes the plain run's
+files byte for byte, and the slices together weigh about what the dataset weighs."""
+
+from __future__ import annotations
+
+import pickle
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+from pipelines.flows.slices import sensor_slices, sliced_work
+from pipelines.iotools import read_dataset
+from pipelines.run import Progress, run_dataset
+
+T = TypeVar("T")
+U = TypeVar("U")
+
+DEMO = Path(__file__).resolve().parents[2] / "data" / "demo"
+FILES = ("calibration.csv", "accuracy.csv", "repeatability.csv", "monitoring.csv")
+#: Pickled slices of all sensors over the pickled dataset at most [-] (shared parts repeat).
+MAX_SLICES_OVER_DATASET = 1.5
+
+
+class SlicedExecutor:
+    """The sensors stage as the Prefect executor runs it on Dask: a pickled slice per task."""
+
+    def __init__(self) -> None:
+        self.pickled_bytes: list[int] = []
+
+    def call(self, name: str, fn: Callable[[], T]) -> T:
+        return fn()
+
+    def map(
+        self, name: str, fn: Callable[[T], U], items: Sequence[T], progress: Progress
+    ) -> list[U]:
+        if name != "sensors":
+            return [fn(item) for item in items]
+        ids = [str(item) for item in items]
+        out: list[Any] = []
+        for work, sid in zip(sliced_work(fn, ids), ids, strict=True):  # type: ignore[arg-type]
+            payload = pickle.dumps(work)
+            self.pickled_bytes.append(len(payload))
+            out.append(pickle.loads(payload)(sid))
+        return out
+
+
+def test_sliced_sensor_tasks_write_the_plain_runs_files(tmp_path: Path) -> None:
+    plain = run_dataset(DEMO, tmp_path / "plain")
+    executor = SlicedExecutor()
+    sliced = run_dataset(DEMO, tmp_path / "sliced", executor=executor)
+    assert plain.exit_code == sliced.exit_code
+    assert len(executor.pickled_bytes) == 6
+    for name in FILES:
+        assert (tmp_path / "sliced" / "demo" / name).read_bytes() == (
+            tmp_path / "plain" / "demo" / name
+        ).read_bytes(), name
+
+
+def test_slices_hold_one_sensor_each_and_weigh_about_the_dataset() -> None:
+    dataset = read_dataset(DEMO)
+    ids = list(dataset.sensors)
+    slices = sensor_slices(dataset, ids)
+    for sid, part in slices.items():
+        assert list(part.sensors) == [sid]
+        assert set(part.poses["sensor_id"].unique()) == {sid}
+        assert part.monitoring_stream is None
+    whole = len(pickle.dumps(dataset))
+    total = sum(len(pickle.dumps(part)) for part in slices.values())
+    assert total <= MAX_SLICES_OVER_DATASET * whole, (total, whole)
