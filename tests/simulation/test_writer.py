@@ -1,6 +1,8 @@
 """The writer produces exactly the dataset.md layout, reproducibly, with the truth outside."""
 
 import json
+import math
+import re
 import tomllib
 from dataclasses import replace
 from pathlib import Path
@@ -151,6 +153,40 @@ def test_committed_demo_has_not_drifted_from_the_code(tmp_path: Path) -> None:
     committed = _files(DEMO_FOLDER)
     assert sorted(regenerated) == sorted(committed)
     for name, content in committed.items():
-        assert regenerated[name] == content, f"data/demo/{name} differs from the twin's output"
-    assert (tmp_path / "demo.truth.json").read_bytes() == truth_path(DEMO_FOLDER).read_bytes()
+        assert same_to_precision(regenerated[name], content), (
+            f"data/demo/{name} differs from the twin's output beyond {RELATIVE_PRECISION:g}"
+        )
+    truth = (tmp_path / "demo.truth.json").read_bytes()
+    assert same_to_precision(truth, truth_path(DEMO_FOLDER).read_bytes())
     assert sum(len(c) for c in committed.values()) < 3_000_000
+
+
+#: How closely a regenerated number must match the committed one: far below any measurement
+#: (1e-12 of 100 mm is 0.1 pm), far above the last bit that another numpy/BLAS build may flip.
+RELATIVE_PRECISION = 1e-12
+_TOKEN = re.compile(rb"[^,\s\[\]{}:\"]+|[,\s\[\]{}:\"]")
+
+
+def same_to_precision(a: bytes, b: bytes) -> bool:
+    """Two text files are the same but for numbers that agree to RELATIVE_PRECISION."""
+    left, right = _TOKEN.findall(a), _TOKEN.findall(b)
+    if len(left) != len(right):
+        return False
+    for x, y in zip(left, right, strict=True):
+        if x == y:
+            continue
+        try:
+            u, v = float(x), float(y)
+        except ValueError:
+            return False
+        if not math.isclose(u, v, rel_tol=RELATIVE_PRECISION, abs_tol=RELATIVE_PRECISION):
+            return False
+    return True
+
+
+def test_same_to_precision_sees_a_real_change_not_the_last_bit() -> None:
+    base = b"sensor_id,d_mm\nSP1,-100.42234176616\n"
+    assert same_to_precision(base, b"sensor_id,d_mm\nSP1,-100.42234176619\n")
+    assert not same_to_precision(base, b"sensor_id,d_mm\nSP1,-100.42234186616\n")
+    assert not same_to_precision(base, b"sensor_id,d_mm\nSP2,-100.42234176616\n")
+    assert not same_to_precision(base, base + b"SP2,1.0\n")
