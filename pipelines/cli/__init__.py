@@ -65,6 +65,7 @@ COMMANDS: tuple[str, ...] = (
     "pipelines.cli.validate",
     "pipelines.cli.simulate",
     "pipelines.cli.plan",
+    "pipelines.cli.acquire",
     "pipelines.cli.report",
     "pipelines.cli.uncertainty",
     "pipelines.cli.nightly",

@@ -129,7 +129,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         for default in request.defaults_used:
             print(f"microdisp plan: default used: {default}", file=sys.stderr)
         plan = make_plan(request, cap_curve=not args.no_curve)
-        document = write_plan(plan, args.out, software())
+        document = write_plan(plan, args.out, software(), request_folder=args.request)
         (args.out / HTML_FILE).write_text(render_plan_html(document), encoding="utf-8")
     except (MicrodispError, ValueError) as error:
         print(f"microdisp: {error}", file=sys.stderr)

@@ -392,8 +392,17 @@ def validation_frame(plan: Plan) -> pl.DataFrame:
     return pl.concat(frames)
 
 
-def write_plan(plan: Plan, out_dir: str | Path, software: dict[str, Any]) -> dict[str, Any]:
-    """Write poses.csv, validation_poses.csv, plan.gcs and plan.json; return plan.json's content."""
+def write_plan(
+    plan: Plan,
+    out_dir: str | Path,
+    software: dict[str, Any],
+    request_folder: Path | None = None,
+) -> dict[str, Any]:
+    """Write poses.csv, validation_poses.csv, plan.gcs and plan.json; return plan.json's content.
+
+    ``request_folder`` is recorded as plan.json ``request.folder`` (absolute), where ``microdisp
+    acquire`` finds the request's files for the dataset it writes.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_table(poses_frame(plan), out / POSES_FILE)
@@ -405,6 +414,8 @@ def write_plan(plan: Plan, out_dir: str | Path, software: dict[str, Any]) -> dic
     temporary.write_text(text, encoding="ascii")
     temporary.replace(out / GCS_FILE)
     document = plan_json(plan, software, macros)
+    if request_folder is not None:
+        document["request"]["folder"] = str(request_folder.resolve())
     write_json(document, out / JSON_FILE)
     return document
 

@@ -5,7 +5,13 @@ writes it in the dataset.md layout and its truth to ``<folder>.truth.json`` besi
 """
 
 from pipelines.simulation.scenarios import NO_ERRORS, SCENARIOS, ErrorBudget, Scenario
-from pipelines.simulation.twin import PlannedPoses, SimulatedDataset, simulate
+from pipelines.simulation.twin import (
+    PlannedPoses,
+    SimulatedDataset,
+    StationTruths,
+    simulate,
+    station_truths,
+)
 from pipelines.simulation.writer import truth_path, write_dataset
 
 __all__ = [
@@ -15,7 +21,9 @@ __all__ = [
     "PlannedPoses",
     "Scenario",
     "SimulatedDataset",
+    "StationTruths",
     "simulate",
+    "station_truths",
     "truth_path",
     "write_dataset",
 ]

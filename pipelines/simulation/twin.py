@@ -236,6 +236,50 @@ def simulate(
     )
 
 
+@dataclass(frozen=True)
+class StationTruths:
+    """The true set-up behind ``simulate(scenario, seed)``: what a twin controller measures.
+
+    The same seed gives exactly the sensors, station planes, non-linearity phases and surface
+    errors that :func:`simulate` uses (the same generators, drawn in the same order), so readings
+    computed from them at a pose agree with the dataset the twin writes for that seed.
+
+    Attributes
+    ----------
+    sensors : tuple of SensorTruth
+    planes : tuple of Plane
+        Station plane at pose 0 per sensor, CPCS.
+    phases_rad : array, shape (n_sensors,)
+        Non-linearity phase per sensor [rad].
+    surfaces : tuple of SurfaceError
+        Flatness (plus plane form) per station.
+    """
+
+    sensors: tuple[SensorTruth, ...]
+    planes: tuple[Plane, ...]
+    phases_rad: NDArray[np.float64]
+    surfaces: tuple[SurfaceError, ...]
+
+
+def station_truths(scenario: Scenario, seed: int) -> StationTruths:
+    """The sensors, planes, phases and surfaces of ``simulate(scenario, seed)`` (class doc)."""
+    rngs = _generators(seed)
+    sensors = make_sensor_truths(
+        rngs.truths, jitter_mm=scenario.sensor_jitter_mm, jitter_deg=scenario.sensor_jitter_deg
+    )
+    phases = rngs.truths.uniform(0.0, 2.0 * np.pi, size=len(sensors))
+    flatness = make_flatness(rngs.plane, scenario.errors.flatness_pv_um)
+    planes = tuple(_station_plane(s, scenario, rngs.plane) for s in sensors)
+    forms = [
+        _station_form(plane, s, scenario, rngs.form)
+        for plane, s in zip(planes, sensors, strict=True)
+    ]
+    surfaces: tuple[SurfaceError, ...] = tuple(
+        flatness if form is None else SurfaceSum(flatness, form) for form in forms
+    )
+    return StationTruths(sensors, planes, phases, surfaces)
+
+
 def _scenario_for_plan(
     scenario: Scenario, plan: PlannedPoses, sensors: tuple[SensorTruth, ...]
 ) -> Scenario:
