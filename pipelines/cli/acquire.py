@@ -51,12 +51,20 @@ def register(sub: Any) -> None:
         type=Path,
         help="the request folder (default: plan.json request.folder, where the plan was made)",
     )
-    parser.add_argument("--settle-ms", type=float, default=200.0, help="settle time (200 ms)")
     parser.add_argument(
-        "--pivot-axes", choices=("RST", "XYZ"), default="RST", help="SPI's axis letters (RST)"
+        "--settle-ms", type=float, help="settle time (default: plan.json gcs.settings, 200 ms)"
     )
-    parser.add_argument("--trigger-line", type=int, help="DIO line pulsed before each reading")
-    parser.add_argument("--velocity", type=float, help="VLS before the run (controller units)")
+    parser.add_argument(
+        "--pivot-axes", choices=("RST", "XYZ"), help="SPI's axis letters (default: the plan's)"
+    )
+    parser.add_argument(
+        "--trigger-line",
+        type=int,
+        help="DIO line pulsed before each reading (default: the plan's when its trigger is dio)",
+    )
+    parser.add_argument(
+        "--velocity", type=float, help="VLS before the run (default: the plan's, if any)"
+    )
     parser.add_argument(
         "--link-timeout-ms",
         type=int,
@@ -79,13 +87,33 @@ def request_folder(plan_dir: Path, given: Path | None) -> Path:
     return Path(folder)
 
 
+def bench_settings(args: argparse.Namespace) -> Any:
+    """AcquireSettings: the options given, else plan.json ``gcs.settings`` (planning.gcs)."""
+    from pipelines.acquisition.loop import AcquireSettings
+    from pipelines.iotools.plans import read_plan
+
+    plan = read_plan(args.plan).document.get("gcs", {}).get("settings", {})
+    trigger_line = args.trigger_line
+    if trigger_line is None and plan.get("trigger") == "dio":
+        trigger_line = int(plan["trigger_line"])
+    return AcquireSettings(
+        settle_ms=float(
+            args.settle_ms if args.settle_ms is not None else plan.get("settle_ms", 200)
+        ),
+        pivot_axes=str(args.pivot_axes or plan.get("pivot_axes", "RST")),
+        trigger_line=trigger_line,
+        velocity=args.velocity if args.velocity is not None else plan.get("velocity"),
+    )
+
+
 def run_acquire(args: argparse.Namespace, daq_factory: Any = None) -> Any:
     """Connect, run the loop, close; returns the AcquireOutcome (raises on failure)."""
     from pipelines.acquisition.daq import open_daq
     from pipelines.acquisition.hexapod import PIHexapod, parse_host
-    from pipelines.acquisition.loop import AcquireSettings, acquire
+    from pipelines.acquisition.loop import acquire
 
     request = request_folder(args.plan, args.request)
+    settings = bench_settings(args)
     host, port = parse_host(args.hexapod)
     hexapod = PIHexapod(host, port, link_timeout_ms=args.link_timeout_ms).connect()
     try:
@@ -97,12 +125,7 @@ def run_acquire(args: argparse.Namespace, daq_factory: Any = None) -> Any:
                 args.out,
                 hexapod,
                 daq,
-                AcquireSettings(
-                    settle_ms=args.settle_ms,
-                    pivot_axes=args.pivot_axes,
-                    trigger_line=args.trigger_line,
-                    velocity=args.velocity,
-                ),
+                settings,
             )
         finally:
             daq.close()

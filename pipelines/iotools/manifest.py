@@ -21,7 +21,8 @@ DEFAULT_PIVOT_MM = (0.0, 0.0, 0.0)
 #: Known sections and their keys.
 KNOWN_KEYS: dict[str, tuple[str, ...]] = {
     "dataset": ("id", "description"),
-    "hexapod": ("pivot_mm", "travel_mm", "tilt_deg"),  # travel/tilt: read by iotools.plans
+    # travel/tilt/pivot_axes: read by iotools.plans
+    "hexapod": ("pivot_mm", "travel_mm", "tilt_deg", "pivot_axes"),
     "calibration": ("bins", "epsilon_mm"),
     "monitoring": ("baseline_stage", "tdms"),
     # [plan]: read by pipelines.iotools.plans (microdisp plan), docs/dataset.md.
@@ -37,6 +38,8 @@ KNOWN_KEYS: dict[str, tuple[str, ...]] = {
         "reading_sigma_um",
         "validation_poses",
     ),
+    # [gcs]: how plan.gcs drives the bench, read by pipelines.iotools.plans.
+    "gcs": ("settle_ms", "trigger", "trigger_line", "pulse_ms", "velocity", "macro_poses"),
     "uncertainty": (
         "hexapod_rotation_urad",
         "hexapod_translation_um",

@@ -8,6 +8,7 @@ nominal O/t by an earlier calibration (the mean over its repeats, weighted metho
 A plan folder holds poses.csv, validation_poses.csv, plan.gcs, plan.json and plan.html.
 """
 
+import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass
@@ -24,7 +25,7 @@ from pipelines.iotools.files import MANIFEST, resolve_input_files
 from pipelines.iotools.manifest import parse_manifest
 from pipelines.iotools.results import read_table, write_json, write_table
 from pipelines.planning.design import PlanSettings, SensorNominal
-from pipelines.planning.gcs import gcs_script
+from pipelines.planning.gcs import PIVOT_AXES, GcsSettings, check_gcs_settings, gcs_script
 from pipelines.planning.information import NoiseModel
 from pipelines.planning.limits import (
     DEFAULT_DIRECTION_ERROR_DEG,
@@ -48,6 +49,16 @@ DEFAULT_REPEATS = 1
 #: O error the plan stays robust to when the nominal comes from an earlier calibration [mm].
 CALIBRATED_ORIGIN_ERROR_MM = 0.1
 POSE_COLUMNS = ("alpha_deg", "beta_deg", "gamma_deg", "l_mm", "m_mm", "n_mm")
+CHECK_FILE = "plan_check.gcs"
+#: [gcs] keys of dataset.toml: name → type (planning.gcs.GcsSettings), docs/dataset.md.
+GCS_KEYS: dict[str, type] = {
+    "settle_ms": int,
+    "trigger": str,
+    "trigger_line": int,
+    "pulse_ms": int,
+    "velocity": float,
+    "macro_poses": int,
+}
 
 #: [plan] keys of dataset.toml: name → (type, default). Documented in docs/dataset.md.
 PLAN_KEYS: dict[str, tuple[type, Any]] = {
@@ -136,6 +147,142 @@ def read_nominal_calibration(
     return out
 
 
+@dataclass
+class _Sections:
+    """dataset.toml's tables that a plan reads, and the defaults it used so far."""
+
+    manifest: Any
+    hexapod: dict[str, Any]
+    plan: dict[str, Any]
+    gcs: dict[str, Any]
+    warnings: list[str]
+    defaults: list[str]
+
+
+def _read_sections(reader: _Reader) -> _Sections:
+    if not reader.has(MANIFEST):
+        raise InputError("required file is missing (the manifest)", file=MANIFEST)
+    data = reader.read(MANIFEST)
+    manifest, warnings = parse_manifest(data)
+    document = tomllib.loads(data.decode("utf-8-sig"))
+    tables = {}
+    for name in ("hexapod", "plan", "gcs"):
+        tables[name] = document.get(name, {})
+        if not isinstance(tables[name], dict):
+            raise _fail(f"[{name}] must be a table, got {tables[name]!r}")
+    return _Sections(manifest, tables["hexapod"], tables["plan"], tables["gcs"], warnings, [])
+
+
+def _hexapod_limits(
+    sections: _Sections,
+) -> tuple[tuple[float, float, float], tuple[float, float, float], str]:
+    """[hexapod] travel_mm, tilt_deg (defaults recorded) and pivot_axes."""
+    travel, had = _triple(sections.hexapod, "travel_mm", DEFAULT_TRAVEL_MM)
+    if not had:
+        sections.defaults.append(f"[hexapod] travel_mm = {list(DEFAULT_TRAVEL_MM)}")
+    tilt_limits, had = _triple(sections.hexapod, "tilt_deg", DEFAULT_TILT_LIMITS_DEG)
+    if not had:
+        sections.defaults.append(f"[hexapod] tilt_deg = {list(DEFAULT_TILT_LIMITS_DEG)}")
+    pivot_axes = sections.hexapod.get("pivot_axes", "RST")
+    if pivot_axes not in PIVOT_AXES:
+        raise _fail(f'[hexapod] pivot_axes must be "RST" or "XYZ", got {pivot_axes!r}')
+    return travel, tilt_limits, str(pivot_axes)
+
+
+def _plan_values(sections: _Sections, given: RequestOverrides) -> dict[str, Any]:
+    """[plan] keys (PLAN_KEYS) with the command-line overrides applied."""
+    values: dict[str, Any] = {}
+    for key in PLAN_KEYS:
+        values[key], had = _plan_value(sections.plan, key)
+        if not had and key in ("poses", "repeats", "max_tilt_deg"):
+            sections.defaults.append(f"[plan] {key} = {values[key]}")
+    for key, override in (
+        ("poses", given.poses),
+        ("repeats", given.repeats),
+        ("max_tilt_deg", given.max_tilt_deg),
+        ("seed", given.seed),
+    ):
+        if override is not None:
+            values[key] = override
+            sections.defaults = [d for d in sections.defaults if not d.startswith(f"[plan] {key} ")]
+    if values["repeats"] < 1:
+        raise _fail(f"[plan] repeats must be ≥ 1, got {values['repeats']}")
+    return values
+
+
+def _gcs_settings(sections: _Sections, pivot_axes: str) -> GcsSettings:
+    """[gcs] (GCS_KEYS) → GcsSettings; the messages name the key and quote the value."""
+    section = sections.gcs
+    unknown = sorted(set(section) - set(GCS_KEYS))
+    if unknown:
+        raise _fail(f"[gcs] unknown keys {unknown} (known: {sorted(GCS_KEYS)})")
+    values: dict[str, Any] = {}
+    for key, kind in GCS_KEYS.items():
+        if key not in section:
+            continue
+        value = section[key]
+        ok = isinstance(value, str) if kind is str else (
+            isinstance(value, int | float) and not isinstance(value, bool)
+        )  # fmt: skip
+        if not ok or (kind is int and not isinstance(value, int)):
+            raise _fail(f"[gcs] {key} must be {kind.__name__}, got {value!r}")
+        values[key] = value
+    try:
+        return check_gcs_settings(GcsSettings(pivot_axes=pivot_axes, **values))
+    except ValueError as error:
+        raise _fail(f"[gcs] {error}") from None
+
+
+def _sensor_nominals(
+    reader: _Reader, given: RequestOverrides, values: dict[str, Any], sections: _Sections
+) -> tuple[list[SensorNominal], str]:
+    """sensors.csv, the planes and the nominal O/t (sensors.csv or --nominal)."""
+    sensors_table = _required(reader, "sensors", "the sensor registry")
+    sections.warnings.extend(sensors_table.warnings)
+    specs = _sensor_specs(sensors_table.frame)
+    quarantine: list[Any] = list(sensors_table.quarantine)
+    planes, _, plane_errors, _ = _read_planes(
+        reader, specs, sensors_table.raw_ids, quarantine, sections.warnings
+    )
+    for rows in quarantine:
+        sections.warnings.append(f"{rows.table}: {rows.count} rows excluded ({rows.rule})")
+    nominal_source = "sensors.csv"
+    calibrated: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+    if given.nominal_csv is not None:
+        calibrated = read_nominal_calibration(given.nominal_csv)
+        nominal_source = str(given.nominal_csv)
+        if "origin_error_mm" not in sections.plan:
+            values["origin_error_mm"] = CALIBRATED_ORIGIN_ERROR_MM
+    nominals = []
+    for sensor_id, spec in specs.items():
+        if sensor_id in plane_errors:
+            raise InputError(plane_errors[sensor_id], file="calibration/plane.csv")
+        plane = planes.get(sensor_id, planes.get(None))
+        if plane is None:
+            raise InputError(
+                f"no calibration plane for sensor {sensor_id}", file="calibration/plane.csv"
+            )
+        if sensor_id in calibrated:
+            origin, direction = calibrated[sensor_id]
+        elif spec.nominal_origin_mm is not None and spec.nominal_direction is not None:
+            origin, direction = spec.nominal_origin_mm, spec.nominal_direction
+            if calibrated:
+                sections.warnings.append(
+                    f"sensor {sensor_id}: not in {nominal_source}, nominal from sensors.csv"
+                )
+        else:
+            raise InputError(
+                f"sensor {sensor_id} has no nominal o_x_mm … t_z: give them in sensors.csv "
+                "or plan with --nominal RESULTS_DIR/calibration.csv",
+                file="sensors.csv",
+                line=spec.line,
+            )
+        nominals.append(SensorNominal(sensor_id, origin, direction, plane, spec.range_mm))
+    if not nominals:
+        raise InputError("lists no sensors", file="sensors.csv")
+    return nominals, nominal_source
+
+
 def read_plan_request(
     path: str | Path, overrides: RequestOverrides | None = None
 ) -> tuple[PlanRequest, list[str]]:
@@ -152,84 +299,11 @@ def read_plan_request(
         raise InputError(f"request folder not found: {root}")
     given = overrides or RequestOverrides()
     reader = _Reader(resolve_input_files(root))
-    if not reader.has(MANIFEST):
-        raise InputError("required file is missing (the manifest)", file=MANIFEST)
-    data = reader.read(MANIFEST)
-    manifest, warnings = parse_manifest(data)
-    document = tomllib.loads(data.decode("utf-8-sig"))
-    hexapod = document.get("hexapod", {})
-    plan_section = document.get("plan", {})
-    if not isinstance(plan_section, dict):
-        raise _fail(f"[plan] must be a table, got {plan_section!r}")
-    defaults: list[str] = []
-    travel, had = _triple(hexapod, "travel_mm", DEFAULT_TRAVEL_MM)
-    if not had:
-        defaults.append(f"[hexapod] travel_mm = {list(DEFAULT_TRAVEL_MM)}")
-    tilt_limits, had = _triple(hexapod, "tilt_deg", DEFAULT_TILT_LIMITS_DEG)
-    if not had:
-        defaults.append(f"[hexapod] tilt_deg = {list(DEFAULT_TILT_LIMITS_DEG)}")
-    values: dict[str, Any] = {}
-    for key in PLAN_KEYS:
-        values[key], had = _plan_value(plan_section, key)
-        if not had and key in ("poses", "repeats", "max_tilt_deg"):
-            defaults.append(f"[plan] {key} = {values[key]}")
-    for key, override in (
-        ("poses", given.poses),
-        ("repeats", given.repeats),
-        ("max_tilt_deg", given.max_tilt_deg),
-        ("seed", given.seed),
-    ):
-        if override is not None:
-            values[key] = override
-            defaults = [d for d in defaults if not d.startswith(f"[plan] {key} ")]
-    if values["repeats"] < 1:
-        raise _fail(f"[plan] repeats must be ≥ 1, got {values['repeats']}")
-
-    sensors_table = _required(reader, "sensors", "the sensor registry")
-    warnings.extend(sensors_table.warnings)
-    specs = _sensor_specs(sensors_table.frame)
-    quarantine: list[Any] = list(sensors_table.quarantine)
-    planes, _, plane_errors, _ = _read_planes(
-        reader, specs, sensors_table.raw_ids, quarantine, warnings
-    )
-    for rows in quarantine:
-        warnings.append(f"{rows.table}: {rows.count} rows excluded ({rows.rule})")
-
-    nominal_source = "sensors.csv"
-    calibrated: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
-    if given.nominal_csv is not None:
-        calibrated = read_nominal_calibration(given.nominal_csv)
-        nominal_source = str(given.nominal_csv)
-        if "origin_error_mm" not in plan_section:
-            values["origin_error_mm"] = CALIBRATED_ORIGIN_ERROR_MM
-    nominals = []
-    for sensor_id, spec in specs.items():
-        if sensor_id in plane_errors:
-            raise InputError(plane_errors[sensor_id], file="calibration/plane.csv")
-        plane = planes.get(sensor_id, planes.get(None))
-        if plane is None:
-            raise InputError(
-                f"no calibration plane for sensor {sensor_id}", file="calibration/plane.csv"
-            )
-        if sensor_id in calibrated:
-            origin, direction = calibrated[sensor_id]
-        elif spec.nominal_origin_mm is not None and spec.nominal_direction is not None:
-            origin, direction = spec.nominal_origin_mm, spec.nominal_direction
-            if calibrated:
-                warnings.append(
-                    f"sensor {sensor_id}: not in {nominal_source}, nominal from sensors.csv"
-                )
-        else:
-            raise InputError(
-                f"sensor {sensor_id} has no nominal o_x_mm … t_z: give them in sensors.csv "
-                "or plan with --nominal RESULTS_DIR/calibration.csv",
-                file="sensors.csv",
-                line=spec.line,
-            )
-        nominals.append(SensorNominal(sensor_id, origin, direction, plane, spec.range_mm))
-    if not nominals:
-        raise InputError("lists no sensors", file="sensors.csv")
-
+    sections = _read_sections(reader)
+    travel, tilt_limits, pivot_axes = _hexapod_limits(sections)
+    values = _plan_values(sections, given)
+    gcs = _gcs_settings(sections, pivot_axes)
+    nominals, nominal_source = _sensor_nominals(reader, given, values, sections)
     limits = PlanLimits(
         max_tilt_deg=values["max_tilt_deg"],
         tilt_limits_deg=tilt_limits,
@@ -247,16 +321,17 @@ def read_plan_request(
         n_validation_poses=values["validation_poses"],
     )
     request = PlanRequest(
-        dataset_id=manifest.dataset_id,
+        dataset_id=sections.manifest.dataset_id,
         sensors=tuple(nominals),
         limits=limits,
         settings=settings,
-        pivot_mm=np.asarray(manifest.pivot_mm, dtype=np.float64),
+        pivot_mm=np.asarray(sections.manifest.pivot_mm, dtype=np.float64),
         repeats=values["repeats"],
         nominal_source=nominal_source,
-        defaults_used=tuple(defaults),
+        defaults_used=tuple(sections.defaults),
+        gcs=gcs,
     )
-    return request, warnings
+    return request, sections.warnings
 
 
 def _precision(p: Any) -> dict[str, Any]:
@@ -264,7 +339,9 @@ def _precision(p: Any) -> dict[str, Any]:
     return figures
 
 
-def plan_json(plan: Plan, software: dict[str, Any], gcs_macros: dict[str, str]) -> dict[str, Any]:
+def plan_json(
+    plan: Plan, software: dict[str, Any], gcs_macros: dict[str, list[str]]
+) -> dict[str, Any]:
     """The plan.json document (docs/dataset.md, "Plan folder")."""
     request = plan.request
     limits = request.limits
@@ -291,7 +368,7 @@ def plan_json(plan: Plan, software: dict[str, Any], gcs_macros: dict[str, str]) 
             "about_spot_fraction": float(np.mean(sp.about_spot)),
             "move_length_mm": sp.move_length_mm,
             "exchanges": sp.exchanges,
-            "gcs_macro": gcs_macros[sid],
+            "gcs_macros": gcs_macros[sid],
         }
         if sid in plan.validation:
             v = plan.validation[sid]
@@ -339,10 +416,15 @@ def plan_json(plan: Plan, software: dict[str, Any], gcs_macros: dict[str, str]) 
         },
         "gcs": {
             "file": GCS_FILE,
+            "check_file": CHECK_FILE,
             "mapping": "U = alpha_deg, V = beta_deg, W = gamma_deg, X = l_mm, Y = m_mm, "
-            "Z = n_mm; SPI R S T = [hexapod] pivot_mm; R = Rx(U) Ry(V) Rz(W) about the pivot",
+            f"Z = n_mm; SPI {' '.join(PIVOT_AXES[request.gcs.pivot_axes])} = [hexapod] "
+            "pivot_mm; R = Rx(U) Ry(V) Rz(W) about the pivot",
             "macros": gcs_macros,
-            "run": "MAC START <macro> once per repeat; the DAQ logs each pose's reading",
+            "settings": dataclasses.asdict(request.gcs),
+            "run": "send plan_check.gcs line by line (ERR? 0, SVO?/FRF? all 1, SPI? the pivot, "
+            "VMO? all 1), then MAC START each of a sensor's macros in order, each to its end, "
+            "once per repeat; the DAQ logs each pose's reading",
         },
         "sensors": sensors,
     }
@@ -407,13 +489,14 @@ def write_plan(
     out.mkdir(parents=True, exist_ok=True)
     write_table(poses_frame(plan), out / POSES_FILE)
     write_table(validation_frame(plan), out / VALIDATION_FILE)
-    text, macros = gcs_script(
-        {sid: sp.poses for sid, sp in plan.sensors.items()}, plan.request.pivot_mm
+    script = gcs_script(
+        {sid: sp.poses for sid, sp in plan.sensors.items()}, plan.request.pivot_mm, plan.request.gcs
     )
-    temporary = out / f".{GCS_FILE}.tmp"
-    temporary.write_text(text, encoding="ascii")
-    temporary.replace(out / GCS_FILE)
-    document = plan_json(plan, software, macros)
+    for name, text in ((GCS_FILE, script.text), (CHECK_FILE, script.check_text)):
+        temporary = out / f".{name}.tmp"
+        temporary.write_text(text, encoding="ascii")
+        temporary.replace(out / name)
+    document = plan_json(plan, software, script.macros)
     if request_folder is not None:
         document["request"]["folder"] = str(request_folder.resolve())
     write_json(document, out / JSON_FILE)

@@ -5,7 +5,7 @@ calibration poses and validation poses of every sensor, the predicted precision 
 of the paper's grid, and the predicted SD against the tilt cap (what a larger cap would buy).
 """
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,6 +18,7 @@ from pipelines.planning.design import (
     plan_sensor,
     precision_at_cap,
 )
+from pipelines.planning.gcs import GcsSettings
 from pipelines.planning.grid import paper_pose_grid
 from pipelines.planning.information import PredictedPrecision
 from pipelines.planning.limits import PlanLimits
@@ -47,6 +48,8 @@ class PlanRequest:
         Where the nominal O/t came from ("sensors.csv" or a calibration.csv path).
     defaults_used : tuple of str
         Settings taken from defaults because the request did not give them.
+    gcs : GcsSettings
+        How plan.gcs drives the bench ([hexapod] pivot_axes, [gcs]).
     """
 
     dataset_id: str
@@ -57,6 +60,7 @@ class PlanRequest:
     repeats: int = 1
     nominal_source: str = "sensors.csv"
     defaults_used: tuple[str, ...] = ()
+    gcs: GcsSettings = field(default_factory=GcsSettings)
 
 
 @dataclass(frozen=True)

@@ -98,7 +98,12 @@ def render_plan_html(document: dict[str, Any]) -> str:
     )
     noise = settings["noise"]
     macros = ", ".join(
-        f"{html.escape(sid)} → <code>MAC START {html.escape(s['gcs_macro'])}</code>"
+        f"{html.escape(sid)} → <code>MAC START "
+        + " … ".join(
+            html.escape(name)
+            for name in (s["gcs_macros"][0], s["gcs_macros"][-1])[: len(s["gcs_macros"])]
+        )
+        + "</code>"
         for sid, s in document["sensors"].items()
     )
     return f"""<!DOCTYPE html>
@@ -129,7 +134,10 @@ number of samples</caption>
 <p>Predicted SD against the tilt cap (dotted: the paper's grid; vertical line: this plan's cap).</p>
 {svg}
 <h2>Running it</h2>
-<p><code>plan.gcs</code> holds one PI GCS 2.0 macro per sensor: {macros}, once per repeat.
+<p>First send <code>plan_check.gcs</code> line by line (<code>ERR?</code> 0, <code>SVO?</code>
+and <code>FRF?</code> all 1, <code>SPI?</code> the pivot, <code>VMO?</code> 1 for every pose), or
+let <code>microdisp acquire</code> run the plan. <code>plan.gcs</code> holds each sensor's PI GCS
+2.0 macros, to be started in order, each to its end, once per repeat: {macros}.
 PI's U, V, W are α, β, γ (rotations about the pivot, order U → V → W, R = Rx·Ry·Rz as Eq. 6),
 X, Y, Z are l, m, n; <code>SPI R S T</code> sets the pivot to [hexapod] pivot_mm. Log the
 readings against <code>poses.csv</code> (sensor_id, repeat, sample) as
