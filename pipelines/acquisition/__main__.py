@@ -4,7 +4,8 @@
         [--pivot-axes RST] [--travel-mm 17 17 6.5] [--tilt-deg 10 10 21] [--port-file FILE]
 
 Prints ``port N`` (and writes N to --port-file) once listening, then serves until SIGINT or
-SIGTERM. The scenario and seed must be those of the request the plan was made for (the twin's
+SIGTERM. Its workspace: the ± box and the H-811-class strut geometry (planning/hexapod.py).
+The scenario and seed must be those of the request the plan was made for (the twin's
 truths come from them); the DAQ spec ``twin`` reads its sensors.
 """
 
@@ -23,6 +24,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from pipelines.acquisition.bench import TwinBench
     from pipelines.acquisition.gcs_server import TwinController, Workspace
+    from pipelines.planning.hexapod import h811_geometry
     from pipelines.simulation import SCENARIOS
 
     parser = argparse.ArgumentParser(prog="python -m pipelines.acquisition")
@@ -38,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tilt-deg", type=float, nargs=3, default=(10.0, 10.0, 21.0))
     args = parser.parse_args(argv)
     bench = TwinBench(SCENARIOS[args.scenario], args.seed, np.zeros(3), args.noise_seed)
-    workspace = Workspace(tuple(args.travel_mm), tuple(args.tilt_deg))
+    workspace = Workspace(tuple(args.travel_mm), tuple(args.tilt_deg), h811_geometry())
     stop = threading.Event()
 
     def _stop(signum: int, frame: FrameType | None) -> None:

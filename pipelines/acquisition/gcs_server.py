@@ -20,7 +20,7 @@ Commands: ``*IDN?``, ``CSV?``, ``HLP?``, ``SAI?``, ``SAI? ALL``, ``MOV``, ``MOV?
 as analog inputs 1…n, in sensors.csv order: the twin DAQ reads them).
 
 The workspace is the declared box (``travel_mm`` ± about 0, ``tilt_deg`` ±) and, when given, a
-:class:`~pipelines.planning.kinematics.HexapodGeometry`'s strut lengths (the coupled workspace).
+:class:`~pipelines.planning.hexapod.HexapodGeometry`'s strut lengths (the coupled workspace).
 A move takes ``move_time_s`` (``ONT?`` answers 0 until then); ``HLT``/``STP`` stop it where it is
 and store error 10. ``SPI`` with a rotation not zero stores error 9 (pivot not settable).
 
@@ -42,6 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipelines.acquisition.bench import AXES, TwinBench
+from pipelines.planning.hexapod import HexapodGeometry, strut_margin_mm
 
 PIVOT_AXES_RST = ("R", "S", "T")
 PIVOT_AXES_XYZ = ("X", "Y", "Z")
@@ -91,20 +92,21 @@ class Faults:
 
 @dataclass(frozen=True)
 class Workspace:
-    """Where the twin hexapod can go: ± box per axis, and an optional coupled check.
-
-    ``reachable(xyzuvw)`` (a function of one PI pose) replaces nothing: both must pass.
-    """
+    """Where the twin hexapod can go: the ± box per axis and, given a geometry, every strut
+    within its range by inverse kinematics (planning/hexapod.py) about the current pivot."""
 
     travel_mm: tuple[float, float, float] = (17.0, 17.0, 6.5)
     tilt_deg: tuple[float, float, float] = (10.0, 10.0, 21.0)
-    reachable: Callable[[NDArray[np.float64]], bool] | None = None
+    geometry: HexapodGeometry | None = None
 
-    def contains(self, xyzuvw: NDArray[np.float64]) -> bool:
+    def contains(self, xyzuvw: NDArray[np.float64], pivot_mm: NDArray[np.float64]) -> bool:
         limits = np.array([*self.travel_mm, *self.tilt_deg])
         if np.any(np.abs(xyzuvw) > limits + 1e-12):
             return False
-        return self.reachable is None or bool(self.reachable(xyzuvw))
+        if self.geometry is None:
+            return True
+        pose = np.concatenate([xyzuvw[3:], xyzuvw[:3]])[np.newaxis]
+        return bool(strut_margin_mm(self.geometry, pose, pivot_mm)[0] >= 0.0)
 
 
 @dataclass
@@ -257,7 +259,7 @@ class _Interpreter:
         target = self._target(args)
         if target is None:
             return None
-        return f"{int(self.s.workspace.contains(target))}\n"
+        return f"{int(self.s.workspace.contains(target, self.s.bench.pivot_mm))}\n"
 
     def _mov(self, args: list[str]) -> None:
         target = self._target(args)
@@ -269,7 +271,7 @@ class _Interpreter:
         if self.s.faults.error_at_move == self.s.moves:
             self.fail(self.s.faults.error_code)
             return
-        if not self.s.workspace.contains(target):
+        if not self.s.workspace.contains(target, self.s.bench.pivot_mm):
             self.fail(ERR_POS_OUT_OF_LIMITS)
             return
         self.s.start = self.s.position()

@@ -22,7 +22,15 @@ DEFAULT_PIVOT_MM = (0.0, 0.0, 0.0)
 KNOWN_KEYS: dict[str, tuple[str, ...]] = {
     "dataset": ("id", "description"),
     # travel/tilt/pivot_axes: read by iotools.plans
-    "hexapod": ("pivot_mm", "travel_mm", "tilt_deg", "pivot_axes"),
+    "hexapod": (
+        "pivot_mm",
+        "travel_mm",
+        "tilt_deg",
+        "pivot_axes",
+        "base_joints_mm",
+        "platform_joints_mm",
+        "strut_mm",
+    ),
     "calibration": ("bins", "epsilon_mm"),
     "monitoring": ("baseline_stage", "tdms"),
     # [plan]: read by pipelines.iotools.plans (microdisp plan), docs/dataset.md.

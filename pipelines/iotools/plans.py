@@ -26,6 +26,7 @@ from pipelines.iotools.manifest import parse_manifest
 from pipelines.iotools.results import read_table, write_json, write_table
 from pipelines.planning.design import PlanSettings, SensorNominal
 from pipelines.planning.gcs import PIVOT_AXES, GcsSettings, check_gcs_settings, gcs_script
+from pipelines.planning.hexapod import HexapodGeometry, check_geometry, h811_geometry
 from pipelines.planning.information import NoiseModel
 from pipelines.planning.limits import (
     DEFAULT_DIRECTION_ERROR_DEG,
@@ -189,6 +190,28 @@ def _hexapod_limits(
     return travel, tilt_limits, str(pivot_axes)
 
 
+def _hexapod_geometry(sections: _Sections) -> HexapodGeometry:
+    """[hexapod] base_joints_mm, platform_joints_mm, strut_mm (all three), else the H-811-class
+    default (recorded in defaults_used)."""
+    keys = ("base_joints_mm", "platform_joints_mm", "strut_mm")
+    given = [k for k in keys if k in sections.hexapod]
+    if not given:
+        sections.defaults.append("[hexapod] joints and strut_mm: the H-811-class default")
+        return h811_geometry()
+    if len(given) != len(keys):
+        missing = sorted(set(keys) - set(given))
+        raise _fail(f"[hexapod] {given} given without {missing}: declare all three or none")
+    try:
+        base = np.asarray(sections.hexapod["base_joints_mm"], dtype=np.float64)
+        platform = np.asarray(sections.hexapod["platform_joints_mm"], dtype=np.float64)
+        strut = [float(v) for v in sections.hexapod["strut_mm"]]
+        if len(strut) != 2:
+            raise ValueError(f"strut_mm must be [min, max], got {strut}")
+        return check_geometry(HexapodGeometry(base, platform, (strut[0], strut[1])))
+    except (TypeError, ValueError) as error:
+        raise _fail(f"[hexapod] {error}") from None
+
+
 def _plan_values(sections: _Sections, given: RequestOverrides) -> dict[str, Any]:
     """[plan] keys (PLAN_KEYS) with the command-line overrides applied."""
     values: dict[str, Any] = {}
@@ -301,6 +324,7 @@ def read_plan_request(
     reader = _Reader(resolve_input_files(root))
     sections = _read_sections(reader)
     travel, tilt_limits, pivot_axes = _hexapod_limits(sections)
+    geometry = _hexapod_geometry(sections)
     values = _plan_values(sections, given)
     gcs = _gcs_settings(sections, pivot_axes)
     nominals, nominal_source = _sensor_nominals(reader, given, values, sections)
@@ -312,6 +336,7 @@ def read_plan_request(
         margin_mm=values["margin_mm"],
         origin_error_mm=values["origin_error_mm"],
         direction_error_deg=values["direction_error_deg"],
+        geometry=geometry,
     )
     settings = PlanSettings(
         n_poses=values["poses"],
@@ -367,6 +392,7 @@ def plan_json(
             "spread_poses": int(sp.spread.sum()),
             "about_spot_fraction": float(np.mean(sp.about_spot)),
             "move_length_mm": sp.move_length_mm,
+            "strut_margin_mm": sp.strut_margin_mm,
             "exchanges": sp.exchanges,
             "gcs_macros": gcs_macros[sid],
         }
@@ -405,6 +431,14 @@ def plan_json(
             "pivot_mm": request.pivot_mm.tolist(),
             "travel_mm": list(limits.travel_mm),
             "tilt_deg": list(limits.tilt_limits_deg),
+            "hexapod_geometry": None
+            if limits.geometry is None
+            else {
+                "source": limits.geometry.source,
+                "strut_mm": list(limits.geometry.strut_mm),
+                "base_joints_mm": np.asarray(limits.geometry.base_joints_mm).tolist(),
+                "platform_joints_mm": np.asarray(limits.geometry.platform_joints_mm).tolist(),
+            },
             "noise": {
                 "reading_sigma_um": settings.noise.reading_sigma_um,
                 "translation_sigma_um": settings.noise.translation_sigma_um,

@@ -30,6 +30,7 @@ from pipelines.calibration.poses import pose_planes
 from pipelines.geometry.planes import Plane
 from pipelines.planning.exchange import d_optimal_counts
 from pipelines.planning.grid import paper_pose_grid
+from pipelines.planning.hexapod import strut_margin_mm
 from pipelines.planning.information import (
     NoiseModel,
     PredictedPrecision,
@@ -147,6 +148,8 @@ class SensorPlan:
         Total hexapod move cost of one run (order.py).
     exchanges : int
         Fedorov swaps made.
+    strut_margin_mm : float or None
+        The smallest strut margin over the poses (hexapod.py) [mm]; None without a geometry.
     """
 
     sensor_id: str
@@ -161,6 +164,7 @@ class SensorPlan:
     worst_precision: PredictedPrecision
     move_length_mm: float
     exchanges: int
+    strut_margin_mm: float | None = None
 
 
 def tilt_grid(max_tilt_deg: float, points: int) -> NDArray[np.float64]:
@@ -235,6 +239,10 @@ def build_poses(
         + (1.0 - blends)[:, np.newaxis, np.newaxis] * fallback[np.newaxis, :, 3:]
     )
     fits = np.all(np.abs(translations) <= travel, axis=2)
+    if limits.geometry is not None:  # the coupled workspace: struts by inverse kinematics
+        steps, n = fits.shape
+        every = np.column_stack([np.tile(angles_deg, (steps, 1)), translations.reshape(-1, 3)])
+        fits &= (strut_margin_mm(limits.geometry, every, pivot_mm) >= 0.0).reshape(steps, n)
     keep = np.any(fits, axis=0)
     first = np.argmax(fits, axis=0)  # the largest λ that fits
     chosen = translations[first, np.arange(first.size)]
@@ -439,7 +447,7 @@ def plan_sensor(
         limits.origin_error_mm,
         limits.direction_error_deg,
     )
-    check_plan_limits(poses, low, high, limits)
+    check_plan_limits(poses, low, high, limits, pivot)
 
     precision = design_precision(poses, nominal, pivot, settings.noise)
     grid_precision = design_precision(
@@ -473,6 +481,9 @@ def plan_sensor(
         worst_precision=worst,
         move_length_mm=float(move_lengths_mm(poses).sum()),
         exchanges=design.swaps,
+        strut_margin_mm=None
+        if limits.geometry is None
+        else float(strut_margin_mm(limits.geometry, poses, pivot).min()),
     )
 
 
@@ -497,9 +508,10 @@ def check_plan_limits(
     reading_low_mm: NDArray[np.float64],
     reading_high_mm: NDArray[np.float64],
     limits: PlanLimits,
+    pivot_mm: ArrayLike = (0.0, 0.0, 0.0),
 ) -> None:
     """Every limit of limits.py on a finished plan (raises PlanError naming the first breach)."""
-    check_pose_limits(poses, limits)
+    check_pose_limits(poses, limits, pivot_mm)
     check_readings(reading_low_mm, reading_high_mm, limits)
 
 

@@ -4,6 +4,8 @@
   max_tilt_deg, the paper's grid is bounded by 0.6°);
 - hexapod rotation limits: |α|, |β|, |γ| ≤ tilt_deg = (about x, about y, about z);
 - hexapod travel: |l|, |m|, |n| ≤ travel_mm = (x, y, z);
+- the coupled workspace: every strut length within its range by inverse kinematics, when the
+  limits carry a hexapod geometry (planning/hexapod.py);
 - readings inside [range_min + margin, range_max − margin] for the nominal sensor and for every
   sensor whose O is within `origin_error_mm` and whose t is within `direction_error_deg` of the
   nominal (robustness to the nominal).
@@ -12,9 +14,10 @@
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from pipelines.errors import MicrodispError
+from pipelines.planning.hexapod import HexapodGeometry, strut_margin_mm
 
 #: The paper's tilt bound (Section 5.1), the default cap.
 DEFAULT_MAX_TILT_DEG = 0.6
@@ -50,6 +53,8 @@ class PlanLimits:
         Readings stay this far inside the window [mm].
     origin_error_mm, direction_error_deg : float
         How far the true O [mm] and t [°] may be from the nominal with readings still inside.
+    geometry : HexapodGeometry or None
+        The hexapod's joints and strut range: poses are checked by inverse kinematics too.
     """
 
     max_tilt_deg: float = DEFAULT_MAX_TILT_DEG
@@ -59,6 +64,7 @@ class PlanLimits:
     margin_mm: float = DEFAULT_MARGIN_MM
     origin_error_mm: float = DEFAULT_ORIGIN_ERROR_MM
     direction_error_deg: float = DEFAULT_DIRECTION_ERROR_DEG
+    geometry: HexapodGeometry | None = None
 
     def __post_init__(self) -> None:
         check_limits(self)
@@ -148,10 +154,29 @@ def check_readings(
         )
 
 
-def check_pose_limits(poses: NDArray[np.float64], limits: PlanLimits) -> None:
-    """Every kinematic limit: tilt cap, rotation limits, travel."""
+def check_struts(poses: NDArray[np.float64], limits: PlanLimits, pivot_mm: ArrayLike) -> None:
+    """Every strut within its length range (inverse kinematics), when a geometry is given."""
+    if limits.geometry is None:
+        return
+    margin = strut_margin_mm(limits.geometry, poses, pivot_mm)
+    bad = np.flatnonzero(margin < -_TOLERANCE)
+    if bad.size:
+        i = int(bad[0])
+        raise PlanError(
+            f"pose {i}: a strut would leave its range {list(limits.geometry.strut_mm)} mm by "
+            f"{-margin[i]:.3f} mm (inverse kinematics, {limits.geometry.source}; "
+            f"{bad.size} poses)"
+        )
+
+
+def check_pose_limits(
+    poses: NDArray[np.float64], limits: PlanLimits, pivot_mm: ArrayLike | None = None
+) -> None:
+    """Every kinematic limit: tilt cap, rotation limits, travel, struts (given a pivot)."""
     if poses.ndim != 2 or poses.shape[1] != 6 or not np.all(np.isfinite(poses)):
         raise PlanError(f"poses must be finite with shape (n, 6), got {poses.shape}")
     check_tilt_cap(poses, limits)
     check_rotation_limits(poses, limits)
     check_travel(poses, limits)
+    if pivot_mm is not None:
+        check_struts(poses, limits, pivot_mm)

@@ -167,7 +167,7 @@ def plan_validation(
         )
     normals, offsets = pose_planes(nominal.plane0, poses[:, :3], poses[:, 3:], pivot_mm)
     expected = readings_mm(nominal.origin_mm, nominal.direction, normals, offsets)
-    check_pose_limits(poses, limits)
+    check_pose_limits(poses, limits, pivot_mm)
     check_readings(
         *reading_bounds_mm(
             normals,

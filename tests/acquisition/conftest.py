@@ -11,6 +11,7 @@ import pytest
 from pipelines.acquisition.bench import TwinBench
 from pipelines.acquisition.gcs_server import Faults, TwinController, Workspace
 from pipelines.cli import main
+from pipelines.planning.hexapod import h811_geometry
 from pipelines.simulation import SCENARIOS, simulate, write_dataset
 
 SEED = 7
@@ -43,7 +44,11 @@ def make_controller(
 ) -> TwinController:
     bench = TwinBench(SCENARIOS["planning"], SEED, np.zeros(3))
     return TwinController(
-        bench, faults=faults, workspace=workspace, pivot_axes=pivot_axes, move_time_s=move_time_s
+        bench,
+        faults=faults,
+        workspace=workspace or Workspace(geometry=h811_geometry()),
+        pivot_axes=pivot_axes,
+        move_time_s=move_time_s,
     )
 
 

@@ -57,6 +57,13 @@ def test_out_of_limits_is_gcs_error_7_and_vmo_says_so(controller: TwinController
         assert device.qERR() == 0  # ERR? read it and cleared it
 
 
+def test_vmo_sees_the_coupled_workspace_of_the_struts(controller: TwinController) -> None:
+    with connect(controller) as device:
+        assert device.qVMO(["X"], [16.0]) and device.qVMO(["Y"], [16.0])
+        assert device.qVMO(["Z"], [6.0])
+        assert not device.qVMO(["X", "Y", "Z"], [16.0, 16.0, 6.0])  # each alone, not together
+
+
 def test_spi_with_a_rotation_is_refused_and_the_letters_are_checked(
     controller: TwinController, twin_factory: object
 ) -> None:
