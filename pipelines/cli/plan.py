@@ -142,6 +142,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
             f"(paper grid: ({g['sd_o_x_um']:.1f}, {g['sd_o_y_um']:.1f}, {g['sd_o_z_um']:.1f}) µm, "
             f"{g['sd_t_deg']:.3f}°)"
         )
+    for warning in document["warnings"]:
+        print(f"microdisp plan: warning: {warning}", file=sys.stderr)
     print(f"plan written to {args.out} in {time.perf_counter() - started:.1f} s")
     return 0
 

@@ -45,6 +45,8 @@ KNOWN_KEYS: dict[str, tuple[str, ...]] = {
         "direction_error_deg",
         "reading_sigma_um",
         "validation_poses",
+        "target_sd_um",
+        "target_t_deg",
     ),
     # [gcs]: how plan.gcs drives the bench, read by pipelines.iotools.plans.
     "gcs": ("settle_ms", "trigger", "trigger_line", "pulse_ms", "velocity", "macro_poses"),

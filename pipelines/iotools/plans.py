@@ -37,7 +37,13 @@ from pipelines.planning.limits import (
     DEFAULT_TRAVEL_MM,
     PlanLimits,
 )
-from pipelines.planning.request import Plan, PlanRequest
+from pipelines.planning.request import (
+    RECOMMENDED_METHOD,
+    Plan,
+    PlanRequest,
+    sensor_limits,
+    target_warnings,
+)
 
 POSES_FILE = "poses.csv"
 VALIDATION_FILE = "validation_poses.csv"
@@ -73,7 +79,14 @@ PLAN_KEYS: dict[str, tuple[type, Any]] = {
     "direction_error_deg": (float, DEFAULT_DIRECTION_ERROR_DEG),
     "reading_sigma_um": (float, 2.0),
     "validation_poses": (int, 8),
+    "target_sd_um": (float, None),
+    "target_t_deg": (float, None),
 }
+#: k of the error ball made from a nominal calibration's stated standard uncertainties.
+NOMINAL_BALL_K = 3.0
+#: Which method's rows of a nominal calibration.csv to plan from, first found wins: robust is
+#: the one that stays unbiased on a non-linear probe (docs/planning.md).
+NOMINAL_METHODS = ("robust", "weighted", "unweighted")
 
 
 def _fail(message: str) -> InputError:
@@ -121,10 +134,42 @@ class RequestOverrides:
     nominal_csv: Path | None = None
 
 
-def read_nominal_calibration(
-    path: Path,
-) -> dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]]:
-    """Mean O and unit t per sensor of a calibration.csv (weighted, CPCS; else any method)."""
+@dataclass(frozen=True)
+class NominalCalibration:
+    """One sensor's nominal from an earlier calibration.csv (CPCS).
+
+    Attributes
+    ----------
+    origin_mm, direction : arrays, shape (3,)
+        Mean O [mm] and unit t over the repeats of ``method``.
+    u_origin_mm : float
+        √(u_x² + u_y² + u_z²) of O [mm]: the mean stated u, or the SD over repeats if larger;
+        NaN when calibration.csv states none.
+    u_direction_deg : float
+        The same for t [°].
+    method : str
+    """
+
+    origin_mm: NDArray[np.float64]
+    direction: NDArray[np.float64]
+    u_origin_mm: float
+    u_direction_deg: float
+    method: str
+
+    def error_ball(self) -> tuple[float, float] | None:
+        """(k·u_O [mm], k·u_t [°]) with k = NOMINAL_BALL_K, or None without stated u."""
+        if not (math.isfinite(self.u_origin_mm) and math.isfinite(self.u_direction_deg)):
+            return None
+        return NOMINAL_BALL_K * self.u_origin_mm, NOMINAL_BALL_K * self.u_direction_deg
+
+
+def _spread(values: NDArray[np.float64]) -> float:
+    """RMS distance of the rows from their mean (0 for one row)."""
+    return float(np.sqrt(np.mean(np.sum((values - values.mean(axis=0)) ** 2, axis=1))))
+
+
+def read_nominal_calibration(path: Path) -> dict[str, NominalCalibration]:
+    """Per sensor the mean O, t and their u of a calibration.csv (CPCS; NOMINAL_METHODS order)."""
     if not path.is_file():
         raise InputError("nominal calibration not found", file=str(path))
     frame = read_table(path)
@@ -135,16 +180,24 @@ def read_nominal_calibration(
     frame = frame.filter(pl.col("frame") == "cpcs")
     if frame.is_empty():
         raise InputError("holds no CPCS rows (frame = cpcs): nothing to plan from", file=str(path))
-    weighted = frame.filter(pl.col("method") == "weighted")
-    frame = weighted if not weighted.is_empty() else frame
-    means = frame.group_by("sensor_id", maintain_order=True).agg(
-        pl.col(c).mean() for c in ("o_x_mm", "o_y_mm", "o_z_mm", "t_x", "t_y", "t_z")
-    )
-    out: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
-    for row in means.iter_rows(named=True):
-        origin = np.array([row["o_x_mm"], row["o_y_mm"], row["o_z_mm"]], dtype=np.float64)
-        t = np.array([row["t_x"], row["t_y"], row["t_z"]], dtype=np.float64)
-        out[str(row["sensor_id"])] = (origin, t / np.linalg.norm(t))
+    method = next((m for m in NOMINAL_METHODS if (frame["method"] == m).any()), None)
+    if method is not None:
+        frame = frame.filter(pl.col("method") == method)
+    out: dict[str, NominalCalibration] = {}
+    for (sid,), group in frame.group_by(["sensor_id"], maintain_order=True):
+        origins = group.select("o_x_mm", "o_y_mm", "o_z_mm").to_numpy().astype(np.float64)
+        ts = group.select("t_x", "t_y", "t_z").to_numpy().astype(np.float64)
+        ts = ts / np.linalg.norm(ts, axis=1, keepdims=True)
+        t = ts.mean(axis=0)
+        u_o, u_t = math.nan, math.nan
+        if {"u_o_x_um", "u_o_y_um", "u_o_z_um", "u_t_deg"} <= set(group.columns):
+            u = group.select("u_o_x_um", "u_o_y_um", "u_o_z_um").to_numpy().astype(np.float64)
+            u_o = max(float(np.sqrt(np.mean(np.sum(u**2, axis=1)))) / 1000.0, _spread(origins))
+            spread_t = math.degrees(_spread(ts))
+            u_t = max(float(np.sqrt(np.mean(group["u_t_deg"].to_numpy() ** 2))), spread_t)
+        out[str(sid)] = NominalCalibration(
+            origins.mean(axis=0), t / np.linalg.norm(t), u_o, u_t, str(method or "any")
+        )
     return out
 
 
@@ -270,12 +323,10 @@ def _sensor_nominals(
     for rows in quarantine:
         sections.warnings.append(f"{rows.table}: {rows.count} rows excluded ({rows.rule})")
     nominal_source = "sensors.csv"
-    calibrated: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+    calibrated: dict[str, NominalCalibration] = {}
     if given.nominal_csv is not None:
         calibrated = read_nominal_calibration(given.nominal_csv)
         nominal_source = str(given.nominal_csv)
-        if "origin_error_mm" not in sections.plan:
-            values["origin_error_mm"] = CALIBRATED_ORIGIN_ERROR_MM
     nominals = []
     for sensor_id, spec in specs.items():
         if sensor_id in plane_errors:
@@ -285,8 +336,16 @@ def _sensor_nominals(
             raise InputError(
                 f"no calibration plane for sensor {sensor_id}", file="calibration/plane.csv"
             )
+        ball: tuple[float, float] | None = None
         if sensor_id in calibrated:
-            origin, direction = calibrated[sensor_id]
+            origin, direction = calibrated[sensor_id].origin_mm, calibrated[sensor_id].direction
+            ball = calibrated[sensor_id].error_ball()
+            if ball is None:  # calibration.csv without u: the fixed ball of before
+                ball = (CALIBRATED_ORIGIN_ERROR_MM, values["direction_error_deg"])
+                sections.warnings.append(
+                    f"sensor {sensor_id}: {nominal_source} states no uncertainty, robust to "
+                    f"{CALIBRATED_ORIGIN_ERROR_MM} mm and {values['direction_error_deg']}°"
+                )
         elif spec.nominal_origin_mm is not None and spec.nominal_direction is not None:
             origin, direction = spec.nominal_origin_mm, spec.nominal_direction
             if calibrated:
@@ -300,7 +359,9 @@ def _sensor_nominals(
                 file="sensors.csv",
                 line=spec.line,
             )
-        nominals.append(SensorNominal(sensor_id, origin, direction, plane, spec.range_mm))
+        nominals.append(
+            SensorNominal(sensor_id, origin, direction, plane, spec.range_mm, error_ball=ball)
+        )
     if not nominals:
         raise InputError("lists no sensors", file="sensors.csv")
     return nominals, nominal_source
@@ -355,6 +416,8 @@ def read_plan_request(
         nominal_source=nominal_source,
         defaults_used=tuple(sections.defaults),
         gcs=gcs,
+        target_sd_um=values["target_sd_um"],
+        target_t_deg=values["target_t_deg"],
     )
     return request, sections.warnings
 
@@ -371,6 +434,7 @@ def plan_json(
     request = plan.request
     limits = request.limits
     settings = request.settings
+    warnings = target_warnings(plan)
     sensors: dict[str, Any] = {}
     for nominal in request.sensors:
         sid = nominal.sensor_id
@@ -393,6 +457,14 @@ def plan_json(
             "about_spot_fraction": float(np.mean(sp.about_spot)),
             "move_length_mm": sp.move_length_mm,
             "strut_margin_mm": sp.strut_margin_mm,
+            "error_ball": {
+                "origin_error_mm": sensor_limits(request, nominal).origin_error_mm,
+                "direction_error_deg": sensor_limits(request, nominal).direction_error_deg,
+                "source": "the nominal's stated uncertainty, k = 3"
+                if nominal.error_ball is not None
+                else "[plan] origin_error_mm, direction_error_deg (the CAD tolerance)",
+            },
+            "warnings": warnings[sid],
             "exchanges": sp.exchanges,
             "gcs_macros": gcs_macros[sid],
         }
@@ -419,6 +491,8 @@ def plan_json(
         "kind": "microdisp plan",
         "request": {"dataset_id": request.dataset_id, "nominal_source": request.nominal_source},
         "software": software,
+        "warnings": [w for sid in warnings for w in warnings[sid]],
+        "recommended_method": RECOMMENDED_METHOD,
         "settings": {
             "poses": settings.n_poses,
             "repeats": request.repeats,
@@ -445,6 +519,8 @@ def plan_json(
                 "rotation_sigma_urad": settings.noise.rotation_sigma_urad,
             },
             "validation_poses": settings.n_validation_poses,
+            "target_sd_um": request.target_sd_um,
+            "target_t_deg": request.target_t_deg,
             "validation_readings_per_pose": settings.validation_readings_per_pose,
             "defaults_used": list(request.defaults_used),
         },

@@ -74,6 +74,9 @@ class SensorNominal:
         The calibration plane at pose 0 for this station, CPCS.
     range_mm : tuple of float
         (range_min_mm, range_max_mm) of sensors.csv [mm].
+    error_ball : tuple of float or None
+        (origin_error_mm, direction_error_deg) this sensor's plan must be robust to, when it
+        comes from the nominal's own stated uncertainty (k = 3); None = the request's.
     """
 
     sensor_id: str
@@ -81,6 +84,7 @@ class SensorNominal:
     direction: NDArray[np.float64]
     plane0: Plane
     range_mm: tuple[float, float]
+    error_ball: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)

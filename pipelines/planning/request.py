@@ -50,6 +50,9 @@ class PlanRequest:
         Settings taken from defaults because the request did not give them.
     gcs : GcsSettings
         How plan.gcs drives the bench ([hexapod] pivot_axes, [gcs]).
+    target_sd_um, target_t_deg : float or None
+        Goals of one run ([plan]): the predicted SD across the beam [µm] and of t [°] a plan
+        should reach; :func:`target_warnings` says when it does not.
     """
 
     dataset_id: str
@@ -61,6 +64,8 @@ class PlanRequest:
     nominal_source: str = "sensors.csv"
     defaults_used: tuple[str, ...] = ()
     gcs: GcsSettings = field(default_factory=GcsSettings)
+    target_sd_um: float | None = None
+    target_t_deg: float | None = None
 
 
 @dataclass(frozen=True)
@@ -82,8 +87,15 @@ class Plan:
 
 
 def sensor_limits(request: PlanRequest, nominal: SensorNominal) -> PlanLimits:
-    """The request's limits with this sensor's reading range."""
-    return replace(request.limits, range_mm=nominal.range_mm)
+    """The request's limits with this sensor's reading range and, when the nominal states its
+    own uncertainty, its error ball (SensorNominal.error_ball)."""
+    limits = replace(request.limits, range_mm=nominal.range_mm)
+    if nominal.error_ball is not None:
+        origin_error_mm, direction_error_deg = nominal.error_ball
+        limits = replace(
+            limits, origin_error_mm=origin_error_mm, direction_error_deg=direction_error_deg
+        )
+    return limits
 
 
 def make_plan(request: PlanRequest, *, cap_curve: bool = True) -> Plan:
@@ -106,6 +118,39 @@ def make_plan(request: PlanRequest, *, cap_curve: bool = True) -> Plan:
         if cap_curve:
             curves[nominal.sensor_id] = _cap_curve(request, nominal, limits)
     return Plan(request, plans, validation, curves)
+
+
+#: The design (planning/design.py) puts weight on the window's extremes, replicated; there the
+#: paper's weighted fit throws away information in its dead band (measured on the twin: its RMS
+#: 0.75–0.87 × the unweighted fit's precision). The method to use on a planned design.
+RECOMMENDED_METHOD = "robust"
+
+
+def target_warnings(plan: Plan) -> dict[str, list[str]]:
+    """Per sensor, the goals ([plan] target_sd_um, target_t_deg) its prediction misses.
+
+    The prediction checked is the worse of the plan at the nominal and at the edge of the
+    error ball (``worst_precision``): the goal must hold for any sensor the plan is robust to.
+    """
+    request = plan.request
+    out: dict[str, list[str]] = {}
+    for sid, sp in plan.sensors.items():
+        misses: list[str] = []
+        across = max(sp.precision.sd_across_um, sp.worst_precision.sd_across_um)
+        t_deg = max(sp.precision.sd_direction_deg, sp.worst_precision.sd_direction_deg)
+        if request.target_sd_um is not None and across > request.target_sd_um:
+            misses.append(
+                f"sensor {sid}: predicted SD across the beam {across:.2f} µm misses the target "
+                f"{request.target_sd_um} µm ([plan] target_sd_um): more poses, a larger tilt "
+                "cap, or a second stage planned with --nominal"
+            )
+        if request.target_t_deg is not None and t_deg > request.target_t_deg:
+            misses.append(
+                f"sensor {sid}: predicted SD of t {t_deg:.3f}° misses the target "
+                f"{request.target_t_deg}° ([plan] target_t_deg)"
+            )
+        out[sid] = misses
+    return out
 
 
 def _cap_curve(request: PlanRequest, nominal: SensorNominal, limits: PlanLimits) -> CapCurve:

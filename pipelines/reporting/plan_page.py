@@ -24,6 +24,7 @@ th, td { border: 1px solid #bbb; padding: 0.25em 0.6em; text-align: right; }
 th:first-child, td:first-child { text-align: left; }
 caption { text-align: left; font-weight: bold; padding-bottom: 0.3em; }
 code { background: #f3f3f3; padding: 0 0.2em; }
+.warning { border-left: 4px solid #c60; background: #fff4e5; padding: 0.3em 1em; }
 """
 
 
@@ -97,6 +98,15 @@ def render_plan_html(document: dict[str, Any]) -> str:
         else ""
     )
     noise = settings["noise"]
+    warnings = document.get("warnings") or []
+    warnings_html = (
+        '<div class="warning"><p>The prediction misses a stated goal:</p><ul>'
+        + "".join(f"<li>{html.escape(w)}</li>" for w in warnings)
+        + "</ul></div>"
+        if warnings
+        else ""
+    )
+    method = html.escape(str(document.get("recommended_method", "robust")))
     macros = ", ".join(
         f"{html.escape(sid)} → <code>MAC START "
         + " … ".join(
@@ -119,6 +129,7 @@ Readings stay inside each sensor's range minus {settings["margin_mm"]} mm for an
 {noise["reading_sigma_um"]} µm, hexapod {noise["translation_sigma_um"]} µm /
 {noise["rotation_sigma_urad"]} µrad.</p>
 {defaults_html}
+{warnings_html}
 <table><caption>Predicted SD of one calibration run (Cramér–Rao bound), paper grid at the same
 number of samples</caption>
 <tr><th>sensor · design</th><th>O x [µm]</th><th>O y [µm]</th><th>O z [µm]</th>
@@ -141,6 +152,9 @@ let <code>microdisp acquire</code> run the plan. <code>plan.gcs</code> holds eac
 PI's U, V, W are α, β, γ (rotations about the pivot, order U → V → W, R = Rx·Ry·Rz as Eq. 6),
 X, Y, Z are l, m, n; <code>SPI R S T</code> sets the pivot to [hexapod] pivot_mm. Log the
 readings against <code>poses.csv</code> (sensor_id, repeat, sample) as
-<code>calibration/poses.csv</code> with <code>delta_mm</code>.</p>
+<code>calibration/poses.csv</code> with <code>delta_mm</code>. Read the result of method
+<code>{method}</code>: a planned design replicates the window's extremes, where the paper's
+weighted fit discards information in its dead band, and on a non-linear probe only the robust
+fit stays unbiased.</p>
 </body></html>
 """
