@@ -16,6 +16,9 @@ demo: setup
 	rm -rf reports/demo-planned-data reports/demo-planned-data.truth.json
 	$(VENV)/bin/microdisp simulate reports/demo-planned-data --seed 2021 --plan reports/demo-plan
 	$(VENV)/bin/microdisp run reports/demo-planned-data --out reports --no-prefect
+	# The automated loop (docs/planning.md): microdisp calibrate, two stages, against the GCS
+	# twin controller through PIPython on loopback → reports/demo-calibrate/calibrate.json.
+	VENV=$(VENV) bash scripts/demo_calibrate.sh
 
 test: setup
 	$(PY) -m pytest

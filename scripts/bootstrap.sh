@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Create the project environment on a fresh machine: system packages (Debian), Python >= 3.12 venv,
-# microdisp installed editable with its point-cloud extra and the dev dependency group. Safe to run again.
+# microdisp installed editable with its point-cloud and acquisition (PIPython) extras and the dev
+# dependency group. Safe to run again.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${VENV:-.venv}
@@ -45,7 +46,7 @@ stamp="$VENV/.installed-$(sha256sum pyproject.toml | cut -c1-16)"
 if [ ! -f "$stamp" ]; then
   echo "bootstrap: installing microdisp and its dependencies into $VENV"
   "$VENV/bin/python" -m pip install -q --upgrade "pip>=25.1"  # 25.1: dependency groups (PEP 735)
-  "$VENV/bin/python" -m pip install -q -e ".[pointcloud]" --group dev
+  "$VENV/bin/python" -m pip install -q -e ".[pointcloud,acquisition]" --group dev
   touch "$stamp"
 fi
 echo "bootstrap: environment ready ($("$VENV/bin/python" --version))"

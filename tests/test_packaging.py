@@ -40,7 +40,7 @@ def test_dev_tools_are_a_dependency_group_that_bootstrap_installs() -> None:
     names = {re.split(r"[<>=!~ ;\[]", d, maxsplit=1)[0] for d in dev}
     assert names >= {"pytest", "ruff", "mypy", "hypothesis", "pypdf"}
     bootstrap = (ROOT / "scripts" / "bootstrap.sh").read_text(encoding="utf-8")
-    assert '-e ".[pointcloud]" --group dev' in bootstrap
+    assert '-e ".[pointcloud,acquisition]" --group dev' in bootstrap
     assert '"pip>=25.1"' in bootstrap  # the first pip that installs dependency groups
 
 

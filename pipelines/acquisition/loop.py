@@ -143,6 +143,10 @@ def acquire(
     done = journal.done()
     every = list(_poses(plan, sensors))
     todo = [p for p in every if (p.sensor_id, p.repeat, p.sample) not in done]
+    measured, reason = 0, "done"
+    if not todo:  # a complete journal: nothing to move
+        write_acquired_poses(journal.poses(), sensors, out_dir)
+        return AcquireOutcome(out_dir, 0, len(done), len(every), True, reason)
     journal.append(
         {
             "event": "start",
@@ -152,7 +156,6 @@ def acquire(
             "time": now_iso(),
         }
     )
-    measured, reason = 0, "done"
     try:
         hexapod.preamble(settings.velocity)
         hexapod.check_pivot(np.asarray(plan.pivot_mm), settings.pivot_axes)
@@ -184,5 +187,7 @@ def acquire(
         raise
     finally:
         journal.append({"event": "stop", "reason": reason, "time": now_iso()})
-        write_acquired_poses(journal.poses(), sensors, out_dir)
+        # From the file, not memory: a signal between the write and the in-memory append
+        # must not leave a journaled pose out of poses.csv.
+        write_acquired_poses(Journal.open(journal_path).poses(), sensors, out_dir)
     return AcquireOutcome(out_dir, measured, len(done), len(every), True, reason)

@@ -66,6 +66,7 @@ COMMANDS: tuple[str, ...] = (
     "pipelines.cli.simulate",
     "pipelines.cli.plan",
     "pipelines.cli.acquire",
+    "pipelines.cli.calibrate",
     "pipelines.cli.report",
     "pipelines.cli.uncertainty",
     "pipelines.cli.nightly",

@@ -121,8 +121,8 @@ def make_plan(request: PlanRequest, *, cap_curve: bool = True) -> Plan:
 
 
 #: The design (planning/design.py) puts weight on the window's extremes, replicated; there the
-#: paper's weighted fit throws away information in its dead band (measured on the twin: its RMS
-#: 0.75–0.87 × the unweighted fit's precision). The method to use on a planned design.
+#: paper's weighted fit throws away information in its dead band (an independent twin study: its
+#: RMS 0.75–0.87 × the unweighted fit's precision). The method to use on a planned design.
 RECOMMENDED_METHOD = "robust"
 
 

@@ -1,0 +1,38 @@
+"""``microdisp calibrate``: two stages through PIPython against the twin controller."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from pipelines.acquisition.gcs_server import TwinController
+from pipelines.cli import main
+
+
+@pytest.mark.slow
+def test_two_stages_end_to_end_against_the_twin_controller(
+    request_dir: Path, controller: TwinController, tmp_path: Path
+) -> None:
+    out = tmp_path / "cal"
+    argv = [
+        "calibrate", str(request_dir), "--hexapod", f"127.0.0.1:{controller.port}",
+        "--daq", "twin", "--out", str(out), "--settle-ms", "0", "--link-timeout-ms", "1000",
+    ]  # fmt: skip
+    assert main(argv) == 0
+    document = json.loads((out / "calibrate.json").read_text())
+    stage1, stage2 = document["stages"]
+    plan2 = json.loads((out / "stage2/plan/plan.json").read_text())
+    assert plan2["request"]["nominal_source"].endswith("stage1/results/planning/calibration.csv")
+    for sid, entry in stage2["sensors"].items():
+        # stage 2 is robust to 3 × stage 1's stated u, not to the CAD tolerance
+        u = stage1["sensors"][sid]["u_o_um"]
+        ball = plan2["sensors"][sid]["error_ball"]
+        assert ball["origin_error_mm"] == pytest.approx(
+            3e-3 * sum(v * v for v in u) ** 0.5, rel=1e-6
+        )
+        assert {"error_across_um", "error_t_deg"} <= set(entry)  # the twin's truth is known
+    assert document["truth"].endswith("request.truth.json")
+    assert main(argv) == 0  # a rerun resumes: everything is done, nothing is moved again
+    assert controller.mnemonics().count("MOV") == 2 * (6 * 12 + 1)  # 2 stages, home once each
