@@ -93,6 +93,7 @@ def test_a_dropped_link_stops_the_run_and_a_rerun_resumes_it(
         assert "link to the controller lost" in capsys.readouterr().err
         assert len(journal_poses(out)) == 5
         assert pl.read_csv(out / "calibration/poses.csv").height == 5  # consistent partial set
+        assert main(["validate", str(out)]) == 2  # a dataset: its measured sensor can be run
         assert main(argv(plan_dir, twin.port, out)) == 0
     got = keys(journal_poses(out))
     assert len(got) == len(set(got)) == plan_size(plan_dir)
