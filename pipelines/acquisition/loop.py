@@ -11,12 +11,14 @@
 4. At the end the hexapod returns home (all axes 0). On Ctrl-C or SIGTERM (KeyboardInterrupt,
    cli.Terminated) or a controller/DAQ failure it is halted (``HLT``, ``STP``); either way
    calibration/poses.csv is rewritten from the journal: a consistent, possibly partial dataset
-   that ``microdisp run`` accepts, and running the same command again resumes it.
+   that ``microdisp run`` accepts, and running the same command again resumes it. A new dataset
+   stopped before its first reading (an unreachable pose, a wrong pivot) is removed again.
 """
 
 from __future__ import annotations
 
 import hashlib
+import shutil
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -186,8 +188,12 @@ def acquire(
         hexapod.halt()
         raise
     finally:
-        journal.append({"event": "stop", "reason": reason, "time": now_iso()})
-        # From the file, not memory: a signal between the write and the in-memory append
-        # must not leave a journaled pose out of poses.csv.
-        write_acquired_poses(Journal.open(journal_path).poses(), sensors, out_dir)
+        recorded = Journal.open(journal_path).poses()  # the file: a signal may beat the memory
+        if not resuming and not recorded:
+            # Refused or stopped before the first reading of a new dataset: leave nothing, so
+            # that the same --out can take a corrected plan.
+            shutil.rmtree(out_dir, ignore_errors=True)
+        else:
+            journal.append({"event": "stop", "reason": reason, "time": now_iso()})
+            write_acquired_poses(recorded, sensors, out_dir)
     return AcquireOutcome(out_dir, measured, len(done), len(every), True, reason)

@@ -64,9 +64,9 @@ def test_unreachable_poses_are_refused_before_the_first_move(
     with twin_factory(workspace=Workspace(travel_mm=(17.0, 17.0, 0.5))) as twin:
         assert main(argv(plan_dir, twin.port, tmp_path / "out")) == 1
         assert "MOV" not in twin.mnemonics()
-    assert "poses are unreachable (VMO? = 0)" in capsys.readouterr().err
-    assert "nothing was moved" in capsys.readouterr().err or True
-    assert pl.read_csv(tmp_path / "out/calibration/poses.csv").height == 0
+    err = capsys.readouterr().err
+    assert "poses are unreachable (VMO? = 0)" in err and "nothing was moved" in err
+    assert not (tmp_path / "out").exists()  # nothing left: the same --out takes a new plan
 
 
 def test_pivot_axes_are_checked_with_spi_query(
