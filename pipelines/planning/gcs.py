@@ -15,8 +15,9 @@ dataset's pivot_mm:
 
     U = α, V = β, W = γ [°],   X = l, Y = m, Z = n [mm],   SPI = pivot_mm (c)
 
-The pivot's axis letters are a setting (:attr:`GcsSettings.pivot_axes`): R S T (EPICS records of
-PI hexapods, the twin controller's default) or X Y Z (public C-887 driver code; some try both).
+The pivot's axis letters are a setting (:attr:`GcsSettings.pivot_axes`): R S T (PI's own EPICS
+driver for GCS 2 hexapods: ``SPI R x``, ``SPI? R S T``; the twin controller's default) or X Y Z
+(other public C-887 driver code; some try both).
 ``SPI?`` with the chosen letters is the first check of the run: a controller that does not know
 them answers with an error, before anything moves.
 
