@@ -129,7 +129,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         for default in request.defaults_used:
             print(f"microdisp plan: default used: {default}", file=sys.stderr)
         plan = make_plan(request, cap_curve=not args.no_curve)
-        document = write_plan(plan, args.out, software())
+        document = write_plan(plan, args.out, software(), request_folder=args.request)
         (args.out / HTML_FILE).write_text(render_plan_html(document), encoding="utf-8")
     except (MicrodispError, ValueError) as error:
         print(f"microdisp: {error}", file=sys.stderr)
@@ -142,6 +142,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
             f"(paper grid: ({g['sd_o_x_um']:.1f}, {g['sd_o_y_um']:.1f}, {g['sd_o_z_um']:.1f}) µm, "
             f"{g['sd_t_deg']:.3f}°)"
         )
+    for warning in document["warnings"]:
+        print(f"microdisp plan: warning: {warning}", file=sys.stderr)
     print(f"plan written to {args.out} in {time.perf_counter() - started:.1f} s")
     return 0
 

@@ -20,7 +20,16 @@ DEFAULT_PIVOT_MM = (0.0, 0.0, 0.0)
 #: Known sections and their keys.
 KNOWN_KEYS: dict[str, tuple[str, ...]] = {
     "dataset": ("id", "description"),
-    "hexapod": ("pivot_mm", "travel_mm", "tilt_deg"),  # travel/tilt: read by iotools.plans
+    # travel/tilt/pivot_axes: read by iotools.plans
+    "hexapod": (
+        "pivot_mm",
+        "travel_mm",
+        "tilt_deg",
+        "pivot_axes",
+        "base_joints_mm",
+        "platform_joints_mm",
+        "strut_mm",
+    ),
     "calibration": ("bins", "epsilon_mm"),
     "monitoring": ("baseline_stage", "tdms"),
     # [plan]: read by pipelines.iotools.plans (microdisp plan), docs/dataset.md.
@@ -35,7 +44,11 @@ KNOWN_KEYS: dict[str, tuple[str, ...]] = {
         "direction_error_deg",
         "reading_sigma_um",
         "validation_poses",
+        "target_sd_um",
+        "target_t_deg",
     ),
+    # [gcs]: how plan.gcs drives the bench, read by pipelines.iotools.plans.
+    "gcs": ("settle_ms", "trigger", "trigger_line", "pulse_ms", "velocity", "macro_poses"),
     "uncertainty": (
         "hexapod_rotation_urad",
         "hexapod_translation_um",

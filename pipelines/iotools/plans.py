@@ -8,6 +8,7 @@ nominal O/t by an earlier calibration (the mean over its repeats, weighted metho
 A plan folder holds poses.csv, validation_poses.csv, plan.gcs, plan.json and plan.html.
 """
 
+import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass
@@ -24,7 +25,8 @@ from pipelines.iotools.files import MANIFEST, resolve_input_files
 from pipelines.iotools.manifest import parse_manifest
 from pipelines.iotools.results import read_table, write_json, write_table
 from pipelines.planning.design import PlanSettings, SensorNominal
-from pipelines.planning.gcs import gcs_script
+from pipelines.planning.gcs import PIVOT_AXES, GcsSettings, check_gcs_settings, gcs_script
+from pipelines.planning.hexapod import HexapodGeometry, check_geometry, h811_geometry
 from pipelines.planning.information import NoiseModel
 from pipelines.planning.limits import (
     DEFAULT_DIRECTION_ERROR_DEG,
@@ -35,7 +37,13 @@ from pipelines.planning.limits import (
     DEFAULT_TRAVEL_MM,
     PlanLimits,
 )
-from pipelines.planning.request import Plan, PlanRequest
+from pipelines.planning.request import (
+    RECOMMENDED_METHOD,
+    Plan,
+    PlanRequest,
+    sensor_limits,
+    target_warnings,
+)
 
 POSES_FILE = "poses.csv"
 VALIDATION_FILE = "validation_poses.csv"
@@ -48,6 +56,16 @@ DEFAULT_REPEATS = 1
 #: O error the plan stays robust to when the nominal comes from an earlier calibration [mm].
 CALIBRATED_ORIGIN_ERROR_MM = 0.1
 POSE_COLUMNS = ("alpha_deg", "beta_deg", "gamma_deg", "l_mm", "m_mm", "n_mm")
+CHECK_FILE = "plan_check.gcs"
+#: [gcs] keys of dataset.toml: name → type (planning.gcs.GcsSettings), docs/dataset.md.
+GCS_KEYS: dict[str, type] = {
+    "settle_ms": int,
+    "trigger": str,
+    "trigger_line": int,
+    "pulse_ms": int,
+    "velocity": float,
+    "macro_poses": int,
+}
 
 #: [plan] keys of dataset.toml: name → (type, default). Documented in docs/dataset.md.
 PLAN_KEYS: dict[str, tuple[type, Any]] = {
@@ -61,7 +79,14 @@ PLAN_KEYS: dict[str, tuple[type, Any]] = {
     "direction_error_deg": (float, DEFAULT_DIRECTION_ERROR_DEG),
     "reading_sigma_um": (float, 2.0),
     "validation_poses": (int, 8),
+    "target_sd_um": (float, None),
+    "target_t_deg": (float, None),
 }
+#: k of the error ball made from a nominal calibration's stated standard uncertainties.
+NOMINAL_BALL_K = 3.0
+#: Which method's rows of a nominal calibration.csv to plan from, first found wins: robust is
+#: the one that stays unbiased on a non-linear probe (docs/planning.md).
+NOMINAL_METHODS = ("robust", "weighted", "unweighted")
 
 
 def _fail(message: str) -> InputError:
@@ -109,10 +134,42 @@ class RequestOverrides:
     nominal_csv: Path | None = None
 
 
-def read_nominal_calibration(
-    path: Path,
-) -> dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]]:
-    """Mean O and unit t per sensor of a calibration.csv (weighted, CPCS; else any method)."""
+@dataclass(frozen=True)
+class NominalCalibration:
+    """One sensor's nominal from an earlier calibration.csv (CPCS).
+
+    Attributes
+    ----------
+    origin_mm, direction : arrays, shape (3,)
+        Mean O [mm] and unit t over the repeats of ``method``.
+    u_origin_mm : float
+        √(u_x² + u_y² + u_z²) of O [mm]: the mean stated u, or the SD over repeats if larger;
+        NaN when calibration.csv states none.
+    u_direction_deg : float
+        The same for t [°].
+    method : str
+    """
+
+    origin_mm: NDArray[np.float64]
+    direction: NDArray[np.float64]
+    u_origin_mm: float
+    u_direction_deg: float
+    method: str
+
+    def error_ball(self) -> tuple[float, float] | None:
+        """(k·u_O [mm], k·u_t [°]) with k = NOMINAL_BALL_K, or None without stated u."""
+        if not (math.isfinite(self.u_origin_mm) and math.isfinite(self.u_direction_deg)):
+            return None
+        return NOMINAL_BALL_K * self.u_origin_mm, NOMINAL_BALL_K * self.u_direction_deg
+
+
+def _spread(values: NDArray[np.float64]) -> float:
+    """RMS distance of the rows from their mean (0 for one row)."""
+    return float(np.sqrt(np.mean(np.sum((values - values.mean(axis=0)) ** 2, axis=1))))
+
+
+def read_nominal_calibration(path: Path) -> dict[str, NominalCalibration]:
+    """Per sensor the mean O, t and their u of a calibration.csv (CPCS; NOMINAL_METHODS order)."""
     if not path.is_file():
         raise InputError("nominal calibration not found", file=str(path))
     frame = read_table(path)
@@ -123,17 +180,191 @@ def read_nominal_calibration(
     frame = frame.filter(pl.col("frame") == "cpcs")
     if frame.is_empty():
         raise InputError("holds no CPCS rows (frame = cpcs): nothing to plan from", file=str(path))
-    weighted = frame.filter(pl.col("method") == "weighted")
-    frame = weighted if not weighted.is_empty() else frame
-    means = frame.group_by("sensor_id", maintain_order=True).agg(
-        pl.col(c).mean() for c in ("o_x_mm", "o_y_mm", "o_z_mm", "t_x", "t_y", "t_z")
-    )
-    out: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
-    for row in means.iter_rows(named=True):
-        origin = np.array([row["o_x_mm"], row["o_y_mm"], row["o_z_mm"]], dtype=np.float64)
-        t = np.array([row["t_x"], row["t_y"], row["t_z"]], dtype=np.float64)
-        out[str(row["sensor_id"])] = (origin, t / np.linalg.norm(t))
+    method = next((m for m in NOMINAL_METHODS if (frame["method"] == m).any()), None)
+    if method is not None:
+        frame = frame.filter(pl.col("method") == method)
+    out: dict[str, NominalCalibration] = {}
+    for (sid,), group in frame.group_by(["sensor_id"], maintain_order=True):
+        origins = group.select("o_x_mm", "o_y_mm", "o_z_mm").to_numpy().astype(np.float64)
+        ts = group.select("t_x", "t_y", "t_z").to_numpy().astype(np.float64)
+        ts = ts / np.linalg.norm(ts, axis=1, keepdims=True)
+        t = ts.mean(axis=0)
+        u_o, u_t = math.nan, math.nan
+        if {"u_o_x_um", "u_o_y_um", "u_o_z_um", "u_t_deg"} <= set(group.columns):
+            u = group.select("u_o_x_um", "u_o_y_um", "u_o_z_um").to_numpy().astype(np.float64)
+            u_o = max(float(np.sqrt(np.mean(np.sum(u**2, axis=1)))) / 1000.0, _spread(origins))
+            spread_t = math.degrees(_spread(ts))
+            u_t = max(float(np.sqrt(np.mean(group["u_t_deg"].to_numpy() ** 2))), spread_t)
+        out[str(sid)] = NominalCalibration(
+            origins.mean(axis=0), t / np.linalg.norm(t), u_o, u_t, str(method or "any")
+        )
     return out
+
+
+@dataclass
+class _Sections:
+    """dataset.toml's tables that a plan reads, and the defaults it used so far."""
+
+    manifest: Any
+    hexapod: dict[str, Any]
+    plan: dict[str, Any]
+    gcs: dict[str, Any]
+    warnings: list[str]
+    defaults: list[str]
+
+
+def _read_sections(reader: _Reader) -> _Sections:
+    if not reader.has(MANIFEST):
+        raise InputError("required file is missing (the manifest)", file=MANIFEST)
+    data = reader.read(MANIFEST)
+    manifest, warnings = parse_manifest(data)
+    document = tomllib.loads(data.decode("utf-8-sig"))
+    tables = {}
+    for name in ("hexapod", "plan", "gcs"):
+        tables[name] = document.get(name, {})
+        if not isinstance(tables[name], dict):
+            raise _fail(f"[{name}] must be a table, got {tables[name]!r}")
+    return _Sections(manifest, tables["hexapod"], tables["plan"], tables["gcs"], warnings, [])
+
+
+def _hexapod_limits(
+    sections: _Sections,
+) -> tuple[tuple[float, float, float], tuple[float, float, float], str]:
+    """[hexapod] travel_mm, tilt_deg (defaults recorded) and pivot_axes."""
+    travel, had = _triple(sections.hexapod, "travel_mm", DEFAULT_TRAVEL_MM)
+    if not had:
+        sections.defaults.append(f"[hexapod] travel_mm = {list(DEFAULT_TRAVEL_MM)}")
+    tilt_limits, had = _triple(sections.hexapod, "tilt_deg", DEFAULT_TILT_LIMITS_DEG)
+    if not had:
+        sections.defaults.append(f"[hexapod] tilt_deg = {list(DEFAULT_TILT_LIMITS_DEG)}")
+    pivot_axes = sections.hexapod.get("pivot_axes", "RST")
+    if pivot_axes not in PIVOT_AXES:
+        raise _fail(f'[hexapod] pivot_axes must be "RST" or "XYZ", got {pivot_axes!r}')
+    return travel, tilt_limits, str(pivot_axes)
+
+
+def _hexapod_geometry(sections: _Sections) -> HexapodGeometry:
+    """[hexapod] base_joints_mm, platform_joints_mm, strut_mm (all three), else the H-811-class
+    default (recorded in defaults_used)."""
+    keys = ("base_joints_mm", "platform_joints_mm", "strut_mm")
+    given = [k for k in keys if k in sections.hexapod]
+    if not given:
+        sections.defaults.append("[hexapod] joints and strut_mm: the H-811-class default")
+        return h811_geometry()
+    if len(given) != len(keys):
+        missing = sorted(set(keys) - set(given))
+        raise _fail(f"[hexapod] {given} given without {missing}: declare all three or none")
+    try:
+        base = np.asarray(sections.hexapod["base_joints_mm"], dtype=np.float64)
+        platform = np.asarray(sections.hexapod["platform_joints_mm"], dtype=np.float64)
+        strut = [float(v) for v in sections.hexapod["strut_mm"]]
+        if len(strut) != 2:
+            raise ValueError(f"strut_mm must be [min, max], got {strut}")
+        return check_geometry(HexapodGeometry(base, platform, (strut[0], strut[1])))
+    except (TypeError, ValueError) as error:
+        raise _fail(f"[hexapod] {error}") from None
+
+
+def _plan_values(sections: _Sections, given: RequestOverrides) -> dict[str, Any]:
+    """[plan] keys (PLAN_KEYS) with the command-line overrides applied."""
+    values: dict[str, Any] = {}
+    for key in PLAN_KEYS:
+        values[key], had = _plan_value(sections.plan, key)
+        if not had and key in ("poses", "repeats", "max_tilt_deg"):
+            sections.defaults.append(f"[plan] {key} = {values[key]}")
+    for key, override in (
+        ("poses", given.poses),
+        ("repeats", given.repeats),
+        ("max_tilt_deg", given.max_tilt_deg),
+        ("seed", given.seed),
+    ):
+        if override is not None:
+            values[key] = override
+            sections.defaults = [d for d in sections.defaults if not d.startswith(f"[plan] {key} ")]
+    if values["repeats"] < 1:
+        raise _fail(f"[plan] repeats must be ≥ 1, got {values['repeats']}")
+    return values
+
+
+def _gcs_settings(sections: _Sections, pivot_axes: str) -> GcsSettings:
+    """[gcs] (GCS_KEYS) → GcsSettings; the messages name the key and quote the value."""
+    section = sections.gcs
+    unknown = sorted(set(section) - set(GCS_KEYS))
+    if unknown:
+        raise _fail(f"[gcs] unknown keys {unknown} (known: {sorted(GCS_KEYS)})")
+    values: dict[str, Any] = {}
+    for key, kind in GCS_KEYS.items():
+        if key not in section:
+            continue
+        value = section[key]
+        ok = isinstance(value, str) if kind is str else (
+            isinstance(value, int | float) and not isinstance(value, bool)
+        )  # fmt: skip
+        if not ok or (kind is int and not isinstance(value, int)):
+            raise _fail(f"[gcs] {key} must be {kind.__name__}, got {value!r}")
+        values[key] = value
+    try:
+        return check_gcs_settings(GcsSettings(pivot_axes=pivot_axes, **values))
+    except ValueError as error:
+        raise _fail(f"[gcs] {error}") from None
+
+
+def _sensor_nominals(
+    reader: _Reader, given: RequestOverrides, values: dict[str, Any], sections: _Sections
+) -> tuple[list[SensorNominal], str]:
+    """sensors.csv, the planes and the nominal O/t (sensors.csv or --nominal)."""
+    sensors_table = _required(reader, "sensors", "the sensor registry")
+    sections.warnings.extend(sensors_table.warnings)
+    specs = _sensor_specs(sensors_table.frame)
+    quarantine: list[Any] = list(sensors_table.quarantine)
+    planes, _, plane_errors, _ = _read_planes(
+        reader, specs, sensors_table.raw_ids, quarantine, sections.warnings
+    )
+    for rows in quarantine:
+        sections.warnings.append(f"{rows.table}: {rows.count} rows excluded ({rows.rule})")
+    nominal_source = "sensors.csv"
+    calibrated: dict[str, NominalCalibration] = {}
+    if given.nominal_csv is not None:
+        calibrated = read_nominal_calibration(given.nominal_csv)
+        nominal_source = str(given.nominal_csv)
+    nominals = []
+    for sensor_id, spec in specs.items():
+        if sensor_id in plane_errors:
+            raise InputError(plane_errors[sensor_id], file="calibration/plane.csv")
+        plane = planes.get(sensor_id, planes.get(None))
+        if plane is None:
+            raise InputError(
+                f"no calibration plane for sensor {sensor_id}", file="calibration/plane.csv"
+            )
+        ball: tuple[float, float] | None = None
+        if sensor_id in calibrated:
+            origin, direction = calibrated[sensor_id].origin_mm, calibrated[sensor_id].direction
+            ball = calibrated[sensor_id].error_ball()
+            if ball is None:  # calibration.csv without u: the fixed ball of before
+                ball = (CALIBRATED_ORIGIN_ERROR_MM, values["direction_error_deg"])
+                sections.warnings.append(
+                    f"sensor {sensor_id}: {nominal_source} states no uncertainty, robust to "
+                    f"{CALIBRATED_ORIGIN_ERROR_MM} mm and {values['direction_error_deg']}°"
+                )
+        elif spec.nominal_origin_mm is not None and spec.nominal_direction is not None:
+            origin, direction = spec.nominal_origin_mm, spec.nominal_direction
+            if calibrated:
+                sections.warnings.append(
+                    f"sensor {sensor_id}: not in {nominal_source}, nominal from sensors.csv"
+                )
+        else:
+            raise InputError(
+                f"sensor {sensor_id} has no nominal o_x_mm … t_z: give them in sensors.csv "
+                "or plan with --nominal RESULTS_DIR/calibration.csv",
+                file="sensors.csv",
+                line=spec.line,
+            )
+        nominals.append(
+            SensorNominal(sensor_id, origin, direction, plane, spec.range_mm, error_ball=ball)
+        )
+    if not nominals:
+        raise InputError("lists no sensors", file="sensors.csv")
+    return nominals, nominal_source
 
 
 def read_plan_request(
@@ -152,84 +383,12 @@ def read_plan_request(
         raise InputError(f"request folder not found: {root}")
     given = overrides or RequestOverrides()
     reader = _Reader(resolve_input_files(root))
-    if not reader.has(MANIFEST):
-        raise InputError("required file is missing (the manifest)", file=MANIFEST)
-    data = reader.read(MANIFEST)
-    manifest, warnings = parse_manifest(data)
-    document = tomllib.loads(data.decode("utf-8-sig"))
-    hexapod = document.get("hexapod", {})
-    plan_section = document.get("plan", {})
-    if not isinstance(plan_section, dict):
-        raise _fail(f"[plan] must be a table, got {plan_section!r}")
-    defaults: list[str] = []
-    travel, had = _triple(hexapod, "travel_mm", DEFAULT_TRAVEL_MM)
-    if not had:
-        defaults.append(f"[hexapod] travel_mm = {list(DEFAULT_TRAVEL_MM)}")
-    tilt_limits, had = _triple(hexapod, "tilt_deg", DEFAULT_TILT_LIMITS_DEG)
-    if not had:
-        defaults.append(f"[hexapod] tilt_deg = {list(DEFAULT_TILT_LIMITS_DEG)}")
-    values: dict[str, Any] = {}
-    for key in PLAN_KEYS:
-        values[key], had = _plan_value(plan_section, key)
-        if not had and key in ("poses", "repeats", "max_tilt_deg"):
-            defaults.append(f"[plan] {key} = {values[key]}")
-    for key, override in (
-        ("poses", given.poses),
-        ("repeats", given.repeats),
-        ("max_tilt_deg", given.max_tilt_deg),
-        ("seed", given.seed),
-    ):
-        if override is not None:
-            values[key] = override
-            defaults = [d for d in defaults if not d.startswith(f"[plan] {key} ")]
-    if values["repeats"] < 1:
-        raise _fail(f"[plan] repeats must be ≥ 1, got {values['repeats']}")
-
-    sensors_table = _required(reader, "sensors", "the sensor registry")
-    warnings.extend(sensors_table.warnings)
-    specs = _sensor_specs(sensors_table.frame)
-    quarantine: list[Any] = list(sensors_table.quarantine)
-    planes, _, plane_errors, _ = _read_planes(
-        reader, specs, sensors_table.raw_ids, quarantine, warnings
-    )
-    for rows in quarantine:
-        warnings.append(f"{rows.table}: {rows.count} rows excluded ({rows.rule})")
-
-    nominal_source = "sensors.csv"
-    calibrated: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
-    if given.nominal_csv is not None:
-        calibrated = read_nominal_calibration(given.nominal_csv)
-        nominal_source = str(given.nominal_csv)
-        if "origin_error_mm" not in plan_section:
-            values["origin_error_mm"] = CALIBRATED_ORIGIN_ERROR_MM
-    nominals = []
-    for sensor_id, spec in specs.items():
-        if sensor_id in plane_errors:
-            raise InputError(plane_errors[sensor_id], file="calibration/plane.csv")
-        plane = planes.get(sensor_id, planes.get(None))
-        if plane is None:
-            raise InputError(
-                f"no calibration plane for sensor {sensor_id}", file="calibration/plane.csv"
-            )
-        if sensor_id in calibrated:
-            origin, direction = calibrated[sensor_id]
-        elif spec.nominal_origin_mm is not None and spec.nominal_direction is not None:
-            origin, direction = spec.nominal_origin_mm, spec.nominal_direction
-            if calibrated:
-                warnings.append(
-                    f"sensor {sensor_id}: not in {nominal_source}, nominal from sensors.csv"
-                )
-        else:
-            raise InputError(
-                f"sensor {sensor_id} has no nominal o_x_mm … t_z: give them in sensors.csv "
-                "or plan with --nominal RESULTS_DIR/calibration.csv",
-                file="sensors.csv",
-                line=spec.line,
-            )
-        nominals.append(SensorNominal(sensor_id, origin, direction, plane, spec.range_mm))
-    if not nominals:
-        raise InputError("lists no sensors", file="sensors.csv")
-
+    sections = _read_sections(reader)
+    travel, tilt_limits, pivot_axes = _hexapod_limits(sections)
+    geometry = _hexapod_geometry(sections)
+    values = _plan_values(sections, given)
+    gcs = _gcs_settings(sections, pivot_axes)
+    nominals, nominal_source = _sensor_nominals(reader, given, values, sections)
     limits = PlanLimits(
         max_tilt_deg=values["max_tilt_deg"],
         tilt_limits_deg=tilt_limits,
@@ -238,6 +397,7 @@ def read_plan_request(
         margin_mm=values["margin_mm"],
         origin_error_mm=values["origin_error_mm"],
         direction_error_deg=values["direction_error_deg"],
+        geometry=geometry,
     )
     settings = PlanSettings(
         n_poses=values["poses"],
@@ -247,16 +407,19 @@ def read_plan_request(
         n_validation_poses=values["validation_poses"],
     )
     request = PlanRequest(
-        dataset_id=manifest.dataset_id,
+        dataset_id=sections.manifest.dataset_id,
         sensors=tuple(nominals),
         limits=limits,
         settings=settings,
-        pivot_mm=np.asarray(manifest.pivot_mm, dtype=np.float64),
+        pivot_mm=np.asarray(sections.manifest.pivot_mm, dtype=np.float64),
         repeats=values["repeats"],
         nominal_source=nominal_source,
-        defaults_used=tuple(defaults),
+        defaults_used=tuple(sections.defaults),
+        gcs=gcs,
+        target_sd_um=values["target_sd_um"],
+        target_t_deg=values["target_t_deg"],
     )
-    return request, warnings
+    return request, sections.warnings
 
 
 def _precision(p: Any) -> dict[str, Any]:
@@ -264,11 +427,14 @@ def _precision(p: Any) -> dict[str, Any]:
     return figures
 
 
-def plan_json(plan: Plan, software: dict[str, Any], gcs_macros: dict[str, str]) -> dict[str, Any]:
+def plan_json(
+    plan: Plan, software: dict[str, Any], gcs_macros: dict[str, list[str]]
+) -> dict[str, Any]:
     """The plan.json document (docs/dataset.md, "Plan folder")."""
     request = plan.request
     limits = request.limits
     settings = request.settings
+    warnings = target_warnings(plan)
     sensors: dict[str, Any] = {}
     for nominal in request.sensors:
         sid = nominal.sensor_id
@@ -290,8 +456,17 @@ def plan_json(plan: Plan, software: dict[str, Any], gcs_macros: dict[str, str]) 
             "spread_poses": int(sp.spread.sum()),
             "about_spot_fraction": float(np.mean(sp.about_spot)),
             "move_length_mm": sp.move_length_mm,
+            "strut_margin_mm": sp.strut_margin_mm,
+            "error_ball": {
+                "origin_error_mm": sensor_limits(request, nominal).origin_error_mm,
+                "direction_error_deg": sensor_limits(request, nominal).direction_error_deg,
+                "source": "the nominal's stated uncertainty, k = 3"
+                if nominal.error_ball is not None
+                else "[plan] origin_error_mm, direction_error_deg (the CAD tolerance)",
+            },
+            "warnings": warnings[sid],
             "exchanges": sp.exchanges,
-            "gcs_macro": gcs_macros[sid],
+            "gcs_macros": gcs_macros[sid],
         }
         if sid in plan.validation:
             v = plan.validation[sid]
@@ -316,6 +491,8 @@ def plan_json(plan: Plan, software: dict[str, Any], gcs_macros: dict[str, str]) 
         "kind": "microdisp plan",
         "request": {"dataset_id": request.dataset_id, "nominal_source": request.nominal_source},
         "software": software,
+        "warnings": [w for sid in warnings for w in warnings[sid]],
+        "recommended_method": RECOMMENDED_METHOD,
         "settings": {
             "poses": settings.n_poses,
             "repeats": request.repeats,
@@ -328,21 +505,36 @@ def plan_json(plan: Plan, software: dict[str, Any], gcs_macros: dict[str, str]) 
             "pivot_mm": request.pivot_mm.tolist(),
             "travel_mm": list(limits.travel_mm),
             "tilt_deg": list(limits.tilt_limits_deg),
+            "hexapod_geometry": None
+            if limits.geometry is None
+            else {
+                "source": limits.geometry.source,
+                "strut_mm": list(limits.geometry.strut_mm),
+                "base_joints_mm": np.asarray(limits.geometry.base_joints_mm).tolist(),
+                "platform_joints_mm": np.asarray(limits.geometry.platform_joints_mm).tolist(),
+            },
             "noise": {
                 "reading_sigma_um": settings.noise.reading_sigma_um,
                 "translation_sigma_um": settings.noise.translation_sigma_um,
                 "rotation_sigma_urad": settings.noise.rotation_sigma_urad,
             },
             "validation_poses": settings.n_validation_poses,
+            "target_sd_um": request.target_sd_um,
+            "target_t_deg": request.target_t_deg,
             "validation_readings_per_pose": settings.validation_readings_per_pose,
             "defaults_used": list(request.defaults_used),
         },
         "gcs": {
             "file": GCS_FILE,
+            "check_file": CHECK_FILE,
             "mapping": "U = alpha_deg, V = beta_deg, W = gamma_deg, X = l_mm, Y = m_mm, "
-            "Z = n_mm; SPI R S T = [hexapod] pivot_mm; R = Rx(U) Ry(V) Rz(W) about the pivot",
+            f"Z = n_mm; SPI {' '.join(PIVOT_AXES[request.gcs.pivot_axes])} = [hexapod] "
+            "pivot_mm; R = Rx(U) Ry(V) Rz(W) about the pivot",
             "macros": gcs_macros,
-            "run": "MAC START <macro> once per repeat; the DAQ logs each pose's reading",
+            "settings": dataclasses.asdict(request.gcs),
+            "run": "send plan_check.gcs line by line (ERR? 0, SVO?/FRF? all 1, SPI? the pivot, "
+            "VMO? all 1), then MAC START each of a sensor's macros in order, each to its end, "
+            "once per repeat; the DAQ logs each pose's reading",
         },
         "sensors": sensors,
     }
@@ -392,19 +584,31 @@ def validation_frame(plan: Plan) -> pl.DataFrame:
     return pl.concat(frames)
 
 
-def write_plan(plan: Plan, out_dir: str | Path, software: dict[str, Any]) -> dict[str, Any]:
-    """Write poses.csv, validation_poses.csv, plan.gcs and plan.json; return plan.json's content."""
+def write_plan(
+    plan: Plan,
+    out_dir: str | Path,
+    software: dict[str, Any],
+    request_folder: Path | None = None,
+) -> dict[str, Any]:
+    """Write poses.csv, validation_poses.csv, plan.gcs and plan.json; return plan.json's content.
+
+    ``request_folder`` is recorded as plan.json ``request.folder`` (absolute), where ``microdisp
+    acquire`` finds the request's files for the dataset it writes.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_table(poses_frame(plan), out / POSES_FILE)
     write_table(validation_frame(plan), out / VALIDATION_FILE)
-    text, macros = gcs_script(
-        {sid: sp.poses for sid, sp in plan.sensors.items()}, plan.request.pivot_mm
+    script = gcs_script(
+        {sid: sp.poses for sid, sp in plan.sensors.items()}, plan.request.pivot_mm, plan.request.gcs
     )
-    temporary = out / f".{GCS_FILE}.tmp"
-    temporary.write_text(text, encoding="ascii")
-    temporary.replace(out / GCS_FILE)
-    document = plan_json(plan, software, macros)
+    for name, text in ((GCS_FILE, script.text), (CHECK_FILE, script.check_text)):
+        temporary = out / f".{name}.tmp"
+        temporary.write_text(text, encoding="ascii")
+        temporary.replace(out / name)
+    document = plan_json(plan, software, script.macros)
+    if request_folder is not None:
+        document["request"]["folder"] = str(request_folder.resolve())
     write_json(document, out / JSON_FILE)
     return document
 

@@ -30,6 +30,7 @@ from pipelines.calibration.poses import pose_planes
 from pipelines.geometry.planes import Plane
 from pipelines.planning.exchange import d_optimal_counts
 from pipelines.planning.grid import paper_pose_grid
+from pipelines.planning.hexapod import strut_margin_mm
 from pipelines.planning.information import (
     NoiseModel,
     PredictedPrecision,
@@ -73,6 +74,9 @@ class SensorNominal:
         The calibration plane at pose 0 for this station, CPCS.
     range_mm : tuple of float
         (range_min_mm, range_max_mm) of sensors.csv [mm].
+    error_ball : tuple of float or None
+        (origin_error_mm, direction_error_deg) this sensor's plan must be robust to, when it
+        comes from the nominal's own stated uncertainty (k = 3); None = the request's.
     """
 
     sensor_id: str
@@ -80,6 +84,7 @@ class SensorNominal:
     direction: NDArray[np.float64]
     plane0: Plane
     range_mm: tuple[float, float]
+    error_ball: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -147,6 +152,8 @@ class SensorPlan:
         Total hexapod move cost of one run (order.py).
     exchanges : int
         Fedorov swaps made.
+    strut_margin_mm : float or None
+        The smallest strut margin over the poses (hexapod.py) [mm]; None without a geometry.
     """
 
     sensor_id: str
@@ -161,6 +168,7 @@ class SensorPlan:
     worst_precision: PredictedPrecision
     move_length_mm: float
     exchanges: int
+    strut_margin_mm: float | None = None
 
 
 def tilt_grid(max_tilt_deg: float, points: int) -> NDArray[np.float64]:
@@ -235,6 +243,10 @@ def build_poses(
         + (1.0 - blends)[:, np.newaxis, np.newaxis] * fallback[np.newaxis, :, 3:]
     )
     fits = np.all(np.abs(translations) <= travel, axis=2)
+    if limits.geometry is not None:  # the coupled workspace: struts by inverse kinematics
+        steps, n = fits.shape
+        every = np.column_stack([np.tile(angles_deg, (steps, 1)), translations.reshape(-1, 3)])
+        fits &= (strut_margin_mm(limits.geometry, every, pivot_mm) >= 0.0).reshape(steps, n)
     keep = np.any(fits, axis=0)
     first = np.argmax(fits, axis=0)  # the largest λ that fits
     chosen = translations[first, np.arange(first.size)]
@@ -439,7 +451,7 @@ def plan_sensor(
         limits.origin_error_mm,
         limits.direction_error_deg,
     )
-    check_plan_limits(poses, low, high, limits)
+    check_plan_limits(poses, low, high, limits, pivot)
 
     precision = design_precision(poses, nominal, pivot, settings.noise)
     grid_precision = design_precision(
@@ -473,6 +485,9 @@ def plan_sensor(
         worst_precision=worst,
         move_length_mm=float(move_lengths_mm(poses).sum()),
         exchanges=design.swaps,
+        strut_margin_mm=None
+        if limits.geometry is None
+        else float(strut_margin_mm(limits.geometry, poses, pivot).min()),
     )
 
 
@@ -497,9 +512,10 @@ def check_plan_limits(
     reading_low_mm: NDArray[np.float64],
     reading_high_mm: NDArray[np.float64],
     limits: PlanLimits,
+    pivot_mm: ArrayLike = (0.0, 0.0, 0.0),
 ) -> None:
     """Every limit of limits.py on a finished plan (raises PlanError naming the first breach)."""
-    check_pose_limits(poses, limits)
+    check_pose_limits(poses, limits, pivot_mm)
     check_readings(reading_low_mm, reading_high_mm, limits)
 
 
