@@ -432,60 +432,11 @@ def plan_json(
 ) -> dict[str, Any]:
     """The plan.json document (docs/dataset.md, "Plan folder")."""
     request = plan.request
-    limits = request.limits
-    settings = request.settings
     warnings = target_warnings(plan)
-    sensors: dict[str, Any] = {}
-    for nominal in request.sensors:
-        sid = nominal.sensor_id
-        sp = plan.sensors[sid]
-        entry: dict[str, Any] = {
-            "range_mm": list(nominal.range_mm),
-            "nominal": {
-                "origin_cpcs_mm": nominal.origin_mm.tolist(),
-                "direction_cpcs": nominal.direction.tolist(),
-            },
-            "plan": _precision(sp.precision),
-            "paper_grid": _precision(sp.grid_precision),
-            "worst_nominal": _precision(sp.worst_precision),
-            "expected_delta_mm": [
-                float(sp.expected_delta_mm.min()),
-                float(sp.expected_delta_mm.max()),
-            ],
-            "distinct_poses": int(np.unique(sp.poses, axis=0).shape[0]),
-            "spread_poses": int(sp.spread.sum()),
-            "about_spot_fraction": float(np.mean(sp.about_spot)),
-            "move_length_mm": sp.move_length_mm,
-            "strut_margin_mm": sp.strut_margin_mm,
-            "error_ball": {
-                "origin_error_mm": sensor_limits(request, nominal).origin_error_mm,
-                "direction_error_deg": sensor_limits(request, nominal).direction_error_deg,
-                "source": "the nominal's stated uncertainty, k = 3"
-                if nominal.error_ball is not None
-                else "[plan] origin_error_mm, direction_error_deg (the CAD tolerance)",
-            },
-            "warnings": warnings[sid],
-            "exchanges": sp.exchanges,
-            "gcs_macros": gcs_macros[sid],
-        }
-        if sid in plan.validation:
-            v = plan.validation[sid]
-            entry["validation"] = {
-                "poses": int(v.poses.shape[0]),
-                "readings_per_pose": v.readings_per_pose,
-                **v.detectable.as_dict(),
-            }
-        if sid in plan.cap_curves:
-            curve = plan.cap_curves[sid]
-            entry["tilt_cap_curve"] = {
-                "max_tilt_deg": list(curve.caps_deg),
-                "sd_o_x_um": [float(p.sd_origin_um[0]) for p in curve.precision],
-                "sd_o_y_um": [float(p.sd_origin_um[1]) for p in curve.precision],
-                "sd_o_z_um": [float(p.sd_origin_um[2]) for p in curve.precision],
-                "sd_o_across_um": [p.sd_across_um for p in curve.precision],
-                "sd_t_deg": [p.sd_direction_deg for p in curve.precision],
-            }
-        sensors[sid] = entry
+    sensors = {
+        nominal.sensor_id: _sensor_entry(plan, nominal, warnings, gcs_macros)
+        for nominal in request.sensors
+    }
     return {
         "schema_version": PLAN_SCHEMA_VERSION,
         "kind": "microdisp plan",
@@ -493,50 +444,121 @@ def plan_json(
         "software": software,
         "warnings": [w for sid in warnings for w in warnings[sid]],
         "recommended_method": RECOMMENDED_METHOD,
-        "settings": {
-            "poses": settings.n_poses,
-            "repeats": request.repeats,
-            "max_tilt_deg": limits.max_tilt_deg,
-            "seed": settings.seed,
-            "spread_fraction": settings.spread_fraction,
-            "margin_mm": limits.margin_mm,
-            "origin_error_mm": limits.origin_error_mm,
-            "direction_error_deg": limits.direction_error_deg,
-            "pivot_mm": request.pivot_mm.tolist(),
-            "travel_mm": list(limits.travel_mm),
-            "tilt_deg": list(limits.tilt_limits_deg),
-            "hexapod_geometry": None
-            if limits.geometry is None
-            else {
-                "source": limits.geometry.source,
-                "strut_mm": list(limits.geometry.strut_mm),
-                "base_joints_mm": np.asarray(limits.geometry.base_joints_mm).tolist(),
-                "platform_joints_mm": np.asarray(limits.geometry.platform_joints_mm).tolist(),
-            },
-            "noise": {
-                "reading_sigma_um": settings.noise.reading_sigma_um,
-                "translation_sigma_um": settings.noise.translation_sigma_um,
-                "rotation_sigma_urad": settings.noise.rotation_sigma_urad,
-            },
-            "validation_poses": settings.n_validation_poses,
-            "target_sd_um": request.target_sd_um,
-            "target_t_deg": request.target_t_deg,
-            "validation_readings_per_pose": settings.validation_readings_per_pose,
-            "defaults_used": list(request.defaults_used),
-        },
-        "gcs": {
-            "file": GCS_FILE,
-            "check_file": CHECK_FILE,
-            "mapping": "U = alpha_deg, V = beta_deg, W = gamma_deg, X = l_mm, Y = m_mm, "
-            f"Z = n_mm; SPI {' '.join(PIVOT_AXES[request.gcs.pivot_axes])} = [hexapod] "
-            "pivot_mm; R = Rx(U) Ry(V) Rz(W) about the pivot",
-            "macros": gcs_macros,
-            "settings": dataclasses.asdict(request.gcs),
-            "run": "send plan_check.gcs line by line (ERR? 0, SVO?/FRF? all 1, SPI? the pivot, "
-            "VMO? all 1), then MAC START each of a sensor's macros in order, each to its end, "
-            "once per repeat; the DAQ logs each pose's reading",
-        },
+        "settings": _settings_entry(request),
+        "gcs": _gcs_entry(request, gcs_macros),
         "sensors": sensors,
+    }
+
+
+def _sensor_entry(
+    plan: Plan,
+    nominal: SensorNominal,
+    warnings: dict[str, list[str]],
+    gcs_macros: dict[str, list[str]],
+) -> dict[str, Any]:
+    """plan.json ``sensors.<id>``: the design's predicted precision, its ball and its macros."""
+    request = plan.request
+    sid = nominal.sensor_id
+    sp = plan.sensors[sid]
+    entry: dict[str, Any] = {
+        "range_mm": list(nominal.range_mm),
+        "nominal": {
+            "origin_cpcs_mm": nominal.origin_mm.tolist(),
+            "direction_cpcs": nominal.direction.tolist(),
+        },
+        "plan": _precision(sp.precision),
+        "paper_grid": _precision(sp.grid_precision),
+        "worst_nominal": _precision(sp.worst_precision),
+        "expected_delta_mm": [
+            float(sp.expected_delta_mm.min()),
+            float(sp.expected_delta_mm.max()),
+        ],
+        "distinct_poses": int(np.unique(sp.poses, axis=0).shape[0]),
+        "spread_poses": int(sp.spread.sum()),
+        "about_spot_fraction": float(np.mean(sp.about_spot)),
+        "move_length_mm": sp.move_length_mm,
+        "strut_margin_mm": sp.strut_margin_mm,
+        "error_ball": {
+            "origin_error_mm": sensor_limits(request, nominal).origin_error_mm,
+            "direction_error_deg": sensor_limits(request, nominal).direction_error_deg,
+            "source": "the nominal's stated uncertainty, k = 3"
+            if nominal.error_ball is not None
+            else "[plan] origin_error_mm, direction_error_deg (the CAD tolerance)",
+        },
+        "warnings": warnings[sid],
+        "exchanges": sp.exchanges,
+        "gcs_macros": gcs_macros[sid],
+    }
+    if sid in plan.validation:
+        v = plan.validation[sid]
+        entry["validation"] = {
+            "poses": int(v.poses.shape[0]),
+            "readings_per_pose": v.readings_per_pose,
+            **v.detectable.as_dict(),
+        }
+    if sid in plan.cap_curves:
+        curve = plan.cap_curves[sid]
+        entry["tilt_cap_curve"] = {
+            "max_tilt_deg": list(curve.caps_deg),
+            "sd_o_x_um": [float(p.sd_origin_um[0]) for p in curve.precision],
+            "sd_o_y_um": [float(p.sd_origin_um[1]) for p in curve.precision],
+            "sd_o_z_um": [float(p.sd_origin_um[2]) for p in curve.precision],
+            "sd_o_across_um": [p.sd_across_um for p in curve.precision],
+            "sd_t_deg": [p.sd_direction_deg for p in curve.precision],
+        }
+    return entry
+
+
+def _settings_entry(request: PlanRequest) -> dict[str, Any]:
+    """plan.json ``settings``: what the design was asked for and which defaults it took."""
+    limits = request.limits
+    settings = request.settings
+    return {
+        "poses": settings.n_poses,
+        "repeats": request.repeats,
+        "max_tilt_deg": limits.max_tilt_deg,
+        "seed": settings.seed,
+        "spread_fraction": settings.spread_fraction,
+        "margin_mm": limits.margin_mm,
+        "origin_error_mm": limits.origin_error_mm,
+        "direction_error_deg": limits.direction_error_deg,
+        "pivot_mm": request.pivot_mm.tolist(),
+        "travel_mm": list(limits.travel_mm),
+        "tilt_deg": list(limits.tilt_limits_deg),
+        "hexapod_geometry": None
+        if limits.geometry is None
+        else {
+            "source": limits.geometry.source,
+            "strut_mm": list(limits.geometry.strut_mm),
+            "base_joints_mm": np.asarray(limits.geometry.base_joints_mm).tolist(),
+            "platform_joints_mm": np.asarray(limits.geometry.platform_joints_mm).tolist(),
+        },
+        "noise": {
+            "reading_sigma_um": settings.noise.reading_sigma_um,
+            "translation_sigma_um": settings.noise.translation_sigma_um,
+            "rotation_sigma_urad": settings.noise.rotation_sigma_urad,
+        },
+        "validation_poses": settings.n_validation_poses,
+        "target_sd_um": request.target_sd_um,
+        "target_t_deg": request.target_t_deg,
+        "validation_readings_per_pose": settings.validation_readings_per_pose,
+        "defaults_used": list(request.defaults_used),
+    }
+
+
+def _gcs_entry(request: PlanRequest, gcs_macros: dict[str, list[str]]) -> dict[str, Any]:
+    """plan.json ``gcs``: the script files, their axis mapping, macros and how to run them."""
+    return {
+        "file": GCS_FILE,
+        "check_file": CHECK_FILE,
+        "mapping": "U = alpha_deg, V = beta_deg, W = gamma_deg, X = l_mm, Y = m_mm, "
+        f"Z = n_mm; SPI {' '.join(PIVOT_AXES[request.gcs.pivot_axes])} = [hexapod] "
+        "pivot_mm; R = Rx(U) Ry(V) Rz(W) about the pivot",
+        "macros": gcs_macros,
+        "settings": dataclasses.asdict(request.gcs),
+        "run": "send plan_check.gcs line by line (ERR? 0, SVO?/FRF? all 1, SPI? the pivot, "
+        "VMO? all 1), then MAC START each of a sensor's macros in order, each to its end, "
+        "once per repeat; the DAQ logs each pose's reading",
     }
 
 
