@@ -45,7 +45,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import stats
+from scipy import special  # not scipy.stats: its import is a third of pipelines.run's
 
 from pipelines.calibration.constraint import expansion, tangent_basis
 from pipelines.calibration.poses import pose_planes
@@ -432,7 +432,7 @@ def repeat_consistency(
     inverse = scaled_inverse(np.asarray(predicted))
     chi2 = float(np.einsum("ri,ij,rj->", theta, inverse, theta))
     dof = 5 * (r - 1)
-    return Consistency(chi2=chi2, dof=dof, p_value=float(stats.chi2.sf(chi2, dof)))
+    return Consistency(chi2=chi2, dof=dof, p_value=float(special.chdtrc(dof, chi2)))
 
 
 def origin_u_um(covariance: ArrayLike) -> Array:
