@@ -76,3 +76,29 @@ def test_histogram_counts_are_those_of_the_weights() -> None:
     np.testing.assert_array_equal(counts, weights.counts)
     with pytest.raises(ValueError, match=r"bins must be a positive integer, got 0"):
         histogram_counts(delta, 0)
+
+
+def test_an_unweighted_fit_assembles_one_moment_matrix(monkeypatch: pytest.MonkeyPatch) -> None:
+    # The unmasked AᵀA is computed once per fit and read by every stage (checks, fit, Hessian).
+    import importlib
+
+    from pipelines.calibration import calibrate
+
+    constraint = importlib.import_module("pipelines.calibration.constraint")
+    calls: list[int] = []
+    assemble = constraint._assemble
+
+    def counted(sums: np.ndarray) -> np.ndarray:
+        calls.append(1)
+        return assemble(sums)
+
+    monkeypatch.setattr(constraint, "_assemble", counted)
+    normals, offsets, delta = simulate(
+        SENSORS["table2"],
+        random_pose_design(100, np.random.default_rng(9)),
+        np.random.default_rng(10),
+        PAPER_BUDGET,
+    )
+    result = calibrate(normals, offsets, delta, method="unweighted")
+    assert len(calls) == 1
+    assert result.message.startswith("least squares in closed form from the moment matrix")
