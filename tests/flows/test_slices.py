@@ -20,6 +20,10 @@ DEMO = Path(__file__).resolve().parents[2] / "data" / "demo"
 FILES = ("calibration.csv", "accuracy.csv", "repeatability.csv", "monitoring.csv")
 #: Pickled slices of all sensors over the pickled dataset at most [-] (shared parts repeat).
 MAX_SLICES_OVER_DATASET = 1.5
+#: A demo sensor task's pickled work at most [bytes] (0.16 MiB measured; the whole demo dataset
+#: is 23 MiB: a larger payload means the sensors stage's work no longer has the shape
+#: sliced_work recognises, partial(process_sensor, dataset, ...), and ships the whole dataset).
+MAX_TASK_BYTES = 2**20
 
 
 class SlicedExecutor:
@@ -51,6 +55,7 @@ def test_sliced_sensor_tasks_write_the_plain_runs_files(tmp_path: Path) -> None:
     sliced = run_dataset(DEMO, tmp_path / "sliced", executor=executor)
     assert plain.exit_code == sliced.exit_code
     assert len(executor.pickled_bytes) == 6
+    assert max(executor.pickled_bytes) <= MAX_TASK_BYTES
     for name in FILES:
         assert (tmp_path / "sliced" / "demo" / name).read_bytes() == (
             tmp_path / "plain" / "demo" / name
