@@ -1,4 +1,5 @@
-"""One sensor's calibration: range filter → observability → start → Levenberg–Marquardt."""
+"""One sensor's calibration: range filter → observability → least squares in closed form →
+Levenberg–Marquardt on the dead band (weighted)."""
 
 import math
 from dataclasses import replace
@@ -59,9 +60,12 @@ def calibrate(
         ε of Eq. 19 [mm]; None means the RMS of the unweighted residuals of the same samples
         (method.md §4). Ignored by "unweighted".
     seed : (origin_mm (3,), direction (3,)), optional
-        Nominal start instead of the linear solution of Eq. 15.
+        Nominal start instead of the linear solution of Eq. 15. Checked, but only the
+        iterative fallback of the closed-form least squares uses it (closed_form.py: the
+        closed form needs no start, so the result does not depend on the seed).
     settings : SolverSettings, optional
-        Stopping rules of the Levenberg–Marquardt iteration (defaults of SolverSettings).
+        Stopping rules of the Levenberg–Marquardt iteration of the dead-band fit (and of the
+        fallback) (defaults of SolverSettings).
 
     Returns
     -------
