@@ -47,106 +47,115 @@ def monitoring_section(facts: Facts) -> Section:
                 "is absent or empty (the dataset has no monitoring/ folder)."
             ),
         )
-    baseline = facts.settings.get("baseline_stage")
-    settled = facts.settings.get("settled_fraction")
-    blocks: list[Block] = [
-        Paragraph(
-            "Offset δ − δ_ref of each sensor, δ_ref being the median reading of the baseline "
-            "stage ("
-            + (
-                f"“{baseline}”, set in the run's settings"
-                if baseline
-                else "the first stage in time"
-            )
-            + "); D = (δ − δ_ref) t^W in WCS components (docs/method.md §6)."
-        )
-    ]
+    blocks: list[Block] = [_offset_paragraph(facts)]
     if series is not None and series.height > 0:
-        peak_um = dict(
-            series.group_by("sensor_id").agg(pl.col("offset_um").abs().max()).iter_rows()
-        )
-        in_series = [s for s in facts.ok_sensors if s in peak_um]
-        shown = monitoring_sensors(facts, in_series, peak_um)
-        figure, plotted, available = monitoring_figure(
-            series.filter(pl.col("sensor_id").is_in(shown)), facts.tables.stages, shown
-        )
+        figure = _monitoring_figure_block(facts, series)
         if figure is not None:
-            decimated = (
-                f" Decimated for plotting to {plotted} of {available} samples (min–max envelope "
-                f"per bucket, at most {MAX_POINTS_PER_SERIES} points per sensor: every extreme "
-                "kept)."
-                if plotted < available
-                else f" All {available} samples shown."
-            )
-            blocks.append(
-                make_figure(
-                    figure,
-                    "fig-monitoring",
-                    (
-                        "Offset per positioner over the elapsed time "
-                        "(details/monitoring_series.parquet); "
-                        "stages shaded alternately grey and white, names on the top panel "
-                        "(details/stages.csv)." + decimated + monitoring_note(shown, in_series)
-                    ),
-                )
-            )
+            blocks.append(figure)
     if monitoring is None or monitoring.height == 0:
         blocks.append(Paragraph("monitoring.csv has no rows: no stage summary.", "empty"))
-        return Section("monitoring", title, tuple(blocks))
-    groups = []
+    else:
+        blocks.append(_stage_table(facts, monitoring))
+    return Section("monitoring", title, tuple(blocks))
+
+
+def _offset_paragraph(facts: Facts) -> Paragraph:
+    """What the offset is: δ − δ_ref against the baseline stage, and D in WCS."""
+    baseline = facts.settings.get("baseline_stage")
+    return Paragraph(
+        "Offset δ − δ_ref of each sensor, δ_ref being the median reading of the baseline "
+        "stage ("
+        + (f"“{baseline}”, set in the run's settings" if baseline else "the first stage in time")
+        + "); D = (δ − δ_ref) t^W in WCS components (docs/method.md §6)."
+    )
+
+
+def _monitoring_figure_block(facts: Facts, series: pl.DataFrame) -> Block | None:
+    """The offset figure (at most the capped sensors) with its caption, None when empty."""
+    peak_um = dict(series.group_by("sensor_id").agg(pl.col("offset_um").abs().max()).iter_rows())
+    in_series = [s for s in facts.ok_sensors if s in peak_um]
+    shown = monitoring_sensors(facts, in_series, peak_um)
+    figure, plotted, available = monitoring_figure(
+        series.filter(pl.col("sensor_id").is_in(shown)), facts.tables.stages, shown
+    )
+    if figure is None:
+        return None
+    decimated = (
+        f" Decimated for plotting to {plotted} of {available} samples (min–max envelope "
+        f"per bucket, at most {MAX_POINTS_PER_SERIES} points per sensor: every extreme "
+        "kept)."
+        if plotted < available
+        else f" All {available} samples shown."
+    )
+    return make_figure(
+        figure,
+        "fig-monitoring",
+        (
+            "Offset per positioner over the elapsed time "
+            "(details/monitoring_series.parquet); "
+            "stages shaded alternately grey and white, names on the top panel "
+            "(details/stages.csv)." + decimated + monitoring_note(shown, in_series)
+        ),
+    )
+
+
+def _stage_table(facts: Facts, monitoring: pl.DataFrame) -> Table:
+    """The paper's Table 4: per stage and sensor d (Dur.) and D (Aft.), robust's D beside."""
     rank = {sensor: index for index, sensor in enumerate(facts.ok_sensors)}
     weighted, robust = _method_rows(monitoring, WEIGHTED), _method_rows(monitoring, ROBUST)
     robust_d = {
         (r["sensor_id"], r["stage"]): [r["dx_um"], r["dy_um"], r["dz_um"]]
         for r in robust.iter_rows(named=True)
     }
+    groups = []
     for stage in _stage_order(facts, weighted):
-        group = []
-        rows = weighted.filter(pl.col("stage") == stage)
-        for row in sorted(
-            rows.iter_rows(named=True), key=lambda r: rank.get(r["sensor_id"], 10**6)
-        ):
-            cells = [
-                Cell(stage, header=True),
-                Cell(row["sensor_id"]),
-                Cell(row["positioner"] or "—"),
-                num(fmt_range(row["d_min_um"], row["d_max_um"], "um")),
-                num(fmt_vector([row["dx_um"], row["dy_um"], row["dz_um"]], "um")),
-            ]
-            if robust_d:
-                found = robust_d.get((row["sensor_id"], stage))
-                cells.append(num(fmt_vector(found, "um")) if found else Cell("—"))
-            group.append(tuple(cells))
-        groups.append(tuple(group))
+        rows = weighted.filter(pl.col("stage") == stage).iter_rows(named=True)
+        ordered = sorted(rows, key=lambda r: rank.get(r["sensor_id"], 10**6))
+        groups.append(tuple(_stage_row(stage, row, robust_d) for row in ordered))
+    settled = facts.settings.get("settled_fraction")
     settled_text = (
         f"the final {fmt(100 * float(settled), 'count')} % of the stage"
         if settled is not None
         else "the final settled part of the stage"
     )
-    blocks.append(
-        Table(
-            "Online monitoring results per stage (the paper's Table 4; monitoring.csv): d (Dur.) = "
-            "min … max of the offset during the stage; D (Aft.) = 3-D displacement after the stage "
-            f"from the median offset over {settled_text}, with the weighted method's t"
-            + (
-                "; D (Aft.) robust: the same offsets with method robust's t (monitoring.csv "
-                "has a row per method)."
-                if robust_d
-                else "."
-            ),
-            (
-                "Stage",
-                "Sensor",
-                "Positioner",
-                "d (Dur.) min … max (µm)",
-                "D (Aft.) [x y z] (µm)",
-                *(("D (Aft.) robust [x y z] (µm)",) if robust_d else ()),
-            ),
-            tuple(groups),
-            "table-monitoring",
-        )
+    return Table(
+        "Online monitoring results per stage (the paper's Table 4; monitoring.csv): d (Dur.) = "
+        "min … max of the offset during the stage; D (Aft.) = 3-D displacement after the stage "
+        f"from the median offset over {settled_text}, with the weighted method's t"
+        + (
+            "; D (Aft.) robust: the same offsets with method robust's t (monitoring.csv "
+            "has a row per method)."
+            if robust_d
+            else "."
+        ),
+        (
+            "Stage",
+            "Sensor",
+            "Positioner",
+            "d (Dur.) min … max (µm)",
+            "D (Aft.) [x y z] (µm)",
+            *(("D (Aft.) robust [x y z] (µm)",) if robust_d else ()),
+        ),
+        tuple(groups),
+        "table-monitoring",
     )
-    return Section("monitoring", title, tuple(blocks))
+
+
+def _stage_row(
+    stage: str, row: dict[str, Any], robust_d: dict[tuple[str, str], list[float]]
+) -> tuple[Cell, ...]:
+    """One sensor's cells of the stage table."""
+    cells = [
+        Cell(stage, header=True),
+        Cell(row["sensor_id"]),
+        Cell(row["positioner"] or "—"),
+        num(fmt_range(row["d_min_um"], row["d_max_um"], "um")),
+        num(fmt_vector([row["dx_um"], row["dy_um"], row["dz_um"]], "um")),
+    ]
+    if robust_d:
+        found = robust_d.get((row["sensor_id"], stage))
+        cells.append(num(fmt_vector(found, "um")) if found else Cell("—"))
+    return tuple(cells)
 
 
 _FLAG_TEXT = {
