@@ -11,8 +11,10 @@ from schemas import (
     plane,
     plane_points,
     poses,
+    positioners,
     sensors,
     stages,
+    temperatures,
     tracker_holes,
     validation_planes,
     validation_readings,
@@ -33,6 +35,8 @@ TABLES: dict[str, TableSpec] = {
         monitoring_distances,
         stages,
         linearity,
+        positioners,
+        temperatures,
     )
 }
 

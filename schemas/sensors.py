@@ -7,7 +7,7 @@ readings outside it are excluded); the nominal O/t columns are an optional start
 import dataframely as dy
 import polars as pl
 
-from schemas._spec import MAX_TEXT_LENGTH, TableSpec, finite_float, identifier
+from schemas._spec import ID_PATTERN, MAX_TEXT_LENGTH, TableSpec, finite_float, identifier
 
 UNITS = {
     "sensor_id": "id",
@@ -20,9 +20,21 @@ UNITS = {
     "t_x": "-",
     "t_y": "-",
     "t_z": "-",
+    "target_nx": "-",
+    "target_ny": "-",
+    "target_nz": "-",
+    "target_u_rad": "rad",
+    "temp_probe": "id",
+    "cte_per_k": "1/K",
+    "lever_mm": "mm",
+    "zero_drift_um_per_k": "µm/K",
 }
 
 NOMINAL_COLUMNS = ("o_x_mm", "o_y_mm", "o_z_mm", "t_x", "t_y", "t_z")
+#: The target face's WCS normal (docs/method.md §9; default −t).
+TARGET_COLUMNS = ("target_nx", "target_ny", "target_nz")
+#: The thermal model of the sensor's bracket and probe (docs/method.md §9).
+THERMAL_COLUMNS = ("temp_probe", "cte_per_k", "lever_mm", "zero_drift_um_per_k")
 
 
 class SensorsSchema(dy.Schema):
@@ -38,6 +50,14 @@ class SensorsSchema(dy.Schema):
     t_x = dy.Float64(nullable=True)
     t_y = dy.Float64(nullable=True)
     t_z = dy.Float64(nullable=True)
+    target_nx = dy.Float64(nullable=True)
+    target_ny = dy.Float64(nullable=True)
+    target_nz = dy.Float64(nullable=True)
+    target_u_rad = dy.Float64(nullable=True, min=0.0, allow_inf=False)
+    temp_probe = dy.String(nullable=True, regex=ID_PATTERN)
+    cte_per_k = dy.Float64(nullable=True, allow_nan=False, allow_inf=False)
+    lever_mm = dy.Float64(nullable=True, allow_nan=False, allow_inf=False)
+    zero_drift_um_per_k = dy.Float64(nullable=True, allow_nan=False, allow_inf=False)
 
     @dy.rule()
     def range_order(cls) -> pl.Expr:
@@ -57,17 +77,39 @@ class SensorsSchema(dy.Schema):
         norm2 = pl.col("t_x") ** 2 + pl.col("t_y") ** 2 + pl.col("t_z") ** 2
         return norm2.is_null() | (norm2 > 0)
 
+    @dy.rule()
+    def target_complete(cls) -> pl.Expr:
+        """A target normal is given with all three components or none, finite and not zero."""
+        given = pl.sum_horizontal(pl.col(c).is_not_null().cast(pl.Int32) for c in TARGET_COLUMNS)
+        norm2 = sum((pl.col(c) ** 2 for c in TARGET_COLUMNS), pl.lit(0.0))
+        return (given == 0) | ((given == len(TARGET_COLUMNS)) & norm2.is_finite() & (norm2 > 0))
+
+    @dy.rule()
+    def thermal_complete(cls) -> pl.Expr:
+        """A temperature probe needs cte_per_k and lever_mm."""
+        return pl.col("temp_probe").is_null() | (
+            pl.col("cte_per_k").is_not_null() & pl.col("lever_mm").is_not_null()
+        )
+
 
 SPEC = TableSpec(
     stem="sensors",
     schema=SensorsSchema,
     units=UNITS,
-    optional={"positioner": "", **dict.fromkeys(NOMINAL_COLUMNS)},
+    optional={
+        "positioner": "",
+        **dict.fromkeys(NOMINAL_COLUMNS),
+        **dict.fromkeys(TARGET_COLUMNS),
+        "target_u_rad": None,
+        **dict.fromkeys(THERMAL_COLUMNS),
+    },
     key=("sensor_id",),
     rule_names={
         "range_order": "range_min_mm >= range_max_mm",
         "nominal_complete": "nominal o_*/t_* incomplete or not finite",
         "nominal_direction_nonzero": "nominal t is zero",
+        "target_complete": "target_n* incomplete, not finite or zero",
+        "thermal_complete": "temp_probe without cte_per_k and lever_mm",
         "positioner|max_length": f"positioner is longer than {MAX_TEXT_LENGTH} characters",
     },
 )

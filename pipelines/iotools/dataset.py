@@ -66,6 +66,15 @@ class SensorSpec:
         Nominal t in CPCS, normalised to ‖t‖ = 1, when given.
     line : int
         Its line in sensors.csv.
+    target_normal : array, shape (3,), or None
+        WCS unit normal of the target face it reads (target_n*), when given (default −t).
+    target_u_rad : float or None
+        Declared u of that normal, an isotropic tilt [rad].
+    temp_probe : str or None
+        The probe of monitoring/temperatures.csv on its bracket.
+    cte_per_k, lever_mm, zero_drift_um_per_k : float
+        The bracket's expansion coefficient [1/K], its signed length along the beam [mm] and the
+        probe's zero drift [µm/K] (0 when not given; docs/method.md §9).
     """
 
     sensor_id: str
@@ -75,6 +84,12 @@ class SensorSpec:
     nominal_origin_mm: NDArray[np.float64] | None = None
     nominal_direction: NDArray[np.float64] | None = None
     line: int = 0
+    target_normal: NDArray[np.float64] | None = None
+    target_u_rad: float | None = None
+    temp_probe: str | None = None
+    cte_per_k: float = 0.0
+    lever_mm: float = 0.0
+    zero_drift_um_per_k: float = 0.0
 
     @property
     def range_mm(self) -> tuple[float, float]:
@@ -142,6 +157,11 @@ class Dataset:
         are corrected δ − e(δ) before every method (pipelines.run.stages.corrected_readings).
     linearity_file : str or None
         The table's path relative to the dataset, when given.
+    positioners : dict[str, array (3,)]
+        positioners.csv: positioner → the WCS reference point whose motion is reported [mm].
+    temperatures : pl.DataFrame or None
+        monitoring/temperatures.csv: probe_id, time_s [s], temp_c [°C], line; None when not
+        given or when its time type differs from the stream's (a warning says so).
     plane_points : dict[str | None, array (m, 3)]
         The CMM points of calibration/plane_points.csv per station (None: shared), CPCS [mm],
         for the robust method's surface; empty when the plane came as coefficients or a cloud.
@@ -172,6 +192,8 @@ class Dataset:
         default_factory=dict
     )
     linearity_file: str | None = None
+    positioners: dict[str, NDArray[np.float64]] = field(default_factory=dict)
+    temperatures: pl.DataFrame | None = None
 
     def plane_for(self, sensor_id: str) -> Plane:
         """The calibration plane at pose 0 for one sensor's station.
@@ -355,12 +377,15 @@ def _dedupe(
 
 def _sensor_specs(frame: pl.DataFrame) -> dict[str, SensorSpec]:
     nominal = frame.select(schemas.sensors.NOMINAL_COLUMNS).to_numpy().astype(np.float64)
+    targets = frame.select(schemas.sensors.TARGET_COLUMNS).to_numpy().astype(np.float64)
     specs: dict[str, SensorSpec] = {}
     # One SensorSpec per sensor: the registry is small (a loop per sensor, not per sample).
     for index, row in enumerate(frame.iter_rows(named=True)):
         values = nominal[index]
         given = bool(np.all(np.isfinite(values)))
         direction = values[3:] / np.linalg.norm(values[3:]) if given else None
+        target = targets[index]
+        has_target = bool(np.all(np.isfinite(target)))
         specs[row["sensor_id"]] = SensorSpec(
             sensor_id=row["sensor_id"],
             positioner=row["positioner"] or "",
@@ -369,6 +394,12 @@ def _sensor_specs(frame: pl.DataFrame) -> dict[str, SensorSpec]:
             nominal_origin_mm=values[:3].copy() if given else None,
             nominal_direction=direction,
             line=int(row[LINE]),
+            target_normal=target / np.linalg.norm(target) if has_target else None,
+            target_u_rad=row["target_u_rad"],
+            temp_probe=row["temp_probe"],
+            cte_per_k=float(row["cte_per_k"] or 0.0),
+            lever_mm=float(row["lever_mm"] or 0.0),
+            zero_drift_um_per_k=float(row["zero_drift_um_per_k"] or 0.0),
         )
     return specs
 
@@ -746,6 +777,8 @@ def read_dataset(path: str | Path, monitoring: RunSettings | None = None) -> Dat
     validation_planes, validation_readings = _read_validation(ingest)
     linearity, linearity_file = _read_linearity(*ingest.shared())
     found = _read_monitoring(ingest, manifest, monitoring or RunSettings())
+    positioners = _read_positioners(ingest)
+    temperatures = _read_temperatures(ingest, found.time_kind)
     reader = ingest.reader
     return Dataset(
         root=root,
@@ -771,7 +804,44 @@ def read_dataset(path: str | Path, monitoring: RunSettings | None = None) -> Dat
         plane_points=plane_points,
         linearity=linearity,
         linearity_file=linearity_file,
+        positioners=positioners,
+        temperatures=temperatures,
     )
+
+
+def _read_positioners(ingest: _Ingest) -> dict[str, NDArray[np.float64]]:
+    """positioners.csv (optional): positioner → its WCS reference point [mm]."""
+    table = ingest.reader.table("positioners")
+    if table is None:
+        return {}
+    frame = ingest.collect(table)
+    known = {spec.positioner for spec in ingest.sensors.values()}
+    for name in sorted(set(frame["positioner"].to_list()) - known):
+        ingest.warnings.append(f"{table.relpath}: positioner {name!r} has no sensor in sensors.csv")
+    points = frame.select("ref_x_mm", "ref_y_mm", "ref_z_mm").to_numpy().astype(np.float64)
+    return {str(name): points[k] for k, name in enumerate(frame["positioner"].to_list())}
+
+
+def _read_temperatures(ingest: _Ingest, stream_time: TimeKind | None) -> pl.DataFrame | None:
+    """monitoring/temperatures.csv (optional), same time type as the stream's or not used."""
+    table = ingest.reader.table("monitoring/temperatures")
+    if table is None:
+        return None
+    frame = ingest.collect(table)
+    if stream_time is not None and table.time_kind is not None and table.time_kind != stream_time:
+        ingest.warnings.append(
+            f"{table.relpath} uses {table.time_kind} time but the monitoring stream uses "
+            f"{stream_time}: temperatures not used"
+        )
+        return None
+    probes = set(frame["probe_id"].unique().to_list())
+    for spec in ingest.sensors.values():
+        if spec.temp_probe is not None and spec.temp_probe not in probes:
+            ingest.warnings.append(
+                f"sensor {spec.sensor_id}: temp_probe {spec.temp_probe!r} has no rows in "
+                f"{table.relpath}: its readings are not temperature-compensated"
+            )
+    return frame.sort("probe_id", "time_s")
 
 
 def _read_linearity(

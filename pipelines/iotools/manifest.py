@@ -44,6 +44,7 @@ KNOWN_KEYS: dict[str, tuple[str, ...]] = {
         "cmm_point_um",
         "linearity_um",
         "plane_form_um",
+        "temperature_k",
     ),
 }
 TDMS_KEYS = ("group", "time_channel", "channels")

@@ -58,7 +58,8 @@ MANIFEST_SOURCE = "dataset.toml [uncertainty]"
 
 def type_b_inputs(dataset: Dataset) -> TypeBInputs:
     """The Type B inputs the dataset declares ([uncertainty] of dataset.toml)."""
-    declared = dict(dataset.manifest.uncertainty)
+    # temperature_k is the positioners' (docs/method.md §9), not a calibration input
+    declared = {k: v for k, v in dataset.manifest.uncertainty.items() if k != "temperature_k"}
     return TypeBInputs(**declared, sources={key: MANIFEST_SOURCE for key in declared})
 
 

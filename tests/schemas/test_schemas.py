@@ -21,8 +21,10 @@ DATASET_TABLES = {
     "validation/readings",
     "monitoring/distances",
     "monitoring/stages",
+    "monitoring/temperatures",
+    "positioners",
 }
-KNOWN_UNITS = {"mm", "deg", "s", "-", "id", "µm"}
+KNOWN_UNITS = {"mm", "deg", "s", "-", "id", "µm", "rad", "1/K", "µm/K", "°C"}
 
 
 def test_every_dataset_table_has_a_spec() -> None:
@@ -87,20 +89,44 @@ def test_pose_rules() -> None:
 def test_sensor_rules() -> None:
     frame = pl.DataFrame(
         {
-            "sensor_id": ["A", "B", "C"],
-            "positioner": ["p", None, "p"],
-            "range_min_mm": [0.5, 4.0, 0.5],
-            "range_max_mm": [4.5, 1.0, 4.5],
-            "o_x_mm": [None, None, 1.0],
-            "o_y_mm": [None, None, None],
-            "o_z_mm": [None, None, None],
-            "t_x": [None, None, None],
-            "t_y": [None, None, None],
-            "t_z": [None, None, None],
+            "sensor_id": ["A", "B", "C", "D", "E"],
+            "positioner": ["p", None, "p", "p", "p"],
+            "range_min_mm": [0.5, 4.0, 0.5, 0.5, 0.5],
+            "range_max_mm": [4.5, 1.0, 4.5, 4.5, 4.5],
+            "o_x_mm": [None, None, 1.0, None, None],
+            "o_y_mm": [None] * 5,
+            "o_z_mm": [None] * 5,
+            "t_x": [None] * 5,
+            "t_y": [None] * 5,
+            "t_z": [None] * 5,
+            "target_nx": [None, None, None, 1.0, None],
+            "target_ny": [None] * 5,
+            "target_nz": [None] * 5,
+            "target_u_rad": [None] * 5,
+            "temp_probe": [None, None, None, None, "T1"],
+            "cte_per_k": [None, None, None, None, 23e-6],
+            "lever_mm": [None] * 5,
+            "zero_drift_um_per_k": [None] * 5,
         },
-        schema_overrides={c: pl.Float64 for c in schemas.sensors.NOMINAL_COLUMNS},
+        schema_overrides={
+            c: pl.Float64
+            for c in (
+                *schemas.sensors.NOMINAL_COLUMNS,
+                *schemas.sensors.TARGET_COLUMNS,
+                "target_u_rad",
+                "cte_per_k",
+                "lever_mm",
+                "zero_drift_um_per_k",
+            )
+        }
+        | {"temp_probe": pl.String},
     )
-    assert _failures(SensorsSchema, frame) == {"range_order": 1, "nominal_complete": 1}
+    assert _failures(SensorsSchema, frame) == {
+        "range_order": 1,
+        "nominal_complete": 1,
+        "target_complete": 1,
+        "thermal_complete": 1,
+    }
 
 
 @pytest.mark.parametrize(
