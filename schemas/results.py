@@ -88,6 +88,45 @@ MONITORING_SCHEMA = {
     "u_displacement_um": pl.Float64,
 }
 
+POSITIONERS_SCHEMA = {
+    "positioner": pl.String,
+    "method": pl.String,
+    "stage": pl.String,
+    "model": pl.String,
+    "dx_um": pl.Float64,
+    "dy_um": pl.Float64,
+    "dz_um": pl.Float64,
+    "rx_urad": pl.Float64,
+    "ry_urad": pl.Float64,
+    "rz_urad": pl.Float64,
+    "u_dx_um": pl.Float64,
+    "u_dy_um": pl.Float64,
+    "u_dz_um": pl.Float64,
+    "u_rx_urad": pl.Float64,
+    "u_ry_urad": pl.Float64,
+    "u_rz_urad": pl.Float64,
+    "n_sensors": pl.Int64,
+    "gdop": pl.Float64,
+    "chi2": pl.Float64,
+    "p_value": pl.Float64,
+    "verdict": pl.String,
+    "frame": pl.String,
+}
+
+POSITIONER_SERIES_SCHEMA = {
+    "positioner": pl.String,
+    "method": pl.String,
+    "model": pl.String,
+    "time_s": pl.Float64,
+    "dx_um": pl.Float64,
+    "dy_um": pl.Float64,
+    "dz_um": pl.Float64,
+    "rx_urad": pl.Float64,
+    "ry_urad": pl.Float64,
+    "rz_urad": pl.Float64,
+    "chi2": pl.Float64,
+}
+
 SAMPLES_SCHEMA = {
     "sensor_id": pl.String,
     "repeat": pl.Int64,
@@ -346,6 +385,8 @@ RESULTS: dict[str, Mapping[str, PolarsType]] = {
     "accuracy.csv": ACCURACY_SCHEMA,
     "repeatability.csv": REPEATABILITY_SCHEMA,
     "monitoring.csv": MONITORING_SCHEMA,
+    "positioners.csv": POSITIONERS_SCHEMA,
+    "details/positioner_series.parquet": POSITIONER_SERIES_SCHEMA,
     "details/samples.parquet": SAMPLES_SCHEMA,
     "details/bins.csv": BINS_SCHEMA,
     "details/registration.csv": REGISTRATION_SCHEMA,

@@ -98,6 +98,7 @@ RUN_ORDER = (
     "stages",
     "uncertainty",
     "conformity",
+    "positioners",
     "pose_design",
     "tables",
     "run_json",

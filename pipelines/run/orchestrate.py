@@ -40,6 +40,13 @@ from pipelines.run.context import (
     _Quiet,
     run_stage,
 )
+from pipelines.run.positioners import (
+    compensate_temperatures,
+    positioner_members,
+    positioners_entry,
+    positioners_stage,
+    temperature_entry,
+)
 from pipelines.run.record import (
     METHODS,
     AccuracyOutcome,
@@ -66,6 +73,8 @@ from pipelines.run.tables import (
     calibration_table,
     detail_tables,
     monitoring_table,
+    positioner_series_table,
+    positioners_table,
     repeatability_table,
 )
 from pipelines.run.uncertainty import sensor_uncertainty, type_b_inputs
@@ -124,7 +133,9 @@ def run_dataset(
     sensors_stage(run, record)
     uncertainty_stage(run, record)
     monitoring_stage(run, record)
+    compensate_temperatures(run, record)
     conformity(run, record)
+    positioners_stage(run, record)
     decided = decide(dataset, record, run.monitoring_error)
     unwritten = write(run, record, decided, Path(out_dir), render)
     if unwritten is not None:
@@ -411,6 +422,10 @@ def record_run(
     facts = (run.settings, decided.status, decided.exit_code, run.timings, run.started)
     entry = run_json(run.dataset, record, *facts, quarantine, final)
     entry["monitoring"] = monitoring_entry(run.dataset, decided.monitoring_error)
+    if record.positioners:
+        entry["positioners"] = positioners_entry(record)
+    if record.temperature:
+        entry["temperature"] = temperature_entry(record)
     for sid, cpcs in decided.unregistered_cpcs.items():
         entry["sensors"][sid]["cpcs_result"] = cpcs
     write_json(entry, folder / "run.json")
@@ -494,6 +509,9 @@ def write_results(folder: Path, dataset: Dataset, record: RunRecord) -> list[dic
     write_table(accuracy_table(record), folder / "accuracy.csv")
     write_table(repeatability_table(record), folder / "repeatability.csv")
     write_table(monitoring_table(record, dataset), folder / "monitoring.csv")
+    if positioner_members(dataset):  # only datasets with positioners of 3 or more sensors
+        write_table(positioners_table(record), folder / "positioners.csv")
+        write_table(positioner_series_table(record), folder / "details/positioner_series.parquet")
     for relative, table in detail_tables(record, dataset).items():
         write_table(table, folder / relative)
     return write_quarantine(dataset, folder)

@@ -18,6 +18,7 @@ from pipelines.calibration.characteristic import Characteristic
 from pipelines.errors import MicrodispError
 from pipelines.iotools import Dataset
 from pipelines.monitoring import MonitoringResult
+from pipelines.positioners import Layout, MotionEstimate
 from pipelines.registration import Registration, registration_of
 from pipelines.settings import DEFAULT_BINS, RunSettings
 from pipelines.uncertainty.budget import Budget, Consistency
@@ -157,6 +158,62 @@ class SensorUncertainty:
     warnings: list[str] = field(default_factory=list)
 
 
+@dataclass(frozen=True)
+class TemperatureCorrection:
+    """How one sensor's readings were corrected for its bracket's temperature (method.md §9).
+
+    Attributes
+    ----------
+    probe_id : str
+    sensitivity_um_per_k : float
+        c of (P7) [µm/K].
+    stage_rise_k : array, shape (n_stages,)
+        ΔT of each stage's settled window against the baseline stage [K].
+    stage_correction_um : array, shape (n_stages,)
+        e_T subtracted from each stage's offset [µm].
+    """
+
+    probe_id: str
+    sensitivity_um_per_k: float
+    stage_rise_k: NDArray[np.float64]
+    stage_correction_um: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PositionerOutcome:
+    """One positioner's motion for one method: per stage and per sample (method.md §9).
+
+    Attributes
+    ----------
+    positioner, method : str
+    stages : tuple of str
+        Stage names in order.
+    layout : Layout or None
+        The checked layout; None when it was refused.
+    refused : str or None
+        Why the motion could not be determined (a refused layout, sensors missing).
+    estimates : tuple of (MotionEstimate or None)
+        Per stage; None where a sensor has no settled offset.
+    series_time_s : array, shape (n,)
+    series_motion : array, shape (n, 6)
+        dx, dy, dz [µm], rx, ry, rz [µrad] per sample (rotations NaN for translation).
+    series_chi2 : array, shape (n,)
+    temperature_compensated : bool
+        Whether every sensor with a thermal model had its readings corrected.
+    """
+
+    positioner: str
+    method: str
+    stages: tuple[str, ...]
+    layout: Layout | None
+    refused: str | None
+    estimates: tuple[MotionEstimate | None, ...] = ()
+    series_time_s: NDArray[np.float64] = field(default_factory=lambda: np.empty(0))
+    series_motion: NDArray[np.float64] = field(default_factory=lambda: np.empty((0, 6)))
+    series_chi2: NDArray[np.float64] = field(default_factory=lambda: np.empty(0))
+    temperature_compensated: bool = True
+
+
 @dataclass
 class RunRecord:
     """Everything one run produced, gathered stage by stage (mutable while the run goes on)."""
@@ -174,6 +231,14 @@ class RunRecord:
     verdicts: dict[tuple[str, str], dict[str, Any]] = field(default_factory=dict)
     #: (sensor_id, method) → u_displacement_um per stage (monitoring.csv order).
     monitoring_u_um: dict[tuple[str, str], NDArray[np.float64]] = field(default_factory=dict)
+    #: sensor_id → the temperature correction of its readings (method.md §9).
+    temperature: dict[str, TemperatureCorrection] = field(default_factory=dict)
+    #: (positioner, method) → its motion (positioners.csv rows).
+    positioners: dict[tuple[str, str], PositionerOutcome] = field(default_factory=dict)
+    #: (positioner, method) → per stage: the verdict entry of run.json.
+    positioner_verdicts: dict[tuple[str, str], dict[str, dict[str, Any]]] = field(
+        default_factory=dict
+    )
 
     def fail(self, failure: Failure) -> None:
         self.failures.setdefault(failure.sensor_id, []).append(failure)

@@ -13,6 +13,7 @@ import polars as pl
 from numpy.typing import NDArray
 
 from pipelines.iotools import Dataset
+from pipelines.positioners import COMPONENTS
 from pipelines.run.pose_design import pose_design_rows, validation_sensitivity_rows
 from pipelines.run.record import METHODS, RunRecord
 from pipelines.run.stages import station_surface
@@ -31,6 +32,8 @@ from schemas.results import (
     MONITORING_SCHEMA,
     OUTLIERS_SCHEMA,
     POSE_DESIGN_SCHEMA,
+    POSITIONER_SERIES_SCHEMA,
+    POSITIONERS_SCHEMA,
     REGISTRATION_SCHEMA,
     REPEATABILITY_SCHEMA,
     SAMPLES_SCHEMA,
@@ -218,6 +221,58 @@ def monitoring_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
                 }
             )
     return frame_of(rows, MONITORING_SCHEMA)
+
+
+def positioners_table(record: RunRecord) -> pl.DataFrame:
+    """positioners.csv: per positioner, method and stage, its motion and u (method.md §9)."""
+    rows: list[dict[str, object]] = []
+    for (name, method), outcome in sorted(record.positioners.items()):
+        if outcome.layout is None:
+            continue
+        verdicts = record.positioner_verdicts.get((name, method), {})
+        for stage, found in zip(outcome.stages, outcome.estimates, strict=True):
+            motion = found.motion if found is not None else np.full(6, NAN)
+            u = found.u if found is not None else np.full(6, NAN)
+            row: dict[str, object] = {
+                "positioner": name,
+                "method": method,
+                "stage": stage,
+                "model": outcome.layout.model,
+            }
+            for k, component in enumerate(COMPONENTS):
+                row[component] = float(motion[k])
+            for k, component in enumerate(COMPONENTS):
+                row[f"u_{component}"] = float(u[k])
+            row.update(
+                n_sensors=len(outcome.layout.sensors),
+                gdop=outcome.layout.gdop,
+                chi2=found.chi2 if found is not None else NAN,
+                p_value=found.p_value if found is not None else NAN,
+                verdict=verdicts.get(stage, {}).get("verdict", "undecided"),
+                frame="wcs",
+            )
+            rows.append(row)
+    return frame_of(rows, POSITIONERS_SCHEMA)
+
+
+def positioner_series_table(record: RunRecord) -> pl.DataFrame:
+    """details/positioner_series.parquet: every series sample's motion (method.md §9)."""
+    parts = []
+    for (name, method), outcome in sorted(record.positioners.items()):
+        if outcome.layout is None or outcome.series_time_s.size == 0:
+            continue
+        n = outcome.series_time_s.size
+        columns: dict[str, object] = {
+            "positioner": [name] * n,
+            "method": [method] * n,
+            "model": [outcome.layout.model] * n,
+            "time_s": outcome.series_time_s,
+        }
+        for k, component in enumerate(COMPONENTS):
+            columns[component] = outcome.series_motion[:, k]
+        columns["chi2"] = outcome.series_chi2
+        parts.append(pl.DataFrame(columns, schema=POSITIONER_SERIES_SCHEMA))
+    return concat(parts, POSITIONER_SERIES_SCHEMA)
 
 
 def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame]:

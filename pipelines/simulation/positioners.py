@@ -16,11 +16,15 @@ so δ = n' · (P' − O') / (n' · t) (+ the probe's zero drift z ΔT).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import polars as pl
 from numpy.typing import ArrayLike, NDArray
 
+from pipelines.simulation.assembly import Timeline
 from pipelines.simulation.truths import NOMINAL_CPCS, SensorTruth, station_transform, unit
 
 #: Temperature rise of the warm positioner's brackets at the last stage [K].
@@ -218,3 +222,166 @@ def sensor_truths(
             )
         )
     return tuple(out)
+
+
+def temperature_rise_k(
+    positioner: str, time_s: NDArray[np.float64], timeline_ends: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """True bracket temperature rise [K]: flat through the baseline stage, then a smooth
+    warm-up to WARM_RISE_K (the warm positioner) or MILD_RISE_K at the end of the last stage."""
+    rise = WARM_RISE_K if positioner == WARM_POSITIONER else MILD_RISE_K
+    start, end = float(timeline_ends[0]), float(timeline_ends[-1])
+    progress = np.clip((time_s - start) / (end - start), 0.0, 1.0)
+    return np.asarray(rise * progress * progress * (3.0 - 2.0 * progress))
+
+
+Probe = Callable[[NDArray[np.float64], float, np.random.Generator], NDArray[np.float64]]
+
+
+def monitoring(
+    sensors: tuple[SensorTruth, ...],
+    phases: NDArray[np.float64],
+    timeline: Timeline,
+    probe: Probe,
+    rng: np.random.Generator,
+    *,
+    frequency_hz: float,
+    time_column: Callable[[NDArray[np.float64]], pl.Series],
+) -> tuple[dict[str, pl.DataFrame], dict[str, Any], dict[str, dict[str, Any]]]:
+    """Streams, temperatures and positioners.csv of the positioners scenario, and their truth.
+
+    Returns
+    -------
+    tables : dict
+        monitoring/distances.csv, monitoring/temperatures.csv, positioners.csv.
+    truth : dict
+        Per positioner: model, reference point, settled motion per stage, warm-up.
+    columns : dict
+        Per sensor: the sensors.csv columns target_n*, target_u_rad, temp_probe, cte_per_k,
+        lever_mm, zero_drift_um_per_k (declared normal with a seeded tilt of u = target_u_rad).
+    """
+    from pipelines.simulation.assembly import offset_series_um
+    from pipelines.simulation.truths import tilted_direction
+
+    time = timeline.time_s
+    n_stages = len(timeline.stages)
+    paths: dict[str, NDArray[np.float64]] = {}
+    truth: dict[str, Any] = {}
+    for name, (model, reference) in POSITIONERS.items():
+        settled = settled_motion(name)
+        vibration = np.where(np.arange(n_stages) > 0, 3.0, 0.0)
+        paths[name] = np.stack(
+            [
+                offset_series_um(
+                    timeline,
+                    settled[:, c],
+                    vibration,
+                    frequency_hz=frequency_hz,
+                    phases_rad=rng.uniform(0.0, 2.0 * np.pi, n_stages),
+                )
+                for c in range(6)
+            ],
+            axis=1,
+        )
+        stage_truth = {
+            stage: dict(zip(_NAMES, map(float, settled[k]), strict=True))
+            for k, stage in enumerate(timeline.stages)
+        }
+        if model == "translation":
+            for entry in stage_truth.values():
+                for key in _NAMES[3:]:
+                    entry[key] = None
+        truth[name] = {
+            "model": model,
+            "reference_wcs_mm": list(reference),
+            "probe_id": f"T.{name}",
+            "warm_rise_k": WARM_RISE_K if name == WARM_POSITIONER else MILD_RISE_K,
+            "stages": stage_truth,
+        }
+    frames, columns = [], {}
+    layout = {s.sensor_id: s for s in LAYOUT}
+    for sensor, phase in zip(sensors, phases, strict=True):
+        spec = layout[sensor.sensor_id]
+        model, reference = POSITIONERS[spec.positioner]
+        normal = face_normal(sensor.direction_wcs, spec.face_tilt_deg, (1.0, 0.3, 0.2))
+        baseline = float(rng.uniform(1.5, 2.5))
+        point = sensor.origin_wcs_mm + baseline * sensor.direction_wcs
+        rise = temperature_rise_k(spec.positioner, time, timeline.ends_s)
+        exact = exact_face_readings_mm(
+            sensor.origin_wcs_mm,
+            sensor.direction_wcs,
+            point,
+            normal,
+            paths[spec.positioner],
+            reference,
+            BRACKET_CTE_PER_K * BRACKET_LEVER_MM * rise,
+        )
+        exact = exact + ZERO_DRIFT_UM_PER_K * rise * 1e-3
+        frames.append(
+            pl.DataFrame(
+                {
+                    "sensor_id": [sensor.sensor_id] * time.size,
+                    "time": time_column(time),
+                    "delta_mm": probe(exact, float(phase), rng),
+                }
+            )
+        )
+        declared = tilted_direction(normal, TARGET_NORMAL_U_RAD, rng)
+        columns[sensor.sensor_id] = {
+            "target_nx": float(declared[0]),
+            "target_ny": float(declared[1]),
+            "target_nz": float(declared[2]),
+            "target_u_rad": TARGET_NORMAL_U_RAD,
+            "temp_probe": f"T.{spec.positioner}",
+            "cte_per_k": BRACKET_CTE_PER_K,
+            "lever_mm": BRACKET_LEVER_MM,
+            "zero_drift_um_per_k": ZERO_DRIFT_UM_PER_K,
+        }
+        truth[spec.positioner].setdefault("sensors", {})[sensor.sensor_id] = {
+            "face_normal_wcs": normal.tolist(),
+            "face_point_wcs_mm": point.tolist(),
+            "baseline_reading_mm": baseline,
+            "sensitivity_um_per_k": -1e3 * BRACKET_CTE_PER_K * BRACKET_LEVER_MM
+            + ZERO_DRIFT_UM_PER_K,
+        }
+    probe_time = time[:: max(1, int(round(TEMPERATURE_PERIOD_S / max(time[1] - time[0], 1e-9))))]
+    temperatures = pl.concat(
+        [
+            pl.DataFrame(
+                {
+                    "probe_id": [f"T.{name}"] * probe_time.size,
+                    "time": time_column(probe_time),
+                    "temp_c": BASE_TEMP_C
+                    + temperature_rise_k(name, probe_time, timeline.ends_s)
+                    + rng.normal(0.0, TEMPERATURE_SIGMA_K, probe_time.size),
+                }
+            )
+            for name in POSITIONERS
+        ]
+    )
+    for name in POSITIONERS:
+        truth[name]["stage_rise_k"] = {
+            stage: float(
+                temperature_rise_k(name, np.array([timeline.ends_s[k]]), timeline.ends_s)[0]
+            )
+            for k, stage in enumerate(timeline.stages)
+        }
+    positioners = pl.DataFrame(
+        {
+            "positioner": list(POSITIONERS),
+            "ref_x_mm": [r[0] for _, r in POSITIONERS.values()],
+            "ref_y_mm": [r[1] for _, r in POSITIONERS.values()],
+            "ref_z_mm": [r[2] for _, r in POSITIONERS.values()],
+        }
+    )
+    tables = {
+        "monitoring/distances.csv": pl.concat(frames),
+        "monitoring/temperatures.csv": temperatures,
+        "positioners.csv": positioners,
+    }
+    return tables, truth, columns
+
+
+_NAMES = ("dx_um", "dy_um", "dz_um", "rx_urad", "ry_urad", "rz_urad")
+#: Temperature probes are logged every this many seconds [s].
+TEMPERATURE_PERIOD_S = 5.0

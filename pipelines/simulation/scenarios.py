@@ -142,6 +142,10 @@ class Scenario:
         calibration/plane.csv (fitted CMM plane per station) or plane_points.csv (raw CMM points).
     poses_format : {"csv", "parquet"}
         File format of calibration/poses.
+    positioners : bool
+        The 13 sensors of three positioners (pipelines.simulation.positioners) instead of the
+        paper's six: rigid motions per stage, tilted target faces, warming brackets,
+        temperatures.csv and positioners.csv.
     """
 
     name: str
@@ -168,6 +172,7 @@ class Scenario:
     time_format: TimeFormat = "seconds"
     plane_format: PlaneFormat = "plane"
     poses_format: TableFormat = "csv"
+    positioners: bool = False
 
 
 _DEMO = Scenario(
@@ -227,6 +232,18 @@ SCENARIOS: dict[str, Scenario] = {
         description="Demo set-up delivering raw CMM plane points and Parquet poses.",
         plane_format="points",
         poses_format="parquet",
+    ),
+    "positioners": replace(
+        _DEMO,
+        name="positioners",
+        description=(
+            "Positioners (docs/method.md §9): 13 sensors on 3 positioners (3 sensors, "
+            "translation; 6 in a 3-2-1 layout, rigid; 4 with one target face tilted 12°), rigid "
+            "motions per stage from exact beam–face intersections, brackets warming by up to "
+            "2.5 K; one calibration run per sensor, readings noise and full error budget."
+        ),
+        repeats=1,
+        positioners=True,
     ),
     "planning": replace(
         _DEMO,

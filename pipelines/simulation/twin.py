@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from pipelines.geometry.planes import Plane
 from pipelines.geometry.rotation import rotation_matrices
 from pipelines.simulation import assembly
+from pipelines.simulation import positioners as positioner_twin
 from pipelines.simulation.forward import exact_readings_mm
 from pipelines.simulation.instruments import (
     UM_PER_MM,
@@ -166,7 +167,8 @@ def simulate(
             f"n_datum_holes must be 3 … {len(DATUM_HOLES_CPCS_MM)}, got {scenario.n_datum_holes}"
         )
     rngs = _generators(seed)
-    sensors = make_sensor_truths(
+    make = positioner_twin.sensor_truths if scenario.positioners else make_sensor_truths
+    sensors = make(
         rngs.truths, jitter_mm=scenario.sensor_jitter_mm, jitter_deg=scenario.sensor_jitter_deg
     )
     if plan is not None:
@@ -213,13 +215,20 @@ def simulate(
             )
         )
     monitoring_truth: dict[str, Any] = {}
-    if scenario.monitoring:
+    positioner_truth: dict[str, Any] = {}
+    if scenario.monitoring and scenario.positioners:
+        positioner_truth = _positioner_monitoring(
+            sensors, phases, scenario, rngs.monitoring, tables
+        )
+    elif scenario.monitoring:
         monitoring_tables, monitoring_truth = _monitoring(
             sensors, phases, scenario, rngs.monitoring
         )
         tables.update(monitoring_tables)
 
     truth = _truth(scenario, seed, sensors, planes, phases, flatness, holes_cpcs, monitoring_truth)
+    if positioner_truth:
+        truth["positioners"] = positioner_truth
     if plan is not None:
         truth["plan"] = {
             "executed": True,
@@ -705,6 +714,41 @@ def _monitoring(
     }
 
 
+def _positioner_monitoring(
+    sensors: tuple[SensorTruth, ...],
+    phases: NDArray[np.float64],
+    scenario: Scenario,
+    rng: np.random.Generator,
+    tables: dict[str, pl.DataFrame],
+) -> dict[str, Any]:
+    """The positioners scenario's streams, temperatures and positioners.csv (added to
+    ``tables``, with the target and thermal columns of sensors.csv); returns their truth."""
+    timeline = assembly.make_timeline(
+        scenario.stage_duration_s, scenario.stage_gap_s, scenario.sample_period_s
+    )
+    made, truth, columns = positioner_twin.monitoring(
+        sensors,
+        phases,
+        timeline,
+        lambda delta, phase, generator: _probe(delta, phase, scenario, generator),
+        rng,
+        frequency_hz=scenario.vibration_frequency_hz,
+        time_column=lambda seconds: _time_column(seconds, scenario),
+    )
+    tables.update(made)
+    tables["monitoring/stages.csv"] = pl.DataFrame(
+        {
+            "stage": list(timeline.stages),
+            "start": _time_column(timeline.starts_s, scenario),
+            "end": _time_column(timeline.ends_s, scenario),
+        }
+    )
+    ids = tables["sensors.csv"]["sensor_id"].to_list()
+    extra = pl.DataFrame([{"sensor_id": sid, **columns[sid]} for sid in ids])
+    tables["sensors.csv"] = tables["sensors.csv"].join(extra, on="sensor_id", how="left")
+    return truth
+
+
 # --- manifest and truth ----------------------------------------------------------------------
 
 
@@ -789,7 +833,9 @@ def _truth(
         "seed": seed,
         "dataset_id": scenario.name,
         "units": "lengths mm, displacements and offsets µm, angles rad unless named _deg",
-        "settings": asdict(scenario),
+        "settings": {
+            k: v for k, v in asdict(scenario).items() if k != "positioners" or scenario.positioners
+        },
         "pivot_mm": [float(c) for c in scenario.pivot_mm],
         "sensors": per_sensor,
         "datum_holes_cpcs_mm": {

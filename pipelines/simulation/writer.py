@@ -27,6 +27,8 @@ LAYOUT_FILES: tuple[str, ...] = (
     "validation/readings.csv",
     "monitoring/distances.csv",
     "monitoring/stages.csv",
+    "monitoring/temperatures.csv",
+    "positioners.csv",
 )
 
 
