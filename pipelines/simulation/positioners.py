@@ -283,7 +283,7 @@ def monitoring(
             ],
             axis=1,
         )
-        stage_truth = {
+        stage_truth: dict[str, dict[str, float | None]] = {
             stage: dict(zip(_NAMES, map(float, settled[k]), strict=True))
             for k, stage in enumerate(timeline.stages)
         }
@@ -344,7 +344,7 @@ def monitoring(
             "sensitivity_um_per_k": -1e3 * BRACKET_CTE_PER_K * BRACKET_LEVER_MM
             + ZERO_DRIFT_UM_PER_K,
         }
-    probe_time = time[:: max(1, int(round(TEMPERATURE_PERIOD_S / max(time[1] - time[0], 1e-9))))]
+    probe_time = time[:: max(1, round(TEMPERATURE_PERIOD_S / max(time[1] - time[0], 1e-9)))]
     temperatures = pl.concat(
         [
             pl.DataFrame(
