@@ -68,7 +68,11 @@ def documented_tables(text: str) -> dict[str, list[tuple[str, str]]]:
     return found
 
 
-DOCUMENTED = documented_tables(DOC.read_text(encoding="utf-8"))
+_TEXT = DOC.read_text(encoding="utf-8")
+DOCUMENTED = documented_tables(_TEXT)
+#: The input tables' part of dataset.md (before the results folder): an input and a results file
+#: may share a name (positioners.csv at the dataset root and in the results folder).
+DOCUMENTED_INPUTS = documented_tables(_TEXT[: _TEXT.index("## The results folder")])
 
 
 def _file_column(spec: schemas.TableSpec, column: str) -> str:
@@ -112,13 +116,13 @@ def test_every_input_table_is_documented_as_its_schema_declares() -> None:
     problems: list[str] = []
     for stem, spec in schemas.TABLES.items():
         path = f"{stem}.csv"
-        if path not in DOCUMENTED:
+        if path not in DOCUMENTED_INPUTS:
             problems.append(
                 f"{path}: the input table schemas/{spec.name} has no column table; {HINT}"
             )
             continue
         actual = {_file_column(spec, c): dtype for c, dtype in spec.dtypes.items()}
-        problems += _differences(f"{path} (schemas)", DOCUMENTED[path], actual)
+        problems += _differences(f"{path} (schemas)", DOCUMENTED_INPUTS[path], actual)
     assert not problems, "\n".join(problems)
 
 
