@@ -265,10 +265,19 @@ def translation_magnitude(
 
 
 def positioners_stage(run: Run, record: RunRecord) -> None:
-    """Every positioner of 3 or more sensors, for every method; then the verdicts."""
-    if not run.dataset.stages:
+    """Every positioner of 3 or more sensors, for every method; then the verdicts.
+
+    Timed as ``positioners`` in run.json's ``timings_s`` when there is one.
+    """
+    members = positioner_members(run.dataset)
+    if not run.dataset.stages or not members:
         return
-    for name, sensor_ids in sorted(positioner_members(run.dataset).items()):
+    with run.stage("positioners", len(members)):
+        _all_positioners(run, record, members)
+
+
+def _all_positioners(run: Run, record: RunRecord, members: dict[str, list[str]]) -> None:
+    for name, sensor_ids in sorted(members.items()):
         for method in METHODS:
             outcome = solve_positioner(run, record, name, sensor_ids, method)
             record.positioners[(name, method)] = outcome

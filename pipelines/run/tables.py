@@ -240,19 +240,24 @@ def positioners_table(record: RunRecord) -> pl.DataFrame:
                 "model": outcome.layout.model,
             }
             for k, component in enumerate(COMPONENTS):
-                row[component] = float(motion[k])
+                row[component] = _empty_if_nan(motion[k])
             for k, component in enumerate(COMPONENTS):
-                row[f"u_{component}"] = float(u[k])
+                row[f"u_{component}"] = _empty_if_nan(u[k])
             row.update(
                 n_sensors=len(outcome.layout.sensors),
                 gdop=outcome.layout.gdop,
-                chi2=found.chi2 if found is not None else NAN,
-                p_value=found.p_value if found is not None else NAN,
+                chi2=_empty_if_nan(found.chi2 if found is not None else NAN),
+                p_value=_empty_if_nan(found.p_value if found is not None else NAN),
                 verdict=verdicts.get(stage, {}).get("verdict", "undecided"),
                 frame="wcs",
             )
             rows.append(row)
     return frame_of(rows, POSITIONERS_SCHEMA)
+
+
+def _empty_if_nan(value: float) -> float | None:
+    """An undefined value (a translation's rotation, χ² without redundancy) is an empty cell."""
+    return float(value) if np.isfinite(value) else None
 
 
 def positioner_series_table(record: RunRecord) -> pl.DataFrame:
