@@ -34,3 +34,4 @@ bench: setup
 	$(PY) benchmarks/bench_report.py --repeats 1
 	$(PY) benchmarks/bench_prefect.py
 	$(PY) benchmarks/bench_robust.py
+	$(PY) benchmarks/bench_positioners.py

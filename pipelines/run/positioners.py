@@ -56,32 +56,47 @@ def _baseline(run: Run, outcome: MonitoringOutcome) -> str:
     return outcome.result.baseline_stage
 
 
-def _probe_series(dataset: Dataset, probe: str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _probe_series(dataset: Dataset) -> dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]]:
+    """Probe → (time_s, temp_c), the table partitioned once."""
     frame = dataset.temperatures
     if frame is None:
-        return np.empty(0), np.empty(0)
-    rows = frame.filter(frame["probe_id"] == probe)
-    return rows["time_s"].to_numpy().astype(np.float64), rows["temp_c"].to_numpy().astype(
-        np.float64
-    )
+        return {}
+    return {
+        str(key[0]): (
+            rows["time_s"].to_numpy().astype(np.float64),
+            rows["temp_c"].to_numpy().astype(np.float64),
+        )
+        for key, rows in frame.partition_by("probe_id", as_dict=True).items()
+    }
 
 
 def compensate_temperatures(run: Run, record: RunRecord) -> None:
     """Correct every monitored sensor with a thermal model by (P7); warn where it cannot.
 
     Without monitoring/temperatures.csv (or without its probe's rows) a sensor that names a
-    ``temp_probe`` is left uncorrected and run.json's warnings say so.
+    ``temp_probe`` is left uncorrected and run.json's warnings say so. Timed as
+    ``temperature`` in run.json's ``timings_s`` when a sensor names a probe.
     """
     stages = tuple(run.dataset.stages or ())
-    if not stages:
+    probes = [s for s in run.dataset.sensors.values() if s.temp_probe is not None]
+    if not stages or not probes:
         return
+    with run.stage("temperature", len(probes)):
+        _compensate(run, record, stages)
+
+
+def _compensate(run: Run, record: RunRecord, stages: tuple[Stage, ...]) -> None:
     warned: set[str] = set()
+    probes = _probe_series(run.dataset)
+    # the corrections depend on the sensor, not the method: computed once per sensor
+    corrections: dict[str, tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]
+    corrections = {}
     for key, outcome in sorted(record.monitoring.items()):
         sid, method = key
         spec = run.dataset.sensors[sid]
         if spec.temp_probe is None:
             continue
-        probe_time, probe_temp = _probe_series(run.dataset, spec.temp_probe)
+        probe_time, probe_temp = probes.get(spec.temp_probe, (np.empty(0), np.empty(0)))
         if probe_time.size == 0:
             if sid not in warned:
                 warned.add(sid)
@@ -93,14 +108,19 @@ def compensate_temperatures(run: Run, record: RunRecord) -> None:
         thermal = ThermalSensor(
             spec.temp_probe, spec.cte_per_k, spec.lever_mm, spec.zero_drift_um_per_k
         )
-        baseline = _baseline(run, outcome)
-        fraction = run.settings.run.settled_fraction
-        rise = stage_temperature_rise_k(probe_time, probe_temp, stages, baseline, fraction)
-        stage_e = np.nan_to_num(thermal_offset_um(thermal, rise))
-        series_rise = series_temperature_rise_k(
-            outcome.time_s, probe_time, probe_temp, stages, baseline
-        )
-        series_e = thermal_offset_um(thermal, series_rise)
+        if sid not in corrections:
+            baseline = _baseline(run, outcome)
+            fraction = run.settings.run.settled_fraction
+            rise = stage_temperature_rise_k(probe_time, probe_temp, stages, baseline, fraction)
+            series_rise = series_temperature_rise_k(
+                outcome.time_s, probe_time, probe_temp, stages, baseline
+            )
+            corrections[sid] = (
+                rise,
+                np.nan_to_num(thermal_offset_um(thermal, rise)),
+                thermal_offset_um(thermal, series_rise),
+            )
+        rise, stage_e, series_e = corrections[sid]
         params = record.parameters[(sid, method)]
         direction = (
             params.direction_wcs
@@ -152,8 +172,28 @@ def _refused(
     )
 
 
+def _reading_noise(
+    run: Run, outcome: MonitoringOutcome, cache: dict[str, tuple[NDArray[np.float64], float]]
+) -> tuple[NDArray[np.float64], float]:
+    """A sensor's u of each stage offset and its per-sample σ (the same for every method)."""
+    if outcome.sensor_id not in cache:
+        stages = tuple(run.dataset.stages or ())
+        baseline = outcome.result.baseline_stage
+        fraction = run.settings.run.settled_fraction
+        cache[outcome.sensor_id] = (
+            stage_offset_u_um(outcome.time_s, outcome.offset_um, stages, baseline, fraction),
+            sample_sigma_um(outcome.time_s, outcome.offset_um, stages, baseline),
+        )
+    return cache[outcome.sensor_id]
+
+
 def solve_positioner(
-    run: Run, record: RunRecord, name: str, sensor_ids: list[str], method: str
+    run: Run,
+    record: RunRecord,
+    name: str,
+    sensor_ids: list[str],
+    method: str,
+    noise: dict[str, tuple[NDArray[np.float64], float]] | None = None,
 ) -> PositionerOutcome:
     """One positioner and method: layout check, every stage (P3–P6), every series sample."""
     dataset = run.dataset
@@ -193,13 +233,9 @@ def solve_positioner(
         return _refused(name, method, stages, str(error), compensated)
     inputs = _inputs(run, record, sensor_ids, method)
     offsets = np.array([[s.offset_after_um for s in o.result.stages] for o in outcomes]).T
-    fraction = run.settings.run.settled_fraction
-    reading_u = np.array(
-        [
-            stage_offset_u_um(o.time_s, o.offset_um, stages, o.result.baseline_stage, fraction)
-            for o in outcomes
-        ]
-    ).T
+    cache = {} if noise is None else noise
+    per_sensor = [_reading_noise(run, o, cache) for o in outcomes]
+    reading_u = np.array([u for u, _ in per_sensor]).T
     estimates: list[MotionEstimate | None] = []
     for k in range(len(stages)):  # one small solve per stage
         if not (np.all(np.isfinite(offsets[k])) and np.all(np.isfinite(reading_u[k]))):
@@ -277,9 +313,10 @@ def positioners_stage(run: Run, record: RunRecord) -> None:
 
 
 def _all_positioners(run: Run, record: RunRecord, members: dict[str, list[str]]) -> None:
+    noise: dict[str, tuple[NDArray[np.float64], float]] = {}
     for name, sensor_ids in sorted(members.items()):
         for method in METHODS:
-            outcome = solve_positioner(run, record, name, sensor_ids, method)
+            outcome = solve_positioner(run, record, name, sensor_ids, method, noise)
             record.positioners[(name, method)] = outcome
             if outcome.refused is not None and method == METHODS[0]:
                 record.warnings.append(f"positioner motion refused: {outcome.refused}")
