@@ -5,11 +5,19 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import polars as pl
+from numpy.typing import NDArray
 
 from pipelines.iotools import Dataset, read_dataset
+from pipelines.positioners import LayoutError, SensorGeometry, check_layout, predicted_u
+from pipelines.registration import Registration
+from pipelines.run.positioners import positioner_members
 from pipelines.run.record import Failure, resolve_settings
 from pipelines.run.stages import register_sensor, validate_sensor
+
+#: The u of a stage offset the layout check predicts for [µm]: U scales with it.
+LAYOUT_READING_U_UM = 1.0
 
 
 @dataclass(frozen=True)
@@ -21,9 +29,23 @@ class SensorCheck:
 
 
 @dataclass(frozen=True)
+class PositionerCheck:
+    """A positioner's layout before installation (docs/method.md §9): its model and the
+    predicted standard uncertainty of each component per 1 µm of stage-offset u, or why not."""
+
+    positioner: str
+    n_sensors: int
+    model: str
+    gdop: float
+    u_per_um: NDArray[np.float64] | None  # (6,) µm and µrad per µm of reading u; None: problem
+    problem: str
+
+
+@dataclass(frozen=True)
 class ValidationSummary:
     dataset: Dataset
     sensors: tuple[SensorCheck, ...]
+    positioners: tuple[PositionerCheck, ...] = ()
 
     @property
     def ok(self) -> bool:
@@ -52,6 +74,7 @@ def validate_dataset(path: Path) -> ValidationSummary:
         for sid, n, r in zip(counts["sensor_id"], counts["n"], counts["repeats"], strict=True)
     }
     checks = []
+    registrations: dict[str, Registration] = {}
     for sid in dataset.sensors:
         problems = []
         failure = validate_sensor(dataset, sid, settings)
@@ -60,11 +83,66 @@ def validate_dataset(path: Path) -> ValidationSummary:
         registration = register_sensor(dataset, sid)
         if isinstance(registration, Failure):
             problems.append(registration.message)
+        elif registration is not None:
+            registrations[sid] = registration
         n, repeats = per_sensor.get(sid, (0, 0))
         checks.append(SensorCheck(sid, int(n), int(repeats), "; ".join(problems)))
     for sid, reason in dataset.invalid_sensors.items():
         checks.append(SensorCheck(sid, 0, 0, reason))
-    return ValidationSummary(dataset, tuple(checks))
+    return ValidationSummary(dataset, tuple(checks), positioner_checks(dataset, registrations))
+
+
+def positioner_checks(
+    dataset: Dataset, registrations: dict[str, Registration]
+) -> tuple[PositionerCheck, ...]:
+    """Each positioner of 3 or more sensors from the nominal geometry: sensors.csv's nominal
+    CPCS O and t carried into the WCS by its station's datum-hole registration, the reading at
+    mid-window, the target normals (default −t)."""
+    out = []
+    for name, ids in sorted(positioner_members(dataset).items()):
+        geometry, missing = [], []
+        for sid in ids:
+            spec = dataset.sensors[sid]
+            registration = registrations.get(sid)
+            if (
+                spec.nominal_origin_mm is None
+                or spec.nominal_direction is None
+                or registration is None
+            ):
+                missing.append(sid)
+                continue
+            rotation = registration.cpcs2wcs.rotation
+            origin = rotation @ spec.nominal_origin_mm + registration.cpcs2wcs.translation_mm
+            direction = rotation @ spec.nominal_direction
+            normal = spec.target_normal if spec.target_normal is not None else -direction
+            middle = 0.5 * (spec.range_min_mm + spec.range_max_mm)
+            geometry.append(SensorGeometry(sid, origin, direction, normal, middle))
+        if missing:
+            problem = (
+                f"cannot predict: sensor(s) {', '.join(missing)} lack nominal O/t in sensors.csv "
+                "or datum holes to register them"
+            )
+            out.append(PositionerCheck(name, len(ids), "", float("nan"), None, problem))
+            continue
+        try:
+            layout = check_layout(name, geometry, dataset.positioners.get(name))
+        except LayoutError as error:
+            out.append(PositionerCheck(name, len(ids), "", float("nan"), None, str(error)))
+            continue
+        u = predicted_u(layout, np.full(len(ids), LAYOUT_READING_U_UM))
+        out.append(PositionerCheck(name, len(ids), layout.model, layout.gdop, u, ""))
+    return tuple(out)
+
+
+def _positioner_line(check: PositionerCheck) -> str:
+    head = f"  {check.positioner:<12} {check.n_sensors} sensors"
+    if check.u_per_um is None:
+        return f"{head}  CANNOT DETERMINE ITS MOTION: {check.problem}"
+    expanded = 2.0 * check.u_per_um
+    text = f"dx {expanded[0]:.2f} dy {expanded[1]:.2f} dz {expanded[2]:.2f} µm"
+    if check.model == "rigid":
+        text += f", rx {expanded[3]:.2f} ry {expanded[4]:.2f} rz {expanded[5]:.2f} µrad"
+    return f"{head}  {check.model}, GDOP {check.gdop:.2f}: U (k = 2) per µm of reading u: {text}"
 
 
 def printable_id(sensor_id: str) -> str:
@@ -105,6 +183,9 @@ def summarise_validation(summary: ValidationSummary) -> str:
             f"  {printable_id(check.sensor_id):<12} {check.n_samples:>7} samples, "
             f"{check.n_repeats} repeat(s)  {verdict}"
         )
+    if summary.positioners:
+        lines.append("positioners (nominal geometry, docs/method.md §9):")
+        lines += [_positioner_line(check) for check in summary.positioners]
     lines.append(
         "verdict: " + ("every sensor can be processed" if summary.ok else "some sensors will fail")
     )

@@ -15,6 +15,7 @@ import pytest
 
 from pipelines.positioners import SensorGeometry, check_layout, solve
 from pipelines.run import run_dataset
+from pipelines.run.validate import summarise_validation, validate_dataset
 from pipelines.simulation import SCENARIOS, simulate, write_dataset
 from pipelines.simulation.positioners import WARM_POSITIONER
 
@@ -53,6 +54,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     )
     sensors.write_csv(bare / "sensors.csv")
     return {
+        "folders": (folder, bare),
         "truth": sim.truth,
         "compensated": _run(folder, root / "out"),
         "bare": _run(bare, root / "bare-out"),
@@ -178,3 +180,24 @@ def test_parallel_target_faces_are_refused_with_the_reason(runs: dict[str, Any])
     assert any(
         w.startswith("positioner motion refused: positioner 'SP'") for w in record["warnings"]
     )
+
+
+def test_validate_predicts_the_u_of_each_layout_and_names_a_blind_one(runs: dict[str, Any]) -> None:
+    folder, bare = runs["folders"]
+    summary = validate_dataset(folder)
+    checks = {c.positioner: c for c in summary.positioners}
+    assert checks["HP"].model == "rigid" and checks["SP"].model == "translation"
+    assert checks["HP"].u_per_um is not None and np.all(np.isfinite(checks["HP"].u_per_um))
+    # the nominal prediction agrees with what the run's layout gives for 1 µm of reading u
+    record = json.loads((runs["compensated"] / "run.json").read_text("utf-8"))
+    assert checks["HP"].gdop == pytest.approx(
+        record["positioners"]["HP"]["weighted"]["gdop"], rel=0.05
+    )
+    text = summarise_validation(summary)
+    assert "  HP           6 sensors  rigid, GDOP" in text
+    assert "U (k = 2) per µm of reading u: dx" in text
+    blind = summarise_validation(validate_dataset(bare))
+    assert (
+        "SP           3 sensors  CANNOT DETERMINE ITS MOTION: positioner 'SP': the layout does "
+        "not determine the translation motion: condition number"
+    ) in blind
