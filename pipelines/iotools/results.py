@@ -234,6 +234,7 @@ RESULT_TABLES: dict[str, str] = {
     "accuracy": "accuracy.csv",
     "repeatability": "repeatability.csv",
     "monitoring": "monitoring.csv",
+    "positioners": "positioners.csv",
     "drift": "drift.csv",
     "samples": "details/samples.parquet",
     "bins": "details/bins.csv",
@@ -279,6 +280,7 @@ class ResultsFolder:
     accuracy: pl.DataFrame | None = None
     repeatability: pl.DataFrame | None = None
     monitoring: pl.DataFrame | None = None
+    positioners: pl.DataFrame | None = None
     drift: pl.DataFrame | None = None
     samples: pl.DataFrame | None = None
     bins: pl.DataFrame | None = None

@@ -41,6 +41,7 @@ from pipelines.reporting.sections_fit import (
     summary_section,
 )
 from pipelines.reporting.sections_monitoring import drift_section, monitoring_section
+from pipelines.reporting.sections_positioners import positioners_section
 from pipelines.reporting.sections_robust import robust_section
 from pipelines.reporting.sections_run import problems_section, report_notes, title_block
 from pipelines.reporting.sections_uncertainty import uncertainty_section
@@ -184,6 +185,7 @@ def build_sections(facts: Facts) -> list[Section]:
         pose_design_section,
         registration_section,
         monitoring_section,
+        positioners_section,
         budget_section,
         uncertainty_section,
         drift_section,

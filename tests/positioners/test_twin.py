@@ -201,3 +201,18 @@ def test_validate_predicts_the_u_of_each_layout_and_names_a_blind_one(runs: dict
         "SP           3 sensors  CANNOT DETERMINE ITS MOTION: positioner 'SP': the layout does "
         "not determine the translation motion: condition number"
     ) in blind
+
+
+def test_the_report_shows_each_positioner_through_the_stages(runs: dict[str, Any]) -> None:
+    from pipelines.iotools.results import read_results
+    from pipelines.reporting.blocks import Figure, Table
+    from pipelines.reporting.facts import gather_facts
+    from pipelines.reporting.sections_positioners import positioners_section
+
+    section = positioners_section(gather_facts(read_results(runs["compensated"]), None))
+    assert section is not None and section.empty_reason is None
+    figures = [b for b in section.blocks if isinstance(b, Figure)]
+    tables = [b for b in section.blocks if isinstance(b, Table)]
+    assert [f.name for f in figures] == ["fig-positioners"]
+    assert [len(g) for g in tables[0].groups] == [6, 6, 6]  # 3 positioners × 6 stages
+    assert {g[0][0].text for g in tables[0].groups} == {"SP", "HP", "AP"}
