@@ -328,6 +328,18 @@ def _all_positioners(run: Run, record: RunRecord, members: dict[str, list[str]])
             record.positioner_verdicts[(name, method)] = positioner_verdicts(
                 outcome, run.settings.run.tolerance_um
             )
+            if method == METHODS[0]:
+                record.warnings.extend(_disagreements(outcome))
+
+
+def _disagreements(outcome: PositionerOutcome) -> list[str]:
+    """A warning per stage where the χ² test says the sensors disagree, naming the sensor."""
+    return [
+        f"positioner {outcome.positioner!r}, stage {stage!r}: the sensors disagree (χ² "
+        f"{found.chi2:.1f}, p = {found.p_value:.2g}): sensor {found.disagreeing}"
+        for stage, found in zip(outcome.stages, outcome.estimates, strict=False)
+        if found is not None and found.disagreeing is not None
+    ]
 
 
 def positioner_verdicts(outcome: PositionerOutcome, tolerance_um: float) -> dict[str, Any]:

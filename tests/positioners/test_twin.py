@@ -216,3 +216,17 @@ def test_the_report_shows_each_positioner_through_the_stages(runs: dict[str, Any
     assert [f.name for f in figures] == ["fig-positioners"]
     assert [len(g) for g in tables[0].groups] == [6, 6, 6]  # 3 positioners × 6 stages
     assert {g[0][0].text for g in tables[0].groups} == {"SP", "HP", "AP"}
+
+
+def test_monitoring_keeps_its_per_sensor_rows_temperature_corrected(runs: dict[str, Any]) -> None:
+    record = json.loads((runs["compensated"] / "run.json").read_text("utf-8"))
+    correction = record["temperature"]["AP.1"]["stage_correction_um"]
+    pick = (pl.col("sensor_id") == "AP.1") & (pl.col("method") == "weighted")
+    columns = ["dx_um", "dy_um", "dz_um"]
+    with_t = pl.read_csv(runs["compensated"] / "monitoring.csv").filter(pick)
+    without = pl.read_csv(runs["bare"] / "monitoring.csv").filter(pick)
+    shift = np.linalg.norm(
+        with_t.select(columns).to_numpy() - without.select(columns).to_numpy(), axis=1
+    )
+    np.testing.assert_allclose(shift, np.abs(correction), atol=1e-6)
+    assert abs(correction[-1]) > 3.0  # 2.5 K × 1.74 µm/K
