@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from pipelines.geometry.rigid import readonly_array
 from pipelines.positioners.model import (
     UM_PER_URAD_MM,
     Layout,
@@ -119,6 +120,10 @@ class MotionEstimate:
     p_value: float
     disagreeing: str | None
     sigma_um: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        for name in ("motion", "u", "covariance", "sigma_um"):
+            object.__setattr__(self, name, readonly_array(getattr(self, name)))
 
 
 def _padded(values: NDArray[np.float64]) -> NDArray[np.float64]:
