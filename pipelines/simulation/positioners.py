@@ -260,10 +260,43 @@ def monitoring(
         Per sensor: the sensors.csv columns target_n*, target_u_rad, temp_probe, cte_per_k,
         lever_mm, zero_drift_um_per_k (declared normal with a seeded tilt of u = target_u_rad).
     """
-    from pipelines.simulation.assembly import offset_series_um
-    from pipelines.simulation.truths import tilted_direction
+    paths, truth = _motion_paths(timeline, rng, frequency_hz)
+    frames, columns = [], {}
+    for sensor, phase in zip(sensors, phases, strict=True):
+        frame, columns[sensor.sensor_id] = _sensor_stream(
+            sensor, float(phase), paths, timeline, probe, rng, time_column, truth
+        )
+        frames.append(frame)
+    temperatures = _temperatures(timeline, rng, time_column)
+    for name in POSITIONERS:
+        truth[name]["stage_rise_k"] = {
+            stage: float(
+                temperature_rise_k(name, np.array([timeline.ends_s[k]]), timeline.ends_s)[0]
+            )
+            for k, stage in enumerate(timeline.stages)
+        }
+    positioners = pl.DataFrame(
+        {
+            "positioner": list(POSITIONERS),
+            "ref_x_mm": [r[0] for _, r in POSITIONERS.values()],
+            "ref_y_mm": [r[1] for _, r in POSITIONERS.values()],
+            "ref_z_mm": [r[2] for _, r in POSITIONERS.values()],
+        }
+    )
+    tables = {
+        "monitoring/distances.csv": pl.concat(frames),
+        "monitoring/temperatures.csv": temperatures,
+        "positioners.csv": positioners,
+    }
+    return tables, truth, columns
 
-    time = timeline.time_s
+
+def _motion_paths(
+    timeline: Timeline, rng: np.random.Generator, frequency_hz: float
+) -> tuple[dict[str, NDArray[np.float64]], dict[str, Any]]:
+    """Each positioner's rigid-motion path (n_times, 6) [µm, µrad] and its truth entry."""
+    from pipelines.simulation.assembly import offset_series_um
+
     n_stages = len(timeline.stages)
     paths: dict[str, NDArray[np.float64]] = {}
     truth: dict[str, Any] = {}
@@ -298,54 +331,76 @@ def monitoring(
             "warm_rise_k": WARM_RISE_K if name == WARM_POSITIONER else MILD_RISE_K,
             "stages": stage_truth,
         }
-    frames, columns = [], {}
-    layout = {s.sensor_id: s for s in LAYOUT}
-    for sensor, phase in zip(sensors, phases, strict=True):
-        spec = layout[sensor.sensor_id]
-        model, reference = POSITIONERS[spec.positioner]
-        normal = face_normal(sensor.direction_wcs, spec.face_tilt_deg, (1.0, 0.3, 0.2))
-        baseline = float(rng.uniform(1.5, 2.5))
-        point = sensor.origin_wcs_mm + baseline * sensor.direction_wcs
-        rise = temperature_rise_k(spec.positioner, time, timeline.ends_s)
-        exact = exact_face_readings_mm(
-            sensor.origin_wcs_mm,
-            sensor.direction_wcs,
-            point,
-            normal,
-            paths[spec.positioner],
-            reference,
-            BRACKET_CTE_PER_K * BRACKET_LEVER_MM * rise,
-        )
-        exact = exact + ZERO_DRIFT_UM_PER_K * rise * 1e-3
-        frames.append(
-            pl.DataFrame(
-                {
-                    "sensor_id": [sensor.sensor_id] * time.size,
-                    "time": time_column(time),
-                    "delta_mm": probe(exact, float(phase), rng),
-                }
-            )
-        )
-        declared = tilted_direction(normal, TARGET_NORMAL_U_RAD, rng)
-        columns[sensor.sensor_id] = {
-            "target_nx": float(declared[0]),
-            "target_ny": float(declared[1]),
-            "target_nz": float(declared[2]),
-            "target_u_rad": TARGET_NORMAL_U_RAD,
-            "temp_probe": f"T.{spec.positioner}",
-            "cte_per_k": BRACKET_CTE_PER_K,
-            "lever_mm": BRACKET_LEVER_MM,
-            "zero_drift_um_per_k": ZERO_DRIFT_UM_PER_K,
+    return paths, truth
+
+
+def _sensor_stream(
+    sensor: SensorTruth,
+    phase: float,
+    paths: dict[str, NDArray[np.float64]],
+    timeline: Timeline,
+    probe: Probe,
+    rng: np.random.Generator,
+    time_column: Callable[[NDArray[np.float64]], pl.Series],
+    truth: dict[str, Any],
+) -> tuple[pl.DataFrame, dict[str, Any]]:
+    """One sensor's readings from exact beam–face intersections (its bracket warming), its
+    sensors.csv columns; its face's truth is added to ``truth``."""
+    from pipelines.simulation.truths import tilted_direction
+
+    time = timeline.time_s
+    spec = {s.sensor_id: s for s in LAYOUT}[sensor.sensor_id]
+    _, reference = POSITIONERS[spec.positioner]
+    normal = face_normal(sensor.direction_wcs, spec.face_tilt_deg, (1.0, 0.3, 0.2))
+    baseline = float(rng.uniform(1.5, 2.5))
+    point = sensor.origin_wcs_mm + baseline * sensor.direction_wcs
+    rise = temperature_rise_k(spec.positioner, time, timeline.ends_s)
+    exact = exact_face_readings_mm(
+        sensor.origin_wcs_mm,
+        sensor.direction_wcs,
+        point,
+        normal,
+        paths[spec.positioner],
+        reference,
+        BRACKET_CTE_PER_K * BRACKET_LEVER_MM * rise,
+    )
+    exact = exact + ZERO_DRIFT_UM_PER_K * rise * 1e-3
+    frame = pl.DataFrame(
+        {
+            "sensor_id": [sensor.sensor_id] * time.size,
+            "time": time_column(time),
+            "delta_mm": probe(exact, phase, rng),
         }
-        truth[spec.positioner].setdefault("sensors", {})[sensor.sensor_id] = {
-            "face_normal_wcs": normal.tolist(),
-            "face_point_wcs_mm": point.tolist(),
-            "baseline_reading_mm": baseline,
-            "sensitivity_um_per_k": -1e3 * BRACKET_CTE_PER_K * BRACKET_LEVER_MM
-            + ZERO_DRIFT_UM_PER_K,
-        }
+    )
+    declared = tilted_direction(normal, TARGET_NORMAL_U_RAD, rng)
+    columns = {
+        "target_nx": float(declared[0]),
+        "target_ny": float(declared[1]),
+        "target_nz": float(declared[2]),
+        "target_u_rad": TARGET_NORMAL_U_RAD,
+        "temp_probe": f"T.{spec.positioner}",
+        "cte_per_k": BRACKET_CTE_PER_K,
+        "lever_mm": BRACKET_LEVER_MM,
+        "zero_drift_um_per_k": ZERO_DRIFT_UM_PER_K,
+    }
+    truth[spec.positioner].setdefault("sensors", {})[sensor.sensor_id] = {
+        "face_normal_wcs": normal.tolist(),
+        "face_point_wcs_mm": point.tolist(),
+        "baseline_reading_mm": baseline,
+        "sensitivity_um_per_k": -1e3 * BRACKET_CTE_PER_K * BRACKET_LEVER_MM + ZERO_DRIFT_UM_PER_K,
+    }
+    return frame, columns
+
+
+def _temperatures(
+    timeline: Timeline,
+    rng: np.random.Generator,
+    time_column: Callable[[NDArray[np.float64]], pl.Series],
+) -> pl.DataFrame:
+    """monitoring/temperatures.csv: each positioner's probe every TEMPERATURE_PERIOD_S."""
+    time = timeline.time_s
     probe_time = time[:: max(1, round(TEMPERATURE_PERIOD_S / max(time[1] - time[0], 1e-9)))]
-    temperatures = pl.concat(
+    return pl.concat(
         [
             pl.DataFrame(
                 {
@@ -359,27 +414,6 @@ def monitoring(
             for name in POSITIONERS
         ]
     )
-    for name in POSITIONERS:
-        truth[name]["stage_rise_k"] = {
-            stage: float(
-                temperature_rise_k(name, np.array([timeline.ends_s[k]]), timeline.ends_s)[0]
-            )
-            for k, stage in enumerate(timeline.stages)
-        }
-    positioners = pl.DataFrame(
-        {
-            "positioner": list(POSITIONERS),
-            "ref_x_mm": [r[0] for _, r in POSITIONERS.values()],
-            "ref_y_mm": [r[1] for _, r in POSITIONERS.values()],
-            "ref_z_mm": [r[2] for _, r in POSITIONERS.values()],
-        }
-    )
-    tables = {
-        "monitoring/distances.csv": pl.concat(frames),
-        "monitoring/temperatures.csv": temperatures,
-        "positioners.csv": positioners,
-    }
-    return tables, truth, columns
 
 
 _NAMES = ("dx_um", "dy_um", "dz_um", "rx_urad", "ry_urad", "rz_urad")
