@@ -142,6 +142,11 @@ class Scenario:
         calibration/plane.csv (fitted CMM plane per station) or plane_points.csv (raw CMM points).
     poses_format : {"csv", "parquet"}
         File format of calibration/poses.
+    declares_type_b : bool
+        Whether dataset.toml gets the [uncertainty] table the error budget implies
+        (:func:`pipelines.simulation.twin.declared_uncertainty`); False: nothing is declared, as
+        in a dataset whose operator stated no instrument specification (the run then takes the
+        instrument-class defaults of docs/uncertainty.md).
     """
 
     name: str
@@ -168,6 +173,7 @@ class Scenario:
     time_format: TimeFormat = "seconds"
     plane_format: PlaneFormat = "plane"
     poses_format: TableFormat = "csv"
+    declares_type_b: bool = True
 
 
 _DEMO = Scenario(
@@ -176,6 +182,28 @@ _DEMO = Scenario(
         "Demo dataset of the microdisp digital twin: the paper's six sensors and pose grid, "
         "3 repeats, the full error budget, CMM validation, 5 datum holes, six assembly stages."
     ),
+)
+
+#: A bench with a real bench's error sources and no Type B declared: a ±12 µm sensor
+#: non-linearity (the twin's sine, a random phase per sensor: its shape is not one of the
+#: budget's polynomials), a plane flat to 1.5 µm PV, the tracker's MPE 15 µm + 6 µm/m, the
+#: hexapod's and the probe's noise, the paper's grid, three repeats, no saturation.
+_REALISTIC = replace(
+    _DEMO,
+    name="realistic",
+    description=(
+        "Realistic bench, nothing declared: sensor non-linearity ±12 µm, plane flat to 1.5 µm "
+        "PV, tracker MPE 15 µm + 6 µm/m, hexapod and reading noise, the paper's grid, 3 repeats, "
+        "no [uncertainty] in dataset.toml (the run's instrument-class defaults apply)."
+    ),
+    errors=replace(
+        ErrorBudget(),
+        nonlinearity_um=12.0,
+        flatness_pv_um=1.5,
+        saturation=False,
+        tracker_mpe_um=(15.0, 6.0),
+    ),
+    declares_type_b=False,
 )
 
 SCENARIOS: dict[str, Scenario] = {
@@ -246,6 +274,16 @@ SCENARIOS: dict[str, Scenario] = {
             saturation=False,
             flatness_pv_um=2.5,
             plane_form_um=2.0,
+        ),
+    ),
+    "realistic": _REALISTIC,
+    "realistic-planned": replace(
+        _REALISTIC,
+        name="realistic-planned",
+        description=(
+            "The realistic bench (non-linearity ±12 µm, plane flat to 1.5 µm PV, tracker MPE "
+            "15 µm + 6 µm/m, nothing declared) executing a planned design: simulate --plan "
+            "replaces the grid by the plan's poses (without a plan: the paper's grid)."
         ),
     ),
 }

@@ -253,7 +253,8 @@ def _scenario_for_plan(
     counts = {int(p.shape[0]) for p in plan.validation.values()}
     return replace(
         scenario,
-        name=f"{scenario.name}-planned",  # its own dataset id: results never overwrite the grid's
+        # its own dataset id: results never overwrite the grid's
+        name=scenario.name if scenario.name.endswith("-planned") else f"{scenario.name}-planned",
         pivot_mm=plan.pivot_mm,
         repeats=repeats.pop(),
         samples_per_pose=1,  # exactly the plan's poses: one reading per planned pose
@@ -722,7 +723,7 @@ def _manifest(scenario: Scenario, seed: int) -> dict[str, dict[str, Any]]:
     }
     if scenario.monitoring:
         manifest["monitoring"] = {"baseline_stage": assembly.STAGES[0]}
-    declared = declared_uncertainty(scenario)
+    declared = declared_uncertainty(scenario) if scenario.declares_type_b else {}
     if declared:
         manifest["uncertainty"] = declared
     return manifest
@@ -789,7 +790,7 @@ def _truth(
         "seed": seed,
         "dataset_id": scenario.name,
         "units": "lengths mm, displacements and offsets µm, angles rad unless named _deg",
-        "settings": asdict(scenario),
+        "settings": _settings_truth(scenario),
         "pivot_mm": [float(c) for c in scenario.pivot_mm],
         "sensors": per_sensor,
         "datum_holes_cpcs_mm": {
@@ -804,6 +805,15 @@ def _truth(
         },
         "monitoring": {k: v for k, v in monitoring.items() if k != "sensors"},
     }
+
+
+def _settings_truth(scenario: Scenario) -> dict[str, Any]:
+    """asdict of the scenario; ``declares_type_b`` only when False (the truth of the scenarios
+    that declare their Type B stays as it was)."""
+    settings = asdict(scenario)
+    if settings["declares_type_b"]:
+        del settings["declares_type_b"]
+    return settings
 
 
 def _add_systematic_truth(
