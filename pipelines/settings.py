@@ -13,6 +13,27 @@ DEFAULT_HOLDOUT_FOLDS = 5
 DEFAULT_TRACKER_MPE_UM = (15.0, 6.0)  # laser tracker MPE ±(15 µm + 6 µm/m)
 DEFAULT_CHARACTERISTIC_MAX_ORDER = 3  # robust method (docs/robust.md): cubic at most
 DEFAULT_WORKING_RANGE_M = 7.0  # the paper's production-site range: 15 + 6 · 7 = 57 µm
+# Instrument-class defaults of the Type B inputs a dataset does not declare in dataset.toml
+# [uncertainty] (docs/uncertainty.md "Defaults"): each the class's specification read as the
+# budget reads a declared value.
+#: Eddy-current displacement sensor: linearity ±0.25 % of full scale (a typical datasheet's
+#: figure), full scale = the sensor's range_max_mm in sensors.csv [-].
+DEFAULT_LINEARITY_FS_FRACTION = 0.0025
+#: Calibration plane of a lapped/ground target: flatness 2 µm peak to valley over its CMM patch.
+DEFAULT_PLANE_FLATNESS_UM = 2.0
+#: Half-width of the patch a plane's flatness holds over (the CMM patch) [mm].
+DEFAULT_PLANE_PATCH_HALF_MM = 50.0
+#: Hexapod class PI H-811: repeatability 3 µrad / 0.15 µm per axis read as the pose's σ.
+DEFAULT_HEXAPOD_ROTATION_URAD = 3.0
+DEFAULT_HEXAPOD_TRANSLATION_UM = 0.15
+#: Hexapod pivot: the controller's rotation centre against the true one, per axis [µm].
+DEFAULT_PIVOT_UM = 10.0
+#: CMM class (MPE_E ≈ 2 µm over the probed volume, read as 2σ): u per point coordinate [µm].
+DEFAULT_CMM_POINT_UM = 1.0
+#: Fitted CMM plane without its points: u of its normal per tilt axis and of its offset, for
+#: DEFAULT_CMM_POINT_UM on a 3 × 3 grid of ±25 mm (σ/√Σu², σ/√9).
+DEFAULT_PLANE_NORMAL_URAD = 16.0
+DEFAULT_PLANE_OFFSET_UM = 0.33
 #: Largest K of Eq. 18: far above any useful histogram (the paper uses 20), far below the memory
 #: a histogram per fit would take (10⁹ bins asked numpy for 7 GiB).
 MAX_BINS = 10_000

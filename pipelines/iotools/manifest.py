@@ -44,6 +44,8 @@ KNOWN_KEYS: dict[str, tuple[str, ...]] = {
         "cmm_point_um",
         "linearity_um",
         "plane_form_um",
+        "pivot_um",
+        "plane_patch_half_mm",
     ),
 }
 TDMS_KEYS = ("group", "time_channel", "channels")

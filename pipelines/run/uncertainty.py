@@ -16,6 +16,7 @@ import numpy as np
 import polars as pl
 from numpy.typing import NDArray
 
+from pipelines import settings as defaults
 from pipelines.calibration import CalibrationResult, tangent_basis
 from pipelines.calibration.poses import pose_planes
 from pipelines.calibration.robust import geometry_subset
@@ -37,6 +38,7 @@ from pipelines.run.stages import (
     sensor_repeats,
 )
 from pipelines.uncertainty.budget import (
+    DEFAULT_SOURCE_PREFIX,
     Budget,
     Consistency,
     RunGeometry,
@@ -60,6 +62,70 @@ def type_b_inputs(dataset: Dataset) -> TypeBInputs:
     """The Type B inputs the dataset declares ([uncertainty] of dataset.toml)."""
     declared = dict(dataset.manifest.uncertainty)
     return TypeBInputs(**declared, sources={key: MANIFEST_SOURCE for key in declared})
+
+
+def sensor_type_b_inputs(
+    dataset: Dataset, sensor_id: str, declared: TypeBInputs | None = None
+) -> TypeBInputs:
+    """One sensor's complete Type B inputs: what the dataset declares, every other input from
+    its instrument class (pipelines.settings, docs/uncertainty.md "Defaults"), each named in
+    ``sources`` ("default: …" for a default).
+
+    Linearity: ±DEFAULT_LINEARITY_FS_FRACTION of the sensor's full scale (range_max_mm of
+    sensors.csv). Plane form: from the station's CMM points when plane_points.csv has them (PV
+    = 2√3 × the RMS of the points about the plane, the CMM noise included; the patch half-width
+    their largest distance from the centroid), else the plane class."""
+    inputs = declared if declared is not None else type_b_inputs(dataset)
+    given = set(inputs.sources)
+    values: dict[str, float] = {}
+    sources = dict(inputs.sources)
+    spec = dataset.sensors[sensor_id]
+    full_scale_mm = float(spec.range_mm[1])
+    class_defaults: dict[str, tuple[float, str]] = {
+        "hexapod_rotation_urad": (
+            defaults.DEFAULT_HEXAPOD_ROTATION_URAD,
+            "hexapod class PI H-811 (repeatability 3 µrad)",
+        ),
+        "hexapod_translation_um": (
+            defaults.DEFAULT_HEXAPOD_TRANSLATION_UM,
+            "hexapod class PI H-811 (repeatability 0.15 µm)",
+        ),
+        "pivot_um": (defaults.DEFAULT_PIVOT_UM, "hexapod pivot class (10 µm per axis)"),
+        "cmm_point_um": (defaults.DEFAULT_CMM_POINT_UM, "CMM class (MPE 2 µm read as 2σ)"),
+        "plane_normal_urad": (
+            defaults.DEFAULT_PLANE_NORMAL_URAD,
+            "CMM class on a 3 × 3 grid of ±25 mm",
+        ),
+        "plane_offset_um": (defaults.DEFAULT_PLANE_OFFSET_UM, "CMM class on a 3 × 3 grid"),
+        "linearity_um": (
+            defaults.DEFAULT_LINEARITY_FS_FRACTION * full_scale_mm * 1e3,
+            f"eddy-current sensor class ±0.25 % of full scale ({full_scale_mm:g} mm)",
+        ),
+        "plane_form_um": (defaults.DEFAULT_PLANE_FLATNESS_UM, "plane class (flat to 2 µm PV)"),
+        "plane_patch_half_mm": (
+            defaults.DEFAULT_PLANE_PATCH_HALF_MM,
+            "plane class (CMM patch ±50 mm)",
+        ),
+    }
+    points = dataset.plane_points.get(sensor_id, dataset.plane_points.get(None))
+    if points is not None and points.shape[0] >= 3:
+        plane = dataset.plane_for(sensor_id)
+        heights = plane.signed_distance_mm(points)
+        rms_um = float(np.sqrt(np.mean(heights**2))) * 1e3
+        arms = (points - points.mean(axis=0)) @ tangent_basis(plane.normal)
+        class_defaults["plane_form_um"] = (
+            2.0 * np.sqrt(3.0) * rms_um,
+            f"calibration/plane_points.csv ({points.shape[0]} points: 2√3 × RMS {rms_um:.3g} µm)",
+        )
+        class_defaults["plane_patch_half_mm"] = (
+            float(np.max(np.abs(arms))),
+            "calibration/plane_points.csv (largest distance from the centroid)",
+        )
+    for name, (value, source) in class_defaults.items():
+        if name not in given:
+            values[name] = float(value)
+            sources[name] = f"{DEFAULT_SOURCE_PREFIX}: {source}"
+    return replace(inputs, **values, sources=sources)
 
 
 def run_geometry(
@@ -97,10 +163,11 @@ def plane_points_uncertainty(dataset: Dataset, sensor_id: str) -> PlaneFitUncert
     """The calibration plane's uncertainty from its CMM points (calibration/plane_points.csv)
     and the declared per-point u ``cmm_point_um``, through the plane fit
     (pipelines.uncertainty.plane_fit); None when the plane did not come from points, when
-    ``cmm_point_um`` is not declared, or when ``plane_normal_urad`` or ``plane_offset_um`` is
-    declared (a stated plane uncertainty wins over the one derived from points)."""
+    ``cmm_point_um`` is declared 0 (undeclared: the CMM class's), or when
+    ``plane_normal_urad`` or ``plane_offset_um`` is declared (a stated plane uncertainty wins
+    over the one derived from points)."""
     declared = dataset.manifest.uncertainty
-    u_point_um = float(declared.get("cmm_point_um", 0.0))
+    u_point_um = float(declared.get("cmm_point_um", defaults.DEFAULT_CMM_POINT_UM))
     if u_point_um <= 0 or {"plane_normal_urad", "plane_offset_um"} & set(declared):
         return None
     points = dataset.plane_points.get(sensor_id, dataset.plane_points.get(None))
@@ -122,6 +189,7 @@ def sensor_uncertainty(
     Each method's WCS budget uses the registration that method's WCS result uses: robust's
     leaves out a datum hole flagged as a blunder (:func:`registration_of`)."""
     runs: dict[tuple[int, str], RunUncertainty] = {}
+    inputs = sensor_type_b_inputs(dataset, sensor_id, inputs)
     warnings: list[str] = []
     geometries: dict[int, tuple[RunGeometry, NDArray[np.float64]]] = {}
     for (repeat, method), result in sorted(results.items()):
@@ -226,7 +294,9 @@ def monte_carlo_rows(
     inputs = type_b_inputs(dataset)
     rng = np.random.default_rng(seed)
     rows: list[dict[str, object]] = []
+    declared = inputs
     for sid in sensors if sensors is not None else list(dataset.sensors):
+        inputs = sensor_type_b_inputs(dataset, sid, declared)
         repeat = sensor_repeats(dataset, sid)[0]
         station = register_sensor(dataset, sid)
         full = None if isinstance(station, Failure) else station

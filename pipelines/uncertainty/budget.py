@@ -25,15 +25,27 @@ back to pose 0 (Eq. 13 with the pivot c).
   (e₁·(y_i − p_ref), e₂·(y_i − p_ref), 1). Common to every sample and every repeat of a station:
   it does not average down.
 - Sensor linearity ±a [µm] (deviation from a straight line, rectangular: u = a/√3): a reading
-  error e(δ) of unknown shape, systematic (the same in every repeat), represented by its two
-  lowest-order components over the reading window, an offset and a slope
-  e = c₀ + c₁ (δ − δ_mid)/δ_half, each with u = a/√3, independent; ∂f_i/∂e = n_i · t. Higher
-  orders are not modelled: they show as structure in the residuals (self-diagnosis).
-- Plane form error PV [µm] (flatness: the surface within ±PV/2 of its best-fit plane,
-  rectangular: u = PV/(2√3)): systematic, represented by its height where the beam meets the
-  plane, a constant over the patch the beam sweeps (a fraction of a millimetre on the paper's
-  design): ∂f_i/∂h = 1. Its slope and curvature over that patch are not modelled (they show as
-  structure along the tilt in the residuals).
+  error e(δ) of unknown shape, systematic (the same in every repeat), represented by the
+  Legendre shapes P_0 … P_3 of w = (δ − δ_mid)/δ_half over the reading window, each at its
+  bound: e = Σ_k c_k P_k(w), max |P_k| = 1, each c_k rectangular in ±b_k a, b_k =
+  (2k + 1)/2 ∫|P_k| = 1, 1.5, 1.92, 2.2 the largest coefficient an error within ±a can have
+  (u = b_k a/√3, JCGM 100 §4.3.7), independent; ∂f_i/∂c_k = (n_i · t) P_k(w_i). The
+  design's own sensitivities decide where each shape goes: on the paper's grid the reading
+  follows the tilt, so P_1 … P_3 move O across the beam and t; on a planned design less so.
+- Plane form error PV [µm] (flatness: the surface within ±PV/2 of its best-fit plane): its
+  Taylor modes over the patch the beam sweeps (half-widths s_1, s_2 along the plane's tangent
+  axes about the hit points' centroid): the height (u = PV/(2√3)), the two slopes and the three
+  curvatures, degree d at the bound (PV/2) (π s/L)^d / d! that a form with no wavelength
+  shorter than the CMM patch 2L has (Bernstein's inequality), each rectangular and independent;
+  ∂f_i/∂b_m = the mode's value at y_i.
+- Hexapod pivot c [µm per axis] (the controller's rotation centre against the true one):
+  systematic, ∂f_i/∂c = n_0 − R_i n_0 (Eq. 13), u per axis.
+- Residual structure: the reading shapes P_0 … P_5 (over the fitted readings' own span) that
+  the fit leaves visible in its residuals (the part of each shape outside the span of the
+  fit's own Jacobian, a characteristic included), fitted to the residuals by weighted least
+  squares; an amplitude ĉ_k beyond twice its standard error is structure the model does not
+  absorb, and enters as an uncorrected bias of u = √(ĉ_k² + u(ĉ_k)²) through the same
+  sensitivity as the linearity shapes.
 
 A budget keeps Type A and the per-run random sources as covariances and every common-mode
 source as a loading L (cov = L Lᵀ, inputs of unit variance), so the mean of repeats averages the
@@ -47,6 +59,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import stats
 
+from pipelines.calibration.characteristic import powers
 from pipelines.calibration.constraint import expansion, tangent_basis
 from pipelines.calibration.poses import pose_planes
 from pipelines.calibration.result import CalibrationResult
@@ -54,12 +67,38 @@ from pipelines.geometry.covariance import scaled_inverse
 from pipelines.geometry.planes import Plane
 from pipelines.geometry.rigid import RigidTransform
 from pipelines.geometry.rotation import rotation_matrices
+from pipelines.settings import DEFAULT_PLANE_PATCH_HALF_MM
 from pipelines.uncertainty.jacobian import point_to_plane_jacobian
 
 Array = NDArray[np.float64]
 MM_PER_UM = 1e-3
 RAD_PER_URAD = 1e-6
 SQRT3 = float(np.sqrt(3.0))
+#: sources[name] of an input that the dataset did not declare starts with this.
+DEFAULT_SOURCE_PREFIX = "default"
+#: Reading-error shapes P_0 … P_3 (module docstring).
+READING_SHAPE_ORDER = 3
+
+
+def _legendre_bounds(order: int) -> NDArray[np.float64]:
+    """b_k = (2k + 1)/2 ∫₋₁¹ |P_k(w)| dw: the largest coefficient of P_k that a reading error
+    within ±1 can have (|c_k| = (2k + 1)/2 |∫ e P_k| ≤ b_k max |e|), k = 0 … order."""
+    w = np.linspace(-1.0, 1.0, 200_001)
+    values = np.abs(np.polynomial.legendre.legvander(w, order))
+    integral = np.sum(0.5 * (values[1:] + values[:-1]), axis=0) * (w[1] - w[0])
+    return np.asarray(0.5 * (2 * np.arange(order + 1) + 1) * integral)
+
+
+#: Bound of each shape's coefficient per unit linearity bound: 1, 1.5, 1.92, 2.2 (a sine of
+#: amplitude a over the window reaches 1.25 a in P_1 and P_2).
+SHAPE_BOUNDS = _legendre_bounds(READING_SHAPE_ORDER)
+#: Reading shapes P_0 … P_5 are fitted to the residuals (residual structure): the data can show
+#: orders the linearity bound does not name.
+STRUCTURE_SHAPE_ORDER = 5
+#: A residual-structure amplitude counts when |ĉ| exceeds this many standard errors.
+STRUCTURE_SIGNIFICANCE = 2.0
+#: A reading shape is visible in the residuals when this share of its norm survives the fit.
+VISIBLE_SHARE = 0.05
 
 #: Source names, in budget order, and what they mean (for run.json and the report).
 SOURCES: dict[str, str] = {
@@ -67,17 +106,21 @@ SOURCES: dict[str, str] = {
     "independent from sample to sample)",
     "hexapod": "hexapod pose repeatability, correlated between the samples of one pose",
     "plane": "CMM uncertainty of the calibration plane at pose 0 (normal and offset)",
-    "linearity": "sensor linearity specification (offset and slope of the reading error, "
-    "rectangular)",
-    "form": "form error of the calibration plane (its height at the beam's spot, rectangular)",
+    "linearity": "sensor linearity (reading-error shapes P_0 … P_3 over the reading window, each "
+    "at the bound, rectangular)",
+    "form": "form error of the calibration plane (height, slopes and curvatures over the patch "
+    "the beam sweeps, each at its bound, rectangular)",
+    "pivot": "hexapod pivot (rotation centre) misplacement, per axis",
+    "residual_structure": "residual structure the model does not absorb: reading shapes fitted "
+    "to the residuals (uncorrected bias)",
     "registration": "CPCS → WCS registration (datum holes' u through the weighted rigid fit)",
 }
 
 #: Error sources no budget models (named in the report).
 NOT_MODELLED = (
-    "sensor non-linearity beyond offset and slope (higher orders show in the residuals)",
-    "plane form beyond its height at the beam's spot (slope and curvature over the swept patch)",
-    "hexapod systematic errors (scale, orthogonality, pivot misplacement)",
+    "sensor non-linearity beyond the cubic shape (higher orders show in the residuals)",
+    "plane form beyond curvature over the swept patch, and wavelengths shorter than the CMM patch",
+    "hexapod systematic errors (scale, orthogonality)",
     "temperature and drift during a run",
     "probe glitches and outliers (they show in the residual diagnosis)",
 )
@@ -105,8 +148,15 @@ class TypeBInputs:
         Sensor linearity specification: the reading error stays within ±this [µm].
     plane_form_um : float
         Flatness of the calibration plane, peak to valley [µm].
+    pivot_um : float
+        Standard uncertainty of the hexapod pivot per axis [µm].
+    plane_patch_half_mm : float
+        Half-width L of the patch the plane's flatness holds over (the CMM's patch) [mm]; it
+        bounds the form's slopes and curvatures (module docstring). 0 = the default
+        (pipelines.settings.DEFAULT_PLANE_PATCH_HALF_MM).
     sources : dict
-        Input name → where it was declared.
+        Input name → where its value came from: the manifest, or "default: …" with the
+        instrument class (pipelines.settings).
     """
 
     hexapod_rotation_urad: float = 0.0
@@ -116,12 +166,22 @@ class TypeBInputs:
     cmm_point_um: float = 0.0
     linearity_um: float = 0.0
     plane_form_um: float = 0.0
+    pivot_um: float = 0.0
+    plane_patch_half_mm: float = 0.0
     sources: Mapping[str, str] = field(default_factory=dict)
 
     def declared(self) -> dict[str, float]:
         """The inputs that are not zero, by name (every field but ``sources``, in order)."""
         values = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "sources"}
         return {name: float(value) for name, value in values.items() if value}
+
+    def defaulted(self) -> tuple[str, ...]:
+        """Names of the inputs taken from an instrument-class default, in field order."""
+        return tuple(
+            f.name
+            for f in fields(self)
+            if str(self.sources.get(f.name, "")).startswith(DEFAULT_SOURCE_PREFIX)
+        )
 
 
 @dataclass(frozen=True)
@@ -230,9 +290,10 @@ class _Linearisation:
         Plane normals n_i at each sample's pose.
     direction : array, shape (3,)
         The fitted t.
-    weighted : array, shape (n, 5)
-        W J, the constraint Jacobian J scaled by the effective weights.
-    solve_map : array, shape (6, 5)
+    weighted : array, shape (n, 5 + p)
+        W J, the constraint Jacobian J (with a fitted characteristic's p columns) scaled by
+        the effective weights.
+    solve_map : array, shape (6, 5 + p)
         dθ₆ = solve_map · Jᵀ W df.
     rotations : array, shape (n, 3, 3)
         R_i of the logged poses (Eq. 6).
@@ -240,6 +301,12 @@ class _Linearisation:
         x_i − c − T_i [mm].
     back : array, shape (n, 3)
         y_i, the hit points carried back to pose 0 [mm].
+    jacobian : array, shape (n, 5 + p)
+        J.
+    bread_inverse : array, shape (5 + p, 5 + p)
+        (Jᵀ W J − μ I_u)⁻¹.
+    weights : array, shape (n,)
+        The effective weights W.
     """
 
     delta: Array
@@ -253,6 +320,9 @@ class _Linearisation:
     rotations: Array
     lever: Array
     back: Array
+    jacobian: Array
+    bread_inverse: Array
+    weights: Array
 
     @property
     def n(self) -> int:
@@ -265,7 +335,10 @@ class _Linearisation:
 
 
 def _linearise(result: CalibrationResult, geometry: RunGeometry) -> _Linearisation:
-    """The fit of ``result`` linearised about its solution (module docstring: dθ/dp)."""
+    """The fit of ``result`` linearised about its solution (module docstring: dθ/dp).
+
+    A fitted characteristic (robust) adds its columns (n_i · t)(δ_i − δ_c)^k to J: what it
+    absorbs moves c, not (O, t), and the (O, t) rows of the solve map keep only the rest."""
     delta = np.asarray(result.delta_mm, dtype=np.float64)
     n = delta.shape[0]
     angles = np.asarray(geometry.angles_deg, dtype=np.float64)
@@ -280,6 +353,11 @@ def _linearise(result: CalibrationResult, geometry: RunGeometry) -> _Linearisati
     origin = np.asarray(result.origin_mm)
     t = np.asarray(result.direction)
     jacobian = point_to_plane_jacobian(normals, delta, t)
+    characteristic = result.characteristic
+    if characteristic is not None and characteristic.order > 0:
+        along = normals @ t
+        columns = powers(delta, characteristic.centre_mm, characteristic.order)
+        jacobian = np.hstack([jacobian, along[:, np.newaxis] * columns])
     w = (
         np.ones(n)
         if result.effective_weights is None
@@ -287,16 +365,28 @@ def _linearise(result: CalibrationResult, geometry: RunGeometry) -> _Linearisati
     )
     weighted = jacobian * w[:, np.newaxis]
     bread = jacobian.T @ weighted
-    bread[3:, 3:] -= float(result.multiplier_mm2) * np.eye(2)  # curvature of ‖t‖ = 1
+    bread[3:5, 3:5] -= float(result.multiplier_mm2) * np.eye(2)  # curvature of ‖t‖ = 1
     bread_inverse = scaled_inverse(bread)
-    jacobian_map = expansion(t)
-    solve_map = -jacobian_map @ bread_inverse  # (6, 5): dθ₆ = solve_map · Jᵀ W df
+    solve_map = -expansion(t) @ bread_inverse[:5]  # (6, 5 + p): dθ₆ = solve_map · Jᵀ W df
     hits = origin + delta[:, np.newaxis] * t  # x_i
     rotations = rotation_matrices(np.radians(angles))
     lever = hits - pivot - moves  # x_i − c − T_i
     back = np.einsum("nji,nj->ni", rotations, lever) + pivot  # y_i in pose-0 coordinates
     return _Linearisation(
-        delta, angles, moves, pivot, normals, t, weighted, solve_map, rotations, lever, back
+        delta,
+        angles,
+        moves,
+        pivot,
+        normals,
+        t,
+        weighted,
+        solve_map,
+        rotations,
+        lever,
+        back,
+        jacobian,
+        bread_inverse,
+        w,
     )
 
 
@@ -337,8 +427,8 @@ def _hexapod_terms(
         return np.asarray(held), None
     # several samples per pose: add their correlation
     groups = int(pose_ids.max()) + 1
-    sums = np.empty((groups, 5, 6))
-    for a in range(5):
+    sums = np.empty((groups, weighted.shape[1], 6))
+    for a in range(weighted.shape[1]):
         for b in range(6):
             sums[:, a, b] = np.bincount(
                 pose_ids, weights=weighted[:, a] * per_pose[:, b], minlength=groups
@@ -372,29 +462,178 @@ def _plane_loading(lin: _Linearisation, geometry: RunGeometry, inputs: TypeBInpu
     return lin.loading(per_sample)
 
 
-def _linearity_loading(
-    lin: _Linearisation, geometry: RunGeometry, inputs: TypeBInputs
-) -> Array | None:
-    """Sensor linearity (offset and slope over the reading window): its (6, 2) loading."""
-    if not inputs.linearity_um > 0:
-        return None
-    delta = lin.delta
-    low, high = geometry.reading_window_mm
+def reading_shapes(
+    delta_mm: Array, window_mm: tuple[float, float], order: int = READING_SHAPE_ORDER
+) -> Array:
+    """Legendre shapes P_0 … P_order of w = (δ − δ_mid)/δ_half over the window, (n, order + 1).
+
+    Each has max |P_k| = 1 on the window (module docstring: sensor linearity). A window that
+    is not finite or empty falls back to the readings' own span."""
+    delta = np.asarray(delta_mm, dtype=np.float64)
+    low, high = window_mm
     if not (np.isfinite(low) and np.isfinite(high) and high > low):
         low, high = float(delta.min()), float(delta.max())
-    mid, half = 0.5 * (low + high), 0.5 * (high - low)
-    along = lin.normals @ lin.direction  # ∂f_i/∂δ_i
-    u_lin = inputs.linearity_um * MM_PER_UM / SQRT3
-    shapes = np.column_stack([along, along * (delta - mid) / half]) * u_lin
-    return lin.loading(shapes)
+    w = (delta - 0.5 * (low + high)) / (0.5 * (high - low))
+    return np.asarray(np.polynomial.legendre.legvander(w, order))
 
 
-def _form_loading(lin: _Linearisation, inputs: TypeBInputs) -> Array | None:
-    """Plane form error (its height where the beam meets the plane): its (6, 1) loading."""
-    if not inputs.plane_form_um > 0:
+@dataclass(frozen=True)
+class Systematics:
+    """The systematic inputs of one run at their bounds, per sample: what the linear budget
+    propagates and what Monte Carlo draws (pipelines.uncertainty.montecarlo).
+
+    Attributes
+    ----------
+    window_mm : (float, float)
+        Reading window of the linearity shapes [mm].
+    linearity_mm : float
+        Bound a of every reading shape [mm] (0: none).
+    form_modes_mm : array, shape (n, m)
+        Each plane-form mode at its bound, at every sample's hit point [mm] (m = 0: none).
+    pivot_sd_mm : float
+        u of the pivot per axis [mm].
+    structure_span_mm : (float, float)
+        The fitted readings' span, over which the residual structure's shapes are defined [mm].
+    structure_orders : tuple of int
+        Reading shapes k fitted to the residuals beyond their noise (residual structure).
+    structure_mm : array, shape (len(structure_orders),)
+        Their fitted amplitudes ĉ_k [mm].
+    structure_sd_mm : array, shape (len(structure_orders),)
+        Their standard errors u(ĉ_k) [mm].
+    """
+
+    window_mm: tuple[float, float]
+    linearity_mm: float
+    form_modes_mm: Array
+    pivot_sd_mm: float
+    structure_span_mm: tuple[float, float]
+    structure_orders: tuple[int, ...]
+    structure_mm: Array
+    structure_sd_mm: Array
+
+
+def systematics(
+    result: CalibrationResult, geometry: RunGeometry, inputs: TypeBInputs
+) -> Systematics:
+    """The systematic inputs of ``result``'s run (module docstring), for Monte Carlo."""
+    return _systematics(_linearise(result, geometry), result, geometry, inputs)
+
+
+def _systematics(
+    lin: _Linearisation, result: CalibrationResult, geometry: RunGeometry, inputs: TypeBInputs
+) -> Systematics:
+    span = (float(lin.delta.min()), float(lin.delta.max()))
+    orders, amplitudes, sds = _residual_structure(lin, result, span)
+    return Systematics(
+        window_mm=geometry.reading_window_mm,
+        linearity_mm=inputs.linearity_um * MM_PER_UM,
+        form_modes_mm=_form_modes(lin, geometry, inputs),
+        pivot_sd_mm=inputs.pivot_um * MM_PER_UM,
+        structure_span_mm=span,
+        structure_orders=orders,
+        structure_mm=amplitudes,
+        structure_sd_mm=sds,
+    )
+
+
+def _linearity_loading(lin: _Linearisation, found: Systematics) -> Array | None:
+    """Sensor linearity (P_0 … P_3 at the bound, rectangular): its (6, 4) loading."""
+    if not found.linearity_mm > 0:
         return None
-    u_form = 0.5 * inputs.plane_form_um * MM_PER_UM / SQRT3
-    return lin.loading(np.full((lin.n, 1), u_form))
+    along = lin.normals @ lin.direction  # ∂f_i/∂δ_i
+    shapes = reading_shapes(lin.delta, found.window_mm) * along[:, np.newaxis]
+    return lin.loading(shapes * SHAPE_BOUNDS * found.linearity_mm / SQRT3)
+
+
+def _form_modes(lin: _Linearisation, geometry: RunGeometry, inputs: TypeBInputs) -> Array:
+    """(n, 6) plane-form modes at their bounds at every hit point (module docstring) [mm]."""
+    if not inputs.plane_form_um > 0:
+        return np.zeros((lin.n, 0))
+    patch = inputs.plane_patch_half_mm or DEFAULT_PLANE_PATCH_HALF_MM
+    half_pv = 0.5 * inputs.plane_form_um * MM_PER_UM
+    arms = (lin.back - lin.back.mean(axis=0)) @ tangent_basis(geometry.plane0.normal)  # (n, 2)
+    spans = np.maximum(np.max(np.abs(arms), axis=0), 1e-9)  # s_1, s_2 [mm]
+    unit = arms / spans  # in [−1, 1]
+    scale = np.pi * spans / patch  # π s / L per axis
+    u, v = unit[:, 0], unit[:, 1]
+    modes = np.column_stack(
+        [
+            np.ones(lin.n),
+            scale[0] * u,
+            scale[1] * v,
+            0.5 * scale[0] ** 2 * u**2,
+            scale[0] * scale[1] * u * v,
+            0.5 * scale[1] ** 2 * v**2,
+        ]
+    )
+    return np.asarray(half_pv * modes)
+
+
+def _form_loading(lin: _Linearisation, found: Systematics) -> Array | None:
+    """Plane form modes (rectangular, each at its bound): their (6, m) loading."""
+    if found.form_modes_mm.shape[1] == 0:
+        return None
+    return lin.loading(found.form_modes_mm / SQRT3)
+
+
+def _pivot_loading(lin: _Linearisation, n0: Array, found: Systematics) -> Array | None:
+    """Hexapod pivot per axis: ∂f_i/∂c = n_0 − R_i n_0 (Eq. 13), its (6, 3) loading."""
+    if not found.pivot_sd_mm > 0:
+        return None
+    moved = np.einsum("nij,j->ni", lin.rotations, n0)
+    return lin.loading((n0 - moved) * found.pivot_sd_mm)
+
+
+def _residual_structure(
+    lin: _Linearisation, result: CalibrationResult, window_mm: tuple[float, float]
+) -> tuple[tuple[int, ...], Array, Array]:
+    """Reading shapes the residuals hold beyond their noise: (orders, ĉ_k [mm], u(ĉ_k) [mm]).
+
+    Each shape's part outside the fit's span (S⊥ = S − J (JᵀWJ)⁻¹ JᵀW S, a characteristic's
+    columns included) is regressed on the residuals with the fit's weights; shapes with less
+    than VISIBLE_SHARE of their norm outside the span are confounded with the fit and left to
+    the linearity term."""
+    residuals = np.asarray(result.residuals_um, dtype=np.float64) * MM_PER_UM
+    if residuals.shape[0] != lin.n or lin.n <= lin.jacobian.shape[1] + STRUCTURE_SHAPE_ORDER + 1:
+        return (), np.zeros(0), np.zeros(0)
+    along = lin.normals @ lin.direction
+    shapes = reading_shapes(lin.delta, window_mm, STRUCTURE_SHAPE_ORDER) * along[:, np.newaxis]
+    w = lin.weights
+    perp = shapes - lin.jacobian @ (lin.bread_inverse @ (lin.weighted.T @ shapes))
+    share = np.sqrt(np.sum(w[:, None] * perp**2, 0) / np.sum(w[:, None] * shapes**2, 0))
+    visible = np.flatnonzero(share > VISIBLE_SHARE)
+    if visible.size == 0:
+        return (), np.zeros(0), np.zeros(0)
+    x = perp[:, visible]
+    normal_matrix = x.T @ (x * w[:, np.newaxis])
+    scale = np.sqrt(np.diag(normal_matrix))
+    # shapes that are collinear after the fit share one amplitude (pseudo-inverse)
+    inverse = np.linalg.pinv(normal_matrix / np.outer(scale, scale), rcond=1e-8, hermitian=True)
+    inverse = inverse / np.outer(scale, scale)
+    amplitude = inverse @ (x.T @ (w * residuals))
+    dof = max(lin.n - lin.jacobian.shape[1] - visible.size, 1)
+    left = residuals - x @ amplitude
+    sigma2 = float(np.sum(w * left**2)) / dof
+    sd = np.sqrt(np.clip(np.diag(inverse) * sigma2, 0.0, None))
+    keep = np.abs(amplitude) > STRUCTURE_SIGNIFICANCE * sd
+    return (
+        tuple(int(k) for k in visible[keep]),
+        np.asarray(amplitude[keep]),
+        np.asarray(sd[keep]),
+    )
+
+
+def _structure_loading(lin: _Linearisation, found: Systematics) -> Array | None:
+    """Residual structure (uncorrected bias, u = √(ĉ² + u(ĉ)²)): its (6, 6) loading, one
+    column per shape P_0 … P_5 (zero where no structure was found: the repeats' loadings
+    average column by column)."""
+    if not found.structure_orders:
+        return None
+    along = lin.normals @ lin.direction
+    shapes = reading_shapes(lin.delta, found.structure_span_mm, STRUCTURE_SHAPE_ORDER)
+    u = np.zeros(STRUCTURE_SHAPE_ORDER + 1)
+    u[list(found.structure_orders)] = np.sqrt(found.structure_mm**2 + found.structure_sd_mm**2)
+    return lin.loading(shapes * along[:, np.newaxis] * u)
 
 
 def run_budget(result: CalibrationResult, geometry: RunGeometry, inputs: TypeBInputs) -> Budget:
@@ -418,10 +657,13 @@ def run_budget(result: CalibrationResult, geometry: RunGeometry, inputs: TypeBIn
         in_type_a["hexapod"] = held
     if correlated is not None:
         random["hexapod"] = correlated
+    found = _systematics(lin, result, geometry, inputs)
     for name, loading in (
         ("plane", _plane_loading(lin, geometry, inputs)),
-        ("linearity", _linearity_loading(lin, geometry, inputs)),
-        ("form", _form_loading(lin, inputs)),
+        ("linearity", _linearity_loading(lin, found)),
+        ("form", _form_loading(lin, found)),
+        ("pivot", _pivot_loading(lin, geometry.plane0.normal, found)),
+        ("residual_structure", _structure_loading(lin, found)),
     ):
         if loading is not None:
             common[name] = loading
@@ -467,8 +709,14 @@ def mean_budget(budgets: Sequence[Budget]) -> Budget:
         raise ValueError("mean_budget needs at least one budget")
 
     def average(parts: list[Mapping[str, Array]], power: int) -> dict[str, Array]:
-        names = [name for name in parts[0] if all(name in p for p in parts)]
-        return {name: np.asarray(sum(p[name] for p in parts) / r**power) for name in names}
+        # a source some runs lack (residual structure found in one repeat only) is zero there
+        names = list(dict.fromkeys(name for p in parts for name in p))
+        out = {}
+        for name in names:
+            shape = next(p[name].shape for p in parts if name in p)
+            total = sum((p[name] if name in p else np.zeros(shape)) for p in parts)
+            out[name] = np.asarray(total / r**power)
+        return out
 
     return Budget(
         type_a=np.asarray(sum(b.type_a for b in budgets) / r**2),

@@ -6,10 +6,13 @@ uncertainties, and refits it with the same method:
 - the actual pose of every logged pose drawn about the logged one (hexapod u, per pose, shared by
   the pose's samples);
 - the pose-0 plane tilted about the calibration spot and shifted along its normal (CMM u);
+- the hexapod pivot drawn about the logged one (its u per axis): the actual planes turn about it;
 - the readings computed exactly from the fitted (O, t) on the actual planes, plus a reading error:
   the fit's own residuals with random signs (a wild bootstrap: the distribution Type A is
-  estimated from), and the linearity offset and slope drawn uniform in ±a, the plane form's
-  height uniform in ±PV/2 (the rectangular Type B inputs);
+  estimated from), the linearity shapes P_0 … P_3 each drawn uniform in ±a, the plane form's
+  modes each uniform within its bound (the rectangular Type B inputs, the same
+  :func:`pipelines.uncertainty.budget.systematics` the linear budget propagates), and the
+  residual structure's fitted shapes with a random sign and their standard error;
 - when registered, the tracker's hole positions drawn about R s + T (their u_mm) and the CPCS
   holes about s (cmm_point_um), and the registration refitted.
 
@@ -30,16 +33,28 @@ from numpy.typing import NDArray
 
 from pipelines.calibration import calibrate, pose_planes, tangent_basis
 from pipelines.calibration.result import CalibrationResult
+from pipelines.errors import CalibrationError
 from pipelines.geometry.planes import Plane
 from pipelines.geometry.rigid import fit_rigid
 from pipelines.registration.station import Registration
 from pipelines.simulation.forward import exact_readings_mm
-from pipelines.uncertainty.budget import RunGeometry, TypeBInputs
+from pipelines.uncertainty.budget import (
+    READING_SHAPE_ORDER,
+    SHAPE_BOUNDS,
+    STRUCTURE_SHAPE_ORDER,
+    RunGeometry,
+    TypeBInputs,
+    reading_shapes,
+    systematics,
+)
 
 Array = NDArray[np.float64]
 #: Refits one trial's samples: (normals (n, 3), offsets (n,) [mm], readings (n,) [mm]) → result.
 Refit = Callable[[Array, Array, Array], CalibrationResult]
 COVERAGE_95 = 1.96
+#: Share of trials whose refit may fail (it stops at a local minimum: on the paper's grid a
+#: draw of the systematics at their bounds can leave Σ f² two minima) and be drawn again.
+MAX_FAILED_SHARE = 0.2
 SIGNIFICANT_DIGITS = 1
 
 
@@ -136,13 +151,15 @@ def simulate_trials(
     if geometry.plane_reference_mm is not None:
         about = np.asarray(geometry.plane_reference_mm, dtype=np.float64)
         about = about - plane.signed_distance_mm(about[np.newaxis])[0] * plane.normal
-    low, high = geometry.reading_window_mm
-    mid, half = 0.5 * (low + high), 0.5 * (high - low)
+    found = systematics(result, geometry, inputs)
+    structure = list(found.structure_orders)
     method = result.method
     epsilon = result.epsilon_mm if method == "weighted" else None
     cpcs = np.empty((trials, 6))
     wcs = np.empty((trials, 6)) if holes is not None else None
-    for trial in range(trials):  # trials, not samples: each refit is vectorised
+    trial = 0
+    failed = 0
+    while trial < trials:  # trials, not samples: each refit is vectorised
         actual_angles = (
             angles
             + np.degrees(rng.normal(0.0, inputs.hexapod_rotation_urad * 1e-6, (n_poses, 3)))[
@@ -157,22 +174,42 @@ def simulate_trials(
         normal /= np.linalg.norm(normal)
         shift = rng.normal(0.0, offset_sd)
         true_plane = Plane(normal=normal, offset_mm=float(-normal @ (about + shift * plane.normal)))
-        true_normals, true_offsets = pose_planes(true_plane, actual_angles, actual_moves, pivot)
+        actual_pivot = pivot + rng.normal(0.0, 1.0, 3) * found.pivot_sd_mm
+        true_normals, true_offsets = pose_planes(
+            true_plane, actual_angles, actual_moves, actual_pivot
+        )
         delta = exact_readings_mm(origin, direction, true_normals, true_offsets)
-        a_lin = inputs.linearity_um * 1e-3
-        c0, c1 = rng.uniform(-a_lin, a_lin, 2) if a_lin > 0 else (0.0, 0.0)
-        form = rng.uniform(-0.5, 0.5) * inputs.plane_form_um * 1e-3
         along = true_normals @ direction
-        delta = delta + c0 + c1 * (delta - mid) / half + form / along
+        shapes = rng.uniform(-1.0, 1.0, READING_SHAPE_ORDER + 1) * SHAPE_BOUNDS
+        shapes = shapes * found.linearity_mm
+        reading = reading_shapes(delta, found.window_mm) @ shapes
+        if structure:
+            error = reading_shapes(delta, found.structure_span_mm, STRUCTURE_SHAPE_ORDER)
+            signs = rng.choice((-1.0, 1.0), len(structure))
+            size = np.abs(found.structure_mm) + rng.normal(0.0, 1.0, len(structure)) * (
+                found.structure_sd_mm
+            )
+            reading = reading + error[:, structure] @ (signs * size)
+        modes = found.form_modes_mm
+        form = modes @ rng.uniform(-1.0, 1.0, modes.shape[1])
+        delta = delta + reading + form / along
         # Reading noise: a wild bootstrap of the fit's own residuals (Rademacher signs), the
         # distribution the Type A estimate (least squares or sandwich) is computed from.
         delta = delta + residuals_mm * rng.choice((-1.0, 1.0), n) / along
-        if refit is None:
-            fitted = calibrate(
-                logged_normals, logged_offsets, delta, method=method, epsilon_mm=epsilon
-            )
-        else:
-            fitted = refit(logged_normals, logged_offsets, delta)
+        try:
+            if refit is None:
+                fitted = calibrate(
+                    logged_normals, logged_offsets, delta, method=method, epsilon_mm=epsilon
+                )
+            else:
+                fitted = refit(logged_normals, logged_offsets, delta)
+        except CalibrationError:
+            # A draw whose refit stops at a local minimum is drawn again (at most
+            # MAX_FAILED_SHARE of the trials: beyond that the run's u is not Gaussian).
+            failed += 1
+            if failed > MAX_FAILED_SHARE * trials + 2:
+                raise
+            continue
         cpcs[trial] = np.hstack([fitted.origin_mm, fitted.direction])
         if holes is not None and wcs is not None:
             truth = holes.registration.cpcs2wcs
@@ -193,6 +230,7 @@ def simulate_trials(
             )
         if advance is not None:
             advance()
+        trial += 1
     return cpcs, wcs
 
 
