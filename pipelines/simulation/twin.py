@@ -736,8 +736,9 @@ def declared_uncertainty(scenario: Scenario) -> dict[str, float]:
     the CMM's point σ and the u of its fitted plane (σ/√m for the offset at the patch centre,
     σ/√Σ u_k² per tilt axis for the 5 × 5 grid of ±50 mm), the sensor's non-linearity bound and
     the plane's flatness (peak to valley: the flatness PV plus twice the peak of the plane form).
-    Sensor noise is Type A (the fit's residuals); the tracker's u is in its file. Zero entries
-    are not written. A dataset that delivers the raw CMM points (plane_format "points") declares
+    Sensor noise is Type A (the fit's residuals); the tracker's u is in its file. A source the
+    twin has switched off is declared 0 (the twin knows it is absent: the run takes no
+    instrument-class default for it); the pivot is exact and not declared. A dataset that delivers the raw CMM points (plane_format "points") declares
     no plane u: the run derives it from the points and cmm_point_um.
     """
     errors = scenario.errors
@@ -755,7 +756,7 @@ def declared_uncertainty(scenario: Scenario) -> dict[str, float]:
     }
     if scenario.plane_format == "points":
         del values["plane_normal_urad"], values["plane_offset_um"]
-    return {key: round(float(value), 6) for key, value in values.items() if value > 0}
+    return {key: round(float(value), 6) for key, value in values.items()}
 
 
 def _truth(
