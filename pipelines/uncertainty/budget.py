@@ -43,7 +43,7 @@ back to pose 0 (Eq. 13 with the pivot c).
 - Residual structure: the reading shapes P_0 … P_5 (over the fitted readings' own span) that
   the fit leaves visible in its residuals (the part of each shape outside the span of the
   fit's own Jacobian, a characteristic included), fitted to the residuals by weighted least
-  squares; an amplitude ĉ_k beyond twice its standard error is structure the model does not
+  squares; an amplitude ĉ_k beyond three standard errors is structure the model does not
   absorb, and enters as an uncorrected bias of u = √(ĉ_k² + u(ĉ_k)²) through the same
   sensitivity as the linearity shapes.
 
@@ -96,7 +96,7 @@ SHAPE_BOUNDS = _legendre_bounds(READING_SHAPE_ORDER)
 #: orders the linearity bound does not name.
 STRUCTURE_SHAPE_ORDER = 5
 #: A residual-structure amplitude counts when |ĉ| exceeds this many standard errors.
-STRUCTURE_SIGNIFICANCE = 2.0
+STRUCTURE_SIGNIFICANCE = 3.0
 #: A reading shape is visible in the residuals when this share of its norm survives the fit.
 VISIBLE_SHARE = 0.05
 

@@ -1,0 +1,167 @@
+"""The complete budget's terms, each against a known truth in one fit: instrument-class defaults
+for what a dataset does not declare, reading shapes and the pivot through the design's own
+sensitivities (against refits), and the residual structure the model does not absorb."""
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from coverage_twin import run_trial
+
+from pipelines.calibration import calibrate, tangent_basis
+from pipelines.calibration.poses import pose_planes
+from pipelines.calibration.result import CalibrationResult
+from pipelines.iotools import read_dataset
+from pipelines.run.uncertainty import sensor_type_b_inputs, type_b_inputs
+from pipelines.settings import DEFAULT_LINEARITY_FS_FRACTION, DEFAULT_PLANE_FLATNESS_UM
+from pipelines.simulation import SCENARIOS, simulate, write_dataset
+from pipelines.simulation.forward import exact_readings_mm
+from pipelines.uncertainty.budget import (
+    SHAPE_BOUNDS,
+    RunGeometry,
+    TypeBInputs,
+    _linearise,
+    reading_shapes,
+    run_budget,
+    systematics,
+)
+
+#: A refit of the random design moves (O, t) within this share of the linear prediction.
+REFIT_RTOL = 0.05
+#: A fitted structure amplitude lies within this many standard errors of the truth.
+STRUCTURE_SDS = 4.0
+
+
+@pytest.fixture(scope="module")
+def realistic_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    scenario = replace(SCENARIOS["realistic"], repeats=1, monitoring=False, n_validation_poses=0)
+    folder = tmp_path_factory.mktemp("twin") / "realistic"
+    write_dataset(simulate(scenario, 5), folder)
+    return folder
+
+
+def test_undeclared_inputs_take_their_instrument_class_defaults(realistic_dir: Path) -> None:
+    dataset = read_dataset(realistic_dir)
+    assert dataset.manifest.uncertainty == {}
+    sid = sorted(dataset.sensors)[0]
+    inputs = sensor_type_b_inputs(dataset, sid)
+    full_scale_mm = dataset.sensors[sid].range_mm[1]
+    # ±0.25 % of the full scale 3.6 mm: ±9 µm.
+    assert inputs.linearity_um == pytest.approx(DEFAULT_LINEARITY_FS_FRACTION * full_scale_mm * 1e3)
+    assert inputs.linearity_um == pytest.approx(9.0)
+    assert inputs.plane_form_um == pytest.approx(DEFAULT_PLANE_FLATNESS_UM)
+    assert set(inputs.defaulted()) == set(inputs.declared())
+    assert inputs.sources["linearity_um"].startswith("default: eddy-current sensor class")
+
+
+def test_a_declared_input_wins_over_its_default(realistic_dir: Path) -> None:
+    dataset = read_dataset(realistic_dir)
+    sid = sorted(dataset.sensors)[0]
+    declared = TypeBInputs(linearity_um=12.0, sources={"linearity_um": "dataset.toml"})
+    inputs = sensor_type_b_inputs(dataset, sid, declared)
+    assert inputs.linearity_um == 12.0
+    assert "linearity_um" not in inputs.defaulted()
+    assert "plane_form_um" in inputs.defaulted()
+    # the twin that declares its sources declares a switched-off one as 0: nothing defaulted
+    noise_only = simulate(replace(SCENARIOS["noise-only"], repeats=1, monitoring=False), 3)
+    assert noise_only.manifest["uncertainty"]["linearity_um"] == 0.0
+
+
+def test_legendre_bounds_are_the_largest_coefficients_of_a_bounded_error() -> None:
+    # b_k = (2k + 1)/2 ∫|P_k|: 1, 3/2, 1.9245 (= 10/(3√3)), 2.275; a sign-of-P_k error reaches it.
+    np.testing.assert_allclose(SHAPE_BOUNDS, [1.0, 1.5, 10 / (3 * np.sqrt(3)), 2.275], rtol=1e-4)
+    w = np.linspace(-1.0, 1.0, 400_001)
+    shapes = reading_shapes(w, (-1.0, 1.0))
+    for k in range(4):
+        error = np.sign(shapes[:, k])  # |e| ≤ 1
+        coefficient = (2 * k + 1) / 2 * np.trapezoid(error * shapes[:, k], w)
+        assert coefficient == pytest.approx(SHAPE_BOUNDS[k], rel=1e-3)
+
+
+def exact_fit(seed: int) -> tuple[CalibrationResult, RunGeometry]:
+    """A random-design run refitted on its exact readings (no residuals: dθ/dp is exact)."""
+    trial = run_trial(np.random.default_rng(seed), "unweighted")
+    geometry = trial.geometry
+    normals, offsets = pose_planes(geometry.plane0, geometry.angles_deg, geometry.translations_mm)
+    delta = exact_readings_mm(trial.result.origin_mm, trial.result.direction, normals, offsets)
+    return calibrate(normals, offsets, delta, method="unweighted"), geometry
+
+
+@pytest.mark.parametrize("order", [1, 2, 3])
+def test_reading_shape_sensitivity_matches_a_refit(order: int) -> None:
+    # Add the shape P_k at amplitude c to the readings and refit: (O, t) moves by the linearity
+    # loading's column k scaled by c / (b_k a/√3).
+    base, geometry = exact_fit(10 + order)
+    budget = run_budget(base, geometry, TypeBInputs(linearity_um=3.0))
+    amplitude_mm = 1e-4  # 0.1 µm: the estimate is linear in it to 1 %; at 1 µm no longer
+    delta = np.asarray(base.delta_mm)
+    shape = reading_shapes(delta, geometry.reading_window_mm)[:, order]
+    normals, offsets = pose_planes(geometry.plane0, geometry.angles_deg, geometry.translations_mm)
+    refit = calibrate(normals, offsets, delta + amplitude_mm * shape, method="unweighted")
+    change = np.hstack([refit.origin_mm - base.origin_mm, refit.direction - base.direction])
+    column = budget.common["linearity"][:, order]
+    predicted = column * amplitude_mm / (SHAPE_BOUNDS[order] * 3e-3 / np.sqrt(3.0))
+    sign = np.sign(change @ predicted)
+    np.testing.assert_allclose(sign * change, predicted, rtol=REFIT_RTOL, atol=1e-10)
+
+
+def test_pivot_sensitivity_matches_a_refit() -> None:
+    # Refit with the planes turned about a pivot 10 µm off along x: the pivot loading's x column
+    # scaled by 10 µm / u predicts the change.
+    base, geometry = exact_fit(21)
+    budget = run_budget(base, geometry, TypeBInputs(pivot_um=10.0))
+    moved_mm = np.array([0.01, 0.0, 0.0])
+    normals, offsets = pose_planes(
+        geometry.plane0, geometry.angles_deg, geometry.translations_mm, moved_mm
+    )
+    refit = calibrate(normals, offsets, np.asarray(base.delta_mm), method="unweighted")
+    change = np.hstack([refit.origin_mm - base.origin_mm, refit.direction - base.direction])
+    predicted = budget.common["pivot"][:, 0] * 0.01 / 10e-3
+    sign = np.sign(change @ predicted)
+    np.testing.assert_allclose(sign * change, predicted, rtol=REFIT_RTOL, atol=1e-10)
+
+
+def test_form_modes_are_bounded_by_the_patch() -> None:
+    # The height mode is PV/2 everywhere; a slope over the swept patch s is PV/2 · π s/L at most.
+    trial = run_trial(np.random.default_rng(5), "unweighted")
+    inputs = TypeBInputs(plane_form_um=2.0, plane_patch_half_mm=50.0)
+    found = systematics(trial.result, trial.geometry, inputs)
+    modes_um = found.form_modes_mm * 1e3
+    np.testing.assert_allclose(modes_um[:, 0], 1.0)
+    back = _linearise(trial.result, trial.geometry).back
+    arms = (back - back.mean(axis=0)) @ tangent_basis(trial.geometry.plane0.normal)
+    spans_mm = np.max(np.abs(arms), axis=0)
+    # each slope reaches its bound PV/2 · π s/L at the patch's edge
+    np.testing.assert_allclose(np.max(np.abs(modes_um[:, 1:3]), axis=0), np.pi * spans_mm / 50.0)
+
+
+def test_residual_structure_estimates_a_cubic_the_model_cannot_absorb() -> None:
+    # A cubic of 4 µm over the readings' span that no term of the fit holds: the residual
+    # structure names order 3 with that amplitude, and the budget carries it.
+    rng = np.random.default_rng(31)
+    clean = run_trial(rng, "unweighted", inputs=TypeBInputs())
+    geometry = clean.geometry
+    delta = np.asarray(clean.result.delta_mm)
+    span = (float(delta.min()), float(delta.max()))
+    truth_um = 4.0
+    cubic = reading_shapes(delta, span, 3)[:, 3] * truth_um * 1e-3
+    normals, offsets = pose_planes(geometry.plane0, geometry.angles_deg, geometry.translations_mm)
+    bent = calibrate(normals, offsets, delta + cubic, method="unweighted")
+    found = systematics(bent, geometry, TypeBInputs())
+    assert 3 in found.structure_orders
+    k = found.structure_orders.index(3)
+    assert abs(abs(found.structure_mm[k]) * 1e3 - truth_um) <= STRUCTURE_SDS * (
+        found.structure_sd_mm[k] * 1e3
+    )
+    assert "residual_structure" in run_budget(bent, geometry, TypeBInputs()).common
+    # the clean fit has no structure beyond its noise
+    assert systematics(clean.result, geometry, TypeBInputs()).structure_orders == ()
+
+
+def test_the_budget_of_a_dataset_names_its_defaulted_inputs(realistic_dir: Path) -> None:
+    dataset = read_dataset(realistic_dir)
+    declared = type_b_inputs(dataset)
+    assert declared.defaulted() == ()
+    sid = sorted(dataset.sensors)[0]
+    assert "pivot_um" in sensor_type_b_inputs(dataset, sid, declared).defaulted()
