@@ -36,6 +36,7 @@ CALIBRATION_SCHEMA = {
     "u_o_z_um": pl.Float64,
     "u_t_deg": pl.Float64,
     "n_outliers": pl.Int64,
+    "defaulted_inputs": pl.String,
 }
 
 ACCURACY_SCHEMA = {

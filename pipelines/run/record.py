@@ -20,7 +20,7 @@ from pipelines.iotools import Dataset
 from pipelines.monitoring import MonitoringResult
 from pipelines.registration import Registration, registration_of
 from pipelines.settings import DEFAULT_BINS, RunSettings
-from pipelines.uncertainty.budget import Budget, Consistency
+from pipelines.uncertainty.budget import Budget, Consistency, TypeBInputs
 from pipelines.uncertainty.diagnosis import FitDiagnosis
 
 log = logging.getLogger("microdisp")
@@ -155,6 +155,8 @@ class SensorUncertainty:
     mean_wcs: dict[str, Budget]
     consistency: dict[str, Consistency | None]
     warnings: list[str] = field(default_factory=list)
+    #: The complete Type B inputs the budgets used (declared and instrument-class defaults).
+    inputs: TypeBInputs | None = None
 
 
 @dataclass

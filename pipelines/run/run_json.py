@@ -17,7 +17,11 @@ from pipelines.run.conformity import COVERAGE_K, conformity_verdict
 from pipelines.run.context import Timings
 from pipelines.run.record import METHODS, ResolvedSettings, RunRecord
 from pipelines.run.tables import removed_before_fit
-from pipelines.run.uncertainty import plane_points_uncertainty, type_b_inputs
+from pipelines.run.uncertainty import (
+    plane_points_uncertainty,
+    sensor_type_b_inputs,
+    type_b_inputs,
+)
 from pipelines.uncertainty.budget import NOT_MODELLED, SOURCES
 
 #: run.json key → distribution of every library that shapes a result (numbers, files, report).
@@ -198,7 +202,16 @@ def uncertainty_json(dataset: Dataset) -> dict[str, Any]:
     """run.json ``uncertainty``: k, the Type B inputs used and their sources, what is modelled."""
     inputs = type_b_inputs(dataset)
     from_points = {}
+    defaulted: dict[str, dict[str, dict[str, Any]]] = {}
     for sid in sorted(dataset.sensors):
+        try:
+            complete = sensor_type_b_inputs(dataset, sid, inputs)
+        except (InputError, ValueError):  # no usable plane: the sensor fails and says why
+            continue
+        defaulted[sid] = {
+            name: {"value": float(getattr(complete, name)), "source": complete.sources[name]}
+            for name in complete.defaulted()
+        }
         try:
             found = plane_points_uncertainty(dataset, sid)
         except (InputError, ValueError):  # no usable plane: the sensor fails and says why
@@ -214,6 +227,8 @@ def uncertainty_json(dataset: Dataset) -> dict[str, Any]:
         "u_columns": "standard uncertainties (k = 1); U = k u in the report and the verdicts",
         "inputs": inputs.declared(),
         "input_sources": dict(inputs.sources),
+        "declared_inputs": sorted(inputs.sources),
+        "defaulted_inputs": defaulted,
         "plane_from_points": from_points,
         "tracker_u": "tracker/datum_holes.csv u_mm (or the registration residuals without it)",
         "modelled": dict(SOURCES),

@@ -95,6 +95,11 @@ def calibration_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
     for (sensor_id, repeat, method), result in sorted(record.calibrations.items()):
         found = record.uncertainty.get(sensor_id)
         budgets = found.runs.get((repeat, method)) if found is not None else None
+        defaulted = (
+            ";".join(found.inputs.defaulted())
+            if found is not None and found.inputs is not None
+            else None
+        )
         frames = [
             (
                 "cpcs",
@@ -136,6 +141,7 @@ def calibration_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
                     "converged": result.converged,
                     **u_columns(covariance),
                     "n_outliers": result.n_outliers,
+                    "defaulted_inputs": defaulted,
                 }
             )
     return frame_of(rows, CALIBRATION_SCHEMA)

@@ -240,7 +240,7 @@ def sensor_uncertainty(
         layout_warning = registration.layout.warning()
         if layout_warning is not None:
             warnings.append(layout_warning)
-    return SensorUncertainty(runs, mean_cpcs, mean_wcs, consistency, warnings)
+    return SensorUncertainty(runs, mean_cpcs, mean_wcs, consistency, warnings, inputs)
 
 
 def _fit_warnings(runs: dict[tuple[int, str], RunUncertainty]) -> list[str]:
