@@ -52,7 +52,7 @@ def uncertainty_section(facts: Facts) -> Section:
     declared = (
         ", ".join(f"{key} = {value:g}" for key, value in sorted(inputs.items()))
         if isinstance(inputs, dict) and inputs
-        else "none (dataset.toml has no [uncertainty] table: only Type A and the registration)"
+        else "none"
     )
     blocks.append(
         Paragraph(
@@ -61,6 +61,21 @@ def uncertainty_section(facts: Facts) -> Section:
             f"dataset.toml [uncertainty]: {declared}."
         )
     )
+    defaulted = info.get("defaulted_inputs") if isinstance(info, dict) else None
+    if isinstance(defaulted, dict) and any(defaulted.values()):
+        sid, first = next((sid, entry) for sid, entry in sorted(defaulted.items()) if entry)
+        items = "; ".join(
+            f"{name} = {float(entry['value']):.3g} "
+            f"({str(entry['source']).removeprefix('default: ')})"
+            for name, entry in dict(first).items()
+        )
+        blocks.append(
+            Paragraph(
+                "Taken from their instrument class because dataset.toml does not declare them "
+                f"(docs/uncertainty.md; values of {sid}, every sensor's in calibration.csv "
+                f"defaulted_inputs): {items}."
+            )
+        )
     values = _values_table(facts)
     if values is not None:
         blocks.append(values)
