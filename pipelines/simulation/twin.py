@@ -738,8 +738,9 @@ def declared_uncertainty(scenario: Scenario) -> dict[str, float]:
     the plane's flatness (peak to valley: the flatness PV plus twice the peak of the plane form).
     Sensor noise is Type A (the fit's residuals); the tracker's u is in its file. A source the
     twin has switched off is declared 0 (the twin knows it is absent: the run takes no
-    instrument-class default for it); the pivot is exact and not declared. A dataset that delivers the raw CMM points (plane_format "points") declares
-    no plane u: the run derives it from the points and cmm_point_um.
+    instrument-class default for it); the pivot is exact and not declared. A dataset that
+    delivers the raw CMM points (plane_format "points") declares no plane u: the run derives it
+    from the points and cmm_point_um.
     """
     errors = scenario.errors
     grid = np.linspace(-PLANE_PATCH_HALF_MM, PLANE_PATCH_HALF_MM, PLANE_PATCH_POINTS)
