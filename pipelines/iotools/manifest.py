@@ -58,6 +58,8 @@ KNOWN_KEYS: dict[str, tuple[str, ...]] = {
         "linearity_um",
         "plane_form_um",
         "temperature_k",
+        "pivot_um",
+        "plane_patch_half_mm",
     ),
 }
 TDMS_KEYS = ("group", "time_channel", "channels")

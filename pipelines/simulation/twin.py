@@ -306,7 +306,8 @@ def _scenario_for_plan(
     counts = {int(p.shape[0]) for p in plan.validation.values()}
     return replace(
         scenario,
-        name=f"{scenario.name}-planned",  # its own dataset id: results never overwrite the grid's
+        # its own dataset id: results never overwrite the grid's
+        name=scenario.name if scenario.name.endswith("-planned") else f"{scenario.name}-planned",
         pivot_mm=plan.pivot_mm,
         repeats=repeats.pop(),
         samples_per_pose=1,  # exactly the plan's poses: one reading per planned pose
@@ -810,7 +811,7 @@ def _manifest(scenario: Scenario, seed: int) -> dict[str, dict[str, Any]]:
     }
     if scenario.monitoring:
         manifest["monitoring"] = {"baseline_stage": assembly.STAGES[0]}
-    declared = declared_uncertainty(scenario)
+    declared = declared_uncertainty(scenario) if scenario.declares_type_b else {}
     if declared:
         manifest["uncertainty"] = declared
     return manifest
@@ -823,9 +824,11 @@ def declared_uncertainty(scenario: Scenario) -> dict[str, float]:
     the CMM's point σ and the u of its fitted plane (σ/√m for the offset at the patch centre,
     σ/√Σ u_k² per tilt axis for the 5 × 5 grid of ±50 mm), the sensor's non-linearity bound and
     the plane's flatness (peak to valley: the flatness PV plus twice the peak of the plane form).
-    Sensor noise is Type A (the fit's residuals); the tracker's u is in its file. Zero entries
-    are not written. A dataset that delivers the raw CMM points (plane_format "points") declares
-    no plane u: the run derives it from the points and cmm_point_um.
+    Sensor noise is Type A (the fit's residuals); the tracker's u is in its file. A source the
+    twin has switched off is declared 0 (the twin knows it is absent: the run takes no
+    instrument-class default for it); the pivot is exact and not declared. A dataset that
+    delivers the raw CMM points (plane_format "points") declares no plane u: the run derives it
+    from the points and cmm_point_um.
     """
     errors = scenario.errors
     grid = np.linspace(-PLANE_PATCH_HALF_MM, PLANE_PATCH_HALF_MM, PLANE_PATCH_POINTS)
@@ -842,7 +845,7 @@ def declared_uncertainty(scenario: Scenario) -> dict[str, float]:
     }
     if scenario.plane_format == "points":
         del values["plane_normal_urad"], values["plane_offset_um"]
-    return {key: round(float(value), 6) for key, value in values.items() if value > 0}
+    return {key: round(float(value), 6) for key, value in values.items()}
 
 
 def _truth(
@@ -877,9 +880,7 @@ def _truth(
         "seed": seed,
         "dataset_id": scenario.name,
         "units": "lengths mm, displacements and offsets µm, angles rad unless named _deg",
-        "settings": {
-            k: v for k, v in asdict(scenario).items() if k != "positioners" or scenario.positioners
-        },
+        "settings": _settings_truth(scenario),
         "pivot_mm": [float(c) for c in scenario.pivot_mm],
         "sensors": per_sensor,
         "datum_holes_cpcs_mm": {
@@ -894,6 +895,17 @@ def _truth(
         },
         "monitoring": {k: v for k, v in monitoring.items() if k != "sensors"},
     }
+
+
+def _settings_truth(scenario: Scenario) -> dict[str, Any]:
+    """asdict of the scenario; ``declares_type_b`` only when False and ``positioners`` only when
+    True (the truth of the other scenarios stays as it was)."""
+    settings = asdict(scenario)
+    if settings["declares_type_b"]:
+        del settings["declares_type_b"]
+    if not settings["positioners"]:
+        del settings["positioners"]
+    return settings
 
 
 def _add_systematic_truth(
