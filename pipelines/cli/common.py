@@ -20,6 +20,8 @@ PREFECT_DEFAULTS = {
     "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
     "DO_NOT_TRACK": "1",
     "PREFECT_LOGGING_LEVEL": "WARNING",
+    # ... on the terminal: the flow run's INFO records still go to the API (the run's log)
+    "PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL": "WARNING",
     # The ephemeral server logs tracebacks when its event services are cancelled at exit; they
     # concern Prefect's own bookkeeping, never microdisp's results.
     "PREFECT_LOGGING_SERVER_LEVEL": "CRITICAL",
@@ -134,6 +136,22 @@ def prefect_api_problem(url: str, timeout_s: float = PREFECT_PROBE_TIMEOUT_S) ->
             f"Prefect API at {url} is not reachable: {reason}; "
             "unset PREFECT_API_URL or use --no-prefect"
         )
+
+
+def dataset_dir_problem(folder: Path) -> str | None:
+    """Why ``folder`` cannot be a dataset folder (missing, not a folder, no dataset.toml), or None.
+
+    The run says the same later; checked first where a Prefect server would be started for
+    nothing.
+    """
+    folder = Path(folder)
+    if not folder.exists():
+        return f"dataset folder not found: {folder}"
+    if not folder.is_dir():
+        return f"not a dataset folder (a file): {folder}"
+    if not (folder / "dataset.toml").is_file():
+        return f"not a dataset folder: {folder / 'dataset.toml'} not found"
+    return None
 
 
 def setup_logging(verbose: bool) -> None:

@@ -181,8 +181,15 @@ def register(subparsers: Any) -> None:
     )
     _add_common(schedule)
     when = schedule.add_mutually_exclusive_group(required=True)
-    when.add_argument("--cron", help='cron expression, e.g. "0 2 * * *" (server time zone)')
+    when.add_argument(
+        "--cron", help='cron expression, e.g. "0 2 * * *" (in --timezone, default UTC)'
+    )
     when.add_argument("--interval", type=float, metavar="SECONDS", help="run every SECONDS")
+    schedule.add_argument(
+        "--timezone",
+        metavar="ZONE",
+        help='IANA time zone of --cron, e.g. "Europe/Berlin" (default: UTC)',
+    )
     schedule.add_argument("--name", default="microdisp-nightly", help="deployment name")
     schedule.set_defaults(handler=cmd_schedule)
 
@@ -321,6 +328,21 @@ def _named_prefect_api() -> bool:
     return settings is not None and bool(settings.PREFECT_API_URL.value())
 
 
+def _timezone_problem(zone: str | None) -> str | None:
+    """Why ``--timezone`` is not an IANA time zone, or None (checked before a server starts)."""
+    if zone is None:
+        return None
+    from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
+
+    try:
+        ZoneInfo(zone)
+    except (ZoneInfoNotFoundError, ValueError):
+        return (
+            f"--timezone: unknown time zone {zone!r}: expected an IANA name such as 'Europe/Berlin'"
+        )
+    return None
+
+
 def _raise_on_sigterm(signum: int, frame: FrameType | None) -> None:
     raise SystemExit(128 + signum)
 
@@ -335,6 +357,10 @@ def cmd_schedule(args: argparse.Namespace) -> int:
         _log(str(exc))
         return 1
     problem = _runner_problem(args, prefect=True)
+    if problem is not None:
+        _log(problem)
+        return 1
+    problem = _timezone_problem(args.timezone)
     if problem is not None:
         _log(problem)
         return 1
@@ -355,13 +381,15 @@ def cmd_schedule(args: argparse.Namespace) -> int:
                 _log(f"using the Prefect server at {os.environ['PREFECT_API_URL']}")
             from pipelines.flows.nightly import serve_nightly  # after PREFECT_API_URL is set
 
-            schedule = f"cron {args.cron!r}" if args.cron else f"every {args.interval:g} s"
+            zone = args.timezone or "UTC"
+            schedule = f"cron {args.cron!r} {zone}" if args.cron else f"every {args.interval:g} s"
             _log(f"serving deployment {args.name!r} ({schedule}) on inbox {args.inbox}")
             serve_nightly(
                 inbox=args.inbox,
                 out=out,
                 cron=args.cron,
                 interval_s=args.interval,
+                timezone=args.timezone,
                 name=args.name,
                 parameters={
                     "readiness": "marker" if args.ready_marker else "settle",

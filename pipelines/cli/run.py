@@ -13,6 +13,7 @@ from pipelines.cli.common import (
     EXIT_CODES_TEXT,
     PREFECT_DEFAULTS,
     bins_arg,
+    dataset_dir_problem,
     epsilon_arg,
     fail,
     out_dir_problem,
@@ -67,6 +68,12 @@ def register(sub: Any) -> None:
         help="run in this process without Prefect (same results; no flow run is recorded)",
     )
     run.add_argument(
+        "--timeout-s",
+        type=_positive_seconds,
+        metavar="SECONDS",
+        help="with Prefect: the flow run fails after SECONDS (default: 6 h)",
+    )
+    run.add_argument(
         "--runner",
         choices=("threads", "dask"),
         default="threads",
@@ -89,6 +96,16 @@ def register(sub: Any) -> None:
     run.set_defaults(handler=cmd_run)
 
 
+def _positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number > 0 [s], got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a number > 0 [s], got {text!r}")
+    return value
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """Handler of ``microdisp run``; returns the exit code."""
     if args.no_prefect and (args.runner != "threads" or args.dask_address):
@@ -98,6 +115,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     problem = out_dir_problem(args.out)
     if problem is not None:
         return fail(problem)
+    if not args.no_prefect:
+        # before the Prefect server starts (seconds): a mistyped path fails at once
+        problem = dataset_dir_problem(args.dataset)
+        if problem is not None:
+            return fail(problem)
     api_url = os.environ.get("PREFECT_API_URL")
     if not args.no_prefect and api_url:
         problem = prefect_api_problem(api_url)
@@ -142,6 +164,7 @@ def _run_prefect(args: argparse.Namespace, server: Any) -> int:
     from pipelines.flows.dataset import (
         dask_task_runner,
         drain_prefect,
+        outcome_of_flow,
         process_dataset,
         using_progress,
         warm_up,
@@ -155,6 +178,8 @@ def _run_prefect(args: argparse.Namespace, server: Any) -> int:
         flow = process_dataset.with_options(
             task_runner=dask_task_runner(args.dask_address, n_workers=args.dask_workers)
         )
+    if args.timeout_s is not None:
+        flow = flow.with_options(timeout_seconds=args.timeout_s)
     if server is not None:
         warm_up()  # while the server boots: the first flow call would import these itself
         server.wait()
@@ -172,7 +197,9 @@ def _run_prefect(args: argparse.Namespace, server: Any) -> int:
             progress_display() as progress,
             using_progress(progress, render),
         ):
-            outcome = flow(args.dataset, args.out, settings=settings, report=not args.no_report)
+            outcome = outcome_of_flow(
+                flow, args.dataset, args.out, settings=settings, report=not args.no_report
+            )
     finally:
         if server is not None:
             drain_prefect()  # while the temporary server still listens

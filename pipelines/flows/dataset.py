@@ -11,10 +11,18 @@ executor whose items are named tasks, so the flow and the plain run cannot drift
 - ``write-results`` (``write-<dataset id>``): the results folder and the report; retried on I/O
   errors (the write is atomic, so a retry starts clean).
 
-Flow runs are named ``<dataset id>-<time>``. The ``microdisp`` logger is sent to the flow run's
-log (as well as to the terminal). At the end a table artifact (key ``microdisp-<id>-sensors``)
-holds the per-sensor results and a Markdown artifact (``microdisp-<id>``) the verdict and the
-report's path. Parameters are JSON (paths as text, settings as a dict of
+Flow runs are named ``<dataset id>-<time>``. The ``microdisp`` logger and the stage progress
+(``sensors: 6 item(s)`` ... ``done``, also when the terminal shows progress bars) are sent to the
+flow run's log at INFO. The flow run's final state tells the truth of the run (Prefect 3 takes
+it from the returned :class:`~prefect.states.State`, :func:`final_state`): exit code 0 ends
+Completed; 2 (a sensor failed; the other sensors' results are written) and 1 (nothing could be
+done) end Failed, the message naming the failed sensors or the reason. Callers that need the
+:class:`RunOutcome` whatever the state use :func:`outcome_of_flow`. At the end a table artifact
+(key ``microdisp-<id>-sensors``) holds per sensor its status, verdict (ISO 14253-1), |error|, U
+(k = 2) and tolerance and the accuracy RMS; a Markdown artifact (``microdisp-<id>``) the verdict
+and the report's path, and a link artifact (``microdisp-<id>-report``) the report. A flow run
+that takes longer than :data:`FLOW_TIMEOUT_S` fails (``with_options(timeout_seconds=...)``,
+``microdisp run --timeout-s``). Parameters are JSON (paths as text, settings as a dict of
 :class:`pipelines.settings.RunSettings` fields), so a served deployment (``microdisp serve``,
 :func:`serve_dataset_flow`) can rerun any dataset from the Prefect UI.
 
@@ -36,10 +44,15 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, TypeVar
 
-from prefect import Flow, Task, flow, get_run_logger, task
-from prefect.artifacts import create_markdown_artifact, create_table_artifact
+from prefect import Flow, State, Task, flow, get_run_logger, task
+from prefect.artifacts import (
+    create_link_artifact,
+    create_markdown_artifact,
+    create_table_artifact,
+)
 from prefect.cache_policies import NO_CACHE
 from prefect.logging.handlers import APILogHandler
+from prefect.states import Completed, Failed
 from prefect.task_runners import ThreadPoolTaskRunner
 
 from pipelines.flows.plain import (
@@ -58,6 +71,8 @@ __all__ = [
     "RunOutcome",
     "RunSettings",
     "dataset_flow",
+    "final_state",
+    "outcome_of_flow",
     "process_dataset",
     "process_dataset_plain",
     "serve_dataset_flow",
@@ -218,9 +233,30 @@ def _as_settings(settings: RunSettings | dict[str, Any] | None) -> RunSettings |
     return RunSettings(**values)
 
 
+#: Prefect's run loggers: their INFO records (the sensor tasks' "calibrated", the outcome line)
+#: must reach the API even when ``PREFECT_LOGGING_LEVEL`` is WARNING (the CLI's terminal setting;
+#: the CLI raises the console handler's level instead, ``PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL``).
+_RUN_LOGGERS = ("prefect.flow_runs", "prefect.task_runs")
+
+
+@contextmanager
+def _at_info(*names: str) -> Iterator[None]:
+    loggers = [logging.getLogger(name) for name in names]
+    previous = [logger.level for logger in loggers]
+    for logger in loggers:
+        if logger.getEffectiveLevel() > logging.INFO:
+            logger.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        for logger, level in zip(loggers, previous, strict=True):
+            logger.setLevel(level)
+
+
 @contextmanager
 def _logs_to_flow_run() -> Iterator[None]:
-    """Send the ``microdisp`` logger's records to the flow run's log while the flow runs."""
+    """Send the ``microdisp`` logger's records, and the run loggers' INFO records, to the flow
+    run's log while the flow runs."""
     handler = APILogHandler()
     handler.setLevel(logging.INFO)
     logger = logging.getLogger("microdisp")
@@ -229,20 +265,92 @@ def _logs_to_flow_run() -> Iterator[None]:
         logger.setLevel(logging.INFO)
     logger.addHandler(handler)
     try:
-        yield
+        with _at_info(*_RUN_LOGGERS):
+            yield
     finally:
         logger.removeHandler(handler)
         logger.setLevel(previous)
 
 
+class _ProgressToRunLog:
+    """The handed-over progress display, and each stage's start and end on the flow run's log.
+
+    A terminal shows progress bars (no log lines), so without this the flow run's log would not
+    say how far the run got. :class:`pipelines.run.LogProgress` already logs (to the
+    ``microdisp`` logger, which goes to the run's log): it is not wrapped.
+    """
+
+    def __init__(self, inner: Progress) -> None:
+        self.inner = inner
+        self.logger = get_run_logger()
+
+    def start(self, stage: str, total: int) -> None:
+        self.inner.start(stage, total)
+        self.logger.info("%s: %d item(s)", stage, total)
+
+    def advance(self, stage: str) -> None:
+        self.inner.advance(stage)
+
+    def finish(self, stage: str) -> None:
+        self.inner.finish(stage)
+        self.logger.info("%s: done", stage)
+
+
+def _run_log_progress(progress: Progress) -> Progress:
+    from pipelines.run import LogProgress
+
+    return progress if isinstance(progress, LogProgress) else _ProgressToRunLog(progress)
+
+
+_VERDICT_ORDER = {"fail": 0, "undecided": 1, "pass": 2}
+
+
+def _worst_verdicts(folder: Path | None) -> dict[str, dict[str, Any]]:
+    """Per sensor, run.json's accuracy verdict of the method that judges it worst (the CLI's
+    summary rule): verdict, method, |error|, U (k = 2) and tolerance [µm]."""
+    import json
+
+    if folder is None:
+        return {}
+    try:
+        verdicts = json.loads((folder / "run.json").read_text(encoding="utf-8"))["verdicts"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}
+    out: dict[str, dict[str, Any]] = {}
+    for sid, methods in verdicts.items():
+        entries = [
+            (method, entry)
+            for method, entry in methods.items()
+            if method != "monitoring" and isinstance(entry, dict) and "verdict" in entry
+        ]
+        if not entries:
+            continue
+        method, worst = min(
+            entries,
+            key=lambda me: (_VERDICT_ORDER.get(me[1]["verdict"], 0), -float(me[1]["error_um"])),
+        )
+        out[sid] = {
+            "verdict": worst["verdict"],
+            "verdict_method": method,
+            "error_um": round(float(worst["error_um"]), 2),
+            "U_um": round(float(worst["expanded_uncertainty_um"]), 2),
+            "tolerance_um": float(worst["tolerance_um"]),
+        }
+    return out
+
+
 def _sensor_rows(outcome: RunOutcome) -> list[dict[str, Any]]:
-    """Per-sensor rows of the table artifact: status and weighted/unweighted accuracy RMS."""
+    """Per-sensor rows of the table artifact: status, the worst accuracy verdict with its
+    |error|, U (k = 2) and tolerance, and the accuracy RMS per method."""
     import polars as pl
 
     rows: dict[str, dict[str, Any]] = {
         sid: {"sensor_id": sid, "status": status} for sid, status in outcome.sensor_status.items()
     }
     folder = outcome.results_dir
+    for sid, verdict in _worst_verdicts(folder).items():
+        if sid in rows:
+            rows[sid].update(verdict)
     if folder is not None and (folder / "accuracy.csv").is_file():
         for row in pl.read_csv(folder / "accuracy.csv").iter_rows(named=True):
             entry = rows.get(str(row["sensor_id"]))
@@ -271,10 +379,32 @@ def _verdict_markdown(outcome: RunOutcome) -> str:
             if path.is_file():
                 lines.append(f"- report: `{path}`")
     lines.append("")
-    lines.append("| sensor | status |")
-    lines.append("|---|---|")
-    lines.extend(f"| {sid} | {status} |" for sid, status in outcome.sensor_status.items())
+    verdicts = _worst_verdicts(outcome.results_dir)
+    lines.append(
+        "| sensor | status | verdict | worst error [µm] | U (k = 2) [µm] | tolerance [µm] |"
+    )
+    lines.append("|---|---|---|---|---|---|")
+    for sid, status in outcome.sensor_status.items():
+        v = verdicts.get(sid)
+        if v is None:
+            lines.append(f"| {sid} | {status} | | | | |")
+        else:
+            lines.append(
+                f"| {sid} | {status} | {v['verdict']} ({v['verdict_method']}) | "
+                f"{v['error_um']:.1f} | {v['U_um']:.1f} | ±{v['tolerance_um']:g} |"
+            )
     return "\n".join(lines) + "\n"
+
+
+def report_path(outcome: RunOutcome) -> Path | None:
+    """The run's report (report.pdf, else report.html), or None when none was written."""
+    if outcome.results_dir is None:
+        return None
+    for name in ("report.pdf", "report.html"):
+        path = Path(outcome.results_dir) / name
+        if path.is_file():
+            return path
+    return None
 
 
 def _publish(outcome: RunOutcome) -> None:
@@ -290,6 +420,55 @@ def _publish(outcome: RunOutcome) -> None:
         key=key,
         description=f"microdisp verdict of {outcome.dataset_id}",
     )
+    report = report_path(outcome)
+    if report is not None:
+        create_link_artifact(
+            link=report.resolve().as_uri(),
+            link_text=report.name,
+            key=f"{key}-report",
+            description=f"microdisp report of {outcome.dataset_id}",
+        )
+
+
+def failed_sensors(outcome: RunOutcome) -> list[str]:
+    """The sensors whose status is not ok (``failed``, ``not-run`` ...), in the run's order."""
+    return [
+        sid
+        for sid, status in outcome.sensor_status.items()
+        if status not in ("ok", "ok-with-warnings")
+    ]
+
+
+def final_state(outcome: RunOutcome) -> State[RunOutcome]:
+    """The flow run's final state: Completed for exit code 0, else Failed, its message naming
+    the failed sensors (exit 2) or why nothing could be done (exit 1); the outcome as data."""
+    if outcome.exit_code == 0:
+        return Completed(message=f"{outcome.dataset_id}: {outcome.message}", data=outcome)
+    failed = failed_sensors(outcome)
+    if outcome.exit_code == 2 and failed:
+        message = (
+            f"{outcome.dataset_id}: sensor(s) failed: {', '.join(failed)} "
+            f"(the other sensors' results are written): {outcome.message}"
+        )
+    else:
+        message = f"{outcome.dataset_id}: {outcome.message} (exit code {outcome.exit_code})"
+    return Failed(message=message, data=outcome)
+
+
+def outcome_of_flow(flow_fn: Any, *args: Any, **kwargs: Any) -> RunOutcome:
+    """Call the per-dataset flow and return its :class:`RunOutcome` whatever its final state.
+
+    A flow run that ended Failed through :func:`final_state` carries its outcome; one that
+    crashed (an exception the run did not turn into a result) raises that exception here.
+    """
+    state = flow_fn(*args, return_state=True, **kwargs)
+    data = state.result(raise_on_failure=False)
+    if isinstance(data, RunOutcome):
+        return data
+    if isinstance(data, BaseException):
+        raise data
+    state.result()  # raises Prefect's own error for a state without data
+    raise RuntimeError(f"the flow run ended {state.type.value} without an outcome: {data!r}")
 
 
 #: Worker threads of the default task runner. One: the per-sensor work is CPU-bound Python and
@@ -299,6 +478,11 @@ def _publish(outcome: RunOutcome) -> None:
 #: For parallel fits use ``--runner dask`` (processes).
 THREAD_WORKERS = 1
 
+#: The flow run fails (TimeoutError, state Failed) after this long [s]: a stuck network share or
+#: a dead Dask cluster must not keep a nightly run waiting for ever. The paper scenario (6 sensors
+#: × 100 repeats) takes about 70 s here.
+FLOW_TIMEOUT_S = 6 * 3600.0
+
 
 @flow(
     name="calibrate-dataset",
@@ -306,6 +490,7 @@ THREAD_WORKERS = 1
     task_runner=ThreadPoolTaskRunner(max_workers=THREAD_WORKERS),
     validate_parameters=False,
     log_prints=True,
+    timeout_seconds=FLOW_TIMEOUT_S,
 )
 def process_dataset(
     dataset_dir: str | Path,
@@ -313,8 +498,12 @@ def process_dataset(
     *,
     settings: RunSettings | dict[str, Any] | None = None,
     report: bool = True,
-) -> RunOutcome:
+) -> State[RunOutcome]:
     """Calibrate, register, assess and monitor every sensor of a dataset; write its results.
+
+    Returns the final state (:func:`final_state`): calling the flow returns the
+    :class:`RunOutcome` when it ends Completed and raises when it ends Failed; use
+    :func:`outcome_of_flow` for the outcome either way.
 
     Parameters
     ----------
@@ -333,16 +522,20 @@ def process_dataset(
             Path(out_dir),
             settings=_as_settings(settings),
             executor=PrefectExecutor(),
-            progress=current_progress(),
+            progress=_run_log_progress(current_progress()),
             render=current_render(report),
         )
         _publish(outcome)
-        get_run_logger().info("%s: %s", outcome.dataset_id, outcome.message)
-    return outcome
+        logger = get_run_logger()
+        if outcome.exit_code == 0:
+            logger.info("%s: %s", outcome.dataset_id, outcome.message)
+        else:
+            logger.error("%s: %s", outcome.dataset_id, outcome.message)
+    return final_state(outcome)
 
 
 #: The flow object, for ``.serve()`` / ``.deploy()`` and ``with_options(task_runner=...)``.
-dataset_flow: Flow[..., RunOutcome] = process_dataset
+dataset_flow: Flow[..., State[RunOutcome]] = process_dataset
 
 
 def serve_dataset_flow(*, name: str = "microdisp-dataset", out_dir: Path | None = None) -> None:

@@ -77,17 +77,18 @@ def night_cluster(
         yield str(cluster.scheduler_address)
 
 
-def without_report(process: ProcessFn) -> ProcessFn:
-    """Wrap a ``pipelines.flows.dataset`` process function so that it does not render a report
-    (the nightly run renders it once drift.csv is in place)."""
-    from pipelines.flows.dataset import using_progress
+def without_report(process: Any) -> ProcessFn:
+    """Wrap the per-dataset flow (``pipelines.flows.dataset.process_dataset``) so that it does not
+    render a report (the nightly run renders it once drift.csv is in place), and so that a
+    dataset whose flow run ends Failed (a failed sensor) still hands its outcome to the night."""
+    from pipelines.flows.dataset import outcome_of_flow, using_progress
     from pipelines.run import LogProgress
 
     def process_without_report(
         dataset_dir: Path, out_dir: Path, *, settings: Any = None
     ) -> Outcome:
         with using_progress(LogProgress(), render=None):
-            return process(dataset_dir, out_dir, settings=settings)
+            return outcome_of_flow(process, dataset_dir, out_dir, settings=settings)
 
     return process_without_report
 
@@ -183,6 +184,36 @@ def nightly_flow(
     return Completed(message=f"nightly run {summary.run_id} ok", data=data)
 
 
+def nightly_schedule(
+    *, cron: str | None = None, interval_s: float | None = None, timezone: str | None = None
+) -> Any:
+    """The deployment's schedule: a cron or an interval, in ``timezone`` (IANA, e.g.
+    ``"Europe/Berlin"``; default UTC, whatever the server's own zone).
+
+    Raises
+    ------
+    ValueError
+        Neither or both of ``cron`` and ``interval_s``; an unknown time zone (quoted).
+    """
+    from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
+
+    from prefect.schedules import Cron, Interval
+
+    if (cron is None) == (interval_s is None):
+        raise ValueError("give exactly one of cron and interval_s")
+    if timezone is not None:
+        try:
+            ZoneInfo(timezone)
+        except (ZoneInfoNotFoundError, ValueError):
+            raise ValueError(
+                f"unknown time zone {timezone!r}: expected an IANA name such as 'Europe/Berlin'"
+            ) from None
+    if cron is not None:
+        return Cron(cron, timezone=timezone or "UTC")
+    assert interval_s is not None
+    return Interval(timedelta(seconds=interval_s), timezone=timezone or "UTC")
+
+
 def serve_nightly(
     *,
     inbox: Path,
@@ -191,6 +222,7 @@ def serve_nightly(
     interval_s: float | None = None,
     name: str = DEPLOYMENT_NAME,
     parameters: dict[str, Any] | None = None,
+    timezone: str | None = None,
 ) -> None:
     """Serve :func:`nightly_flow` on a schedule until interrupted (SIGINT/SIGTERM).
 
@@ -202,20 +234,20 @@ def serve_nightly(
         Cron expression, e.g. ``"0 2 * * *"`` (exclusive with ``interval_s``).
     interval_s
         Interval between runs [s].
+    timezone
+        IANA time zone of the cron expression (default UTC): :func:`nightly_schedule`.
     name
         Deployment name.
     parameters
         Further flow parameters (force, readiness, settle_seconds, median_window, process,
         max_datasets, runner, dask_address, dask_workers).
     """
-    if (cron is None) == (interval_s is None):
-        raise ValueError("give exactly one of cron and interval_s")
+    schedule = nightly_schedule(cron=cron, interval_s=interval_s, timezone=timezone)
     params: dict[str, Any] = {"inbox": str(Path(inbox).resolve()), "out": str(Path(out).resolve())}
     params.update(parameters or {})
     nightly_flow.serve(
         name=name,
-        cron=cron,
-        interval=None if interval_s is None else timedelta(seconds=interval_s),
+        schedule=schedule,
         parameters=params,
         entrypoint_type=EntrypointType.MODULE_PATH,
         print_starting_message=False,
