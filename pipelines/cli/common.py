@@ -20,8 +20,6 @@ PREFECT_DEFAULTS = {
     "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
     "DO_NOT_TRACK": "1",
     "PREFECT_LOGGING_LEVEL": "WARNING",
-    # ... on the terminal: the flow run's INFO records still go to the API (the run's log)
-    "PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL": "WARNING",
     # The ephemeral server logs tracebacks when its event services are cancelled at exit; they
     # concern Prefect's own bookkeeping, never microdisp's results.
     "PREFECT_LOGGING_SERVER_LEVEL": "CRITICAL",

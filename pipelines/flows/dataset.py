@@ -37,6 +37,7 @@ from __future__ import annotations
 import errno
 import logging
 import re
+import threading
 import tomllib
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -126,7 +127,7 @@ def calibrate_sensor(work: Callable[[str], Any], sensor_id: str) -> Any:
         for failure in failures:
             logger.warning("%s: %s: %s", sensor_id, failure.stage, failure.message)
     else:
-        logger.info("%s calibrated", sensor_id)
+        run_log().info("%s calibrated", sensor_id)
     return result
 
 
@@ -233,30 +234,30 @@ def _as_settings(settings: RunSettings | dict[str, Any] | None) -> RunSettings |
     return RunSettings(**values)
 
 
-#: Prefect's run loggers: their INFO records (the sensor tasks' "calibrated", the outcome line)
-#: must reach the API even when ``PREFECT_LOGGING_LEVEL`` is WARNING (the CLI's terminal setting;
-#: the CLI raises the console handler's level instead, ``PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL``).
-_RUN_LOGGERS = ("prefect.flow_runs", "prefect.task_runs")
+#: The logger of the run's own INFO lines (stage progress, "<sensor> calibrated", the outcome):
+#: it sends to the Prefect API only (the flow or task run's log), never to a terminal, and does
+#: not depend on Prefect's logger levels (``PREFECT_LOGGING_LEVEL=WARNING`` in the CLI drops
+#: the INFO records of ``get_run_logger()``).
+RUN_LOG_NAME = "microdisp.run-log"
+_run_log_lock = threading.Lock()
 
 
-@contextmanager
-def _at_info(*names: str) -> Iterator[None]:
-    loggers = [logging.getLogger(name) for name in names]
-    previous = [logger.level for logger in loggers]
-    for logger in loggers:
-        if logger.getEffectiveLevel() > logging.INFO:
+def run_log() -> logging.Logger:
+    """The logger whose records go to the current flow or task run's log (INFO and up)."""
+    logger = logging.getLogger(RUN_LOG_NAME)
+    with _run_log_lock:
+        if not any(isinstance(h, APILogHandler) for h in logger.handlers):
+            handler = APILogHandler()
+            handler.setLevel(logging.INFO)
+            logger.addHandler(handler)
             logger.setLevel(logging.INFO)
-    try:
-        yield
-    finally:
-        for logger, level in zip(loggers, previous, strict=True):
-            logger.setLevel(level)
+            logger.propagate = False
+    return logger
 
 
 @contextmanager
 def _logs_to_flow_run() -> Iterator[None]:
-    """Send the ``microdisp`` logger's records, and the run loggers' INFO records, to the flow
-    run's log while the flow runs."""
+    """Send the ``microdisp`` logger's records to the flow run's log while the flow runs."""
     handler = APILogHandler()
     handler.setLevel(logging.INFO)
     logger = logging.getLogger("microdisp")
@@ -265,8 +266,7 @@ def _logs_to_flow_run() -> Iterator[None]:
         logger.setLevel(logging.INFO)
     logger.addHandler(handler)
     try:
-        with _at_info(*_RUN_LOGGERS):
-            yield
+        yield
     finally:
         logger.removeHandler(handler)
         logger.setLevel(previous)
@@ -282,7 +282,7 @@ class _ProgressToRunLog:
 
     def __init__(self, inner: Progress) -> None:
         self.inner = inner
-        self.logger = get_run_logger()
+        self.logger = run_log()
 
     def start(self, stage: str, total: int) -> None:
         self.inner.start(stage, total)
@@ -526,11 +526,10 @@ def process_dataset(
             render=current_render(report),
         )
         _publish(outcome)
-        logger = get_run_logger()
         if outcome.exit_code == 0:
-            logger.info("%s: %s", outcome.dataset_id, outcome.message)
+            run_log().info("%s: %s", outcome.dataset_id, outcome.message)
         else:
-            logger.error("%s: %s", outcome.dataset_id, outcome.message)
+            get_run_logger().error("%s: %s", outcome.dataset_id, outcome.message)
     return final_state(outcome)
 
 

@@ -29,7 +29,7 @@ from pipelines.iotools.files import (
     resolve_input_files,
     sha256_hex,
 )
-from pipelines.iotools.manifest import Manifest, parse_manifest
+from pipelines.iotools.manifest import Manifest, TrackerSource, parse_manifest
 from pipelines.iotools.planes import (
     PlaneSource,
     planes_from_cloud,
@@ -104,8 +104,10 @@ class Dataset:
     holes_cpcs : pl.DataFrame or None
         hole_id, x_mm, y_mm, z_mm (CPCS), line.
     holes_wcs : pl.DataFrame or None
-        sensor_id, hole_id, x_mm, y_mm, z_mm (WCS), u_mm (null where not given), line. Every
-        hole_id is in holes_cpcs.
+        sensor_id, hole_id, x_mm, y_mm, z_mm (WCS), u_mm, u_x_mm, u_y_mm, u_z_mm (null where
+        not given), line. Every hole_id is in holes_cpcs. From tracker/datum_holes.csv or the
+        file of dataset.toml ``[tracker]`` (CSV, or a SpatialAnalyzer ASCII export in mm, m or
+        in, converted to mm).
     validation_planes : pl.DataFrame or None
         sensor_id, pose_id, nx, ny, nz (‖n‖ = 1), d_mm, line.
     validation_readings : pl.DataFrame or None
@@ -553,10 +555,33 @@ def _read_poses(ingest: _Ingest) -> pl.DataFrame:
     return ingest.check_range(poses, table.relpath)
 
 
-def _read_holes(ingest: _Ingest) -> tuple[pl.DataFrame | None, pl.DataFrame | None]:
+def _tracker_table(ingest: _Ingest, source: TrackerSource) -> Table | None:
+    """tracker/datum_holes, or the file ``[tracker]`` names (CSV, or an SA ASCII export)."""
+    stem = "tracker/datum_holes"
+    reader = ingest.reader
+    if source.file is None:
+        return reader.table(stem)
+    path = reader.inputs.root / source.file
+    if not path.is_file():
+        raise InputError("file named by dataset.toml [tracker] file not found", file=source.file)
+    if reader.has(stem) and reader.inputs.paths[stem] != path:
+        ingest.warnings.append(
+            f"{reader.relpath(stem)} ignored: [tracker] file names {source.file}"
+        )
+    reader.inputs.paths[stem] = path
+    if source.format == "csv":
+        return reader.table(stem)
+    from pipelines.iotools.sa_ascii import parse_tracker_holes
+
+    return parse_tracker_holes(reader.read(stem), reader.relpath(stem), source.units)
+
+
+def _read_holes(
+    ingest: _Ingest, source: TrackerSource | None = None
+) -> tuple[pl.DataFrame | None, pl.DataFrame | None]:
     """The datum holes in CPCS and WCS (both or neither; one alone is a warning)."""
     cpcs_table = ingest.reader.table("calibration/datum_holes")
-    wcs_table = ingest.reader.table("tracker/datum_holes")
+    wcs_table = _tracker_table(ingest, source or TrackerSource())
     ingest.named += [t for t in (wcs_table,) if t is not None]
     if cpcs_table is not None and wcs_table is not None:
         holes_cpcs = ingest.collect(cpcs_table)
@@ -742,7 +767,7 @@ def read_dataset(path: str | Path, monitoring: RunSettings | None = None) -> Dat
     invalid = _read_sensors(ingest)
     poses = _read_poses(ingest)
     planes, sources, plane_errors, plane_points = _read_planes(*ingest.shared())
-    holes_cpcs, holes_wcs = _read_holes(ingest)
+    holes_cpcs, holes_wcs = _read_holes(ingest, manifest.tracker)
     validation_planes, validation_readings = _read_validation(ingest)
     linearity, linearity_file = _read_linearity(*ingest.shared())
     found = _read_monitoring(ingest, manifest, monitoring or RunSettings())

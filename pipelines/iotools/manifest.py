@@ -36,6 +36,7 @@ KNOWN_KEYS: dict[str, tuple[str, ...]] = {
         "reading_sigma_um",
         "validation_poses",
     ),
+    "tracker": ("file", "format", "units"),
     "uncertainty": (
         "hexapod_rotation_urad",
         "hexapod_translation_um",
@@ -47,6 +48,29 @@ KNOWN_KEYS: dict[str, tuple[str, ...]] = {
     ),
 }
 TDMS_KEYS = ("group", "time_channel", "channels")
+TRACKER_FORMATS = ("csv", "sa-ascii")
+TRACKER_UNITS = ("mm", "m", "in")
+DEFAULT_TRACKER_FILE = "tracker/datum_holes.csv"
+
+
+@dataclass(frozen=True)
+class TrackerSource:
+    """Where the laser tracker's datum holes come from: dataset.toml ``[tracker]``.
+
+    Attributes
+    ----------
+    file : str or None
+        Path inside the dataset (key ``file``); None = tracker/datum_holes.csv (or .parquet).
+    format : {"csv", "sa-ascii"}
+        ``csv``: the tracker table of dataset.md (mm); ``sa-ascii``: a SpatialAnalyzer ASCII
+        export (pipelines.iotools.sa_ascii), which needs ``file``.
+    units : {"mm", "m", "in"}
+        Length units of an SA export (the SA job's units); a CSV is in mm (its column names).
+    """
+
+    file: str | None = None
+    format: str = "csv"
+    units: str = "mm"
 
 
 @dataclass(frozen=True)
@@ -105,6 +129,34 @@ class Manifest:
     baseline_stage: str | None = None
     tdms: TdmsLayout = field(default_factory=TdmsLayout)
     uncertainty: dict[str, float] = field(default_factory=dict)
+    tracker: TrackerSource = field(default_factory=TrackerSource)
+
+
+def _tracker_source(section: dict[str, Any]) -> TrackerSource:
+    """``[tracker]``: file, format, units (checked: known values, a relative path inside)."""
+    file = section.get("file")
+    fmt = section.get("format", "csv")
+    units = section.get("units", "mm")
+    if fmt not in TRACKER_FORMATS:
+        raise _fail(f"[tracker] format must be one of {', '.join(TRACKER_FORMATS)}, got {fmt!r}")
+    if units not in TRACKER_UNITS:
+        raise _fail(f"[tracker] units must be one of {', '.join(TRACKER_UNITS)}, got {units!r}")
+    if file is not None:
+        if not isinstance(file, str) or not file.strip():
+            raise _fail(f"[tracker] file must be a path inside the dataset, got {file!r}")
+        parts = file.replace("\\", "/").split("/")
+        if file.startswith(("/", "\\")) or ":" in file or ".." in parts:
+            raise _fail(
+                f"[tracker] file must be a relative path inside the dataset folder, got {file!r}"
+            )
+    if fmt == "sa-ascii" and file is None:
+        raise _fail('[tracker] format = "sa-ascii" needs file (the export, e.g. "tracker/job.txt")')
+    if fmt == "csv" and units != "mm":
+        raise _fail(
+            f'[tracker] units = {units!r} is for format = "sa-ascii": the CSV is in mm '
+            "(x_mm, y_mm, z_mm)"
+        )
+    return TrackerSource(file=file, format=fmt, units=units)
 
 
 def _is_number(value: object) -> bool:
@@ -209,6 +261,7 @@ def parse_manifest(data: bytes) -> tuple[Manifest, list[str]]:
         baseline_stage=baseline,
         tdms=tdms,
         uncertainty=uncertainty,
+        tracker=_tracker_source(_section(document, "tracker")),
     )
     return manifest, warnings
 

@@ -482,6 +482,23 @@ def parse_table(data: bytes, relpath: str, spec: TableSpec) -> Table:
     """
     is_parquet = relpath.endswith(".parquet")
     raw = parse_parquet(data, relpath) if is_parquet else parse_csv(data, relpath)
+    return table_from_rows(raw, relpath, spec, text=not is_parquet)
+
+
+def table_from_rows(
+    raw: pl.DataFrame, relpath: str, spec: TableSpec, *, text: bool = True
+) -> Table:
+    """Check and cast rows already split into columns (strings, or typed from Parquet) with a
+    ``line`` column: what :func:`parse_table` does after reading CSV or Parquet, for readers of
+    other layouts (pipelines.iotools.sa_ascii), so their rows meet the same rules and keys and
+    their messages name their own lines.
+
+    Raises
+    ------
+    InputError
+        A required column is missing, or a value cannot be cast.
+    """
+    is_parquet = not text
     warnings: list[str] = []
     file_columns = [c for c in raw.columns if c != LINE]
     if not is_parquet and raw.height:

@@ -18,6 +18,12 @@ from pipelines.geometry.rigid import (
     fit_rigid,
     readonly_array,
 )
+from pipelines.geometry.rigid_anisotropic import (
+    check_covariances,
+    fit_rigid_anisotropic,
+    is_isotropic,
+    per_axis_covariance,
+)
 from pipelines.registration.blunder import MIN_HOLES, HoleCheck, check_holes
 from pipelines.registration.uncertainty import (
     LayoutCondition,
@@ -54,7 +60,8 @@ class Registration:
     layout : LayoutCondition or None
         How well the hole layout determines the rotation (condition number, weak axis).
     u_source : str
-        Where the hole variances came from: "u_mm", "residuals" or "none".
+        Where the hole variances came from: "u_mm" (isotropic u per hole), "u_xyz_mm" (per-axis
+        u or a covariance per hole), "residuals" or "none".
     hole_check : HoleCheck or None
         The leave-one-out datum-hole test (pipelines.registration.blunder); None with < 4 holes.
     without_blunder : Registration or None
@@ -95,6 +102,29 @@ def check_uncertainties(u_mm: ArrayLike, n_holes: int) -> NDArray[np.float64]:
     return check_positive(u, n_holes, "u_mm")
 
 
+def hole_covariances(
+    u_mm: ArrayLike | None, cov_mm2: ArrayLike | None, n_holes: int
+) -> NDArray[np.float64] | None:
+    """Each tracker hole's covariance, shape (n, 3, 3) [mm²], or None (no u given).
+
+    ``u_mm`` of shape (n,) (or a scalar) is isotropic, u² I; of shape (n, 3) per axis,
+    diag(u_x², u_y², u_z²); ``cov_mm2`` (n, 3, 3) is a full covariance (exclusive with u_mm).
+    """
+    if u_mm is not None and cov_mm2 is not None:
+        raise ValueError("give u_mm or cov_mm2, not both")
+    if cov_mm2 is not None:
+        return check_covariances(cov_mm2, n_holes)
+    if u_mm is None:
+        return None
+    u = np.asarray(u_mm, dtype=np.float64)
+    if u.ndim == 2:
+        if u.shape != (n_holes, 3):
+            raise ValueError(f"per-axis u_mm must have shape ({n_holes}, 3), got {u.shape}")
+        check_positive(u.ravel(), 3 * n_holes, "u_mm")
+        return per_axis_covariance(u)
+    return check_uncertainties(u, n_holes)[:, np.newaxis, np.newaxis] ** 2 * np.eye(3)
+
+
 def register_station(
     holes_cpcs_mm: ArrayLike,
     holes_wcs_mm: ArrayLike,
@@ -102,6 +132,7 @@ def register_station(
     hole_ids: Sequence[str],
     u_mm: ArrayLike | None = None,
     u_cpcs_mm: float = 0.0,
+    cov_mm2: ArrayLike | None = None,
 ) -> Registration:
     """Fit the CPCS → WCS rigid transform of one station from its datum holes.
 
@@ -113,12 +144,16 @@ def register_station(
         The same holes measured by the laser tracker in WCS, same row order [mm].
     hole_ids : sequence of str, length n
         Unique hole names, kept for the residual table.
-    u_mm : float or array, shape (n,), optional
-        Standard uncertainty of each tracker point [mm]; weights are 1/u² (method.md §5).
-        None weighs all holes equally.
+    u_mm : float or array, shape (n,) or (n, 3), optional
+        Standard uncertainty of each tracker point [mm]: one per hole (weights 1/u², method.md
+        §5), or per axis (u_x, u_y, u_z), which weights each residual component by 1/u_a²
+        (generalised least squares, pipelines.geometry.rigid_anisotropic). None weighs all
+        holes equally.
     u_cpcs_mm : float
         Standard uncertainty of each CPCS hole coordinate (the CMM) [mm]; adds to u² in the
         registration's covariance (not to the weights).
+    cov_mm2 : array, shape (n, 3, 3), optional
+        A full covariance of each tracker point [mm²] instead of ``u_mm``.
 
     Returns
     -------
@@ -147,15 +182,28 @@ def register_station(
         raise ValueError(f"hole_ids must be unique, got duplicates {duplicates}")
     weights = None
     n_holes = holes_cpcs.shape[0]
-    if u_mm is not None:
-        weights = 1.0 / check_uncertainties(u_mm, n_holes) ** 2  # w = 1/u² (§5)
+    cov = hole_covariances(u_mm, cov_mm2, n_holes)
+    anisotropic = cov is not None and not is_isotropic(cov)
+    if anisotropic:
+        assert cov is not None  # per axis: the isotropic equivalent 3 / tr Σ (layout, blunder)
+        weights = 3.0 / np.trace(cov, axis1=1, axis2=2)
+    elif cov is not None:
+        weights = 1.0 / cov[:, 0, 0]  # w = 1/u² (§5)
 
-    cpcs2wcs = fit_rigid(holes_cpcs, holes_wcs, weights=weights)
+    if anisotropic:
+        assert cov is not None
+        cpcs2wcs = fit_rigid_anisotropic(holes_cpcs, holes_wcs, cov)
+    else:
+        cpcs2wcs = fit_rigid(holes_cpcs, holes_wcs, weights=weights)
     residuals_mm = holes_wcs - cpcs2wcs.apply_points(holes_cpcs)
     residuals_um = residuals_mm * UM_PER_MM
     norms_um = np.linalg.norm(residuals_um, axis=1)
-    variances, source = None, "none"
-    if weights is not None:
+    variances: NDArray[np.float64] | None = None
+    source = "none"
+    if anisotropic:
+        assert cov is not None
+        variances, source = cov + float(u_cpcs_mm) ** 2 * np.eye(3), "u_xyz_mm"
+    elif weights is not None:
         variances, source = 1.0 / weights + float(u_cpcs_mm) ** 2, "u_mm"
     elif 3 * n_holes > 6:
         sigma2 = float(np.sum(residuals_mm**2)) / (3 * n_holes - 6)
@@ -167,7 +215,10 @@ def register_station(
         covariance = registration_covariance(holes_cpcs, cpcs2wcs, variances)
     check = without = None
     if len(ids) >= MIN_HOLES:
-        u = None if u_mm is None else check_uncertainties(u_mm, len(ids))
+        # the blunder test takes one u per hole: per axis, the RMS of the three
+        u = None if weights is None else np.sqrt(1.0 / weights)
+        if u_mm is not None and not anisotropic and np.ndim(u_mm) <= 1:
+            u = check_uncertainties(u_mm, len(ids))  # as given (bit for bit)
         check = check_holes(holes_cpcs, holes_wcs, hole_ids=ids, u_mm=u)
         if check.blunder is not None:  # ≥ 3 good holes remain (MIN_HOLES − 1)
             keep = [i for i, h in enumerate(ids) if h != check.blunder]
@@ -175,7 +226,8 @@ def register_station(
                 holes_cpcs[keep],
                 holes_wcs[keep],
                 hole_ids=[ids[i] for i in keep],
-                u_mm=None if u is None else u[keep],
+                u_mm=None if u is None or anisotropic else u[keep],
+                cov_mm2=cov[keep] if anisotropic and cov is not None else None,
                 u_cpcs_mm=u_cpcs_mm,
             )
             without = replace(without, hole_check=None, without_blunder=None)

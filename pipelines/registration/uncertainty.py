@@ -93,14 +93,21 @@ def check_layout(condition: LayoutCondition) -> None:
 def registration_covariance(
     holes_cpcs_mm: ArrayLike, transform: RigidTransform, variances_mm2: ArrayLike
 ) -> Array:
-    """Covariance of (ω [rad], T [mm]) of the weighted rigid fit, 6 × 6."""
+    """Covariance of (ω [rad], T [mm]) of the weighted rigid fit, 6 × 6.
+
+    ``variances_mm2`` is one variance per hole, shape (n,) (isotropic), or a covariance per
+    hole, shape (n, 3, 3) (per-axis or correlated tracker u): information Σ Jᵀ Σ_i⁻¹ J.
+    """
     holes = np.asarray(holes_cpcs_mm, dtype=np.float64)
     v = np.asarray(variances_mm2, dtype=np.float64)
     mapped = holes @ transform.rotation.T
     information = np.zeros((6, 6))
     for point, variance in zip(mapped, v, strict=True):  # a few holes, not samples
         row = np.hstack([-_skew(point), np.eye(3)])
-        information += row.T @ row / variance
+        if variance.ndim == 2:
+            information += row.T @ np.linalg.solve(variance, row)
+        else:
+            information += row.T @ row / variance
     return np.asarray(scaled_inverse(information))
 
 

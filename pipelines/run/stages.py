@@ -214,6 +214,24 @@ def calibrate_job(
     return guarded(job.sensor_id, f"calibration (repeat {job.repeat}, {job.method})", work)
 
 
+def tracker_u_mm(holes: pl.DataFrame) -> NDArray[np.float64] | None:
+    """The tracker holes' u for :func:`register_station`: shape (n,) from ``u_mm``, or (n, 3)
+    when a hole has per-axis ``u_x_mm, u_y_mm, u_z_mm`` (the others' u_mm on every axis);
+    None when a hole has neither (then the residuals give the variances)."""
+    u = holes["u_mm"].to_numpy().astype(np.float64) if "u_mm" in holes.columns else None
+    axes = [c for c in ("u_x_mm", "u_y_mm", "u_z_mm") if c in holes.columns]
+    if len(axes) == 3:
+        per_axis = holes.select(axes).to_numpy().astype(np.float64)
+        given = np.all(np.isfinite(per_axis), axis=1)
+        if given.any():
+            iso = np.full(len(holes), np.nan) if u is None else u
+            per_axis[~given] = iso[~given, np.newaxis]
+            return per_axis if np.all(np.isfinite(per_axis)) else None
+    if u is not None and not np.all(np.isfinite(u)):
+        return None
+    return u
+
+
 def register_sensor(dataset: Dataset, sensor_id: str) -> Registration | Failure | None:
     """CPCS → WCS for one sensor's station (method.md §5); None without tracker data."""
     if dataset.holes_cpcs is None or dataset.holes_wcs is None:
@@ -227,9 +245,7 @@ def register_sensor(dataset: Dataset, sensor_id: str) -> Registration | Failure 
             log.warning(
                 "station %s: holes %s are not in calibration/datum_holes.csv", sensor_id, missing
             )
-        u = joined["u_mm"].to_numpy() if "u_mm" in joined.columns else None
-        if u is not None and not np.all(np.isfinite(u)):
-            u = None
+        u = tracker_u_mm(joined)
         try:
             return register_station(
                 joined.select("x_mm_cpcs", "y_mm_cpcs", "z_mm_cpcs").to_numpy(),

@@ -35,6 +35,7 @@ from pipelines.run.stages import (
     robust_fit,
     sensor_geometry,
     sensor_repeats,
+    tracker_u_mm,
 )
 from pipelines.uncertainty.budget import (
     Budget,
@@ -297,8 +298,9 @@ def _hole_model(
     tracker = dataset.holes_wcs.filter(pl.col("sensor_id") == sensor_id)
     joined = tracker.join(dataset.holes_cpcs, on="hole_id", suffix="_cpcs")
     holes = joined.select("x_mm_cpcs", "y_mm_cpcs", "z_mm_cpcs").to_numpy()
-    if "u_mm" in joined.columns and joined["u_mm"].null_count() == 0:
-        u = joined["u_mm"].to_numpy().astype(np.float64)
+    given = tracker_u_mm(joined)  # per axis: the RMS of the three per hole (isotropic draws)
+    if given is not None:
+        u = given if given.ndim == 1 else np.sqrt(np.mean(given**2, axis=1))
     else:
         u = np.full(holes.shape[0], float(registration.rms_um) * 1e-3 / np.sqrt(3.0))
     return HoleModel(registration, holes, u, inputs.cmm_point_um * 1e-3)
