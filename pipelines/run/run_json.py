@@ -215,8 +215,7 @@ def uncertainty_json(dataset: Dataset) -> dict[str, Any]:
         "inputs": inputs.declared(),
         "input_sources": dict(inputs.sources),
         "plane_from_points": from_points,
-        "tracker_u": "tracker/datum_holes.csv u_mm or per-axis u_x_mm, u_y_mm, u_z_mm (or the "
-        "registration residuals without them)",
+        "tracker_u": "tracker/datum_holes.csv u_mm (or the registration residuals without it)",
         "modelled": dict(SOURCES),
         "not_modelled": list(NOT_MODELLED),
     }
