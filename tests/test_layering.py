@@ -100,6 +100,7 @@ RUN_ORDER = (
     "conformity",
     "pose_design",
     "tables",
+    "sa_export",
     "run_json",
     "orchestrate",
     "validate",

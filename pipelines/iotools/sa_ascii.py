@@ -25,7 +25,6 @@ station (sensor_id) and the target the datum hole (hole_id); the collection is k
 ``parse_*`` take text or bytes, ``read_*`` a path.
 """
 
-import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +38,10 @@ from pipelines.iotools.tables import LINE, Table, table_from_rows
 
 #: Length units of an SA job, and millimetres per unit.
 MM_PER_UNIT = {"mm": 1.0, "m": 1000.0, "in": 25.4}
+#: Decimals written per unit: 1 nm or finer (0.25 nm in inches), far below any tracker's u.
+DECIMALS = {"mm": 6, "m": 9, "in": 8}
+#: Decimals of a unit direction (1e-12 rad).
+DIRECTION_DECIMALS = 12
 #: Field counts: name (3) + X, Y, Z, and optionally u_x, u_y, u_z.
 FIELD_COUNTS = (6, 9)
 _HEADER_WORDS = {"x", "y", "z", "x[mm]", "x (mm)", "collection", "group", "target", "point"}
@@ -244,7 +247,7 @@ def format_sa_points(
     Parameters
     ----------
     points : iterable of SaPoint
-        Coordinates in mm; written in ``units`` with 17 significant digits (exact round trip).
+        Coordinates in mm; written in ``units`` with :data:`DECIMALS` decimals (1 nm or finer).
     units : {"mm", "m", "in"}
         The SA job's units.
     comments : sequence of str
@@ -257,6 +260,49 @@ def format_sa_points(
         xyz = np.asarray(point.xyz_mm, dtype=np.float64) / scale
         if not np.all(np.isfinite(xyz)):
             continue  # an undefined point (a failed fit) is not written
-        coords = ",".join(repr(float(v)) if math.isfinite(v) else "" for v in xyz)
+        coords = ",".join(f"{float(v):.{DECIMALS[units]}f}" for v in xyz)
         out.append(f"{_name(point.collection)},{_name(point.group)},{_name(point.target)},{coords}")
     return "\n".join(out) + "\n"
+
+
+@dataclass(frozen=True)
+class SaVector:
+    """One vector to write: its name, base point in mm and unit direction."""
+
+    collection: str
+    group: str
+    target: str
+    xyz_mm: tuple[float, float, float]
+    ijk: tuple[float, float, float]
+
+
+def format_sa_vectors(
+    vectors: Iterable[SaVector], units: str = "mm", *, comments: Sequence[str] = ()
+) -> str:
+    """SA ASCII text of vectors: Collection, Group, Target, X, Y, Z, I, J, K (comma separated);
+    the base point in ``units``, the direction as a unit vector (no units)."""
+    scale = check_units(units)
+    out = [f"// {line}" for line in comments]
+    out.append(f"// units: {units}; format: Collection, Group, Target, X, Y, Z, I, J, K")
+    for vector in vectors:
+        xyz = np.asarray(vector.xyz_mm, dtype=np.float64) / scale
+        ijk = np.asarray(vector.ijk, dtype=np.float64)
+        if not (np.all(np.isfinite(xyz)) and np.all(np.isfinite(ijk))):
+            continue
+        ijk = ijk / np.linalg.norm(ijk)
+        values = ",".join(
+            [f"{float(v):.{DECIMALS[units]}f}" for v in xyz]
+            + [f"{float(v):.{DIRECTION_DECIMALS}f}" for v in ijk]
+        )
+        out.append(
+            f"{_name(vector.collection)},{_name(vector.group)},{_name(vector.target)},{values}"
+        )
+    return "\n".join(out) + "\n"
+
+
+def write_text_files(folder: Path, files: dict[str, str]) -> None:
+    """Write each relative path → text under ``folder`` (UTF-8, LF), making its folders."""
+    for relative, text in files.items():
+        path = folder / relative
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text, encoding="utf-8", newline="\n")

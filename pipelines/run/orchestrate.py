@@ -496,4 +496,7 @@ def write_results(folder: Path, dataset: Dataset, record: RunRecord) -> list[dic
     write_table(monitoring_table(record, dataset), folder / "monitoring.csv")
     for relative, table in detail_tables(record, dataset).items():
         write_table(table, folder / relative)
+    from pipelines.run.sa_export import write_sa_exports  # sa/: points for the SA job
+
+    write_sa_exports(folder, record, dataset)
     return write_quarantine(dataset, folder)

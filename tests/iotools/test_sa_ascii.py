@@ -128,6 +128,24 @@ def test_sa_export_in_inches_with_per_axis_u_gives_the_csv_results(tmp_path: Pat
         assert error_um.max() <= ATOL_WCS_UM, (axis, error_um.max())
         np.testing.assert_allclose(a[f"t_{axis}"], b[f"t_{axis}"], atol=ATOL_DIRECTION)
 
+    # sa/ holds every sensor's WCS O (mean over the repeats) in the input's units, P and t
+    exported = parse_sa_ascii((from_sa.results_dir / "sa" / "points.txt").read_text()).frame
+    means = (
+        b.filter(pl.col("method") == "weighted")
+        .group_by("sensor_id")
+        .agg(pl.col("o_x_mm", "o_y_mm", "o_z_mm").mean())
+    )
+    origins = exported.filter(pl.col("target") == "O").sort("group")
+    assert origins["group"].to_list() == sorted(means["sensor_id"].to_list())
+    means = means.sort("sensor_id")
+    for axis in "xyz":
+        error_um = np.abs(origins[axis].to_numpy() * MM_PER_IN - means[f"o_{axis}_mm"].to_numpy())
+        assert error_um.max() * 1e3 <= ATOL_WCS_UM, axis
+    assert set(exported.filter(pl.col("target") == "P")["group"]) == set(origins["group"])
+    for method in ("weighted", "unweighted", "robust"):
+        vectors = (from_sa.results_dir / "sa" / f"vectors_{method}.txt").read_text()
+        assert vectors.count(",t,") == origins.height, method
+
     # the per-axis u weights the registration: isotropic u gives other WCS results
     iso = tmp_path / "iso" / "pivot"
     shutil.copytree(folder, iso)
