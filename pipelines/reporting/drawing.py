@@ -123,8 +123,9 @@ def to_pdf(figure: Figure) -> bytes:
     """Serialise a figure to a one-page PDF: the report PDF's variant of the figure.
 
     :func:`dense_artists` become raster images at :data:`PRINT_DPI` (one image per axes); axes,
-    ticks, reference lines and bars stay vector, and text stays text (``pdf.fonttype`` 3 with a
-    ToUnicode map: selectable and searchable; half the cost of embedding TrueType subsets).
+    ticks, reference lines and bars stay vector, and text stays text (``pdf.fonttype`` 42: an
+    embedded TrueType subset, selectable and searchable; report.pdf is PDF/A-3b, which wants
+    every font embedded and no Type 3 font).
     :func:`pipelines.reporting.overlay.place_figures` stamps the page onto the report PDF where
     WeasyPrint laid out the figure's placeholder, so WeasyPrint never draws the figure (drawing
     a matplotlib SVG was about half of its time).
@@ -145,7 +146,7 @@ def to_pdf(figure: Figure) -> bytes:
     try:
         for artist in dense:
             artist.set_rasterized(True)
-        with _style({"pdf.fonttype": 3}):
+        with _style({"pdf.fonttype": 42}):  # embedded TrueType: PDF/A (pipelines.reporting.pdfa)
             figure.savefig(
                 buffer,
                 format="pdf",

@@ -28,6 +28,7 @@ from pipelines.reporting.blocks import Block, Figure, Section
 from pipelines.reporting.drawing import REPORT_GC_THRESHOLD, draw_figure, start_worker
 from pipelines.reporting.facts import Facts, gather_facts
 from pipelines.reporting.overlay import figure_placements, place_figures
+from pipelines.reporting.pdfa import pdf_options
 from pipelines.reporting.sections_checks import (
     accuracy_section,
     budget_section,
@@ -409,7 +410,8 @@ def write_pdf(
     figures : mapping, optional
         Figure name → its PDF page (third item of :func:`build_documents`).
     """
-    pdf = finish_pdf(layout_pdf(html, base_dir), figures or {})
+    document = layout_pdf(html, base_dir)
+    pdf = finish_pdf(document, figures or {}, document.write_pdf(**pdf_options(base_dir)))
     write_atomic(pdf_path, pdf)  # the one atomic write (pipelines.iotools.atomic)
 
 
@@ -448,7 +450,8 @@ def render_report(
             sections = build_sections(facts)
             drawer.submit(pending_figures(sections))
             document = layout_pdf(_render_template(facts, sections, "img"), root)
-            unstamped = document.write_pdf()  # the pages need no figure: drawn while they are
+            # the pages need no figure: drawn while they are; PDF/A-3b with the results attached
+            unstamped = document.write_pdf(**pdf_options(root))
             drawn = drawer.results()
         sections = with_drawings(sections, drawn)
         paths = ReportPaths(html=root / HTML_NAME, pdf=root / PDF_NAME)
