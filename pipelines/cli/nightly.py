@@ -96,6 +96,17 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
         ),
     )
     parser.add_argument(
+        "--notify",
+        action="append",
+        default=[],
+        metavar="URL",
+        help=(
+            "Apprise URL to notify when a dataset fails, a sensor fails or a sensor drifts "
+            "(repeatable; e.g. mailtos://user:pass@host, msteams://..., json://host/path; "
+            "docs/operations.md)"
+        ),
+    )
+    parser.add_argument(
         "--runner",
         choices=("threads", "dask"),
         default="threads",
@@ -214,7 +225,7 @@ def cmd_nightly(args: argparse.Namespace) -> int:
     except ValueError as exc:
         _log(str(exc))
         return 1
-    problem = _runner_problem(args, prefect=args.prefect)
+    problem = _runner_problem(args, prefect=args.prefect) or _notify_problem(args.notify)
     if problem is not None:
         _log(problem)
         return 1
@@ -242,7 +253,20 @@ def cmd_nightly(args: argparse.Namespace) -> int:
         _log(f"cannot run: {exc}")
         return 1
     print(verdict_markdown(summary), end="")
+    if args.notify:
+        from pipelines.nightly.notify import notify_night
+
+        notify_night(args.notify, summary, _log)
     return summary.exit_code
+
+
+def _notify_problem(urls: list[str]) -> str | None:
+    """Why a ``--notify`` URL cannot be used (checked before the night starts), or None."""
+    if not urls:
+        return None
+    from pipelines.nightly.notify import check_urls
+
+    return check_urls(urls)
 
 
 def _nightly_prefect(args: argparse.Namespace, settings: NightlySettings) -> int:
@@ -264,6 +288,7 @@ def _nightly_prefect(args: argparse.Namespace, settings: NightlySettings) -> int
         "runner": args.runner,
         "dask_address": args.dask_address,
         "dask_workers": args.dask_workers,
+        "notify": list(args.notify),
     }
     if args.runner == "dask":
         from pipelines.cli.common import PREFECT_DEFAULTS
@@ -360,7 +385,7 @@ def cmd_schedule(args: argparse.Namespace) -> int:
     if problem is not None:
         _log(problem)
         return 1
-    problem = _timezone_problem(args.timezone)
+    problem = _timezone_problem(args.timezone) or _notify_problem(args.notify)
     if problem is not None:
         _log(problem)
         return 1
@@ -403,6 +428,7 @@ def cmd_schedule(args: argparse.Namespace) -> int:
                     "runner": args.runner,
                     "dask_address": args.dask_address,
                     "dask_workers": args.dask_workers,
+                    "notify": list(args.notify),
                 },
             )
     except RuntimeError as exc:

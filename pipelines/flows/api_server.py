@@ -27,8 +27,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
 
-from pipelines.children import die_with_parent_hook
-from pipelines.nightly.server import free_port, is_healthy, stop_process_group
+from pipelines.children import die_with_parent_hook, new_process_group_kwargs, stop_process_group
+from pipelines.nightly.server import free_port, is_healthy
 
 STARTUP_TIMEOUT_S = 90.0
 
@@ -175,7 +175,7 @@ def temporary_api_server() -> Iterator[ApiServer | None]:
                 stdin=subprocess.DEVNULL,
                 stdout=subprocess.DEVNULL,
                 stderr=log,  # why it failed, if it does (ApiServer.wait quotes it)
-                start_new_session=True,  # its own process group, stopped as a whole
+                **new_process_group_kwargs(),  # its own process group, stopped as a whole
                 preexec_fn=die_with_parent_hook(),  # killed with this process, even on SIGKILL
             )
         return f"http://127.0.0.1:{port}/api", process

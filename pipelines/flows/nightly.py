@@ -110,6 +110,7 @@ def nightly_flow(
     runner: str = "threads",
     dask_address: str | None = None,
     dask_workers: int | None = None,
+    notify: list[str] | None = None,
 ) -> State[dict[str, Any]]:
     """Process the inbox once: every ready dataset not yet processed, then drift and verdict.
 
@@ -144,6 +145,9 @@ def nightly_flow(
         default a local cluster started for this run.
     dask_workers
         Worker processes of that local cluster (default the CPU count).
+    notify
+        Apprise URLs told of tonight's alerts (failed datasets or sensors, drift):
+        :func:`pipelines.nightly.notify.notify_night`.
 
     Returns
     -------
@@ -178,6 +182,10 @@ def nightly_flow(
         key=ARTIFACT_KEY,
         description=f"microdisp nightly verdict, run {summary.run_id}",
     )
+    if notify:
+        from pipelines.nightly.notify import notify_night
+
+        notify_night(notify, summary, logger.warning)
     data = summary.as_dict() | {"verdict_markdown": markdown}
     if summary.exit_code != 0:
         return Failed(message=f"nightly run {summary.run_id} needs attention", data=data)
@@ -240,7 +248,7 @@ def serve_nightly(
         Deployment name.
     parameters
         Further flow parameters (force, readiness, settle_seconds, median_window, process,
-        max_datasets, runner, dask_address, dask_workers).
+        max_datasets, runner, dask_address, dask_workers, notify).
     """
     schedule = nightly_schedule(cron=cron, interval_s=interval_s, timezone=timezone)
     params: dict[str, Any] = {"inbox": str(Path(inbox).resolve()), "out": str(Path(out).resolve())}

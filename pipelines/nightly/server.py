@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -20,6 +19,9 @@ import urllib.error
 import urllib.request
 from collections.abc import Callable, Iterator
 from pathlib import Path
+
+from pipelines.children import new_process_group_kwargs
+from pipelines.children import stop_process_group as _stop_group
 
 STARTUP_TIMEOUT_S = 120.0
 STOP_TIMEOUT_S = 20.0
@@ -63,22 +65,6 @@ def server_env(home: Path, *, host: str = "127.0.0.1", port: int | None = None) 
         if not (env.get("PREFECT_SERVER_UI_API_URL") or env.get("PREFECT_UI_API_URL")):
             env["PREFECT_SERVER_UI_API_URL"] = f"http://{host}:{port}/api"  # unless configured
     return env
-
-
-def stop_process_group(
-    process: subprocess.Popen[bytes], *, timeout_s: float = STOP_TIMEOUT_S
-) -> None:
-    """SIGTERM the process group of ``process``, then SIGKILL after ``timeout_s``."""
-    if process.poll() is not None:
-        return
-    with contextlib.suppress(ProcessLookupError):
-        os.killpg(process.pid, signal.SIGTERM)
-    try:
-        process.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(process.pid, signal.SIGKILL)
-        process.wait(timeout=timeout_s)
 
 
 @contextlib.contextmanager
@@ -132,7 +118,7 @@ def local_prefect_server(
             stdin=subprocess.DEVNULL,
             stdout=log_file,
             stderr=subprocess.STDOUT,
-            start_new_session=True,  # its own process group, stopped as a whole
+            **new_process_group_kwargs(),  # its own process group, stopped as a whole
         )
     (home / PID_FILE).write_text(f"{process.pid}\n")
     try:
@@ -166,3 +152,11 @@ def _tail(path: Path, lines: int = 20) -> str:
         return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
     except OSError as exc:
         return f"(cannot read: {exc})"
+
+
+def stop_process_group(
+    process: subprocess.Popen[bytes], *, timeout_s: float = STOP_TIMEOUT_S
+) -> None:
+    """Stop the process group of ``process`` (:func:`pipelines.children.stop_process_group`:
+    SIGTERM then SIGKILL on POSIX, CTRL_BREAK then taskkill/TerminateProcess on Windows)."""
+    _stop_group(process, timeout_s=timeout_s)
