@@ -2,7 +2,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: demo test setup lint bench
+.PHONY: demo test setup lint bench constraints
 
 setup:
 	bash scripts/bootstrap.sh
@@ -34,3 +34,11 @@ bench: setup
 	$(PY) benchmarks/bench_report.py --repeats 1
 	$(PY) benchmarks/bench_prefect.py
 	$(PY) benchmarks/bench_robust.py
+
+# constraints.txt: the versions of every package of a working environment, which make demo, make
+# test and CI install (scripts/bootstrap.sh: pip install -c constraints.txt). Refresh it after a
+# dependency change, from an environment whose full suite passes, and commit it.
+constraints: setup
+	{ echo "# pip constraints: the versions make demo, make test and CI install (scripts/bootstrap.sh)."; \
+	  echo "# Regenerate from a passing environment with: make constraints"; \
+	  $(PY) -m pip freeze --exclude-editable | grep -v -i '^microdisp[= ]'; } > constraints.txt

@@ -41,11 +41,18 @@ if [ ! -x "$VENV/bin/python" ]; then
   echo "bootstrap: creating $VENV with $PYTHON"
   "$PYTHON" -m venv "$VENV"
 fi
-stamp="$VENV/.installed-$(sha256sum pyproject.toml | cut -c1-16)"
+# constraints.txt pins every package to the versions of a tested environment (make constraints),
+# so that make demo, make test and CI resolve the same versions from day to day;
+# MICRODISP_UNCONSTRAINED=1 installs the newest versions pyproject.toml allows instead.
+constraints=()
+if [ -f constraints.txt ] && [ -z "${MICRODISP_UNCONSTRAINED:-}" ]; then
+  constraints=(-c constraints.txt)
+fi
+stamp="$VENV/.installed-$(cat pyproject.toml ${constraints[@]:+constraints.txt} | sha256sum | cut -c1-16)"
 if [ ! -f "$stamp" ]; then
-  echo "bootstrap: installing microdisp and its dependencies into $VENV"
+  echo "bootstrap: installing microdisp and its dependencies into $VENV ${constraints[*]:-(unconstrained)}"
   "$VENV/bin/python" -m pip install -q --upgrade "pip>=25.1"  # 25.1: dependency groups (PEP 735)
-  "$VENV/bin/python" -m pip install -q -e ".[pointcloud]" --group dev
+  "$VENV/bin/python" -m pip install -q "${constraints[@]}" -e ".[pointcloud]" --group dev
   touch "$stamp"
 fi
 echo "bootstrap: environment ready ($("$VENV/bin/python" --version))"

@@ -69,3 +69,31 @@ def test_pre_commit_runs_the_same_checks() -> None:
     config = (ROOT / ".pre-commit-config.yaml").read_text(encoding="utf-8")
     for hook in ("id: ruff-check", "id: ruff-format", "id: mypy"):
         assert hook in config
+
+
+def test_installs_are_reproducible_from_the_constraints_file() -> None:
+    constraints = (ROOT / "constraints.txt").read_text(encoding="utf-8").splitlines()
+    pins = dict(line.split("==", 1) for line in constraints if "==" in line)
+    runtime = {
+        re.split(r"[<>=!~ ;\[]", d, maxsplit=1)[0].lower()
+        for d in PYPROJECT["project"]["dependencies"]
+    }
+    assert runtime <= {name.lower() for name in pins}, runtime - {n.lower() for n in pins}
+    assert not any(line.lower().startswith("microdisp") for line in constraints)
+    bootstrap = (ROOT / "scripts" / "bootstrap.sh").read_text(encoding="utf-8")
+    assert "constraints=(-c constraints.txt)" in bootstrap
+    assert '"${constraints[@]}" -e ".[pointcloud]" --group dev' in bootstrap
+    assert "constraints:" in (ROOT / "Makefile").read_text(encoding="utf-8")  # make constraints
+    nox = (ROOT / "noxfile.py").read_text(encoding="utf-8")
+    assert "def minimum(" in nox and "lower_bounds(" in nox
+
+
+def test_the_sdist_carries_the_demo_the_tests_and_the_citation() -> None:
+    manifest = (ROOT / "MANIFEST.in").read_text(encoding="utf-8").splitlines()
+    assert {"graft data/demo", "graft tests", "graft docs"} <= set(manifest)
+    citation = (ROOT / "CITATION.cff").read_text(encoding="utf-8")
+    assert "3D Microdisplacement Monitoring of Large Aircraft Assembly" in citation
+    assert "family-names: Jia" in citation and "cff-version: 1.2.0" in citation
+    project = PYPROJECT["project"]
+    assert any(c.startswith("Topic :: Scientific/Engineering") for c in project["classifiers"])
+    assert {"Documentation", "Changelog"} <= set(project["urls"])

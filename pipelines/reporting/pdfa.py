@@ -40,14 +40,15 @@ def pdf_options(results_dir: Path) -> dict[str, Any]:
         if not path.is_file():
             continue
         modified = datetime.fromtimestamp(path.stat().st_mtime, UTC)
-        attachments.append(
-            Attachment(
-                string=path.read_bytes(),
-                name=name,
-                description=description,
-                created=modified,
-                modified=modified,
-                relationship=relationship,
-            )
-        )
+        common = {
+            "string": path.read_bytes(),
+            "name": name,
+            "description": description,
+            "created": modified,
+            "modified": modified,
+        }
+        try:
+            attachments.append(Attachment(**common, relationship=relationship))
+        except TypeError:  # a WeasyPrint without attachment relationships (before 63)
+            attachments.append(Attachment(**common))
     return {"pdf_variant": PDF_VARIANT, "attachments": attachments}

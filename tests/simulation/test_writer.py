@@ -142,8 +142,49 @@ def test_parquet_poses_and_plane_points_options(tmp_path: Path) -> None:
     assert _files(folder) == _files(again)
 
 
+#: The precision that matters when the committed demo is compared with the twin's output: a
+#: float may differ in its last bits between library versions (numpy, scipy, BLAS), not by more
+#: than 1e-9 of its unit (1 pm in mm) plus 1e-12 of its value (about a thousand float steps).
+DEMO_ATOL = 1e-9
+DEMO_RTOL = 1e-12
+
+
+def _same_numbers(regenerated: object, committed: object, where: str) -> None:
+    """JSON values equal, floats to DEMO_ATOL / DEMO_RTOL."""
+    if isinstance(committed, dict):
+        assert isinstance(regenerated, dict) and sorted(regenerated) == sorted(committed), where
+        for key, value in committed.items():
+            _same_numbers(regenerated[key], value, f"{where}.{key}")
+    elif isinstance(committed, list):
+        assert isinstance(regenerated, list) and len(regenerated) == len(committed), where
+        for index, (a, b) in enumerate(zip(regenerated, committed, strict=True)):
+            _same_numbers(a, b, f"{where}[{index}]")
+    elif isinstance(committed, float) and isinstance(regenerated, int | float):
+        assert regenerated == pytest.approx(committed, rel=DEMO_RTOL, abs=DEMO_ATOL), where
+    else:
+        assert regenerated == committed, where
+
+
+def _same_table(regenerated: bytes, committed: bytes, name: str) -> None:
+    """CSV tables equal: same columns and text, floats to DEMO_ATOL / DEMO_RTOL."""
+    import io
+
+    a = pl.read_csv(io.BytesIO(regenerated), infer_schema_length=None)
+    b = pl.read_csv(io.BytesIO(committed), infer_schema_length=None)
+    assert a.columns == b.columns and a.height == b.height, name
+    for column in b.columns:
+        if b[column].dtype.is_float():
+            np.testing.assert_allclose(
+                a[column].to_numpy(), b[column].to_numpy(), rtol=DEMO_RTOL, atol=DEMO_ATOL,
+                err_msg=f"data/demo/{name}, column {column} differs from the twin's output",
+            )  # fmt: skip
+        else:
+            assert a[column].equals(b[column]), f"data/demo/{name}, column {column}"
+
+
 def test_committed_demo_has_not_drifted_from_the_code(tmp_path: Path) -> None:
-    """data/demo is what `python -m pipelines.simulation` writes (demo, seed 2021)."""
+    """data/demo is what `python -m pipelines.simulation` writes (demo, seed 2021), to the
+    precision that matters (DEMO_ATOL, DEMO_RTOL), not to the last bit of a float."""
     assert (
         main([str(tmp_path / "demo"), "--scenario", DEMO_SCENARIO, "--seed", str(DEMO_SEED)]) == 0
     )
@@ -151,6 +192,20 @@ def test_committed_demo_has_not_drifted_from_the_code(tmp_path: Path) -> None:
     committed = _files(DEMO_FOLDER)
     assert sorted(regenerated) == sorted(committed)
     for name, content in committed.items():
-        assert regenerated[name] == content, f"data/demo/{name} differs from the twin's output"
-    assert (tmp_path / "demo.truth.json").read_bytes() == truth_path(DEMO_FOLDER).read_bytes()
+        if name.endswith(".csv"):
+            _same_table(regenerated[name], content, name)
+        else:
+            assert regenerated[name] == content, f"data/demo/{name} differs from the twin's output"
+    _same_numbers(
+        json.loads((tmp_path / "demo.truth.json").read_bytes()),
+        json.loads(truth_path(DEMO_FOLDER).read_bytes()),
+        "demo.truth.json",
+    )
     assert sum(len(c) for c in committed.values()) < 3_000_000
+
+
+def test_the_demo_comparison_ignores_the_last_bit_and_sees_a_picometre() -> None:
+    base = b"sensor_id,x_mm\nSP1,1234.567890123456\n"
+    _same_table(b"sensor_id,x_mm\nSP1,1234.567890123457\n", base, "t.csv")
+    with pytest.raises(AssertionError, match="column x_mm differs"):
+        _same_table(b"sensor_id,x_mm\nSP1,1234.567890133456\n", base, "t.csv")
