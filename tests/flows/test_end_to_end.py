@@ -109,11 +109,13 @@ def test_prefect_flow_recovers_the_twin_exactly_and_writes_every_file(tmp_path: 
     assert any(name.startswith(f"{truth['dataset_id']}-") for name in flow_runs), flow_runs
     artifacts: dict[str, object] = recorded["artifacts"]  # type: ignore[assignment]
     key = "microdisp-" + truth["dataset_id"].lower()
-    assert {key, f"{key}-sensors"} <= set(artifacts), sorted(artifacts)
+    assert {key, f"{key}-sensors", f"{key}-report"} <= set(artifacts), sorted(artifacts)
+    assert str(artifacts[f"{key}-report"].data).endswith("/report.pdf")  # type: ignore[attr-defined]
     verdict = str(artifacts[key].data)  # type: ignore[attr-defined]
     assert "6 of 6 sensors calibrated" in verdict and "report.pdf" in verdict
     table = artifacts[f"{key}-sensors"].data  # type: ignore[attr-defined]
     assert "rms_weighted_um" in str(table) and "SP1" in str(table)
+    assert "verdict" in str(table) and "pass" in str(table) and "U_um" in str(table), table
     # the microdisp logger's lines are in the flow run's log
     logs: list[str] = recorded["logs"]  # type: ignore[assignment]
     assert any("sensors: 6 item(s)" in line for line in logs), logs[:20]

@@ -100,3 +100,15 @@ def test_a_run_with_a_failed_sensor_exits_2_and_its_flow_run_is_failed(tmp_path:
     table = next(a for k, a in artifacts.items() if k.endswith("-sensors"))
     assert "U_um" in str(table.data) and "tolerance_um" in str(table.data), table.data
     assert "failed" in str(table.data)
+
+
+def test_the_flow_has_a_time_out_and_run_takes_another() -> None:
+    from pipelines.cli import build_parser
+    from pipelines.flows.dataset import FLOW_TIMEOUT_S, process_dataset
+
+    assert process_dataset.timeout_seconds == FLOW_TIMEOUT_S
+    assert process_dataset.with_options(timeout_seconds=60).timeout_seconds == 60
+    args = build_parser().parse_args(["run", "d", "--timeout-s", "90"])
+    assert args.timeout_s == 90.0
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["run", "d", "--timeout-s", "0"])
