@@ -108,7 +108,8 @@ def hole_covariances(
     """Each tracker hole's covariance, shape (n, 3, 3) [mm²], or None (no u given).
 
     ``u_mm`` of shape (n,) (or a scalar) is isotropic, u² I; of shape (n, 3) per axis,
-    diag(u_x², u_y², u_z²); ``cov_mm2`` (n, 3, 3) is a full covariance (exclusive with u_mm).
+    diag(u_x², u_y², u_z²); of shape (n, 3, 3), or ``cov_mm2`` (exclusive with u_mm), a full
+    covariance per hole [mm²].
     """
     if u_mm is not None and cov_mm2 is not None:
         raise ValueError("give u_mm or cov_mm2, not both")
@@ -117,6 +118,8 @@ def hole_covariances(
     if u_mm is None:
         return None
     u = np.asarray(u_mm, dtype=np.float64)
+    if u.ndim == 3:  # covariances given as u (pipelines.run.stages.tracker_u_mm)
+        return check_covariances(u, n_holes)
     if u.ndim == 2:
         if u.shape != (n_holes, 3):
             raise ValueError(f"per-axis u_mm must have shape ({n_holes}, 3), got {u.shape}")
@@ -211,7 +214,7 @@ def register_station(
     layout = layout_condition(holes_cpcs, np.ones(n_holes) if weights is None else 1.0 / weights)
     check_layout(layout)
     covariance = None
-    if variances is not None and np.all(variances > 0):
+    if variances is not None and (anisotropic or np.all(variances > 0)):  # Σ checked > 0
         covariance = registration_covariance(holes_cpcs, cpcs2wcs, variances)
     check = without = None
     if len(ids) >= MIN_HOLES:

@@ -214,9 +214,29 @@ def calibrate_job(
     return guarded(job.sensor_id, f"calibration (repeat {job.repeat}, {job.method})", work)
 
 
+def _with_correlations(
+    holes: pl.DataFrame, per_axis: NDArray[np.float64], given: NDArray[np.bool_]
+) -> NDArray[np.float64]:
+    """Per-axis u (n, 3), or the covariances (n, 3, 3) Σ = D C D (D = diag u, C the correlation
+    matrix) when a hole with per-axis u has ``corr_xy, corr_xz, corr_yz`` (missing ones: 0)."""
+    names = ("corr_xy", "corr_xz", "corr_yz")
+    if not all(c in holes.columns for c in names):
+        return per_axis
+    corr = holes.select(names).to_numpy().astype(np.float64)
+    corr[~given] = 0.0  # a hole with u_mm only is isotropic
+    corr = np.nan_to_num(corr, nan=0.0)
+    if not np.any(corr):
+        return per_axis
+    c = np.broadcast_to(np.eye(3), (len(holes), 3, 3)).copy()
+    for value, (i, j) in zip(corr.T, ((0, 1), (0, 2), (1, 2)), strict=True):
+        c[:, i, j] = c[:, j, i] = value
+    return np.asarray(np.einsum("ni,nij,nj->nij", per_axis, c, per_axis), dtype=np.float64)
+
+
 def tracker_u_mm(holes: pl.DataFrame) -> NDArray[np.float64] | None:
-    """The tracker holes' u for :func:`register_station`: shape (n,) from ``u_mm``, or (n, 3)
-    when a hole has per-axis ``u_x_mm, u_y_mm, u_z_mm`` (the others' u_mm on every axis);
+    """The tracker holes' u for :func:`register_station`: shape (n,) from ``u_mm``, (n, 3)
+    when a hole has per-axis ``u_x_mm, u_y_mm, u_z_mm`` (the others' u_mm on every axis), or
+    covariances (n, 3, 3) when such a hole also has correlations ``corr_xy, corr_xz, corr_yz``;
     None when a hole has neither (then the residuals give the variances)."""
     u = holes["u_mm"].to_numpy().astype(np.float64) if "u_mm" in holes.columns else None
     axes = [c for c in ("u_x_mm", "u_y_mm", "u_z_mm") if c in holes.columns]
@@ -226,7 +246,9 @@ def tracker_u_mm(holes: pl.DataFrame) -> NDArray[np.float64] | None:
         if given.any():
             iso = np.full(len(holes), np.nan) if u is None else u
             per_axis[~given] = iso[~given, np.newaxis]
-            return per_axis if np.all(np.isfinite(per_axis)) else None
+            if not np.all(np.isfinite(per_axis)):
+                return None
+            return _with_correlations(holes, per_axis, given)
     if u is not None and not np.all(np.isfinite(u)):
         return None
     return u

@@ -300,6 +300,8 @@ def _hole_model(
     holes = joined.select("x_mm_cpcs", "y_mm_cpcs", "z_mm_cpcs").to_numpy()
     given = tracker_u_mm(joined)  # per axis: the RMS of the three per hole (isotropic draws)
     if given is not None:
+        if given.ndim == 3:  # covariances: the RMS of the per-axis u
+            given = np.sqrt(np.diagonal(given, axis1=1, axis2=2))
         u = given if given.ndim == 1 else np.sqrt(np.mean(given**2, axis=1))
     else:
         u = np.full(holes.shape[0], float(registration.rms_um) * 1e-3 / np.sqrt(3.0))

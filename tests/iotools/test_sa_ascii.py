@@ -174,3 +174,24 @@ def test_a_wrong_tracker_section_is_refused_naming_the_key(section: str, message
 
     with pytest.raises(InputError, match=message):
         parse_manifest(f'[dataset]\nid = "d"\n[tracker]\n{section}\n'.encode())
+
+
+def test_correlations_make_a_full_covariance_per_hole() -> None:
+    from pipelines.run.stages import tracker_u_mm
+
+    holes = pl.DataFrame(
+        {
+            "u_mm": [0.01, 0.02],
+            "u_x_mm": [0.01, None],
+            "u_y_mm": [0.02, None],
+            "u_z_mm": [0.03, None],
+            "corr_xy": [0.5, None],
+            "corr_xz": [None, None],
+            "corr_yz": [-0.25, None],
+        }
+    )
+    cov = tracker_u_mm(holes)
+    assert cov is not None and cov.shape == (2, 3, 3)
+    np.testing.assert_allclose(cov[0], [[1e-4, 1e-4, 0], [1e-4, 4e-4, -1.5e-4], [0, -1.5e-4, 9e-4]])
+    np.testing.assert_allclose(cov[1], 4e-4 * np.eye(3))  # u_mm only: isotropic
+    assert tracker_u_mm(holes.drop("corr_xy", "corr_xz", "corr_yz")).shape == (2, 3)  # type: ignore[union-attr]
