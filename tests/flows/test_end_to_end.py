@@ -110,7 +110,8 @@ def test_prefect_flow_recovers_the_twin_exactly_and_writes_every_file(tmp_path: 
     artifacts: dict[str, object] = recorded["artifacts"]  # type: ignore[assignment]
     key = "microdisp-" + truth["dataset_id"].lower()
     assert {key, f"{key}-sensors", f"{key}-report"} <= set(artifacts), sorted(artifacts)
-    assert str(artifacts[f"{key}-report"].data).endswith("/report.pdf")  # type: ignore[attr-defined]
+    assert "(file://" in str(artifacts[f"{key}-report"].data)  # type: ignore[attr-defined]
+    assert str(artifacts[f"{key}-report"].data).endswith("/report.pdf)")  # type: ignore[attr-defined]
     verdict = str(artifacts[key].data)  # type: ignore[attr-defined]
     assert "6 of 6 sensors calibrated" in verdict and "report.pdf" in verdict
     table = artifacts[f"{key}-sensors"].data  # type: ignore[attr-defined]
