@@ -101,6 +101,7 @@ RUN_ORDER = (
     "positioners",
     "pose_design",
     "tables",
+    "sa_export",
     "run_json",
     "orchestrate",
     "validate",

@@ -136,6 +136,22 @@ def prefect_api_problem(url: str, timeout_s: float = PREFECT_PROBE_TIMEOUT_S) ->
         )
 
 
+def dataset_dir_problem(folder: Path) -> str | None:
+    """Why ``folder`` cannot be a dataset folder (missing, not a folder, no dataset.toml), or None.
+
+    The run says the same later; checked first where a Prefect server would be started for
+    nothing.
+    """
+    folder = Path(folder)
+    if not folder.exists():
+        return f"dataset folder not found: {folder}"
+    if not folder.is_dir():
+        return f"not a dataset folder (a file): {folder}"
+    if not (folder / "dataset.toml").is_file():
+        return f"not a dataset folder: {folder / 'dataset.toml'} not found"
+    return None
+
+
 def setup_logging(verbose: bool) -> None:
     """Log records of the ``microdisp`` logger to stderr (rich on a terminal)."""
     level = logging.DEBUG if verbose else logging.INFO

@@ -96,6 +96,17 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
         ),
     )
     parser.add_argument(
+        "--notify",
+        action="append",
+        default=[],
+        metavar="URL",
+        help=(
+            "Apprise URL to notify when a dataset fails, a sensor fails or a sensor drifts "
+            "(repeatable; e.g. mailtos://user:pass@host, msteams://..., json://host/path; "
+            "docs/operations.md)"
+        ),
+    )
+    parser.add_argument(
         "--runner",
         choices=("threads", "dask"),
         default="threads",
@@ -181,8 +192,15 @@ def register(subparsers: Any) -> None:
     )
     _add_common(schedule)
     when = schedule.add_mutually_exclusive_group(required=True)
-    when.add_argument("--cron", help='cron expression, e.g. "0 2 * * *" (server time zone)')
+    when.add_argument(
+        "--cron", help='cron expression, e.g. "0 2 * * *" (in --timezone, default UTC)'
+    )
     when.add_argument("--interval", type=float, metavar="SECONDS", help="run every SECONDS")
+    schedule.add_argument(
+        "--timezone",
+        metavar="ZONE",
+        help='IANA time zone of --cron, e.g. "Europe/Berlin" (default: UTC)',
+    )
     schedule.add_argument("--name", default="microdisp-nightly", help="deployment name")
     schedule.set_defaults(handler=cmd_schedule)
 
@@ -207,7 +225,7 @@ def cmd_nightly(args: argparse.Namespace) -> int:
     except ValueError as exc:
         _log(str(exc))
         return 1
-    problem = _runner_problem(args, prefect=args.prefect)
+    problem = _runner_problem(args, prefect=args.prefect) or _notify_problem(args.notify)
     if problem is not None:
         _log(problem)
         return 1
@@ -235,7 +253,20 @@ def cmd_nightly(args: argparse.Namespace) -> int:
         _log(f"cannot run: {exc}")
         return 1
     print(verdict_markdown(summary), end="")
+    if args.notify:
+        from pipelines.nightly.notify import notify_night
+
+        notify_night(args.notify, summary, _log)
     return summary.exit_code
+
+
+def _notify_problem(urls: list[str]) -> str | None:
+    """Why a ``--notify`` URL cannot be used (checked before the night starts), or None."""
+    if not urls:
+        return None
+    from pipelines.nightly.notify import check_urls
+
+    return check_urls(urls)
 
 
 def _nightly_prefect(args: argparse.Namespace, settings: NightlySettings) -> int:
@@ -257,6 +288,7 @@ def _nightly_prefect(args: argparse.Namespace, settings: NightlySettings) -> int
         "runner": args.runner,
         "dask_address": args.dask_address,
         "dask_workers": args.dask_workers,
+        "notify": list(args.notify),
     }
     if args.runner == "dask":
         from pipelines.cli.common import PREFECT_DEFAULTS
@@ -321,6 +353,21 @@ def _named_prefect_api() -> bool:
     return settings is not None and bool(settings.PREFECT_API_URL.value())
 
 
+def _timezone_problem(zone: str | None) -> str | None:
+    """Why ``--timezone`` is not an IANA time zone, or None (checked before a server starts)."""
+    if zone is None:
+        return None
+    from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
+
+    try:
+        ZoneInfo(zone)
+    except (ZoneInfoNotFoundError, ValueError):
+        return (
+            f"--timezone: unknown time zone {zone!r}: expected an IANA name such as 'Europe/Berlin'"
+        )
+    return None
+
+
 def _raise_on_sigterm(signum: int, frame: FrameType | None) -> None:
     raise SystemExit(128 + signum)
 
@@ -335,6 +382,10 @@ def cmd_schedule(args: argparse.Namespace) -> int:
         _log(str(exc))
         return 1
     problem = _runner_problem(args, prefect=True)
+    if problem is not None:
+        _log(problem)
+        return 1
+    problem = _timezone_problem(args.timezone) or _notify_problem(args.notify)
     if problem is not None:
         _log(problem)
         return 1
@@ -355,13 +406,15 @@ def cmd_schedule(args: argparse.Namespace) -> int:
                 _log(f"using the Prefect server at {os.environ['PREFECT_API_URL']}")
             from pipelines.flows.nightly import serve_nightly  # after PREFECT_API_URL is set
 
-            schedule = f"cron {args.cron!r}" if args.cron else f"every {args.interval:g} s"
+            zone = args.timezone or "UTC"
+            schedule = f"cron {args.cron!r} {zone}" if args.cron else f"every {args.interval:g} s"
             _log(f"serving deployment {args.name!r} ({schedule}) on inbox {args.inbox}")
             serve_nightly(
                 inbox=args.inbox,
                 out=out,
                 cron=args.cron,
                 interval_s=args.interval,
+                timezone=args.timezone,
                 name=args.name,
                 parameters={
                     "readiness": "marker" if args.ready_marker else "settle",
@@ -375,6 +428,7 @@ def cmd_schedule(args: argparse.Namespace) -> int:
                     "runner": args.runner,
                     "dask_address": args.dask_address,
                     "dask_workers": args.dask_workers,
+                    "notify": list(args.notify),
                 },
             )
     except RuntimeError as exc:

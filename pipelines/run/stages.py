@@ -214,6 +214,46 @@ def calibrate_job(
     return guarded(job.sensor_id, f"calibration (repeat {job.repeat}, {job.method})", work)
 
 
+def _with_correlations(
+    holes: pl.DataFrame, per_axis: NDArray[np.float64], given: NDArray[np.bool_]
+) -> NDArray[np.float64]:
+    """Per-axis u (n, 3), or the covariances (n, 3, 3) Σ = D C D (D = diag u, C the correlation
+    matrix) when a hole with per-axis u has ``corr_xy, corr_xz, corr_yz`` (missing ones: 0)."""
+    names = ("corr_xy", "corr_xz", "corr_yz")
+    if not all(c in holes.columns for c in names):
+        return per_axis
+    corr = holes.select(names).to_numpy().astype(np.float64)
+    corr[~given] = 0.0  # a hole with u_mm only is isotropic
+    corr = np.nan_to_num(corr, nan=0.0)
+    if not np.any(corr):
+        return per_axis
+    c = np.broadcast_to(np.eye(3), (len(holes), 3, 3)).copy()
+    for value, (i, j) in zip(corr.T, ((0, 1), (0, 2), (1, 2)), strict=True):
+        c[:, i, j] = c[:, j, i] = value
+    return np.asarray(np.einsum("ni,nij,nj->nij", per_axis, c, per_axis), dtype=np.float64)
+
+
+def tracker_u_mm(holes: pl.DataFrame) -> NDArray[np.float64] | None:
+    """The tracker holes' u for :func:`register_station`: shape (n,) from ``u_mm``, (n, 3)
+    when a hole has per-axis ``u_x_mm, u_y_mm, u_z_mm`` (the others' u_mm on every axis), or
+    covariances (n, 3, 3) when such a hole also has correlations ``corr_xy, corr_xz, corr_yz``;
+    None when a hole has neither (then the residuals give the variances)."""
+    u = holes["u_mm"].to_numpy().astype(np.float64) if "u_mm" in holes.columns else None
+    axes = [c for c in ("u_x_mm", "u_y_mm", "u_z_mm") if c in holes.columns]
+    if len(axes) == 3:
+        per_axis = holes.select(axes).to_numpy().astype(np.float64)
+        given = np.all(np.isfinite(per_axis), axis=1)
+        if given.any():
+            iso = np.full(len(holes), np.nan) if u is None else u
+            per_axis[~given] = iso[~given, np.newaxis]
+            if not np.all(np.isfinite(per_axis)):
+                return None
+            return _with_correlations(holes, per_axis, given)
+    if u is not None and not np.all(np.isfinite(u)):
+        return None
+    return u
+
+
 def register_sensor(dataset: Dataset, sensor_id: str) -> Registration | Failure | None:
     """CPCS → WCS for one sensor's station (method.md §5); None without tracker data."""
     if dataset.holes_cpcs is None or dataset.holes_wcs is None:
@@ -227,9 +267,7 @@ def register_sensor(dataset: Dataset, sensor_id: str) -> Registration | Failure 
             log.warning(
                 "station %s: holes %s are not in calibration/datum_holes.csv", sensor_id, missing
             )
-        u = joined["u_mm"].to_numpy() if "u_mm" in joined.columns else None
-        if u is not None and not np.all(np.isfinite(u)):
-            u = None
+        u = tracker_u_mm(joined)
         try:
             return register_station(
                 joined.select("x_mm_cpcs", "y_mm_cpcs", "z_mm_cpcs").to_numpy(),
