@@ -25,8 +25,11 @@ TRANSLATION_RMS_UM = 1.5
 ROTATION_RMS_URAD = 5.0
 COVERAGE = 0.85
 #: The warm positioner's error without temperatures equals the predicted thermal shift within
-#: this [µm] (the run's weights differ a little from the prediction's equal weights).
-THERMAL_SHIFT_TOL_UM = 0.3
+#: this [µm]. The prediction weighs the sensors equally; the run weighs them by their u, which
+#: includes each sensor's O/t covariance, and the complete budgets (instrument-class defaults for
+#: linearity, form, pivot) make those differ between sensors: 0.49 µm at most seen (seed 3),
+#: 0.3 µm before the budgets were complete.
+THERMAL_SHIFT_TOL_UM = 0.6
 COMPONENTS = ("dx_um", "dy_um", "dz_um", "rx_urad", "ry_urad", "rz_urad")
 
 
