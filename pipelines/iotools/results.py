@@ -147,10 +147,17 @@ def write_json(obj: Any, path: str | Path) -> Path:
     return write_atomic(path, text + "\n")
 
 
+#: Where a quarantined row was in its file, in order of preference: a text line (header = 1),
+#: or the 0-based row of a binary stream (Parquet row, TDMS sample index in its channel).
+LOCATORS = ("line", "row")
+
+
 def write_quarantine(dataset: "Dataset", results_dir: str | Path) -> list[dict[str, Any]]:
     """Write every quarantined row set to ``quarantine/<table stem>__<rule slug>.csv``.
 
-    Each file holds the excluded rows as read, with ``line`` and ``rule`` first.
+    Each file holds the excluded rows as read, with their locator and ``rule`` first: ``line``
+    for text tables, ``row`` for Parquet and TDMS streams (the 0-based row, or the sample index
+    in its channel); see :data:`LOCATORS`.
 
     Returns
     -------
@@ -161,7 +168,8 @@ def write_quarantine(dataset: "Dataset", results_dir: str | Path) -> list[dict[s
     entries: list[dict[str, Any]] = []
     for entry in dataset.quarantine:
         rows = entry.rows.with_columns(pl.lit(entry.rule).alias("rule"))
-        rows = rows.select("line", "rule", pl.exclude("line", "rule"))
+        locator = [c for c in LOCATORS if c in rows.columns][:1]
+        rows = rows.select(*locator, "rule", pl.exclude(*locator, "rule"))
         relative = f"{QUARANTINE_DIR}/{entry.file_name}"
         write_table(rows, folder / relative)
         entries.append(
@@ -219,7 +227,18 @@ TEXT_COLUMNS = frozenset(
     }
 )
 INT_COLUMNS = frozenset(
-    {"repeat", "n", "n_samples", "n_filtered", "n_repeats", "bin", "count", "n_history", "line"}
+    {
+        "repeat",
+        "n",
+        "n_samples",
+        "n_filtered",
+        "n_repeats",
+        "bin",
+        "count",
+        "n_history",
+        "line",
+        "row",
+    }
 )
 BOOL_COLUMNS = frozenset(
     {"flagged", "converged", "in_type_a", "flagged_repeatability", "flagged_u"}
