@@ -10,6 +10,7 @@ from typing import Any
 import polars as pl
 import pytest
 
+from pipelines.cli.common import print_outcome
 from pipelines.run import EXIT_OK, RunOutcome, run_dataset
 
 VALID = Path(__file__).parent / "data" / "broken" / "valid"
@@ -115,3 +116,87 @@ def test_one_bad_stream_row_is_quarantined_with_its_row_and_the_run_goes_on(
     assert rows.select("row", "sensor_id", "time_s").row(0) == (row, "S2", 26.0)
     monitoring_csv = pl.read_csv(outcome.results_dir / "monitoring.csv")
     assert set(monitoring_csv["sensor_id"]) == {"S1", "S2"}
+
+
+# --------------------------------------------------------------------------- linearity tables
+
+
+def edge_window(root: Path, sensor_id: str = "S1", margin_mm: float = 0.005) -> int:
+    """Narrow the sensor's window to ``margin_mm`` above its highest reading; its sample count."""
+    poses = pl.read_csv(root / "calibration" / "poses.csv").filter(pl.col("sensor_id") == sensor_id)
+    top = float(poses["delta_mm"].max())  # type: ignore[arg-type]
+    sensors = root / "sensors.csv"
+    old = f"{sensor_id},SP {sensor_id[1:]},0.5,4.5"
+    sensors.write_text(
+        sensors.read_text().replace(old, f"{old[: -len('4.5')]}{top + margin_mm:.6f}")
+    )
+    return poses.height
+
+
+def test_a_linearity_table_that_moves_a_reading_out_of_the_window_keeps_the_budget(
+    tmp_path: Path,
+) -> None:
+    """e = −10 µm everywhere corrects every S1 reading up by 10 µm: its highest reading leaves a
+    window 5 µm above it. The fit and the budget both drop that sample (124 of 125), so S1 is
+    ok with finite uncertainties (the budget used to see 125 samples and fail)."""
+    root = copy_valid(tmp_path)
+    n = edge_window(root)
+    (root / "calibration" / "linearity.csv").write_text(
+        "sensor_id,delta_mm,error_um\nS1,0.5,-10\nS1,4.5,-10\nS2,0.5,0\nS2,4.5,0\n"
+    )
+    outcome = run(root, tmp_path)
+    assert outcome.exit_code == EXIT_OK, outcome.message
+    assert outcome.sensor_status == {"S1": "ok", "S2": "ok"}
+    assert outcome.results_dir is not None
+    s1 = pl.read_csv(outcome.results_dir / "calibration.csv").filter(pl.col("sensor_id") == "S1")
+    assert set(s1["n_samples"]) == {n - 1}
+    assert s1.select("u_o_x_um", "u_o_y_um", "u_o_z_um", "u_t_deg").to_numpy().min() > 0
+    assert record(outcome)["sensors"]["S1"]["warnings"] == []
+
+
+def test_a_linearity_table_that_cannot_be_applied_fails_its_sensor_with_the_reason(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """One point for S1 (plus a NaN row, quarantined): S1 fails in calibration with the reason,
+    never calibrated on uncorrected readings; S2's table applies and S2 is ok (exit 2)."""
+    root = copy_valid(tmp_path)
+    (root / "calibration" / "linearity.csv").write_text(
+        "sensor_id,delta_mm,error_um\nS1,2.0,1.5\nS1,3.0,NaN\nS2,0.5,0\nS2,4.5,0\n"
+    )
+    outcome = run(root, tmp_path)
+    assert outcome.exit_code == 2
+    assert outcome.sensor_status == {"S1": "failed", "S2": "ok"}
+    assert outcome.message == "1 of 2 sensors calibrated; failed: S1"
+    s1 = record(outcome)["sensors"]["S1"]
+    reason = (
+        "validation: calibration/linearity.csv: the vendor linearity table of sensor S1 cannot "
+        "be applied: it needs at least 2 distinct delta_mm, got 1, 1 row(s) quarantined"
+    )
+    assert s1["message"] == reason
+    assert calibrated(outcome) == {"S2"}
+    print_outcome(outcome)
+    assert f"  S1           failed  {reason}\n" in capsys.readouterr().out
+
+
+def test_a_sensor_whose_uncertainty_failed_is_never_plain_ok(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A budget that breaks (here: forced) leaves the calibration, marks the sensor
+    ok-with-warnings and says on its note that it has no uncertainty and no verdict."""
+    from pipelines.run import orchestrate
+
+    def broken(*args: object) -> object:
+        raise ValueError("budget broke")
+
+    monkeypatch.setattr(orchestrate, "sensor_uncertainty", broken)
+    outcome = run(copy_valid(tmp_path), tmp_path)
+    assert outcome.exit_code == EXIT_OK
+    assert outcome.sensor_status == {"S1": "ok-with-warnings", "S2": "ok-with-warnings"}
+    assert outcome.sensor_notes["S1"] == (
+        "uncertainty failed (internal error: ValueError: budget broke): no uncertainty and no "
+        "verdict"
+    )
+    assert record(outcome)["sensors"]["S1"]["warnings"] == [
+        "uncertainty: internal error: ValueError: budget broke"
+    ]
+    assert calibrated(outcome) == {"S1", "S2"}

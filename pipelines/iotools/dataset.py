@@ -142,6 +142,10 @@ class Dataset:
         are corrected δ − e(δ) before every method (pipelines.run.stages.corrected_readings).
     linearity_file : str or None
         The table's path relative to the dataset, when given.
+    linearity_refused : dict[str, str]
+        Sensor id → why its rows of the linearity table cannot be applied (fewer than 2
+        distinct δ left after the quarantine); that sensor's calibration fails with the reason
+        (its readings are never used uncorrected).
     plane_points : dict[str | None, array (m, 3)]
         The CMM points of calibration/plane_points.csv per station (None: shared), CPCS [mm],
         for the robust method's surface; empty when the plane came as coefficients or a cloud.
@@ -172,6 +176,7 @@ class Dataset:
         default_factory=dict
     )
     linearity_file: str | None = None
+    linearity_refused: dict[str, str] = field(default_factory=dict)
 
     def plane_for(self, sensor_id: str) -> Plane:
         """The calibration plane at pose 0 for one sensor's station.
@@ -744,7 +749,7 @@ def read_dataset(path: str | Path, monitoring: RunSettings | None = None) -> Dat
     planes, sources, plane_errors, plane_points = _read_planes(*ingest.shared())
     holes_cpcs, holes_wcs = _read_holes(ingest)
     validation_planes, validation_readings = _read_validation(ingest)
-    linearity, linearity_file = _read_linearity(*ingest.shared())
+    linearity, linearity_file, linearity_refused = _read_linearity(*ingest.shared())
     found = _read_monitoring(ingest, manifest, monitoring or RunSettings())
     reader = ingest.reader
     return Dataset(
@@ -771,6 +776,7 @@ def read_dataset(path: str | Path, monitoring: RunSettings | None = None) -> Dat
         plane_points=plane_points,
         linearity=linearity,
         linearity_file=linearity_file,
+        linearity_refused=linearity_refused,
     )
 
 
@@ -781,29 +787,42 @@ def _read_linearity(
     quarantine: list[QuarantinedRows],
     warnings: list[str],
     named: list[Table] | None = None,
-) -> tuple[dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]], str | None]:
-    """calibration/linearity.csv per sensor (δ sorted); a sensor with < 2 distinct δ is skipped
-    with a warning. The table goes to ``named`` (its sensor ids must be registered)."""
+) -> tuple[dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]], str | None, dict[str, str]]:
+    """calibration/linearity.csv per sensor (δ sorted), and the sensors whose table cannot be
+    applied (fewer than 2 distinct δ left once bad rows are quarantined) with the reason. The
+    table goes to ``named`` (its sensor ids must be registered)."""
     table = reader.table("calibration/linearity")
     if table is None:
-        return {}, None
+        return {}, None, {}
     if named is not None:
         named.append(table)
     quarantine.extend(table.quarantine)
     warnings.extend(table.warnings)
     frame = _check_sensor_ids(table.frame, table.relpath, sensors, listed, quarantine)
     out: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
-    for key, group in frame.group_by("sensor_id", maintain_order=True):
+    points = {str(k[0]): g for k, g in frame.group_by("sensor_id", maintain_order=True)}
+    dropped: dict[str, int] = {}
+    for entry in table.quarantine:
+        if "sensor_id" in entry.rows.columns:
+            for sid in entry.rows["sensor_id"].drop_nulls().to_list():
+                dropped[str(sid)] = dropped.get(str(sid), 0) + 1
+    refused: dict[str, str] = {}
+    for sid in [*points, *(s for s in dropped if s not in points)]:
+        if sid not in sensors:
+            continue  # an unregistered id fails through invalid_sensors
+        group = points.get(sid, frame.clear())
         ordered = group.sort("delta_mm")
         delta = ordered["delta_mm"].to_numpy().astype(np.float64)
-        if np.unique(delta).size < 2:
-            warnings.append(
-                f"{table.relpath}: sensor {key[0]} has fewer than 2 distinct delta_mm: its "
-                "readings are not corrected"
+        distinct = np.unique(delta).size
+        if distinct < 2:
+            lost = f", {dropped[sid]} row(s) quarantined" if sid in dropped else ""
+            refused[sid] = (
+                f"{table.relpath}: the vendor linearity table of sensor {sid} cannot be "
+                f"applied: it needs at least 2 distinct delta_mm, got {distinct}{lost}"
             )
             continue
-        out[str(key[0])] = (delta, ordered["error_um"].to_numpy().astype(np.float64))
-    return out, table.relpath
+        out[sid] = (delta, ordered["error_um"].to_numpy().astype(np.float64))
+    return out, table.relpath, refused
 
 
 def _station_points(

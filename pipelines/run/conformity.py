@@ -113,8 +113,16 @@ def sensor_notes(record: RunRecord) -> dict[str, str]:
     """'pass: worst |error| 4.4 µm, U 4.7 µm (k = 2), T ±76 µm (weighted); 2 warnings: …'."""
     order = {"fail": 0, "undecided": 1, "pass": 2}
     notes: dict[str, str] = {}
-    for sid in sorted({s for s, _ in record.verdicts} | set(record.uncertainty)):
-        parts = []
+    unbudgeted = {
+        sid: [f.message for f in failures if f.stage == "uncertainty"]
+        for sid, failures in record.failures.items()
+    }
+    unbudgeted = {sid: messages for sid, messages in unbudgeted.items() if messages}
+    for sid in sorted({s for s, _ in record.verdicts} | set(record.uncertainty) | set(unbudgeted)):
+        parts = [
+            f"uncertainty failed ({m}): no uncertainty and no verdict"
+            for m in unbudgeted.get(sid, [])
+        ]
         entries = [(m, e) for (s, m), e in record.verdicts.items() if s == sid]
         if entries:
             method, worst = min(

@@ -474,10 +474,16 @@ def sensor_status(dataset: Dataset, record: RunRecord) -> dict[str, str]:
     failure listed among its warnings in run.json; a calibrated sensor whose fits or repeats the
     self-diagnosis questions is 'ok-with-warnings' (exit codes as for 'ok'). A sensor whose
     registration failed is 'failed': it has no WCS result; its valid CPCS calibration is kept
-    in run.json (``cpcs_result``).
+    in run.json (``cpcs_result``). A calibrated sensor whose uncertainty stage failed is
+    'ok-with-warnings', never 'ok': its results carry no uncertainty and no verdict.
     """
+
+    def questioned(sid: str) -> bool:
+        failures = record.failures.get(sid, [])
+        return bool(record.sensor_warnings(sid)) or any(f.stage == "uncertainty" for f in failures)
+
     return {
-        sid: ("ok-with-warnings" if record.sensor_warnings(sid) else "ok")
+        sid: ("ok-with-warnings" if questioned(sid) else "ok")
         if record.calibrated(sid)
         and not any(f.stage == "registration" for f in record.failures.get(sid, []))
         else "failed"

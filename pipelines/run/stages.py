@@ -83,6 +83,9 @@ def sensor_planes(
             f"sensor {sensor_id} has no usable calibration samples in repeat {repeat}"
             + quarantine_hint(dataset, sensor_id)
         )
+    refused = dataset.linearity_refused.get(sensor_id)
+    if refused is not None:  # never fit readings that were meant to be corrected
+        raise CalibrationDataError(refused)
     normals, offsets = pose_planes(
         dataset.plane_for(sensor_id),
         run.select("alpha_deg", "beta_deg", "gamma_deg").to_numpy(),

@@ -31,6 +31,7 @@ from pipelines.run.record import (
 )
 from pipelines.run.stages import (
     calibrate_job,
+    corrected_readings,
     register_sensor,
     robust_fit,
     sensor_geometry,
@@ -62,14 +63,25 @@ def type_b_inputs(dataset: Dataset) -> TypeBInputs:
     return TypeBInputs(**declared, sources={key: MANIFEST_SOURCE for key in declared})
 
 
+def fitted_samples(dataset: Dataset, sensor_id: str, repeat: int) -> NDArray[np.bool_]:
+    """Which samples of one run the fit used, (n,): corrected readings inside the window."""
+    spec = dataset.sensors[sensor_id]
+    run = dataset.pose_runs[(sensor_id, repeat)]
+    delta = corrected_readings(dataset, sensor_id, run["delta_mm"].to_numpy())
+    return np.asarray((delta >= spec.range_min_mm) & (delta <= spec.range_max_mm))
+
+
 def run_geometry(
     dataset: Dataset, sensor_id: str, repeat: int, pivot_mm: Sequence[float]
 ) -> tuple[RunGeometry, NDArray[np.float64]]:
-    """The fitted samples' poses of one run (in the order calibrate saw them) and their tilt."""
+    """The fitted samples' poses of one run (in the order calibrate saw them) and their tilt.
+
+    The window selects on the readings the fit saw: corrected by the vendor linearity table
+    (:func:`corrected_readings`), so a sample the correction moves across a window edge is in
+    (or out of) the budget exactly as it is in (or out of) the fit."""
     spec = dataset.sensors[sensor_id]
     run = dataset.pose_runs[(sensor_id, repeat)]
-    delta = run["delta_mm"].to_numpy()
-    inside = (delta >= spec.range_min_mm) & (delta <= spec.range_max_mm)
+    inside = fitted_samples(dataset, sensor_id, repeat)
     angles = run.select("alpha_deg", "beta_deg", "gamma_deg").to_numpy()[inside]
     moves = run.select("l_mm", "m_mm", "n_mm").to_numpy()[inside]
     plane = dataset.plane_for(sensor_id)
@@ -281,8 +293,7 @@ def _robust_refit(
 ) -> Refit:
     """Refit a trial's samples (the run's fitted samples, in order) as calibrate_job fits robust."""
     spec = dataset.sensors[sensor_id]
-    delta = dataset.pose_runs[(sensor_id, repeat)]["delta_mm"].to_numpy()
-    inside = (delta >= spec.range_min_mm) & (delta <= spec.range_max_mm)  # as run_geometry
+    inside = fitted_samples(dataset, sensor_id, repeat)
     poses = geometry_subset(sensor_geometry(dataset, sensor_id, repeat, settings.pivot_mm), inside)
     return robust_fit(spec, settings, poses)
 
