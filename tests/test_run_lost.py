@@ -35,6 +35,7 @@ def write_tdms(
     stream: pl.DataFrame,
     *,
     increment_s: dict[str, float] | None = None,
+    offset_s: dict[str, float] | None = None,
     names: dict[str, str] | None = None,
 ) -> None:
     """One channel per sensor in two segments, waveform timing (increments may be overridden)."""
@@ -48,7 +49,8 @@ def write_tdms(
             for sid, part in parts.items():
                 time = part["time"].to_numpy()
                 step = (increment_s or {}).get(sid, float(time[1] - time[0]))
-                props = {"wf_start_offset": float(time[0]), "wf_increment": step}
+                start = (offset_s or {}).get(sid, float(time[0]))
+                props = {"wf_start_offset": start, "wf_increment": step}
                 values = part["delta_mm"].to_numpy()[lo : lo + n // 2]
                 name = (names or {}).get(sid, sid)
                 objects.append(ChannelObject("monitoring", name, values, properties=props))
@@ -200,3 +202,82 @@ def test_a_sensor_whose_uncertainty_failed_is_never_plain_ok(
         "uncertainty: internal error: ValueError: budget broke"
     ]
     assert calibrated(outcome) == {"S1", "S2"}
+
+
+# --------------------------------------------------------------------------- TDMS losses
+
+
+def tdms_dataset(tmp_path: Path, **options: Any) -> Path:
+    root = copy_valid(tmp_path)
+    write_tdms(root / "monitoring" / "run.tdms", stream_of(root), **options)
+    return root
+
+
+def monitoring_rows(outcome: RunOutcome) -> dict[tuple[str, str], int]:
+    """(sensor, stage) → n_samples of the weighted method in monitoring.csv."""
+    assert outcome.results_dir is not None
+    table = pl.read_csv(outcome.results_dir / "monitoring.csv").filter(
+        pl.col("method") == "weighted"
+    )
+    return {(r["sensor_id"], r["stage"]): r["n_samples"] for r in table.iter_rows(named=True)}
+
+
+def test_a_truncated_tdms_file_counts_and_warns_what_it_lost(tmp_path: Path) -> None:
+    """Cut at 60 %: the second segment (stage Join) is gone. npTDMS's complaint reaches run.json
+    with the file's name, each sensor's loss is named per stage, monitoring is not plain ok."""
+    root = tdms_dataset(tmp_path)
+    path = root / "monitoring" / "run.tdms"
+    data = path.read_bytes()
+    path.write_bytes(data[: int(len(data) * 0.6)])
+    outcome = run(root, tmp_path)
+    assert outcome.exit_code == EXIT_OK
+    assert calibrated(outcome) == {"S1", "S2"}
+    entry = record(outcome)
+    assert "monitoring/run.tdms: npTDMS: Last segment metadata is incomplete" in entry["warnings"]
+    lost = [
+        f"monitoring: sensor {sid}, stage Join: 0 samples, about 10 expected (one every 2 s "
+        "over 20 s; monitoring/run.tdms): samples are missing"
+        for sid in ("S1", "S2")
+    ]
+    assert [w for w in entry["warnings"] if w.startswith("monitoring: ")] == lost
+    assert entry["monitoring"] == {"status": "ok-with-warnings", "message": "; ".join(lost)}
+    assert monitoring_rows(outcome) == {
+        ("S1", "Prewrite"): 10,
+        ("S1", "Join"): 0,
+        ("S2", "Prewrite"): 10,
+        ("S2", "Join"): 0,
+    }
+
+
+@pytest.mark.parametrize("increment_s", [0.0, -2.0])
+def test_a_tdms_channel_without_a_positive_time_step_is_refused_by_name(
+    increment_s: float, tmp_path: Path
+) -> None:
+    """wf_increment = 0 (every sample at one time) or < 0 (time runs back): the channel is not
+    used, the warning names file, channel, sensor and count; S1's monitoring and both
+    calibrations are kept."""
+    outcome = run(tdms_dataset(tmp_path, increment_s={"S2": increment_s}), tmp_path)
+    assert outcome.exit_code == EXIT_OK
+    assert calibrated(outcome) == {"S1", "S2"}
+    assert record(outcome)["warnings"] == [
+        f"monitoring/run.tdms: channel 'S2' (sensor S2) has wf_increment = {increment_s:g} s, "
+        "not a positive time step: its 20 samples are not used"
+    ]
+    assert monitoring_rows(outcome) == {("S1", "Prewrite"): 10, ("S1", "Join"): 10}
+
+
+def test_tdms_times_before_every_stage_are_counted(tmp_path: Path) -> None:
+    """S2's waveform starts 1000 s early: all its 20 samples (−1000 s to −962 s) lie before the
+    first stage: said for S2 with the count, S2 has no stage statistics, S1 keeps its own."""
+    outcome = run(tdms_dataset(tmp_path, offset_s={"S2": -1000.0}), tmp_path)
+    assert outcome.exit_code == EXIT_OK
+    warning = (
+        "monitoring: sensor S2: 20 of 20 samples lie before or after every stage of "
+        "monitoring/stages.csv (20 before, 0 after; samples from -1000 s to -962 s, stages "
+        "from 0 s to 40 s; monitoring/run.tdms): they are not used"
+    )
+    entry = record(outcome)
+    assert warning in entry["warnings"]
+    assert entry["monitoring"]["status"] == "ok-with-warnings"
+    assert calibrated(outcome) == {"S1", "S2"}
+    assert monitoring_rows(outcome) == {("S1", "Prewrite"): 10, ("S1", "Join"): 10}

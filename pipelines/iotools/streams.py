@@ -16,10 +16,12 @@ order is read into memory instead (as before), with a warning; results are the s
 """
 
 import io
+import logging
 import math
 import re
 import threading
 from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -49,6 +51,7 @@ from pipelines.monitoring.streaming import (
     MedianSelection,
     ScanStatistics,
     WindowMedians,
+    coverage_warnings,
     grouped,
     stage_of,
 )
@@ -473,8 +476,52 @@ def _batch_from_arrow(batch: Any, offset: int) -> _Batch | None:
     )
 
 
+class _LogToWarnings(logging.Handler):
+    """npTDMS's log records as the run's warnings, each with the file's name."""
+
+    def __init__(self, relpath: str, warnings: list[str] | None) -> None:
+        super().__init__(logging.WARNING)
+        self.relpath = relpath
+        self.warnings = warnings
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if self.warnings is not None:
+            line = f"{self.relpath}: npTDMS: {record.getMessage()}"
+            if line not in self.warnings:
+                self.warnings.append(line)
+
+
+@contextmanager
+def _nptdms_log(relpath: str, warnings: list[str] | None) -> Iterator[None]:
+    """While a TDMS file is read: npTDMS's warnings go to ``warnings`` (None: dropped, a later
+    pass says again what ingest said), not to the console."""
+    logger = logging.getLogger("nptdms")
+    handler = _LogToWarnings(relpath, warnings)
+    propagate = logger.propagate
+    logger.addHandler(handler)
+    logger.propagate = False
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.propagate = propagate
+
+
 def _tdms_batches(
-    file: StreamFile, layout: TdmsLayout, time_kind: TimeKind | None
+    file: StreamFile,
+    layout: TdmsLayout,
+    time_kind: TimeKind | None,
+    warnings: list[str] | None = None,
+) -> Iterator[_Batch]:
+    with _nptdms_log(file.relpath, warnings):
+        yield from _tdms_read(file, layout, time_kind, warnings)
+
+
+def _tdms_read(
+    file: StreamFile,
+    layout: TdmsLayout,
+    time_kind: TimeKind | None,
+    warnings: list[str] | None,
 ) -> Iterator[_Batch]:
     from nptdms import TdmsFile
 
@@ -525,6 +572,16 @@ def _tdms_batches(
                     start += float(epoch / np.timedelta64(1, "us")) / 1e6
                 start_s[name] = start
                 step_s[name] = float(props["wf_increment"])
+            refused = [n for n in names if not step_s[n] > 0 or not math.isfinite(step_s[n])]
+            for name in refused:  # zero: every sample at one time; negative: time runs back
+                if warnings is not None:
+                    warnings.append(
+                        f"{file.relpath}: channel '{name}' (sensor "
+                        f"{layout.channels.get(name, name)}) has wf_increment = "
+                        f"{step_s[name]:g} s, not a positive time step: its "
+                        f"{len(group[name])} samples are not used"
+                    )
+            names = [n for n in names if n not in refused]
         for chunk in tdms.data_chunks():
             part = chunk[layout.group]
             times: NDArray[np.float64] | None = None
@@ -625,6 +682,8 @@ class MonitoringStream:
         self._clean = False  # the ingest pass rejected no row: later passes need no checks
         #: Every sensor_id the stream names (valid row or not), for the registry check.
         self.raw_ids: frozenset[str] = frozenset()
+        #: What the stream lost, per sensor and stage, in words (ingest's coverage check).
+        self.losses: list[str] = []
 
     def _key(self, baseline_stage: str | None, settled_fraction: float) -> tuple[str | None, float]:
         """Settings → cache key; no baseline stage means the first stage in time."""
@@ -647,7 +706,7 @@ class MonitoringStream:
     def _raw_batches(self, warnings: list[str] | None) -> Iterator[tuple[StreamFile, _Batch]]:
         for file in self.files:
             if file.kind == "tdms":
-                for batch in _tdms_batches(file, self.layout, self._stage_time_kind):
+                for batch in _tdms_batches(file, self.layout, self._stage_time_kind, warnings):
                     yield file, batch
                 continue
             if file.kind == "csv":
@@ -696,8 +755,18 @@ class MonitoringStream:
                 f"{reason}: it was read into memory (a stream with each sensor's samples in time "
                 "order and no conflicting rows is read in bounded memory)"
             )
+        if self.stages:
+            self.losses = coverage_warnings(self.scan, self.sensors, self._source())
+            warnings.extend(self.losses)
         has_rows = {f.relpath: f.kind != "csv" for f in self.files}
         return quarantine.rows(has_rows)
+
+    def _source(self) -> str:
+        """The stream's file, or its first file and how many more, for a message."""
+        names = [f.relpath for f in self.files]
+        if len(names) <= 2:
+            return ", ".join(names)
+        return f"{names[0]} and {len(names) - 1} more files"
 
     def _scan_batches(
         self, quarantine: _Quarantine, warnings: list[str]

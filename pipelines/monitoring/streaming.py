@@ -89,7 +89,7 @@ def group_min_max(
 
 
 class ScanStatistics:
-    """Per sensor: count; per sensor and stage: count and δ min/max (one pass)."""
+    """Per sensor: count and time span; per sensor and stage: count and δ min/max (one pass)."""
 
     def __init__(self, n_sensors: int, stages: Sequence[Stage]) -> None:
         self.stages = tuple(stages)
@@ -98,6 +98,12 @@ class ScanStatistics:
         self.stage_count = np.zeros((n_sensors, n_stages), dtype=np.int64)
         self.stage_min_mm = np.full((n_sensors, n_stages), np.inf)
         self.stage_max_mm = np.full((n_sensors, n_stages), -np.inf)
+        #: First and last sample time per sensor [s] (±inf before any sample).
+        self.time_min_s = np.full(n_sensors, np.inf)
+        self.time_max_s = np.full(n_sensors, -np.inf)
+        #: Samples per sensor before the first stage starts, and after the last one ends.
+        self.before_count = np.zeros(n_sensors, dtype=np.int64)
+        self.after_count = np.zeros(n_sensors, dtype=np.int64)
 
     def update(
         self,
@@ -110,10 +116,16 @@ class ScanStatistics:
         if code.size == 0:
             return
         self.count += np.bincount(code, minlength=self.count.size)
+        group_min_max(code, time_s, self.time_min_s, self.time_max_s)
         if not self.stages:
             return
         stage = stage_of(self.stages, time_s) if stage is None else stage
         inside = stage >= 0
+        if not inside.all():  # between stages is usual (transitions); beyond them is not
+            early = time_s < self.stages[0].start_s
+            late = time_s > self.stages[-1].end_s
+            self.before_count += np.bincount(code[early], minlength=self.count.size)
+            self.after_count += np.bincount(code[late], minlength=self.count.size)
         flat = code[inside] * self.stage_count.shape[1] + stage[inside]
         values = delta_mm[inside]
         self.stage_count += np.bincount(flat, minlength=self.stage_count.size).reshape(
@@ -416,3 +428,59 @@ class Decimation:
         unique = np.ones(time_s.size, dtype=bool)
         unique[1:] = (time_s[1:] != time_s[:-1]) | (delta[1:] != delta[:-1])
         return time_s[unique], delta[unique]
+
+
+#: A stage holding fewer than this share of the samples its sensor's mean sampling step predicts
+#: is reported as losing samples (a cut file, a gap in the acquisition).
+MIN_EXPECTED_FRACTION = 0.5
+
+
+def coverage_warnings(scan: ScanStatistics, sensors: Sequence[str], source: str) -> list[str]:
+    """What the stream lost per sensor and stage, in words (empty when nothing was lost).
+
+    Per sensor: samples before the first stage or after the last (between stages is usual: the
+    transitions); per stage, ``n_samples`` against the expected
+    count, the stage's duration over the sensor's mean sampling step
+    ``(t_last − t_first) / (n − 1)`` over the whole stream, when it is below
+    :data:`MIN_EXPECTED_FRACTION` of it.
+
+    Parameters
+    ----------
+    scan : ScanStatistics
+        The ingest pass's counts (stages must be given).
+    sensors : sequence of str, (n_sensors,)
+        Sensor ids in the order of the scan's codes.
+    source : str
+        The stream's file(s), named in the sentences.
+    """
+    out: list[str] = []
+    if not scan.stages:
+        return out
+    durations = np.array([s.end_s - s.start_s for s in scan.stages])
+    span = (scan.stages[0].start_s, scan.stages[-1].end_s)
+    for k, sid in enumerate(sensors):
+        n = int(scan.count[k])
+        if n == 0:
+            continue
+        beyond = int(scan.before_count[k] + scan.after_count[k])
+        first, last = float(scan.time_min_s[k]), float(scan.time_max_s[k])
+        if beyond:
+            out.append(
+                f"monitoring: sensor {sid}: {beyond} of {n} samples lie before or after every "
+                f"stage of monitoring/stages.csv ({int(scan.before_count[k])} before, "
+                f"{int(scan.after_count[k])} after; samples from {first:g} s to {last:g} s, "
+                f"stages from {span[0]:g} s to {span[1]:g} s; {source}): they are not used"
+            )
+        if n < 2 or not last > first:
+            continue
+        step_s = (last - first) / (n - 1)
+        expected = durations / step_s
+        for stage, got, wanted in zip(scan.stages, scan.stage_count[k], expected, strict=True):
+            if got < MIN_EXPECTED_FRACTION * wanted:
+                out.append(
+                    f"monitoring: sensor {sid}, stage {stage.name}: {int(got)} samples, about "
+                    f"{wanted:.0f} expected (one every {step_s:.3g} s over "
+                    f"{stage.end_s - stage.start_s:g} s; "
+                    f"{source}): samples are missing"
+                )
+    return out

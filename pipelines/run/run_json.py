@@ -173,10 +173,14 @@ def plane_entries(dataset: Dataset) -> list[dict[str, Any]]:
 
 
 def monitoring_entry(dataset: Dataset, error: str | None) -> dict[str, str]:
-    """run.json ``monitoring``: status ``ok`` / ``failed`` (with the reason) / ``absent``."""
+    """run.json ``monitoring``: status ``ok`` / ``ok-with-warnings`` (what the stream lost) /
+    ``failed`` (with the reason) / ``absent``."""
     if error is not None:
         return {"status": "failed", "message": error}
     if dataset.stages and dataset.monitoring_stream is not None:
+        losses = dataset.monitoring_stream.losses
+        if losses:  # samples outside every stage, or fewer than expected in a stage
+            return {"status": "ok-with-warnings", "message": "; ".join(losses)}
         return {"status": "ok", "message": ""}
     return {"status": "absent", "message": ""}
 
