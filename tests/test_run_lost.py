@@ -7,6 +7,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import polars as pl
 import pytest
 
@@ -281,3 +282,163 @@ def test_tdms_times_before_every_stage_are_counted(tmp_path: Path) -> None:
     assert entry["monitoring"]["status"] == "ok-with-warnings"
     assert calibrated(outcome) == {"S1", "S2"}
     assert monitoring_rows(outcome) == {("S1", "Prewrite"): 10, ("S1", "Join"): 10}
+
+
+# --------------------------------------------------------------------------- saturation
+
+TRUTH = json.loads((VALID.parent / "valid.truth.json").read_text())
+#: With 1 µm reading noise over 100 poses, O along t (≈ z) is known to < 1 µm (u_o_z ≈ 0.5 µm)
+#: and the fit's RMS residual is ≈ 1 µm; the 25 clipped readings left in pull O_z by 59–103 µm
+#: and the RMS residual to ≈ 120 µm (measured with the check switched off).
+ATOL_ORIGIN_Z_UM = 3.0
+MAX_RESIDUAL_RMS_UM = 2.0
+
+
+def test_readings_piled_up_at_one_value_are_a_saturation_quarantined_and_counted(
+    tmp_path: Path,
+) -> None:
+    """S1's probe clips at 3.2 mm inside its 0.5–4.5 mm window: its 25 readings above are all
+    3.2 exactly. They are quarantined under their rule, counted in S1's warnings (status
+    ok-with-warnings) and S1's origin stays on the twin's truth; S2 is untouched."""
+    root = copy_valid(tmp_path)
+    path = root / "calibration" / "poses.csv"
+    poses = pl.read_csv(path, infer_schema=False)
+    clipped = (pl.col("sensor_id") == "S1") & (pl.col("delta_mm").cast(pl.Float64) > 3.2)
+    n = int(poses.select(clipped.sum()).item())
+    assert n == 25
+    poses.with_columns(
+        pl.when(clipped).then(pl.lit("3.200000")).otherwise(pl.col("delta_mm")).alias("delta_mm")
+    ).write_csv(path)
+    outcome = run(root, tmp_path)
+    assert outcome.exit_code == EXIT_OK
+    assert outcome.sensor_status == {"S1": "ok-with-warnings", "S2": "ok"}
+    entry = record(outcome)
+    rule = "delta_mm saturated (the run's extreme reading, repeated)"
+    assert [(q["table"], q["rule"], q["rows"]) for q in entry["quarantine"]] == [
+        ("calibration/poses.csv", rule, n)
+    ]
+    assert entry["sensors"]["S1"]["warnings"][0] == (
+        f"calibration/poses.csv: repeat 0: {n} of 125 readings are exactly 3.2 mm, the run's "
+        f"highest reading (window 0.5–4.5 mm): the probe saturates; they are quarantined ({rule})"
+    )
+    assert outcome.results_dir is not None
+    table = pl.read_csv(outcome.results_dir / "calibration.csv").filter(
+        (pl.col("frame") == "cpcs") & (pl.col("sensor_id") == "S1")
+    )
+    assert set(table["n_samples"]) == {125 - n}
+    error_um = np.abs(table["o_z_mm"].to_numpy() - TRUTH["S1"]["origin_cpcs_mm"][2]) * 1e3
+    assert error_um.max() < ATOL_ORIGIN_Z_UM
+    assert table["residual_rms_um"].max() < MAX_RESIDUAL_RMS_UM
+
+
+# --------------------------------------------------------------------------- plane inputs
+
+#: 25 CMM points on the valid dataset's plane z = 30 mm (CPCS), a 5 × 5 grid 80 mm wide.
+GRID_MM = np.array([(x, y, 30.0) for x in range(-40, 41, 20) for y in range(-40, 41, 20)], float)
+
+
+def with_points(tmp_path: Path, points: np.ndarray, suffix: str = "csv") -> Path:
+    """The valid dataset with its plane.csv replaced by plane points (CSV) or a cloud (.xyz)."""
+    root = copy_valid(tmp_path)
+    (root / "calibration" / "plane.csv").unlink()
+    if suffix == "csv":
+        lines = ["x_mm,y_mm,z_mm", *(f"{x!r},{y!r},{z!r}" for x, y, z in points.tolist())]
+    else:
+        lines = [f"{x!r} {y!r} {z!r}" for x, y, z in points.tolist()]
+    (root / "calibration" / f"plane_points.{suffix}").write_text("\n".join(lines) + "\n")
+    return root
+
+
+def test_an_absurd_cmm_point_is_refused_by_name_and_both_sensors_kept(tmp_path: Path) -> None:
+    """One point at 1e300 among 25 (line 14): quarantined under its rule before the fit (it used
+    to make the points look collinear and lose both sensors)."""
+    points = GRID_MM.copy()
+    points[12, 2] = 1e300
+    outcome = run(with_points(tmp_path, points), tmp_path)
+    assert outcome.exit_code == EXIT_OK, outcome.message
+    assert calibrated(outcome) == {"S1", "S2"}
+    entry = record(outcome)
+    assert [(q["rule"], q["rows"]) for q in entry["quarantine"]] == [
+        ("plane point is absurd (a coordinate beyond ±1e+06 mm)", 1)
+    ]
+    assert outcome.results_dir is not None
+    rows = pl.read_csv(outcome.results_dir / entry["quarantine"][0]["file"])
+    assert rows["line"].to_list() == [14]
+    assert [(p["n_points"], p["n_outliers"]) for p in entry["planes"]] == [(24, 0)]
+
+
+@pytest.mark.parametrize(
+    ("case", "message"),
+    [
+        (
+            "two_finite_points",
+            r"^file calibration/plane_points\.xyz: a point cloud needs at least 3 usable points, "
+            r"got 2 of 4 read$",
+        ),
+        (
+            "metres",
+            r"^file calibration/plane_points\.xyz: the points spread 0\.04 mm around their centre, "
+            r"the CPCS datum holes 1\d\d mm \(0\.000\d+ times\): the cloud is likely in m, not mm; "
+            r"convert it to mm$",
+        ),
+    ],
+)
+def test_a_cloud_that_cannot_be_the_plane_is_an_input_error(
+    case: str, message: str, tmp_path: Path
+) -> None:
+    pytest.importorskip("open3d")
+    if case == "two_finite_points":
+        points = np.array([[0.0, 0.0, 30.0], [10.0, 0.0, 30.0], [np.nan, 0, 0], [0, np.inf, 0]])
+    else:
+        points = GRID_MM / 1000.0
+    outcome = run(with_points(tmp_path, points, "xyz"), tmp_path)
+    assert outcome.exit_code == 1
+    assert outcome.results_dir is None
+    import re
+
+    assert re.search(message, outcome.message), outcome.message
+    assert "\x1b" not in outcome.message
+
+
+# --------------------------------------------------------------------------- report's inputs
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        ("truncate", r"not valid JSON \(Unterminated string starting at: line \d+"),
+        ("mistype", r"key 'settings\.tolerance_um' must be a number, got 'abc'"),
+        ("sensors_list", r"key 'sensors' must be an object, got list: \[1\]"),
+    ],
+)
+def test_report_on_a_broken_run_json_is_an_input_error(
+    edit: str, message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A truncated or mistyped run.json: exit 1 with the file and what is wrong, no internal
+    error, and the folder's other files untouched (nothing rendered)."""
+    import re
+
+    from pipelines.cli import main
+
+    outcome = run(copy_valid(tmp_path), tmp_path)
+    assert outcome.results_dir is not None
+    path = outcome.results_dir / "run.json"
+    text = path.read_text()
+    if edit == "truncate":
+        path.write_text(text[: len(text) // 2])
+    else:
+        entry = json.loads(text)
+        if edit == "mistype":
+            entry["settings"]["tolerance_um"] = "abc"
+        else:
+            entry["sensors"] = [1]
+        path.write_text(json.dumps(entry))
+    before = sorted(p.name for p in outcome.results_dir.iterdir())
+    assert main(["report", str(outcome.results_dir)]) == 1
+    lines = [x for x in capsys.readouterr().err.splitlines() if x.startswith("microdisp: ")]
+    err = lines[-1]
+    assert err.startswith(f"microdisp: file {path}: "), err
+    assert re.search(message, err), err
+    assert "internal error" not in err
+    assert err.rstrip().endswith("re-run `microdisp run` to write it again")
+    assert sorted(p.name for p in outcome.results_dir.iterdir()) == before

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from pipelines.cli.common import positive_um_arg
+from pipelines.cli.common import fail, positive_um_arg
 
 
 def register(sub: Any) -> None:
@@ -23,13 +23,66 @@ def register(sub: Any) -> None:
     report.set_defaults(handler=cmd_report)
 
 
+#: run.json's top-level keys the report reads, and their JSON types (docs/dataset.md).
+RUN_JSON_TYPES: dict[str, type | tuple[type, ...]] = {
+    "dataset": dict,
+    "settings": dict,
+    "sensors": dict,
+    "quarantine": list,
+    "planes": list,
+    "warnings": list,
+    "uncertainty": dict,
+    "verdicts": dict,
+    "timings_s": dict,
+    "monitoring": dict,
+}
+#: Numbers among run.json's settings (null allowed).
+RUN_JSON_NUMBERS = ("bins", "epsilon_mm", "settled_fraction", "tolerance_um", "holdout_folds")
+_JSON_NAMES = {dict: "an object", list: "a list", str: "a string", int: "a number"}
+
+
+def run_json_problem(record: object) -> str | None:
+    """Why a parsed run.json cannot be the record of a run (a wrong type), or None."""
+    if not isinstance(record, dict):
+        return f"must hold an object, got {type(record).__name__}"
+    for key, kind in RUN_JSON_TYPES.items():
+        value = record.get(key)
+        if value is not None and not isinstance(value, kind):
+            want = _JSON_NAMES.get(kind, str(kind)) if isinstance(kind, type) else str(kind)
+            return f"key '{key}' must be {want}, got {type(value).__name__}: {value!r:.40}"
+    for name, table in (("sensors", record.get("sensors")), ("verdicts", record.get("verdicts"))):
+        for sid, entry in (table or {}).items():
+            if not isinstance(entry, dict):
+                return f"key '{name}.{sid}' must be an object, got {type(entry).__name__}"
+    settings = record.get("settings") or {}
+    for key in RUN_JSON_NUMBERS:
+        value = settings.get(key)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)):
+            return f"key 'settings.{key}' must be a number, got {value!r:.40}"
+    return None
+
+
 def cmd_report(args: argparse.Namespace) -> int:
-    """Handler of ``microdisp report``; returns the exit code."""
+    """Handler of ``microdisp report``; returns the exit code (1 for a folder that is not a
+    readable results folder, with the file and what is wrong in it)."""
+    import json
+
+    from pipelines.errors import InputError
     from pipelines.reporting import render_report
 
-    if not (args.results / "run.json").is_file():
+    path = args.results / "run.json"
+    if not path.is_file():
         print(f"microdisp: {args.results} is not a results folder (no run.json)", file=sys.stderr)
         return 1
-    paths = render_report(args.results, tolerance_um=args.tolerance_um)
+    try:
+        problem = run_json_problem(json.loads(path.read_text(encoding="utf-8")))
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        problem = f"not valid JSON ({error})"
+    if problem is not None:
+        return fail(f"file {path}: {problem}; re-run `microdisp run` to write it again")
+    try:
+        paths = render_report(args.results, tolerance_um=args.tolerance_um)
+    except InputError as error:  # a results file that does not parse: the input, not a bug
+        return fail(f"results folder {args.results}: {error}")
     print(f"report: {paths.html}\n        {paths.pdf}")
     return 0

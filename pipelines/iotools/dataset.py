@@ -47,6 +47,13 @@ OUT_OF_RANGE = "delta_mm outside the sensor's range"
 UNKNOWN_HOLE = "hole_id not in calibration/datum_holes.csv"
 REFUSED_HOLE = "hole_id refused in calibration/datum_holes.csv (conflicting rows)"
 NO_VALIDATION_PLANE = "no validation plane for (sensor_id, pose_id)"
+SATURATED = "delta_mm saturated (the run's extreme reading, repeated)"
+#: A run's highest (or lowest) reading repeated exactly this many times or more, and on at least
+#: SATURATION_MIN_SHARE of the run's samples, is a saturated probe: a noisy reading does not
+#: repeat to the last digit (a noise-free symmetric design repeats its extreme ≤ 4 times).
+SATURATION_MIN_REPEATS = 5
+SATURATION_MIN_SHARE = 0.05
+HOLE_XYZ = ("x_mm", "y_mm", "z_mm")
 
 
 @dataclass(frozen=True)
@@ -146,6 +153,9 @@ class Dataset:
         Sensor id → why its rows of the linearity table cannot be applied (fewer than 2
         distinct δ left after the quarantine); that sensor's calibration fails with the reason
         (its readings are never used uncorrected).
+    sensor_warnings : dict[str, tuple[str, ...]]
+        Sensor id → what ingest found in its own rows that a run reports among that sensor's
+        warnings (a saturated probe).
     plane_points : dict[str | None, array (m, 3)]
         The CMM points of calibration/plane_points.csv per station (None: shared), CPCS [mm],
         for the robust method's surface; empty when the plane came as coefficients or a cloud.
@@ -177,6 +187,7 @@ class Dataset:
     )
     linearity_file: str | None = None
     linearity_refused: dict[str, str] = field(default_factory=dict)
+    sensor_warnings: dict[str, tuple[str, ...]] = field(default_factory=dict)
 
     def plane_for(self, sensor_id: str) -> Plane:
         """The calibration plane at pose 0 for one sensor's station.
@@ -485,6 +496,7 @@ class _Ingest:
     named: list[Table] = field(default_factory=list)
     sensors: dict[str, SensorSpec] = field(default_factory=dict)
     listed: frozenset[str] = frozenset()
+    sensor_warnings: dict[str, list[str]] = field(default_factory=dict)
 
     def shared(self) -> _Shared:
         """The arguments of :func:`_read_planes` (pipelines.iotools.plans calls it too) and
@@ -555,7 +567,43 @@ def _read_poses(ingest: _Ingest) -> pl.DataFrame:
     poses = ingest.collect(table)
     # The table's own rules have run; parse_table dropped duplicates among rows valid so far.
     poses = ingest.check_ids(poses, table.relpath)
-    return ingest.check_range(poses, table.relpath)
+    poses = ingest.check_range(poses, table.relpath)
+    return _check_saturation(ingest, poses, table.relpath)
+
+
+def _check_saturation(ingest: _Ingest, poses: pl.DataFrame, relpath: str) -> pl.DataFrame:
+    """Quarantine (rule :data:`SATURATED`) every reading of a run at its extreme value when that
+    value repeats as a clipped probe's does; each is counted in its sensor's warnings."""
+    if poses.height == 0:
+        return poses
+    delta = pl.col("delta_mm")
+    run = ["sensor_id", "repeat"]
+    size = pl.len().over(run)
+
+    def clipped(extreme: pl.Expr) -> pl.Expr:
+        at = delta == extreme.over(run)
+        count = at.sum().over(run)
+        return at & (count >= SATURATION_MIN_REPEATS) & (count >= SATURATION_MIN_SHARE * size)
+
+    side = pl.when(clipped(delta.max())).then(pl.lit("highest"))
+    side = side.when(clipped(delta.min())).then(pl.lit("lowest"))
+    marked = poses.with_columns(side.alias("__side"), size.alias("__size"))
+    bad = pl.col("__side").is_not_null()
+    found = (
+        marked.filter(bad)
+        .group_by([*run, "delta_mm", "__side", "__size"], maintain_order=True)
+        .agg(pl.len().alias("n"))
+    )
+    if found.height == 0:
+        return poses
+    for sid, repeat, value, which, total, n in found.iter_rows():
+        spec = ingest.sensors[sid]
+        ingest.sensor_warnings.setdefault(sid, []).append(
+            f"{relpath}: repeat {repeat}: {n} of {total} readings are exactly {value:g} mm, the "
+            f"run's {which} reading (window {spec.range_min_mm:g}–{spec.range_max_mm:g} mm): "
+            f"the probe saturates; they are quarantined ({SATURATED})"
+        )
+    return ingest.check(poses, pl.lit(marked["__side"].is_not_null()), SATURATED, relpath)
 
 
 def _read_holes(ingest: _Ingest) -> tuple[pl.DataFrame | None, pl.DataFrame | None]:
@@ -746,8 +794,11 @@ def read_dataset(path: str | Path, monitoring: RunSettings | None = None) -> Dat
     manifest = _read_manifest(ingest)
     invalid = _read_sensors(ingest)
     poses = _read_poses(ingest)
-    planes, sources, plane_errors, plane_points = _read_planes(*ingest.shared())
     holes_cpcs, holes_wcs = _read_holes(ingest)
+    reference = None if holes_cpcs is None else holes_cpcs.select(HOLE_XYZ).to_numpy()
+    planes, sources, plane_errors, plane_points = _read_planes(
+        *ingest.shared(), reference_mm=reference
+    )
     validation_planes, validation_readings = _read_validation(ingest)
     linearity, linearity_file, linearity_refused = _read_linearity(*ingest.shared())
     found = _read_monitoring(ingest, manifest, monitoring or RunSettings())
@@ -777,6 +828,7 @@ def read_dataset(path: str | Path, monitoring: RunSettings | None = None) -> Dat
         linearity=linearity,
         linearity_file=linearity_file,
         linearity_refused=linearity_refused,
+        sensor_warnings={sid: tuple(w) for sid, w in ingest.sensor_warnings.items()},
     )
 
 
@@ -854,6 +906,7 @@ def _read_planes(
     quarantine: list[QuarantinedRows],
     warnings: list[str],
     named: list[Table] | None = None,
+    reference_mm: NDArray[np.float64] | None = None,
 ) -> tuple[
     dict[str | None, Plane],
     dict[str | None, PlaneSource],
@@ -861,7 +914,8 @@ def _read_planes(
     dict[str | None, NDArray[np.float64]],
 ]:
     """The calibration plane(s) from plane.csv, plane_points.csv or a point cloud, and the
-    points of plane_points.csv per station (empty for the other sources)."""
+    points of plane_points.csv per station (empty for the other sources). A cloud's unit is
+    checked against ``reference_mm``, the CPCS datum holes (planes.scale_problem)."""
     for stem, build in (
         ("calibration/plane", planes_from_coefficients),
         ("calibration/plane_points", planes_from_points),
@@ -891,7 +945,7 @@ def _read_planes(
         data = reader.read(POINT_CLOUD)  # hashed; open3d reads the path itself
         del data
         cloud = planes_from_cloud(
-            reader.inputs.paths[POINT_CLOUD], reader.relpath(POINT_CLOUD), warnings
+            reader.inputs.paths[POINT_CLOUD], reader.relpath(POINT_CLOUD), warnings, reference_mm
         )
         return (*cloud, {})
     raise InputError(

@@ -11,6 +11,7 @@
   to the inliers with ``fit_plane``.
 """
 
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,6 +42,18 @@ OUTLIER_K = 5.0
 OUTLIER_FLOOR_MM = 0.005
 OUTLIER_MAX_ROUNDS = 10
 OUTLIER_RULE = "plane point is an outlier (farther from the fitted plane than the threshold)"
+
+#: A coordinate beyond ±this [mm] (1 km) is no point of a calibration plane: a typo, an unset
+#: value (1e300), a wrong unit by far. Such points are refused by name before any fit.
+ABSURD_MM = 1e6
+ABSURD_RULE = f"plane point is absurd (a coordinate beyond ±{ABSURD_MM:g} mm)"
+#: Unit check of a point cloud against the CPCS datum holes (same artefact, same frame): the
+#: cloud's spread (RMS distance to its centroid) over the holes' spread. A plane patch is
+#: smaller than the part, but not 100 times smaller or larger; a cloud in m (or µm) read as mm
+#: is 1000 times off.
+SCALE_RATIO_LIMIT = 100.0
+LIKELY_UNITS = (("m", 1000.0), ("cm", 10.0), ("µm", 1e-3))
+_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
 
 PlaneResult = tuple[dict[str | None, Plane], dict[str | None, "PlaneSource"], dict[str, str]]
 
@@ -203,9 +216,14 @@ def planes_from_points(
     errors: dict[str, str] = {}
     rejected: list[pl.DataFrame] = []
     groups = [(None, frame)] if shared else frame.group_by("sensor_id", maintain_order=True)
+    absurd_rows: list[pl.DataFrame] = []
     for key, group in groups:
         station = None if key is None else str(key[0])
         points = group.select("x_mm", "y_mm", "z_mm").to_numpy().astype(np.float64)
+        absurd = ~np.all(np.abs(points) <= ABSURD_MM, axis=1)
+        if absurd.any():  # before the fit: 1e300 squared is inf, and every point looks bad
+            absurd_rows.append(group.filter(pl.Series(absurd)))
+            group, points = group.filter(pl.Series(~absurd)), points[~absurd]
         try:
             screened = screen_plane_points(points)
             planes[station], source = _fit(points[screened.inliers], relpath, station)
@@ -224,6 +242,9 @@ def planes_from_points(
         )
         if screened.n_outliers:
             rejected.append(group.filter(pl.Series(~screened.inliers)))
+    if absurd_rows and outliers is not None:
+        rows = pl.concat(absurd_rows).sort(LINE)
+        outliers.append(QuarantinedRows(table=relpath, rule=ABSURD_RULE, rows=rows))
     if rejected and outliers is not None:
         rows = pl.concat(rejected).sort(LINE)
         outliers.append(QuarantinedRows(table=relpath, rule=OUTLIER_RULE, rows=rows))
@@ -238,30 +259,86 @@ def _open3d() -> Any:
     return open3d
 
 
-def planes_from_cloud(path: Path, relpath: str, warnings: list[str]) -> PlaneResult:
+def spread_mm(points_mm: NDArray[np.float64]) -> float:
+    """RMS distance of points (n, 3) [mm] to their centroid [mm]."""
+    centred = points_mm - points_mm.mean(axis=0)
+    return float(np.sqrt(np.mean(np.sum(centred**2, axis=1))))
+
+
+def scale_problem(
+    points_mm: NDArray[np.float64], reference_mm: NDArray[np.float64] | None
+) -> str | None:
+    """Why a cloud's points are not in mm, judged by the datum holes of the same artefact, or
+    None. The cloud's spread over the holes' spread beyond 1/:data:`SCALE_RATIO_LIMIT` …
+    :data:`SCALE_RATIO_LIMIT` is refused, naming the unit that brings it closest to 1."""
+    if reference_mm is None or reference_mm.shape[0] < 2 or points_mm.shape[0] < 2:
+        return None
+    cloud, holes = spread_mm(points_mm), spread_mm(reference_mm)
+    if not (cloud > 0 and holes > 0):
+        return None
+    ratio = cloud / holes
+    if 1.0 / SCALE_RATIO_LIMIT <= ratio <= SCALE_RATIO_LIMIT:
+        return None
+    unit, _ = min(LIKELY_UNITS, key=lambda u: abs(np.log(ratio * u[1])))
+    return (
+        f"the points spread {cloud:.3g} mm around their centre, the CPCS datum holes "
+        f"{holes:.3g} mm ({ratio:.2g} times): the cloud is likely in {unit}, not mm; convert "
+        "it to mm"
+    )
+
+
+def planes_from_cloud(
+    path: Path,
+    relpath: str,
+    warnings: list[str],
+    reference_mm: NDArray[np.float64] | None = None,
+) -> PlaneResult:
     """One plane for all stations from a PLY/PCD/XYZ cloud: RANSAC inliers, then least squares.
+
+    Non-finite and absurd points (beyond ±:data:`ABSURD_MM`) are dropped with a warning; the
+    rest is checked against ``reference_mm`` (the CPCS datum holes, (m, 3) [mm]) for its unit
+    (:func:`scale_problem`).
 
     Raises
     ------
     InputError
-        open3d is not installed, the file has no points, or the inliers do not define a plane.
+        open3d is not installed, the file has fewer than 3 usable points, its unit is not mm,
+        or the inliers do not define a plane.
     """
     o3d = _open3d()
     o3d.utility.random.seed(RANSAC_SEED)
     cloud = o3d.io.read_point_cloud(str(path))
     points = np.asarray(cloud.points, dtype=np.float64)
+    read = points.shape[0]
+    finite = np.all(np.isfinite(points), axis=1)
+    sane = finite & np.all(np.abs(np.where(finite[:, None], points, 0.0)) <= ABSURD_MM, axis=1)
+    if not sane.all():
+        if (~finite).any():
+            warnings.append(f"{relpath}: {int((~finite).sum())} non-finite point(s) ignored")
+        if (finite & ~sane).any():
+            warnings.append(
+                f"{relpath}: {int((finite & ~sane).sum())} point(s) with a coordinate beyond "
+                f"±{ABSURD_MM:g} mm ignored"
+            )
+        cloud = cloud.select_by_index(np.flatnonzero(sane).tolist())
+        points = points[sane]
     if points.shape[0] < 3:
         raise InputError(
-            f"a point cloud needs at least 3 points, read {points.shape[0]}", file=relpath
+            f"a point cloud needs at least 3 usable points, got {points.shape[0]} of {read} read",
+            file=relpath,
         )
-    if not np.all(np.isfinite(points)):
-        finite = np.all(np.isfinite(points), axis=1)
-        warnings.append(f"{relpath}: {int((~finite).sum())} non-finite point(s) ignored")
-        cloud = cloud.select_by_index(np.flatnonzero(finite).tolist())
-        points = points[finite]
-    _, inliers = cloud.segment_plane(
-        distance_threshold=RANSAC_THRESHOLD_MM, ransac_n=3, num_iterations=RANSAC_ITERATIONS
-    )
+    problem = scale_problem(points, reference_mm)
+    if problem is not None:
+        raise InputError(problem, file=relpath)
+    try:
+        _, inliers = cloud.segment_plane(
+            distance_threshold=RANSAC_THRESHOLD_MM, ransac_n=3, num_iterations=RANSAC_ITERATIONS
+        )
+    except RuntimeError as exc:  # open3d's own text, with terminal colour codes
+        reason = _ANSI.sub("", str(exc)).strip()
+        raise InputError(
+            f"cannot fit the calibration plane (RANSAC: {reason})", file=relpath
+        ) from None
     kept = points[np.asarray(inliers, dtype=np.int64)]
     try:
         plane, source = _fit(kept, relpath, None)

@@ -475,12 +475,15 @@ def sensor_status(dataset: Dataset, record: RunRecord) -> dict[str, str]:
     self-diagnosis questions is 'ok-with-warnings' (exit codes as for 'ok'). A sensor whose
     registration failed is 'failed': it has no WCS result; its valid CPCS calibration is kept
     in run.json (``cpcs_result``). A calibrated sensor whose uncertainty stage failed is
-    'ok-with-warnings', never 'ok': its results carry no uncertainty and no verdict.
+    'ok-with-warnings', never 'ok': its results carry no uncertainty and no verdict; so is one
+    whose rows ingest questioned (Dataset.sensor_warnings: a saturated probe).
     """
 
     def questioned(sid: str) -> bool:
         failures = record.failures.get(sid, [])
-        return bool(record.sensor_warnings(sid)) or any(f.stage == "uncertainty" for f in failures)
+        return bool(record.sensor_warnings(sid) or dataset.sensor_warnings.get(sid)) or any(
+            f.stage == "uncertainty" for f in failures
+        )
 
     return {
         sid: ("ok-with-warnings" if questioned(sid) else "ok")

@@ -86,7 +86,9 @@ def run_json(
             "status": status[sid],
             "message": "; ".join(failures) if failed else "",
             "positioner": spec.positioner if spec is not None else "",
-            "warnings": [] if failed else failures + record.sensor_warnings(sid),
+            "warnings": []
+            if failed
+            else [*dataset.sensor_warnings.get(sid, ()), *failures, *record.sensor_warnings(sid)],
         }
         found = record.uncertainty.get(sid)
         if found is not None:
