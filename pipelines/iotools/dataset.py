@@ -585,8 +585,12 @@ def _check_saturation(ingest: _Ingest, poses: pl.DataFrame, relpath: str) -> pl.
         count = at.sum().over(run)
         return at & (count >= SATURATION_MIN_REPEATS) & (count >= SATURATION_MIN_SHARE * size)
 
-    side = pl.when(clipped(delta.max())).then(pl.lit("highest"))
-    side = side.when(clipped(delta.min())).then(pl.lit("lowest"))
+    side = (
+        pl.when(clipped(delta.max()))
+        .then(pl.lit("highest"))
+        .when(clipped(delta.min()))
+        .then(pl.lit("lowest"))
+    )
     marked = poses.with_columns(side.alias("__side"), size.alias("__size"))
     bad = pl.col("__side").is_not_null()
     found = (
