@@ -16,6 +16,11 @@ DEFAULT_WORKING_RANGE_M = 7.0  # the paper's production-site range: 15 + 6 · 7 
 #: Largest K of Eq. 18: far above any useful histogram (the paper uses 20), far below the memory
 #: a histogram per fit would take (10⁹ bins asked numpy for 7 GiB).
 MAX_BINS = 10_000
+#: `microdisp plan`: poses per calibration run, the design's minimum to a maximum that plans in
+#: ≈ 20 s and 0.5 GB (measured: 20 000 poses, 2 sensors, 19.7 s, 466 MB peak; 10⁹ ran 75 s into
+#: a MemoryError), and calibration runs per sensor (pipelines.planning.checks).
+PLAN_POSES_BOUNDS = (12, 20_000)
+PLAN_REPEATS_BOUNDS = (1, 100)
 
 
 def bins_problem(value: object) -> str | None:

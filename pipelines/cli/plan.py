@@ -51,17 +51,22 @@ def register(sub: Any) -> None:
     )
     plan.add_argument("request", type=Path, help="the request folder (holds dataset.toml)")
     plan.add_argument("--out", type=Path, required=True, help="the plan folder to write")
+    from pipelines.settings import PLAN_POSES_BOUNDS as POSES_BOUNDS
+    from pipelines.settings import PLAN_REPEATS_BOUNDS as REPEATS_BOUNDS
+
     plan.add_argument(
         "--poses",
-        type=int,
+        type=_bounded("--poses", POSES_BOUNDS),
         metavar="N",
-        help="poses per calibration run (default: [plan] poses, else 525)",
+        help=f"poses per calibration run, {POSES_BOUNDS[0]} to {POSES_BOUNDS[1]} "
+        "(default: [plan] poses, else 525)",
     )
     plan.add_argument(
         "--repeats",
-        type=int,
+        type=_bounded("--repeats", REPEATS_BOUNDS),
         metavar="R",
-        help="calibration runs per sensor (default: [plan] repeats, else 1)",
+        help=f"calibration runs per sensor, {REPEATS_BOUNDS[0]} to {REPEATS_BOUNDS[1]} "
+        "(default: [plan] repeats, else 1)",
     )
     plan.add_argument(
         "--max-tilt-deg",
@@ -91,6 +96,24 @@ def register(sub: Any) -> None:
     plan.set_defaults(handler=cmd_plan)
 
 
+def _bounded(option: str, bounds: tuple[int, int]) -> Any:
+    """An argparse type: an integer within ``bounds`` (planning.checks), else the bound named."""
+
+    def convert(text: str) -> int:
+        from pipelines.planning.checks import bound_problem
+
+        try:
+            value: object = int(text)
+        except ValueError:
+            value = text
+        problem = bound_problem(option, value, bounds)
+        if problem is not None:
+            raise argparse.ArgumentTypeError(problem)
+        return int(text)
+
+    return convert
+
+
 def software() -> dict[str, Any]:
     import numpy
     import scipy
@@ -108,6 +131,7 @@ def software() -> dict[str, Any]:
 
 def cmd_plan(args: argparse.Namespace) -> int:
     from pipelines.errors import MicrodispError
+    from pipelines.iotools.atomic import held_folder, publish_folder
     from pipelines.iotools.plans import HTML_FILE, RequestOverrides, read_plan_request, write_plan
     from pipelines.planning.request import make_plan
     from pipelines.reporting.plan_page import render_plan_html
@@ -129,8 +153,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
         for default in request.defaults_used:
             print(f"microdisp plan: default used: {default}", file=sys.stderr)
         plan = make_plan(request, cap_curve=not args.no_curve)
-        document = write_plan(plan, args.out, software())
-        (args.out / HTML_FILE).write_text(render_plan_html(document), encoding="utf-8")
+        out = Path(args.out).absolute()
+        with held_folder(out.parent, out.name) as temporary:  # nothing half-written is a plan
+            document = write_plan(plan, temporary, software())
+            (temporary / HTML_FILE).write_text(render_plan_html(document), encoding="utf-8")
+            publish_folder(temporary, out)
     except (MicrodispError, ValueError) as error:
         print(f"microdisp: {error}", file=sys.stderr)
         return 1

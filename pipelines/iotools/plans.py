@@ -23,6 +23,7 @@ from pipelines.iotools.dataset import _read_planes, _Reader, _required, _sensor_
 from pipelines.iotools.files import MANIFEST, resolve_input_files
 from pipelines.iotools.manifest import parse_manifest
 from pipelines.iotools.results import read_table, write_json, write_table
+from pipelines.planning.checks import check_plan_request, excluded_sensors
 from pipelines.planning.design import PlanSettings, SensorNominal
 from pipelines.planning.gcs import gcs_script
 from pipelines.planning.information import NoiseModel
@@ -194,6 +195,14 @@ def read_plan_request(
     )
     for rows in quarantine:
         warnings.append(f"{rows.table}: {rows.count} rows excluded ({rows.rule})")
+    excluded = excluded_sensors(  # planning.checks refuses them by name, with the row's rule
+        [
+            (q.rule, *row)
+            for q in quarantine
+            if q.table == "sensors.csv"
+            for row in q.rows.select("sensor_id", "line").iter_rows()
+        ]
+    )
 
     nominal_source = "sensors.csv"
     calibrated: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
@@ -227,8 +236,17 @@ def read_plan_request(
                 line=spec.line,
             )
         nominals.append(SensorNominal(sensor_id, origin, direction, plane, spec.range_mm))
-    if not nominals:
+    if not nominals and not excluded:
         raise InputError("lists no sensors", file="sensors.csv")
+    check_plan_request(  # every refused sensor named, options bounded (planning.checks)
+        nominals,
+        excluded,
+        values["margin_mm"],
+        travel,
+        values["poses"],
+        values["repeats"],
+        nominal_source,
+    )
 
     limits = PlanLimits(
         max_tilt_deg=values["max_tilt_deg"],
