@@ -335,7 +335,7 @@ def test_real_full_disk_before_the_nightly_registry(
     line = cli_fails_in_one_line(argv, capsys)
     # SQLite says one or the other, depending on the write that meets the full disk
     assert re.fullmatch(
-        r"microdisp: the run registry \(<out>/registry\.sqlite\): "
+        rf"microdisp: the run registry \({re.escape(str(out / 'registry.sqlite'))}\): "
         r"(database or disk is full|disk I/O error)",
         line,
     ), line

@@ -209,10 +209,14 @@ def test_kill_run_without_prefect(tmp_path: Path, sig: signal.Signals, seed: int
 @pytest.mark.prefect
 @pytest.mark.parametrize(("sig", "seed"), [(signal.SIGTERM, 4), (signal.SIGKILL, 5)], ids=ids)
 def test_kill_run_with_prefect(tmp_path: Path, sig: signal.Signals, seed: int) -> None:
+    """Killed in the flow's stages: counted from the first stage's log line (a state), not from
+    the server's start (on a loaded machine the run once finished before a delay so counted)."""
     out = tmp_path / "out"
-    delay = random.Random(seed).uniform(0.5, 4.0)  # counted from the ephemeral server's start
+    # after "ingest: 1 item(s)" the flow still ingests, fits, budgets, monitors and writes
+    # (≈ 3 s measured on an idle machine; longer under load, so the signal lands inside it)
+    delay = random.Random(seed).uniform(0.0, 0.5)
     command = [*MICRODISP, "run", str(DATASET), "--out", str(out), "--no-report"]
-    code = kill_at(command, sig, delay, after_child=UVICORN)
+    code = kill_at(command, sig, delay, after_line="ingest: 1 item(s)")
     assert code is not None, "the run ended before the signal: nothing was tested"
     assert_complete_or_absent(out, report=False)
     rerun_finishes(out)

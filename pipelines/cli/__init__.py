@@ -98,7 +98,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return fail(f"{error.strerror or error}{where}")
         except sqlite3.Error as error:  # nightly's registry.sqlite: a full disk, a broken file
             log.debug("registry error", exc_info=True)
-            return fail(f"the run registry (<out>/registry.sqlite): {error}")
+            where = getattr(error, "path", None) or "registry.sqlite in the --out folder"
+            return fail(f"the run registry ({where}): {error}")
         except Exception as error:  # a bug: one line for the user, the traceback with -v
             log.debug("internal error", exc_info=True)
             if _SIGTERM_SEEN.is_set():  # raised inside a library that wrapped it (pydantic)

@@ -186,6 +186,33 @@ class HistoryRecord:
     sensor: SensorRecord
 
 
+class RegistryError(sqlite3.DatabaseError):
+    """A registry that cannot be used (a foreign or broken file, a full disk), with its path."""
+
+    def __init__(self, path: Path, reason: str) -> None:
+        super().__init__(reason)
+        self.path = path
+
+
+#: The tables of a microdisp registry: a file with other tables is foreign and never touched.
+REGISTRY_TABLES = frozenset({"runs", "datasets", "sensors"})
+
+
+def foreign_problem(connection: sqlite3.Connection) -> str | None:
+    """Why an SQLite file is not a microdisp registry (read only: nothing is changed), or None
+    for a registry or an empty database."""
+    names = {
+        str(row[0])
+        for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")
+    }
+    if names and not names >= REGISTRY_TABLES:
+        return (
+            f"not a microdisp run registry (it holds the tables {', '.join(sorted(names))}); "
+            "it was left unchanged: move it away or give another --out"
+        )
+    return None
+
+
 class Registry:
     """Connection to ``<out>/registry.sqlite``; use :meth:`open` as a context manager."""
 
@@ -205,9 +232,18 @@ class Registry:
         """
         out_dir.mkdir(parents=True, exist_ok=True)
         path = out_dir / REGISTRY_NAME
-        connection = sqlite3.connect(path, timeout=BUSY_TIMEOUT_S, isolation_level=None)
+        try:
+            connection = sqlite3.connect(path, timeout=BUSY_TIMEOUT_S, isolation_level=None)
+        except sqlite3.Error as error:
+            raise RegistryError(path, str(error)) from error
         try:
             connection.row_factory = sqlite3.Row
+            try:
+                problem = foreign_problem(connection)  # before the journal mode is touched
+            except sqlite3.DatabaseError as error:  # not an SQLite file at all
+                raise RegistryError(path, f"{error}; it was left unchanged") from error
+            if problem is not None:
+                raise RegistryError(path, problem)
             mode = connection.execute("PRAGMA journal_mode=WAL").fetchone()[0]
             if str(mode).lower() != "wal":
                 raise RuntimeError(f"{path}: SQLite refused WAL mode (journal_mode={mode})")
@@ -216,6 +252,10 @@ class Registry:
             registry = cls(connection, path)
             registry._migrate()
             yield registry
+        except RegistryError:
+            raise
+        except sqlite3.Error as error:  # a full disk, a broken file: named by its path
+            raise RegistryError(path, str(error)) from error
         finally:
             connection.close()
 

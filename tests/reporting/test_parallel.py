@@ -70,15 +70,22 @@ def test_a_busy_machine_draws_in_this_process(monkeypatch: pytest.MonkeyPatch) -
     assert figure_workers() == 2
 
 
-def test_busy_cores_sees_another_process_spin_not_this_ones_past() -> None:
-    """/proc/stat over a short window: a spinning child counts, this process's own earlier
-    work (which the 1-minute load average would still count) does not."""
+def test_busy_cores_counts_the_window_not_the_past(monkeypatch: pytest.MonkeyPatch) -> None:
+    """busy_cores counts the jiffies of its window only: scripted /proc/stat readings (days of
+    past work, then 150 of 200 jiffies busy in the window) give 1.5 of 2 cores, whatever the
+    machine is doing (the measurement is controlled, not the machine's load)."""
+    readings = iter([(9_000_000, 20_000_000), (9_000_150, 20_000_200)])
+    monkeypatch.setattr(render, "_cpu_jiffies", lambda: next(readings))
+    monkeypatch.setattr(render.os, "cpu_count", lambda: 2)
+    assert render.busy_cores(0.0) == pytest.approx(1.5)
+
+
+def test_busy_cores_sees_a_spinning_process_on_a_busy_machine_too() -> None:
+    """On the real /proc/stat, with a spinning child: at least half a core is busy (the child's,
+    or others' if they hold every core), never more than there are cores. Only this holds under
+    any load; the window arithmetic is tested above."""
     if not Path("/proc/stat").exists():
         pytest.skip("no /proc/stat: the load average is used")
-    deadline = time.perf_counter() + 0.3
-    while time.perf_counter() < deadline:  # this process's own past work
-        pass
-    quiet = render.busy_cores(0.2)
     spinner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
     try:
         time.sleep(0.2)
@@ -86,8 +93,7 @@ def test_busy_cores_sees_another_process_spin_not_this_ones_past() -> None:
     finally:
         spinner.kill()
         spinner.wait()
-    assert 0.0 <= quiet < spinning <= (os.cpu_count() or 1)
-    assert spinning - quiet > 0.5  # one core more (other processes of a shared machine aside)
+    assert 0.5 < spinning <= (os.cpu_count() or 1) + 1e-9
 
 
 def test_a_daemonic_process_draws_its_figures_itself(monkeypatch: pytest.MonkeyPatch) -> None:
