@@ -88,10 +88,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             code: int = handler(args)
         except Terminated:
-            return _terminated()
+            return _leave(_terminated(), console=argv is None)
         except KeyboardInterrupt:
             log.error("interrupted: no results folder was left half-written")
-            return EXIT_INTERRUPTED
+            return _leave(EXIT_INTERRUPTED, console=argv is None)
         except OSError as error:  # a full disk, a read-only folder, ...: one line, no traceback
             log.debug("I/O error", exc_info=True)
             where = f" ({error.filename})" if error.filename else ""
@@ -103,7 +103,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         except Exception as error:  # a bug: one line for the user, the traceback with -v
             log.debug("internal error", exc_info=True)
             if _SIGTERM_SEEN.is_set():  # raised inside a library that wrapped it (pydantic)
-                return _terminated()
+                return _leave(_terminated(), console=argv is None)
             return fail(
                 f"internal error: {type(error).__name__}: {error} (run with -v for the traceback)"
             )
@@ -127,8 +127,38 @@ _SIGTERM_SEEN = threading.Event()
 
 
 def _raise_terminated(signum: int, frame: FrameType | None) -> None:
+    if _SIGTERM_SEEN.is_set():  # a second SIGTERM while unwinding: let the clean-up finish
+        return
     _SIGTERM_SEEN.set()
     raise Terminated
+
+
+def _leave(code: int, *, console: bool) -> int:
+    """The exit code of an interrupted command; from the console script, leave at once when
+    worker threads are still running.
+
+    nightly's dataset threads are daemons, left running when SIGTERM or Ctrl-C unwinds the main
+    thread (their datasets stay ``running`` in the registry and are retried, as after a kill).
+    Letting the interpreter finalise under them crashed it: a thread inside a C extension
+    (polars, numpy, SQLite, WeasyPrint) while modules are torn down (SIGSEGV in libpython, 2 of
+    4 SIGTERMs on a 200-dataset inbox). Once the main thread's clean-up has run (temporary
+    folders, the nightly lock, Prefect's server), the process ends here without finalising:
+    the output is flushed, the logs are closed, nothing else is left to do.
+    """
+    others = [t for t in threading.enumerate() if t is not threading.main_thread() and t.is_alive()]
+    if not console or not others:
+        return code
+    import multiprocessing
+
+    for child in multiprocessing.active_children():  # figure workers of a report in flight
+        child.terminate()
+    for child in multiprocessing.active_children():
+        child.join(5.0)
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)
 
 
 def _terminated() -> int:
