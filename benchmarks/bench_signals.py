@@ -62,7 +62,10 @@ class Pass:
 
 
 def sigterm_pass(inbox: Path, out: Path, marker_count: int, delay_s: float) -> Pass:
-    """Start nightly, wait for the ``marker_count``-th MARKER line, sleep ``delay_s``, SIGTERM."""
+    """Start nightly, wait for the ``marker_count``-th MARKER line, sleep ``delay_s``, SIGTERM.
+
+    ``marker_count`` 0 counts ``delay_s`` from the start: the import and the inbox scan, which
+    print no line of their own (the one moment the study takes by time)."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONFAULTHANDLER": "1"}
     command = [*MICRODISP, "nightly", "--inbox", str(inbox), "--out", str(out)]
     command += ["--settle-seconds", "0"]
@@ -113,12 +116,13 @@ def study(n_datasets: int, repeats: int, seed: int = 0) -> list[Pass]:
         inbox = make_inbox(Path(tmp), n_datasets)
         for k in range(repeats):
             out = Path(tmp) / f"out{k}"
-            found = sigterm_pass(inbox, out, rng.randint(1, 4), rng.uniform(0.0, 3.0))
+            found = sigterm_pass(inbox, out, rng.randint(0, 4), rng.uniform(0.0, 3.0))
             passes.append(found)
             verdict = "ok" if found.clean else f"CRASH exit {found.exit_code}"
             print(
-                f"{k + 1:3d}: SIGTERM {found.delay_s:.2f} s after dataset start "
-                f"#{found.marker_count}: {verdict} ({found.seconds:.1f} s)",
+                f"{k + 1:3d}: SIGTERM {found.delay_s:.2f} s after "
+                + (f"dataset start #{found.marker_count}" if found.marker_count else "the start")
+                + f": {verdict} ({found.seconds:.1f} s)",
                 flush=True,
             )
             if not found.clean:

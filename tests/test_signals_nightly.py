@@ -7,6 +7,7 @@ The moment is a state (the second dataset's first stage line in the log), not a 
 
 import importlib.util
 import signal
+import sys
 from pathlib import Path
 from types import ModuleType
 
@@ -19,6 +20,7 @@ def bench() -> ModuleType:
     spec = importlib.util.spec_from_file_location("bench_signals", BENCH)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up
     spec.loader.exec_module(module)
     return module
 
