@@ -24,6 +24,7 @@ from pipelines.iotools.dataset import _read_planes, _Reader, _required, _sensor_
 from pipelines.iotools.files import MANIFEST, resolve_input_files
 from pipelines.iotools.manifest import parse_manifest
 from pipelines.iotools.results import read_table, write_json, write_table
+from pipelines.planning.checks import check_plan_request, excluded_sensors
 from pipelines.planning.design import PlanSettings, SensorNominal
 from pipelines.planning.gcs import PIVOT_AXES, GcsSettings, check_gcs_settings, gcs_script
 from pipelines.planning.hexapod import HexapodGeometry, check_geometry, h811_geometry
@@ -311,8 +312,9 @@ def _gcs_settings(sections: _Sections, pivot_axes: str) -> GcsSettings:
 
 def _sensor_nominals(
     reader: _Reader, given: RequestOverrides, values: dict[str, Any], sections: _Sections
-) -> tuple[list[SensorNominal], str]:
-    """sensors.csv, the planes and the nominal O/t (sensors.csv or --nominal)."""
+) -> tuple[list[SensorNominal], str, dict[str, str]]:
+    """sensors.csv, the planes and the nominal O/t (sensors.csv or --nominal), and the sensors
+    whose rows were excluded (refused by name in planning.checks)."""
     sensors_table = _required(reader, "sensors", "the sensor registry")
     sections.warnings.extend(sensors_table.warnings)
     specs = _sensor_specs(sensors_table.frame)
@@ -322,6 +324,14 @@ def _sensor_nominals(
     )
     for rows in quarantine:
         sections.warnings.append(f"{rows.table}: {rows.count} rows excluded ({rows.rule})")
+    excluded = excluded_sensors(  # planning.checks refuses them by name, with the row's rule
+        [
+            (q.rule, *row)
+            for q in quarantine
+            if q.table == "sensors.csv"
+            for row in q.rows.select("sensor_id", "line").iter_rows()
+        ]
+    )
     nominal_source = "sensors.csv"
     calibrated: dict[str, NominalCalibration] = {}
     if given.nominal_csv is not None:
@@ -362,9 +372,9 @@ def _sensor_nominals(
         nominals.append(
             SensorNominal(sensor_id, origin, direction, plane, spec.range_mm, error_ball=ball)
         )
-    if not nominals:
+    if not nominals and not excluded:
         raise InputError("lists no sensors", file="sensors.csv")
-    return nominals, nominal_source
+    return nominals, nominal_source, excluded
 
 
 def read_plan_request(
@@ -388,7 +398,16 @@ def read_plan_request(
     geometry = _hexapod_geometry(sections)
     values = _plan_values(sections, given)
     gcs = _gcs_settings(sections, pivot_axes)
-    nominals, nominal_source = _sensor_nominals(reader, given, values, sections)
+    nominals, nominal_source, excluded = _sensor_nominals(reader, given, values, sections)
+    check_plan_request(  # every refused sensor named, options bounded (planning.checks)
+        nominals,
+        excluded,
+        values["margin_mm"],
+        travel,
+        values["poses"],
+        values["repeats"],
+        nominal_source,
+    )
     limits = PlanLimits(
         max_tilt_deg=values["max_tilt_deg"],
         tilt_limits_deg=tilt_limits,
