@@ -36,6 +36,7 @@ CALIBRATION_SCHEMA = {
     "u_o_z_um": pl.Float64,
     "u_t_deg": pl.Float64,
     "n_outliers": pl.Int64,
+    "recommended": pl.Boolean,
 }
 
 ACCURACY_SCHEMA = {
@@ -50,6 +51,14 @@ ACCURACY_SCHEMA = {
     "rms_um": pl.Float64,
     "source": pl.String,
     "verdict": pl.String,
+    "reason": pl.String,
+    "validation_error_um": pl.Float64,
+    "validation_expanded_um": pl.Float64,
+    "validation_verdict": pl.String,
+    "working_delta_mm": pl.Float64,
+    "expanded_point_um": pl.Float64,
+    "blind_spot_o_um": pl.Float64,
+    "blind_spot_t_deg": pl.Float64,
 }
 
 REPEATABILITY_SCHEMA = {

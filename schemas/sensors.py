@@ -1,7 +1,9 @@
 """sensors.csv: the sensor registry (dataset.md).
 
 One row per sensor. ``range_min_mm``/``range_max_mm`` are the measurable window [mm] (method.md §4:
-readings outside it are excluded); the nominal O/t columns are an optional starting guess in CPCS.
+readings outside it are excluded); the nominal O/t columns are an optional starting guess in CPCS;
+``working_delta_mm`` (optional) the reading at which the sensor works, where its monitored point
+P = O + δ_w t is judged.
 """
 
 import dataframely as dy
@@ -20,6 +22,7 @@ UNITS = {
     "t_x": "-",
     "t_y": "-",
     "t_z": "-",
+    "working_delta_mm": "mm",
 }
 
 NOMINAL_COLUMNS = ("o_x_mm", "o_y_mm", "o_z_mm", "t_x", "t_y", "t_z")
@@ -38,6 +41,7 @@ class SensorsSchema(dy.Schema):
     t_x = dy.Float64(nullable=True)
     t_y = dy.Float64(nullable=True)
     t_z = dy.Float64(nullable=True)
+    working_delta_mm = dy.Float64(nullable=True)
 
     @dy.rule()
     def range_order(cls) -> pl.Expr:
@@ -57,17 +61,29 @@ class SensorsSchema(dy.Schema):
         norm2 = pl.col("t_x") ** 2 + pl.col("t_y") ** 2 + pl.col("t_z") ** 2
         return norm2.is_null() | (norm2 > 0)
 
+    @dy.rule()
+    def working_delta_in_window(cls) -> pl.Expr:
+        """The working reading, when given, is finite and inside the measurable window."""
+        value = pl.col("working_delta_mm")
+        inside = (
+            value.is_finite()
+            & (value >= pl.col("range_min_mm"))
+            & (value <= pl.col("range_max_mm"))
+        )
+        return value.is_null() | inside
+
 
 SPEC = TableSpec(
     stem="sensors",
     schema=SensorsSchema,
     units=UNITS,
-    optional={"positioner": "", **dict.fromkeys(NOMINAL_COLUMNS)},
+    optional={"positioner": "", "working_delta_mm": None, **dict.fromkeys(NOMINAL_COLUMNS)},
     key=("sensor_id",),
     rule_names={
         "range_order": "range_min_mm >= range_max_mm",
         "nominal_complete": "nominal o_*/t_* incomplete or not finite",
         "nominal_direction_nonzero": "nominal t is zero",
+        "working_delta_in_window": "working_delta_mm outside [range_min_mm, range_max_mm]",
         "positioner|max_length": f"positioner is longer than {MAX_TEXT_LENGTH} characters",
     },
 )

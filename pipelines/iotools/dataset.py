@@ -66,6 +66,8 @@ class SensorSpec:
         Nominal t in CPCS, normalised to ‖t‖ = 1, when given.
     line : int
         Its line in sensors.csv.
+    working_delta_mm : float or None
+        The working reading δ_w of the monitored point P = O + δ_w t [mm], when given.
     """
 
     sensor_id: str
@@ -75,6 +77,7 @@ class SensorSpec:
     nominal_origin_mm: NDArray[np.float64] | None = None
     nominal_direction: NDArray[np.float64] | None = None
     line: int = 0
+    working_delta_mm: float | None = None
 
     @property
     def range_mm(self) -> tuple[float, float]:
@@ -369,6 +372,9 @@ def _sensor_specs(frame: pl.DataFrame) -> dict[str, SensorSpec]:
             nominal_origin_mm=values[:3].copy() if given else None,
             nominal_direction=direction,
             line=int(row[LINE]),
+            working_delta_mm=(
+                None if row.get("working_delta_mm") is None else float(row["working_delta_mm"])
+            ),
         )
     return specs
 

@@ -25,7 +25,7 @@ from pipelines.iotools import (
     write_quarantine,
     write_table,
 )
-from pipelines.run.conformity import conformity, sensor_notes
+from pipelines.run.conformity import conformity, recommend, sensor_notes
 from pipelines.run.context import (
     EXIT_NOTHING_DONE,
     EXIT_OK,
@@ -123,6 +123,7 @@ def run_dataset(
         record.warnings.append(f"monitoring failed: {run.monitoring_error}")
     sensors_stage(run, record)
     uncertainty_stage(run, record)
+    recommend(record)
     monitoring_stage(run, record)
     conformity(run, record)
     decided = decide(dataset, record, run.monitoring_error)

@@ -174,6 +174,9 @@ class RunRecord:
     verdicts: dict[tuple[str, str], dict[str, Any]] = field(default_factory=dict)
     #: (sensor_id, method) → u_displacement_um per stage (monitoring.csv order).
     monitoring_u_um: dict[tuple[str, str], NDArray[np.float64]] = field(default_factory=dict)
+    #: sensor_id → the method recommended for it, with the rule's reason (pipelines.run.recommend).
+    recommended: dict[str, str] = field(default_factory=dict)
+    recommended_reason: dict[str, str] = field(default_factory=dict)
 
     def fail(self, failure: Failure) -> None:
         self.failures.setdefault(failure.sensor_id, []).append(failure)

@@ -115,6 +115,9 @@ def run_json(
             if registration.without_blunder is not None:
                 entry["robust_registration_rms_um"] = float(registration.without_blunder.rms_um)
         entry["robust"] = robust_summary(record, sid)
+        if sid in record.recommended:
+            entry["recommended"] = record.recommended[sid]
+            entry["recommended_reason"] = record.recommended_reason[sid]
         if sid in dataset.linearity:
             entry["linearity"] = {
                 "file": dataset.linearity_file,
@@ -123,8 +126,9 @@ def run_json(
         acc = record.accuracy.get((sid, METHODS[0]))
         if acc is not None:
             entry["accuracy_source"] = acc.source
-        if (sid, METHODS[0]) in record.monitoring:
-            entry["monitoring_frame"] = record.monitoring[(sid, METHODS[0])].frame
+        shown = record.recommended.get(sid, METHODS[0])
+        if (sid, shown) in record.monitoring:
+            entry["monitoring_frame"] = record.monitoring[(sid, shown)].frame
         sensors[sid] = entry
     return {
         "schema_version": 1,
@@ -227,8 +231,8 @@ def verdicts_json(record: RunRecord, tolerance_um: float) -> dict[str, Any]:
     for (sid, method), entry in sorted(record.verdicts.items()):
         out.setdefault(sid, {})[method] = entry
     for (sid, method), u_um in sorted(record.monitoring_u_um.items()):
-        if method != METHODS[0]:
-            continue  # the stage verdicts judge the weighted result (monitoring.csv has all)
+        if method != record.recommended.get(sid, METHODS[0]):
+            continue  # the stage verdicts judge the recommended method (monitoring.csv has all)
         stages = record.monitoring[(sid, method)].result.stages
         out.setdefault(sid, {})["monitoring"] = {
             stage.stage.name: {

@@ -136,6 +136,7 @@ def calibration_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
                     "converged": result.converged,
                     **u_columns(covariance),
                     "n_outliers": result.n_outliers,
+                    "recommended": record.recommended.get(sensor_id) == method,
                 }
             )
     return frame_of(rows, CALIBRATION_SCHEMA)
@@ -145,6 +146,7 @@ def accuracy_table(record: RunRecord) -> pl.DataFrame:
     rows: list[dict[str, object]] = []
     for (sensor_id, method), outcome in sorted(record.accuracy.items()):
         s = outcome.stats
+        verdict = record.verdicts.get((sensor_id, method), {})
         rows.append(
             {
                 "sensor_id": sensor_id,
@@ -157,7 +159,15 @@ def accuracy_table(record: RunRecord) -> pl.DataFrame:
                 "max_um": s.max_um,
                 "rms_um": s.rms_um,
                 "source": outcome.source,
-                "verdict": record.verdicts.get((sensor_id, method), {}).get("verdict", "undecided"),
+                "verdict": verdict.get("verdict", "undecided"),
+                "reason": verdict.get("reason", "no validation error to judge"),
+                "validation_error_um": verdict.get("error_um", NAN),
+                "validation_expanded_um": verdict.get("expanded_uncertainty_um", NAN),
+                "validation_verdict": verdict.get("validation_verdict", "undecided"),
+                "working_delta_mm": verdict.get("working_delta_mm", NAN),
+                "expanded_point_um": verdict.get("expanded_point_um", NAN),
+                "blind_spot_o_um": verdict.get("blind_spot_o_um", NAN),
+                "blind_spot_t_deg": verdict.get("blind_spot_t_deg", NAN),
             }
         )
     return frame_of(rows, ACCURACY_SCHEMA)
@@ -361,7 +371,8 @@ def detail_tables(record: RunRecord, dataset: Dataset) -> dict[str, pl.DataFrame
             schema=SERIES_SCHEMA,
         )
         for (sensor_id, method), outcome in record.monitoring.items()
-        if method == METHODS[0]  # the series shown in the report: the weighted method's D
+        # the series shown in the report: the recommended method's D
+        if method == record.recommended.get(sensor_id, METHODS[0])
     ]
     stages = [
         {"stage": s.name, "start_s": s.start_s, "end_s": s.end_s} for s in (dataset.stages or ())

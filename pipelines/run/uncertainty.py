@@ -135,7 +135,12 @@ def sensor_uncertainty(
             wcs = wcs_budget(
                 cpcs, result.origin_mm, result.direction, station.cpcs2wcs, station.covariance
             )
-        diagnosis = diagnose_fit(result.residuals_um, result.delta_mm, tilt)
+        diagnosis = diagnose_fit(
+            result.residuals_um,
+            result.delta_mm,
+            tilt,
+            along=float(geometry.plane0.normal @ result.direction),  # binned by δ̂, not δ
+        )
         runs[(repeat, method)] = RunUncertainty(cpcs, wcs, diagnosis)
     warnings.extend(_fit_warnings(runs))
     mean_cpcs: dict[str, Budget] = {}

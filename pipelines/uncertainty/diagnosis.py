@@ -5,8 +5,11 @@ Three figures per fit, from its residuals f_i (Eq. 15):
 - scatter ratio = residual RMS / robust σ, σ = 1.4826 · MAD (about 1 for normal residuals; far
   above 1 when a few samples are far off: outliers, probe glitches);
 - structure along the reading: one-way analysis of variance of the inlier residuals in
-  READING_BINS equal-count bins of δ (F-test of the bin means; a smooth reading error such as
-  sensor non-linearity shows as bin means that differ);
+  READING_BINS equal-count bins of the model's PREDICTED reading δ̂_i = δ_i − f_i / (n_i · t)
+  (where the fitted line meets the pose's plane; F-test of the bin means; a smooth reading
+  error such as sensor non-linearity shows as bin means that differ). Binning by the measured
+  δ_i instead would sort the samples of a replicated pose by their own noise (δ_i − δ̂_i =
+  f_i / (n_i · t)) and find structure in pure noise; δ̂_i does not depend on the sample's noise;
 - structure along the tilt: F-test of a cubic surface in the pose's tilt (the pose normal's
   components in the tangent plane of n_0) without its constant and linear terms (the fit itself
   absorbs those); a plane form error shows here.
@@ -83,8 +86,36 @@ class FitDiagnosis:
         return out
 
 
+def predicted_readings_mm(
+    residuals_um: ArrayLike, delta_mm: ArrayLike, along: ArrayLike
+) -> NDArray[np.float64]:
+    """δ̂_i = δ_i − f_i / (n_i · t): the reading the fitted model predicts at each pose [mm].
+
+    f_i = n_i · (O + δ_i t) + d_i is linear in δ_i with slope n_i · t, so δ̂_i is where the
+    fitted line meets the pose's plane (f = 0), free of the sample's own reading noise.
+
+    Parameters
+    ----------
+    residuals_um : array, shape (n,)
+        f_i [µm].
+    delta_mm : array, shape (n,)
+        Measured readings δ_i [mm].
+    along : float or array, shape (n,)
+        n_i · t (≈ n_0 · t for small tilts) [-]; |n · t| below 1e-6 is refused by the caller's
+        geometry (a beam along the plane measures nothing).
+    """
+    r = np.asarray(residuals_um, dtype=np.float64)
+    cosine = np.broadcast_to(np.asarray(along, dtype=np.float64), r.shape)
+    safe = np.where(np.abs(cosine) > 1e-6, cosine, np.nan)
+    return np.asarray(np.asarray(delta_mm, dtype=np.float64) - r * 1e-3 / safe)
+
+
 def diagnose_fit(
-    residuals_um: ArrayLike, delta_mm: ArrayLike, tilt_rad: ArrayLike | None = None
+    residuals_um: ArrayLike,
+    delta_mm: ArrayLike,
+    tilt_rad: ArrayLike | None = None,
+    *,
+    along: ArrayLike | None = None,
 ) -> FitDiagnosis:
     """The goodness-of-fit figures of one run.
 
@@ -96,9 +127,15 @@ def diagnose_fit(
         Readings δ_i [mm].
     tilt_rad : array, shape (n, 2), optional
         The pose's tilt (tangent components of n_i about n_0) [rad].
+    along : float or array, shape (n,), optional
+        n_i · t of each sample (n_0 · t will do): the reading test bins by the predicted reading
+        δ̂_i (:func:`predicted_readings_mm`). Without it, by the measured δ_i, which raises
+        false alarms on designs that replicate poses (module docstring).
     """
     r = np.asarray(residuals_um, dtype=np.float64)
     delta = np.asarray(delta_mm, dtype=np.float64)
+    if along is not None:
+        delta = predicted_readings_mm(r, delta, along)
     rms = float(np.sqrt(np.mean(r**2)))
     centre = float(np.median(r))
     sigma = MAD_TO_SD * float(np.median(np.abs(r - centre)))
@@ -123,7 +160,7 @@ def _binned_f_test(residuals: NDArray[np.float64], key: NDArray[np.float64]) -> 
     """One-way ANOVA of residuals in READING_BINS equal-count bins of key: p of F."""
     n = residuals.size
     bins = READING_BINS
-    if n < 3 * bins or np.ptp(key) == 0:
+    if n < 3 * bins or not np.all(np.isfinite(key)) or np.ptp(key) == 0:
         return math.nan
     order = np.argsort(key, kind="stable")
     labels = np.empty(n, dtype=np.intp)
