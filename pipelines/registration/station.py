@@ -58,8 +58,8 @@ class Registration:
     hole_check : HoleCheck or None
         The leave-one-out datum-hole test (pipelines.registration.blunder); None with < 4 holes.
     without_blunder : Registration or None
-        The registration without the flagged blunder hole (≥ 3 good holes left), which method
-        robust uses; None when no hole was flagged.
+        The registration without the flagged blunder hole (≥ 3 good holes left), which every
+        method uses; None when no hole was flagged.
     """
 
     cpcs2wcs: RigidTransform
@@ -168,7 +168,7 @@ def register_station(
     check = without = None
     if len(ids) >= MIN_HOLES:
         u = None if u_mm is None else check_uncertainties(u_mm, len(ids))
-        check = check_holes(holes_cpcs, holes_wcs, hole_ids=ids, u_mm=u)
+        check = check_holes(holes_cpcs, holes_wcs, hole_ids=ids, u_mm=u, u_cpcs_mm=u_cpcs_mm)
         if check.blunder is not None:  # ≥ 3 good holes remain (MIN_HOLES − 1)
             keep = [i for i, h in enumerate(ids) if h != check.blunder]
             without = register_station(
@@ -224,8 +224,11 @@ def to_wcs(
 
 
 def registration_of(registration: Registration | None, method: str) -> Registration | None:
-    """The registration a method's WCS result is carried with: robust's leaves out a datum
-    hole flagged as a blunder (docs/robust.md), the paper's methods use every hole."""
-    if method == "robust" and registration is not None and registration.without_blunder:
+    """The registration a method's WCS result is carried with: every method leaves out a datum
+    hole the leave-one-out test flagged as a blunder (pipelines.registration.blunder), never
+    keeping it silently; the sensor's warnings name it. ``method`` is kept for the callers
+    that ask per method."""
+    del method  # the same for every method
+    if registration is not None and registration.without_blunder:
         return registration.without_blunder
     return registration

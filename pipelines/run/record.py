@@ -216,10 +216,16 @@ class RunRecord:
     def sensor_warnings(self, sensor_id: str) -> list[str]:
         """Self-diagnosis and uncertainty warnings of one sensor (status ok-with-warnings)."""
         found = self.uncertainty.get(sensor_id)
-        return list(found.warnings) if found is not None else []
+        out = list(found.warnings) if found is not None else []
+        registration = self.registrations.get(sensor_id)
+        check = registration.hole_check if registration is not None else None
+        if check is not None and check.blunder is not None:
+            left_out = "left out by every method" if registration.without_blunder else "kept"
+            out.append(f"{check.message()}: {left_out}")
+        return out
 
     def registration_for(self, sensor_id: str, method: str) -> Registration | None:
-        """The station's registration for a method: robust's excludes a blunder datum hole."""
+        """The station's registration for a method: without a flagged blunder datum hole."""
         return registration_of(self.registrations.get(sensor_id), method)
 
     def calibrated(self, sensor_id: str) -> bool:

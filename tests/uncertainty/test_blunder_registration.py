@@ -1,5 +1,5 @@
-"""Each method's WCS uncertainty uses the registration its WCS result uses: robust's leaves out a
-datum hole flagged as a blunder (issue 10, part 3), the paper's methods keep every hole."""
+"""Each method's WCS uncertainty uses the registration its WCS result uses: every method leaves
+out a datum hole flagged as a blunder."""
 
 from dataclasses import replace
 from pathlib import Path
@@ -41,7 +41,7 @@ def test_robust_wcs_budget_leaves_out_the_blunder_hole(tmp_path: Path) -> None:
     without = registration.without_blunder
     assert without is not None and "H2" not in without.hole_ids
     assert registration_of(registration, "robust") is without
-    assert registration_of(registration, "weighted") is registration
+    assert registration_of(registration, "weighted") is without
     repeat = sensor_repeats(dataset, sid)[0]
     results = {}
     for method in ("weighted", "robust"):
@@ -51,7 +51,7 @@ def test_robust_wcs_budget_leaves_out_the_blunder_hole(tmp_path: Path) -> None:
     found = sensor_uncertainty(
         dataset, sid, results, registration, settings.pivot_mm, type_b_inputs(dataset)
     )
-    for method, station in (("weighted", registration), ("robust", without)):
+    for method, station in (("weighted", without), ("robust", without)):
         run = found.runs[(repeat, method)]
         result = results[(repeat, method)]
         assert run.wcs is not None and station.covariance is not None
@@ -59,11 +59,8 @@ def test_robust_wcs_budget_leaves_out_the_blunder_hole(tmp_path: Path) -> None:
             run.cpcs, result.origin_mm, result.direction, station.cpcs2wcs, station.covariance
         )
         np.testing.assert_allclose(run.wcs.covariance, expected.covariance, rtol=1e-12)
-    # Four holes determine the frame less well than five: robust's registration term is larger.
+    # Four holes determine the frame less well than five: the registration term is larger.
     assert np.trace(without.covariance) > np.trace(registration.covariance)
-    u_weighted = np.sqrt(np.diag(found.runs[(repeat, "weighted")].wcs.covariance)[:3])
-    u_robust = np.sqrt(np.diag(found.runs[(repeat, "robust")].wcs.covariance)[:3])
-    assert np.all(u_robust > 0) and not np.allclose(u_robust, u_weighted, rtol=1e-3)
 
 
 @pytest.mark.parametrize("method", ["weighted", "unweighted", "robust"])
