@@ -30,6 +30,35 @@ def cmd_report(args: argparse.Namespace) -> int:
     if not (args.results / "run.json").is_file():
         print(f"microdisp: {args.results} is not a results folder (no run.json)", file=sys.stderr)
         return 1
-    paths = render_report(args.results, tolerance_um=args.tolerance_um)
+    if args.tolerance_um is None:
+        paths = render_report(args.results)
+    else:
+        paths = render_with_tolerance(args.results, args.tolerance_um)
     print(f"report: {paths.html}\n        {paths.pdf}")
     return 0
+
+
+def render_with_tolerance(results: Path, tolerance_um: float) -> Any:
+    """Re-decide the verdicts of run.json and accuracy.csv against ``tolerance_um`` and render
+    the report from them, as one step: when the report cannot be written, run.json and
+    accuracy.csv are put back as they were, so report and record never disagree."""
+    from pipelines.iotools import read_results, write_json, write_table
+    from pipelines.iotools.atomic import write_atomic
+    from pipelines.reporting import render_report
+    from pipelines.run.conformity import redecide_verdicts
+    from pipelines.run.tables import with_verdicts
+
+    folder = read_results(results, require_run_json=True)
+    saved = {name: (results / name).read_bytes() for name in ("run.json", "accuracy.csv")}
+    run = dict(folder.run)
+    run["verdicts"] = redecide_verdicts(run.get("verdicts") or {}, tolerance_um)
+    run["settings"] = dict(run.get("settings") or {}, tolerance_um=tolerance_um)
+    try:
+        write_json(run, results / "run.json")
+        if folder.accuracy is not None:
+            write_table(with_verdicts(folder.accuracy, run["verdicts"]), results / "accuracy.csv")
+        return render_report(results, tolerance_um=tolerance_um)
+    except BaseException:
+        for name, data in saved.items():
+            write_atomic(results / name, data)
+        raise

@@ -14,6 +14,7 @@ import polars as pl
 from pipelines.reporting.blocks import Block, Cell, Items, Paragraph, Section, Table, num
 from pipelines.reporting.facts import Facts, as_dict, epsilon_by_sensor
 from pipelines.reporting.formatting import fmt, fmt_q, fmt_vector
+from pipelines.run.conformity import redecide_verdicts
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,10 @@ class TitleBlock:
     rows: tuple[tuple[str, str, bool], ...]  # key, value, value is one long token (a path)
     settings: tuple[tuple[str, str], ...]
     verdict: Verdict
+    #: Page 1's per-sensor table (recommended method, verdict, U(P), validation, blind spot).
+    sensors_table: Table | None = None
+    #: One line on what the verdict cannot see.
+    blind_line: str = ""
 
 
 def _epsilon_setting(facts: Facts) -> str:
@@ -122,19 +127,20 @@ def title_block(facts: Facts) -> TitleBlock:
             f"{worst.sensor_id}, against ±{fmt_q(facts.tolerance_um, 'um')}"
         )
     undecided = False
-    decisions = iso_decisions(facts.run.get("verdicts") or {}, facts.tolerance_um)
+    decisions = iso_decisions(facts.run, facts.tolerance_um)
     if decisions:
-        # ISO 14253-1 (pass: |e| + U ≤ T, fail: |e| − U > T): the banner follows the worst sensor.
-        worst_sid, (decision, error_um, expanded_um) = min(
+        # The banner follows the worst sensor's recommended method (the monitored-point verdict).
+        worst_sid, (decision, entry) = min(
             decisions.items(),
-            key=lambda kv: ({"fail": 0, "undecided": 1}.get(kv[1][0], 2), -kv[1][1]),
+            key=lambda kv: (
+                {"fail": 0, "undecided": 1}.get(kv[1][0], 2),
+                -float(kv[1][1].get("error_um", 0.0)),
+            ),
         )
         passes = None if decision == "undecided" else decision == "pass"
         undecided = decision == "undecided"
         worst_text = (
-            f"worst accuracy error (weighted): {fmt_q(error_um, 'um')} ± "
-            f"{fmt_q(expanded_um, 'um')} (U, k = 2) at {worst_sid}, against "
-            f"±{fmt_q(facts.tolerance_um, 'um')} ({decision}, ISO 14253-1)"
+            f"worst sensor {worst_sid} ({entry.get('method', '')}): {entry.get('reason', '')}"
         )
     verdict = Verdict(
         calibrated=len(facts.ok_sensors),
@@ -146,7 +152,77 @@ def title_block(facts: Facts) -> TitleBlock:
     )
 
     return TitleBlock(
-        facts.dataset_id, str(dataset.get("description") or ""), rows, settings_rows, verdict
+        facts.dataset_id,
+        str(dataset.get("description") or ""),
+        rows,
+        settings_rows,
+        verdict,
+        sensors_table(facts, decisions),
+        BLIND_LINE if decisions else "",
+    )
+
+
+#: What the verdict cannot see (page 1).
+BLIND_LINE = (
+    "What the verdict cannot see: the validation planes test the error along the beam; lateral "
+    "errors of O and tilts of t below the blind spot, and errors the budget does not model, "
+    "reach the monitored point only through U(P)."
+)
+
+
+def sensors_table(facts: Facts, decisions: dict[str, tuple[str, dict[str, Any]]]) -> Table | None:
+    """Page 1: one row per sensor with its recommended method's verdict and figures."""
+    if not decisions:
+        return None
+    sensors = as_dict(facts.run.get("sensors"))
+    rows = []
+    for sid in sorted(decisions):
+        decision, entry = decisions[sid]
+        info = as_dict(sensors.get(sid))
+        warnings = [str(w) for w in info.get("warnings") or ()]
+        point = entry.get("expanded_point_um")
+        blind_o, blind_t = entry.get("blind_spot_o_um"), entry.get("blind_spot_t_deg")
+        rows.append(
+            (
+                (
+                    Cell(sid, header=True),
+                    Cell(str(info.get("positioner") or "—")),
+                    Cell(str(entry.get("method", "—"))),
+                    Cell(decision, {"pass": "pass", "fail": "fail"}.get(decision, "")),
+                    num("—" if point is None else f"{float(point):.0f}"),
+                    num(
+                        f"{float(entry.get('error_um', math.nan)):.1f} ± "
+                        f"{float(entry.get('expanded_uncertainty_um', math.nan)):.1f} / "
+                        f"±{facts.tolerance_um:g}"
+                    ),
+                    num(
+                        "—"
+                        if blind_o is None or blind_t is None
+                        else f"{float(blind_o):.0f} µm, {float(blind_t):.1f}°"
+                    ),
+                    Cell("; ".join(warnings) if warnings else "none"),
+                ),
+            )
+        )
+    return Table(
+        caption=(
+            "Per sensor, its recommended method's verdict on the monitored point P = O + δ_w t "
+            "(WCS): U(P) (k = 2, worst axis), the validation error ± U against the tolerance, and "
+            "the validation test's blind spot (the smallest lateral O error and tilt of t it "
+            "detects)."
+        ),
+        columns=(
+            "Sensor",
+            "Positioner",
+            "Recommended method",
+            "Status",
+            "U(P) (µm)",
+            "Validation |e| ± U / T (µm)",
+            "Blind spot",
+            "Warnings",
+        ),
+        groups=tuple(rows),
+        name="table-verdicts",
     )
 
 
@@ -263,24 +339,30 @@ def report_notes(facts: Facts) -> list[str]:
 
 
 def iso_decisions(
-    verdicts: dict[str, Any], tolerance_um: float
-) -> dict[str, tuple[str, float, float]]:
-    """Per sensor the weighted method's (decision, |e|, U) from run.json verdicts, re-decided
-    against ``tolerance_um`` (the report's tolerance may differ from the run's)."""
-    out: dict[str, tuple[str, float, float]] = {}
+    run: dict[str, Any], tolerance_um: float
+) -> dict[str, tuple[str, dict[str, Any]]]:
+    """Per sensor its recommended method's (decision, verdict entry) from run.json, re-decided
+    against ``tolerance_um`` (pipelines.run.conformity.redecide_verdicts: the monitored-point
+    verdict with guard bands); without a recommendation, the weighted method's. The entry gains
+    ``method``."""
+    verdicts = redecide_verdicts(
+        {
+            sid: entry
+            for sid, entry in as_dict(run.get("verdicts")).items()
+            if isinstance(entry, dict)
+        },
+        tolerance_um,
+    )
+    sensors = as_dict(run.get("sensors"))
+    out: dict[str, tuple[str, dict[str, Any]]] = {}
     for sid, entry in verdicts.items():
-        weighted = entry.get("weighted") if isinstance(entry, dict) else None
-        if not isinstance(weighted, dict):
+        method = str(as_dict(sensors.get(sid)).get("recommended") or "weighted")
+        chosen = entry.get(method)
+        if not isinstance(chosen, dict):
             continue
-        error = float(weighted.get("error_um", math.nan))
-        expanded = float(weighted.get("expanded_uncertainty_um", math.nan))
+        error = float(chosen.get("error_um", math.nan))
+        expanded = float(chosen.get("expanded_uncertainty_um", math.nan))
         if not (math.isfinite(error) and math.isfinite(expanded)):
             continue
-        if error + expanded <= tolerance_um:
-            decision = "pass"
-        elif error - expanded > tolerance_um:
-            decision = "fail"
-        else:
-            decision = "undecided"
-        out[sid] = (decision, error, expanded)
+        out[sid] = (str(chosen["verdict"]), dict(chosen, method=method))
     return out

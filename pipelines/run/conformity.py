@@ -11,7 +11,9 @@ WCS. Two conditions decide each sensor × method (:func:`monitored_point_decisio
 - the validation test (CMM planes, CPCS, along the beam): |e| + U ≤ T passes, |e| − U > T
   fails (:func:`conformity_verdict`).
 
-``pass`` needs both; ``fail`` is a validation error beyond T + U; everything else is
+``pass`` needs both, and a method whose fits the self-diagnosis questions (structure along the
+reading or the tilt, or outliers for the least-squares methods: an error its model and U(P) do
+not hold) does not pass; ``fail`` is a validation error beyond T + U; everything else is
 ``undecided`` with its reason. The validation test cannot see lateral O errors or tilts of t
 below its minimum detectable errors (pipelines.planning.validation.detectable_errors): that
 blind spot is printed beside the verdict.
@@ -30,9 +32,9 @@ from pipelines.monitoring.uncertainty import stage_displacement_u_um
 from pipelines.planning.information import NoiseModel
 from pipelines.planning.validation import detectable_errors
 from pipelines.run.context import Run
-from pipelines.run.record import RunRecord, SensorParameters
+from pipelines.run.record import RunRecord, SensorParameters, SensorUncertainty
 from pipelines.run.stages import validation_readings
-from pipelines.uncertainty.diagnosis import READING_WARNING
+from pipelines.uncertainty.diagnosis import READING_WARNING, TILT_WARNING
 
 #: Coverage factor of the expanded uncertainties U = k u in the report and the verdicts.
 COVERAGE_K = 2.0
@@ -81,6 +83,7 @@ def monitored_point_decision(
     tolerance_um: float,
     *,
     dominant_source: str = "type_a",
+    questioned: str = "",
 ) -> Decision:
     """The verdict on a monitored point (module docstring): pass only when both the validation
     test (|e| + U ≤ T) and the monitored point (U(P) ≤ T) leave room inside the tolerance,
@@ -96,6 +99,10 @@ def monitored_point_decision(
         T of ±T [µm].
     dominant_source : str
         The budget source with the largest share of U(P) (names the advice).
+    questioned : str
+        What the self-diagnosis found in this method's fits that its model does not hold
+        ("non-linearity"); non-empty makes a would-be pass undecided: U(P) does not hold the
+        bias of an unmodelled error.
     """
     validation = conformity_verdict(error_um, expanded_um, tolerance_um)
     if validation == "fail":
@@ -120,6 +127,12 @@ def monitored_point_decision(
             "undecided",
             f"validation error {abs(error_um):.1f} µm ± U {expanded_um:.1f} µm straddles the "
             f"tolerance ±{tolerance_um:g} µm",
+        )
+    if questioned:
+        return Decision(
+            "undecided",
+            f"the self-diagnosis flags {questioned} this method does not model: U(P) "
+            f"{expanded_point_um:.0f} µm may not hold its bias (use the recommended method)",
         )
     return Decision(
         "pass",
@@ -280,6 +293,66 @@ def recommend(record: RunRecord) -> None:
         record.recommended_reason[sid] = reason
 
 
+def redecide_verdicts(verdicts: dict[str, Any], tolerance_um: float) -> dict[str, Any]:
+    """run.json ``verdicts`` decided again against another tolerance, from their own numbers:
+    each sensor × method's validation verdict and monitored-point verdict with its reason, each
+    monitoring stage's verdict (``microdisp report --tolerance-um``). Returns a new mapping."""
+    out: dict[str, Any] = {}
+    for sid, methods in verdicts.items():
+        out[sid] = {}
+        for method, entry in methods.items():
+            if method == "monitoring":
+                out[sid][method] = {
+                    stage: dict(
+                        figures,
+                        tolerance_um=tolerance_um,
+                        verdict=conformity_verdict(
+                            float(figures["displacement_um"]),
+                            float(figures["expanded_uncertainty_um"]),
+                            tolerance_um,
+                        ),
+                    )
+                    for stage, figures in entry.items()
+                }
+                continue
+            error = float(entry.get("error_um", math.nan))
+            expanded = float(entry.get("expanded_uncertainty_um", math.nan))
+            point = entry.get("expanded_point_um")
+            decision = monitored_point_decision(
+                error,
+                expanded,
+                math.nan if point is None else float(point),
+                tolerance_um,
+                dominant_source=str(entry.get("point_dominant_source", "type_a")),
+                questioned=str(entry.get("questioned", "")),
+            )
+            out[sid][method] = dict(
+                entry,
+                tolerance_um=tolerance_um,
+                validation_verdict=conformity_verdict(error, expanded, tolerance_um),
+                verdict=decision.verdict,
+                reason=decision.reason,
+            )
+    return out
+
+
+def unmodelled_structure(found: SensorUncertainty, method: str) -> str:
+    """What this method's fits' self-diagnosis flags that its model does not hold: non-linearity
+    or plane form (structure along the reading or the tilt), and outliers for the least-squares
+    methods (robust down-weights them); "" when nothing is flagged."""
+    texts = {
+        text for (_, m), u in found.runs.items() if m == method for text in u.diagnosis.warnings()
+    }
+    flagged = []
+    if READING_WARNING in texts:
+        flagged.append("non-linearity")
+    if TILT_WARNING in texts:
+        flagged.append("plane form")
+    if method != "robust" and any(text.endswith("outliers?") for text in texts):
+        flagged.append("outliers")
+    return " and ".join(flagged)
+
+
 def finite_or_none(value: float) -> float | None:
     """A number for run.json: None where it is NaN or infinite (JSON has neither)."""
     value = float(value)
@@ -342,8 +415,14 @@ def conformity(run: Run, record: RunRecord) -> None:
         delta_w, delta_source = working_delta(run, record, sid, method)
         point = monitored_point(params, budget.contributions(), delta_w, delta_source)
         blind_o_um, blind_t_deg = blind_spot(params, readings, sigma_um)
+        questioned = unmodelled_structure(found, method)
         decision = monitored_point_decision(
-            error, expanded, point.expanded_um, tolerance, dominant_source=point.dominant_source
+            error,
+            expanded,
+            point.expanded_um,
+            tolerance,
+            dominant_source=point.dominant_source,
+            questioned=questioned,
         )
         record.verdicts[(sid, method)] = {
             "error_um": error,
@@ -360,6 +439,7 @@ def conformity(run: Run, record: RunRecord) -> None:
             "point_dominant_source": point.dominant_source,
             "blind_spot_o_um": finite_or_none(blind_o_um),
             "blind_spot_t_deg": finite_or_none(blind_t_deg),
+            "questioned": questioned,
             "verdict": decision.verdict,
             "reason": decision.reason,
         }

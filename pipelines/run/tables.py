@@ -7,6 +7,7 @@ absent is still written with its header (dataset.md).
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 import polars as pl
@@ -171,6 +172,20 @@ def accuracy_table(record: RunRecord) -> pl.DataFrame:
             }
         )
     return frame_of(rows, ACCURACY_SCHEMA)
+
+
+def with_verdicts(accuracy: pl.DataFrame, verdicts: Mapping[str, Any]) -> pl.DataFrame:
+    """accuracy.csv with its verdict, reason and validation_verdict columns taken from run.json
+    ``verdicts`` (re-decided against another tolerance); rows without an entry keep theirs."""
+    keys = ("verdict", "reason", "validation_verdict")
+    columns: dict[str, list[object]] = {key: [] for key in keys}
+    for row in accuracy.iter_rows(named=True):  # one row per sensor × method
+        entry = verdicts.get(str(row["sensor_id"]), {}).get(str(row["method"]), {})
+        for key in keys:
+            columns[key].append(entry.get(key, row.get(key)))
+    return accuracy.with_columns(
+        pl.Series(key, values, dtype=pl.String) for key, values in columns.items()
+    )
 
 
 def repeatability_table(record: RunRecord) -> pl.DataFrame:

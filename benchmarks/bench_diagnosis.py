@@ -1,0 +1,137 @@
+"""Rates of the self-diagnosis on the twin: the non-linearity test and the datum-hole test.
+
+Run:  PYTHONPATH=. .venv/bin/python benchmarks/bench_diagnosis.py [--repeats 17] [--stations 20000]
+
+1. Non-linearity ("residuals show structure along the reading"), per unweighted fit, on linear
+   sensors (false alarms, target ≤ 5 %) and on sensors with a ±10 µm sine non-linearity
+   (detection, target ≥ 90 %), twin realistic otherwise (1.5 µm PV flatness, 2 µm reading noise,
+   hexapod noise), on two designs: the paper's grid (525 poses, 1 sample each) and a random
+   design of 80 poses × 5 samples (replicated poses, as planned designs have them). Printed for
+   the binning by the measured reading (before) and by the predicted reading (after); the run
+   warns for a sensor when any of its 9 fits (3 methods × 3 repeats) flags, so the per-sensor
+   rate is about 9 × the per-fit one.
+2. Datum holes (pipelines.registration.blunder): 5 holes of the twin's end effector, tracker u
+   per axis 21.6 µm (near, 4.7 m) and 55.5 µm (far, 16 m) plus 1 µm CMM; false alarms over
+   blunder-free stations (target ≤ 0.5 %) and detection of one hole displaced by 5 u in a random
+   direction, u the per-axis u (and 5 u with u the hole's 3-D u, √3 per axis).
+"""
+
+import argparse
+import os
+import tempfile
+from dataclasses import replace
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np
+
+from pipelines.iotools import read_dataset
+from pipelines.registration.blunder import check_holes
+from pipelines.run.record import CalibrationJob, Failure, resolve_settings
+from pipelines.run.stages import calibrate_job, sensor_repeats
+from pipelines.run.uncertainty import run_geometry
+from pipelines.simulation import SCENARIOS, simulate, write_dataset
+from pipelines.simulation.twin import DATUM_HOLES_CPCS_MM
+from pipelines.uncertainty.diagnosis import READING_WARNING, diagnose_fit
+
+REALISTIC = replace(
+    SCENARIOS["noise-only"].errors, flatness_pv_um=1.5, nonlinearity_um=0.0, saturation=False
+)
+DESIGNS = {
+    "paper grid (525 poses)": {"design": "paper-grid"},
+    "random 80 poses x 5 samples": {"design": "random", "n_random_poses": 80, "samples_per_pose": 5},
+}
+
+
+def nonlinearity_rates(repeats: int, seed: int) -> None:
+    print("non-linearity test, per unweighted fit (6 sensors x repeats per row)")
+    print(f"{'design':<30} {'sensor':<22} {'fits':>5} {'by measured δ':>14} {'by predicted δ':>15}")
+    for design, extra in DESIGNS.items():
+        for label, amplitude in (("linear", 0.0), ("±10 µm sine", 10.0)):
+            scenario = replace(
+                SCENARIOS["noise-only"],
+                name="diagnosis",
+                repeats=repeats,
+                monitoring=False,
+                n_validation_poses=0,
+                errors=replace(REALISTIC, nonlinearity_um=amplitude),
+                **extra,  # type: ignore[arg-type]
+            )
+            before = after = fits = 0
+            with tempfile.TemporaryDirectory() as tmp:
+                write_dataset(simulate(scenario, seed), Path(tmp) / "d")
+                dataset = read_dataset(Path(tmp) / "d")
+                settings = resolve_settings(dataset, None)
+                for sid in sorted(dataset.sensors):
+                    for repeat in sensor_repeats(dataset, sid):
+                        result = calibrate_job(
+                            dataset, CalibrationJob(sid, repeat, "unweighted"), settings
+                        )
+                        if isinstance(result, Failure):
+                            continue
+                        geometry, tilt = run_geometry(dataset, sid, repeat, settings.pivot_mm)
+                        along = float(geometry.plane0.normal @ result.direction)
+                        old = diagnose_fit(result.residuals_um, result.delta_mm, tilt)
+                        new = diagnose_fit(result.residuals_um, result.delta_mm, tilt, along=along)
+                        fits += 1
+                        before += READING_WARNING in old.warnings()
+                        after += READING_WARNING in new.warnings()
+            print(
+                f"{design:<30} {label:<22} {fits:>5} {100 * before / fits:>13.1f}% "
+                f"{100 * after / fits:>14.1f}%"
+            )
+
+
+def hole_rates(stations: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    holes = np.array([xyz for _, xyz in DATUM_HOLES_CPCS_MM[:5]])
+    ids = [name for name, _ in DATUM_HOLES_CPCS_MM[:5]]
+    print(f"\ndatum-hole test, 5 holes, {stations} stations per row")
+    print(f"{'tracker':<22} {'false alarms':>13} {'detect 5u/axis':>15} {'detect 5u 3-D':>14}")
+    for label, u_um in (("near (4.7 m) 21.6 µm", 21.6), ("far (16 m) 55.5 µm", 55.5)):
+        u_mm, cmm_mm = u_um * 1e-3, 1e-3
+        counts = {"none": 0, "axis": 0, "3d": 0}
+        for _ in range(stations):
+            angle = rng.normal(size=3)
+            rotation = _rotation(angle)
+            wcs_true = holes @ rotation.T + rng.normal(0, 2000.0, size=3)
+            cpcs = holes + rng.normal(0, cmm_mm, size=holes.shape)
+            wcs = wcs_true + rng.normal(0, u_mm, size=holes.shape)
+            direction = rng.normal(size=3)
+            direction /= np.linalg.norm(direction)
+            hole = int(rng.integers(5))
+            for key, size in (("none", 0.0), ("axis", 5 * u_mm), ("3d", 5 * np.sqrt(3) * u_mm)):
+                measured = wcs.copy()
+                measured[hole] += size * direction
+                check = check_holes(cpcs, measured, hole_ids=ids, u_mm=u_mm, u_cpcs_mm=cmm_mm)
+                if key == "none":
+                    counts[key] += check.blunder is not None
+                else:
+                    counts[key] += check.blunder == ids[hole]
+        n = stations
+        print(
+            f"{label:<22} {100 * counts['none'] / n:>12.2f}% {100 * counts['axis'] / n:>14.1f}% "
+            f"{100 * counts['3d'] / n:>13.1f}%"
+        )
+
+
+def _rotation(vector: np.ndarray) -> np.ndarray:
+    angle = float(np.linalg.norm(vector))
+    k = vector / angle
+    skew = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * skew + (1 - np.cos(angle)) * skew @ skew
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=17)
+    parser.add_argument("--stations", type=int, default=20000)
+    parser.add_argument("--seed", type=int, default=11)
+    args = parser.parse_args()
+    hole_rates(args.stations, args.seed)
+    nonlinearity_rates(args.repeats, args.seed)
+
+
+if __name__ == "__main__":
+    main()
