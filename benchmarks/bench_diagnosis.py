@@ -40,7 +40,11 @@ REALISTIC = replace(
 )
 DESIGNS = {
     "paper grid (525 poses)": {"design": "paper-grid"},
-    "random 80 poses x 5 samples": {"design": "random", "n_random_poses": 80, "samples_per_pose": 5},
+    "random 80 poses x 5 samples": {
+        "design": "random",
+        "n_random_poses": 80,
+        "samples_per_pose": 5,
+    },
 }
 
 

@@ -104,7 +104,9 @@ def main() -> None:
         for setup in SETUPS:
             found = judge(setup, seed, tol)
             rows.extend(found)
-            counts = {v: sum(r["verdict"] == v for r in found) for v in ("pass", "undecided", "fail")}
+            counts = {
+                v: sum(r["verdict"] == v for r in found) for v in ("pass", "undecided", "fail")
+            }
             worst = max(r["error_um"] for r in found)
             dist = np.mean([r["distance_m"] for r in found])
             print(
@@ -134,7 +136,9 @@ def main() -> None:
     print(f"|e_P| ≤ U(P) on the worst axis: {100 * np.mean(covered):.0f} % of results")
     for r in rows:
         if r["verdict"] == "pass" and r["error_um"] > tol:
-            print(f"  false pass: {r['setup']} {r['sensor']} {r['method']} |e_P| {r['error_um']:.0f}")
+            print(
+                f"  false pass: {r['setup']} {r['sensor']} {r['method']} |e_P| {r['error_um']:.0f}"
+            )
 
 
 if __name__ == "__main__":

@@ -219,7 +219,7 @@ class RunRecord:
         out = list(found.warnings) if found is not None else []
         registration = self.registrations.get(sensor_id)
         check = registration.hole_check if registration is not None else None
-        if check is not None and check.blunder is not None:
+        if registration is not None and check is not None and check.blunder is not None:
             left_out = "left out by every method" if registration.without_blunder else "kept"
             out.append(f"{check.message()}: {left_out}")
         return out
