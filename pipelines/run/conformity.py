@@ -12,10 +12,10 @@ WCS. Two conditions decide each sensor × method (:func:`monitored_point_decisio
   fails (:func:`conformity_verdict`).
 
 ``pass`` needs both, and a method whose fits the self-diagnosis questions (structure along the
-reading or the tilt, or outliers for the least-squares methods: an error its model and U(P) do
-not hold) does not pass; ``fail`` is a validation error beyond T + U; everything else is
-``undecided`` with its reason. The validation test cannot see lateral O errors or tilts of t
-below its minimum detectable errors (pipelines.planning.validation.detectable_errors): that
+reading or the tilt, or outliers for the least-squares methods: an error its model and U(P)
+do not hold, and its budget does not carry as residual structure) does not pass; ``fail`` is
+a validation error beyond T + U; everything else is ``undecided`` with its reason. The
+validation test cannot see lateral O errors or tilts of t below its minimum detectable errors (pipelines.planning.validation.detectable_errors): that
 blind spot is printed beside the verdict.
 """
 
@@ -336,17 +336,28 @@ def redecide_verdicts(verdicts: dict[str, Any], tolerance_um: float) -> dict[str
     return out
 
 
-def unmodelled_structure(found: SensorUncertainty, method: str) -> str:
-    """What this method's fits' self-diagnosis flags that its model does not hold: non-linearity
-    or plane form (structure along the reading or the tilt), and outliers for the least-squares
-    methods (robust down-weights them); "" when nothing is flagged."""
+#: The budget source that carries the residual structure the diagnosis estimates from the data.
+RESIDUAL_STRUCTURE = "residual_structure"
+
+
+def unmodelled_structure(
+    found: SensorUncertainty, method: str, contributions: dict[str, NDArray[np.float64]]
+) -> str:
+    """What this method's fits' self-diagnosis flags that neither its model nor its budget
+    holds: structure along the reading or the tilt (non-linearity, plane form) unless the budget
+    carries it (a non-zero ``residual_structure`` source), and outliers for the least-squares
+    methods (robust down-weights them); "" when nothing is left unheld."""
     texts = {
         text for (_, m), u in found.runs.items() if m == method for text in u.diagnosis.warnings()
     }
+    held = (
+        RESIDUAL_STRUCTURE in contributions
+        and float(np.trace(contributions[RESIDUAL_STRUCTURE])) > 0.0
+    )
     flagged = []
-    if READING_WARNING in texts:
+    if READING_WARNING in texts and not held:
         flagged.append("non-linearity")
-    if TILT_WARNING in texts:
+    if TILT_WARNING in texts and not held:
         flagged.append("plane form")
     if method != "robust" and any(text.endswith("outliers?") for text in texts):
         flagged.append("outliers")
@@ -413,9 +424,10 @@ def conformity(run: Run, record: RunRecord) -> None:
         budget = found.mean_wcs.get(method) if params.origin_wcs_mm is not None else None
         budget = budget or found.mean_cpcs[method]
         delta_w, delta_source = working_delta(run, record, sid, method)
-        point = monitored_point(params, budget.contributions(), delta_w, delta_source)
+        contributions = budget.contributions()
+        point = monitored_point(params, contributions, delta_w, delta_source)
         blind_o_um, blind_t_deg = blind_spot(params, readings, sigma_um)
-        questioned = unmodelled_structure(found, method)
+        questioned = unmodelled_structure(found, method, contributions)
         decision = monitored_point_decision(
             error,
             expanded,
