@@ -15,8 +15,9 @@ WCS. Two conditions decide each sensor × method (:func:`monitored_point_decisio
 reading or the tilt, or outliers for the least-squares methods: an error its model and U(P)
 do not hold, and its budget does not carry as residual structure) does not pass; ``fail`` is
 a validation error beyond T + U; everything else is ``undecided`` with its reason. The
-validation test cannot see lateral O errors or tilts of t below its minimum detectable errors (pipelines.planning.validation.detectable_errors): that
-blind spot is printed beside the verdict.
+validation test cannot see lateral O errors or tilts of t below its minimum detectable errors
+(pipelines.planning.validation.detectable_errors): that blind spot is printed beside the
+verdict.
 """
 
 from __future__ import annotations
