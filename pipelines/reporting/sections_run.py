@@ -140,7 +140,8 @@ def title_block(facts: Facts) -> TitleBlock:
         passes = None if decision == "undecided" else decision == "pass"
         undecided = decision == "undecided"
         worst_text = (
-            f"worst sensor {worst_sid} ({entry.get('method', '')}): {entry.get('reason', '')}"
+            f"worst sensor {worst_sid} ({entry.get('method', '')}, ISO 14253-1 on the monitored "
+            f"point): {entry.get('reason', '')}; {worst_text}"
         )
     verdict = Verdict(
         calibrated=len(facts.ok_sensors),
