@@ -87,20 +87,27 @@ def test_pose_rules() -> None:
 def test_sensor_rules() -> None:
     frame = pl.DataFrame(
         {
-            "sensor_id": ["A", "B", "C"],
-            "positioner": ["p", None, "p"],
-            "range_min_mm": [0.5, 4.0, 0.5],
-            "range_max_mm": [4.5, 1.0, 4.5],
-            "o_x_mm": [None, None, 1.0],
-            "o_y_mm": [None, None, None],
-            "o_z_mm": [None, None, None],
-            "t_x": [None, None, None],
-            "t_y": [None, None, None],
-            "t_z": [None, None, None],
+            "sensor_id": ["A", "B", "C", "D"],
+            "positioner": ["p", None, "p", "p"],
+            "range_min_mm": [0.5, 4.0, 0.5, 0.5],
+            "range_max_mm": [4.5, 1.0, 4.5, 4.5],
+            "o_x_mm": [None, None, 1.0, None],
+            "o_y_mm": [None, None, None, None],
+            "o_z_mm": [None, None, None, None],
+            "t_x": [None, None, None, None],
+            "t_y": [None, None, None, None],
+            "t_z": [None, None, None, None],
+            "working_delta_mm": [2.0, None, None, 5.0],
         },
-        schema_overrides={c: pl.Float64 for c in schemas.sensors.NOMINAL_COLUMNS},
+        schema_overrides={
+            c: pl.Float64 for c in (*schemas.sensors.NOMINAL_COLUMNS, "working_delta_mm")
+        },
     )
-    assert _failures(SensorsSchema, frame) == {"range_order": 1, "nominal_complete": 1}
+    assert _failures(SensorsSchema, frame) == {
+        "range_order": 1,
+        "nominal_complete": 1,
+        "working_delta_in_window": 1,
+    }
 
 
 @pytest.mark.parametrize(
