@@ -4,10 +4,11 @@ Run:  PYTHONPATH=. .venv/bin/python benchmarks/bench_verdicts.py [--seeds 1] [--
 
 Twin (scenarios built here, the demo set-up otherwise): sensor non-linearity ±12 µm (sine),
 plane flatness 1.5 µm PV, tracker MPE 15 µm + 6 µm/m, hexapod and reading noise, no Type B
-declared in dataset.toml; three set-ups: the paper grid with the tracker near (≈ 3 m from the
-stations, where the twin puts it), the paper grid with the tracker far (≈ 16 m: moved 13 m
-back along −X), and a random design of 400 poses (near). Each dataset runs the whole pipeline
-(microdisp run, no report); every sensor × method result is judged (accuracy.csv verdict) and
+declared in dataset.toml; set-ups: the paper grid with the tracker near (≈ 3 m from the
+stations, where the twin puts it) and far (≈ 16 m: moved 13 m back along −X), a random design of
+400 poses (near), and a planned design (`microdisp plan` from the grid dataset's sensors.csv
+nominal, 525 poses × 3 repeats, executed by the twin as `simulate --plan` does) near and far.
+Each dataset runs the whole pipeline (microdisp run, no report); every sensor × method result is judged (accuracy.csv verdict) and
 compared with the truth: P_true = O_true + δ_w t_true in WCS, δ_w the verdict's working reading.
 
 Printed: per set-up the verdict counts, and over every result the issue's three checks:
@@ -37,6 +38,7 @@ ERRORS = replace(
     nonlinearity_um=12.0,
     flatness_pv_um=1.5,
     tracker_mpe_um=(15.0, 6.0),
+    saturation=False,
 )
 BASE = replace(SCENARIOS["demo"], name="realistic", errors=ERRORS, monitoring=True)
 FAR_TRACKER_MM = (-17500.0, 0.0, 1500.0)
@@ -44,7 +46,25 @@ SETUPS = {
     "grid, tracker near": BASE,
     "grid, tracker far": replace(BASE, tracker_position_wcs_mm=FAR_TRACKER_MM),
     "random 400, tracker near": replace(BASE, design="random"),
+    "planned 525, tracker near": BASE,
+    "planned 525, tracker far": replace(BASE, tracker_position_wcs_mm=FAR_TRACKER_MM),
 }
+PLANNED_POSES, PLANNED_REPEATS = 525, 3
+
+
+def planned(scenario: Any, seed: int, root: Path) -> Any:
+    """The twin executing a plan made from the grid dataset's sensors.csv nominal."""
+    from pipelines.cli.plan import simulate_planned, software
+    from pipelines.iotools.plans import RequestOverrides, read_plan_request, write_plan
+    from pipelines.planning.request import make_plan
+
+    grid = root / "grid"
+    write_dataset(simulate(scenario, seed), grid)
+    request, _ = read_plan_request(
+        grid, RequestOverrides(poses=PLANNED_POSES, repeats=PLANNED_REPEATS, seed=seed)
+    )
+    write_plan(make_plan(request, cap_curve=False), root / "plan", software())
+    return simulate_planned(scenario, seed, root / "plan")
 
 
 def _undeclared(folder: Path) -> None:
@@ -60,10 +80,13 @@ def _undeclared(folder: Path) -> None:
 
 
 def judge(setup: str, seed: int, tolerance_um: float) -> list[dict[str, Any]]:
-    simulated = simulate(SETUPS[setup], seed)
-    truth = simulated.truth
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
+        if setup.startswith("planned"):
+            simulated = planned(SETUPS[setup], seed, Path(tmp))
+        else:
+            simulated = simulate(SETUPS[setup], seed)
+        truth = simulated.truth
         folder = Path(tmp) / "realistic"
         write_dataset(simulated, folder)
         _undeclared(folder)
@@ -97,11 +120,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=1)
     parser.add_argument("--tolerance-um", type=float, default=76.0)
+    parser.add_argument("--only", help="run only the set-ups whose name contains this")
     args = parser.parse_args()
     tol = args.tolerance_um
     rows: list[dict[str, Any]] = []
     for seed in range(101, 101 + args.seeds):
         for setup in SETUPS:
+            if args.only and args.only not in setup:
+                continue
             found = judge(setup, seed, tol)
             rows.extend(found)
             counts = {
