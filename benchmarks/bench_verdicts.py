@@ -8,8 +8,9 @@ declared in dataset.toml; set-ups: the paper grid with the tracker near (≈ 3 m
 stations, where the twin puts it) and far (≈ 16 m: moved 13 m back along −X), a random design of
 400 poses (near), and a planned design (`microdisp plan` from the grid dataset's sensors.csv
 nominal, 525 poses × 3 repeats, executed by the twin as `simulate --plan` does) near and far.
-Each dataset runs the whole pipeline (microdisp run, no report); every sensor × method result is judged (accuracy.csv verdict) and
-compared with the truth: P_true = O_true + δ_w t_true in WCS, δ_w the verdict's working reading.
+Each dataset runs the whole pipeline (microdisp run, no report); every sensor × method result
+is judged (accuracy.csv verdict) and compared with the truth: P_true = O_true + δ_w t_true in
+WCS, δ_w the verdict's working reading.
 
 Printed: per set-up the verdict counts, and over every result the issue's three checks:
 no `pass` whose P is off the truth by more than T on any axis; ≥ 70 % of the results whose
