@@ -91,8 +91,12 @@ def judge(setup: str, seed: int, tolerance_um: float) -> list[dict[str, Any]]:
         folder = Path(tmp) / "realistic"
         write_dataset(simulated, folder)
         _undeclared(folder)
-        run_dataset(folder, Path(tmp) / "out", settings=RunSettings(tolerance_um=tolerance_um))
-        run = json.loads((Path(tmp) / "out" / "realistic" / "run.json").read_text())
+        outcome = run_dataset(
+            folder, Path(tmp) / "out", settings=RunSettings(tolerance_um=tolerance_um)
+        )
+        if outcome.results_dir is None:
+            raise RuntimeError(f"{setup}: {outcome.message}")
+        run = json.loads((outcome.results_dir / "run.json").read_text())
     for sid, methods in run["verdicts"].items():
         true = truth["sensors"][sid]
         tracker = np.asarray(truth["tracker"]["position_wcs_mm"])
