@@ -5,8 +5,9 @@ Run:  PYTHONPATH=. .venv/bin/python benchmarks/bench_diagnosis.py [--repeats 17]
 1. Non-linearity ("residuals show structure along the reading"), per unweighted fit, on linear
    sensors (false alarms, target ≤ 5 %) and on sensors with a ±10 µm sine non-linearity
    (detection, target ≥ 90 %), twin realistic otherwise (1.5 µm PV flatness, 2 µm reading noise,
-   hexapod noise), on two designs: the paper's grid (525 poses, 1 sample each) and a random
-   design of 80 poses × 5 samples (replicated poses, as planned designs have them). Printed for
+   hexapod noise), on three designs: the paper's grid (525 poses, 1 sample each), a random
+   design of 80 poses × 5 samples (replicated poses), and a planned design (`microdisp plan`
+   from the grid dataset's nominal, 525 poses, executed by the twin). Printed for
    the binning by the measured reading (before) and by the predicted reading (after); the run
    warns for a sensor when any of its 9 fits (3 methods × 3 repeats) flags, so the per-sensor
    rate is about 9 × the per-fit one.
@@ -21,6 +22,7 @@ import os
 import tempfile
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
@@ -45,13 +47,33 @@ DESIGNS = {
         "n_random_poses": 80,
         "samples_per_pose": 5,
     },
+    "planned 525 poses": {},  # microdisp plan from the grid dataset, executed by the twin
 }
 
 
-def nonlinearity_rates(repeats: int, seed: int) -> None:
+def _simulated(scenario: Any, design: str, seed: int, root: Path) -> Any:
+    """The twin's dataset; for the planned design, a plan made from the grid dataset's nominal
+    (sensors.csv), executed as ``simulate --plan`` does."""
+    if not design.startswith("planned"):
+        return simulate(scenario, seed)
+    from pipelines.cli.plan import simulate_planned, software
+    from pipelines.iotools.plans import RequestOverrides, read_plan_request, write_plan
+    from pipelines.planning.request import make_plan
+
+    write_dataset(simulate(scenario, seed), root / "grid")
+    request, _ = read_plan_request(
+        root / "grid", RequestOverrides(poses=525, repeats=scenario.repeats, seed=seed)
+    )
+    write_plan(make_plan(request, cap_curve=False), root / "plan", software())
+    return simulate_planned(scenario, seed, root / "plan")
+
+
+def nonlinearity_rates(repeats: int, seed: int, only: str | None = None) -> None:
     print("non-linearity test, per unweighted fit (6 sensors x repeats per row)")
     print(f"{'design':<30} {'sensor':<22} {'fits':>5} {'by measured δ':>14} {'by predicted δ':>15}")
     for design, extra in DESIGNS.items():
+        if only and only not in design:
+            continue
         for label, amplitude in (("linear", 0.0), ("±10 µm sine", 10.0)):
             scenario = replace(
                 SCENARIOS["noise-only"],
@@ -64,7 +86,7 @@ def nonlinearity_rates(repeats: int, seed: int) -> None:
             )
             before = after = fits = 0
             with tempfile.TemporaryDirectory() as tmp:
-                write_dataset(simulate(scenario, seed), Path(tmp) / "d")
+                write_dataset(_simulated(scenario, design, seed, Path(tmp)), Path(tmp) / "d")
                 dataset = read_dataset(Path(tmp) / "d")
                 settings = resolve_settings(dataset, None)
                 for sid in sorted(dataset.sensors):
@@ -124,7 +146,7 @@ def _rotation(vector: np.ndarray) -> np.ndarray:
     angle = float(np.linalg.norm(vector))
     k = vector / angle
     skew = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(angle) * skew + (1 - np.cos(angle)) * skew @ skew
+    return np.asarray(np.eye(3) + np.sin(angle) * skew + (1 - np.cos(angle)) * skew @ skew)
 
 
 def main() -> None:
@@ -132,9 +154,11 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=17)
     parser.add_argument("--stations", type=int, default=20000)
     parser.add_argument("--seed", type=int, default=11)
+    parser.add_argument("--only", help="non-linearity designs whose name contains this")
     args = parser.parse_args()
-    hole_rates(args.stations, args.seed)
-    nonlinearity_rates(args.repeats, args.seed)
+    if args.stations > 0:
+        hole_rates(args.stations, args.seed)
+    nonlinearity_rates(args.repeats, args.seed, args.only)
 
 
 if __name__ == "__main__":
