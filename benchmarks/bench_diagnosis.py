@@ -7,7 +7,8 @@ Run:  PYTHONPATH=. .venv/bin/python benchmarks/bench_diagnosis.py [--repeats 17]
    (detection, target ≥ 90 %), twin realistic otherwise (1.5 µm PV flatness, 2 µm reading noise,
    hexapod noise), on three designs: the paper's grid (525 poses, 1 sample each), a random
    design of 80 poses × 5 samples (replicated poses), and a planned design (`microdisp plan`
-   from the grid dataset's nominal, 525 poses, executed by the twin). Printed for
+   from the grid dataset's nominal, 525 poses, executed by the twin; measured with 3 repeats,
+   18 fits per row: 100 % → 17 % false alarms, 83 % detection). Printed for
    the binning by the measured reading (before) and by the predicted reading (after); the run
    warns for a sensor when any of its 9 fits (3 methods × 3 repeats) flags, so the per-sensor
    rate is about 9 × the per-fit one.
