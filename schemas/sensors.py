@@ -1,7 +1,9 @@
 """sensors.csv: the sensor registry (dataset.md).
 
 One row per sensor. ``range_min_mm``/``range_max_mm`` are the measurable window [mm] (method.md §4:
-readings outside it are excluded); the nominal O/t columns are an optional starting guess in CPCS.
+readings outside it are excluded); the nominal O/t columns are an optional starting guess in CPCS;
+``working_delta_mm`` (optional) the reading at which the sensor works, where its monitored point
+P = O + δ_w t is judged.
 """
 
 import dataframely as dy
@@ -28,6 +30,7 @@ UNITS = {
     "cte_per_k": "1/K",
     "lever_mm": "mm",
     "zero_drift_um_per_k": "µm/K",
+    "working_delta_mm": "mm",
 }
 
 NOMINAL_COLUMNS = ("o_x_mm", "o_y_mm", "o_z_mm", "t_x", "t_y", "t_z")
@@ -58,6 +61,7 @@ class SensorsSchema(dy.Schema):
     cte_per_k = dy.Float64(nullable=True, allow_nan=False, allow_inf=False)
     lever_mm = dy.Float64(nullable=True, allow_nan=False, allow_inf=False)
     zero_drift_um_per_k = dy.Float64(nullable=True, allow_nan=False, allow_inf=False)
+    working_delta_mm = dy.Float64(nullable=True)
 
     @dy.rule()
     def range_order(cls) -> pl.Expr:
@@ -91,6 +95,17 @@ class SensorsSchema(dy.Schema):
             pl.col("cte_per_k").is_not_null() & pl.col("lever_mm").is_not_null()
         )
 
+    @dy.rule()
+    def working_delta_in_window(cls) -> pl.Expr:
+        """The working reading, when given, is finite and inside the measurable window."""
+        value = pl.col("working_delta_mm")
+        inside = (
+            value.is_finite()
+            & (value >= pl.col("range_min_mm"))
+            & (value <= pl.col("range_max_mm"))
+        )
+        return value.is_null() | inside
+
 
 SPEC = TableSpec(
     stem="sensors",
@@ -102,6 +117,7 @@ SPEC = TableSpec(
         **dict.fromkeys(TARGET_COLUMNS),
         "target_u_rad": None,
         **dict.fromkeys(THERMAL_COLUMNS),
+        "working_delta_mm": None,
     },
     key=("sensor_id",),
     rule_names={
@@ -110,6 +126,7 @@ SPEC = TableSpec(
         "nominal_direction_nonzero": "nominal t is zero",
         "target_complete": "target_n* incomplete, not finite or zero",
         "thermal_complete": "temp_probe without cte_per_k and lever_mm",
+        "working_delta_in_window": "working_delta_mm outside [range_min_mm, range_max_mm]",
         "positioner|max_length": f"positioner is longer than {MAX_TEXT_LENGTH} characters",
     },
 )

@@ -82,6 +82,8 @@ class SensorSpec:
     cte_per_k, lever_mm, zero_drift_um_per_k : float
         The bracket's expansion coefficient [1/K], its signed length along the beam [mm] and the
         probe's zero drift [µm/K] (0 when not given; docs/method.md §9).
+    working_delta_mm : float or None
+        The working reading δ_w of the monitored point P = O + δ_w t [mm], when given.
     """
 
     sensor_id: str
@@ -97,6 +99,7 @@ class SensorSpec:
     cte_per_k: float = 0.0
     lever_mm: float = 0.0
     zero_drift_um_per_k: float = 0.0
+    working_delta_mm: float | None = None
 
     @property
     def range_mm(self) -> tuple[float, float]:
@@ -418,6 +421,9 @@ def _sensor_specs(frame: pl.DataFrame) -> dict[str, SensorSpec]:
             cte_per_k=float(row["cte_per_k"] or 0.0),
             lever_mm=float(row["lever_mm"] or 0.0),
             zero_drift_um_per_k=float(row["zero_drift_um_per_k"] or 0.0),
+            working_delta_mm=(
+                None if row.get("working_delta_mm") is None else float(row["working_delta_mm"])
+            ),
         )
     return specs
 

@@ -25,7 +25,7 @@ from pipelines.iotools import (
     write_quarantine,
     write_table,
 )
-from pipelines.run.conformity import conformity, sensor_notes
+from pipelines.run.conformity import conformity, recommend, sensor_notes
 from pipelines.run.context import (
     EXIT_NOTHING_DONE,
     EXIT_OK,
@@ -132,6 +132,7 @@ def run_dataset(
         record.warnings.append(f"monitoring failed: {run.monitoring_error}")
     sensors_stage(run, record)
     uncertainty_stage(run, record)
+    recommend(record)
     monitoring_stage(run, record)
     compensate_temperatures(run, record)
     conformity(run, record)

@@ -241,6 +241,9 @@ class RunRecord:
     positioner_verdicts: dict[tuple[str, str], dict[str, dict[str, Any]]] = field(
         default_factory=dict
     )
+    #: sensor_id → the method recommended for it, with the rule's reason (pipelines.run.recommend).
+    recommended: dict[str, str] = field(default_factory=dict)
+    recommended_reason: dict[str, str] = field(default_factory=dict)
 
     def fail(self, failure: Failure) -> None:
         self.failures.setdefault(failure.sensor_id, []).append(failure)
@@ -280,10 +283,16 @@ class RunRecord:
     def sensor_warnings(self, sensor_id: str) -> list[str]:
         """Self-diagnosis and uncertainty warnings of one sensor (status ok-with-warnings)."""
         found = self.uncertainty.get(sensor_id)
-        return list(found.warnings) if found is not None else []
+        out = list(found.warnings) if found is not None else []
+        registration = self.registrations.get(sensor_id)
+        check = registration.hole_check if registration is not None else None
+        if registration is not None and check is not None and check.blunder is not None:
+            left_out = "left out by every method" if registration.without_blunder else "kept"
+            out.append(f"{check.message()}: {left_out}")
+        return out
 
     def registration_for(self, sensor_id: str, method: str) -> Registration | None:
-        """The station's registration for a method: robust's excludes a blunder datum hole."""
+        """The station's registration for a method: without a flagged blunder datum hole."""
         return registration_of(self.registrations.get(sensor_id), method)
 
     def calibrated(self, sensor_id: str) -> bool:

@@ -7,6 +7,7 @@ absent is still written with its header (dataset.md).
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 import polars as pl
@@ -145,6 +146,7 @@ def calibration_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
                     **u_columns(covariance),
                     "n_outliers": result.n_outliers,
                     "defaulted_inputs": defaulted,
+                    "recommended": record.recommended.get(sensor_id) == method,
                 }
             )
     return frame_of(rows, CALIBRATION_SCHEMA)
@@ -154,6 +156,7 @@ def accuracy_table(record: RunRecord) -> pl.DataFrame:
     rows: list[dict[str, object]] = []
     for (sensor_id, method), outcome in sorted(record.accuracy.items()):
         s = outcome.stats
+        verdict = record.verdicts.get((sensor_id, method), {})
         rows.append(
             {
                 "sensor_id": sensor_id,
@@ -166,10 +169,32 @@ def accuracy_table(record: RunRecord) -> pl.DataFrame:
                 "max_um": s.max_um,
                 "rms_um": s.rms_um,
                 "source": outcome.source,
-                "verdict": record.verdicts.get((sensor_id, method), {}).get("verdict", "undecided"),
+                "verdict": verdict.get("verdict", "undecided"),
+                "reason": verdict.get("reason", "no validation error to judge"),
+                "validation_error_um": verdict.get("error_um", NAN),
+                "validation_expanded_um": verdict.get("expanded_uncertainty_um", NAN),
+                "validation_verdict": verdict.get("validation_verdict", "undecided"),
+                "working_delta_mm": verdict.get("working_delta_mm", NAN),
+                "expanded_point_um": verdict.get("expanded_point_um", NAN),
+                "blind_spot_o_um": verdict.get("blind_spot_o_um", NAN),
+                "blind_spot_t_deg": verdict.get("blind_spot_t_deg", NAN),
             }
         )
     return frame_of(rows, ACCURACY_SCHEMA)
+
+
+def with_verdicts(accuracy: pl.DataFrame, verdicts: Mapping[str, Any]) -> pl.DataFrame:
+    """accuracy.csv with its verdict, reason and validation_verdict columns taken from run.json
+    ``verdicts`` (re-decided against another tolerance); rows without an entry keep theirs."""
+    keys = ("verdict", "reason", "validation_verdict")
+    columns: dict[str, list[object]] = {key: [] for key in keys}
+    for row in accuracy.iter_rows(named=True):  # one row per sensor × method
+        entry = verdicts.get(str(row["sensor_id"]), {}).get(str(row["method"]), {})
+        for key in keys:
+            columns[key].append(entry.get(key, row.get(key)))
+    return accuracy.with_columns(
+        pl.Series(key, values, dtype=pl.String) for key, values in columns.items()
+    )
 
 
 def repeatability_table(record: RunRecord) -> pl.DataFrame:
@@ -487,7 +512,8 @@ def series_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
             schema=SERIES_SCHEMA,
         )
         for (sensor_id, method), outcome in record.monitoring.items()
-        if method == METHODS[0]  # the series shown in the report: the weighted method's D
+        # the series shown in the report: the recommended method's D
+        if method == record.recommended.get(sensor_id, METHODS[0])
     ]
     return concat(frames, SERIES_SCHEMA)
 

@@ -89,24 +89,25 @@ def test_pose_rules() -> None:
 def test_sensor_rules() -> None:
     frame = pl.DataFrame(
         {
-            "sensor_id": ["A", "B", "C", "D", "E"],
-            "positioner": ["p", None, "p", "p", "p"],
-            "range_min_mm": [0.5, 4.0, 0.5, 0.5, 0.5],
-            "range_max_mm": [4.5, 1.0, 4.5, 4.5, 4.5],
-            "o_x_mm": [None, None, 1.0, None, None],
-            "o_y_mm": [None] * 5,
-            "o_z_mm": [None] * 5,
-            "t_x": [None] * 5,
-            "t_y": [None] * 5,
-            "t_z": [None] * 5,
-            "target_nx": [None, None, None, 1.0, None],
-            "target_ny": [None] * 5,
-            "target_nz": [None] * 5,
-            "target_u_rad": [None] * 5,
-            "temp_probe": [None, None, None, None, "T1"],
-            "cte_per_k": [None, None, None, None, 23e-6],
-            "lever_mm": [None] * 5,
-            "zero_drift_um_per_k": [None] * 5,
+            "sensor_id": ["A", "B", "C", "D", "E", "F"],
+            "positioner": ["p", None, "p", "p", "p", "p"],
+            "range_min_mm": [0.5, 4.0, 0.5, 0.5, 0.5, 0.5],
+            "range_max_mm": [4.5, 1.0, 4.5, 4.5, 4.5, 4.5],
+            "o_x_mm": [None, None, 1.0, None, None, None],
+            "o_y_mm": [None] * 6,
+            "o_z_mm": [None] * 6,
+            "t_x": [None] * 6,
+            "t_y": [None] * 6,
+            "t_z": [None] * 6,
+            "target_nx": [None, None, None, 1.0, None, None],
+            "target_ny": [None] * 6,
+            "target_nz": [None] * 6,
+            "target_u_rad": [None] * 6,
+            "temp_probe": [None, None, None, None, "T1", None],
+            "cte_per_k": [None, None, None, None, 23e-6, None],
+            "working_delta_mm": [2.0, None, None, None, None, 5.0],
+            "lever_mm": [None] * 6,
+            "zero_drift_um_per_k": [None] * 6,
         },
         schema_overrides={
             c: pl.Float64
@@ -117,6 +118,7 @@ def test_sensor_rules() -> None:
                 "cte_per_k",
                 "lever_mm",
                 "zero_drift_um_per_k",
+                "working_delta_mm",
             )
         }
         | {"temp_probe": pl.String},
@@ -126,6 +128,7 @@ def test_sensor_rules() -> None:
         "nominal_complete": 1,
         "target_complete": 1,
         "thermal_complete": 1,
+        "working_delta_in_window": 1,
     }
 
 
