@@ -83,11 +83,7 @@ def calibrate(
     if method not in ("weighted", "unweighted"):
         raise ValueError(f"method must be 'weighted' or 'unweighted', got {method!r}")
     normal_array, offsets, delta = _check_samples(normals, offsets_mm, delta_mm)
-    low_mm, high_mm = float(range_mm[0]), float(range_mm[1])
-    if not low_mm <= high_mm:
-        raise ValueError(f"range_mm must be (min, max) with min ≤ max, got {range_mm!r}")
-    if epsilon_mm is not None and not (math.isfinite(epsilon_mm) and epsilon_mm >= 0.0):
-        raise ValueError(f"epsilon_mm must be a finite number ≥ 0 or None, got {epsilon_mm!r}")
+    low_mm, high_mm = _check_options(range_mm, epsilon_mm)
     inside = (delta >= low_mm) & (delta <= high_mm)  # the paper's filter module, §4.4
     n_used = int(np.count_nonzero(inside))
     if n_used < MIN_SAMPLES:
@@ -130,6 +126,16 @@ def calibrate(
         n_samples=inside.size,
         band_mm=band,
     )
+
+
+def _check_options(range_mm: tuple[float, float], epsilon_mm: float | None) -> tuple[float, float]:
+    """The window (min ≤ max) [mm] and ε (finite, ≥ 0, or None) of one fit."""
+    low_mm, high_mm = float(range_mm[0]), float(range_mm[1])
+    if not low_mm <= high_mm:
+        raise ValueError(f"range_mm must be (min, max) with min ≤ max, got {range_mm!r}")
+    if epsilon_mm is not None and not (math.isfinite(epsilon_mm) and epsilon_mm >= 0.0):
+        raise ValueError(f"epsilon_mm must be a finite number ≥ 0 or None, got {epsilon_mm!r}")
+    return low_mm, high_mm
 
 
 def _check_samples(

@@ -128,6 +128,46 @@ def hole_covariances(
     return check_uncertainties(u, n_holes)[:, np.newaxis, np.newaxis] ** 2 * np.eye(3)
 
 
+def _checked_holes(
+    holes_cpcs_mm: ArrayLike, holes_wcs_mm: ArrayLike, hole_ids: Sequence[str]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], tuple[str, ...]]:
+    """The two hole sets (n, 3) [mm] and their ids, checked: same shape, one unique id each."""
+    holes_cpcs = check_points(holes_cpcs_mm, "holes_cpcs_mm")
+    holes_wcs = check_points(holes_wcs_mm, "holes_wcs_mm")
+    if holes_cpcs.shape != holes_wcs.shape:
+        raise ValueError(
+            "holes_cpcs_mm and holes_wcs_mm must have the same shape, got "
+            f"{holes_cpcs.shape} and {holes_wcs.shape}"
+        )
+    ids = tuple(str(hole) for hole in hole_ids)
+    if len(ids) != holes_cpcs.shape[0]:
+        raise ValueError(f"hole_ids must have {holes_cpcs.shape[0]} entries, got {len(ids)}")
+    duplicates = sorted({hole for hole in ids if ids.count(hole) > 1})
+    if duplicates:
+        raise ValueError(f"hole_ids must be unique, got duplicates {duplicates}")
+    return holes_cpcs, holes_wcs, ids
+
+
+def _hole_variances(
+    anisotropic_cov: NDArray[np.float64] | None,
+    weights: NDArray[np.float64] | None,
+    residuals_mm: NDArray[np.float64],
+    u_cpcs_mm: float,
+) -> tuple[NDArray[np.float64] | None, str]:
+    """Each tracker point's variance for the registration's covariance [mm²] and its source:
+    the per-axis covariance, the declared u, or the residuals' scatter (3n − 6 degrees of
+    freedom); the CMM's u² of the CPCS holes is added to each."""
+    n_holes = residuals_mm.shape[0]
+    if anisotropic_cov is not None:
+        return anisotropic_cov + float(u_cpcs_mm) ** 2 * np.eye(3), "u_xyz_mm"
+    if weights is not None:
+        return 1.0 / weights + float(u_cpcs_mm) ** 2, "u_mm"
+    if 3 * n_holes > 6:
+        sigma2 = float(np.sum(residuals_mm**2)) / (3 * n_holes - 6)
+        return np.full(n_holes, sigma2 + float(u_cpcs_mm) ** 2), "residuals"
+    return None, "none"
+
+
 def register_station(
     holes_cpcs_mm: ArrayLike,
     holes_wcs_mm: ArrayLike,
@@ -170,19 +210,7 @@ def register_station(
     ValueError
         Mismatched shapes or hole ids, duplicate ids, non-finite coordinates, bad u.
     """
-    holes_cpcs = check_points(holes_cpcs_mm, "holes_cpcs_mm")
-    holes_wcs = check_points(holes_wcs_mm, "holes_wcs_mm")
-    if holes_cpcs.shape != holes_wcs.shape:
-        raise ValueError(
-            "holes_cpcs_mm and holes_wcs_mm must have the same shape, got "
-            f"{holes_cpcs.shape} and {holes_wcs.shape}"
-        )
-    ids = tuple(str(hole) for hole in hole_ids)
-    if len(ids) != holes_cpcs.shape[0]:
-        raise ValueError(f"hole_ids must have {holes_cpcs.shape[0]} entries, got {len(ids)}")
-    duplicates = sorted({hole for hole in ids if ids.count(hole) > 1})
-    if duplicates:
-        raise ValueError(f"hole_ids must be unique, got duplicates {duplicates}")
+    holes_cpcs, holes_wcs, ids = _checked_holes(holes_cpcs_mm, holes_wcs_mm, hole_ids)
     weights = None
     n_holes = holes_cpcs.shape[0]
     cov = hole_covariances(u_mm, cov_mm2, n_holes)
@@ -201,16 +229,9 @@ def register_station(
     residuals_mm = holes_wcs - cpcs2wcs.apply_points(holes_cpcs)
     residuals_um = residuals_mm * UM_PER_MM
     norms_um = np.linalg.norm(residuals_um, axis=1)
-    variances: NDArray[np.float64] | None = None
-    source = "none"
-    if anisotropic:
-        assert cov is not None
-        variances, source = cov + float(u_cpcs_mm) ** 2 * np.eye(3), "u_xyz_mm"
-    elif weights is not None:
-        variances, source = 1.0 / weights + float(u_cpcs_mm) ** 2, "u_mm"
-    elif 3 * n_holes > 6:
-        sigma2 = float(np.sum(residuals_mm**2)) / (3 * n_holes - 6)
-        variances, source = np.full(n_holes, sigma2 + float(u_cpcs_mm) ** 2), "residuals"
+    variances, source = _hole_variances(
+        cov if anisotropic else None, weights, residuals_mm, u_cpcs_mm
+    )
     layout = layout_condition(holes_cpcs, np.ones(n_holes) if weights is None else 1.0 / weights)
     check_layout(layout)
     covariance = None

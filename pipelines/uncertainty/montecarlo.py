@@ -140,17 +140,7 @@ def simulate_trials(
     spot = origin + float(np.median(result.delta_mm)) * direction
     spot = spot - plane.signed_distance_mm(spot[np.newaxis])[0] * plane.normal
     basis = tangent_basis(plane.normal)
-    # The plane's tilts and offset: from its CMM points when the geometry carries them (about
-    # their centroid), else the declared u per tilt axis and along the normal (at the spot).
-    tilt_root = np.eye(2) * inputs.plane_normal_urad * 1e-6
-    offset_sd, about = inputs.plane_offset_um * 1e-3, spot
-    if geometry.plane_tilt_covariance_rad2 is not None:
-        tilt_root = np.linalg.cholesky(np.asarray(geometry.plane_tilt_covariance_rad2))
-    if geometry.plane_offset_sd_mm is not None:
-        offset_sd = geometry.plane_offset_sd_mm
-    if geometry.plane_reference_mm is not None:
-        about = np.asarray(geometry.plane_reference_mm, dtype=np.float64)
-        about = about - plane.signed_distance_mm(about[np.newaxis])[0] * plane.normal
+    tilt_root, offset_sd, about = _plane_draw(geometry, inputs, spot)
     found = systematics(result, geometry, inputs)
     structure = list(found.structure_orders)
     method = result.method
@@ -212,26 +202,46 @@ def simulate_trials(
             continue
         cpcs[trial] = np.hstack([fitted.origin_mm, fitted.direction])
         if holes is not None and wcs is not None:
-            truth = holes.registration.cpcs2wcs
-            source = holes.holes_cpcs_mm + rng.normal(
-                0.0, holes.u_cpcs_mm, holes.holes_cpcs_mm.shape
-            )
-            target = (
-                truth.apply_points(holes.holes_cpcs_mm)
-                + rng.normal(0.0, 1.0, holes.holes_cpcs_mm.shape)
-                * holes.u_tracker_mm[:, np.newaxis]
-            )
-            transform = fit_rigid(source, target, weights=1.0 / holes.u_tracker_mm**2)
-            wcs[trial] = np.hstack(
-                [
-                    transform.apply_points(fitted.origin_mm),
-                    transform.apply_directions(fitted.direction),
-                ]
-            )
+            wcs[trial] = _wcs_trial(holes, fitted, rng)
         if advance is not None:
             advance()
         trial += 1
     return cpcs, wcs
+
+
+def _plane_draw(
+    geometry: RunGeometry, inputs: TypeBInputs, spot: Array
+) -> tuple[Array, float, Array]:
+    """How a trial draws the plane: the Cholesky root of its tilts' covariance [rad], its offset
+    SD [mm] and the point on the plane the tilts turn about [mm]. From its CMM points when the
+    geometry carries them (about their centroid), else the declared u per tilt axis and along
+    the normal (at the spot)."""
+    plane = geometry.plane0
+    tilt_root = np.eye(2) * inputs.plane_normal_urad * 1e-6
+    offset_sd, about = inputs.plane_offset_um * 1e-3, spot
+    if geometry.plane_tilt_covariance_rad2 is not None:
+        tilt_root = np.linalg.cholesky(np.asarray(geometry.plane_tilt_covariance_rad2))
+    if geometry.plane_offset_sd_mm is not None:
+        offset_sd = geometry.plane_offset_sd_mm
+    if geometry.plane_reference_mm is not None:
+        about = np.asarray(geometry.plane_reference_mm, dtype=np.float64)
+        about = about - plane.signed_distance_mm(about[np.newaxis])[0] * plane.normal
+    return tilt_root, float(offset_sd), about
+
+
+def _wcs_trial(holes: HoleModel, fitted: CalibrationResult, rng: np.random.Generator) -> Array:
+    """One trial's (O, t) in WCS: the datum holes drawn in CPCS (CMM) and WCS (tracker) about
+    the run's registration, the station registered again, the trial's fit carried through it."""
+    truth = holes.registration.cpcs2wcs
+    source = holes.holes_cpcs_mm + rng.normal(0.0, holes.u_cpcs_mm, holes.holes_cpcs_mm.shape)
+    target = (
+        truth.apply_points(holes.holes_cpcs_mm)
+        + rng.normal(0.0, 1.0, holes.holes_cpcs_mm.shape) * holes.u_tracker_mm[:, np.newaxis]
+    )
+    transform = fit_rigid(source, target, weights=1.0 / holes.u_tracker_mm**2)
+    return np.hstack(
+        [transform.apply_points(fitted.origin_mm), transform.apply_directions(fitted.direction)]
+    )
 
 
 def compare(estimate: Array, covariance: Array, samples: Array) -> dict[str, Agreement]:

@@ -48,7 +48,8 @@ def last_error(capsys: pytest.CaptureFixture[str]) -> str:
 def test_a_valid_request_is_planned_whole(tmp_path: Path) -> None:
     out = tmp_path / "plan"
     assert plan(request(tmp_path), out) == 0
-    names = {"poses.csv", "validation_poses.csv", "plan.gcs", "plan.json", "plan.html"}
+    names = {"poses.csv", "validation_poses.csv", "plan.gcs", "plan_check.gcs", "plan.json"}
+    names |= {"plan.html"}
     assert {p.name for p in out.iterdir()} == names
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
 
