@@ -517,6 +517,36 @@ def _tdms_batches(
         yield from _tdms_read(file, layout, time_kind, warnings)
 
 
+def _waveform_timing(
+    file: StreamFile, group: Any, names: list[str], time_kind: TimeKind | None
+) -> tuple[dict[str, float], dict[str, float]]:
+    """Each channel's first sample time and time step from its waveform properties [s]
+    (wf_start_offset, wf_start_time for timestamped stages, wf_increment)."""
+    start_s: dict[str, float] = {}
+    step_s: dict[str, float] = {}
+    for name in names:
+        props = group[name].properties
+        if "wf_increment" not in props:
+            raise InputError(
+                f"channel '{name}' has no wf_increment (waveform timing) and no time "
+                "channel is named in dataset.toml [monitoring.tdms] time_channel",
+                file=file.relpath,
+            )
+        start = float(props.get("wf_start_offset", 0.0))
+        if time_kind == "iso":
+            stamp = props.get("wf_start_time")
+            if stamp is None:
+                raise InputError(
+                    f"channel '{name}' has no wf_start_time, but stages.csv holds timestamps",
+                    file=file.relpath,
+                )
+            epoch = np.datetime64(stamp, "us") - np.datetime64(0, "us")
+            start += float(epoch / np.timedelta64(1, "us")) / 1e6
+        start_s[name] = start
+        step_s[name] = float(props["wf_increment"])
+    return start_s, step_s
+
+
 def _tdms_read(
     file: StreamFile,
     layout: TdmsLayout,
@@ -551,27 +581,7 @@ def _tdms_read(
         start_s: dict[str, float] = {}
         step_s: dict[str, float] = {}
         if layout.time_channel is None:
-            for name in names:
-                props = group[name].properties
-                if "wf_increment" not in props:
-                    raise InputError(
-                        f"channel '{name}' has no wf_increment (waveform timing) and no time "
-                        "channel is named in dataset.toml [monitoring.tdms] time_channel",
-                        file=file.relpath,
-                    )
-                start = float(props.get("wf_start_offset", 0.0))
-                if time_kind == "iso":
-                    stamp = props.get("wf_start_time")
-                    if stamp is None:
-                        raise InputError(
-                            f"channel '{name}' has no wf_start_time, but stages.csv holds "
-                            "timestamps",
-                            file=file.relpath,
-                        )
-                    epoch = np.datetime64(stamp, "us") - np.datetime64(0, "us")
-                    start += float(epoch / np.timedelta64(1, "us")) / 1e6
-                start_s[name] = start
-                step_s[name] = float(props["wf_increment"])
+            start_s, step_s = _waveform_timing(file, group, names, time_kind)
             refused = [n for n in names if not step_s[n] > 0 or not math.isfinite(step_s[n])]
             for name in refused:  # zero: every sample at one time; negative: time runs back
                 if warnings is not None:
