@@ -170,7 +170,11 @@ def _spread(values: NDArray[np.float64]) -> float:
 
 
 def read_nominal_calibration(path: Path) -> dict[str, NominalCalibration]:
-    """Per sensor the mean O, t and their u of a calibration.csv (CPCS; NOMINAL_METHODS order)."""
+    """Per sensor the mean O, t and their u of a calibration.csv (CPCS).
+
+    Each sensor's nominal comes from the method whose stated u of O is smallest (its repeats'
+    spread counted), ties and rows without u in NOMINAL_METHODS order: the best-known estimate,
+    whose own uncertainty then sizes the plan's robustness ball."""
     if not path.is_file():
         raise InputError("nominal calibration not found", file=str(path))
     frame = read_table(path)
@@ -181,25 +185,36 @@ def read_nominal_calibration(path: Path) -> dict[str, NominalCalibration]:
     frame = frame.filter(pl.col("frame") == "cpcs")
     if frame.is_empty():
         raise InputError("holds no CPCS rows (frame = cpcs): nothing to plan from", file=str(path))
-    method = next((m for m in NOMINAL_METHODS if (frame["method"] == m).any()), None)
-    if method is not None:
-        frame = frame.filter(pl.col("method") == method)
+    rank = {method: index for index, method in enumerate(NOMINAL_METHODS)}
     out: dict[str, NominalCalibration] = {}
-    for (sid,), group in frame.group_by(["sensor_id"], maintain_order=True):
-        origins = group.select("o_x_mm", "o_y_mm", "o_z_mm").to_numpy().astype(np.float64)
-        ts = group.select("t_x", "t_y", "t_z").to_numpy().astype(np.float64)
-        ts = ts / np.linalg.norm(ts, axis=1, keepdims=True)
-        t = ts.mean(axis=0)
-        u_o, u_t = math.nan, math.nan
-        if {"u_o_x_um", "u_o_y_um", "u_o_z_um", "u_t_deg"} <= set(group.columns):
-            u = group.select("u_o_x_um", "u_o_y_um", "u_o_z_um").to_numpy().astype(np.float64)
-            u_o = max(float(np.sqrt(np.mean(np.sum(u**2, axis=1)))) / 1000.0, _spread(origins))
-            spread_t = math.degrees(_spread(ts))
-            u_t = max(float(np.sqrt(np.mean(group["u_t_deg"].to_numpy() ** 2))), spread_t)
-        out[str(sid)] = NominalCalibration(
-            origins.mean(axis=0), t / np.linalg.norm(t), u_o, u_t, str(method or "any")
+    for (sid,), rows in frame.group_by(["sensor_id"], maintain_order=True):
+        candidates = [
+            _nominal_of(group, str(method))
+            for (method,), group in rows.group_by(["method"], maintain_order=True)
+        ]
+        out[str(sid)] = min(
+            candidates,
+            key=lambda c: (
+                c.u_origin_mm if math.isfinite(c.u_origin_mm) else math.inf,
+                rank.get(c.method, len(rank)),
+            ),
         )
     return out
+
+
+def _nominal_of(group: pl.DataFrame, method: str) -> NominalCalibration:
+    """One sensor and method's mean O and t over its repeats, with their stated u."""
+    origins = group.select("o_x_mm", "o_y_mm", "o_z_mm").to_numpy().astype(np.float64)
+    ts = group.select("t_x", "t_y", "t_z").to_numpy().astype(np.float64)
+    ts = ts / np.linalg.norm(ts, axis=1, keepdims=True)
+    t = ts.mean(axis=0)
+    u_o, u_t = math.nan, math.nan
+    if {"u_o_x_um", "u_o_y_um", "u_o_z_um", "u_t_deg"} <= set(group.columns):
+        u = group.select("u_o_x_um", "u_o_y_um", "u_o_z_um").to_numpy().astype(np.float64)
+        u_o = max(float(np.sqrt(np.mean(np.sum(u**2, axis=1)))) / 1000.0, _spread(origins))
+        spread_t = math.degrees(_spread(ts))
+        u_t = max(float(np.sqrt(np.mean(group["u_t_deg"].to_numpy() ** 2))), spread_t)
+    return NominalCalibration(origins.mean(axis=0), t / np.linalg.norm(t), u_o, u_t, method)
 
 
 @dataclass

@@ -9,6 +9,7 @@ import pytest
 
 from pipelines.acquisition.gcs_server import TwinController
 from pipelines.cli import main
+from pipelines.iotools.plans import read_nominal_calibration
 
 
 @pytest.mark.slow
@@ -22,16 +23,16 @@ def test_two_stages_end_to_end_against_the_twin_controller(
     ]  # fmt: skip
     assert main(argv) == 0
     document = json.loads((out / "calibrate.json").read_text())
-    stage1, stage2 = document["stages"]
+    _stage1, stage2 = document["stages"]
     plan2 = json.loads((out / "stage2/plan/plan.json").read_text())
     assert plan2["request"]["nominal_source"].endswith("stage1/results/planning/calibration.csv")
+    nominals = read_nominal_calibration(out / "stage1/results/planning/calibration.csv")
     for sid, entry in stage2["sensors"].items():
-        # stage 2 is robust to 3 × stage 1's stated u, not to the CAD tolerance
-        u = stage1["sensors"][sid]["u_o_um"]
+        # stage 2 is robust to 3 × stage 1's stated u (of the method with the smallest u of O,
+        # whose O and t are the nominal), not to the CAD tolerance
         ball = plan2["sensors"][sid]["error_ball"]
-        assert ball["origin_error_mm"] == pytest.approx(
-            3e-3 * sum(v * v for v in u) ** 0.5, rel=1e-6
-        )
+        assert ball["origin_error_mm"] == pytest.approx(3 * nominals[sid].u_origin_mm, rel=1e-6)
+        assert nominals[sid].u_origin_mm < 1.0  # mm: never a fit whose budget ran away
         assert {"error_across_um", "error_t_deg"} <= set(entry)  # the twin's truth is known
     assert document["truth"].endswith("request.truth.json")
     assert main(argv) == 0  # a rerun resumes: everything is done, nothing is moved again
