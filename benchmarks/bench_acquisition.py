@@ -34,13 +34,15 @@ from typing import Any
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
-import polars as pl
 
 from pipelines.cli.plan import simulate_planned, software
 from pipelines.iotools.plans import RequestOverrides, read_plan_request, write_plan
 from pipelines.planning.request import make_plan
 from pipelines.run import run_dataset
 from pipelines.simulation import SCENARIOS, simulate, write_dataset
+
+sys.path.insert(0, str(Path(__file__).parent))
+from planned_vs_grid import _errors as errors_against_truth
 
 BASE = SCENARIOS["planning"]
 SCENARIO = dataclasses.replace(
@@ -59,23 +61,9 @@ def _run(dataset: Path, out: Path) -> Path:
 
 
 def _errors(results: Path, truth: dict[str, Any], sensors: list[str]) -> dict[str, np.ndarray]:
-    """Per method rows (across [µm], angle [°]) per sensor and repeat."""
-    cal = pl.read_csv(results / "calibration.csv").filter(pl.col("frame") == "cpcs")
-    out: dict[str, list[list[float]]] = {}
-    for row in cal.iter_rows(named=True):
-        sid = str(row["sensor_id"])
-        if sid not in sensors:
-            continue
-        t_true = np.array(truth["sensors"][sid]["direction_cpcs"])
-        o_err = (
-            np.array([row["o_x_mm"], row["o_y_mm"], row["o_z_mm"]])
-            - np.array(truth["sensors"][sid]["origin_cpcs_mm"])
-        ) * 1e3
-        t = np.array([row["t_x"], row["t_y"], row["t_z"]])
-        angle = float(np.degrees(np.arccos(np.clip(t @ t_true / np.linalg.norm(t), -1, 1))))
-        across = float(np.sqrt(max(o_err @ o_err - (o_err @ t_true) ** 2, 0.0)))
-        out.setdefault(str(row["method"]), []).append([across, angle])
-    return {m: np.array(v) for m, v in out.items()}
+    """Per method rows (across [µm], angle [°]) per sensor and repeat (planned_vs_grid's
+    error rows without the O components)."""
+    return {m: rows[:, 3:] for m, rows in errors_against_truth(results, truth, sensors).items()}
 
 
 def _stage(
