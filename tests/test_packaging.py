@@ -82,7 +82,7 @@ def test_installs_are_reproducible_from_the_constraints_file() -> None:
     assert not any(line.lower().startswith("microdisp") for line in constraints)
     bootstrap = (ROOT / "scripts" / "bootstrap.sh").read_text(encoding="utf-8")
     assert "constraints=(-c constraints.txt)" in bootstrap
-    assert '"${constraints[@]}" -e ".[pointcloud]" --group dev' in bootstrap
+    assert '"${constraints[@]}" -e ".[pointcloud,acquisition]" --group dev' in bootstrap
     assert "constraints:" in (ROOT / "Makefile").read_text(encoding="utf-8")  # make constraints
     nox = (ROOT / "noxfile.py").read_text(encoding="utf-8")
     assert "def minimum(" in nox and "lower_bounds(" in nox

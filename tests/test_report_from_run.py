@@ -51,14 +51,22 @@ def test_report_of_a_run_and_its_rerender(tmp_path: Path) -> None:
     ]
     assert missing == []
 
-    # re-render from the folder alone: the report comes back, the numbers are untouched
+    # re-render from the folder alone: the report comes back, the numbers are untouched; another
+    # tolerance re-decides accuracy.csv's verdicts with the report (its numbers stay)
     tables = {p.name: p.read_bytes() for p in results.glob("*.csv")}
+    numbers = accuracy.select(pl.selectors.numeric())
     (results / "report.pdf").unlink()
     (results / "report.html").unlink()
     assert main(["report", str(results), "--tolerance-um", "50"]) == 0
     assert "Tolerance ±50.00 µm (set for this report)" in pdf_text(results / "report.pdf")
     assert (results / "report.html").stat().st_size > 0
-    assert {p.name: p.read_bytes() for p in results.glob("*.csv")} == tables
+    after = {p.name: p.read_bytes() for p in results.glob("*.csv")}
+    assert {n: b for n, b in after.items() if n != "accuracy.csv"} == {
+        n: b for n, b in tables.items() if n != "accuracy.csv"
+    }
+    rewritten = pl.read_csv(results / "accuracy.csv")
+    assert rewritten.select(pl.selectors.numeric()).equals(numbers)
+    assert json.loads((results / "run.json").read_text("utf-8"))["settings"]["tolerance_um"] == 50
 
     # moved, then re-rendered: the report names the folder it is in now, not where it was written
     moved = tmp_path / "archive" / "2026" / "moved-results"

@@ -3,10 +3,12 @@
 The layout is dataset.md's "Results" plus docs/INTERNAL_API.md "The results folder".
 """
 
+import errno
 import json
 import math
 import os
 import re
+import shutil
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -101,6 +103,8 @@ def write_table(df: pl.DataFrame, path: str | Path, parquet: bool = False) -> li
 #: polars' Parquet writer wraps a failed write in a ComputeError ("parquet: File out of
 #: specification: underlying IO error: No space left on device (os error 28)").
 _WRAPPED_OS_ERROR = re.compile(r"\(os error (\d+)\)\s*$")
+#: Free space below which a failed Parquet write is taken for a full disk [bytes].
+FULL_DISK_FREE_BYTES = 64 * 1024
 
 
 def _write_parquet(df: pl.DataFrame, path: Path) -> None:
@@ -110,9 +114,14 @@ def _write_parquet(df: pl.DataFrame, path: Path) -> None:
         df.write_parquet(path)
     except pl.exceptions.ComputeError as error:
         found = _WRAPPED_OS_ERROR.search(str(error))
-        if found is None:
+        if found is not None:
+            code = int(found.group(1))
+        elif shutil.disk_usage(path.parent).free < FULL_DISK_FREE_BYTES:
+            # a disk that fills while the footer is written gives "Invalid thrift: transport
+            # error", with no os error in the message: the disk is full all the same
+            code = errno.ENOSPC
+        else:
             raise
-        code = int(found.group(1))
         raise OSError(code, os.strerror(code), str(path)) from error
 
 

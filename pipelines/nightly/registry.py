@@ -194,7 +194,8 @@ class RegistryError(sqlite3.DatabaseError):
         self.path = path
 
 
-#: The tables of a microdisp registry: a file with other tables is foreign and never touched.
+#: The tables of a microdisp registry: a file with any other table is foreign and never touched
+#: (a schema-1 registry may hold only some of them; it is migrated).
 REGISTRY_TABLES = frozenset({"runs", "datasets", "sensors"})
 
 
@@ -204,8 +205,9 @@ def foreign_problem(connection: sqlite3.Connection) -> str | None:
     names = {
         str(row[0])
         for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")
+        if not str(row[0]).startswith("sqlite_")  # SQLite's own (sqlite_sequence, …)
     }
-    if names and not names >= REGISTRY_TABLES:
+    if names - REGISTRY_TABLES:  # an earlier schema may lack some of ours, never add others
         return (
             f"not a microdisp run registry (it holds the tables {', '.join(sorted(names))}); "
             "it was left unchanged: move it away or give another --out"

@@ -826,7 +826,7 @@ def declared_uncertainty(scenario: Scenario) -> dict[str, float]:
     the plane's flatness (peak to valley: the flatness PV plus twice the peak of the plane form).
     Sensor noise is Type A (the fit's residuals); the tracker's u is in its file. A source the
     twin has switched off is declared 0 (the twin knows it is absent: the run takes no
-    instrument-class default for it); the pivot is exact and not declared. A dataset that
+    instrument-class default for it); the pivot is exact, declared 0. A dataset that
     delivers the raw CMM points (plane_format "points") declares no plane u: the run derives it
     from the points and cmm_point_um.
     """
@@ -842,6 +842,7 @@ def declared_uncertainty(scenario: Scenario) -> dict[str, float]:
         "cmm_point_um": errors.cmm_sigma_um,
         "linearity_um": errors.nonlinearity_um,
         "plane_form_um": errors.flatness_pv_um + 2.0 * errors.plane_form_um,
+        "pivot_um": 0.0,  # the twin's pivot is exact: no instrument-class default for it
     }
     if scenario.plane_format == "points":
         del values["plane_normal_urad"], values["plane_offset_um"]
