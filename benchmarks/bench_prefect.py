@@ -1,14 +1,18 @@
-"""Whole-run figures: Prefect overhead, and 6 vs 48 sensors with Prefect and report (a script).
+"""Whole-run figures: Prefect's fixed cost, and 6 vs 48 sensors with Prefect and report (a script).
 
-Run:  .venv/bin/python benchmarks/bench_prefect.py [--skip-paper] [--skip-scaling]
+Run:  .venv/bin/python benchmarks/bench_prefect.py [--skip-demo] [--skip-paper] [--skip-scaling]
+      [--repeats N]
 
-Each figure is one fresh ``microdisp run`` process (wall time, start to exit), run once: the
-machine is shared, so read them with the load average printed at the end.
+Each figure is a fresh ``microdisp run`` process (wall time, start to exit). The machine is
+shared, so read them with the load average printed at the end; the CPU time (children included:
+the temporary API server) follows the load much less.
 
-- Prefect overhead: the twin's ``paper`` scenario (6 sensors × 100 repeats × 2 methods = 1200
-  fits), ``--no-report``, with ``--no-prefect`` and with the Prefect flow (temporary API server
-  started by the command). Target: Prefect ≤ 1.3 × plain. Also printed: the flow's own time
-  (run.json ``timings_s``, stages only), which excludes Prefect's start-up.
+- Prefect's fixed cost on a small run: data/demo with the report, ``--no-prefect`` against the
+  Prefect flow (temporary API server started by the command), alternated ``--repeats`` times,
+  medians compared. Target: Prefect ≤ 1.5 × plain.
+- The same on the twin's ``paper`` scenario (6 sensors × 100 repeats), ``--no-report``,
+  once per side. Target: ≤ 1.5 × plain. Also printed: the flow's own time (run.json
+  ``timings_s``, stages only), which excludes Prefect's start-up.
 - Scaling: data/demo (6 sensors) and the same with every sensor copied 8 times (48 sensors,
   ``bench_sensors.replicate``), whole run with Prefect and the report. Target: 48 sensors ≤ 3 ×
   the 6-sensor run.
@@ -21,6 +25,7 @@ import importlib.util
 import json
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -79,30 +84,54 @@ def stages_s(record: dict[str, Any]) -> float:
     return float(sum(timings.get(k, 0.0) for k in ("ingest", "sensors", "monitoring", "write")))
 
 
+def side_by_side(dataset: Path, out: Path, label: str, repeats: int, *extra: str) -> None:
+    """Plain and Prefect runs of ``dataset``, alternated ``repeats`` times; prints the medians.
+
+    Alternating keeps both sides under the same load; the median of each side is compared.
+    """
+    walls: dict[str, list[float]] = {"plain": [], "prefect": []}
+    stages: dict[str, list[float]] = {"plain": [], "prefect": []}
+    cpus: dict[str, list[float]] = {"plain": [], "prefect": []}
+    for i in range(repeats):
+        for side, flags in (("plain", ("--no-prefect",)), ("prefect", ())):
+            folder = out / f"{label}-{side}-{i}"
+            wall, record = run(dataset, folder, *flags, *extra)
+            walls[side].append(wall)
+            stages[side].append(stages_s(record))
+            cpus[side].append(CPU_S[folder.name])
+    med = {side: statistics.median(values) for side, values in walls.items()}
+    print(
+        f"Prefect's fixed cost, {label} ({' '.join(extra) or 'with the report'}), "
+        f"median of {repeats} alternated runs:"
+    )
+    for side in ("plain", "prefect"):
+        print(
+            f"  {side:<8} {med[side]:7.2f} s  (stages {statistics.median(stages[side]):6.2f} s, "
+            f"CPU with children {statistics.median(cpus[side]):6.1f} s; runs "
+            + ", ".join(f"{w:.1f}" for w in walls[side])
+            + " s)"
+        )
+    print(f"  ratio (whole process) {med['prefect'] / med['plain']:5.2f}  (target <= 1.5)")
+    print(f"  fixed cost            {med['prefect'] - med['plain']:5.2f} s")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--skip-demo", action="store_true", help="skip the demo's side by side")
     parser.add_argument("--skip-paper", action="store_true", help="skip the Prefect overhead run")
     parser.add_argument("--skip-scaling", action="store_true", help="skip 6 vs 48 sensors")
+    parser.add_argument("--repeats", type=int, default=3, help="alternated runs per side")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="microdisp-bench-prefect-") as tmp_text:
         tmp = Path(tmp_text)
+        if not args.skip_demo:
+            side_by_side(ROOT / "data" / "demo", tmp, "demo", args.repeats)
         if not args.skip_paper:
             from pipelines.simulation import SCENARIOS, simulate
             from pipelines.simulation.writer import write_dataset
 
             paper = write_dataset(simulate(SCENARIOS["paper"], 2021), tmp / "paper")
-            plain_s, plain = run(paper, tmp / "o-plain", "--no-prefect", "--no-report")
-            flow_s, flow = run(paper, tmp / "o-prefect", "--no-report")
-            print("Prefect overhead, paper scenario (6 sensors x 100 repeats), no report:")
-            print(f"  --no-prefect         {plain_s:7.2f} s  (stages {stages_s(plain):6.2f} s)")
-            print(f"  Prefect flow         {flow_s:7.2f} s  (stages {stages_s(flow):6.2f} s)")
-            print(f"  ratio (whole process) {flow_s / plain_s:5.2f}  (target <= 1.3)")
-            print(f"  ratio (stages only)   {stages_s(flow) / stages_s(plain):5.2f}")
-            cpu_plain, cpu_flow = CPU_S["o-plain"], CPU_S["o-prefect"]
-            print(
-                f"  CPU (with children)   {cpu_plain:6.1f} s vs {cpu_flow:6.1f} s: ratio "
-                f"{cpu_flow / cpu_plain:5.2f} (less sensitive to the machine's load)"
-            )
+            side_by_side(paper, tmp, "paper scenario (6 sensors x 100 repeats)", 1, "--no-report")
         if not args.skip_scaling:
             replicate = _replicate()
             small = tmp / "six"

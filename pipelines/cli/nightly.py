@@ -345,9 +345,13 @@ def _nightly_flow_with_api(parameters: dict[str, Any]) -> Any | None:
 
 
 def _named_prefect_api() -> bool:
-    """Whether a Prefect API is named: PREFECT_API_URL, or the settings in force when prefect is
-    already imported (an embedding program, prefect_test_harness)."""
-    if os.environ.get("PREFECT_API_URL"):
+    """Whether a Prefect API is named: configured as Prefect reads it (environment, .env, TOML
+    files, the active profile: :func:`pipelines.flows.api_server.configured_api_url`), or in the
+    settings in force when prefect is already imported (an embedding program,
+    prefect_test_harness)."""
+    from pipelines.flows.api_server import configured_api_url
+
+    if configured_api_url():
         return True
     settings = sys.modules.get("prefect.settings")
     return settings is not None and bool(settings.PREFECT_API_URL.value())

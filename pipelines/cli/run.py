@@ -115,25 +115,24 @@ def cmd_run(args: argparse.Namespace) -> int:
     problem = out_dir_problem(args.out)
     if problem is not None:
         return fail(problem)
-    if not args.no_prefect:
-        # before the Prefect server starts (seconds): a mistyped path fails at once
-        problem = dataset_dir_problem(args.dataset)
-        if problem is not None:
-            return fail(problem)
-    api_url = os.environ.get("PREFECT_API_URL")
-    if not args.no_prefect and api_url:
+    if args.no_prefect:
+        return _run_plain(args)
+    # before the Prefect server starts (seconds): a mistyped path fails at once
+    problem = dataset_dir_problem(args.dataset)
+    if problem is not None:
+        return fail(problem)
+    from pipelines.flows.api_server import configured_api_url, temporary_api_server
+
+    api_url = configured_api_url()
+    if api_url:  # a configured server is used as it is; none is started
         problem = prefect_api_problem(api_url)
         if problem is not None:
             return fail(problem)
-    if args.no_prefect:
-        return _run_plain(args)
     # importing prefect and starting its API take seconds: say so at once, and start the API
     # server first, so that it boots while this process imports prefect and the pipeline
     print("microdisp: starting Prefect...", file=sys.stderr, flush=True)
     for key, value in PREFECT_DEFAULTS.items():
         os.environ.setdefault(key, value)
-    from pipelines.flows.api_server import temporary_api_server
-
     with temporary_api_server() as server:
         return _run_prefect(args, server)
 
@@ -166,7 +165,9 @@ def _run_prefect(args: argparse.Namespace, server: Any) -> int:
         drain_prefect,
         outcome_of_flow,
         process_dataset,
+        read_ahead,
         using_progress,
+        using_read_ahead,
         warm_up,
     )
     from pipelines.flows.server import start_ephemeral_server
@@ -180,8 +181,12 @@ def _run_prefect(args: argparse.Namespace, server: Any) -> int:
         )
     if args.timeout_s is not None:
         flow = flow.with_options(timeout_seconds=args.timeout_s)
+    ahead = None
     if server is not None:
-        warm_up()  # while the server boots: the first flow call would import these itself
+        # while the server boots (seconds): the imports the first flow call and the report would
+        # do, and the ingest's read of the dataset folder, which the flow's ingest hands over
+        warm_up(report=render is not None)
+        ahead = read_ahead(args.dataset, settings)
         server.wait()
     else:
         start_ephemeral_server()  # only when no server is named: it then dies with this process
@@ -196,6 +201,7 @@ def _run_prefect(args: argparse.Namespace, server: Any) -> int:
             temporary_settings(updates=api),
             progress_display() as progress,
             using_progress(progress, render),
+            using_read_ahead(ahead),
         ):
             outcome = outcome_of_flow(
                 flow, args.dataset, args.out, settings=settings, report=not args.no_report

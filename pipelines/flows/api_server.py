@@ -22,6 +22,7 @@ import sys
 import tempfile
 import threading
 import time
+import tomllib
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -118,6 +119,62 @@ def database_env(env: Mapping[str, str]) -> dict[str, str]:
     return {names[0]: f"sqlite+aiosqlite:///{database}"}
 
 
+def _toml_table(path: Path, *keys: str) -> dict[str, object]:
+    """The table at ``keys`` of the TOML file ``path``; empty when absent or unreadable."""
+    try:
+        table: object = tomllib.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return {}
+    for key in keys:
+        table = table.get(key, {}) if isinstance(table, dict) else {}
+    return table if isinstance(table, dict) else {}
+
+
+def _dotenv(path: Path) -> dict[str, str]:
+    """``KEY=value`` lines of a ``.env`` file (comments, blanks and quotes as python-dotenv)."""
+    try:
+        lines = path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError):
+        return {}
+    pairs = (line.removeprefix("export ").split("=", 1) for line in lines if "=" in line)
+    return {
+        key.strip(): value.strip().strip("'\"")
+        for key, value in pairs
+        if not key.strip().startswith("#")
+    }
+
+
+def configured_api_url(env: Mapping[str, str] | None = None, cwd: Path | None = None) -> str | None:
+    """The Prefect API a user configured, read as Prefect 3 reads it, without importing prefect.
+
+    In Prefect's order: the environment's ``PREFECT_API_URL``; a ``.env`` file, then
+    ``prefect.toml`` (``[api] url``), then ``pyproject.toml`` (``[tool.prefect.api] url``) in the
+    working folder; then the active profile of ``profiles.toml`` (``PREFECT_PROFILES_PATH``, else
+    under ``PREFECT_HOME``, else ``~/.prefect``; the profile is ``PREFECT_PROFILE`` or the file's
+    ``active``). None when none names a server: the command then starts a temporary one.
+    """
+    env = os.environ if env is None else env
+    cwd = Path.cwd() if cwd is None else cwd
+    dotenv = _dotenv(cwd / ".env")
+    found = (
+        env.get("PREFECT_API_URL")
+        or dotenv.get("PREFECT_API_URL")
+        or _toml_table(cwd / "prefect.toml", "api").get("url")
+        or _toml_table(cwd / "pyproject.toml", "tool", "prefect", "api").get("url")
+    )
+    if not found:
+        home = Path(env.get("PREFECT_HOME") or Path.home() / ".prefect").expanduser()
+        profiles_path = Path(
+            env.get("PREFECT_PROFILES_PATH")
+            or dotenv.get("PREFECT_PROFILES_PATH")
+            or home / "profiles.toml"
+        )
+        profiles = _toml_table(profiles_path)
+        active = env.get("PREFECT_PROFILE") or profiles.get("active")
+        found = _toml_table(profiles_path, "profiles", str(active)).get("PREFECT_API_URL")
+    return str(found) if found else None
+
+
 def _exit_on_sigterm(signum: int, frame: FrameType | None) -> None:
     raise SystemExit(128 + signum)
 
@@ -135,9 +192,10 @@ def temporary_api_server() -> Iterator[ApiServer | None]:
     """Start a temporary API server unless ``PREFECT_API_URL`` is set; stop it on exit.
 
     Sets ``PREFECT_API_URL`` for the ``with`` block (and the processes it starts), and restores it
-    afterwards. Yields None when a server was already configured.
+    afterwards. Yields None when a server was already configured (:func:`configured_api_url`):
+    that server is used, and nothing is started.
     """
-    if os.environ.get("PREFECT_API_URL"):
+    if configured_api_url():
         yield None
         return
     env = {

@@ -35,6 +35,7 @@ local one).
 from __future__ import annotations
 
 import errno
+import functools
 import logging
 import re
 import threading
@@ -57,10 +58,14 @@ from prefect.states import Completed, Failed
 from prefect.task_runners import ThreadPoolTaskRunner
 
 from pipelines.flows.plain import (
+    ReadAhead,
     current_progress,
+    current_read_ahead,
     current_render,
     process_dataset_plain,
+    read_ahead,
     using_progress,
+    using_read_ahead,
 )
 from pipelines.flows.slices import sliced_work
 from pipelines.run import Progress, RunOutcome, run_dataset
@@ -77,8 +82,10 @@ __all__ = [
     "outcome_of_flow",
     "process_dataset",
     "process_dataset_plain",
+    "read_ahead",
     "serve_dataset_flow",
     "using_progress",
+    "using_read_ahead",
 ]
 
 log = logging.getLogger("microdisp")
@@ -168,8 +175,25 @@ def _sensor_of(item: object) -> str:
     return str(getattr(item, "sensor_id", item))
 
 
+def _handed_over(ahead: ReadAhead) -> Any:
+    """The ingest task's work when the folder was read ahead: say so, and hand the read over."""
+    run_log().info(
+        "ingest: %s was read while the Prefect server started (%.2f s)",
+        ahead.dataset_dir,
+        ahead.seconds,
+    )
+    return ahead.dataset
+
+
 class PrefectExecutor:
-    """Each item of a stage becomes one named Prefect task run on the flow's task runner."""
+    """Each item of a stage becomes one named Prefect task run on the flow's task runner.
+
+    ``read_ahead``: the dataset folder already read (:func:`pipelines.flows.plain.read_ahead`),
+    which the ingest task run hands over instead of reading the folder again.
+    """
+
+    def __init__(self, read_ahead: ReadAhead | None = None) -> None:
+        self._read_ahead = read_ahead
 
     def call(self, name: str, fn: Callable[[], T]) -> T:
         """Run in the flow's own process (not on the task runner): ingest reads and write
@@ -178,6 +202,8 @@ class PrefectExecutor:
         known = _CALLS.get(name)
         if known is None:
             return fn()
+        if name == "ingest" and self._read_ahead is not None:
+            fn = functools.partial(_handed_over, self._read_ahead)
         result: T = known.with_options(task_run_name=name)(fn)  # type: ignore[assignment]
         return result
 
@@ -546,11 +572,12 @@ def process_dataset(
         Render report.html and report.pdf.
     """
     with _logs_to_flow_run():
+        run_settings = _as_settings(settings)
         outcome = run_dataset(
             Path(dataset_dir),
             Path(out_dir),
-            settings=_as_settings(settings),
-            executor=PrefectExecutor(),
+            settings=run_settings,
+            executor=PrefectExecutor(current_read_ahead(Path(dataset_dir), run_settings)),
             progress=_run_log_progress(current_progress()),
             render=current_render(report),
         )
@@ -604,16 +631,20 @@ WARM_MODULES = (
 )
 
 
-def warm_up() -> None:
+#: What the report imports (matplotlib, WeasyPrint: seconds), warmed when a report is wanted.
+REPORT_MODULES = ("pipelines.reporting.render", "weasyprint")
+
+
+def warm_up(*, report: bool = False) -> None:
     """Import now what the first flow run would import: call it while the API server boots.
 
     The command waits for its temporary server anyway (it takes longer to boot than this
     process takes to import prefect), so these imports cost no wall time there, instead of
-    delaying the flow run by their import time.
+    delaying the flow run by their import time. ``report``: the report's modules too.
     """
     import importlib
 
-    for name in WARM_MODULES:
+    for name in WARM_MODULES + (REPORT_MODULES if report else ()):
         try:
             importlib.import_module(name)
         except ImportError:  # an optional dependency; the flow imports what it needs itself

@@ -7,12 +7,16 @@ use it); ``pipelines.flows.dataset`` re-exports :func:`using_progress` and
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from contextvars import ContextVar
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from pipelines.errors import InputError
+from pipelines.iotools import Dataset, read_dataset
 from pipelines.run import LogProgress, Progress, RunOutcome, run_dataset
 from pipelines.settings import RunSettings
 
@@ -46,6 +50,51 @@ def current_render(report: bool = True) -> Callable[[Path], Any] | None:
         return None
     handed = _handed.get()
     return handed[-1][1] if handed else default_render
+
+
+@dataclass(frozen=True)
+class ReadAhead:
+    """A dataset folder read before its flow run started (while the Prefect server booted)."""
+
+    dataset_dir: Path
+    settings: RunSettings | None
+    #: What the run's ingest would have returned: the dataset, or why it cannot be read.
+    dataset: Dataset | InputError
+    #: How long the read took [s].
+    seconds: float
+
+    def serves(self, dataset_dir: Path, settings: RunSettings | None) -> bool:
+        """Whether this is the read the flow run of ``dataset_dir`` with ``settings`` would do."""
+        return self.dataset_dir == Path(dataset_dir).resolve() and self.settings == settings
+
+
+def read_ahead(dataset_dir: Path, settings: RunSettings | None = None) -> ReadAhead:
+    """Read ``dataset_dir`` now, as the run's ingest stage would (``read_dataset``)."""
+    began = time.perf_counter()
+    try:
+        dataset: Dataset | InputError = read_dataset(Path(dataset_dir), settings)
+    except InputError as error:
+        dataset = error
+    return ReadAhead(Path(dataset_dir).resolve(), settings, dataset, time.perf_counter() - began)
+
+
+_read_ahead: ContextVar[ReadAhead | None] = ContextVar("microdisp_read_ahead", default=None)
+
+
+@contextmanager
+def using_read_ahead(ahead: ReadAhead | None) -> Iterator[None]:
+    """Hand a dataset read ahead to the flow run of the same folder and settings."""
+    token = _read_ahead.set(ahead)
+    try:
+        yield
+    finally:
+        _read_ahead.reset(token)
+
+
+def current_read_ahead(dataset_dir: Path, settings: RunSettings | None) -> ReadAhead | None:
+    """The read handed over by :func:`using_read_ahead` when it serves this run, else None."""
+    ahead = _read_ahead.get()
+    return ahead if ahead is not None and ahead.serves(dataset_dir, settings) else None
 
 
 def process_dataset_plain(

@@ -91,10 +91,17 @@ def recorded_runs(expected: int, timeout_s: float = 30.0) -> dict[str, object]:
 def test_prefect_flow_recovers_the_twin_exactly_and_writes_every_file(tmp_path: Path) -> None:
     from prefect.testing.utilities import prefect_test_harness
 
-    from pipelines.flows.dataset import drain_prefect, process_dataset
+    from pipelines.flows.dataset import (
+        drain_prefect,
+        process_dataset,
+        read_ahead,
+        using_read_ahead,
+    )
 
     folder, truth = make_twin(tmp_path, "noise-free", seed=11, pivot_mm=(15.0, -60.0, 110.0))
-    with prefect_test_harness(server_startup_timeout=90):
+    # as `microdisp run` does: the folder read while the server boots, handed to the ingest task
+    ahead = read_ahead(folder)
+    with prefect_test_harness(server_startup_timeout=90), using_read_ahead(ahead):
         outcome = process_dataset(folder, tmp_path / "reports")
         drain_prefect()
         recorded = recorded_runs(expected=6)
@@ -120,6 +127,7 @@ def test_prefect_flow_recovers_the_twin_exactly_and_writes_every_file(tmp_path: 
     # the microdisp logger's lines are in the flow run's log
     logs: list[str] = recorded["logs"]  # type: ignore[assignment]
     assert any("sensors: 6 item(s)" in line for line in logs), logs[:20]
+    assert any("was read while the Prefect server started" in line for line in logs), logs[:20]
     assert outcome.exit_code == EXIT_OK, outcome.message
     results = tmp_path / "reports" / truth["dataset_id"]
     assert outcome.results_dir == results
