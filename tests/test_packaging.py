@@ -94,6 +94,7 @@ def test_the_sdist_carries_the_demo_the_tests_and_the_citation() -> None:
     citation = (ROOT / "CITATION.cff").read_text(encoding="utf-8")
     assert "3D Microdisplacement Monitoring of Large Aircraft Assembly" in citation
     assert "family-names: Jia" in citation and "cff-version: 1.2.0" in citation
+    assert 'doi: "10.1016/j.eng.2021.02.023"' in citation  # Engineering 19 (2022) 105-116
     project = PYPROJECT["project"]
     assert any(c.startswith("Topic :: Scientific/Engineering") for c in project["classifiers"])
     assert {"Documentation", "Changelog"} <= set(project["urls"])
