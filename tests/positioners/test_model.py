@@ -8,6 +8,7 @@ import pytest
 from numpy.typing import NDArray
 
 from pipelines.positioners import (
+    MAX_CONDITION,
     LayoutError,
     SensorGeometry,
     SensorInputs,
@@ -101,6 +102,36 @@ def test_three_parallel_beams_are_refused_with_the_reason() -> None:
         r"translation motion: condition number .* > 100 \(the sensors do not see",
     ):
         check_layout("P", sensors)
+
+
+def test_a_layout_that_sees_one_direction_too_weakly_is_refused_by_its_gdop() -> None:
+    # three face normals 2.9° from one plane: the column-normalised condition number hides the
+    # weak z sensitivity (the triad's columns stay orthogonal), the GDOP does not. Known truth:
+    # AᵀA = diag(1.5, 1.5, 3ε²) / (1 + ε²), GDOP = √((1 + ε²)(2/1.5 + 1/(3ε²))) = 11.62
+    eps = 0.05
+    sensors = []
+    for k in range(3):
+        a = 2.0 * np.pi * k / 3.0
+        n = np.array([np.cos(a), np.sin(a), eps]) / np.hypot(1.0, eps)
+        sensors.append(SensorGeometry(f"W{k}", 100.0 * n, -n, n, BASELINE_MM))
+    expected = float(np.sqrt((1 + eps**2) * (2 / 1.5 + 1 / (3 * eps**2))))
+    assert expected == pytest.approx(11.62, abs=0.01)
+    with pytest.raises(
+        LayoutError,
+        match=r"^positioner 'W': the layout sees the translation motion too weakly: GDOP 11\.6 > "
+        r"10 \(µm of motion per µm of reading\)$",
+    ):
+        check_layout("W", sensors)
+    # the same triad tilted out of the plane by 30° passes, with the GDOP of the formula
+    eps = float(np.tan(np.radians(30.0)))
+    tilted = []
+    for k in range(3):
+        a = 2.0 * np.pi * k / 3.0
+        n = np.array([np.cos(a), np.sin(a), eps]) / np.hypot(1.0, eps)
+        tilted.append(SensorGeometry(f"W{k}", 100.0 * n, -n, n, BASELINE_MM))
+    layout = check_layout("W", tilted)
+    assert layout.gdop == pytest.approx(np.sqrt((1 + eps**2) * (2 / 1.5 + 1 / (3 * eps**2))))
+    assert layout.condition < MAX_CONDITION
 
 
 def test_beams_through_one_line_cannot_give_a_rigid_motion() -> None:
