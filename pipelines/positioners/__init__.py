@@ -1,7 +1,13 @@
 """Positioners: their translation or rigid motion from the several sensors watching each one,
 temperature-compensated, with its uncertainty (method.md §9). Pure numpy, no I/O."""
 
-from pipelines.positioners.budget import MotionEstimate, SensorInputs, estimate, predicted_u
+from pipelines.positioners.budget import (
+    SOURCES,
+    MotionEstimate,
+    SensorInputs,
+    estimate,
+    predicted_u,
+)
 from pipelines.positioners.model import (
     COMPONENTS,
     MAX_CONDITION,
@@ -30,6 +36,7 @@ __all__ = [
     "DEFAULT_TEMPERATURE_U_K",
     "MAX_CONDITION",
     "MAX_GDOP",
+    "SOURCES",
     "Layout",
     "LayoutError",
     "Model",

@@ -20,7 +20,7 @@ term, the second with v of the first motion).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -63,10 +63,22 @@ class SensorInputs:
         return cls(np.zeros((m, 6, 6)), np.zeros(m), np.zeros(m))
 
 
+#: The sources of (P5), in the order of :attr:`MotionEstimate.contributions`.
+SOURCES: tuple[str, ...] = ("readings", "sensor_geometry", "target_normals", "temperature")
+
+
 def geometry_variance_um2(
     layout: Layout, motion: ArrayLike, inputs: SensorInputs
 ) -> NDArray[np.float64]:
     """The geometry terms of (P5) per sensor (O, t and n) at a motion [µm²], shape (m,)."""
+    var_ot, var_n = geometry_terms_um2(layout, motion, inputs)
+    return np.asarray(var_ot + var_n)
+
+
+def geometry_terms_um2(
+    layout: Layout, motion: ArrayLike, inputs: SensorInputs
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The O/t term and the normal term of (P5) per sensor at a motion [µm²], each (m,)."""
     x = np.asarray(motion, dtype=np.float64)
     u_um = x[:3]
     theta = x[3:6] if x.shape[0] >= 6 and layout.model == "rigid" else np.zeros(3)
@@ -85,7 +97,7 @@ def geometry_variance_um2(
     g_n = v / s[:, None] - (h / s)[:, None] * t
     g_n_perp = g_n - np.einsum("ij,ij->i", g_n, n)[:, None] * n
     var_n = np.square(inputs.normal_u_rad) * np.einsum("ij,ij->i", g_n_perp, g_n_perp)
-    return np.asarray(np.clip(var_ot, 0.0, None) + var_n)
+    return np.asarray(np.clip(var_ot, 0.0, None)), np.asarray(var_n)
 
 
 @dataclass(frozen=True)
@@ -108,6 +120,9 @@ class MotionEstimate:
         The sensor the χ² test blames (None when consistent or without redundancy).
     sigma_um : array, shape (m,)
         √v_j of (P5), the weights' σ [µm].
+    contributions : dict of str to array, shape (p, p)
+        Cov(x̂) of (P6) split by the source of (P5) (:data:`SOURCES`): M diag(v_source) Mᵀ,
+        summing to ``covariance``.
     """
 
     model: Model
@@ -120,10 +135,16 @@ class MotionEstimate:
     p_value: float
     disagreeing: str | None
     sigma_um: NDArray[np.float64]
+    contributions: dict[str, NDArray[np.float64]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("motion", "u", "covariance", "sigma_um"):
             object.__setattr__(self, name, readonly_array(getattr(self, name)))
+        object.__setattr__(
+            self,
+            "contributions",
+            {k: readonly_array(v) for k, v in self.contributions.items()},
+        )
 
 
 def _padded(values: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -153,14 +174,23 @@ def estimate(
     y = np.asarray(offsets_um, dtype=np.float64).reshape(-1)
     m = y.shape[0]
     given = inputs or SensorInputs.none(m)
-    base_var = np.square(np.asarray(reading_u_um, dtype=np.float64)) + np.square(given.thermal_u_um)
+    var_reading = np.square(np.asarray(reading_u_um, dtype=np.float64))
+    var_thermal = np.square(given.thermal_u_um)
+    base_var = var_reading + var_thermal
     sigma = np.sqrt(np.maximum(base_var, SIGMA_FLOOR_UM**2))
     first = solve(layout, y, sigma)
-    variance = base_var + geometry_variance_um2(layout, first.motion[0], given)  # (P5)
+    var_ot, var_n = geometry_terms_um2(layout, first.motion[0], given)
+    variance = base_var + var_ot + var_n  # (P5)
     sigma = np.sqrt(np.maximum(variance, SIGMA_FLOOR_UM**2))
     final = solve(layout, y, sigma)
     gain = gain_matrix(layout.design, sigma)
     covariance = gain @ np.diag(np.square(sigma)) @ gain.T  # (P6)
+    # the floor (exact data) is the readings' share
+    floor = np.square(sigma) - variance
+    parts = (var_reading + floor, var_ot, var_n, var_thermal)
+    contributions = {
+        name: gain @ np.diag(part) @ gain.T for name, part in zip(SOURCES, parts, strict=True)
+    }
     return MotionEstimate(
         model=layout.model,
         motion=_padded(final.motion[0]),
@@ -172,6 +202,7 @@ def estimate(
         p_value=float(final.p_value[0]),
         disagreeing=disagreeing_sensor(layout, final),
         sigma_um=sigma,
+        contributions=contributions,
     )
 
 

@@ -14,6 +14,8 @@ from pipelines.reporting.formatting import fmt_vector
 from pipelines.reporting.sections_fit import make_figure
 from pipelines.reporting.style import SERIES_COLORS, mpl_text
 
+#: positioners.csv ``method`` of the solve with each sensor's recommended method.
+RECOMMENDED = "recommended"
 #: Positioners drawn and tabulated at most (the rest are in positioners.csv): bounds the size.
 MAX_POSITIONERS = 12
 TRANSLATION = ("dx_um", "dy_um", "dz_um")
@@ -72,12 +74,15 @@ def _figure(rows: pl.DataFrame, names: list[str], stages: list[str]) -> object:
 
 
 def positioners_section(facts: Facts) -> Section | None:
-    """Each positioner's translation (and rotation) through the stages, weighted method."""
+    """Each positioner's translation (and rotation) through the stages: the ``recommended`` solve
+    (each sensor with its recommended method), else the weighted method's."""
     table = facts.tables.positioners
     if table is None:
         return None
     title = "Positioners: their motion through the stages"
-    rows = table.filter(pl.col("method") == WEIGHTED)
+    shown_method = RECOMMENDED if RECOMMENDED in table["method"].to_list() else WEIGHTED
+    rows = table.filter(pl.col("method") == shown_method)
+    label = "each sensor with its recommended method" if shown_method == RECOMMENDED else "weighted"
     if rows.height == 0:
         return Section(
             "positioners",
@@ -92,7 +97,7 @@ def positioners_section(facts: Facts) -> Section | None:
         Paragraph(
             "The motion of each positioner's reference point from the sensors watching it "
             "(docs/method.md §9): translation with 3–5 sensors, rigid motion with 6 or more, "
-            "from the temperature-corrected stage offsets, weighted method; bands ± U (k = 2)."
+            f"from the temperature-corrected stage offsets, {label}; bands ± U (k = 2)."
             + (
                 f" The first {MAX_POSITIONERS} of {len(names)} positioners are shown; the others "
                 "are in positioners.csv."
@@ -103,7 +108,7 @@ def positioners_section(facts: Facts) -> Section | None:
         make_figure(
             _figure(rows.filter(pl.col("positioner").is_in(shown)), shown, stages),
             "fig-positioners",
-            "Motion of each positioner after each stage (positioners.csv, weighted): "
+            f"Motion of each positioner after each stage (positioners.csv, {label}): "
             "translation of the reference point (left, µm) and rotation about it (right, µrad), "
             "each with its band ± U (k = 2).",
         ),
@@ -132,9 +137,10 @@ def positioners_section(facts: Facts) -> Section | None:
         groups.append(tuple(group))
     blocks.append(
         Table(
-            "Positioners per stage (positioners.csv, weighted): translation u of the reference "
+            f"Positioners per stage (positioners.csv, {label}): translation u of the reference "
             "point and its U (k = 2), rotation θ about it, and the ISO 14253-1 verdict of |u| "
-            "against the tolerance.",
+            "against the tolerance (pass only when |u| + U fits inside it; run.json positioners "
+            "gives each verdict's reason).",
             (
                 "Positioner",
                 "Stage",

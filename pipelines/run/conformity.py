@@ -69,6 +69,57 @@ class Decision:
     reason: str
 
 
+def measured_value_decision(
+    value_um: float,
+    expanded_um: float,
+    tolerance_um: float,
+    *,
+    quantity: str,
+    dominant_source: str,
+    advice: str,
+) -> Decision:
+    """The guard-banded verdict on a measured value (a positioner's motion, method.md §9) with
+    its reason, the same ISO 14253-1 rule as :func:`conformity_verdict`: pass only when U leaves
+    room inside the tolerance (|v| + U ≤ T), fail when |v| − U > T, else undecided, naming the
+    source with the largest share of U and what to do about it.
+
+    Parameters
+    ----------
+    value_um, expanded_um : float
+        The value and its expanded uncertainty U (k = 2) [µm].
+    tolerance_um : float
+        T of ±T [µm].
+    quantity : str
+        What the value is ("translation of the reference point"), for the reason.
+    dominant_source : str
+        The source with the largest share of U.
+    advice : str
+        What reduces that source, said when U decides an undecided verdict.
+    """
+    verdict = conformity_verdict(value_um, expanded_um, tolerance_um)
+    if not (math.isfinite(value_um) and math.isfinite(expanded_um)):
+        return Decision("undecided", f"the {quantity} or its U is unknown")
+    value, share = abs(value_um), f"largest share of U: {dominant_source}"
+    band = f"{quantity} {value:.1f} µm ± U {expanded_um:.1f} µm"
+    if verdict == "fail":
+        return Decision(
+            "fail",
+            f"{quantity} {value:.1f} µm exceeds the tolerance ±{tolerance_um:g} µm by more than "
+            f"its U {expanded_um:.1f} µm ({share})",
+        )
+    if verdict == "pass":
+        return Decision("pass", f"{band} is inside the tolerance ±{tolerance_um:g} µm ({share})")
+    if expanded_um > tolerance_um:
+        return Decision(
+            "undecided",
+            f"U {expanded_um:.1f} µm of the {quantity} exceeds the tolerance ±{tolerance_um:g} µm "
+            f"({share}): {advice}",
+        )
+    return Decision(
+        "undecided", f"{band} straddles the tolerance ±{tolerance_um:g} µm ({share}): {advice}"
+    )
+
+
 #: What to do about a U(P) above the tolerance, by the source with the largest share of it.
 ADVICE = {
     "registration": "register with more datum holes or the tracker nearer",

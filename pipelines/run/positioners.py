@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -36,7 +37,7 @@ from pipelines.positioners import (
 )
 from pipelines.positioners.model import MIN_TRANSLATION
 from pipelines.positioners.series import common_grid, sample_sigma_um, stage_offset_u_um
-from pipelines.run.conformity import COVERAGE_K, conformity_verdict
+from pipelines.run.conformity import COVERAGE_K, DEFAULT_ADVICE, measured_value_decision
 from pipelines.run.context import Run
 from pipelines.run.record import (
     METHODS,
@@ -187,6 +188,10 @@ def _reading_noise(
     return cache[outcome.sensor_id]
 
 
+#: positioners.csv ``method`` of the solve where each sensor uses its recommended method.
+RECOMMENDED = "recommended"
+
+
 def solve_positioner(
     run: Run,
     record: RunRecord,
@@ -194,16 +199,23 @@ def solve_positioner(
     sensor_ids: list[str],
     method: str,
     noise: dict[str, tuple[NDArray[np.float64], float]] | None = None,
+    methods: Mapping[str, str] | None = None,
 ) -> PositionerOutcome:
-    """One positioner and method: layout check, every stage (P3–P6), every series sample."""
+    """One positioner and method: layout check, every stage (P3–P6), every series sample.
+
+    ``methods`` gives each sensor's own method (the ``recommended`` solve, labelled ``method``);
+    default every sensor with ``method``.
+    """
     dataset = run.dataset
     stages = tuple(dataset.stages or ())
+    chosen = {sid: (methods or {}).get(sid, method) for sid in sensor_ids}
     thermal_ids = [sid for sid in sensor_ids if dataset.sensors[sid].temp_probe is not None]
     compensated = all(sid in record.temperature for sid in thermal_ids)
     missing = [
-        sid
+        f"{sid}" if methods is None else f"{sid} ({chosen[sid]})"
         for sid in sensor_ids
-        if (sid, method) not in record.monitoring or record.monitoring[(sid, method)].frame != "wcs"
+        if (sid, chosen[sid]) not in record.monitoring
+        or record.monitoring[(sid, chosen[sid])].frame != "wcs"
     ]
     if missing:
         reason = (
@@ -211,10 +223,10 @@ def solve_positioner(
             f"monitoring with method {method}"
         )
         return _refused(name, method, stages, reason, compensated)
-    outcomes = [record.monitoring[(sid, method)] for sid in sensor_ids]
+    outcomes = [record.monitoring[(sid, chosen[sid])] for sid in sensor_ids]
     geometry = []
     for sid, outcome in zip(sensor_ids, outcomes, strict=True):
-        params = record.parameters[(sid, method)]
+        params = record.parameters[(sid, chosen[sid])]
         assert params.origin_wcs_mm is not None and params.direction_wcs is not None
         spec = dataset.sensors[sid]
         normal = spec.target_normal if spec.target_normal is not None else -params.direction_wcs
@@ -231,7 +243,7 @@ def solve_positioner(
         layout = check_layout(name, geometry, dataset.positioners.get(name))
     except LayoutError as error:
         return _refused(name, method, stages, str(error), compensated)
-    inputs = _inputs(run, record, sensor_ids, method)
+    inputs = _inputs(run, record, sensor_ids, chosen)
     offsets = np.array([[s.offset_after_um for s in o.result.stages] for o in outcomes]).T
     cache = {} if noise is None else noise
     per_sensor = [_reading_noise(run, o, cache) for o in outcomes]
@@ -264,10 +276,13 @@ def solve_positioner(
         motion,
         chi2,
         compensated,
+        dict(chosen) if methods is not None else {},
     )
 
 
-def _inputs(run: Run, record: RunRecord, sensor_ids: list[str], method: str) -> SensorInputs:
+def _inputs(
+    run: Run, record: RunRecord, sensor_ids: list[str], methods: Mapping[str, str]
+) -> SensorInputs:
     """Each sensor's Cov(O, t) in the WCS, its target normal's u and its thermal u."""
     m = len(sensor_ids)
     covariance = np.zeros((m, 6, 6))
@@ -276,7 +291,7 @@ def _inputs(run: Run, record: RunRecord, sensor_ids: list[str], method: str) -> 
     u_temp = temperature_u_k(run.dataset)
     for j, sid in enumerate(sensor_ids):
         found = record.uncertainty.get(sid)
-        budget = found.mean_wcs.get(method) if found is not None else None
+        budget = found.mean_wcs.get(methods[sid]) if found is not None else None
         if budget is not None:
             covariance[j] = budget.covariance
         spec = run.dataset.sensors[sid]
@@ -314,22 +329,27 @@ def positioners_stage(run: Run, record: RunRecord) -> None:
 
 def _all_positioners(run: Run, record: RunRecord, members: dict[str, list[str]]) -> None:
     noise: dict[str, tuple[NDArray[np.float64], float]] = {}
+    tolerance = run.settings.run.tolerance_um
     for name, sensor_ids in sorted(members.items()):
         for method in METHODS:
             outcome = solve_positioner(run, record, name, sensor_ids, method, noise)
             record.positioners[(name, method)] = outcome
-            if outcome.refused is not None and method == METHODS[0]:
-                record.warnings.append(f"positioner motion refused: {outcome.refused}")
-            if not outcome.temperature_compensated and method == METHODS[0]:
-                record.warnings.append(
-                    f"positioner {name!r}: temperature was not compensated (a sensor names a "
-                    "temp_probe but monitoring/temperatures.csv gives none of its readings)"
-                )
-            record.positioner_verdicts[(name, method)] = positioner_verdicts(
-                outcome, run.settings.run.tolerance_um
+            record.positioner_verdicts[(name, method)] = positioner_verdicts(outcome, tolerance)
+        # the default solve: each sensor with its recommended method (weighted without one)
+        recommended = {sid: record.recommended.get(sid, METHODS[0]) for sid in sensor_ids}
+        outcome = solve_positioner(
+            run, record, name, sensor_ids, RECOMMENDED, noise, methods=recommended
+        )
+        record.positioners[(name, RECOMMENDED)] = outcome
+        record.positioner_verdicts[(name, RECOMMENDED)] = positioner_verdicts(outcome, tolerance)
+        if outcome.refused is not None:
+            record.warnings.append(f"positioner motion refused: {outcome.refused}")
+        if not outcome.temperature_compensated:
+            record.warnings.append(
+                f"positioner {name!r}: temperature was not compensated (a sensor names a "
+                "temp_probe but monitoring/temperatures.csv gives none of its readings)"
             )
-            if method == METHODS[0]:
-                record.warnings.extend(_disagreements(outcome))
+        record.warnings.extend(_disagreements(outcome))
 
 
 def _disagreements(outcome: PositionerOutcome) -> list[str]:
@@ -342,8 +362,35 @@ def _disagreements(outcome: PositionerOutcome) -> list[str]:
     ]
 
 
+#: What reduces each source of a positioner's U (method.md §9), for an undecided verdict.
+POSITIONER_ADVICE = {
+    "readings": "longer settled windows or quieter readings",
+    "sensor_geometry": "calibrate or register the sensors better (more poses, more datum holes)",
+    "target_normals": "measure the target faces' normals (sensors.csv target_u_rad)",
+    "temperature": "measure the brackets' temperature better ([uncertainty] temperature_k)",
+}
+#: What the positioner verdict judges.
+POSITIONER_QUANTITY = "translation of the reference point"
+
+
+def dominant_source(found: MotionEstimate) -> str:
+    """The source (budget.SOURCES) with the largest share of u(|u|) along the translation."""
+    if not found.contributions:
+        return "readings"
+    u = found.motion[:3]
+    length = float(np.linalg.norm(u))
+    direction = u / length if length > 0 else None
+
+    def share(block: NDArray[np.float64]) -> float:
+        part = block[:3, :3]
+        return float(np.trace(part) if direction is None else direction @ part @ direction)
+
+    return max(found.contributions, key=lambda name: share(found.contributions[name]))
+
+
 def positioner_verdicts(outcome: PositionerOutcome, tolerance_um: float) -> dict[str, Any]:
-    """Per stage: |u| of the reference point, U = k u, the verdict and the blamed sensor."""
+    """Per stage: |u| of the reference point, U = k u, the guard-banded verdict with its reason
+    (the dominant source named) and the blamed sensor (run.conformity.measured_value_decision)."""
     out: dict[str, Any] = {}
     for stage, found in zip(outcome.stages, outcome.estimates, strict=False):
         if found is None:
@@ -351,12 +398,23 @@ def positioner_verdicts(outcome: PositionerOutcome, tolerance_um: float) -> dict
             continue
         magnitude, u_magnitude = translation_magnitude(found.motion, found.covariance)
         expanded = COVERAGE_K * u_magnitude
+        source = dominant_source(found)
+        decision = measured_value_decision(
+            magnitude,
+            expanded,
+            tolerance_um,
+            quantity=POSITIONER_QUANTITY,
+            dominant_source=source,
+            advice=POSITIONER_ADVICE.get(source, DEFAULT_ADVICE),
+        )
         out[stage] = {
             "magnitude_um": magnitude,
             "expanded_uncertainty_um": expanded,
             "k": COVERAGE_K,
             "tolerance_um": tolerance_um,
-            "verdict": conformity_verdict(magnitude, expanded, tolerance_um),
+            "dominant_source": source,
+            "verdict": decision.verdict,
+            "reason": decision.reason,
             "disagreeing_sensor": found.disagreeing,
         }
     return out
@@ -369,6 +427,8 @@ def positioners_entry(record: RunRecord) -> dict[str, Any]:
         item: dict[str, Any] = {
             "temperature_compensated": outcome.temperature_compensated,
         }
+        if outcome.sensor_methods:
+            item["sensor_methods"] = dict(outcome.sensor_methods)
         if outcome.layout is None:
             item["refused"] = outcome.refused
         else:

@@ -202,6 +202,9 @@ class PositionerOutcome:
     series_chi2 : array, shape (n,)
     temperature_compensated : bool
         Whether every sensor with a thermal model had its readings corrected.
+    sensor_methods : dict of str to str
+        Each sensor's method for the ``recommended`` solve (its recommended method); empty when
+        every sensor uses ``method``.
     """
 
     positioner: str
@@ -214,6 +217,7 @@ class PositionerOutcome:
     series_motion: NDArray[np.float64] = field(default_factory=lambda: np.empty((0, 6)))
     series_chi2: NDArray[np.float64] = field(default_factory=lambda: np.empty(0))
     temperature_compensated: bool = True
+    sensor_methods: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass

@@ -90,7 +90,8 @@ def test_the_motion_of_every_positioner_matches_the_truth_for_every_method(
     runs: dict[str, Any],
 ) -> None:
     errors = _errors(runs["compensated"], runs["truth"])
-    assert sorted(errors["method"].unique()) == ["robust", "unweighted", "weighted"]
+    # every method, and the default solve with each sensor's recommended method
+    assert sorted(errors["method"].unique()) == ["recommended", "robust", "unweighted", "weighted"]
     assert sorted(errors["positioner"].unique()) == ["AP", "HP", "SP"]
     for (method,), group in errors.group_by("method"):
         translation = group.filter(pl.col("component").str.starts_with("d"))["error"]
@@ -233,3 +234,47 @@ def test_monitoring_keeps_its_per_sensor_rows_temperature_corrected(runs: dict[s
     )
     np.testing.assert_allclose(shift, np.abs(correction), atol=1e-6)
     assert abs(correction[-1]) > 3.0  # 2.5 K × 1.74 µm/K
+
+
+def test_the_default_solve_uses_each_sensors_recommended_method(runs: dict[str, Any]) -> None:
+    record = json.loads((runs["compensated"] / "run.json").read_text("utf-8"))
+    recommended = {sid: entry["recommended"] for sid, entry in record["sensors"].items()}
+    for name, entry in record["positioners"].items():
+        methods = entry["recommended"]["sensor_methods"]
+        assert methods == {sid: recommended[sid] for sid in entry["weighted"]["sensors"]}, name
+    # where every sensor of a positioner recommends one method, the default is that method's
+    table = pl.read_csv(runs["compensated"] / "positioners.csv")
+    for name, entry in record["positioners"].items():
+        used = set(entry["recommended"]["sensor_methods"].values())
+        if len(used) != 1:
+            continue
+        (method,) = used
+        pick = pl.col("positioner") == name
+        default = table.filter(pick & (pl.col("method") == "recommended")).drop("method")
+        same = table.filter(pick & (pl.col("method") == method)).drop("method")
+        assert default.equals(same), name
+
+
+def test_the_positioner_verdicts_are_guard_banded_with_their_reason(
+    runs: dict[str, Any],
+) -> None:
+    record = json.loads((runs["compensated"] / "run.json").read_text("utf-8"))
+    for name, entry in record["positioners"].items():
+        for stage, verdict in entry["recommended"]["stages"].items():
+            value, band = verdict["magnitude_um"], verdict["expanded_uncertainty_um"]
+            tolerance = verdict["tolerance_um"]
+            expected = (
+                "pass"
+                if value + band <= tolerance
+                else "fail"
+                if value - band > tolerance
+                else "undecided"
+            )
+            assert verdict["verdict"] == expected, (name, stage)
+            assert verdict["dominant_source"] in (
+                "readings",
+                "sensor_geometry",
+                "target_normals",
+                "temperature",
+            )
+            assert f"largest share of U: {verdict['dominant_source']}" in verdict["reason"]
