@@ -23,6 +23,7 @@ from pipelines.iotools.files import (
     PART_KEY,
     POINT_CLOUD,
     STREAM_STEM,
+    TEMPERATURES_STEM,
     InputFiles,
     _file_sha256,
     combine_hashes,
@@ -36,8 +37,21 @@ from pipelines.iotools.planes import (
     planes_from_coefficients,
     planes_from_points,
 )
-from pipelines.iotools.streams import Kind, MonitoringStream, StreamFile
-from pipelines.iotools.tables import LINE, QuarantinedRows, Table, TimeKind, parse_table, split_rows
+from pipelines.iotools.streams import (
+    Kind,
+    MonitoringStream,
+    StreamFile,
+    temperature_rows_tdms,
+)
+from pipelines.iotools.tables import (
+    LINE,
+    QuarantinedRows,
+    Table,
+    TimeKind,
+    parse_table,
+    split_rows,
+    table_from_rows,
+)
 from pipelines.monitoring import Stage
 from pipelines.settings import RunSettings
 
@@ -869,7 +883,7 @@ def read_dataset(path: str | Path, monitoring: RunSettings | None = None) -> Dat
     linearity, linearity_file, linearity_refused = _read_linearity(*ingest.shared())
     found = _read_monitoring(ingest, manifest, monitoring or RunSettings())
     positioners = _read_positioners(ingest)
-    temperatures = _read_temperatures(ingest, found.time_kind)
+    temperatures = _read_temperatures(ingest, found.time_kind, manifest)
     reader = ingest.reader
     return Dataset(
         root=root,
@@ -915,9 +929,33 @@ def _read_positioners(ingest: _Ingest) -> dict[str, NDArray[np.float64]]:
     return {str(name): points[k] for k, name in enumerate(frame["positioner"].to_list())}
 
 
-def _read_temperatures(ingest: _Ingest, stream_time: TimeKind | None) -> pl.DataFrame | None:
-    """monitoring/temperatures.csv (optional), same time type as the stream's or not used."""
-    table = ingest.reader.table("monitoring/temperatures")
+def _temperatures_table(
+    ingest: _Ingest, manifest: Manifest, stream_time: TimeKind | None
+) -> Table | None:
+    """monitoring/temperatures.csv or .parquet, else monitoring/temperatures.tdms (its rows
+    through the same checks, iotools.streams.temperature_rows_tdms)."""
+    reader = ingest.reader
+    if not reader.has(TEMPERATURES_STEM):
+        return None
+    path = reader.inputs.paths[TEMPERATURES_STEM]
+    if path.suffix.lower() != ".tdms":
+        return reader.table(TEMPERATURES_STEM)
+    relpath = reader.relpath(TEMPERATURES_STEM)
+    reader.check_inside(path, relpath)
+    try:
+        reader.files[relpath] = _file_sha256(path)
+    except OSError as exc:
+        raise InputError(f"cannot read the file ({exc.strerror})", file=relpath) from None
+    file = StreamFile(relpath=relpath, path=path, kind="tdms")
+    rows = temperature_rows_tdms(file, manifest.tdms.time_channel, stream_time, ingest.warnings)
+    return table_from_rows(rows, relpath, schemas.TABLES[TEMPERATURES_STEM], text=False)
+
+
+def _read_temperatures(
+    ingest: _Ingest, stream_time: TimeKind | None, manifest: Manifest
+) -> pl.DataFrame | None:
+    """monitoring/temperatures.* (optional), same time type as the stream's or not used."""
+    table = _temperatures_table(ingest, manifest, stream_time)
     if table is None:
         return None
     frame = ingest.collect(table)

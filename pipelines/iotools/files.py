@@ -25,6 +25,9 @@ _CHUNK = 1 << 20
 STREAM_STEM = "monitoring/distances"
 #: Key prefix of the files of a split or TDMS monitoring stream in :attr:`InputFiles.paths`.
 PART_KEY = "monitoring/stream:"
+#: The bracket temperatures' table; as TDMS ``monitoring/temperatures.tdms`` (not a stream part).
+TEMPERATURES_STEM = "monitoring/temperatures"
+TEMPERATURES_TDMS = "temperatures.tdms"
 
 
 def stream_parts(root: Path) -> tuple[list[Path], list[str]]:
@@ -34,7 +37,7 @@ def stream_parts(root: Path) -> tuple[list[Path], list[str]]:
     notes: list[str] = []
     parquet = sorted(folder.glob("*.parquet")) if folder.is_dir() else []
     csv = sorted(folder.glob("*.csv")) if folder.is_dir() else []
-    tdms = sorted((root / "monitoring").glob("*.tdms"))
+    tdms = [p for p in sorted((root / "monitoring").glob("*.tdms")) if p.name != TEMPERATURES_TDMS]
     if parquet and csv:
         notes.append(f"{STREAM_STEM}/*.csv ignored: {STREAM_STEM}/*.parquet beside them win")
     if (parquet or csv) and tdms:
@@ -81,6 +84,13 @@ def resolve_input_files(root: Path) -> InputFiles:
                 ignored.append(f"{stem}.csv ignored: {stem}.parquet beside it wins")
         elif csv.is_file():
             paths[stem] = csv
+    temperatures_tdms = root / "monitoring" / TEMPERATURES_TDMS
+    if temperatures_tdms.is_file():
+        if TEMPERATURES_STEM in paths:
+            shadow = paths[TEMPERATURES_STEM].relative_to(root).as_posix()
+            ignored.append(f"monitoring/{TEMPERATURES_TDMS} ignored: {shadow} beside it wins")
+        else:
+            paths[TEMPERATURES_STEM] = temperatures_tdms
     if STREAM_STEM not in paths:  # a stream split over files, or TDMS (iotools.streams)
         parts, notes = stream_parts(root)
         ignored.extend(notes)

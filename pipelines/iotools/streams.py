@@ -630,6 +630,48 @@ def _tdms_read(
                 )
 
 
+#: The group of monitoring/temperatures.tdms: one channel per probe, named by its probe_id.
+TEMPERATURES_GROUP = "temperatures"
+
+
+def temperature_rows_tdms(
+    file: StreamFile,
+    time_channel: str | None,
+    time_kind: TimeKind | None,
+    warnings: list[str] | None = None,
+) -> pl.DataFrame:
+    """monitoring/temperatures.tdms as the rows of temperatures.csv: ``probe_id``, ``time``,
+    ``temp_c`` and ``line`` (the sample index in its channel + 2, as a Parquet row).
+
+    Group :data:`TEMPERATURES_GROUP`, one channel per probe named by its probe_id, timed as the
+    distances' TDMS (dataset.toml ``[monitoring.tdms] time_channel``, else waveform timing).
+    ``time`` is a UTC timestamp when the stream's times are timestamps (``time_kind`` ``iso``:
+    the channels' ``wf_start_time`` or a timestamp time channel), else seconds.
+    """
+    layout = TdmsLayout(group=TEMPERATURES_GROUP, time_channel=time_channel)
+    ids: list[str] = []
+    parts: list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]] = []
+    for batch in _tdms_batches(file, layout, time_kind, warnings):  # one batch per channel chunk
+        ids.append(batch.dictionary[0])
+        parts.append((batch.time_s, batch.delta_mm, batch.line))
+    sizes = [p[0].size for p in parts]
+    time_s = np.concatenate([p[0] for p in parts]) if parts else np.empty(0)
+    time = pl.Series("time", time_s, dtype=pl.Float64)
+    if time_kind == "iso":
+        micros = pl.Series("time", np.round(time_s * 1e6).astype(np.int64))
+        time = pl.from_epoch(micros, time_unit="us").dt.replace_time_zone("UTC")
+    return pl.DataFrame(
+        [
+            pl.Series("probe_id", np.repeat(np.array(ids, dtype=object), sizes), dtype=pl.String),
+            time,
+            pl.Series("temp_c", np.concatenate([p[1] for p in parts]) if parts else []),
+            pl.Series(
+                "line", np.concatenate([p[2] for p in parts]) if parts else [], dtype=pl.Int64
+            ),
+        ]
+    )
+
+
 # --------------------------------------------------------------------------- the stream
 
 

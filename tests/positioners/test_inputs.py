@@ -66,3 +66,86 @@ def test_temperatures_of_another_time_type_are_not_used(folder: Path, tmp_path: 
         "temperatures not used" in w
         for w in dataset.warnings
     )
+
+
+def write_temperatures_tdms(
+    path: Path, frame: pl.DataFrame, *, group: str = "temperatures", time_channel: str = ""
+) -> None:
+    """temperatures.csv as TDMS written by npTDMS: one channel per probe in two segments (two
+    data chunks), waveform timing, or a shared time channel when ``time_channel`` is named."""
+    from nptdms import ChannelObject, TdmsWriter
+
+    parts = {str(k[0]): p.sort("time") for k, p in frame.group_by("probe_id", maintain_order=True)}
+    n = min(p.height for p in parts.values())
+    half = n // 2
+    with TdmsWriter(path) as writer:
+        for lo, hi in ((0, half), (half, n)):
+            objects = []
+            for probe, part in parts.items():
+                time = part["time"].to_numpy()
+                properties = {"wf_start_offset": float(time[0]), "wf_increment": 5.0}
+                objects.append(
+                    ChannelObject(
+                        group, probe, part["temp_c"].to_numpy()[lo:hi], properties=properties
+                    )
+                )
+            if time_channel:
+                first = next(iter(parts.values()))
+                objects.append(ChannelObject(group, time_channel, first["time"].to_numpy()[lo:hi]))
+            writer.write_segment(objects)
+
+
+@pytest.mark.parametrize("time_channel", ["", "t"])
+def test_temperatures_are_read_from_tdms_as_from_csv(
+    folder: Path, tmp_path: Path, time_channel: str
+) -> None:
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(folder, copy)
+    csv = copy / "monitoring" / "temperatures.csv"
+    frame = pl.read_csv(csv)
+    assert (
+        frame.group_by("probe_id")
+        .agg(pl.col("time").diff().drop_nulls().unique())["time"]
+        .to_list()
+        == [[5.0]] * 3
+    )  # the twin samples every 5 s: waveform timing holds
+    write_temperatures_tdms(
+        copy / "monitoring" / "temperatures.tdms", frame, time_channel=time_channel
+    )
+    if time_channel:
+        with (copy / "dataset.toml").open("a", encoding="utf-8") as handle:
+            handle.write(f'\n[monitoring.tdms]\ntime_channel = "{time_channel}"\n')
+    shadowed = read_dataset(copy)  # the CSV beside it wins, and says so
+    assert (
+        "monitoring/temperatures.tdms ignored: monitoring/temperatures.csv beside it wins"
+        in shadowed.warnings
+    )
+    expected = read_dataset(copy).temperatures
+    csv.unlink()
+    dataset = read_dataset(copy)
+    assert dataset.temperatures is not None and expected is not None
+    assert dataset.monitoring_stream is not None  # the .tdms is not taken for a stream part
+    columns = ["probe_id", "time_s", "temp_c"]
+    assert dataset.temperatures.select(columns).equals(expected.select(columns))
+    assert "monitoring/temperatures.tdms" in dataset.files
+
+
+def test_temperatures_tdms_without_its_group_names_the_groups(folder: Path, tmp_path: Path) -> None:
+    import shutil
+
+    from pipelines.errors import InputError
+
+    copy = tmp_path / "copy"
+    shutil.copytree(folder, copy)
+    csv = copy / "monitoring" / "temperatures.csv"
+    write_temperatures_tdms(
+        copy / "monitoring" / "temperatures.tdms", pl.read_csv(csv), group="daq"
+    )
+    csv.unlink()
+    with pytest.raises(
+        InputError,
+        match=r"monitoring/temperatures.tdms.*no group 'temperatures' \(the file has: daq\)",
+    ):
+        read_dataset(copy)
