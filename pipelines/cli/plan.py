@@ -169,10 +169,25 @@ def cmd_plan(args: argparse.Namespace) -> int:
             f"(paper grid: ({g['sd_o_x_um']:.1f}, {g['sd_o_y_um']:.1f}, {g['sd_o_z_um']:.1f}) µm, "
             f"{g['sd_t_deg']:.3f}°)"
         )
+    for line in _positioner_layout(args.request, request):
+        print(line)
     for warning in document["warnings"]:
         print(f"microdisp plan: warning: {warning}", file=sys.stderr)
     print(f"plan written to {args.out} in {time.perf_counter() - started:.1f} s")
     return 0
+
+
+def _positioner_layout(folder: Path, request: Any) -> list[str]:
+    """The positioners' layout check of ``microdisp validate`` on the planned sensors' nominal
+    O/t (docs/method.md §9); nothing without positioners of 3 or more sensors."""
+    from pipelines.errors import MicrodispError
+    from pipelines.run.validate import planned_positioner_checks, positioner_lines
+
+    nominals = {s.sensor_id: (s.origin_mm, s.direction) for s in request.sensors}
+    try:
+        return positioner_lines(planned_positioner_checks(folder, nominals))
+    except MicrodispError as error:  # the plan is written; the check says why it could not run
+        return [f"positioners: layout not checked ({error})"]
 
 
 def simulate_planned(scenario: Any, seed: int, plan_dir: Path) -> Any:

@@ -8,7 +8,7 @@
   :func:`read_table` (one typed results table), :func:`read_run_json`.
 """
 
-from pipelines.iotools.dataset import Dataset, SensorSpec, read_dataset
+from pipelines.iotools.dataset import Dataset, SensorSpec, read_dataset, read_layout
 from pipelines.iotools.files import dataset_content_hash, resolve_input_files
 from pipelines.iotools.manifest import Manifest, parse_manifest
 from pipelines.iotools.planes import PlaneSource
@@ -35,6 +35,7 @@ __all__ = [
     "dataset_content_hash",
     "parse_manifest",
     "read_dataset",
+    "read_layout",
     "read_results",
     "read_run_json",
     "read_table",

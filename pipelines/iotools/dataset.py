@@ -849,6 +849,38 @@ def _read_monitoring(ingest: _Ingest, manifest: Manifest, settings: RunSettings)
     return _Monitoring(stream, stages, time_kind, error)
 
 
+def read_layout(path: str | Path) -> Dataset:
+    """What a layout check needs of a folder without the logs (a plan request): dataset.toml,
+    sensors.csv, the datum holes of both frames and positioners.csv; no poses, planes or
+    monitoring (empty). For ``microdisp plan``'s positioner check (docs/planning.md).
+
+    Raises
+    ------
+    InputError
+        dataset.toml or sensors.csv is missing, or a file is structurally wrong.
+    """
+    root, ingest = _open(path)
+    manifest = _read_manifest(ingest)
+    invalid = _read_sensors(ingest)
+    holes_cpcs, holes_wcs = _read_holes(ingest, manifest.tracker)
+    positioners = _read_positioners(ingest)
+    return Dataset(
+        root=root,
+        manifest=manifest,
+        sensors=ingest.sensors,
+        poses=pl.DataFrame(),
+        planes={},
+        holes_cpcs=holes_cpcs,
+        holes_wcs=holes_wcs,
+        quarantine=tuple(ingest.quarantine),
+        warnings=tuple(ingest.warnings),
+        files=dict(sorted(ingest.reader.files.items())),
+        content_hash=combine_hashes(ingest.reader.files),
+        invalid_sensors=_unregistered(invalid, ingest.named, ingest.sensors),
+        positioners=positioners,
+    )
+
+
 def read_dataset(path: str | Path, monitoring: RunSettings | None = None) -> Dataset:
     """Read, validate and normalise a dataset folder (dataset.md).
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -9,7 +11,7 @@ import numpy as np
 import polars as pl
 from numpy.typing import NDArray
 
-from pipelines.iotools import Dataset, read_dataset
+from pipelines.iotools import Dataset, read_dataset, read_layout
 from pipelines.positioners import LayoutError, SensorGeometry, check_layout, predicted_u
 from pipelines.registration import Registration
 from pipelines.run.positioners import positioner_members
@@ -134,6 +136,41 @@ def positioner_checks(
     return tuple(out)
 
 
+def planned_positioner_checks(
+    request: Path, nominals: Mapping[str, tuple[NDArray[np.float64], NDArray[np.float64]]]
+) -> tuple[PositionerCheck, ...]:
+    """:func:`positioner_checks` for a plan request folder (``microdisp plan``): each sensor's
+    nominal O and t as the plan takes them (sensors.csv or ``--nominal``), registered with the
+    folder's datum holes; without them every positioner says it cannot predict."""
+    dataset = read_layout(request)
+    sensors = {
+        sid: dataclasses.replace(
+            spec,
+            nominal_origin_mm=nominals[sid][0] if sid in nominals else spec.nominal_origin_mm,
+            nominal_direction=nominals[sid][1] if sid in nominals else spec.nominal_direction,
+        )
+        for sid, spec in dataset.sensors.items()
+    }
+    dataset = dataclasses.replace(dataset, sensors=sensors)
+    registrations = {}
+    for sid in sensors:
+        found = register_sensor(dataset, sid)
+        if isinstance(found, Registration):
+            registrations[sid] = found
+    return positioner_checks(dataset, registrations)
+
+
+def positioner_lines(checks: tuple[PositionerCheck, ...]) -> list[str]:
+    """The layout check's lines for a terminal (``validate`` and ``plan``); none without
+    positioners of 3 or more sensors."""
+    if not checks:
+        return []
+    return [
+        "positioners (nominal geometry, docs/method.md §9):",
+        *(_positioner_line(check) for check in checks),
+    ]
+
+
 def _positioner_line(check: PositionerCheck) -> str:
     head = f"  {check.positioner:<12} {check.n_sensors} sensors"
     if check.u_per_um is None:
@@ -183,9 +220,7 @@ def summarise_validation(summary: ValidationSummary) -> str:
             f"  {printable_id(check.sensor_id):<12} {check.n_samples:>7} samples, "
             f"{check.n_repeats} repeat(s)  {verdict}"
         )
-    if summary.positioners:
-        lines.append("positioners (nominal geometry, docs/method.md §9):")
-        lines += [_positioner_line(check) for check in summary.positioners]
+    lines += positioner_lines(summary.positioners)
     lines.append(
         "verdict: " + ("every sensor can be processed" if summary.ok else "some sensors will fail")
     )
