@@ -351,7 +351,23 @@ BASIS_COLUMNS: tuple[str, ...] = (
     "basis_u",
 )
 
+#: The motion components of positioner_drift.csv (µm, µrad) and their u.
+POSITIONER_DRIFT_COMPONENTS = ("dx_um", "dy_um", "dz_um", "rx_urad", "ry_urad", "rz_urad")
+
 NIGHTLY_SCHEMAS: dict[str, dict[str, type[pl.DataType]]] = {
+    "positioner_drift": {
+        "positioner": pl.String,
+        "method": pl.String,
+        "model": pl.String,
+        "reference": pl.String,
+        "n_history": pl.Int64,
+        **dict.fromkeys(POSITIONER_DRIFT_COMPONENTS, pl.Float64),
+        **dict.fromkeys((f"u_{c}" for c in POSITIONER_DRIFT_COMPONENTS), pl.Float64),
+        "k": pl.Float64,
+        "ratio_u": pl.Float64,
+        "flagged": pl.Boolean,
+        "u_test": pl.String,
+    },
     "drift": {
         **dict.fromkeys(DRIFT_COLUMNS, pl.Float64),
         "sensor_id": pl.String,
@@ -416,4 +432,5 @@ RESULTS: dict[str, Mapping[str, PolarsType]] = {
     "drift.csv": NIGHTLY_SCHEMAS["drift"],
     "details/history.csv": NIGHTLY_SCHEMAS["history"],
     "details/drift_basis.csv": NIGHTLY_SCHEMAS["basis"],
+    "positioner_drift.csv": NIGHTLY_SCHEMAS["positioner_drift"],
 }

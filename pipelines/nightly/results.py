@@ -15,12 +15,14 @@ from typing import Any
 
 import numpy as np
 import polars as pl
+from numpy.typing import NDArray
 
 from pipelines.iotools import read_run_json, read_table
 from pipelines.iotools.atomic import write_atomic
 from pipelines.iotools.results import neutralise_formulas
 from pipelines.nightly.drift import Drift, ParameterSet, PooledRepeatability
-from pipelines.nightly.registry import HistoryRecord, SensorRecord
+from pipelines.nightly.positioners import MOTION_COLUMNS, PositionerDrift, PositionerNight
+from pipelines.nightly.registry import HistoryRecord, Registry, SensorRecord
 from schemas.results import NIGHTLY_SCHEMAS
 
 _PARAMS = ("o_x_mm", "o_y_mm", "o_z_mm", "t_x", "t_y", "t_z")
@@ -290,6 +292,88 @@ def history_rows(
     ]
 
 
+def _vector(value: Any, size: int = 3) -> NDArray[np.float64]:
+    """A list of numbers from run.json (null → NaN), or NaN when absent."""
+    if not isinstance(value, list) or len(value) != size:
+        return np.full(size, math.nan)
+    return np.array([math.nan if v is None else float(v) for v in value], dtype=np.float64)
+
+
+def positioner_nights(results_dir: Path) -> list[PositionerNight]:
+    """Each solved positioner × method of a results folder (run.json ``positioners`` with its
+    ``geometry``), in run.json order; none for runs written before the geometry existed."""
+    run = read_run_json(results_dir / "run.json", required=False)
+    out: list[PositionerNight] = []
+    for name, methods in (run.get("positioners") or {}).items():
+        if not isinstance(methods, Mapping):
+            continue
+        for method, entry in methods.items():
+            geometry = entry.get("geometry") if isinstance(entry, Mapping) else None
+            if not isinstance(geometry, Mapping) or not geometry:
+                continue
+            ids = tuple(str(sid) for sid in geometry)
+            rows = [geometry[sid] for sid in ids]
+            out.append(
+                PositionerNight(
+                    positioner=str(name),
+                    method=str(method),
+                    model="rigid" if entry.get("model") == "rigid" else "translation",
+                    sensor_ids=ids,
+                    reference_mm=_vector(entry.get("reference_wcs_mm")),
+                    origin_mm=np.array([_vector(r.get("origin_wcs_mm")) for r in rows]),
+                    direction=np.array([_vector(r.get("direction_wcs")) for r in rows]),
+                    normal=np.array([_vector(r.get("normal_wcs")) for r in rows]),
+                    working_delta_mm=np.array(
+                        [_nan(_float(r.get("working_delta_mm"))) for r in rows]
+                    ),
+                    u_point_um=np.array([_vector(r.get("u_point_um")) for r in rows]),
+                )
+            )
+    return out
+
+
+def earlier_positioner_nights(
+    registry: Registry, *, exclude_dataset_id: str, limit: int
+) -> list[PositionerNight]:
+    """The positioners of earlier nights, oldest first: one results folder per dataset id (its
+    latest ``done`` delivery, as the sensors' history), tonight's id excluded, at most
+    ``limit`` folders; a folder that is gone is skipped."""
+    latest: dict[str, Any] = {}
+    for row in registry.datasets():  # oldest first: a later delivery replaces an earlier one
+        if row.status == "done" and row.results_dir and row.dataset_id != exclude_dataset_id:
+            latest.pop(row.dataset_id, None)
+            latest[row.dataset_id] = row
+    rows = sorted(latest.values(), key=lambda r: (str(r.finished_at), r.row_id))[-limit:]
+    out: list[PositionerNight] = []
+    for row in rows:
+        folder = Path(row.results_dir)
+        if (folder / "run.json").is_file():
+            out += positioner_nights(folder)
+    return out
+
+
+def positioner_drift_rows(
+    night: PositionerNight, drifts: Sequence[PositionerDrift]
+) -> list[dict[str, Any]]:
+    """Rows of positioner_drift.csv for one positioner × method."""
+    return [
+        {
+            "positioner": night.positioner,
+            "method": night.method,
+            "model": night.model,
+            "reference": d.reference,
+            "n_history": d.n_history,
+            **{c: float(d.motion[i]) for i, c in enumerate(MOTION_COLUMNS)},
+            **{f"u_{c}": float(d.u[i]) for i, c in enumerate(MOTION_COLUMNS)},
+            "k": d.k,
+            "ratio_u": d.ratio_u,
+            "flagged": d.flagged,
+            "u_test": d.u_test,
+        }
+        for d in drifts
+    ]
+
+
 def write_csv_atomic(rows: Sequence[Mapping[str, Any]], path: Path, kind: str) -> Path:
     """Write ``rows`` as CSV (header even when empty) via a temporary file and a rename.
 
@@ -300,7 +384,8 @@ def write_csv_atomic(rows: Sequence[Mapping[str, Any]], path: Path, kind: str) -
     path
         Destination.
     kind
-        ``"drift"``, ``"history"`` or ``"basis"`` (fixes columns and dtypes).
+        ``"drift"``, ``"history"``, ``"basis"`` or ``"positioner_drift"`` (fixes columns and
+        dtypes).
     """
     schema = NIGHTLY_SCHEMAS[kind]
     frame = pl.DataFrame([dict(r) for r in rows], schema=schema, orient="row")

@@ -355,10 +355,39 @@ def _drift(
             for d in drifts
             if d.flagged
         ]
+    flagged += _positioner_drift(registry, dataset_id, results_dir, settings)
     results.write_csv_atomic(drift_out, results_dir / "drift.csv", "drift")
     results.write_csv_atomic(history_out, results_dir / "details" / "history.csv", "history")
     results.write_csv_atomic(basis_out, results_dir / "details" / "drift_basis.csv", "basis")
     return tuple(flagged)
+
+
+def _positioner_drift(
+    registry: Registry, dataset_id: str, results_dir: Path, settings: NightlySettings
+) -> list[str]:
+    """positioner_drift.csv (docs/operations.md, drift per positioner); the flagged keys."""
+    from pipelines.nightly import positioners, results
+
+    tonight = results.positioner_nights(results_dir)
+    earlier = (
+        results.earlier_positioner_nights(
+            registry, exclude_dataset_id=dataset_id, limit=settings.median_window
+        )
+        if tonight
+        else []
+    )
+    rows: list[dict[str, Any]] = []
+    flagged: list[str] = []
+    for night in tonight:
+        drifts = positioners.compare_positioner(night, earlier, settings)
+        rows += results.positioner_drift_rows(night, drifts)
+        flagged += [
+            f"positioner {night.positioner}/{night.method}/{d.reference}"
+            for d in drifts
+            if d.flagged
+        ]
+    results.write_csv_atomic(rows, results_dir / "positioner_drift.csv", "positioner_drift")
+    return flagged
 
 
 WaitTurn = Callable[[frozenset[str] | None], None]

@@ -439,9 +439,29 @@ def positioners_entry(record: RunRecord) -> dict[str, Any]:
                 gdop=outcome.layout.gdop,
                 condition=outcome.layout.condition,
                 stages=record.positioner_verdicts.get((name, method), {}),
+                geometry=_geometry_entry(record, outcome),
             )
         entry.setdefault(name, {})[method] = item
     return entry
+
+
+def _geometry_entry(record: RunRecord, outcome: PositionerOutcome) -> dict[str, Any]:
+    """Per sensor of a solved layout: WCS O, t, n, the working reading δ_w and u of the monitored
+    point per WCS axis (the verdicts'), what the nightly drift per positioner compares."""
+    assert outcome.layout is not None
+    out: dict[str, Any] = {}
+    for sensor in outcome.layout.sensors:
+        method = outcome.sensor_methods.get(sensor.sensor_id, outcome.method)
+        verdict = record.verdicts.get((sensor.sensor_id, method), {})
+        wcs = verdict.get("point_frame") == "wcs"
+        out[sensor.sensor_id] = {
+            "origin_wcs_mm": sensor.origin_mm.tolist(),
+            "direction_wcs": sensor.direction.tolist(),
+            "normal_wcs": sensor.normal.tolist(),
+            "working_delta_mm": float(verdict.get("working_delta_mm", sensor.baseline_mm)),
+            "u_point_um": verdict.get("u_point_um") if wcs else None,
+        }
+    return out
 
 
 def temperature_entry(record: RunRecord) -> dict[str, Any]:
