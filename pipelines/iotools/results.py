@@ -264,6 +264,7 @@ RESULT_TABLES: dict[str, str] = {
     "monitoring": "monitoring.csv",
     "positioners": "positioners.csv",
     "drift": "drift.csv",
+    "positioner_drift": "positioner_drift.csv",
     "samples": "details/samples.parquet",
     "bins": "details/bins.csv",
     "registration": "details/registration.csv",
@@ -310,6 +311,7 @@ class ResultsFolder:
     monitoring: pl.DataFrame | None = None
     positioners: pl.DataFrame | None = None
     drift: pl.DataFrame | None = None
+    positioner_drift: pl.DataFrame | None = None
     samples: pl.DataFrame | None = None
     bins: pl.DataFrame | None = None
     registration: pl.DataFrame | None = None

@@ -235,9 +235,57 @@ def drift_section(facts: Facts) -> Section | None:
     blocks: list[Block] = [
         _drift_summary(drift),
         _drift_table(drift, ordered, facts.frame),
+        *_positioner_drift_table(facts.tables.positioner_drift),
         _drift_trend(drift, history, facts),
     ]
     return Section("drift", title, tuple(blocks))
+
+
+def _positioner_drift_table(table: pl.DataFrame | None) -> list[Block]:
+    """positioner_drift.csv's flagged rows and its rows against the median, flagged first:
+    each positioner's apparent motion from tonight's recalibration (docs/operations.md)."""
+    if table is None or table.filter(pl.col("n_history") > 0).height == 0:
+        return []
+    shown = table.filter(pl.col("flagged") | (pl.col("reference") == "median")).sort(
+        pl.col("flagged").not_(), "positioner", "method", maintain_order=True
+    )
+    translation = ("dx_um", "dy_um", "dz_um")
+    rows = []
+    for row in shown.iter_rows(named=True):
+        applied = row["u_test"] == "applied"
+        limit = [row["k"] * float(row[f"u_{c}"]) for c in translation] if applied else []
+        rows.append(
+            (
+                Cell(row["positioner"], header=True),
+                Cell(row["method"]),
+                Cell(row["reference"]),
+                num(fmt(row["n_history"], "count")),
+                num(fmt_vector([float(row[c]) for c in translation], "um")),
+                num(fmt_vector(limit, "um") if applied else "—"),
+                num(fmt(row["ratio_u"], "ratio") if applied else "—"),
+                Cell(
+                    "FLAGGED (u)" if row["flagged"] else "no", "fail" if row["flagged"] else "pass"
+                ),
+            )
+        )
+    caption = (
+        "Positioners (positioner_drift.csv): the apparent motion of each positioner's "
+        "reference point that tonight's recalibration of its sensors causes at their working "
+        "readings, against the reference, with the limit k·u per axis; flagged rows and the "
+        f"rows against the median ({table.height - shown.height} more in the file; rotations "
+        "there too; docs/operations.md)."
+    )
+    headings = (
+        "Positioner",
+        "Method",
+        "Reference",
+        "History runs",
+        "Apparent u [x y z] (µm)",
+        "k·u limit [x y z] (µm)",
+        "max |x| / u",
+        "Flagged",
+    )
+    return [Table(caption, headings, tuple((r,) for r in rows), "table-positioner-drift")]
 
 
 def _shown_drift_rows(drift: pl.DataFrame, facts: Facts) -> list[dict[str, Any]]:

@@ -42,7 +42,7 @@ def _scenario(n: int) -> simulation.Scenario:
     return dataclasses.replace(simulation.SCENARIOS["positioners"], name=f"night-{n}", errors=quiet)
 
 
-def _night(inbox: Path, out: Path, n: int, *, move: bool = False) -> pl.DataFrame:
+def _night(inbox: Path, out: Path, n: int, *, move: bool = False) -> None:
     sim = simulation.simulate(_scenario(n), seed=2000 + n)
     folder = simulation.write_dataset(sim, inbox / f"night-{n}")
     if move:
@@ -56,14 +56,20 @@ def _night(inbox: Path, out: Path, n: int, *, move: bool = False) -> pl.DataFram
     assert [(d.dataset_id, d.status) for d in summary.by_action("process")] == [
         (f"night-{n}", "done")
     ]
-    return pl.read_csv(out / f"night-{n}" / "positioner_drift.csv")
 
 
 @pytest.fixture(scope="module")
-def nights(tmp_path_factory: pytest.TempPathFactory) -> list[pl.DataFrame]:
+def out_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("positioner-drift")
     inbox, out = root / "inbox", root / "out"
-    return [_night(inbox, out, 1), _night(inbox, out, 2), _night(inbox, out, 3, move=True)]
+    for n in (1, 2, 3):
+        _night(inbox, out, n, move=n == 3)
+    return out
+
+
+@pytest.fixture(scope="module")
+def nights(out_dir: Path) -> list[pl.DataFrame]:
+    return [pl.read_csv(out_dir / f"night-{n}" / "positioner_drift.csv") for n in (1, 2, 3)]
 
 
 def test_the_first_night_has_nothing_to_compare_with(nights: list[pl.DataFrame]) -> None:
@@ -98,6 +104,23 @@ def test_moved_stations_flag_their_positioner_only_with_the_known_motion(
         assert row["ratio_u"] > row["k"]
     still = third.filter(pl.col("positioner") != MOVED)
     assert float(still["ratio_u"].max()) <= SETTINGS.drift_k
+
+
+def test_the_nightly_summary_and_the_report_name_the_flagged_positioner(out_dir: Path) -> None:
+    from pipelines.iotools.results import read_results
+    from pipelines.reporting.blocks import Table
+    from pipelines.reporting.facts import gather_facts
+    from pipelines.reporting.sections_monitoring import drift_section
+
+    section = drift_section(gather_facts(read_results(out_dir / "night-3"), None))
+    assert section is not None
+    (table,) = [
+        b for b in section.blocks if isinstance(b, Table) and b.name == "table-positioner-drift"
+    ]
+    flagged = [g[0] for g in table.groups if g[0][-1].text == "FLAGGED (u)"]
+    assert {row[0].text for row in flagged} == {MOVED}
+    assert len(flagged) == 4 * 2  # every method, both references
+    assert table.caption.startswith("Positioners (positioner_drift.csv): the apparent motion")
 
 
 def test_an_unknown_u_does_not_apply_the_test() -> None:
