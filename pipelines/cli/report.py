@@ -99,17 +99,24 @@ def render_with_tolerance(results: Path, tolerance_um: float) -> Any:
     from pipelines.iotools.atomic import write_atomic
     from pipelines.reporting import render_report
     from pipelines.run.conformity import redecide_verdicts
-    from pipelines.run.tables import with_verdicts
+    from pipelines.run.positioners import redecide_positioners
+    from pipelines.run.tables import with_positioner_verdicts, with_verdicts
 
     folder = read_results(results, require_run_json=True)
-    saved = {name: (results / name).read_bytes() for name in ("run.json", "accuracy.csv")}
+    names = ("run.json", "accuracy.csv", "positioners.csv")
+    saved = {name: (results / name).read_bytes() for name in names if (results / name).is_file()}
     run = dict(folder.run)
     run["verdicts"] = redecide_verdicts(run.get("verdicts") or {}, tolerance_um)
+    if run.get("positioners"):
+        run["positioners"] = redecide_positioners(run["positioners"], tolerance_um)
     run["settings"] = dict(run.get("settings") or {}, tolerance_um=tolerance_um)
     try:
         write_json(run, results / "run.json")
         if folder.accuracy is not None:
             write_table(with_verdicts(folder.accuracy, run["verdicts"]), results / "accuracy.csv")
+        if folder.positioners is not None and run.get("positioners"):
+            positioners = with_positioner_verdicts(folder.positioners, run["positioners"])
+            write_table(positioners, results / "positioners.csv")
         return render_report(results, tolerance_um=tolerance_um)
     except BaseException:
         for name, data in saved.items():

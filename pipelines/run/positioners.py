@@ -420,6 +420,38 @@ def positioner_verdicts(outcome: PositionerOutcome, tolerance_um: float) -> dict
     return out
 
 
+def redecide_positioners(entry: dict[str, Any], tolerance_um: float) -> dict[str, Any]:
+    """run.json ``positioners`` decided again against another tolerance from its own numbers
+    (``microdisp report --tolerance-um``), as :func:`positioner_verdicts`. Returns a new
+    mapping."""
+    out: dict[str, Any] = {}
+    for name, methods in entry.items():
+        out[name] = {}
+        for method, item in methods.items():
+            stages = {}
+            for stage, figures in (item.get("stages") or {}).items():
+                if "magnitude_um" not in figures:
+                    stages[stage] = dict(figures)
+                    continue
+                source = str(figures.get("dominant_source", "readings"))
+                decision = measured_value_decision(
+                    float(figures["magnitude_um"]),
+                    float(figures["expanded_uncertainty_um"]),
+                    tolerance_um,
+                    quantity=POSITIONER_QUANTITY,
+                    dominant_source=source,
+                    advice=POSITIONER_ADVICE.get(source, DEFAULT_ADVICE),
+                )
+                stages[stage] = dict(
+                    figures,
+                    tolerance_um=tolerance_um,
+                    verdict=decision.verdict,
+                    reason=decision.reason,
+                )
+            out[name][method] = dict(item, stages=stages) if "stages" in item else dict(item)
+    return out
+
+
 def positioners_entry(record: RunRecord) -> dict[str, Any]:
     """run.json ``positioners``: per positioner and method, its layout, verdicts or refusal."""
     entry: dict[str, Any] = {}

@@ -286,6 +286,20 @@ def positioners_table(record: RunRecord) -> pl.DataFrame:
     return frame_of(rows, POSITIONERS_SCHEMA)
 
 
+def with_positioner_verdicts(table: pl.DataFrame, entry: Mapping[str, Any]) -> pl.DataFrame:
+    """positioners.csv with its verdict column taken from run.json ``positioners`` (re-decided
+    against another tolerance); rows without an entry keep theirs."""
+    verdicts = [
+        entry.get(str(row["positioner"]), {})
+        .get(str(row["method"]), {})
+        .get("stages", {})
+        .get(str(row["stage"]), {})
+        .get("verdict", row["verdict"])
+        for row in table.select("positioner", "method", "stage", "verdict").iter_rows(named=True)
+    ]
+    return table.with_columns(pl.Series("verdict", verdicts, dtype=pl.String))
+
+
 def _empty_if_nan(value: float) -> float | None:
     """An undefined value (a translation's rotation, χ² without redundancy) is an empty cell."""
     return float(value) if np.isfinite(value) else None

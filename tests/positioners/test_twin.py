@@ -278,3 +278,36 @@ def test_the_positioner_verdicts_are_guard_banded_with_their_reason(
                 "temperature",
             )
             assert f"largest share of U: {verdict['dominant_source']}" in verdict["reason"]
+
+
+def test_report_tolerance_redecides_the_positioner_verdicts(
+    runs: dict[str, Any], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import pipelines.reporting
+    from pipelines.cli import main
+
+    results = tmp_path / "results"
+    shutil.copytree(runs["compensated"], results)
+    from types import SimpleNamespace
+
+    rendered = SimpleNamespace(html=results / "report.html", pdf=results / "report.pdf")
+    monkeypatch.setattr(pipelines.reporting, "render_report", lambda *a, **k: rendered)
+    tolerance = 12.0  # between the stages' motions (0.5 µm … 25 µm): every verdict occurs
+    assert main(["report", str(results), "--tolerance-um", str(tolerance)]) == 0
+    record = json.loads((results / "run.json").read_text("utf-8"))
+    table = pl.read_csv(results / "positioners.csv")
+    seen = set()
+    for row in table.iter_rows(named=True):
+        figures = record["positioners"][row["positioner"]][row["method"]]["stages"][row["stage"]]
+        value, band = figures["magnitude_um"], figures["expanded_uncertainty_um"]
+        expected = (
+            "pass"
+            if value + band <= tolerance
+            else "fail"
+            if value - band > tolerance
+            else "undecided"
+        )
+        assert row["verdict"] == figures["verdict"] == expected, (row["positioner"], row["stage"])
+        assert figures["tolerance_um"] == tolerance
+        seen.add(expected)
+    assert seen == {"pass", "fail"} or seen == {"pass", "fail", "undecided"}
