@@ -19,6 +19,7 @@ import pytest
 
 from pipelines.nightly.runner import NightlySummary, run_nightly
 from pipelines.nightly.settings import NightlySettings
+from tests.nightly.twin_nights import QUIET_NIGHT_ERRORS
 
 simulation = pytest.importorskip("pipelines.simulation")
 truths = pytest.importorskip("pipelines.simulation.truths")
@@ -29,17 +30,6 @@ SETTINGS = NightlySettings(settle_seconds=0.0)
 
 
 def _scenario(name: str) -> object:
-    quiet = dataclasses.replace(
-        simulation.ErrorBudget(),
-        sensor_sigma_um=0.1,
-        pose_translation_sigma_um=0.05,
-        pose_rotation_sigma_urad=1.0,
-        cmm_sigma_um=0.2,
-        nonlinearity_um=0.0,
-        flatness_pv_um=0.0,
-        saturation=False,
-        tracker_mpe_um=(1.0, 0.5),
-    )
     return dataclasses.replace(
         simulation.SCENARIOS["demo"],
         name=name,
@@ -48,7 +38,7 @@ def _scenario(name: str) -> object:
         n_validation_poses=0,
         sensor_jitter_mm=0.0,  # the end effector is placed the same way every night
         sensor_jitter_deg=0.0,
-        errors=quiet,
+        errors=QUIET_NIGHT_ERRORS,
     )
 
 

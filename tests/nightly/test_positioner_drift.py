@@ -19,6 +19,7 @@ from pipelines import simulation
 from pipelines.nightly.positioners import PositionerNight, compare_positioner
 from pipelines.nightly.runner import run_nightly
 from pipelines.nightly.settings import NightlySettings
+from tests.nightly.twin_nights import QUIET_NIGHT_ERRORS
 
 MOVE_UM = 30.0
 MOVED = "AP"
@@ -28,18 +29,9 @@ WITHIN_K = 3.0
 
 
 def _scenario(n: int) -> simulation.Scenario:
-    quiet = dataclasses.replace(
-        simulation.ErrorBudget(),
-        sensor_sigma_um=0.1,
-        pose_translation_sigma_um=0.05,
-        pose_rotation_sigma_urad=1.0,
-        cmm_sigma_um=0.2,
-        nonlinearity_um=0.0,
-        flatness_pv_um=0.0,
-        saturation=False,
-        tracker_mpe_um=(1.0, 0.5),
+    return dataclasses.replace(
+        simulation.SCENARIOS["positioners"], name=f"night-{n}", errors=QUIET_NIGHT_ERRORS
     )
-    return dataclasses.replace(simulation.SCENARIOS["positioners"], name=f"night-{n}", errors=quiet)
 
 
 def _night(inbox: Path, out: Path, n: int, *, move: bool = False) -> None:

@@ -255,6 +255,13 @@ def test_the_default_solve_uses_each_sensors_recommended_method(runs: dict[str, 
         assert default.equals(same), name
 
 
+def _guard_banded(value: float, band: float, tolerance: float) -> str:
+    """The guard-banded decision, written out independently of run/conformity.py."""
+    if value + band <= tolerance:
+        return "pass"
+    return "fail" if value - band > tolerance else "undecided"
+
+
 def test_the_positioner_verdicts_are_guard_banded_with_their_reason(
     runs: dict[str, Any],
 ) -> None:
@@ -263,14 +270,7 @@ def test_the_positioner_verdicts_are_guard_banded_with_their_reason(
         for stage, verdict in entry["recommended"]["stages"].items():
             value, band = verdict["magnitude_um"], verdict["expanded_uncertainty_um"]
             tolerance = verdict["tolerance_um"]
-            expected = (
-                "pass"
-                if value + band <= tolerance
-                else "fail"
-                if value - band > tolerance
-                else "undecided"
-            )
-            assert verdict["verdict"] == expected, (name, stage)
+            assert verdict["verdict"] == _guard_banded(value, band, tolerance), (name, stage)
             assert verdict["dominant_source"] in (
                 "readings",
                 "sensor_geometry",
@@ -300,13 +300,7 @@ def test_report_tolerance_redecides_the_positioner_verdicts(
     for row in table.iter_rows(named=True):
         figures = record["positioners"][row["positioner"]][row["method"]]["stages"][row["stage"]]
         value, band = figures["magnitude_um"], figures["expanded_uncertainty_um"]
-        expected = (
-            "pass"
-            if value + band <= tolerance
-            else "fail"
-            if value - band > tolerance
-            else "undecided"
-        )
+        expected = _guard_banded(value, band, tolerance)
         assert row["verdict"] == figures["verdict"] == expected, (row["positioner"], row["stage"])
         assert figures["tolerance_um"] == tolerance
         seen.add(expected)
