@@ -9,6 +9,9 @@ DEFAULT_SETTLED_FRACTION = (
     0.25  # final part of a stage whose median gives "D (Aft.)" (method.md §6)
 )
 DEFAULT_TOLERANCE_UM = 76.0  # tooling-inspection requirement quoted by the paper
+#: Coverage factor of every expanded uncertainty U = k u: the verdicts (pipelines.run.conformity),
+#: run.json and the report's bands (ISO 14253-1 decisions, JCGM 100 §6.2 with k = 2).
+COVERAGE_K = 2.0
 DEFAULT_HOLDOUT_FOLDS = 5
 DEFAULT_TRACKER_MPE_UM = (15.0, 6.0)  # laser tracker MPE ±(15 µm + 6 µm/m)
 DEFAULT_CHARACTERISTIC_MAX_ORDER = 3  # robust method (docs/robust.md): cubic at most

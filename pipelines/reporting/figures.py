@@ -30,6 +30,7 @@ from pipelines.reporting.style import (
     method_style,
     mpl_text,
 )
+from pipelines.settings import COVERAGE_K  # the bands are U = k u, like every U
 
 FIGURE_WIDTH_IN = 7.0
 MAX_POINTS_PER_METHOD = 120  # residual scatter: per sensor and method
@@ -467,7 +468,6 @@ def _shade_stages(
 #: Sensors the history figure draws at most (flagged first): four small panels per sensor, so
 #: the figure's cost is bounded whatever the number of sensors (drift.csv lists them all).
 MAX_DRIFT_SENSORS = 8
-DRIFT_COVERAGE_K = 2.0  # the bands are U = k u, k = 2, like every U of the report
 
 
 def _angles_deg(
@@ -542,7 +542,7 @@ def drift_figure(
                     else np.full((mine.height, 4), np.nan)
                 )
                 for column, (ax, value) in enumerate(zip(row_axes, values, strict=True)):
-                    half = DRIFT_COVERAGE_K * u[:, column]
+                    half = COVERAGE_K * u[:, column]
                     low = value - half
                     if column == 3:
                         low = np.maximum(low, 0.0)  # an angle is never negative

@@ -35,10 +35,9 @@ from pipelines.planning.validation import detectable_errors
 from pipelines.run.context import Run
 from pipelines.run.record import RunRecord, SensorParameters, SensorUncertainty
 from pipelines.run.stages import validation_readings
+from pipelines.settings import COVERAGE_K as COVERAGE_K  # re-exported (run_json, positioners)
+from pipelines.uncertainty.budget import LINEAR_RATIO_LIMIT
 from pipelines.uncertainty.diagnosis import READING_WARNING, TILT_WARNING
-
-#: Coverage factor of the expanded uncertainties U = k u in the report and the verdicts.
-COVERAGE_K = 2.0
 
 
 def conformity_verdict(error_um: float, expanded_um: float, tolerance_um: float) -> str:
@@ -85,6 +84,8 @@ def monitored_point_decision(
     *,
     dominant_source: str = "type_a",
     questioned: str = "",
+    recommended: bool = False,
+    curvature_ratio: float = 0.0,
 ) -> Decision:
     """The verdict on a monitored point (module docstring): pass only when both the validation
     test (|e| + U ≤ T) and the monitored point (U(P) ≤ T) leave room inside the tolerance,
@@ -104,6 +105,12 @@ def monitored_point_decision(
         What the self-diagnosis found in this method's fits that its model does not hold
         ("non-linearity"); non-empty makes a would-be pass undecided: U(P) does not hold the
         bias of an unmodelled error.
+    recommended : bool
+        This method is the sensor's recommended one: the reason then does not send the reader
+        to the recommended method, it says what would settle the question.
+    curvature_ratio : float
+        The design's |μ| / λ_min of t's information (pipelines.uncertainty.budget
+        curvature_ratio); above LINEAR_RATIO_LIMIT U(P) is not to be relied on, so no pass.
     """
     validation = conformity_verdict(error_um, expanded_um, tolerance_um)
     if validation == "fail":
@@ -114,6 +121,14 @@ def monitored_point_decision(
         )
     if not math.isfinite(expanded_point_um):
         return Decision("undecided", "U(P) unknown (no covariance of the monitored point)")
+    if not curvature_ratio <= LINEAR_RATIO_LIMIT:
+        return Decision(
+            "undecided",
+            f"linear U unreliable on this design (curvature ratio {curvature_ratio:.2f} > "
+            f"{LINEAR_RATIO_LIMIT:g}: t is weakly determined and the estimate is not linear in "
+            f"the reading's systematics; U(P) {expanded_point_um:.0f} µm may not cover its "
+            "error): plan better poses",
+        )
     if expanded_point_um > tolerance_um:
         advice = ADVICE.get(dominant_source, DEFAULT_ADVICE)
         return Decision(
@@ -130,10 +145,16 @@ def monitored_point_decision(
             f"tolerance ±{tolerance_um:g} µm",
         )
     if questioned:
+        advice = (
+            "declare the sensor's linearity and the plane's form, or plan poses that span the "
+            "reading window"
+            if recommended
+            else "use the recommended method"
+        )
         return Decision(
             "undecided",
             f"the self-diagnosis flags {questioned} this method does not model: U(P) "
-            f"{expanded_point_um:.0f} µm may not hold its bias (use the recommended method)",
+            f"{expanded_point_um:.0f} µm may not hold its bias ({advice})",
         )
     return Decision(
         "pass",
@@ -326,6 +347,8 @@ def redecide_verdicts(verdicts: dict[str, Any], tolerance_um: float) -> dict[str
                 tolerance_um,
                 dominant_source=str(entry.get("point_dominant_source", "type_a")),
                 questioned=str(entry.get("questioned", "")),
+                recommended=bool(entry.get("recommended", False)),
+                curvature_ratio=float(entry.get("curvature_ratio") or 0.0),
             )
             out[sid][method] = dict(
                 entry,
@@ -363,6 +386,12 @@ def unmodelled_structure(
     if method != "robust" and any(text.endswith("outliers?") for text in texts):
         flagged.append("outliers")
     return " and ".join(flagged)
+
+
+def design_curvature_ratio(found: SensorUncertainty) -> float:
+    """The sensor's design curvature ratio: the largest over its methods' mean budgets (a fit
+    that states no μ, robust, gives 0; the design is the same for every method)."""
+    return max((b.curvature_ratio for b in found.mean_cpcs.values()), default=0.0)
 
 
 def finite_or_none(value: float) -> float | None:
@@ -429,6 +458,7 @@ def conformity(run: Run, record: RunRecord) -> None:
         point = monitored_point(params, contributions, delta_w, delta_source)
         blind_o_um, blind_t_deg = blind_spot(params, readings, sigma_um)
         questioned = unmodelled_structure(found, method, contributions)
+        ratio = design_curvature_ratio(found)
         decision = monitored_point_decision(
             error,
             expanded,
@@ -436,6 +466,8 @@ def conformity(run: Run, record: RunRecord) -> None:
             tolerance,
             dominant_source=point.dominant_source,
             questioned=questioned,
+            recommended=record.recommended.get(sid) == method,
+            curvature_ratio=ratio,
         )
         record.verdicts[(sid, method)] = {
             "error_um": error,
@@ -453,6 +485,8 @@ def conformity(run: Run, record: RunRecord) -> None:
             "blind_spot_o_um": finite_or_none(blind_o_um),
             "blind_spot_t_deg": finite_or_none(blind_t_deg),
             "questioned": questioned,
+            "curvature_ratio": finite_or_none(ratio),
+            "recommended": record.recommended.get(sid) == method,
             "verdict": decision.verdict,
             "reason": decision.reason,
         }

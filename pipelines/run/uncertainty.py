@@ -58,6 +58,8 @@ if TYPE_CHECKING:
 
 
 MANIFEST_SOURCE = "dataset.toml [uncertainty]"
+#: Source of an input measured from the station's CMM points (not an instrument-class default).
+POINTS_SOURCE = "calibration/plane_points.csv"
 
 
 def type_b_inputs(dataset: Dataset) -> TypeBInputs:
@@ -124,10 +126,25 @@ def sensor_type_b_inputs(
             float(np.max(np.abs(arms))),
             "calibration/plane_points.csv (largest distance from the centroid)",
         )
+    measured = {}
+    from_points = plane_points_uncertainty(dataset, sensor_id)
+    if from_points is not None:  # the budget takes the plane u from the points (run_geometry)
+        origin = f"{POINTS_SOURCE} ({from_points.n_points} points, plane fit)"
+        measured["plane_normal_urad"] = (
+            float(np.sqrt(np.mean(from_points.tilt_sd_urad() ** 2))),
+            origin,
+        )
+        measured["plane_offset_um"] = (from_points.offset_sd_mm * 1e3, origin)
     for name, (value, source) in class_defaults.items():
-        if name not in given:
-            values[name] = float(value)
-            sources[name] = f"{DEFAULT_SOURCE_PREFIX}: {source}"
+        if name in given:
+            continue
+        if name in measured:
+            values[name], sources[name] = measured[name]
+            continue
+        values[name] = float(value)
+        sources[name] = (
+            source if source.startswith(POINTS_SOURCE) else f"{DEFAULT_SOURCE_PREFIX}: {source}"
+        )
     return replace(inputs, **values, sources=sources)
 
 

@@ -45,13 +45,21 @@ back to pose 0 (Eq. 13 with the pivot c).
   fit's own Jacobian, a characteristic included), fitted to the residuals by weighted least
   squares; an amplitude ĉ_k beyond three standard errors is structure the model does not
   absorb, and enters as an uncorrected bias of u = √(ĉ_k² + u(ĉ_k)²) through the same
-  sensitivity as the linearity shapes.
+  sensitivity as the linearity shapes. A shape mostly inside the fit's span is seen through a
+  small remainder, and its amplitude is that remainder extrapolated (20× at the visible share
+  0.05): an error beyond P_5 then passes for a huge low-order one. So each u is capped at
+  b_k A, the largest coefficient of P_k that a reading error within ±A can have, A the larger
+  of the linearity bound and the largest structure the residuals show (the fitted visible
+  part, at most the largest residual, in reading units): the evidence never states more than
+  the data or the class allow. Samples a robust loss gives a negative ψ′ (beyond Tukey's
+  inflection) carry no weight in this regression.
 
 A budget keeps Type A and the per-run random sources as covariances and every common-mode
 source as a loading L (cov = L Lᵀ, inputs of unit variance), so the mean of repeats averages the
 loadings (common-mode terms do not average down) and the covariances (they do, 1/R).
 """
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 
@@ -97,8 +105,15 @@ SHAPE_BOUNDS = _legendre_bounds(READING_SHAPE_ORDER)
 STRUCTURE_SHAPE_ORDER = 5
 #: A residual-structure amplitude counts when |ĉ| exceeds this many standard errors.
 STRUCTURE_SIGNIFICANCE = 3.0
+#: Largest curvature ratio |μ| / λ_min(S_uu) (:func:`curvature_ratio`) at which the linear
+#: budget is relied on: the paper's grid measures 0.4–1.5 (a 3 µm P_2 moves t 2.3× as far as
+#: dθ/dp predicts; |e| ≤ 2u for 43–57 % of t), planned designs 0.05–0.25 (97–100 %).
+LINEAR_RATIO_LIMIT = 0.3
 #: A reading shape is visible in the residuals when this share of its norm survives the fit.
 VISIBLE_SHARE = 0.05
+#: b_k of the residual structure's shapes P_0 … P_5: the ceiling of each amplitude per unit
+#: bound of the reading error (the linearity class or the structure the residuals show).
+STRUCTURE_BOUNDS = _legendre_bounds(STRUCTURE_SHAPE_ORDER)
 
 #: Source names, in budget order, and what they mean (for run.json and the report).
 SOURCES: dict[str, str] = {
@@ -234,6 +249,9 @@ class Budget:
         Parts of declared sources that the Type A scatter already holds (shown, not added).
     n_runs : int
         Repeats averaged (1 for a single run).
+    curvature_ratio : float
+        |μ| / λ_min of t's information (:func:`curvature_ratio`; the largest over averaged
+        runs): above LINEAR_RATIO_LIMIT the linear budget is not to be relied on [-].
     """
 
     type_a: Array
@@ -241,6 +259,12 @@ class Budget:
     common: Mapping[str, Array] = field(default_factory=dict)
     in_type_a: Mapping[str, Array] = field(default_factory=dict)
     n_runs: int = 1
+    curvature_ratio: float = 0.0
+
+    @property
+    def linear(self) -> bool:
+        """The estimate is close enough to linear in its inputs for this budget to hold."""
+        return self.curvature_ratio <= LINEAR_RATIO_LIMIT
 
     @property
     def covariance(self) -> Array:
@@ -271,6 +295,7 @@ class Budget:
             common=common,
             in_type_a={name: cov(c) for name, c in self.in_type_a.items()},
             n_runs=self.n_runs,
+            curvature_ratio=self.curvature_ratio,
         )
 
 
@@ -388,6 +413,30 @@ def _linearise(result: CalibrationResult, geometry: RunGeometry) -> _Linearisati
         bread_inverse,
         w,
     )
+
+
+def curvature_ratio(lin: _Linearisation, multiplier_mm2: float) -> float:
+    """|μ| / λ_min(S_uu): the curvature of ‖t‖ = 1 against t's weakest information [-].
+
+    S_uu = A_uu − A_uO A_OO⁻¹ A_Ou is the information on t's tangent block u with O profiled
+    out, A = JᵀWJ (a robust characteristic is held at its estimate). The linear budget takes
+    dθ/dp from the normal equations at the solution; the second-order term of ‖t‖ = 1 moves f
+    by ½ |du|² δ (n · t), whose size against the first-order term is this ratio. Near 0 the
+    estimate is linear in the readings' systematics; near 1 (the paper's grid: 0.4–1.5, planned
+    designs 0.05–0.25) a reading shape at its bound moves t several times as far as dθ/dp
+    predicts. A fit that states no μ (robust) gives 0: the design's ratio is its paper methods'
+    (the verdicts take the largest over a sensor's methods).
+    """
+    information = (lin.jacobian.T @ lin.weighted)[:5, :5]
+    keep = [0, 1, 2]
+    a_uu = information[3:5, 3:5]
+    a_un = information[3:5][:, keep]
+    a_nn = information[np.ix_(keep, keep)]
+    schur = a_uu - a_un @ scaled_inverse(a_nn) @ a_un.T
+    weakest = float(np.min(np.linalg.eigvalsh(0.5 * (schur + schur.T))))
+    if not weakest > 0:
+        return math.inf
+    return abs(float(multiplier_mm2)) / weakest
 
 
 def _hexapod_sensitivities(lin: _Linearisation, n0: Array, u_rot: float, u_tr: float) -> Array:
@@ -523,7 +572,9 @@ def _systematics(
     lin: _Linearisation, result: CalibrationResult, geometry: RunGeometry, inputs: TypeBInputs
 ) -> Systematics:
     span = (float(lin.delta.min()), float(lin.delta.max()))
-    orders, amplitudes, sds = _residual_structure(lin, result, span)
+    orders, amplitudes, sds = _residual_structure(
+        lin, result, span, inputs.linearity_um * MM_PER_UM
+    )
     return Systematics(
         window_mm=geometry.reading_window_mm,
         linearity_mm=inputs.linearity_um * MM_PER_UM,
@@ -585,20 +636,26 @@ def _pivot_loading(lin: _Linearisation, n0: Array, found: Systematics) -> Array 
 
 
 def _residual_structure(
-    lin: _Linearisation, result: CalibrationResult, window_mm: tuple[float, float]
+    lin: _Linearisation,
+    result: CalibrationResult,
+    window_mm: tuple[float, float],
+    linearity_mm: float = 0.0,
 ) -> tuple[tuple[int, ...], Array, Array]:
     """Reading shapes the residuals hold beyond their noise: (orders, ĉ_k [mm], u(ĉ_k) [mm]).
 
     Each shape's part outside the fit's span (S⊥ = S − J (JᵀWJ)⁻¹ JᵀW S, a characteristic's
     columns included) is regressed on the residuals with the fit's weights; shapes with less
     than VISIBLE_SHARE of their norm outside the span are confounded with the fit and left to
-    the linearity term."""
+    the linearity term. √(ĉ_k² + u(ĉ_k)²) is capped at b_k A (module docstring), ĉ_k and
+    u(ĉ_k) scaled together, A = max(linearity_mm, min(the visible structure's largest
+    |value|, the largest |residual|) / |n · t|)."""
     residuals = np.asarray(result.residuals_um, dtype=np.float64) * MM_PER_UM
     if residuals.shape[0] != lin.n or lin.n <= lin.jacobian.shape[1] + STRUCTURE_SHAPE_ORDER + 1:
         return (), np.zeros(0), np.zeros(0)
     along = lin.normals @ lin.direction
     shapes = reading_shapes(lin.delta, window_mm, STRUCTURE_SHAPE_ORDER) * along[:, np.newaxis]
-    w = lin.weights
+    # Tukey's ψ′ is negative beyond its inflection: those samples carry no evidence here
+    w = np.clip(lin.weights, 0.0, None)
     perp = shapes - lin.jacobian @ (lin.bread_inverse @ (lin.weighted.T @ shapes))
     share = np.sqrt(np.sum(w[:, None] * perp**2, 0) / np.sum(w[:, None] * shapes**2, 0))
     visible = np.flatnonzero(share > VISIBLE_SHARE)
@@ -616,6 +673,16 @@ def _residual_structure(
     sigma2 = float(np.sum(w * left**2)) / dof
     sd = np.sqrt(np.clip(np.diag(inverse) * sigma2, 0.0, None))
     keep = np.abs(amplitude) > STRUCTURE_SIGNIFICANCE * sd
+    if not np.any(keep):
+        return (), np.zeros(0), np.zeros(0)
+    cosine = np.where(np.abs(along) > 1e-6, along, 1e-6)
+    seen = np.abs(x[:, keep] @ amplitude[keep] / cosine)
+    shown = np.abs(residuals / cosine)[w > 0]  # the structure seen is within the residuals
+    bound_mm = max(float(linearity_mm), min(float(np.max(seen)), float(np.max(shown))))
+    size = np.hypot(amplitude, sd)
+    ceiling = STRUCTURE_BOUNDS[visible] * bound_mm
+    scale = np.where(size > ceiling, ceiling / np.where(size > 0, size, 1.0), 1.0)
+    amplitude, sd = amplitude * scale, sd * scale
     return (
         tuple(int(k) for k in visible[keep]),
         np.asarray(amplitude[keep]),
@@ -672,6 +739,7 @@ def run_budget(result: CalibrationResult, geometry: RunGeometry, inputs: TypeBIn
         random=random,
         common=common,
         in_type_a=in_type_a,
+        curvature_ratio=curvature_ratio(lin, result.multiplier_mm2),
     )
 
 
@@ -724,6 +792,7 @@ def mean_budget(budgets: Sequence[Budget]) -> Budget:
         common=average([b.common for b in budgets], 1),
         in_type_a=average([b.in_type_a for b in budgets], 2),
         n_runs=r,
+        curvature_ratio=max(b.curvature_ratio for b in budgets),
     )
 
 

@@ -12,6 +12,7 @@ from coverage_twin import run_trial
 from pipelines.calibration import calibrate, tangent_basis
 from pipelines.calibration.poses import pose_planes
 from pipelines.calibration.result import CalibrationResult
+from pipelines.calibration.robust import calibrate_robust
 from pipelines.iotools import read_dataset
 from pipelines.run.uncertainty import sensor_type_b_inputs, type_b_inputs
 from pipelines.settings import DEFAULT_LINEARITY_FS_FRACTION, DEFAULT_PLANE_FLATNESS_UM
@@ -19,9 +20,11 @@ from pipelines.simulation import SCENARIOS, simulate, write_dataset
 from pipelines.simulation.forward import exact_readings_mm
 from pipelines.uncertainty.budget import (
     SHAPE_BOUNDS,
+    STRUCTURE_BOUNDS,
     RunGeometry,
     TypeBInputs,
     _linearise,
+    origin_u_um,
     reading_shapes,
     run_budget,
     systematics,
@@ -165,3 +168,30 @@ def test_the_budget_of_a_dataset_names_its_defaulted_inputs(realistic_dir: Path)
     assert declared.defaulted() == ()
     sid = sorted(dataset.sensors)[0]
     assert "pivot_um" in sensor_type_b_inputs(dataset, sid, declared).defaulted()
+
+
+@pytest.mark.parametrize("seed", [30, 47])
+def test_residual_structure_is_capped_by_the_class_or_the_residuals(seed: int) -> None:
+    # A robust fit of a small random design with a ±12 µm sine non-linearity: a shape seen
+    # through a small remainder of itself, or a sample beyond Tukey's inflection (ψ′ < 0),
+    # made the structure's amplitude run away (seed 47: u(O) = 126 mm, the true error 0.74 mm).
+    # Each amplitude now stays within b_k max(a, the largest |residual| / |n · t|).
+    rng = np.random.default_rng(seed)
+    poses, per_pose = int(rng.integers(12, 40)), int(rng.integers(1, 4))
+    trial = run_trial(
+        rng, "unweighted", poses=poses, samples_per_pose=per_pose, inputs=TypeBInputs()
+    )
+    geometry = trial.geometry
+    delta = np.asarray(trial.result.delta_mm)
+    phase, cycles = rng.uniform(0, 2 * np.pi), rng.uniform(0.5, 3)
+    error_mm = 12e-3 * np.sin(2 * np.pi * cycles * (delta - 0.4) / 3.2 + phase)
+    normals, offsets = pose_planes(geometry.plane0, geometry.angles_deg, geometry.translations_mm)
+    fitted = calibrate_robust(normals, offsets, delta + error_mm)
+    inputs = TypeBInputs(linearity_um=9.0)
+    found = systematics(fitted, geometry, inputs)
+    along = np.abs(normals @ fitted.direction)
+    largest_mm = max(9e-3, float(np.max(np.abs(fitted.residuals_um) * 1e-3 / along)))
+    sizes = np.hypot(found.structure_mm, found.structure_sd_mm)
+    assert np.all(sizes <= STRUCTURE_BOUNDS[list(found.structure_orders)] * largest_mm * 1.0001)
+    budget = run_budget(fitted, geometry, inputs)
+    assert np.max(origin_u_um(budget.covariance)) < 1e4  # µm: was 1.3e5 at seed 47

@@ -11,7 +11,11 @@ from pipelines.calibration.constraint import tangent_basis
 from pipelines.geometry.planes import fit_plane
 from pipelines.iotools import read_dataset
 from pipelines.run.run_json import uncertainty_json
-from pipelines.run.uncertainty import plane_points_uncertainty, run_geometry
+from pipelines.run.uncertainty import (
+    plane_points_uncertainty,
+    run_geometry,
+    sensor_type_b_inputs,
+)
 from pipelines.simulation import SCENARIOS, simulate, write_dataset
 from pipelines.simulation.twin import declared_uncertainty
 from pipelines.uncertainty.plane_fit import plane_fit_uncertainty
@@ -86,6 +90,13 @@ def test_a_run_with_plane_points_takes_the_plane_u_from_them(tmp_path: Path) -> 
     np.testing.assert_allclose(geometry.plane_reference_mm, found.centroid_mm)
     recorded = uncertainty_json(dataset)["plane_from_points"][sid]
     assert recorded["n_points"] == 25
+    # measured from the points, not an instrument-class default
+    inputs = sensor_type_b_inputs(dataset, sid)
+    for name in ("plane_normal_urad", "plane_offset_um"):  # the scenario declares plane_form_um
+        assert name not in inputs.defaulted()
+        assert inputs.sources[name].startswith("calibration/plane_points.csv")
+    assert inputs.plane_offset_um == pytest.approx(found.offset_sd_mm * 1e3)
+    assert "plane_normal_urad" not in uncertainty_json(dataset)["defaulted_inputs"][sid]
     assert recorded["tilt_urad"] == pytest.approx(found.tilt_sd_urad(), rel=1e-5)
     stated = replace(
         dataset,

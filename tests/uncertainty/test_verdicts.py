@@ -28,7 +28,18 @@ def test_pass_needs_room_for_the_point_and_the_validation() -> None:
     )
     questioned = monitored_point_decision(5.0, 6.0, 40.0, T_UM, questioned="non-linearity")
     assert questioned.verdict == "undecided" and "non-linearity" in questioned.reason
+    assert questioned.reason.endswith("(use the recommended method)")
+    # the recommended method itself is not sent to the recommended method
+    own = monitored_point_decision(
+        5.0, 6.0, 40.0, T_UM, questioned="non-linearity", recommended=True
+    )
+    assert own.verdict == "undecided" and "use the recommended method" not in own.reason
     assert monitored_point_decision(5.0, 6.0, float("nan"), T_UM).verdict == "undecided"
+    # a design on which the estimate is not linear in its systematics: no verdict on its U(P)
+    curved = monitored_point_decision(5.0, 6.0, 40.0, T_UM, curvature_ratio=0.8)
+    assert curved.verdict == "undecided"
+    assert curved.reason.startswith("linear U unreliable on this design (curvature ratio 0.80")
+    assert monitored_point_decision(100.0, 6.0, 40.0, T_UM, curvature_ratio=0.8).verdict == "fail"
 
 
 def test_the_point_jacobian_moves_p_by_delta_times_t() -> None:
