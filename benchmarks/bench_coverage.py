@@ -62,10 +62,13 @@ def run(dataset: Path, out: Path) -> Path:
 
 
 def ratios(results: Path, truth: dict[str, Any]) -> list[dict[str, Any]]:
-    """|e|/u per component of every calibration.csv row against the truth."""
+    """|e|/u per component of every calibration.csv row against the truth, with the sensor's
+    design curvature ratio and whether its budget was refitted (run.json verdicts)."""
     rows = []
     cal = pl.read_csv(results / "calibration.csv")
+    verdicts = json.loads((results / "run.json").read_text()).get("verdicts", {})
     for row in cal.iter_rows(named=True):
+        entry = verdicts.get(str(row["sensor_id"]), {}).get(str(row["method"]), {})
         sensor = truth["sensors"][str(row["sensor_id"])]
         frame = str(row["frame"])
         o_true = np.array(sensor[f"origin_{frame}_mm"])
@@ -81,6 +84,8 @@ def ratios(results: Path, truth: dict[str, Any]) -> list[dict[str, Any]]:
                 "sensor_id": row["sensor_id"],
                 "method": row["method"],
                 "frame": frame,
+                "curvature_ratio": float(entry.get("curvature_ratio") or 0.0),
+                "refitted": bool(entry.get("refitted", False)),
                 **{f"e_{c}": float(v) for c, v in zip(COMPONENTS, e, strict=True)},
                 **{
                     f"r_{c}": float(v) / float(w) if w and w > 0 else float("inf")
@@ -112,7 +117,13 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     for (design, ref, method), group in sorted(
         frame.group_by(["design", "frame", "method"]), key=lambda g: tuple(map(str, g[0]))
     ):
-        entry = {"n": group.height}
+        ratio = group["curvature_ratio"].to_numpy()
+        entry = {
+            "n": group.height,
+            "curvature_ratio_min": float(ratio.min()),
+            "curvature_ratio_max": float(ratio.max()),
+            "refitted_share": float(group["refitted"].mean() or 0.0),
+        }
         for c in COMPONENTS:
             r = group[f"r_{c}"].to_numpy()
             entry[f"coverage_{c}"] = float(np.mean(r <= K))
@@ -162,7 +173,11 @@ def main() -> int:
                 failures.append(f"{key} {c}: coverage {100 * cov:.0f} % < 90 %")
             if med < RATIO_FLOOR:
                 failures.append(f"{key} {c}: median |e|/u {med:.2f} < {RATIO_FLOOR}")
-        print(f"{key:28} {entry['n']:4d} {' '.join(cells)}")
+        print(
+            f"{key:28} {entry['n']:4d} {' '.join(cells)}  ratio "
+            f"{entry['curvature_ratio_min']:.2f}–{entry['curvature_ratio_max']:.2f}, "
+            f"refitted {100 * entry['refitted_share']:.0f} %"
+        )
     print()
     print("\n".join(f"FAIL  {f}" for f in failures) or "PASS  every target")
     if args.json is not None:

@@ -86,6 +86,7 @@ def monitored_point_decision(
     questioned: str = "",
     recommended: bool = False,
     curvature_ratio: float = 0.0,
+    refitted: bool = False,
 ) -> Decision:
     """The verdict on a monitored point (module docstring): pass only when both the validation
     test (|e| + U ≤ T) and the monitored point (U(P) ≤ T) leave room inside the tolerance,
@@ -111,6 +112,9 @@ def monitored_point_decision(
     curvature_ratio : float
         The design's |μ| / λ_min of t's information (pipelines.uncertainty.budget
         curvature_ratio); above LINEAR_RATIO_LIMIT U(P) is not to be relied on, so no pass.
+    refitted : bool
+        The budget propagated its reading systematics by refits at their bounds: U(P) then
+        holds on such a design too, and the curvature ratio does not stop a verdict.
     """
     validation = conformity_verdict(error_um, expanded_um, tolerance_um)
     if validation == "fail":
@@ -121,7 +125,7 @@ def monitored_point_decision(
         )
     if not math.isfinite(expanded_point_um):
         return Decision("undecided", "U(P) unknown (no covariance of the monitored point)")
-    if not curvature_ratio <= LINEAR_RATIO_LIMIT:
+    if not (curvature_ratio <= LINEAR_RATIO_LIMIT or refitted):
         return Decision(
             "undecided",
             f"linear U unreliable on this design (curvature ratio {curvature_ratio:.2f} > "
@@ -349,6 +353,7 @@ def redecide_verdicts(verdicts: dict[str, Any], tolerance_um: float) -> dict[str
                 questioned=str(entry.get("questioned", "")),
                 recommended=bool(entry.get("recommended", False)),
                 curvature_ratio=float(entry.get("curvature_ratio") or 0.0),
+                refitted=bool(entry.get("refitted", False)),
             )
             out[sid][method] = dict(
                 entry,
@@ -468,6 +473,7 @@ def conformity(run: Run, record: RunRecord) -> None:
             questioned=questioned,
             recommended=record.recommended.get(sid) == method,
             curvature_ratio=ratio,
+            refitted=budget.refitted,
         )
         record.verdicts[(sid, method)] = {
             "error_um": error,
@@ -486,6 +492,7 @@ def conformity(run: Run, record: RunRecord) -> None:
             "blind_spot_t_deg": finite_or_none(blind_t_deg),
             "questioned": questioned,
             "curvature_ratio": finite_or_none(ratio),
+            "refitted": budget.refitted,
             "recommended": record.recommended.get(sid) == method,
             "verdict": decision.verdict,
             "reason": decision.reason,

@@ -305,7 +305,7 @@ def uncertainty_stage(run: Run, record: RunRecord) -> None:
         budget = functools.partial(
             sensor_uncertainty, run.dataset, sid, results, registration, run.settings.pivot_mm
         )
-        return guarded(sid, "uncertainty", functools.partial(budget, inputs))
+        return guarded(sid, "uncertainty", functools.partial(budget, inputs, run.settings))
 
     run_stage(run, record, "uncertainty", work, sensors, record.uncertainty, executor=PLAIN)
 

@@ -17,7 +17,7 @@ import polars as pl
 from numpy.typing import NDArray
 
 from pipelines import settings as defaults
-from pipelines.calibration import CalibrationResult, tangent_basis
+from pipelines.calibration import CalibrationResult, calibrate, tangent_basis
 from pipelines.calibration.poses import pose_planes
 from pipelines.calibration.robust import geometry_subset
 from pipelines.iotools import Dataset
@@ -41,11 +41,13 @@ from pipelines.run.stages import (
 )
 from pipelines.uncertainty.budget import (
     DEFAULT_SOURCE_PREFIX,
+    LINEAR_RATIO_LIMIT,
     Budget,
     Consistency,
     RunGeometry,
     TypeBInputs,
     mean_budget,
+    refitted_budget,
     repeat_consistency,
     run_budget,
     wcs_budget,
@@ -214,20 +216,33 @@ def sensor_uncertainty(
     registration: Registration | None,
     pivot_mm: Sequence[float],
     inputs: TypeBInputs,
+    settings: ResolvedSettings | None = None,
 ) -> SensorUncertainty:
     """Budgets, mean budgets, repeat consistency and diagnosis of one sensor's calibrations.
 
     Each method's WCS budget uses the registration that method's WCS result uses: robust's
-    leaves out a datum hole flagged as a blunder (:func:`registration_of`)."""
+    leaves out a datum hole flagged as a blunder (:func:`registration_of`). Where the sensor's
+    design makes the estimate non-linear in its systematics (the largest curvature ratio of
+    its repeats and methods above LINEAR_RATIO_LIMIT) and ``settings`` are given, the reading
+    systematics of every run of REFITTED_METHODS are propagated by refits at their bounds
+    (:func:`refitted_budget`)."""
     runs: dict[tuple[int, str], RunUncertainty] = {}
     inputs = sensor_type_b_inputs(dataset, sensor_id, inputs)
     warnings: list[str] = []
     geometries: dict[int, tuple[RunGeometry, NDArray[np.float64]]] = {}
+    linear: dict[tuple[int, str], Budget] = {}
     for (repeat, method), result in sorted(results.items()):
         if repeat not in geometries:  # one per repeat, shared by the methods
             geometries[repeat] = run_geometry(dataset, sensor_id, repeat, pivot_mm)
+        linear[(repeat, method)] = run_budget(result, geometries[repeat][0], inputs)
+    # the design's ratio: the largest of every repeat and method (robust states no μ)
+    ratio = max((b.curvature_ratio for b in linear.values()), default=0.0)
+    for (repeat, method), result in sorted(results.items()):
         geometry, tilt = geometries[repeat]
-        cpcs = run_budget(result, geometry, inputs)
+        cpcs = replace(linear[(repeat, method)], curvature_ratio=ratio)
+        if settings is not None and ratio > LINEAR_RATIO_LIMIT and method in REFITTED_METHODS:
+            refit = _method_refit(result, settings)
+            cpcs = refitted_budget(cpcs, result, geometry, inputs, refit)
         wcs = None
         station = registration_of(registration, method)
         if station is not None:
@@ -380,6 +395,36 @@ def monte_carlo_rows(
                         }
                     )
     return rows
+
+
+#: Methods whose budgets are refitted on a non-linear design. Not robust: a robust refit (its
+#: characteristic's order chosen by BIC, IRLS) costs 0.1 s, 20 per run made the demo's
+#: uncertainty stage 31 s against 1.5 s of calibration, and the refits did not change its
+#: coverage on the grid (t: 81 % linear, 80 % refitted; seeds 3001–3003); robust on such a
+#: design stays `undecided` ("linear U unreliable on this design").
+REFITTED_METHODS = ("weighted", "unweighted")
+
+
+def _method_refit(result: CalibrationResult, settings: ResolvedSettings) -> Refit:
+    """Refit one run's fitted samples (in order) with changed readings as the paper's method
+    of ``result`` fitted them: with the run's ε and bins, started from the result itself."""
+    epsilon = result.epsilon_mm if result.method == "weighted" else None
+    seed = (np.asarray(result.origin_mm), np.asarray(result.direction))
+
+    def fit(
+        normals: NDArray[np.float64], offsets_mm: NDArray[np.float64], delta_mm: NDArray[np.float64]
+    ) -> CalibrationResult:
+        return calibrate(
+            normals,
+            offsets_mm,
+            delta_mm,
+            method=result.method,
+            bins=settings.bins,
+            epsilon_mm=epsilon,
+            seed=seed,
+        )
+
+    return fit
 
 
 def _robust_refit(

@@ -60,8 +60,8 @@ loadings (common-mode terms do not average down) and the covariances (they do, 1
 """
 
 import math
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -71,6 +71,7 @@ from pipelines.calibration.characteristic import powers
 from pipelines.calibration.constraint import expansion, tangent_basis
 from pipelines.calibration.poses import pose_planes
 from pipelines.calibration.result import CalibrationResult
+from pipelines.errors import CalibrationError
 from pipelines.geometry.covariance import scaled_inverse
 from pipelines.geometry.planes import Plane
 from pipelines.geometry.rigid import RigidTransform
@@ -252,6 +253,9 @@ class Budget:
     curvature_ratio : float
         |μ| / λ_min of t's information (:func:`curvature_ratio`; the largest over averaged
         runs): above LINEAR_RATIO_LIMIT the linear budget is not to be relied on [-].
+    refitted : bool
+        The reading systematics (linearity, residual structure) were propagated by refits at
+        their bounds, not by dθ/dp (every averaged run).
     """
 
     type_a: Array
@@ -260,11 +264,13 @@ class Budget:
     in_type_a: Mapping[str, Array] = field(default_factory=dict)
     n_runs: int = 1
     curvature_ratio: float = 0.0
+    refitted: bool = False
 
     @property
     def linear(self) -> bool:
-        """The estimate is close enough to linear in its inputs for this budget to hold."""
-        return self.curvature_ratio <= LINEAR_RATIO_LIMIT
+        """The estimate is close enough to linear in its inputs for this budget to hold, or its
+        reading systematics were propagated by refits (:func:`refitted_budget`)."""
+        return self.curvature_ratio <= LINEAR_RATIO_LIMIT or self.refitted
 
     @property
     def covariance(self) -> Array:
@@ -296,6 +302,7 @@ class Budget:
             in_type_a={name: cov(c) for name, c in self.in_type_a.items()},
             n_runs=self.n_runs,
             curvature_ratio=self.curvature_ratio,
+            refitted=self.refitted,
         )
 
 
@@ -415,17 +422,21 @@ def _linearise(result: CalibrationResult, geometry: RunGeometry) -> _Linearisati
     )
 
 
-def curvature_ratio(lin: _Linearisation, multiplier_mm2: float) -> float:
-    """|μ| / λ_min(S_uu): the curvature of ‖t‖ = 1 against t's weakest information [-].
+def curvature_ratio(
+    lin: _Linearisation, multiplier_mm2: float, perturbations: Array | None = None
+) -> float:
+    """(|μ| + max_k |Δμ_k|) / λ_min(S_uu): the curvature of ‖t‖ = 1 against t's weakest
+    information [-].
 
     S_uu = A_uu − A_uO A_OO⁻¹ A_Ou is the information on t's tangent block u with O profiled
     out, A = JᵀWJ (a robust characteristic is held at its estimate). The linear budget takes
     dθ/dp from the normal equations at the solution; the second-order term of ‖t‖ = 1 moves f
-    by ½ |du|² δ (n · t), whose size against the first-order term is this ratio. Near 0 the
-    estimate is linear in the readings' systematics; near 1 (the paper's grid: 0.4–1.5, planned
-    designs 0.05–0.25) a reading shape at its bound moves t several times as far as dθ/dp
-    predicts. A fit that states no μ (robust) gives 0: the design's ratio is its paper methods'
-    (the verdicts take the largest over a sensor's methods).
+    by ½ |du|² δ (n · t), whose size against the first-order term is this ratio. μ is the
+    fit's own multiplier (Σ ψ(f_i) δ_i n_i · t); Δμ_k the one a systematic at its bound adds,
+    Σ w_i r_ik δ_i (n_i · t) with r_k the part of its ∂f/∂p (``perturbations``, (n, m)) the
+    fit leaves in the residuals: an exact fit has μ = 0 and can still be far from linear in
+    a reading shape at its bound. Near 0 the estimate is linear in the readings'
+    systematics; near 1 a shape at its bound moves t several times as far as dθ/dp predicts.
     """
     information = (lin.jacobian.T @ lin.weighted)[:5, :5]
     keep = [0, 1, 2]
@@ -436,7 +447,19 @@ def curvature_ratio(lin: _Linearisation, multiplier_mm2: float) -> float:
     weakest = float(np.min(np.linalg.eigvalsh(0.5 * (schur + schur.T))))
     if not weakest > 0:
         return math.inf
-    return abs(float(multiplier_mm2)) / weakest
+    added = 0.0
+    if perturbations is not None and perturbations.shape[1] > 0:
+        left = perturbations - lin.jacobian @ (lin.bread_inverse @ (lin.weighted.T @ perturbations))
+        along = lin.normals @ lin.direction
+        added = float(np.max(np.abs((lin.weights * lin.delta * along) @ left)))
+    return (abs(float(multiplier_mm2)) + added) / weakest
+
+
+def _linearity_perturbations(lin: _Linearisation, found: "Systematics") -> Array:
+    """∂f/∂c_k × b_k a of the linearity shapes P_0 … P_3 at their bounds, (n, 4) [mm]."""
+    along = lin.normals @ lin.direction
+    shapes = reading_shapes(lin.delta, found.window_mm) * along[:, np.newaxis]
+    return np.asarray(shapes * SHAPE_BOUNDS * found.linearity_mm)
 
 
 def _hexapod_sensitivities(lin: _Linearisation, n0: Array, u_rot: float, u_tr: float) -> Array:
@@ -739,8 +762,75 @@ def run_budget(result: CalibrationResult, geometry: RunGeometry, inputs: TypeBIn
         random=random,
         common=common,
         in_type_a=in_type_a,
-        curvature_ratio=curvature_ratio(lin, result.multiplier_mm2),
+        curvature_ratio=curvature_ratio(
+            lin, result.multiplier_mm2, _linearity_perturbations(lin, found)
+        ),
     )
+
+
+#: Refits one run's samples with changed readings: (normals (n, 3), offsets (n,) [mm],
+#: readings (n,) [mm]) → the method's result (as pipelines.uncertainty.montecarlo refits).
+Refit = Callable[[Array, Array, Array], CalibrationResult]
+
+
+def refitted_budget(
+    budget: Budget,
+    result: CalibrationResult,
+    geometry: RunGeometry,
+    inputs: TypeBInputs,
+    refit: Refit,
+) -> Budget:
+    """``budget`` with its reading systematics propagated by refits instead of dθ/dp.
+
+    Where the estimate is not linear in the readings (a large curvature ratio: the paper's
+    grid), dθ/dp misjudges how far a reading shape at its bound moves t (a 3 µm P_2 moved t
+    2.3× as far). Each shape s_k (linearity P_0 … P_3 at ±b_k a; each residual-structure
+    shape at ±√(ĉ² + u(ĉ)²)) is added to the readings and the run refitted: θ(±B) − θ̂ =
+    ±g B + h B² to second order, so the loading takes the odd part g B (over √3 for the
+    rectangular linearity inputs, as is for the structure's standard u) and the even part
+    h B² (over √5 for a rectangular input: E[(h c²)²] = h² B⁴/5 about θ̂; as is for the
+    structure). A refit that fails (a local minimum at the bound) leaves the budget as it
+    was (``refitted`` False)."""
+    lin = _linearise(result, geometry)
+    found = _systematics(lin, result, geometry, inputs)
+    normals, offsets = pose_planes(geometry.plane0, lin.angles, lin.moves, lin.pivot)
+    base = np.hstack([np.asarray(result.origin_mm), lin.direction])
+
+    def moved(extra_mm: Array) -> Array:
+        fitted = refit(normals, offsets, lin.delta + extra_mm)
+        t = np.asarray(fitted.direction)
+        sign = 1.0 if float(t @ lin.direction) >= 0 else -1.0
+        return np.hstack([np.asarray(fitted.origin_mm), sign * t]) - base
+
+    def columns(shapes: Array, bounds: Array, odd: float, even: float) -> Array:
+        # (6, 2m): the odd parts in the linear loading's column order, then the even parts
+        # (a linear loading is the same with zero even parts: mean_budget pads it so)
+        out = np.zeros((6, 2 * shapes.shape[1]))
+        for k in range(shapes.shape[1]):
+            if not bounds[k] > 0:
+                continue
+            plus, minus = moved(bounds[k] * shapes[:, k]), moved(-bounds[k] * shapes[:, k])
+            out[:, k] = 0.5 * (plus - minus) / odd
+            out[:, shapes.shape[1] + k] = 0.5 * (plus + minus) / even
+        return out
+
+    common = dict(budget.common)
+    try:
+        if found.linearity_mm > 0:
+            shapes = reading_shapes(lin.delta, found.window_mm)
+            common["linearity"] = columns(
+                shapes, SHAPE_BOUNDS * found.linearity_mm, SQRT3, math.sqrt(5.0)
+            )
+        if found.structure_orders:
+            shapes = reading_shapes(lin.delta, found.structure_span_mm, STRUCTURE_SHAPE_ORDER)
+            sizes = np.zeros(STRUCTURE_SHAPE_ORDER + 1)
+            sizes[list(found.structure_orders)] = np.hypot(
+                found.structure_mm, found.structure_sd_mm
+            )
+            common["residual_structure"] = columns(shapes, sizes, 1.0, 1.0)
+    except (CalibrationError, np.linalg.LinAlgError, ValueError):
+        return budget
+    return replace(budget, common=common, refitted=True)
 
 
 def _pose_groups(angles: Array, moves: Array) -> NDArray[np.intp]:
@@ -769,6 +859,16 @@ def _psd(matrix: Array) -> Array:
     return np.asarray(root @ root.T)
 
 
+def _padded(matrix: Array, shape: tuple[int, ...]) -> Array:
+    """A loading with zero columns appended up to ``shape`` (a linear loading beside a refitted
+    one: the refitted one's extra columns are even parts the linear one has as 0)."""
+    if matrix.shape == shape:
+        return matrix
+    out = np.zeros(shape)
+    out[:, : matrix.shape[1]] = matrix
+    return out
+
+
 def mean_budget(budgets: Sequence[Budget]) -> Budget:
     """Budget of the mean of R runs: covariances average down (Σ C / R²), loadings do not
     (common-mode inputs are the same in every run: the mean's loading is the mean loading)."""
@@ -781,8 +881,8 @@ def mean_budget(budgets: Sequence[Budget]) -> Budget:
         names = list(dict.fromkeys(name for p in parts for name in p))
         out = {}
         for name in names:
-            shape = next(p[name].shape for p in parts if name in p)
-            total = sum((p[name] if name in p else np.zeros(shape)) for p in parts)
+            shape = max((p[name].shape for p in parts if name in p), key=lambda s: s[-1])
+            total = sum((_padded(p[name], shape) if name in p else np.zeros(shape)) for p in parts)
             out[name] = np.asarray(total / r**power)
         return out
 
@@ -793,6 +893,7 @@ def mean_budget(budgets: Sequence[Budget]) -> Budget:
         in_type_a=average([b.in_type_a for b in budgets], 2),
         n_runs=r,
         curvature_ratio=max(b.curvature_ratio for b in budgets),
+        refitted=all(b.refitted for b in budgets),
     )
 
 

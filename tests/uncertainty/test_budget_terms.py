@@ -19,13 +19,16 @@ from pipelines.settings import DEFAULT_LINEARITY_FS_FRACTION, DEFAULT_PLANE_FLAT
 from pipelines.simulation import SCENARIOS, simulate, write_dataset
 from pipelines.simulation.forward import exact_readings_mm
 from pipelines.uncertainty.budget import (
+    LINEAR_RATIO_LIMIT,
     SHAPE_BOUNDS,
     STRUCTURE_BOUNDS,
     RunGeometry,
     TypeBInputs,
     _linearise,
+    mean_budget,
     origin_u_um,
     reading_shapes,
+    refitted_budget,
     run_budget,
     systematics,
 )
@@ -195,3 +198,44 @@ def test_residual_structure_is_capped_by_the_class_or_the_residuals(seed: int) -
     assert np.all(sizes <= STRUCTURE_BOUNDS[list(found.structure_orders)] * largest_mm * 1.0001)
     budget = run_budget(fitted, geometry, inputs)
     assert np.max(origin_u_um(budget.covariance)) < 1e4  # µm: was 1.3e5 at seed 47
+
+
+def test_refits_replace_the_linear_loading_where_the_fit_is_not_linear() -> None:
+    # A random-design run (exact readings: μ = 0). With a 0.01 µm linearity bound the estimate
+    # is linear: the curvature ratio is far below its limit, and the refits' odd parts (over
+    # √3) are the linear loading. At 3 µm a shape at its bound adds a multiplier beside t's
+    # weakest information (the ratio passes the limit) and a refit with P_2 at its bound moves
+    # O by ~100× what dθ/dp predicts: the refitted loading follows the refit.
+    base, geometry = exact_fit(12)
+
+    def refit(normals: np.ndarray, offsets: np.ndarray, delta: np.ndarray) -> CalibrationResult:
+        return calibrate(normals, offsets, delta, method="unweighted")
+
+    tiny = TypeBInputs(linearity_um=0.01)
+    linear = run_budget(base, geometry, tiny)
+    assert linear.curvature_ratio < 0.01 * LINEAR_RATIO_LIMIT and linear.linear
+    refitted = refitted_budget(linear, base, geometry, tiny, refit)
+    assert refitted.refitted
+    odd, even = np.split(refitted.common["linearity"], 2, axis=1)
+    np.testing.assert_allclose(odd, linear.common["linearity"], rtol=REFIT_RTOL, atol=1e-9)
+    assert np.linalg.norm(even) < 0.01 * np.linalg.norm(odd)
+    wide = TypeBInputs(linearity_um=3.0)
+    flagged = run_budget(base, geometry, wide)
+    assert flagged.curvature_ratio > LINEAR_RATIO_LIMIT and not flagged.linear
+    again = refitted_budget(flagged, base, geometry, wide, refit)
+    assert again.linear
+    normals, offsets = pose_planes(geometry.plane0, geometry.angles_deg, geometry.translations_mm)
+    delta = np.asarray(base.delta_mm)
+    bound_mm = SHAPE_BOUNDS[2] * 3e-3
+    moved = refit(
+        normals, offsets, delta + bound_mm * reading_shapes(delta, geometry.reading_window_mm)[:, 2]
+    )
+    change_mm = np.asarray(moved.origin_mm) - np.asarray(base.origin_mm)
+    odd, even = np.split(again.common["linearity"], 2, axis=1)
+    predicted_mm = odd[:3, 2] * np.sqrt(3.0) + even[:3, 2] * np.sqrt(5.0)
+    np.testing.assert_allclose(change_mm, predicted_mm, rtol=1e-9, atol=1e-12)
+    linear_mm = flagged.common["linearity"][:3, 2] * np.sqrt(3.0)
+    assert np.max(np.abs(change_mm)) > 10 * np.max(np.abs(linear_mm))
+    # the mean of a refitted and a linear run pads the linear loading with zero even parts
+    mean = mean_budget([again, flagged])
+    assert mean.common["linearity"].shape == (6, 8) and not mean.refitted
