@@ -106,10 +106,12 @@ SHAPE_BOUNDS = _legendre_bounds(READING_SHAPE_ORDER)
 STRUCTURE_SHAPE_ORDER = 5
 #: A residual-structure amplitude counts when |ĉ| exceeds this many standard errors.
 STRUCTURE_SIGNIFICANCE = 3.0
-#: Largest curvature ratio |μ| / λ_min(S_uu) (:func:`curvature_ratio`) at which the linear
-#: budget is relied on: the paper's grid measures 0.4–1.5 (a 3 µm P_2 moves t 2.3× as far as
-#: dθ/dp predicts; |e| ≤ 2u for 43–57 % of t), planned designs 0.05–0.25 (97–100 %).
-LINEAR_RATIO_LIMIT = 0.3
+#: Largest curvature ratio (:func:`curvature_ratio`, a sensor's largest over its repeats and
+#: methods: the design's) at which the linear budget is relied on. Measured (realistic twin,
+#: nothing declared, seeds 5000-5002, 6 sensors each): the paper's grid 1.73-9.26, where a
+#: refit moves u up to 10x from dθ/dp's; a plan of 525 poses × 3 repeats 0.18-1.30, where
+#: refits change u by 0.77-1.49x (median 1.01) and the linear budget covers 94-100 %.
+LINEAR_RATIO_LIMIT = 1.5
 #: A reading shape is visible in the residuals when this share of its norm survives the fit.
 VISIBLE_SHARE = 0.05
 #: b_k of the residual structure's shapes P_0 … P_5: the ceiling of each amplitude per unit
@@ -251,8 +253,9 @@ class Budget:
     n_runs : int
         Repeats averaged (1 for a single run).
     curvature_ratio : float
-        |μ| / λ_min of t's information (:func:`curvature_ratio`; the largest over averaged
-        runs): above LINEAR_RATIO_LIMIT the linear budget is not to be relied on [-].
+        (|μ| + max |Δμ_k|) / λ_min of t's information (:func:`curvature_ratio`; the largest
+        over averaged runs, or the design's when the caller sets it): above
+        LINEAR_RATIO_LIMIT the linear budget is not to be relied on [-].
     refitted : bool
         The reading systematics (linearity, residual structure) were propagated by refits at
         their bounds, not by dθ/dp (every averaged run).

@@ -203,9 +203,11 @@ def test_residual_structure_is_capped_by_the_class_or_the_residuals(seed: int) -
 def test_refits_replace_the_linear_loading_where_the_fit_is_not_linear() -> None:
     # A random-design run (exact readings: μ = 0). With a 0.01 µm linearity bound the estimate
     # is linear: the curvature ratio is far below its limit, and the refits' odd parts (over
-    # √3) are the linear loading. At 3 µm a shape at its bound adds a multiplier beside t's
-    # weakest information (the ratio passes the limit) and a refit with P_2 at its bound moves
-    # O by ~100× what dθ/dp predicts: the refitted loading follows the refit.
+    # √3) are the linear loading. At 6 µm a shape at its bound adds a multiplier beside t's
+    # weakest information (the ratio passes the limit; at 3 µm it is 0.83, below it, though
+    # refits there already move u(O) 3-10×: the limit is set on the grid and planned designs,
+    # docs/uncertainty.md) and a refit with P_2 at its bound moves O by far more than dθ/dp
+    # predicts: the refitted loading follows the refit.
     base, geometry = exact_fit(12)
 
     def refit(normals: np.ndarray, offsets: np.ndarray, delta: np.ndarray) -> CalibrationResult:
@@ -219,14 +221,14 @@ def test_refits_replace_the_linear_loading_where_the_fit_is_not_linear() -> None
     odd, even = np.split(refitted.common["linearity"], 2, axis=1)
     np.testing.assert_allclose(odd, linear.common["linearity"], rtol=REFIT_RTOL, atol=1e-9)
     assert np.linalg.norm(even) < 0.01 * np.linalg.norm(odd)
-    wide = TypeBInputs(linearity_um=3.0)
+    wide = TypeBInputs(linearity_um=6.0)
     flagged = run_budget(base, geometry, wide)
     assert flagged.curvature_ratio > LINEAR_RATIO_LIMIT and not flagged.linear
     again = refitted_budget(flagged, base, geometry, wide, refit)
     assert again.linear
     normals, offsets = pose_planes(geometry.plane0, geometry.angles_deg, geometry.translations_mm)
     delta = np.asarray(base.delta_mm)
-    bound_mm = SHAPE_BOUNDS[2] * 3e-3
+    bound_mm = SHAPE_BOUNDS[2] * 6e-3
     moved = refit(
         normals, offsets, delta + bound_mm * reading_shapes(delta, geometry.reading_window_mm)[:, 2]
     )

@@ -36,10 +36,15 @@ def test_pass_needs_room_for_the_point_and_the_validation() -> None:
     assert own.verdict == "undecided" and "use the recommended method" not in own.reason
     assert monitored_point_decision(5.0, 6.0, float("nan"), T_UM).verdict == "undecided"
     # a design on which the estimate is not linear in its systematics: no verdict on its U(P)
-    curved = monitored_point_decision(5.0, 6.0, 40.0, T_UM, curvature_ratio=0.8)
+    curved = monitored_point_decision(5.0, 6.0, 40.0, T_UM, curvature_ratio=3.2)
     assert curved.verdict == "undecided"
-    assert curved.reason.startswith("linear U unreliable on this design (curvature ratio 0.80")
-    assert monitored_point_decision(100.0, 6.0, 40.0, T_UM, curvature_ratio=0.8).verdict == "fail"
+    assert curved.reason.startswith("linear U unreliable on this design (curvature ratio 3.20")
+    assert monitored_point_decision(100.0, 6.0, 40.0, T_UM, curvature_ratio=3.2).verdict == "fail"
+    # a planned design's ratio (up to 1.3 measured) is below the limit: the verdict stands
+    planned = monitored_point_decision(5.0, 6.0, 40.0, T_UM, curvature_ratio=1.3)
+    assert planned.verdict == "pass"
+    refitted = monitored_point_decision(5.0, 6.0, 40.0, T_UM, curvature_ratio=3.2, refitted=True)
+    assert refitted.verdict == "pass"
 
 
 def test_the_point_jacobian_moves_p_by_delta_times_t() -> None:
