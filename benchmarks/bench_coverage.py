@@ -63,7 +63,8 @@ def run(dataset: Path, out: Path) -> Path:
 
 def ratios(results: Path, truth: dict[str, Any]) -> list[dict[str, Any]]:
     """|e|/u per component of every calibration.csv row against the truth, with the sensor's
-    design curvature ratio and whether its budget was refitted (run.json verdicts)."""
+    design curvature ratio, whether its budget was refitted, how far the design's refits moved
+    u, and the verdict's reason (run.json verdicts)."""
     rows = []
     cal = pl.read_csv(results / "calibration.csv")
     verdicts = json.loads((results / "run.json").read_text()).get("verdicts", {})
@@ -86,6 +87,9 @@ def ratios(results: Path, truth: dict[str, Any]) -> list[dict[str, Any]]:
                 "frame": frame,
                 "curvature_ratio": float(entry.get("curvature_ratio") or 0.0),
                 "refitted": bool(entry.get("refitted", False)),
+                "refit_change": float(entry.get("refit_change") or float("nan")),
+                "verdict": str(entry.get("verdict", "")),
+                "reason": str(entry.get("reason", "")),
                 **{f"e_{c}": float(v) for c, v in zip(COMPONENTS, e, strict=True)},
                 **{
                     f"r_{c}": float(v) / float(w) if w and w > 0 else float("inf")
@@ -123,6 +127,11 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "curvature_ratio_min": float(ratio.min()),
             "curvature_ratio_max": float(ratio.max()),
             "refitted_share": float(group["refitted"].mean() or 0.0),
+            "refit_change_min": float(np.nanmin(group["refit_change"].to_numpy(), initial=np.inf)),
+            "refit_change_max": float(np.nanmax(group["refit_change"].to_numpy(), initial=0.0)),
+            "linear_unreliable_share": float(
+                np.mean([v.startswith("linear U") for v in group["reason"].to_list()])
+            ),
         }
         for c in COMPONENTS:
             r = group[f"r_{c}"].to_numpy()
@@ -176,7 +185,10 @@ def main() -> int:
         print(
             f"{key:28} {entry['n']:4d} {' '.join(cells)}  ratio "
             f"{entry['curvature_ratio_min']:.2f}–{entry['curvature_ratio_max']:.2f}, "
-            f"refitted {100 * entry['refitted_share']:.0f} %"
+            f"refitted {100 * entry['refitted_share']:.0f} % (u moved "
+            f"{entry['refit_change_min']:.2f}–{entry['refit_change_max']:.2f}×), "
+            "'linear U unreliable' "
+            f"{100 * entry['linear_unreliable_share']:.0f} %"
         )
     print()
     print("\n".join(f"FAIL  {f}" for f in failures) or "PASS  every target")

@@ -1,6 +1,7 @@
 """The monitored-point verdicts against the twin's truth on realistic data, nothing declared.
 
-Run:  PYTHONPATH=. .venv/bin/python benchmarks/bench_verdicts.py [--seeds 1] [--tolerance-um 76]
+Run:  PYTHONPATH=. .venv/bin/python benchmarks/bench_verdicts.py [--seeds 1] [--first-seed 101]
+      [--tolerance-um 76]
 
 Twin (scenarios built here, the demo set-up otherwise): sensor non-linearity ±12 µm (sine),
 plane flatness 1.5 µm PV, tracker MPE 15 µm + 6 µm/m, hexapod and reading noise, no Type B
@@ -21,6 +22,7 @@ inside T/2. Also the coverage |e_P| ≤ U(P) on the worst axis.
 import argparse
 import json
 import os
+import re
 import tempfile
 from dataclasses import replace
 from pathlib import Path
@@ -124,12 +126,13 @@ def judge(setup: str, seed: int, tolerance_um: float) -> list[dict[str, Any]]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=1)
+    parser.add_argument("--first-seed", type=int, default=101)
     parser.add_argument("--tolerance-um", type=float, default=76.0)
     parser.add_argument("--only", help="run only the set-ups whose name contains this")
     args = parser.parse_args()
     tol = args.tolerance_um
     rows: list[dict[str, Any]] = []
-    for seed in range(101, 101 + args.seeds):
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
         for setup in SETUPS:
             if args.only and args.only not in setup:
                 continue
@@ -140,11 +143,21 @@ def main() -> None:
             }
             worst = max(r["error_um"] for r in found)
             dist = np.mean([r["distance_m"] for r in found])
+            small = [r for r in found if r["error_um"] < tol / 3]
+            passed = sum(r["verdict"] == "pass" for r in small)
             print(
                 f"seed {seed} {setup:<26} tracker {dist:4.1f} m: {counts}, "
                 f"worst |e_P| {worst:.0f} µm, median U(P) "
-                f"{np.nanmedian([r['expanded_point_um'] for r in found]):.0f} µm"
+                f"{np.nanmedian([r['expanded_point_um'] for r in found]):.0f} µm, "
+                f"pass among |e_P| < T/3: {passed} of {len(small)}"
             )
+            reasons: dict[str, int] = {}
+            for r in found:
+                if r["verdict"] == "undecided":
+                    key = re.sub(r"\d+(\.\d+)?", "N", r["reason"].split(":")[0])[:72]
+                    reasons[key] = reasons.get(key, 0) + 1
+            for key, count in sorted(reasons.items(), key=lambda kv: -kv[1]):
+                print(f"    undecided {count:2d}: {key}")
     errors = np.array([r["error_um"] for r in rows])
     verdicts = np.array([r["verdict"] for r in rows])
     expanded = np.array([r["expanded_point_um"] for r in rows])

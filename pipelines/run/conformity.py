@@ -36,7 +36,7 @@ from pipelines.run.context import Run
 from pipelines.run.record import RunRecord, SensorParameters, SensorUncertainty
 from pipelines.run.stages import validation_readings
 from pipelines.settings import COVERAGE_K as COVERAGE_K  # re-exported (run_json, positioners)
-from pipelines.uncertainty.budget import LINEAR_RATIO_LIMIT
+from pipelines.uncertainty.budget import LINEAR_RATIO_LIMIT, REFIT_CHANGE_LIMIT, linear_enough
 from pipelines.uncertainty.diagnosis import READING_WARNING, TILT_WARNING
 
 
@@ -87,6 +87,7 @@ def monitored_point_decision(
     recommended: bool = False,
     curvature_ratio: float = 0.0,
     refitted: bool = False,
+    refit_change: float = math.nan,
 ) -> Decision:
     """The verdict on a monitored point (module docstring): pass only when both the validation
     test (|e| + U ≤ T) and the monitored point (U(P) ≤ T) leave room inside the tolerance,
@@ -110,11 +111,15 @@ def monitored_point_decision(
         This method is the sensor's recommended one: the reason then does not send the reader
         to the recommended method, it says what would settle the question.
     curvature_ratio : float
-        The design's |μ| / λ_min of t's information (pipelines.uncertainty.budget
-        curvature_ratio); above LINEAR_RATIO_LIMIT U(P) is not to be relied on, so no pass.
+        The design's (|μ| + max |Δμ_k|) / λ_min of t's information (pipelines.uncertainty.
+        budget curvature_ratio); above LINEAR_RATIO_LIMIT a linear U(P) is relied on only when
+        refits of the design found it linear (``refit_change``), else no pass.
     refitted : bool
         The budget propagated its reading systematics by refits at their bounds: U(P) then
         holds on such a design too, and the curvature ratio does not stop a verdict.
+    refit_change : float
+        The largest factor by which refits of this design changed a u from the linear
+        budget's (NaN: not refitted); up to REFIT_CHANGE_LIMIT the design is linear.
     """
     validation = conformity_verdict(error_um, expanded_um, tolerance_um)
     if validation == "fail":
@@ -125,13 +130,17 @@ def monitored_point_decision(
         )
     if not math.isfinite(expanded_point_um):
         return Decision("undecided", "U(P) unknown (no covariance of the monitored point)")
-    if not (curvature_ratio <= LINEAR_RATIO_LIMIT or refitted):
+    if not linear_enough(curvature_ratio, refitted, refit_change):
+        measured = (
+            f"refits of this design move u {refit_change:.2f}× (> {REFIT_CHANGE_LIMIT:g})"
+            if math.isfinite(refit_change)
+            else f"curvature ratio {curvature_ratio:.2f} > {LINEAR_RATIO_LIMIT:g}"
+        )
         return Decision(
             "undecided",
-            f"linear U unreliable on this design (curvature ratio {curvature_ratio:.2f} > "
-            f"{LINEAR_RATIO_LIMIT:g}: t is weakly determined and the estimate is not linear in "
-            f"the reading's systematics; U(P) {expanded_point_um:.0f} µm may not cover its "
-            "error): plan better poses",
+            f"linear U unreliable on this design ({measured}: t is weakly determined and the "
+            f"estimate is not linear in the reading's systematics; U(P) "
+            f"{expanded_point_um:.0f} µm may not cover its error): plan better poses",
         )
     if expanded_point_um > tolerance_um:
         advice = ADVICE.get(dominant_source, DEFAULT_ADVICE)
@@ -354,6 +363,7 @@ def redecide_verdicts(verdicts: dict[str, Any], tolerance_um: float) -> dict[str
                 recommended=bool(entry.get("recommended", False)),
                 curvature_ratio=float(entry.get("curvature_ratio") or 0.0),
                 refitted=bool(entry.get("refitted", False)),
+                refit_change=float(entry.get("refit_change") or math.nan),
             )
             out[sid][method] = dict(
                 entry,
@@ -474,6 +484,7 @@ def conformity(run: Run, record: RunRecord) -> None:
             recommended=record.recommended.get(sid) == method,
             curvature_ratio=ratio,
             refitted=budget.refitted,
+            refit_change=budget.refit_change,
         )
         record.verdicts[(sid, method)] = {
             "error_um": error,
@@ -493,6 +504,7 @@ def conformity(run: Run, record: RunRecord) -> None:
             "questioned": questioned,
             "curvature_ratio": finite_or_none(ratio),
             "refitted": budget.refitted,
+            "refit_change": finite_or_none(budget.refit_change),
             "recommended": record.recommended.get(sid) == method,
             "verdict": decision.verdict,
             "reason": decision.reason,

@@ -8,6 +8,7 @@ the goodness-of-fit diagnosis (pipelines.uncertainty.diagnosis). Plain functions
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import TYPE_CHECKING
@@ -47,6 +48,7 @@ from pipelines.uncertainty.budget import (
     RunGeometry,
     TypeBInputs,
     mean_budget,
+    refit_change,
     refitted_budget,
     repeat_consistency,
     run_budget,
@@ -222,10 +224,12 @@ def sensor_uncertainty(
 
     Each method's WCS budget uses the registration that method's WCS result uses: robust's
     leaves out a datum hole flagged as a blunder (:func:`registration_of`). Where the sensor's
-    design makes the estimate non-linear in its systematics (the largest curvature ratio of
+    design may make the estimate non-linear in its systematics (the largest curvature ratio of
     its repeats and methods above LINEAR_RATIO_LIMIT) and ``settings`` are given, the reading
     systematics of every run of REFITTED_METHODS are propagated by refits at their bounds
-    (:func:`refitted_budget`)."""
+    (:func:`refitted_budget`), and every budget of the sensor carries the largest factor by
+    which those refits changed a u (``refit_change``): up to REFIT_CHANGE_LIMIT the design is
+    linear, and the budgets that were not refitted (robust) hold too."""
     runs: dict[tuple[int, str], RunUncertainty] = {}
     inputs = sensor_type_b_inputs(dataset, sensor_id, inputs)
     warnings: list[str] = []
@@ -235,14 +239,24 @@ def sensor_uncertainty(
         if repeat not in geometries:  # one per repeat, shared by the methods
             geometries[repeat] = run_geometry(dataset, sensor_id, repeat, pivot_mm)
         linear[(repeat, method)] = run_budget(result, geometries[repeat][0], inputs)
-    # the design's ratio: the largest of every repeat and method (robust states no μ)
+    # the design's ratio: the largest of every repeat and method
     ratio = max((b.curvature_ratio for b in linear.values()), default=0.0)
+    cpcs_of: dict[tuple[int, str], Budget] = {}
+    changes: list[float] = []
     for (repeat, method), result in sorted(results.items()):
-        geometry, tilt = geometries[repeat]
+        geometry, _ = geometries[repeat]
         cpcs = replace(linear[(repeat, method)], curvature_ratio=ratio)
         if settings is not None and ratio > LINEAR_RATIO_LIMIT and method in REFITTED_METHODS:
             refit = _method_refit(result, settings)
             cpcs = refitted_budget(cpcs, result, geometry, inputs, refit)
+            if cpcs.refitted:
+                changes.append(refit_change(linear[(repeat, method)], cpcs))
+        cpcs_of[(repeat, method)] = cpcs
+    # what the refits of the design measured holds for every method of the sensor
+    change = max(changes) if changes else math.nan
+    for (repeat, method), result in sorted(results.items()):
+        geometry, tilt = geometries[repeat]
+        cpcs = replace(cpcs_of[(repeat, method)], refit_change=change)
         wcs = None
         station = registration_of(registration, method)
         if station is not None:

@@ -106,12 +106,18 @@ SHAPE_BOUNDS = _legendre_bounds(READING_SHAPE_ORDER)
 STRUCTURE_SHAPE_ORDER = 5
 #: A residual-structure amplitude counts when |ĉ| exceeds this many standard errors.
 STRUCTURE_SIGNIFICANCE = 3.0
-#: Largest curvature ratio (:func:`curvature_ratio`, a sensor's largest over its repeats and
-#: methods: the design's) at which the linear budget is relied on. Measured (realistic twin,
-#: nothing declared, seeds 5000-5002, 6 sensors each): the paper's grid 1.73-9.26, where a
-#: refit moves u up to 10x from dθ/dp's; a plan of 525 poses × 3 repeats 0.18-1.30, where
-#: refits change u by 0.77-1.49x (median 1.01) and the linear budget covers 94-100 %.
-LINEAR_RATIO_LIMIT = 1.5
+#: Curvature ratio (:func:`curvature_ratio`, a sensor's largest over its repeats and methods:
+#: the design's) up to which the linear budget is relied on without a check. Above it the
+#: weighted and unweighted runs are refitted (:func:`refitted_budget`) and the refits say
+#: whether the design is linear (REFIT_CHANGE_LIMIT). The ratio alone does not separate the
+#: designs: per sensor the paper's grid measured 0.67-9.26 and plans of 525 poses × 3 repeats
+#: 0.18-1.30 (realistic twin, nothing declared, seeds 5000-5006); no grid sensor below 0.5.
+LINEAR_RATIO_LIMIT = 0.5
+#: Largest factor by which refits may change a standard uncertainty of O_x, O_y, O_z or t from
+#: the linear budget's for the design to count as linear (:func:`refit_change`): refits on the
+#: planned sensors above LINEAR_RATIO_LIMIT changed u by at most 1.24×, on grid sensors by
+#: 1.28-10× (seeds 5000-5001; all but one grid sensor above 1.8×).
+REFIT_CHANGE_LIMIT = 1.3
 #: A reading shape is visible in the residuals when this share of its norm survives the fit.
 VISIBLE_SHARE = 0.05
 #: b_k of the residual structure's shapes P_0 … P_5: the ceiling of each amplitude per unit
@@ -259,6 +265,11 @@ class Budget:
     refitted : bool
         The reading systematics (linearity, residual structure) were propagated by refits at
         their bounds, not by dθ/dp (every averaged run).
+    refit_change : float
+        The largest factor by which refits of this design (the sensor's weighted and
+        unweighted runs) changed a standard uncertainty from the linear budget's
+        (:func:`refit_change`); NaN when the design was not refitted. Up to
+        REFIT_CHANGE_LIMIT the design is linear and so is this budget, refitted or not.
     """
 
     type_a: Array
@@ -268,12 +279,14 @@ class Budget:
     n_runs: int = 1
     curvature_ratio: float = 0.0
     refitted: bool = False
+    refit_change: float = math.nan
 
     @property
     def linear(self) -> bool:
-        """The estimate is close enough to linear in its inputs for this budget to hold, or its
-        reading systematics were propagated by refits (:func:`refitted_budget`)."""
-        return self.curvature_ratio <= LINEAR_RATIO_LIMIT or self.refitted
+        """The estimate is close enough to linear in its inputs for this budget to hold (a
+        small curvature ratio, or refits of the design that moved u little), or its reading
+        systematics were propagated by refits (:func:`refitted_budget`)."""
+        return linear_enough(self.curvature_ratio, self.refitted, self.refit_change)
 
     @property
     def covariance(self) -> Array:
@@ -306,7 +319,31 @@ class Budget:
             n_runs=self.n_runs,
             curvature_ratio=self.curvature_ratio,
             refitted=self.refitted,
+            refit_change=self.refit_change,
         )
+
+
+def linear_enough(curvature_ratio: float, refitted: bool, refit_change: float = math.nan) -> bool:
+    """A budget holds on its design: its reading systematics were refitted, or the design's
+    curvature ratio is at most LINEAR_RATIO_LIMIT, or refits of the design changed u by at most
+    REFIT_CHANGE_LIMIT (NaN: not refitted, no evidence)."""
+    return (
+        refitted
+        or curvature_ratio <= LINEAR_RATIO_LIMIT
+        or refit_change <= REFIT_CHANGE_LIMIT  # NaN compares False
+    )
+
+
+def refit_change(linear: "Budget", refitted: "Budget") -> float:
+    """The largest factor (≥ 1, either way) between the standard uncertainties of O_x, O_y,
+    O_z and t of a refitted budget and the linear one of the same run [-]."""
+    before = np.append(origin_u_um(linear.covariance), direction_u_deg(linear.covariance))
+    after = np.append(origin_u_um(refitted.covariance), direction_u_deg(refitted.covariance))
+    keep = (before > 0) & (after > 0)
+    if not keep.any():
+        return 1.0
+    q = after[keep] / before[keep]
+    return float(np.max(np.maximum(q, 1.0 / q)))
 
 
 @dataclass(frozen=True)
@@ -897,7 +934,13 @@ def mean_budget(budgets: Sequence[Budget]) -> Budget:
         n_runs=r,
         curvature_ratio=max(b.curvature_ratio for b in budgets),
         refitted=all(b.refitted for b in budgets),
+        refit_change=max((b.refit_change for b in budgets), key=_nan_last),
     )
+
+
+def _nan_last(value: float) -> float:
+    """Sort key: NaN below every number (max then picks a number when there is one)."""
+    return -math.inf if math.isnan(value) else value
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ from pipelines.simulation import SCENARIOS, simulate, write_dataset
 from pipelines.simulation.forward import exact_readings_mm
 from pipelines.uncertainty.budget import (
     LINEAR_RATIO_LIMIT,
+    REFIT_CHANGE_LIMIT,
     SHAPE_BOUNDS,
     STRUCTURE_BOUNDS,
     RunGeometry,
@@ -28,6 +29,7 @@ from pipelines.uncertainty.budget import (
     mean_budget,
     origin_u_um,
     reading_shapes,
+    refit_change,
     refitted_budget,
     run_budget,
     systematics,
@@ -203,11 +205,10 @@ def test_residual_structure_is_capped_by_the_class_or_the_residuals(seed: int) -
 def test_refits_replace_the_linear_loading_where_the_fit_is_not_linear() -> None:
     # A random-design run (exact readings: μ = 0). With a 0.01 µm linearity bound the estimate
     # is linear: the curvature ratio is far below its limit, and the refits' odd parts (over
-    # √3) are the linear loading. At 6 µm a shape at its bound adds a multiplier beside t's
-    # weakest information (the ratio passes the limit; at 3 µm it is 0.83, below it, though
-    # refits there already move u(O) 3-10×: the limit is set on the grid and planned designs,
-    # docs/uncertainty.md) and a refit with P_2 at its bound moves O by far more than dθ/dp
-    # predicts: the refitted loading follows the refit.
+    # √3) are the linear loading, and u does not move. At 3 µm a shape at its bound adds a
+    # multiplier beside t's weakest information (the ratio passes the limit) and a refit with
+    # P_2 at its bound moves O by far more than dθ/dp predicts: the refitted loading follows
+    # the refit, and u moves by more than REFIT_CHANGE_LIMIT (the design is not linear).
     base, geometry = exact_fit(12)
 
     def refit(normals: np.ndarray, offsets: np.ndarray, delta: np.ndarray) -> CalibrationResult:
@@ -221,14 +222,20 @@ def test_refits_replace_the_linear_loading_where_the_fit_is_not_linear() -> None
     odd, even = np.split(refitted.common["linearity"], 2, axis=1)
     np.testing.assert_allclose(odd, linear.common["linearity"], rtol=REFIT_RTOL, atol=1e-9)
     assert np.linalg.norm(even) < 0.01 * np.linalg.norm(odd)
-    wide = TypeBInputs(linearity_um=6.0)
+    assert refit_change(linear, refitted) < 1.01
+    wide = TypeBInputs(linearity_um=3.0)
     flagged = run_budget(base, geometry, wide)
     assert flagged.curvature_ratio > LINEAR_RATIO_LIMIT and not flagged.linear
     again = refitted_budget(flagged, base, geometry, wide, refit)
     assert again.linear
+    change = refit_change(flagged, again)
+    assert change > 2 * REFIT_CHANGE_LIMIT
+    # a budget that was not refitted holds on this design only where its refits moved u little
+    assert not replace(flagged, refit_change=change).linear
+    assert replace(flagged, refit_change=1.1).linear
     normals, offsets = pose_planes(geometry.plane0, geometry.angles_deg, geometry.translations_mm)
     delta = np.asarray(base.delta_mm)
-    bound_mm = SHAPE_BOUNDS[2] * 6e-3
+    bound_mm = SHAPE_BOUNDS[2] * 3e-3
     moved = refit(
         normals, offsets, delta + bound_mm * reading_shapes(delta, geometry.reading_window_mm)[:, 2]
     )
@@ -241,3 +248,6 @@ def test_refits_replace_the_linear_loading_where_the_fit_is_not_linear() -> None
     # the mean of a refitted and a linear run pads the linear loading with zero even parts
     mean = mean_budget([again, flagged])
     assert mean.common["linearity"].shape == (6, 8) and not mean.refitted
+    assert np.isnan(mean.refit_change)  # neither run carries a design's refit change
+    tagged = mean_budget([replace(again, refit_change=change), flagged])
+    assert tagged.refit_change == change

@@ -40,11 +40,19 @@ def test_pass_needs_room_for_the_point_and_the_validation() -> None:
     assert curved.verdict == "undecided"
     assert curved.reason.startswith("linear U unreliable on this design (curvature ratio 3.20")
     assert monitored_point_decision(100.0, 6.0, 40.0, T_UM, curvature_ratio=3.2).verdict == "fail"
-    # a planned design's ratio (up to 1.3 measured) is below the limit: the verdict stands
-    planned = monitored_point_decision(5.0, 6.0, 40.0, T_UM, curvature_ratio=1.3)
-    assert planned.verdict == "pass"
+    # below the ratio's limit the linear U(P) stands without refits
+    small = monitored_point_decision(5.0, 6.0, 40.0, T_UM, curvature_ratio=0.4)
+    assert small.verdict == "pass"
+    # above it: a refitted budget stands, and so does a linear one where the design's refits
+    # moved u little (a planned design); where they moved it far (the grid), it does not
     refitted = monitored_point_decision(5.0, 6.0, 40.0, T_UM, curvature_ratio=3.2, refitted=True)
     assert refitted.verdict == "pass"
+    linear = monitored_point_decision(5.0, 6.0, 40.0, T_UM, curvature_ratio=1.3, refit_change=1.1)
+    assert linear.verdict == "pass"
+    moved = monitored_point_decision(5.0, 6.0, 40.0, T_UM, curvature_ratio=3.2, refit_change=4.0)
+    assert moved.verdict == "undecided"
+    assert moved.reason.startswith("linear U unreliable on this design (refits of this design")
+    assert "4.00×" in moved.reason
 
 
 def test_the_point_jacobian_moves_p_by_delta_times_t() -> None:
