@@ -53,11 +53,14 @@ PLAN_REPEATS = 3
 
 
 def run(dataset: Path, out: Path) -> Path:
-    """The pipeline on one dataset (no report); its results folder."""
+    """The pipeline on one dataset (no report); its results folder. A sensor that failed (a
+    plan whose poses leave the sensor's range on the twin) has no rows: said, not fatal."""
     with using_progress(None, render=None):
         outcome = run_dataset(dataset, out)
-    if outcome.exit_code != 0:
+    if outcome.results_dir is None:
         raise RuntimeError(f"{dataset}: {outcome.message}")
+    if outcome.exit_code != 0:
+        print(f"{dataset.name}: {outcome.message}", file=sys.stderr)
     return outcome.results_dir
 
 

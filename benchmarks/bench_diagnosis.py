@@ -9,7 +9,9 @@ Run:  PYTHONPATH=. .venv/bin/python benchmarks/bench_diagnosis.py [--repeats 17]
    design of 80 poses × 5 samples (replicated poses), and a planned design (`microdisp plan`
    from the grid dataset's nominal, 525 poses, executed by the twin; measured with 3 repeats,
    18 fits per row: 100 % → 17 % false alarms, 83 % detection). Printed for
-   the binning by the measured reading (before) and by the predicted reading (after); the run
+   the binning by the measured reading, by the predicted reading, and of the poses' mean
+   residuals by their predicted reading (what the run uses; seeds 5010-5011, 10 repeats:
+   planned 0 % false alarms, 10-13 % detection); the run
    warns for a sensor when any of its 9 fits (3 methods × 3 repeats) flags, so the per-sensor
    rate is about 9 × the per-fit one.
 2. Datum holes (pipelines.registration.blunder): 5 holes of the twin's end effector, tracker u
@@ -36,6 +38,7 @@ from pipelines.run.stages import calibrate_job, sensor_repeats
 from pipelines.run.uncertainty import run_geometry
 from pipelines.simulation import SCENARIOS, simulate, write_dataset
 from pipelines.simulation.twin import DATUM_HOLES_CPCS_MM
+from pipelines.uncertainty.budget import pose_groups
 from pipelines.uncertainty.diagnosis import READING_WARNING, diagnose_fit
 
 REALISTIC = replace(
@@ -71,7 +74,10 @@ def _simulated(scenario: Any, design: str, seed: int, root: Path) -> Any:
 
 def nonlinearity_rates(repeats: int, seed: int, only: str | None = None) -> None:
     print("non-linearity test, per unweighted fit (6 sensors x repeats per row)")
-    print(f"{'design':<30} {'sensor':<22} {'fits':>5} {'by measured δ':>14} {'by predicted δ':>15}")
+    print(
+        f"{'design':<30} {'sensor':<22} {'fits':>5} {'by measured δ':>14} {'by predicted δ':>15} "
+        f"{'pose means':>15}"
+    )
     for design, extra in DESIGNS.items():
         if only and only not in design:
             continue
@@ -85,7 +91,7 @@ def nonlinearity_rates(repeats: int, seed: int, only: str | None = None) -> None
                 errors=replace(REALISTIC, nonlinearity_um=amplitude),
                 **extra,  # type: ignore[arg-type]
             )
-            before = after = fits = 0
+            before = after = pooled = fits = 0
             with tempfile.TemporaryDirectory() as tmp:
                 write_dataset(_simulated(scenario, design, seed, Path(tmp)), Path(tmp) / "d")
                 dataset = read_dataset(Path(tmp) / "d")
@@ -101,12 +107,17 @@ def nonlinearity_rates(repeats: int, seed: int, only: str | None = None) -> None
                         along = float(geometry.plane0.normal @ result.direction)
                         old = diagnose_fit(result.residuals_um, result.delta_mm, tilt)
                         new = diagnose_fit(result.residuals_um, result.delta_mm, tilt, along=along)
+                        groups = pose_groups(geometry.angles_deg, geometry.translations_mm)
+                        posed = diagnose_fit(
+                            result.residuals_um, result.delta_mm, tilt, along=along, poses=groups
+                        )
                         fits += 1
                         before += READING_WARNING in old.warnings()
                         after += READING_WARNING in new.warnings()
+                        pooled += READING_WARNING in posed.warnings()
             print(
                 f"{design:<30} {label:<22} {fits:>5} {100 * before / fits:>13.1f}% "
-                f"{100 * after / fits:>14.1f}%"
+                f"{100 * after / fits:>14.1f}% {100 * pooled / fits:>14.1f}%"
             )
 
 

@@ -48,6 +48,7 @@ from pipelines.uncertainty.budget import (
     RunGeometry,
     TypeBInputs,
     mean_budget,
+    pose_groups,
     refit_change,
     refitted_budget,
     repeat_consistency,
@@ -268,6 +269,7 @@ def sensor_uncertainty(
             result.delta_mm,
             tilt,
             along=float(geometry.plane0.normal @ result.direction),  # binned by δ̂, not δ
+            poses=pose_groups(geometry.angles_deg, geometry.translations_mm),
         )
         runs[(repeat, method)] = RunUncertainty(cpcs, wcs, diagnosis)
     warnings.extend(_fit_warnings(runs))

@@ -532,7 +532,7 @@ def _hexapod_terms(
         return None, None
     per_pose = _hexapod_sensitivities(lin, n0, u_rot, u_tr)
     weighted, solve_map = lin.weighted, lin.solve_map
-    pose_ids = _pose_groups(lin.angles, lin.moves)
+    pose_ids = pose_groups(lin.angles, lin.moves)
     independent = np.sum(per_pose**2, axis=1)  # variance of f_i from its own pose
     held = solve_map @ (weighted.T @ (weighted * independent[:, np.newaxis])) @ solve_map.T
     if not pose_ids.max() + 1 < lin.n:  # one sample per pose: nothing to add
@@ -873,7 +873,7 @@ def refitted_budget(
     return replace(budget, common=common, refitted=True)
 
 
-def _pose_groups(angles: Array, moves: Array) -> NDArray[np.intp]:
+def pose_groups(angles: Array, moves: Array) -> NDArray[np.intp]:
     """Index of the logged pose of every sample (samples logged at one pose share it)."""
     rows = np.hstack([angles, moves])
     order = np.lexsort(rows.T[::-1])

@@ -9,7 +9,12 @@ Three figures per fit, from its residuals f_i (Eq. 15):
   (where the fitted line meets the pose's plane; F-test of the bin means; a smooth reading
   error such as sensor non-linearity shows as bin means that differ). Binning by the measured
   δ_i instead would sort the samples of a replicated pose by their own noise (δ_i − δ̂_i =
-  f_i / (n_i · t)) and find structure in pure noise; δ̂_i does not depend on the sample's noise;
+  f_i / (n_i · t)) and find structure in pure noise; δ̂_i does not depend on the sample's noise.
+  Where a pose is replicated (``poses`` given), the test runs on the poses' mean residuals:
+  the replicates of a pose share its plane-form error and its pose error, so the samples'
+  own scatter is too small an error term (a planned design of 113 poses × 4.6 samples raised
+  the warning on 33 % of the fits of linear sensors); on a design without replicates the two
+  tests are the same;
 - structure along the tilt: F-test of a cubic surface in the pose's tilt (the pose normal's
   components in the tangent plane of n_0) without its constant and linear terms (the fit itself
   absorbs those); a plane form error shows here.
@@ -116,6 +121,7 @@ def diagnose_fit(
     tilt_rad: ArrayLike | None = None,
     *,
     along: ArrayLike | None = None,
+    poses: ArrayLike | None = None,
 ) -> FitDiagnosis:
     """The goodness-of-fit figures of one run.
 
@@ -131,6 +137,9 @@ def diagnose_fit(
         n_i · t of each sample (n_0 · t will do): the reading test bins by the predicted reading
         δ̂_i (:func:`predicted_readings_mm`). Without it, by the measured δ_i, which raises
         false alarms on designs that replicate poses (module docstring).
+    poses : array of int, shape (n,), optional
+        The logged pose of each sample (samples at one pose share a label): the reading test
+        compares the poses' mean residuals, with the scatter between poses as its error term.
     """
     r = np.asarray(residuals_um, dtype=np.float64)
     delta = np.asarray(delta_mm, dtype=np.float64)
@@ -141,7 +150,14 @@ def diagnose_fit(
     sigma = MAD_TO_SD * float(np.median(np.abs(r - centre)))
     ratio = rms / sigma if sigma > 0 else (1.0 if rms == 0 else math.inf)
     inliers = np.abs(r - centre) <= OUTLIER_Z * sigma if sigma > 0 else np.ones(r.size, bool)
-    reading_p = _binned_f_test(r[inliers], delta[inliers])
+    if poses is None:
+        reading_p = _binned_f_test(r[inliers], delta[inliers])
+    else:
+        labels = np.asarray(poses)[inliers]
+        _, index, counts = np.unique(labels, return_inverse=True, return_counts=True)
+        mean_r = np.bincount(index, weights=r[inliers]) / counts
+        mean_delta = np.bincount(index, weights=delta[inliers]) / counts
+        reading_p = _binned_f_test(mean_r, mean_delta)
     tilt_p = math.nan
     if tilt_rad is not None:
         tilt = np.asarray(tilt_rad, dtype=np.float64)
