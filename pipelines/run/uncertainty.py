@@ -255,6 +255,10 @@ def sensor_uncertainty(
         cpcs_of[(repeat, method)] = cpcs
     # what the refits of the design measured holds for every method of the sensor
     change = max(changes) if changes else math.nan
+    poses = {
+        repeat: pose_groups(geometry.angles_deg, geometry.translations_mm)
+        for repeat, (geometry, _) in geometries.items()
+    }
     for (repeat, method), result in sorted(results.items()):
         geometry, tilt = geometries[repeat]
         cpcs = replace(cpcs_of[(repeat, method)], refit_change=change)
@@ -269,7 +273,7 @@ def sensor_uncertainty(
             result.delta_mm,
             tilt,
             along=float(geometry.plane0.normal @ result.direction),  # binned by δ̂, not δ
-            poses=pose_groups(geometry.angles_deg, geometry.translations_mm),
+            poses=poses[repeat],
         )
         runs[(repeat, method)] = RunUncertainty(cpcs, wcs, diagnosis)
     warnings.extend(_fit_warnings(runs))

@@ -138,7 +138,8 @@ def diagnose_fit(
         δ̂_i (:func:`predicted_readings_mm`). Without it, by the measured δ_i, which raises
         false alarms on designs that replicate poses (module docstring).
     poses : array of int, shape (n,), optional
-        The logged pose of each sample (samples at one pose share a label): the reading test
+        The logged pose of each sample, labels ≥ 0 (samples at one pose share a label;
+        pipelines.uncertainty.budget.pose_groups): the reading test
         compares the poses' mean residuals, with the scatter between poses as its error term.
     """
     r = np.asarray(residuals_um, dtype=np.float64)
@@ -153,10 +154,11 @@ def diagnose_fit(
     if poses is None:
         reading_p = _binned_f_test(r[inliers], delta[inliers])
     else:
-        labels = np.asarray(poses)[inliers]
-        _, index, counts = np.unique(labels, return_inverse=True, return_counts=True)
-        mean_r = np.bincount(index, weights=r[inliers]) / counts
-        mean_delta = np.bincount(index, weights=delta[inliers]) / counts
+        labels = np.asarray(poses, dtype=np.intp)[inliers]  # 0 … P − 1 (budget.pose_groups)
+        counts = np.bincount(labels).astype(np.float64)
+        seen = counts > 0
+        mean_r = np.bincount(labels, weights=r[inliers])[seen] / counts[seen]
+        mean_delta = np.bincount(labels, weights=delta[inliers])[seen] / counts[seen]
         reading_p = _binned_f_test(mean_r, mean_delta)
     tilt_p = math.nan
     if tilt_rad is not None:
