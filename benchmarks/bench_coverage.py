@@ -53,19 +53,26 @@ PLAN_REPEATS = 3
 
 
 def run(dataset: Path, out: Path) -> Path:
-    """The pipeline on one dataset (no report); its results folder."""
+    """The pipeline on one dataset (no report); its results folder. A sensor that failed (a
+    plan whose poses leave the sensor's range on the twin) has no rows: said, not fatal."""
     with using_progress(None, render=None):
         outcome = run_dataset(dataset, out)
-    if outcome.exit_code != 0:
+    if outcome.results_dir is None:
         raise RuntimeError(f"{dataset}: {outcome.message}")
+    if outcome.exit_code != 0:
+        print(f"{dataset.name}: {outcome.message}", file=sys.stderr)
     return outcome.results_dir
 
 
 def ratios(results: Path, truth: dict[str, Any]) -> list[dict[str, Any]]:
-    """|e|/u per component of every calibration.csv row against the truth."""
+    """|e|/u per component of every calibration.csv row against the truth, with the sensor's
+    design curvature ratio, whether its budget was refitted, how far the design's refits moved
+    u, and the verdict's reason (run.json verdicts)."""
     rows = []
     cal = pl.read_csv(results / "calibration.csv")
+    verdicts = json.loads((results / "run.json").read_text()).get("verdicts", {})
     for row in cal.iter_rows(named=True):
+        entry = verdicts.get(str(row["sensor_id"]), {}).get(str(row["method"]), {})
         sensor = truth["sensors"][str(row["sensor_id"])]
         frame = str(row["frame"])
         o_true = np.array(sensor[f"origin_{frame}_mm"])
@@ -81,6 +88,11 @@ def ratios(results: Path, truth: dict[str, Any]) -> list[dict[str, Any]]:
                 "sensor_id": row["sensor_id"],
                 "method": row["method"],
                 "frame": frame,
+                "curvature_ratio": float(entry.get("curvature_ratio") or 0.0),
+                "refitted": bool(entry.get("refitted", False)),
+                "refit_change": float(entry.get("refit_change") or float("nan")),
+                "verdict": str(entry.get("verdict", "")),
+                "reason": str(entry.get("reason", "")),
                 **{f"e_{c}": float(v) for c, v in zip(COMPONENTS, e, strict=True)},
                 **{
                     f"r_{c}": float(v) / float(w) if w and w > 0 else float("inf")
@@ -112,7 +124,18 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     for (design, ref, method), group in sorted(
         frame.group_by(["design", "frame", "method"]), key=lambda g: tuple(map(str, g[0]))
     ):
-        entry = {"n": group.height}
+        ratio = group["curvature_ratio"].to_numpy()
+        entry = {
+            "n": group.height,
+            "curvature_ratio_min": float(ratio.min()),
+            "curvature_ratio_max": float(ratio.max()),
+            "refitted_share": float(group["refitted"].mean() or 0.0),
+            "refit_change_min": float(np.nanmin(group["refit_change"].to_numpy(), initial=np.inf)),
+            "refit_change_max": float(np.nanmax(group["refit_change"].to_numpy(), initial=0.0)),
+            "linear_unreliable_share": float(
+                np.mean([v.startswith("linear U") for v in group["reason"].to_list()])
+            ),
+        }
         for c in COMPONENTS:
             r = group[f"r_{c}"].to_numpy()
             entry[f"coverage_{c}"] = float(np.mean(r <= K))
@@ -162,7 +185,14 @@ def main() -> int:
                 failures.append(f"{key} {c}: coverage {100 * cov:.0f} % < 90 %")
             if med < RATIO_FLOOR:
                 failures.append(f"{key} {c}: median |e|/u {med:.2f} < {RATIO_FLOOR}")
-        print(f"{key:28} {entry['n']:4d} {' '.join(cells)}")
+        print(
+            f"{key:28} {entry['n']:4d} {' '.join(cells)}  ratio "
+            f"{entry['curvature_ratio_min']:.2f}–{entry['curvature_ratio_max']:.2f}, "
+            f"refitted {100 * entry['refitted_share']:.0f} % (u moved "
+            f"{entry['refit_change_min']:.2f}–{entry['refit_change_max']:.2f}×), "
+            "'linear U unreliable' "
+            f"{100 * entry['linear_unreliable_share']:.0f} %"
+        )
     print()
     print("\n".join(f"FAIL  {f}" for f in failures) or "PASS  every target")
     if args.json is not None:

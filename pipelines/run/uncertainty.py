@@ -8,6 +8,7 @@ the goodness-of-fit diagnosis (pipelines.uncertainty.diagnosis). Plain functions
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import TYPE_CHECKING
@@ -17,7 +18,7 @@ import polars as pl
 from numpy.typing import NDArray
 
 from pipelines import settings as defaults
-from pipelines.calibration import CalibrationResult, tangent_basis
+from pipelines.calibration import CalibrationResult, calibrate, tangent_basis
 from pipelines.calibration.poses import pose_planes
 from pipelines.calibration.robust import geometry_subset
 from pipelines.iotools import Dataset
@@ -41,11 +42,15 @@ from pipelines.run.stages import (
 )
 from pipelines.uncertainty.budget import (
     DEFAULT_SOURCE_PREFIX,
+    LINEAR_RATIO_LIMIT,
     Budget,
     Consistency,
     RunGeometry,
     TypeBInputs,
     mean_budget,
+    pose_groups,
+    refit_change,
+    refitted_budget,
     repeat_consistency,
     run_budget,
     wcs_budget,
@@ -58,6 +63,8 @@ if TYPE_CHECKING:
 
 
 MANIFEST_SOURCE = "dataset.toml [uncertainty]"
+#: Source of an input measured from the station's CMM points (not an instrument-class default).
+POINTS_SOURCE = "calibration/plane_points.csv"
 
 
 def type_b_inputs(dataset: Dataset) -> TypeBInputs:
@@ -124,10 +131,25 @@ def sensor_type_b_inputs(
             float(np.max(np.abs(arms))),
             "calibration/plane_points.csv (largest distance from the centroid)",
         )
+    measured = {}
+    from_points = plane_points_uncertainty(dataset, sensor_id)
+    if from_points is not None:  # the budget takes the plane u from the points (run_geometry)
+        origin = f"{POINTS_SOURCE} ({from_points.n_points} points, plane fit)"
+        measured["plane_normal_urad"] = (
+            float(np.sqrt(np.mean(from_points.tilt_sd_urad() ** 2))),
+            origin,
+        )
+        measured["plane_offset_um"] = (from_points.offset_sd_mm * 1e3, origin)
     for name, (value, source) in class_defaults.items():
-        if name not in given:
-            values[name] = float(value)
-            sources[name] = f"{DEFAULT_SOURCE_PREFIX}: {source}"
+        if name in given:
+            continue
+        if name in measured:
+            values[name], sources[name] = measured[name]
+            continue
+        values[name] = float(value)
+        sources[name] = (
+            source if source.startswith(POINTS_SOURCE) else f"{DEFAULT_SOURCE_PREFIX}: {source}"
+        )
     return replace(inputs, **values, sources=sources)
 
 
@@ -197,20 +219,49 @@ def sensor_uncertainty(
     registration: Registration | None,
     pivot_mm: Sequence[float],
     inputs: TypeBInputs,
+    settings: ResolvedSettings | None = None,
 ) -> SensorUncertainty:
     """Budgets, mean budgets, repeat consistency and diagnosis of one sensor's calibrations.
 
     Each method's WCS budget uses the registration that method's WCS result uses: robust's
-    leaves out a datum hole flagged as a blunder (:func:`registration_of`)."""
+    leaves out a datum hole flagged as a blunder (:func:`registration_of`). Where the sensor's
+    design may make the estimate non-linear in its systematics (the largest curvature ratio of
+    its repeats and methods above LINEAR_RATIO_LIMIT) and ``settings`` are given, the reading
+    systematics of every run of REFITTED_METHODS are propagated by refits at their bounds
+    (:func:`refitted_budget`), and every budget of the sensor carries the largest factor by
+    which those refits changed a u (``refit_change``): up to REFIT_CHANGE_LIMIT the design is
+    linear, and the budgets that were not refitted (robust) hold too."""
     runs: dict[tuple[int, str], RunUncertainty] = {}
     inputs = sensor_type_b_inputs(dataset, sensor_id, inputs)
     warnings: list[str] = []
     geometries: dict[int, tuple[RunGeometry, NDArray[np.float64]]] = {}
+    linear: dict[tuple[int, str], Budget] = {}
     for (repeat, method), result in sorted(results.items()):
         if repeat not in geometries:  # one per repeat, shared by the methods
             geometries[repeat] = run_geometry(dataset, sensor_id, repeat, pivot_mm)
+        linear[(repeat, method)] = run_budget(result, geometries[repeat][0], inputs)
+    # the design's ratio: the largest of every repeat and method
+    ratio = max((b.curvature_ratio for b in linear.values()), default=0.0)
+    cpcs_of: dict[tuple[int, str], Budget] = {}
+    changes: list[float] = []
+    for (repeat, method), result in sorted(results.items()):
+        geometry, _ = geometries[repeat]
+        cpcs = replace(linear[(repeat, method)], curvature_ratio=ratio)
+        if settings is not None and ratio > LINEAR_RATIO_LIMIT and method in REFITTED_METHODS:
+            refit = _method_refit(result, settings)
+            cpcs = refitted_budget(cpcs, result, geometry, inputs, refit)
+            if cpcs.refitted:
+                changes.append(refit_change(linear[(repeat, method)], cpcs))
+        cpcs_of[(repeat, method)] = cpcs
+    # what the refits of the design measured holds for every method of the sensor
+    change = max(changes) if changes else math.nan
+    poses = {
+        repeat: pose_groups(geometry.angles_deg, geometry.translations_mm)
+        for repeat, (geometry, _) in geometries.items()
+    }
+    for (repeat, method), result in sorted(results.items()):
         geometry, tilt = geometries[repeat]
-        cpcs = run_budget(result, geometry, inputs)
+        cpcs = replace(cpcs_of[(repeat, method)], refit_change=change)
         wcs = None
         station = registration_of(registration, method)
         if station is not None:
@@ -222,6 +273,7 @@ def sensor_uncertainty(
             result.delta_mm,
             tilt,
             along=float(geometry.plane0.normal @ result.direction),  # binned by δ̂, not δ
+            poses=poses[repeat],
         )
         runs[(repeat, method)] = RunUncertainty(cpcs, wcs, diagnosis)
     warnings.extend(_fit_warnings(runs))
@@ -363,6 +415,36 @@ def monte_carlo_rows(
                         }
                     )
     return rows
+
+
+#: Methods whose budgets are refitted on a non-linear design. Not robust: a robust refit (its
+#: characteristic's order chosen by BIC, IRLS) costs 0.1 s, 20 per run made the demo's
+#: uncertainty stage 31 s against 1.5 s of calibration, and the refits did not change its
+#: coverage on the grid (t: 81 % linear, 80 % refitted; seeds 3001–3003); robust on such a
+#: design stays `undecided` ("linear U unreliable on this design").
+REFITTED_METHODS = ("weighted", "unweighted")
+
+
+def _method_refit(result: CalibrationResult, settings: ResolvedSettings) -> Refit:
+    """Refit one run's fitted samples (in order) with changed readings as the paper's method
+    of ``result`` fitted them: with the run's ε and bins, started from the result itself."""
+    epsilon = result.epsilon_mm if result.method == "weighted" else None
+    seed = (np.asarray(result.origin_mm), np.asarray(result.direction))
+
+    def fit(
+        normals: NDArray[np.float64], offsets_mm: NDArray[np.float64], delta_mm: NDArray[np.float64]
+    ) -> CalibrationResult:
+        return calibrate(
+            normals,
+            offsets_mm,
+            delta_mm,
+            method=result.method,
+            bins=settings.bins,
+            epsilon_mm=epsilon,
+            seed=seed,
+        )
+
+    return fit
 
 
 def _robust_refit(

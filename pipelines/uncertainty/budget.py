@@ -45,15 +45,23 @@ back to pose 0 (Eq. 13 with the pivot c).
   fit's own Jacobian, a characteristic included), fitted to the residuals by weighted least
   squares; an amplitude ĉ_k beyond three standard errors is structure the model does not
   absorb, and enters as an uncorrected bias of u = √(ĉ_k² + u(ĉ_k)²) through the same
-  sensitivity as the linearity shapes.
+  sensitivity as the linearity shapes. A shape mostly inside the fit's span is seen through a
+  small remainder, and its amplitude is that remainder extrapolated (20× at the visible share
+  0.05): an error beyond P_5 then passes for a huge low-order one. So each u is capped at
+  b_k A, the largest coefficient of P_k that a reading error within ±A can have, A the larger
+  of the linearity bound and the largest structure the residuals show (the fitted visible
+  part, at most the largest residual, in reading units): the evidence never states more than
+  the data or the class allow. Samples a robust loss gives a negative ψ′ (beyond Tukey's
+  inflection) carry no weight in this regression.
 
 A budget keeps Type A and the per-run random sources as covariances and every common-mode
 source as a loading L (cov = L Lᵀ, inputs of unit variance), so the mean of repeats averages the
 loadings (common-mode terms do not average down) and the covariances (they do, 1/R).
 """
 
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -63,6 +71,7 @@ from pipelines.calibration.characteristic import powers
 from pipelines.calibration.constraint import expansion, tangent_basis
 from pipelines.calibration.poses import pose_planes
 from pipelines.calibration.result import CalibrationResult
+from pipelines.errors import CalibrationError
 from pipelines.geometry.covariance import scaled_inverse
 from pipelines.geometry.planes import Plane
 from pipelines.geometry.rigid import RigidTransform
@@ -97,8 +106,23 @@ SHAPE_BOUNDS = _legendre_bounds(READING_SHAPE_ORDER)
 STRUCTURE_SHAPE_ORDER = 5
 #: A residual-structure amplitude counts when |ĉ| exceeds this many standard errors.
 STRUCTURE_SIGNIFICANCE = 3.0
+#: Curvature ratio (:func:`curvature_ratio`, a sensor's largest over its repeats and methods:
+#: the design's) up to which the linear budget is relied on without a check. Above it the
+#: weighted and unweighted runs are refitted (:func:`refitted_budget`) and the refits say
+#: whether the design is linear (REFIT_CHANGE_LIMIT). The ratio alone does not separate the
+#: designs: per sensor the paper's grid measured 0.67-9.26 and plans of 525 poses × 3 repeats
+#: 0.18-1.30 (realistic twin, nothing declared, seeds 5000-5006); no grid sensor below 0.5.
+LINEAR_RATIO_LIMIT = 0.5
+#: Largest factor by which refits may change a standard uncertainty of O_x, O_y, O_z or t from
+#: the linear budget's for the design to count as linear (:func:`refit_change`): refits on the
+#: planned sensors above LINEAR_RATIO_LIMIT changed u by at most 1.24×, on grid sensors by
+#: 1.28-10× (seeds 5000-5001; all but one grid sensor above 1.8×).
+REFIT_CHANGE_LIMIT = 1.3
 #: A reading shape is visible in the residuals when this share of its norm survives the fit.
 VISIBLE_SHARE = 0.05
+#: b_k of the residual structure's shapes P_0 … P_5: the ceiling of each amplitude per unit
+#: bound of the reading error (the linearity class or the structure the residuals show).
+STRUCTURE_BOUNDS = _legendre_bounds(STRUCTURE_SHAPE_ORDER)
 
 #: Source names, in budget order, and what they mean (for run.json and the report).
 SOURCES: dict[str, str] = {
@@ -234,6 +258,18 @@ class Budget:
         Parts of declared sources that the Type A scatter already holds (shown, not added).
     n_runs : int
         Repeats averaged (1 for a single run).
+    curvature_ratio : float
+        (|μ| + max |Δμ_k|) / λ_min of t's information (:func:`curvature_ratio`; the largest
+        over averaged runs, or the design's when the caller sets it): above
+        LINEAR_RATIO_LIMIT the linear budget is not to be relied on [-].
+    refitted : bool
+        The reading systematics (linearity, residual structure) were propagated by refits at
+        their bounds, not by dθ/dp (every averaged run).
+    refit_change : float
+        The largest factor by which refits of this design (the sensor's weighted and
+        unweighted runs) changed a standard uncertainty from the linear budget's
+        (:func:`refit_change`); NaN when the design was not refitted. Up to
+        REFIT_CHANGE_LIMIT the design is linear and so is this budget, refitted or not.
     """
 
     type_a: Array
@@ -241,6 +277,16 @@ class Budget:
     common: Mapping[str, Array] = field(default_factory=dict)
     in_type_a: Mapping[str, Array] = field(default_factory=dict)
     n_runs: int = 1
+    curvature_ratio: float = 0.0
+    refitted: bool = False
+    refit_change: float = math.nan
+
+    @property
+    def linear(self) -> bool:
+        """The estimate is close enough to linear in its inputs for this budget to hold (a
+        small curvature ratio, or refits of the design that moved u little), or its reading
+        systematics were propagated by refits (:func:`refitted_budget`)."""
+        return linear_enough(self.curvature_ratio, self.refitted, self.refit_change)
 
     @property
     def covariance(self) -> Array:
@@ -271,7 +317,33 @@ class Budget:
             common=common,
             in_type_a={name: cov(c) for name, c in self.in_type_a.items()},
             n_runs=self.n_runs,
+            curvature_ratio=self.curvature_ratio,
+            refitted=self.refitted,
+            refit_change=self.refit_change,
         )
+
+
+def linear_enough(curvature_ratio: float, refitted: bool, refit_change: float = math.nan) -> bool:
+    """A budget holds on its design: its reading systematics were refitted, or the design's
+    curvature ratio is at most LINEAR_RATIO_LIMIT, or refits of the design changed u by at most
+    REFIT_CHANGE_LIMIT (NaN: not refitted, no evidence)."""
+    return (
+        refitted
+        or curvature_ratio <= LINEAR_RATIO_LIMIT
+        or refit_change <= REFIT_CHANGE_LIMIT  # NaN compares False
+    )
+
+
+def refit_change(linear: "Budget", refitted: "Budget") -> float:
+    """The largest factor (≥ 1, either way) between the standard uncertainties of O_x, O_y,
+    O_z and t of a refitted budget and the linear one of the same run [-]."""
+    before = np.append(origin_u_um(linear.covariance), direction_u_deg(linear.covariance))
+    after = np.append(origin_u_um(refitted.covariance), direction_u_deg(refitted.covariance))
+    keep = (before > 0) & (after > 0)
+    if not keep.any():
+        return 1.0
+    q = after[keep] / before[keep]
+    return float(np.max(np.maximum(q, 1.0 / q)))
 
 
 @dataclass(frozen=True)
@@ -390,6 +462,46 @@ def _linearise(result: CalibrationResult, geometry: RunGeometry) -> _Linearisati
     )
 
 
+def curvature_ratio(
+    lin: _Linearisation, multiplier_mm2: float, perturbations: Array | None = None
+) -> float:
+    """(|μ| + max_k |Δμ_k|) / λ_min(S_uu): the curvature of ‖t‖ = 1 against t's weakest
+    information [-].
+
+    S_uu = A_uu − A_uO A_OO⁻¹ A_Ou is the information on t's tangent block u with O profiled
+    out, A = JᵀWJ (a robust characteristic is held at its estimate). The linear budget takes
+    dθ/dp from the normal equations at the solution; the second-order term of ‖t‖ = 1 moves f
+    by ½ |du|² δ (n · t), whose size against the first-order term is this ratio. μ is the
+    fit's own multiplier (Σ ψ(f_i) δ_i n_i · t); Δμ_k the one a systematic at its bound adds,
+    Σ w_i r_ik δ_i (n_i · t) with r_k the part of its ∂f/∂p (``perturbations``, (n, m)) the
+    fit leaves in the residuals: an exact fit has μ = 0 and can still be far from linear in
+    a reading shape at its bound. Near 0 the estimate is linear in the readings'
+    systematics; near 1 a shape at its bound moves t several times as far as dθ/dp predicts.
+    """
+    information = (lin.jacobian.T @ lin.weighted)[:5, :5]
+    keep = [0, 1, 2]
+    a_uu = information[3:5, 3:5]
+    a_un = information[3:5][:, keep]
+    a_nn = information[np.ix_(keep, keep)]
+    schur = a_uu - a_un @ scaled_inverse(a_nn) @ a_un.T
+    weakest = float(np.min(np.linalg.eigvalsh(0.5 * (schur + schur.T))))
+    if not weakest > 0:
+        return math.inf
+    added = 0.0
+    if perturbations is not None and perturbations.shape[1] > 0:
+        left = perturbations - lin.jacobian @ (lin.bread_inverse @ (lin.weighted.T @ perturbations))
+        along = lin.normals @ lin.direction
+        added = float(np.max(np.abs((lin.weights * lin.delta * along) @ left)))
+    return (abs(float(multiplier_mm2)) + added) / weakest
+
+
+def _linearity_perturbations(lin: _Linearisation, found: "Systematics") -> Array:
+    """∂f/∂c_k × b_k a of the linearity shapes P_0 … P_3 at their bounds, (n, 4) [mm]."""
+    along = lin.normals @ lin.direction
+    shapes = reading_shapes(lin.delta, found.window_mm) * along[:, np.newaxis]
+    return np.asarray(shapes * SHAPE_BOUNDS * found.linearity_mm)
+
+
 def _hexapod_sensitivities(lin: _Linearisation, n0: Array, u_rot: float, u_tr: float) -> Array:
     """(n, 6): ∂f_i/∂(α, β, γ) × u_rot and ∂f_i/∂T × u_tr of every sample."""
     # ∂R/∂α = [e_x]× R, ∂R/∂β = R_x [e_y]× R_xᵀ R, ∂R/∂γ = R [e_z]× (R = Rx Ry Rz, Eq. 6), so
@@ -420,7 +532,7 @@ def _hexapod_terms(
         return None, None
     per_pose = _hexapod_sensitivities(lin, n0, u_rot, u_tr)
     weighted, solve_map = lin.weighted, lin.solve_map
-    pose_ids = _pose_groups(lin.angles, lin.moves)
+    pose_ids = pose_groups(lin.angles, lin.moves)
     independent = np.sum(per_pose**2, axis=1)  # variance of f_i from its own pose
     held = solve_map @ (weighted.T @ (weighted * independent[:, np.newaxis])) @ solve_map.T
     if not pose_ids.max() + 1 < lin.n:  # one sample per pose: nothing to add
@@ -523,7 +635,9 @@ def _systematics(
     lin: _Linearisation, result: CalibrationResult, geometry: RunGeometry, inputs: TypeBInputs
 ) -> Systematics:
     span = (float(lin.delta.min()), float(lin.delta.max()))
-    orders, amplitudes, sds = _residual_structure(lin, result, span)
+    orders, amplitudes, sds = _residual_structure(
+        lin, result, span, inputs.linearity_um * MM_PER_UM
+    )
     return Systematics(
         window_mm=geometry.reading_window_mm,
         linearity_mm=inputs.linearity_um * MM_PER_UM,
@@ -585,20 +699,26 @@ def _pivot_loading(lin: _Linearisation, n0: Array, found: Systematics) -> Array 
 
 
 def _residual_structure(
-    lin: _Linearisation, result: CalibrationResult, window_mm: tuple[float, float]
+    lin: _Linearisation,
+    result: CalibrationResult,
+    window_mm: tuple[float, float],
+    linearity_mm: float = 0.0,
 ) -> tuple[tuple[int, ...], Array, Array]:
     """Reading shapes the residuals hold beyond their noise: (orders, ĉ_k [mm], u(ĉ_k) [mm]).
 
     Each shape's part outside the fit's span (S⊥ = S − J (JᵀWJ)⁻¹ JᵀW S, a characteristic's
     columns included) is regressed on the residuals with the fit's weights; shapes with less
     than VISIBLE_SHARE of their norm outside the span are confounded with the fit and left to
-    the linearity term."""
+    the linearity term. √(ĉ_k² + u(ĉ_k)²) is capped at b_k A (module docstring), ĉ_k and
+    u(ĉ_k) scaled together, A = max(linearity_mm, min(the visible structure's largest
+    |value|, the largest |residual|) / |n · t|)."""
     residuals = np.asarray(result.residuals_um, dtype=np.float64) * MM_PER_UM
     if residuals.shape[0] != lin.n or lin.n <= lin.jacobian.shape[1] + STRUCTURE_SHAPE_ORDER + 1:
         return (), np.zeros(0), np.zeros(0)
     along = lin.normals @ lin.direction
     shapes = reading_shapes(lin.delta, window_mm, STRUCTURE_SHAPE_ORDER) * along[:, np.newaxis]
-    w = lin.weights
+    # Tukey's ψ′ is negative beyond its inflection: those samples carry no evidence here
+    w = np.clip(lin.weights, 0.0, None)
     perp = shapes - lin.jacobian @ (lin.bread_inverse @ (lin.weighted.T @ shapes))
     share = np.sqrt(np.sum(w[:, None] * perp**2, 0) / np.sum(w[:, None] * shapes**2, 0))
     visible = np.flatnonzero(share > VISIBLE_SHARE)
@@ -616,6 +736,16 @@ def _residual_structure(
     sigma2 = float(np.sum(w * left**2)) / dof
     sd = np.sqrt(np.clip(np.diag(inverse) * sigma2, 0.0, None))
     keep = np.abs(amplitude) > STRUCTURE_SIGNIFICANCE * sd
+    if not np.any(keep):
+        return (), np.zeros(0), np.zeros(0)
+    cosine = np.where(np.abs(along) > 1e-6, along, 1e-6)
+    seen = np.abs(x[:, keep] @ amplitude[keep] / cosine)
+    shown = np.abs(residuals / cosine)[w > 0]  # the structure seen is within the residuals
+    bound_mm = max(float(linearity_mm), min(float(np.max(seen)), float(np.max(shown))))
+    size = np.hypot(amplitude, sd)
+    ceiling = STRUCTURE_BOUNDS[visible] * bound_mm
+    scale = np.where(size > ceiling, ceiling / np.where(size > 0, size, 1.0), 1.0)
+    amplitude, sd = amplitude * scale, sd * scale
     return (
         tuple(int(k) for k in visible[keep]),
         np.asarray(amplitude[keep]),
@@ -672,10 +802,78 @@ def run_budget(result: CalibrationResult, geometry: RunGeometry, inputs: TypeBIn
         random=random,
         common=common,
         in_type_a=in_type_a,
+        curvature_ratio=curvature_ratio(
+            lin, result.multiplier_mm2, _linearity_perturbations(lin, found)
+        ),
     )
 
 
-def _pose_groups(angles: Array, moves: Array) -> NDArray[np.intp]:
+#: Refits one run's samples with changed readings: (normals (n, 3), offsets (n,) [mm],
+#: readings (n,) [mm]) → the method's result (as pipelines.uncertainty.montecarlo refits).
+Refit = Callable[[Array, Array, Array], CalibrationResult]
+
+
+def refitted_budget(
+    budget: Budget,
+    result: CalibrationResult,
+    geometry: RunGeometry,
+    inputs: TypeBInputs,
+    refit: Refit,
+) -> Budget:
+    """``budget`` with its reading systematics propagated by refits instead of dθ/dp.
+
+    Where the estimate is not linear in the readings (a large curvature ratio: the paper's
+    grid), dθ/dp misjudges how far a reading shape at its bound moves t (a 3 µm P_2 moved t
+    2.3× as far). Each shape s_k (linearity P_0 … P_3 at ±b_k a; each residual-structure
+    shape at ±√(ĉ² + u(ĉ)²)) is added to the readings and the run refitted: θ(±B) − θ̂ =
+    ±g B + h B² to second order, so the loading takes the odd part g B (over √3 for the
+    rectangular linearity inputs, as is for the structure's standard u) and the even part
+    h B² (over √5 for a rectangular input: E[(h c²)²] = h² B⁴/5 about θ̂; as is for the
+    structure). A refit that fails (a local minimum at the bound) leaves the budget as it
+    was (``refitted`` False)."""
+    lin = _linearise(result, geometry)
+    found = _systematics(lin, result, geometry, inputs)
+    normals, offsets = pose_planes(geometry.plane0, lin.angles, lin.moves, lin.pivot)
+    base = np.hstack([np.asarray(result.origin_mm), lin.direction])
+
+    def moved(extra_mm: Array) -> Array:
+        fitted = refit(normals, offsets, lin.delta + extra_mm)
+        t = np.asarray(fitted.direction)
+        sign = 1.0 if float(t @ lin.direction) >= 0 else -1.0
+        return np.hstack([np.asarray(fitted.origin_mm), sign * t]) - base
+
+    def columns(shapes: Array, bounds: Array, odd: float, even: float) -> Array:
+        # (6, 2m): the odd parts in the linear loading's column order, then the even parts
+        # (a linear loading is the same with zero even parts: mean_budget pads it so)
+        out = np.zeros((6, 2 * shapes.shape[1]))
+        for k in range(shapes.shape[1]):
+            if not bounds[k] > 0:
+                continue
+            plus, minus = moved(bounds[k] * shapes[:, k]), moved(-bounds[k] * shapes[:, k])
+            out[:, k] = 0.5 * (plus - minus) / odd
+            out[:, shapes.shape[1] + k] = 0.5 * (plus + minus) / even
+        return out
+
+    common = dict(budget.common)
+    try:
+        if found.linearity_mm > 0:
+            shapes = reading_shapes(lin.delta, found.window_mm)
+            common["linearity"] = columns(
+                shapes, SHAPE_BOUNDS * found.linearity_mm, SQRT3, math.sqrt(5.0)
+            )
+        if found.structure_orders:
+            shapes = reading_shapes(lin.delta, found.structure_span_mm, STRUCTURE_SHAPE_ORDER)
+            sizes = np.zeros(STRUCTURE_SHAPE_ORDER + 1)
+            sizes[list(found.structure_orders)] = np.hypot(
+                found.structure_mm, found.structure_sd_mm
+            )
+            common["residual_structure"] = columns(shapes, sizes, 1.0, 1.0)
+    except (CalibrationError, np.linalg.LinAlgError, ValueError):
+        return budget
+    return replace(budget, common=common, refitted=True)
+
+
+def pose_groups(angles: Array, moves: Array) -> NDArray[np.intp]:
     """Index of the logged pose of every sample (samples logged at one pose share it)."""
     rows = np.hstack([angles, moves])
     order = np.lexsort(rows.T[::-1])
@@ -701,6 +899,16 @@ def _psd(matrix: Array) -> Array:
     return np.asarray(root @ root.T)
 
 
+def _padded(matrix: Array, shape: tuple[int, ...]) -> Array:
+    """A loading with zero columns appended up to ``shape`` (a linear loading beside a refitted
+    one: the refitted one's extra columns are even parts the linear one has as 0)."""
+    if matrix.shape == shape:
+        return matrix
+    out = np.zeros(shape)
+    out[:, : matrix.shape[1]] = matrix
+    return out
+
+
 def mean_budget(budgets: Sequence[Budget]) -> Budget:
     """Budget of the mean of R runs: covariances average down (Σ C / R²), loadings do not
     (common-mode inputs are the same in every run: the mean's loading is the mean loading)."""
@@ -713,8 +921,8 @@ def mean_budget(budgets: Sequence[Budget]) -> Budget:
         names = list(dict.fromkeys(name for p in parts for name in p))
         out = {}
         for name in names:
-            shape = next(p[name].shape for p in parts if name in p)
-            total = sum((p[name] if name in p else np.zeros(shape)) for p in parts)
+            shape = max((p[name].shape for p in parts if name in p), key=lambda s: s[-1])
+            total = sum((_padded(p[name], shape) if name in p else np.zeros(shape)) for p in parts)
             out[name] = np.asarray(total / r**power)
         return out
 
@@ -724,7 +932,15 @@ def mean_budget(budgets: Sequence[Budget]) -> Budget:
         common=average([b.common for b in budgets], 1),
         in_type_a=average([b.in_type_a for b in budgets], 2),
         n_runs=r,
+        curvature_ratio=max(b.curvature_ratio for b in budgets),
+        refitted=all(b.refitted for b in budgets),
+        refit_change=max((b.refit_change for b in budgets), key=_nan_last),
     )
+
+
+def _nan_last(value: float) -> float:
+    """Sort key: NaN below every number (max then picks a number when there is one)."""
+    return -math.inf if math.isnan(value) else value
 
 
 @dataclass(frozen=True)

@@ -12,17 +12,25 @@ from coverage_twin import run_trial
 from pipelines.calibration import calibrate, tangent_basis
 from pipelines.calibration.poses import pose_planes
 from pipelines.calibration.result import CalibrationResult
+from pipelines.calibration.robust import calibrate_robust
 from pipelines.iotools import read_dataset
 from pipelines.run.uncertainty import sensor_type_b_inputs, type_b_inputs
 from pipelines.settings import DEFAULT_LINEARITY_FS_FRACTION, DEFAULT_PLANE_FLATNESS_UM
 from pipelines.simulation import SCENARIOS, simulate, write_dataset
 from pipelines.simulation.forward import exact_readings_mm
 from pipelines.uncertainty.budget import (
+    LINEAR_RATIO_LIMIT,
+    REFIT_CHANGE_LIMIT,
     SHAPE_BOUNDS,
+    STRUCTURE_BOUNDS,
     RunGeometry,
     TypeBInputs,
     _linearise,
+    mean_budget,
+    origin_u_um,
     reading_shapes,
+    refit_change,
+    refitted_budget,
     run_budget,
     systematics,
 )
@@ -165,3 +173,81 @@ def test_the_budget_of_a_dataset_names_its_defaulted_inputs(realistic_dir: Path)
     assert declared.defaulted() == ()
     sid = sorted(dataset.sensors)[0]
     assert "pivot_um" in sensor_type_b_inputs(dataset, sid, declared).defaulted()
+
+
+@pytest.mark.parametrize("seed", [30, 47])
+def test_residual_structure_is_capped_by_the_class_or_the_residuals(seed: int) -> None:
+    # A robust fit of a small random design with a ±12 µm sine non-linearity: a shape seen
+    # through a small remainder of itself, or a sample beyond Tukey's inflection (ψ′ < 0),
+    # made the structure's amplitude run away (seed 47: u(O) = 126 mm, the true error 0.74 mm).
+    # Each amplitude now stays within b_k max(a, the largest |residual| / |n · t|).
+    rng = np.random.default_rng(seed)
+    poses, per_pose = int(rng.integers(12, 40)), int(rng.integers(1, 4))
+    trial = run_trial(
+        rng, "unweighted", poses=poses, samples_per_pose=per_pose, inputs=TypeBInputs()
+    )
+    geometry = trial.geometry
+    delta = np.asarray(trial.result.delta_mm)
+    phase, cycles = rng.uniform(0, 2 * np.pi), rng.uniform(0.5, 3)
+    error_mm = 12e-3 * np.sin(2 * np.pi * cycles * (delta - 0.4) / 3.2 + phase)
+    normals, offsets = pose_planes(geometry.plane0, geometry.angles_deg, geometry.translations_mm)
+    fitted = calibrate_robust(normals, offsets, delta + error_mm)
+    inputs = TypeBInputs(linearity_um=9.0)
+    found = systematics(fitted, geometry, inputs)
+    along = np.abs(normals @ fitted.direction)
+    largest_mm = max(9e-3, float(np.max(np.abs(fitted.residuals_um) * 1e-3 / along)))
+    sizes = np.hypot(found.structure_mm, found.structure_sd_mm)
+    assert np.all(sizes <= STRUCTURE_BOUNDS[list(found.structure_orders)] * largest_mm * 1.0001)
+    budget = run_budget(fitted, geometry, inputs)
+    assert np.max(origin_u_um(budget.covariance)) < 1e4  # µm: was 1.3e5 at seed 47
+
+
+def test_refits_replace_the_linear_loading_where_the_fit_is_not_linear() -> None:
+    # A random-design run (exact readings: μ = 0). With a 0.01 µm linearity bound the estimate
+    # is linear: the curvature ratio is far below its limit, and the refits' odd parts (over
+    # √3) are the linear loading, and u does not move. At 3 µm a shape at its bound adds a
+    # multiplier beside t's weakest information (the ratio passes the limit) and a refit with
+    # P_2 at its bound moves O by far more than dθ/dp predicts: the refitted loading follows
+    # the refit, and u moves by more than REFIT_CHANGE_LIMIT (the design is not linear).
+    base, geometry = exact_fit(12)
+
+    def refit(normals: np.ndarray, offsets: np.ndarray, delta: np.ndarray) -> CalibrationResult:
+        return calibrate(normals, offsets, delta, method="unweighted")
+
+    tiny = TypeBInputs(linearity_um=0.01)
+    linear = run_budget(base, geometry, tiny)
+    assert linear.curvature_ratio < 0.01 * LINEAR_RATIO_LIMIT and linear.linear
+    refitted = refitted_budget(linear, base, geometry, tiny, refit)
+    assert refitted.refitted
+    odd, even = np.split(refitted.common["linearity"], 2, axis=1)
+    np.testing.assert_allclose(odd, linear.common["linearity"], rtol=REFIT_RTOL, atol=1e-9)
+    assert np.linalg.norm(even) < 0.01 * np.linalg.norm(odd)
+    assert refit_change(linear, refitted) < 1.01
+    wide = TypeBInputs(linearity_um=3.0)
+    flagged = run_budget(base, geometry, wide)
+    assert flagged.curvature_ratio > LINEAR_RATIO_LIMIT and not flagged.linear
+    again = refitted_budget(flagged, base, geometry, wide, refit)
+    assert again.linear
+    change = refit_change(flagged, again)
+    assert change > 2 * REFIT_CHANGE_LIMIT
+    # a budget that was not refitted holds on this design only where its refits moved u little
+    assert not replace(flagged, refit_change=change).linear
+    assert replace(flagged, refit_change=1.1).linear
+    normals, offsets = pose_planes(geometry.plane0, geometry.angles_deg, geometry.translations_mm)
+    delta = np.asarray(base.delta_mm)
+    bound_mm = SHAPE_BOUNDS[2] * 3e-3
+    moved = refit(
+        normals, offsets, delta + bound_mm * reading_shapes(delta, geometry.reading_window_mm)[:, 2]
+    )
+    change_mm = np.asarray(moved.origin_mm) - np.asarray(base.origin_mm)
+    odd, even = np.split(again.common["linearity"], 2, axis=1)
+    predicted_mm = odd[:3, 2] * np.sqrt(3.0) + even[:3, 2] * np.sqrt(5.0)
+    np.testing.assert_allclose(change_mm, predicted_mm, rtol=1e-9, atol=1e-12)
+    linear_mm = flagged.common["linearity"][:3, 2] * np.sqrt(3.0)
+    assert np.max(np.abs(change_mm)) > 10 * np.max(np.abs(linear_mm))
+    # the mean of a refitted and a linear run pads the linear loading with zero even parts
+    mean = mean_budget([again, flagged])
+    assert mean.common["linearity"].shape == (6, 8) and not mean.refitted
+    assert np.isnan(mean.refit_change)  # neither run carries a design's refit change
+    tagged = mean_budget([replace(again, refit_change=change), flagged])
+    assert tagged.refit_change == change

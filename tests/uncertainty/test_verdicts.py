@@ -28,7 +28,31 @@ def test_pass_needs_room_for_the_point_and_the_validation() -> None:
     )
     questioned = monitored_point_decision(5.0, 6.0, 40.0, T_UM, questioned="non-linearity")
     assert questioned.verdict == "undecided" and "non-linearity" in questioned.reason
+    assert questioned.reason.endswith("(use the recommended method)")
+    # the recommended method itself is not sent to the recommended method
+    own = monitored_point_decision(
+        5.0, 6.0, 40.0, T_UM, questioned="non-linearity", recommended=True
+    )
+    assert own.verdict == "undecided" and "use the recommended method" not in own.reason
     assert monitored_point_decision(5.0, 6.0, float("nan"), T_UM).verdict == "undecided"
+    # a design on which the estimate is not linear in its systematics: no verdict on its U(P)
+    curved = monitored_point_decision(5.0, 6.0, 40.0, T_UM, curvature_ratio=3.2)
+    assert curved.verdict == "undecided"
+    assert curved.reason.startswith("linear U unreliable on this design (curvature ratio 3.20")
+    assert monitored_point_decision(100.0, 6.0, 40.0, T_UM, curvature_ratio=3.2).verdict == "fail"
+    # below the ratio's limit the linear U(P) stands without refits
+    small = monitored_point_decision(5.0, 6.0, 40.0, T_UM, curvature_ratio=0.4)
+    assert small.verdict == "pass"
+    # above it: a refitted budget stands, and so does a linear one where the design's refits
+    # moved u little (a planned design); where they moved it far (the grid), it does not
+    refitted = monitored_point_decision(5.0, 6.0, 40.0, T_UM, curvature_ratio=3.2, refitted=True)
+    assert refitted.verdict == "pass"
+    linear = monitored_point_decision(5.0, 6.0, 40.0, T_UM, curvature_ratio=1.3, refit_change=1.1)
+    assert linear.verdict == "pass"
+    moved = monitored_point_decision(5.0, 6.0, 40.0, T_UM, curvature_ratio=3.2, refit_change=4.0)
+    assert moved.verdict == "undecided"
+    assert moved.reason.startswith("linear U unreliable on this design (refits of this design")
+    assert "4.00×" in moved.reason
 
 
 def test_the_point_jacobian_moves_p_by_delta_times_t() -> None:
@@ -89,6 +113,30 @@ def test_predicted_reading_binning_raises_no_alarm_on_replicated_poses() -> None
     curved = along * noise_mm * 1e3 + 10.0 * np.sin(2 * np.pi * spread / 3.0)
     found = diagnose_fit(curved, spread + noise_mm, along=along)
     assert READING_WARNING in found.warnings()  # a ±10 µm curve is still found
+
+
+def test_pose_means_raise_no_alarm_on_a_pose_level_error() -> None:
+    """113 poses × 5 samples, linear sensor: each pose's samples share a 4 µm pose error
+    (its plane-form and pose errors). Sample-level bins take it for structure (few poses per
+    bin); the poses' means, with the scatter between poses as error term, do not. A ±10 µm
+    curve over the readings is still found."""
+    rng = np.random.default_rng(7)
+    along = -0.999
+    poses = np.repeat(np.arange(113), 5)
+    level = rng.uniform(0.5, 3.5, 113)
+    predicted = level[poses]
+    noise_mm = rng.normal(0.0, 1.9e-3, poses.size)
+    pose_um = rng.normal(0.0, 4.0, 113)[poses]
+    residuals_um = along * noise_mm * 1e3 + pose_um
+    delta = predicted + noise_mm
+    alarms = [
+        READING_WARNING in diagnose_fit(residuals_um, delta, along=along).warnings(),
+        READING_WARNING in diagnose_fit(residuals_um, delta, along=along, poses=poses).warnings(),
+    ]
+    assert alarms == [True, False]
+    curved = residuals_um + 10.0 * np.sin(2 * np.pi * predicted / 3.0)
+    found = diagnose_fit(curved, delta, along=along, poses=poses)
+    assert READING_WARNING in found.warnings()
 
 
 HOLES = np.array(
