@@ -4,8 +4,10 @@
              → acquire (hexapod + DAQ) → run
     stage 2: plan with --nominal = stage 1's calibration.csv (robust to 3 × its stated u)
              → acquire → run
-    report:  OUT/calibrate.json and a table: per stage and sensor the result of the recommended
-             method (robust, CPCS, mean over repeats), its stated u and the plan's prediction;
+    report:  OUT/calibrate.json and a table: per stage and sensor the result of the run's
+             recommended method for that sensor (calibration.csv ``recommended``; the plan's
+             ``recommended_method`` where the column is absent), CPCS, mean over repeats, its
+             stated u and the plan's prediction;
              against the twin's truth too when the request has one (<request>.truth.json).
 
 Layout of OUT: ``stage1/plan``, ``stage1/dataset``, ``stage1/results/<id>``, the same for
@@ -90,20 +92,25 @@ def stage_summary(
     results_dir: Path, plan_dir: Path, truth: dict[str, Any] | None
 ) -> dict[str, Any]:
     """Per sensor: the recommended method's mean O, t, u, the predicted SD, and the error
-    against the truth (across the true beam [µm], angle of t [°]) when it is known."""
+    against the truth (across the true beam [µm], angle of t [°]) when it is known.
+
+    The method is the run's recommendation for the sensor (calibration.csv ``recommended``);
+    a calibration.csv without that column falls back to the plan's ``recommended_method``."""
     import polars as pl
 
-    frame = pl.read_csv(results_dir / "calibration.csv").filter(
-        (pl.col("frame") == "cpcs") & (pl.col("method") == RECOMMENDED_METHOD)
-    )
+    frame = pl.read_csv(results_dir / "calibration.csv").filter(pl.col("frame") == "cpcs")
+    if "recommended" in frame.columns:
+        frame = frame.filter(pl.col("recommended"))
+    else:
+        frame = frame.filter(pl.col("method") == RECOMMENDED_METHOD)
     plan = json.loads((plan_dir / "plan.json").read_text(encoding="utf-8"))
     sensors: dict[str, Any] = {}
-    for (sid,), group in frame.group_by(["sensor_id"], maintain_order=True):
+    for (sid, method), group in frame.group_by(["sensor_id", "method"], maintain_order=True):
         origin = group.select("o_x_mm", "o_y_mm", "o_z_mm").to_numpy().mean(axis=0)
         t = group.select("t_x", "t_y", "t_z").to_numpy().mean(axis=0)
         t = t / np.linalg.norm(t)
         entry: dict[str, Any] = {
-            "method": RECOMMENDED_METHOD,
+            "method": str(method),
             "origin_cpcs_mm": origin.tolist(),
             "direction_cpcs": t.tolist(),
             "u_o_um": [

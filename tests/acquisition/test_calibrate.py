@@ -34,6 +34,20 @@ def test_two_stages_end_to_end_against_the_twin_controller(
         assert ball["origin_error_mm"] == pytest.approx(3 * nominals[sid].u_origin_mm, rel=1e-6)
         assert nominals[sid].u_origin_mm < 1.0  # mm: never a fit whose budget ran away
         assert {"error_across_um", "error_t_deg"} <= set(entry)  # the twin's truth is known
+    # the summary reports each sensor's recommended method of the run (calibration.csv
+    # `recommended`), not a fixed one
+    import polars as pl
+
+    cal = pl.read_csv(out / "stage2/results/planning/calibration.csv")
+    recommended = dict(
+        cal.filter(pl.col("recommended") & (pl.col("frame") == "cpcs"))
+        .select("sensor_id", "method")
+        .unique()
+        .iter_rows()
+    )
+    assert {sid: e["method"] for sid, e in stage2["sensors"].items()} == {
+        str(k): v for k, v in recommended.items()
+    }
     assert document["truth"].endswith("request.truth.json")
     assert main(argv) == 0  # a rerun resumes: everything is done, nothing is moved again
     assert controller.mnemonics().count("MOV") == 2 * (6 * 12 + 1)  # 2 stages, home once each
