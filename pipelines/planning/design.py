@@ -14,7 +14,9 @@ Steps (docs/planning.md):
    break a limit either way are dropped.
 4. A share `spread_fraction` of the poses is spread through the tilt square and the robust
    reading interval (stratified random, seeded), so linearity stays identifiable and lack of
-   fit shows; the rest is the exact D-optimal design on top of it (exchange.py).
+   fit shows; the rest is the exact optimal design on top of it (exchange.py) for the
+   criterion of criterion.py: by default L-optimal on the scaled variances across the beam and
+   of t, with the information of robust's model (O, t and the characteristic's p coefficients).
 5. The distinct poses are ordered for short hexapod moves (order.py); replicated poses follow
    each other.
 
@@ -28,14 +30,23 @@ from numpy.typing import ArrayLike, NDArray
 
 from pipelines.calibration.poses import pose_planes
 from pipelines.geometry.planes import Plane
-from pipelines.planning.exchange import d_optimal_counts
+from pipelines.planning.criterion import (
+    BALANCE_PASSES,
+    DesignCriterion,
+    balanced,
+    criterion_weights,
+    scaled_variances,
+)
+from pipelines.planning.exchange import d_optimal_counts, l_fedorov_exchange, l_optimal_counts
 from pipelines.planning.grid import paper_pose_grid
 from pipelines.planning.hexapod import strut_margin_mm
 from pipelines.planning.information import (
     NoiseModel,
     PredictedPrecision,
+    characteristic_columns,
     fisher_information,
     information_rows,
+    marginal_information,
     predicted_precision,
     sample_variances_mm2,
 )
@@ -104,6 +115,8 @@ class PlanSettings:
         Candidate set resolution.
     n_validation_poses, validation_readings_per_pose : int
         Validation design (validation.py).
+    criterion : DesignCriterion
+        The model and figure the exchange optimises (criterion.py).
     """
 
     n_poses: int = 2500
@@ -114,6 +127,7 @@ class PlanSettings:
     reading_levels: int = READING_LEVELS
     n_validation_poses: int = 8
     validation_readings_per_pose: int = 5
+    criterion: DesignCriterion = field(default_factory=DesignCriterion)
 
     def __post_init__(self) -> None:
         if self.n_poses < 12:
@@ -143,11 +157,15 @@ class SensorPlan:
     reading_low_mm, reading_high_mm : arrays, shape (n,)
         Reading bounds over the nominal's error ball.
     precision : PredictedPrecision
-        Cramér–Rao bound of one run of this plan.
+        Cramér–Rao bound of one run of this plan for the criterion's model (with the
+        characteristic marginalised when its order is > 0: what the robust method can reach).
     grid_precision : PredictedPrecision
         The same for the paper's grid at the same number of samples.
     worst_precision : PredictedPrecision
         The worst (largest across-beam SD) over the perturbed nominals (robustness).
+    paper_model_precision : PredictedPrecision or None
+        The bound of the paper's five degrees of freedom (no characteristic: the weighted and
+        unweighted fits on a linear probe); None when the criterion's model is that one.
     move_length_mm : float
         Total hexapod move cost of one run (order.py).
     exchanges : int
@@ -169,6 +187,7 @@ class SensorPlan:
     move_length_mm: float
     exchanges: int
     strut_margin_mm: float | None = None
+    paper_model_precision: PredictedPrecision | None = None
 
 
 def tilt_grid(max_tilt_deg: float, points: int) -> NDArray[np.float64]:
@@ -320,8 +339,29 @@ def spread_share(
     )
 
 
+def model_rows(
+    normals: NDArray[np.float64],
+    delta_mm: NDArray[np.float64],
+    direction: NDArray[np.float64],
+    nominal: SensorNominal,
+    order: int,
+) -> NDArray[np.float64]:
+    """Jacobian rows of (O, u, c_1 … c_p), shape (n, 5 + order): information_rows and, for
+    order > 0, the characteristic's columns about δ_c = the centre of the sensor's range."""
+    rows = information_rows(normals, delta_mm, direction)
+    if order == 0:
+        return rows
+    centre = 0.5 * (nominal.range_mm[0] + nominal.range_mm[1])
+    along = normals @ direction
+    return np.hstack([rows, characteristic_columns(delta_mm, along, centre, order)])
+
+
 def _scaled_rows(
-    poses: NDArray[np.float64], nominal: SensorNominal, pivot_mm: ArrayLike, noise: NoiseModel
+    poses: NDArray[np.float64],
+    nominal: SensorNominal,
+    pivot_mm: ArrayLike,
+    noise: NoiseModel,
+    order: int = 0,
 ) -> NDArray[np.float64]:
     normals, offsets = pose_planes(nominal.plane0, poses[:, :3], poses[:, 3:], pivot_mm)
     delta = readings_mm(nominal.origin_mm, nominal.direction, normals, offsets)
@@ -329,7 +369,8 @@ def _scaled_rows(
         normals, delta, nominal.origin_mm, nominal.direction, pivot_mm, noise
     )
     rows: NDArray[np.float64] = (
-        information_rows(normals, delta, nominal.direction) / np.sqrt(variances)[:, np.newaxis]
+        model_rows(normals, delta, nominal.direction, nominal, order)
+        / np.sqrt(variances)[:, np.newaxis]
     )
     return rows
 
@@ -344,11 +385,14 @@ def design_precision(
     origin_mm: ArrayLike | None = None,
     direction: ArrayLike | None = None,
     window_mm: tuple[float, float] | None = None,
+    characteristic_order: int = 0,
 ) -> PredictedPrecision:
     """Cramér–Rao bound of one run of `poses`, scaled to `n_samples` (default: one per pose).
 
     `origin_mm`/`direction` evaluate the design for another sensor than the nominal (the readings
     move); `window_mm` then drops the samples whose reading would leave the window, as ingest does.
+    `characteristic_order` p > 0: the bound of (O, t) with robust's characteristic of order p
+    fitted too (marginalised, criterion.py); 0 = the paper's five degrees of freedom.
     """
     origin = nominal.origin_mm if origin_mm is None else np.asarray(origin_mm, dtype=np.float64)
     t = nominal.direction if direction is None else np.asarray(direction, dtype=np.float64)
@@ -359,9 +403,14 @@ def design_precision(
         keep = (delta >= window_mm[0]) & (delta <= window_mm[1])
     count = poses.shape[0] if n_samples is None else n_samples
     scale = count / poses.shape[0]
-    information = fisher_information(
-        normals[keep], delta[keep], origin, t, pivot_mm=pivot_mm, noise=noise
-    )
+    if characteristic_order == 0:
+        information = fisher_information(
+            normals[keep], delta[keep], origin, t, pivot_mm=pivot_mm, noise=noise
+        )
+    else:
+        variances = sample_variances_mm2(normals[keep], delta[keep], origin, t, pivot_mm, noise)
+        rows = model_rows(normals[keep], delta[keep], t, nominal, characteristic_order)
+        information = marginal_information((rows.T / variances) @ rows)
     return predicted_precision(information * scale, t, round(float(keep.sum()) * scale))
 
 
@@ -411,12 +460,19 @@ def _design(
     spread = spread_share(n_spread, nominal, settings, limits, pivot, rng)
     n_spread = spread.poses.shape[0]
     candidates = candidate_set(nominal, settings, limits, pivot)
-    rows = _scaled_rows(candidates.poses, nominal, pivot, settings.noise)
-    base = np.zeros((5, 5))
+    criterion = settings.criterion
+    order = criterion.characteristic_order
+    rows = _scaled_rows(candidates.poses, nominal, pivot, settings.noise, order)
+    base = np.zeros((criterion.parameters, criterion.parameters))
     if n_spread:
-        spread_rows = _scaled_rows(spread.poses, nominal, pivot, settings.noise)
+        spread_rows = _scaled_rows(spread.poses, nominal, pivot, settings.noise, order)
         base = spread_rows.T @ spread_rows
-    counts, swaps = d_optimal_counts(rows, base, settings.n_poses - n_spread)
+    if criterion.kind == "weakest":
+        counts, swaps = _weakest_counts(
+            rows, base, settings.n_poses - n_spread, nominal.direction, criterion
+        )
+    else:
+        counts, swaps = d_optimal_counts(rows, base, settings.n_poses - n_spread)
     support = np.flatnonzero(counts > 0)
     return _Design(
         distinct=np.vstack([candidates.poses[support], spread.poses]),
@@ -425,6 +481,28 @@ def _design(
         spread=np.concatenate([np.zeros(support.size, dtype=bool), np.ones(n_spread, dtype=bool)]),
         swaps=swaps,
     )
+
+
+def _weakest_counts(
+    rows: NDArray[np.float64],
+    base: NDArray[np.float64],
+    n_units: int,
+    direction: NDArray[np.float64],
+    criterion: DesignCriterion,
+) -> tuple[NDArray[np.int64], int]:
+    """L-optimal counts, then BALANCE_PASSES exchanges with the blocks reweighed (criterion.py)."""
+    balance = (1.0, 1.0)
+    counts, swaps = l_optimal_counts(
+        rows, base, n_units, criterion_weights(direction, criterion, balance)
+    )
+    for _ in range(BALANCE_PASSES):
+        covariance = np.linalg.inv(base + (rows.T * counts) @ rows)
+        balance = balanced(balance, scaled_variances(covariance, direction, criterion))
+        counts, more = l_fedorov_exchange(
+            rows, base, counts, criterion_weights(direction, criterion, balance)
+        )
+        swaps += more
+    return counts, swaps
 
 
 def plan_sensor(
@@ -453,9 +531,17 @@ def plan_sensor(
     )
     check_plan_limits(poses, low, high, limits, pivot)
 
-    precision = design_precision(poses, nominal, pivot, settings.noise)
+    p_order = settings.criterion.characteristic_order
+    precision = design_precision(
+        poses, nominal, pivot, settings.noise, characteristic_order=p_order
+    )
     grid_precision = design_precision(
-        paper_pose_grid(), nominal, pivot, settings.noise, n_samples=poses.shape[0]
+        paper_pose_grid(),
+        nominal,
+        pivot,
+        settings.noise,
+        n_samples=poses.shape[0],
+        characteristic_order=p_order,
     )
     worst = precision
     for origin, direction in perturbed_nominals(
@@ -469,6 +555,7 @@ def plan_sensor(
             origin_mm=origin,
             direction=direction,
             window_mm=limits.window_mm,
+            characteristic_order=p_order,
         )
         if candidate.sd_across_um > worst.sd_across_um:
             worst = candidate
@@ -488,6 +575,9 @@ def plan_sensor(
         strut_margin_mm=None
         if limits.geometry is None
         else float(strut_margin_mm(limits.geometry, poses, pivot).min()),
+        paper_model_precision=None
+        if p_order == 0
+        else design_precision(poses, nominal, pivot, settings.noise),
     )
 
 
@@ -504,7 +594,13 @@ def precision_at_cap(
     pivot = np.asarray(pivot_mm, dtype=np.float64).reshape(3)
     design = _design(nominal, settings, replace(limits, max_tilt_deg=max_tilt_deg), pivot)
     poses = np.repeat(design.distinct, design.multiplicity, axis=0)
-    return design_precision(poses, nominal, pivot, settings.noise)
+    return design_precision(
+        poses,
+        nominal,
+        pivot,
+        settings.noise,
+        characteristic_order=settings.criterion.characteristic_order,
+    )
 
 
 def check_plan_limits(

@@ -93,3 +93,106 @@ def d_optimal_counts(
         return np.zeros(rows.shape[0], dtype=np.int64), 0
     start = round_design(approximate_design(rows, base, n_units), n_units)
     return fedorov_exchange(rows, base, start)
+
+
+# L-optimal designs (planning/criterion.py): minimise φ(M) = tr(W M⁻¹), W ⪰ 0.
+
+
+def l_approximate_design(
+    rows: NDArray[np.float64],
+    base: NDArray[np.float64],
+    n_units: int,
+    weights: NDArray[np.float64],
+    iterations: int = 300,
+) -> NDArray[np.float64]:
+    """Weights p_k (Σ = 1) of the multiplicative algorithm for tr(W M⁻¹), M = M_0 + N Σ p x xᵀ.
+
+    p_k ← p_k √g_k / Σ p √g, g_k = x_kᵀ M⁻¹ W M⁻¹ x_k (the directional derivative of φ;
+    the square root is the power for which the algorithm is monotone for A-/L-optimality,
+    Yu 2010, *Ann. Statist.* 38).
+    """
+    k = rows.shape[0]
+    p = np.full(k, 1.0 / k)
+    for _ in range(iterations):
+        moment = base + n_units * (rows.T * p) @ rows
+        inverse = np.linalg.inv(moment)
+        projected = rows @ inverse  # (K, m)
+        gradient = np.einsum("ij,jk,ik->i", projected, weights, projected)
+        p = p * np.sqrt(np.maximum(gradient, 0.0))
+        total = p.sum()
+        if not total > 0.0:
+            break
+        p /= total
+    return p
+
+
+def l_swap_gains(
+    rows: NDArray[np.float64],
+    inverse: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    support: NDArray[np.int64],
+) -> NDArray[np.float64]:
+    """Decrease of tr(W M⁻¹) when one unit moves from support point i to candidate j, (|S|, K).
+
+    M' = M + U C Uᵀ, U = [x_j, x_i], C = diag(1, −1); by Woodbury
+    tr(W M'⁻¹) = tr(W M⁻¹) − tr(S⁻¹ Uᵀ G U), S = C⁻¹ + Uᵀ M⁻¹ U, G = M⁻¹ W M⁻¹, so the gain is
+    ((d_ii − 1) g_jj − 2 d_ij g_ij + (1 + d_jj) g_ii) / det S with
+    det S = (1 + d_jj)(d_ii − 1) − d_ij². det M'/det M = −det S: swaps that leave M' singular
+    (−det S ≤ 1e-9) get −inf.
+    """
+    g_matrix = inverse @ weights @ inverse
+    projected = rows @ inverse
+    d = np.einsum("ij,ij->i", projected, rows)
+    gproj = rows @ g_matrix
+    g = np.einsum("ij,ij->i", gproj, rows)
+    d_ij = projected[support] @ rows.T  # (|S|, K)
+    g_ij = gproj[support] @ rows.T
+    d_i = d[support][:, np.newaxis]
+    g_i = g[support][:, np.newaxis]
+    det_s = (1.0 + d[np.newaxis, :]) * (d_i - 1.0) - d_ij**2
+    numerator = (d_i - 1.0) * g[np.newaxis, :] - 2.0 * d_ij * g_ij + (1.0 + d[np.newaxis, :]) * g_i
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gain = numerator / det_s
+    gain[~(-det_s > 1e-9)] = -np.inf
+    return gain
+
+
+def l_fedorov_exchange(
+    rows: NDArray[np.float64],
+    base: NDArray[np.float64],
+    counts: NDArray[np.int64],
+    weights: NDArray[np.float64],
+    max_swaps: int = 5000,
+) -> tuple[NDArray[np.int64], int]:
+    """Improve integer counts for tr(W M⁻¹) by single-unit exchanges (best swap each step)."""
+    counts = counts.copy()
+    moment = base + (rows.T * counts) @ rows
+    swaps = 0
+    while swaps < max_swaps:
+        inverse = np.linalg.inv(moment)
+        support = np.flatnonzero(counts > 0)
+        gain = l_swap_gains(rows, inverse, weights, support)
+        best = int(np.argmax(gain))
+        i_local, j = divmod(best, rows.shape[0])
+        current = float(np.trace(weights @ inverse))
+        if not gain[i_local, j] > _GAIN_TOLERANCE * current:
+            break
+        i = int(support[i_local])
+        counts[i] -= 1
+        counts[j] += 1
+        moment = moment + np.outer(rows[j], rows[j]) - np.outer(rows[i], rows[i])
+        swaps += 1
+    return counts, swaps
+
+
+def l_optimal_counts(
+    rows: NDArray[np.float64],
+    base: NDArray[np.float64],
+    n_units: int,
+    weights: NDArray[np.float64],
+) -> tuple[NDArray[np.int64], int]:
+    """Exact L-optimal counts: multiplicative start, rounding, exchange (min tr(W M⁻¹))."""
+    if n_units <= 0:
+        return np.zeros(rows.shape[0], dtype=np.int64), 0
+    start = round_design(l_approximate_design(rows, base, n_units, weights), n_units)
+    return l_fedorov_exchange(rows, base, start, weights)

@@ -186,3 +186,42 @@ def predicted_precision(
         covariance=covariance,
         n_samples=n_samples,
     )
+
+
+def characteristic_columns(
+    delta_mm: NDArray[np.float64],
+    along: NDArray[np.float64],
+    centre_mm: float,
+    order: int,
+) -> NDArray[np.float64]:
+    """Jacobian columns ∂f_i/∂c_k = (δ_i − δ_c)^k (n_i · t), k = 1..order, shape (n, order).
+
+    The characteristic of the robust method (calibration/characteristic.py; planning/criterion.py).
+    """
+    offset = (delta_mm - centre_mm)[:, np.newaxis]
+    exponents = np.arange(1, order + 1)[np.newaxis, :]
+    columns: NDArray[np.float64] = offset**exponents * along[:, np.newaxis]
+    return columns
+
+
+def marginal_information(information: NDArray[np.float64], keep: int = 5) -> NDArray[np.float64]:
+    """The information of the first `keep` parameters with the others marginalised.
+
+    Schur complement F_aa − F_ab F_bb⁻¹ F_ba (the inverse of the leading block of F⁻¹); the
+    nuisance block F_bb is column-scaled before it is solved. A singular F_bb (a characteristic
+    the design cannot identify) gives a zero matrix, so predicted_precision reports inf.
+    """
+    if information.shape[0] == keep:
+        return information
+    a = information[:keep, :keep]
+    b = information[:keep, keep:]
+    nuisance = information[keep:, keep:]
+    scale = np.sqrt(np.diag(nuisance))
+    if np.any(~(scale > 0.0)):
+        return np.zeros((keep, keep))
+    scaled = nuisance / np.outer(scale, scale)
+    if np.linalg.cond(scaled) > 1e12:
+        return np.zeros((keep, keep))
+    solved = np.linalg.solve(scaled, (b / scale).T) / scale[:, np.newaxis]
+    marginal: NDArray[np.float64] = a - b @ solved
+    return marginal
