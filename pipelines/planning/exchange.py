@@ -152,7 +152,7 @@ def l_swap_gains(
     det_s = (1.0 + d[np.newaxis, :]) * (d_i - 1.0) - d_ij**2
     numerator = (d_i - 1.0) * g[np.newaxis, :] - 2.0 * d_ij * g_ij + (1.0 + d[np.newaxis, :]) * g_i
     with np.errstate(divide="ignore", invalid="ignore"):
-        gain = numerator / det_s
+        gain: NDArray[np.float64] = numerator / det_s
     gain[~(-det_s > 1e-9)] = -np.inf
     return gain
 
