@@ -55,7 +55,8 @@ def _print_summary(document: dict[str, Any]) -> None:
         for sid, entry in stage["sensors"].items():
             u = entry["u_o_um"]
             line = (
-                f"stage {stage['stage']} {sid} ({entry['method']}): u(O) = ({u[0]:.1f}, {u[1]:.1f}, {u[2]:.1f}) µm, "
+                f"stage {stage['stage']} {sid} ({entry['method']}): "
+                f"u(O) = ({u[0]:.1f}, {u[1]:.1f}, {u[2]:.1f}) µm, "
                 f"u(t) = {entry['u_t_deg']:.3f}°"
             )
             if "error_across_um" in entry:

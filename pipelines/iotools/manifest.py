@@ -46,6 +46,8 @@ KNOWN_KEYS: dict[str, tuple[str, ...]] = {
         "validation_poses",
         "target_sd_um",
         "target_t_deg",
+        "criterion",
+        "characteristic_order",
     ),
     # [gcs]: how plan.gcs drives the bench, read by pipelines.iotools.plans.
     "gcs": ("settle_ms", "trigger", "trigger_line", "pulse_ms", "velocity", "macro_poses"),

@@ -25,6 +25,12 @@ from pipelines.iotools.files import MANIFEST, resolve_input_files
 from pipelines.iotools.manifest import parse_manifest
 from pipelines.iotools.results import read_table, write_json, write_table
 from pipelines.planning.checks import check_plan_request, excluded_sensors
+from pipelines.planning.criterion import (
+    CRITERIA,
+    DEFAULT_TARGET_SD_UM,
+    DEFAULT_TARGET_T_DEG,
+    DesignCriterion,
+)
 from pipelines.planning.design import PlanSettings, SensorNominal
 from pipelines.planning.gcs import PIVOT_AXES, GcsSettings, check_gcs_settings, gcs_script
 from pipelines.planning.hexapod import HexapodGeometry, check_geometry, h811_geometry
@@ -45,6 +51,7 @@ from pipelines.planning.request import (
     sensor_limits,
     target_warnings,
 )
+from pipelines.settings import DEFAULT_CHARACTERISTIC_MAX_ORDER
 
 POSES_FILE = "poses.csv"
 VALIDATION_FILE = "validation_poses.csv"
@@ -82,6 +89,8 @@ PLAN_KEYS: dict[str, tuple[type, Any]] = {
     "validation_poses": (int, 8),
     "target_sd_um": (float, None),
     "target_t_deg": (float, None),
+    "criterion": (str, "weakest"),
+    "characteristic_order": (int, DEFAULT_CHARACTERISTIC_MAX_ORDER),
 }
 #: k of the error ball made from a nominal calibration's stated standard uncertainties.
 NOMINAL_BALL_K = 3.0
@@ -115,6 +124,10 @@ def _plan_value(section: dict[str, Any], key: str) -> tuple[Any, bool]:
     if key not in section:
         return default, False
     value = section[key]
+    if kind is str:
+        if value not in CRITERIA:
+            raise _fail(f"[plan] {key} must be one of {list(CRITERIA)}, got {value!r}")
+        return value, True
     if kind is int:
         if not isinstance(value, int) or isinstance(value, bool) or value < 0:
             raise _fail(f"[plan] {key} must be an integer ≥ 0, got {value!r}")
@@ -439,6 +452,7 @@ def read_plan_request(
         seed=values["seed"],
         noise=NoiseModel(reading_sigma_um=values["reading_sigma_um"]),
         n_validation_poses=values["validation_poses"],
+        criterion=_criterion(values),
     )
     request = PlanRequest(
         dataset_id=sections.manifest.dataset_id,
@@ -454,6 +468,20 @@ def read_plan_request(
         target_t_deg=values["target_t_deg"],
     )
     return request, sections.warnings
+
+
+def _criterion(values: dict[str, Any]) -> DesignCriterion:
+    """[plan] criterion, characteristic_order and the goals → the design criterion; the goals
+    scale it (criterion.py), their defaults where the request states none."""
+    try:
+        return DesignCriterion(
+            kind=values["criterion"],
+            characteristic_order=values["characteristic_order"],
+            target_sd_um=values["target_sd_um"] or DEFAULT_TARGET_SD_UM,
+            target_t_deg=values["target_t_deg"] or DEFAULT_TARGET_T_DEG,
+        )
+    except ValueError as error:
+        raise _fail(f"[plan] {error}") from None
 
 
 def _precision(p: Any) -> dict[str, Any]:
@@ -501,6 +529,9 @@ def _sensor_entry(
             "direction_cpcs": nominal.direction.tolist(),
         },
         "plan": _precision(sp.precision),
+        "plan_paper_model": None
+        if sp.paper_model_precision is None
+        else _precision(sp.paper_model_precision),
         "paper_grid": _precision(sp.grid_precision),
         "worst_nominal": _precision(sp.worst_precision),
         "expected_delta_mm": [
@@ -576,6 +607,12 @@ def _settings_entry(request: PlanRequest) -> dict[str, Any]:
         "target_sd_um": request.target_sd_um,
         "target_t_deg": request.target_t_deg,
         "validation_readings_per_pose": settings.validation_readings_per_pose,
+        "criterion": settings.criterion.kind,
+        "characteristic_order": settings.criterion.characteristic_order,
+        "criterion_scale": {
+            "sd_o_across_um": settings.criterion.target_sd_um,
+            "sd_t_deg": settings.criterion.target_t_deg,
+        },
         "defaults_used": list(request.defaults_used),
     }
 

@@ -11,16 +11,22 @@ only reads at the window's two ends cannot tell a gain error from a tilt of t).
 
 Figure. ``"weakest"`` (the default) is the L-optimal (linear, scaled A-optimal) criterion
 
-    φ = tr(W F⁻¹),   W = blockdiag(P / s_O², I₂ / s_t², 0_p) + (t tᵀ) / s_along²
+    φ = tr(W F⁻¹),   W = blockdiag(P / s_O², I₂ / s_t², diag(h^{2k}) / s_c²) + (t tᵀ) / s_along²
 
 with P = I − t tᵀ: the predicted variance across the beam and of t, each in units of its goal
 s_O, s_t ([plan] target_sd_um, target_t_deg; defaults DEFAULT_TARGET_SD_UM, DEFAULT_TARGET_T_DEG),
-and O along the beam at a loose ALONG_SCALE × s_O so that it stays determined. Minimising the sum
-of the scaled variances puts the design's effort where the scaled SD is largest instead of on
-the volume of the confidence ellipsoid (``"d-optimal"``, the earlier criterion, which can buy a
-small volume with one long axis). To protect the weakest direction of the two, BALANCE_PASSES
-further exchanges reweigh the across-beam and the t block by their scaled variances
-(:func:`balanced`): the weights move towards those of min max(SD across / s_O, SD t / s_t).
+and O along the beam at a loose ALONG_SCALE × s_O so that it stays determined. The characteristic
+enters through its terms' uncertainty at the window's edge, u(c_k) h^k (h the largest
+|δ − δ_c| of the candidates), in units of s_c = TERM_SCALE_UM: the robust method refuses an
+order whose term is uncertain by more than 2 µm there (calibration/robust.py MAX_TERM_U_MM) and
+then fits a lower one, biased by the non-linearity it no longer models; s_c at half that limit
+keeps the characteristic identifiable, and a term well inside it adds little to φ.
+Minimising the sum of the scaled variances puts the design's effort where the scaled SD is
+largest instead of on the volume of the confidence ellipsoid (``"d-optimal"``, the earlier
+criterion, which can buy a small volume with one long axis). To protect the weakest direction
+of the two, BALANCE_PASSES further exchanges reweigh the across-beam and the t block by their
+scaled variances (:func:`balanced`): the weights move towards those of
+min max(SD across / s_O, SD t / s_t).
 The exchange is in exchange.py (l_optimal_counts, l_fedorov_exchange, d_optimal_counts).
 
 Pure numpy.
@@ -39,6 +45,7 @@ DEFAULT_TARGET_SD_UM = 3.0
 DEFAULT_TARGET_T_DEG = 0.08
 ALONG_SCALE = 10.0
 BALANCE_PASSES = 3
+TERM_SCALE_UM = 1.0
 
 CriterionKind = Literal["weakest", "d-optimal"]
 CRITERIA: tuple[CriterionKind, ...] = ("weakest", "d-optimal")
@@ -87,12 +94,13 @@ def criterion_weights(
     direction: NDArray[np.float64],
     criterion: DesignCriterion,
     balance: tuple[float, float] = (1.0, 1.0),
+    half_width_mm: float = 1.0,
 ) -> NDArray[np.float64]:
     """W of the module docstring for the (O [mm], u [rad], c) parameters, shape (5+p, 5+p).
 
     The u coordinates are the tangent basis's (pipelines.calibration.constraint.tangent_basis),
     orthonormal, so I₂ / s_t² weighs the variance of the angle of t [rad²]. `balance` multiplies
-    the across-beam and the t block (:func:`balanced`).
+    the across-beam and the t block (:func:`balanced`); `half_width_mm` is h [mm].
     """
     t = np.asarray(direction, dtype=np.float64).reshape(3)
     t = t / np.linalg.norm(t)
@@ -102,6 +110,8 @@ def criterion_weights(
     weights = np.zeros((criterion.parameters, criterion.parameters))
     weights[:3, :3] = balance[0] * (np.eye(3) - along) / s_o**2 + along / (ALONG_SCALE * s_o) ** 2
     weights[3:5, 3:5] = balance[1] * np.eye(2) / s_t**2
+    k = np.arange(1, criterion.characteristic_order + 1)
+    weights[5:, 5:] = np.diag(half_width_mm ** (2 * k) / (TERM_SCALE_UM / UM_PER_MM) ** 2)
     return weights
 
 

@@ -468,8 +468,10 @@ def _design(
         spread_rows = _scaled_rows(spread.poses, nominal, pivot, settings.noise, order)
         base = spread_rows.T @ spread_rows
     if criterion.kind == "weakest":
+        centre = 0.5 * (nominal.range_mm[0] + nominal.range_mm[1])
+        half_width = float(np.max(np.abs(candidates.targets_mm - centre)))
         counts, swaps = _weakest_counts(
-            rows, base, settings.n_poses - n_spread, nominal.direction, criterion
+            rows, base, settings.n_poses - n_spread, nominal.direction, criterion, half_width
         )
     else:
         counts, swaps = d_optimal_counts(rows, base, settings.n_poses - n_spread)
@@ -489,17 +491,18 @@ def _weakest_counts(
     n_units: int,
     direction: NDArray[np.float64],
     criterion: DesignCriterion,
+    half_width_mm: float,
 ) -> tuple[NDArray[np.int64], int]:
     """L-optimal counts, then BALANCE_PASSES exchanges with the blocks reweighed (criterion.py)."""
     balance = (1.0, 1.0)
     counts, swaps = l_optimal_counts(
-        rows, base, n_units, criterion_weights(direction, criterion, balance)
+        rows, base, n_units, criterion_weights(direction, criterion, balance, half_width_mm)
     )
     for _ in range(BALANCE_PASSES):
         covariance = np.linalg.inv(base + (rows.T * counts) @ rows)
         balance = balanced(balance, scaled_variances(covariance, direction, criterion))
         counts, more = l_fedorov_exchange(
-            rows, base, counts, criterion_weights(direction, criterion, balance)
+            rows, base, counts, criterion_weights(direction, criterion, balance, half_width_mm)
         )
         swaps += more
     return counts, swaps
