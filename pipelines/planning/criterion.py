@@ -14,7 +14,9 @@ Figure. ``"weakest"`` (the default) is the L-optimal (linear, scaled A-optimal) 
     φ = tr(W F⁻¹),   W = blockdiag(P / s_O², I₂ / s_t², diag(h^{2k}) / s_c²) + (t tᵀ) / s_along²
 
 with P = I − t tᵀ: the predicted variance across the beam and of t, each in units of its goal
-s_O, s_t ([plan] target_sd_um, target_t_deg; defaults DEFAULT_TARGET_SD_UM, DEFAULT_TARGET_T_DEG),
+s_O, s_t ([plan] target_sd_um, target_t_deg; defaults DEFAULT_TARGET_SD_UM, DEFAULT_TARGET_T_DEG:
+2 µm and 0.04°, the ratio tuned on the twin's tuning seeds, where t's error exceeds its bound
+more than O's does and 3 µm / 0.08° left stage 2's t at 0.054°),
 and O along the beam at a loose ALONG_SCALE × s_O so that it stays determined. The characteristic
 enters through its terms' uncertainty at the window's edge, u(c_k) h^k (h the largest
 |δ − δ_c| of the candidates), in units of s_c = TERM_SCALE_UM: the robust method refuses an
@@ -41,8 +43,8 @@ from numpy.typing import NDArray
 from pipelines.settings import DEFAULT_CHARACTERISTIC_MAX_ORDER
 
 UM_PER_MM = 1000.0
-DEFAULT_TARGET_SD_UM = 3.0
-DEFAULT_TARGET_T_DEG = 0.08
+DEFAULT_TARGET_SD_UM = 2.0
+DEFAULT_TARGET_T_DEG = 0.04
 ALONG_SCALE = 10.0
 BALANCE_PASSES = 3
 TERM_SCALE_UM = 1.0

@@ -6,6 +6,7 @@ new criterion against the D-optimal design of the paper's five degrees of freedo
 """
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -65,12 +66,13 @@ def test_criterion_refuses_an_unknown_kind() -> None:
 def test_weakest_criterion_lowers_the_predicted_weakest_sd_against_d_optimal() -> None:
     """Fixed case: ±3°, 600 poses, a 0.05 mm / 0.1° ball (a second stage's). Both designs are
     judged by the bound of robust's model (the characteristic of order 3 marginalised); the
-    figure is the larger of SD across / 3 µm and SD of t / 0.08° (the weakest direction in units
-    of its goal): D-optimal 1.44 (across), the new criterion 1.31 when this test was written."""
+    figure is the larger of SD across / 3 µm and SD of t / 0.08° (the goals the request states;
+    the weakest direction in units of its goal): D-optimal 1.44 (across), the new criterion
+    1.31 when this test was written."""
     nominal = _nominal()
     limits = PlanLimits(max_tilt_deg=3.0, origin_error_mm=0.05, direction_error_deg=0.1)
     base = PlanSettings(n_poses=600)
-    criterion = DesignCriterion()
+    criterion = DesignCriterion(target_sd_um=3.0, target_t_deg=0.08)  # the goals stated
     figures = {}
     for name, chosen in (
         ("d-optimal 5-DOF", DesignCriterion(kind="d-optimal", characteristic_order=0)),
@@ -95,3 +97,70 @@ def test_weights_put_t_in_units_of_its_goal() -> None:
     assert w[3, 3] == pytest.approx(1 / np.radians(0.05) ** 2)
     assert w[2, 2] == pytest.approx(1 / 0.02**2)  # along the beam: ALONG_SCALE × s_O
     assert w[5, 5] == pytest.approx(1 / 0.001**2)  # c_1 at h = 1 mm: TERM_SCALE_UM
+
+
+PREDICTION_FACTOR = 4.0  # error vs the plan's own bound: 1 run per sensor, plus form error
+
+
+@pytest.mark.slow
+def test_robust_on_a_weakest_plan_stays_within_the_plans_bound_on_the_twin(tmp_path: Path) -> None:
+    """Twin with a ±12 µm sine non-linearity, CAD tolerance 0.87 mm / 1° stated, ±3°, 1,000
+    poses. Every sensor the ball covers (its truth within 0.87 mm and 1° of the nominal) gets an
+    identified characteristic (robust refuses no order below 1) and O across the beam and t
+    within PREDICTION_FACTOR × the plan's predicted SD for robust's model (worst over the ball)."""
+    import dataclasses
+    import json
+
+    import polars as pl
+
+    from pipelines.cli.plan import simulate_planned, software
+    from pipelines.iotools.plans import RequestOverrides, read_plan_request, write_plan
+    from pipelines.planning.request import make_plan
+    from pipelines.run import run_dataset
+    from pipelines.simulation import SCENARIOS, simulate, write_dataset
+
+    base = SCENARIOS["planning"]
+    scenario = dataclasses.replace(
+        base, errors=dataclasses.replace(base.errors, nonlinearity_um=12.0, saturation=False)
+    )
+    seed = 41
+    sim = simulate(scenario, seed)
+    request = tmp_path / "request"
+    write_dataset(sim, request)
+    with (request / "dataset.toml").open("a") as handle:
+        handle.write(
+            "\n[plan]\nvalidation_poses = 0\norigin_error_mm = 0.87\ndirection_error_deg = 1.0\n"
+        )
+    plan_request, _ = read_plan_request(
+        request, RequestOverrides(poses=1000, max_tilt_deg=3.0, seed=seed)
+    )
+    plan = make_plan(plan_request, cap_curve=False)
+    write_plan(plan, tmp_path / "plan", software())
+    planned = simulate_planned(scenario, seed, tmp_path / "plan")
+    write_dataset(planned, tmp_path / "acq")
+    outcome = run_dataset(tmp_path / "acq", tmp_path / "out")
+    assert outcome.results_dir is not None
+    run = json.loads((outcome.results_dir / "run.json").read_text())
+    cal = pl.read_csv(outcome.results_dir / "calibration.csv").filter(
+        (pl.col("frame") == "cpcs") & (pl.col("method") == "robust")
+    )
+    checked = 0
+    for nominal in plan_request.sensors:
+        sid = nominal.sensor_id
+        truth = planned.truth["sensors"][sid]
+        o_true = np.asarray(truth["origin_cpcs_mm"])
+        t_true = np.asarray(truth["direction_cpcs"])
+        off_deg = np.degrees(np.arccos(np.clip(nominal.direction @ t_true, -1.0, 1.0)))
+        if np.linalg.norm(o_true - nominal.origin_mm) > 0.87 or off_deg > 1.0:
+            continue  # outside the stated tolerance: the plan promises nothing for it
+        checked += 1
+        assert min(run["sensors"][sid]["robust"]["characteristic_orders"]) >= 1, sid
+        row = cal.filter(pl.col("sensor_id") == sid).row(0, named=True)
+        error = np.array([row["o_x_mm"], row["o_y_mm"], row["o_z_mm"]]) - o_true
+        across_um = float(np.linalg.norm(error - (error @ t_true) * t_true)) * 1e3
+        t = np.array([row["t_x"], row["t_y"], row["t_z"]])
+        angle_deg = float(np.degrees(np.arccos(np.clip(t @ t_true / np.linalg.norm(t), -1, 1))))
+        bound = plan.sensors[sid].worst_precision
+        assert across_um <= PREDICTION_FACTOR * bound.sd_across_um, (sid, across_um, bound)
+        assert angle_deg <= PREDICTION_FACTOR * bound.sd_direction_deg, (sid, angle_deg, bound)
+    assert checked >= 2  # the seed has sensors inside the ball
