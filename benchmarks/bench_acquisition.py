@@ -5,8 +5,11 @@ Run:  .venv/bin/python benchmarks/bench_acquisition.py [--seeds 10] [--sensors 4
 
 Twin: scenario `planning` with a ±12 µm (sine) probe non-linearity: 2 µm reading noise, hexapod
 noise (0.15 µm / 3 µrad), plane form error, no saturation. The CAD tolerance stated in the
-request: origin_error_mm = 0.87, direction_error_deg = 1.0 (the twin's sensors are within 0.5 mm
-per axis and 0.5° of the nominal). Per seed and tilt cap (±3°, and ±0.6° unless --no-narrow):
+request: origin_error_mm = 0.87, direction_error_deg = 1.0 (the twin draws its sensors about the
+nominal with σ 0.5 mm per axis and 0.5° per tangent component, so 0.87 mm is their RMS distance:
+about 40 % of them lie outside the stated ball, and a stage-1 plan loses the samples of its
+window's end that such a sensor reads outside the range). Per seed and tilt cap (±3°, and ±0.6°
+unless --no-narrow):
 
 1. stage 1: `plan` from the request (CAD nominal, CAD ball), 2,500 poses; the twin executes it
    (simulate --plan: the same readings as the GCS twin controller gives through PIPython, see
