@@ -338,6 +338,26 @@ def _gcs_settings(sections: _Sections, pivot_axes: str) -> GcsSettings:
         raise _fail(f"[gcs] {error}") from None
 
 
+def _capped_ball(
+    sensor_id: str, ball: tuple[float, float], values: dict[str, Any]
+) -> tuple[tuple[float, float], str | None]:
+    """A nominal calibration's ball (k × its stated u), each part at most the request's
+    ([plan] origin_error_mm, direction_error_deg or their defaults): an earlier calibration that
+    knows a sensor less well than the CAD tolerance does not widen the ball beyond it (a ball of
+    1.2 mm / 23° collapses the reading window, and the plan with it). A capped ball comes with
+    the warning plan.json carries for that sensor."""
+    cap = (float(values["origin_error_mm"]), float(values["direction_error_deg"]))
+    if ball[0] <= cap[0] and ball[1] <= cap[1]:
+        return ball, None
+    capped = (min(ball[0], cap[0]), min(ball[1], cap[1]))
+    note = (
+        f"sensor {sensor_id}: the nominal's stated uncertainty (k = {NOMINAL_BALL_K:g}: "
+        f"{ball[0]:.3g} mm, {ball[1]:.3g}°) exceeds the request's tolerance; the plan is robust "
+        f"to {capped[0]:.3g} mm and {capped[1]:.3g}° only (its result may need a further stage)"
+    )
+    return capped, note
+
+
 def _sensor_nominals(
     reader: _Reader, given: RequestOverrides, values: dict[str, Any], sections: _Sections
 ) -> tuple[list[SensorNominal], str, dict[str, str]]:
@@ -375,6 +395,7 @@ def _sensor_nominals(
                 f"no calibration plane for sensor {sensor_id}", file="calibration/plane.csv"
             )
         ball: tuple[float, float] | None = None
+        ball_note: str | None = None
         if sensor_id in calibrated:
             origin, direction = calibrated[sensor_id].origin_mm, calibrated[sensor_id].direction
             ball = calibrated[sensor_id].error_ball()
@@ -384,6 +405,8 @@ def _sensor_nominals(
                     f"sensor {sensor_id}: {nominal_source} states no uncertainty, robust to "
                     f"{CALIBRATED_ORIGIN_ERROR_MM} mm and {values['direction_error_deg']}°"
                 )
+            else:
+                ball, ball_note = _capped_ball(sensor_id, ball, values)
         elif spec.nominal_origin_mm is not None and spec.nominal_direction is not None:
             origin, direction = spec.nominal_origin_mm, spec.nominal_direction
             if calibrated:
@@ -398,7 +421,15 @@ def _sensor_nominals(
                 line=spec.line,
             )
         nominals.append(
-            SensorNominal(sensor_id, origin, direction, plane, spec.range_mm, error_ball=ball)
+            SensorNominal(
+                sensor_id,
+                origin,
+                direction,
+                plane,
+                spec.range_mm,
+                error_ball=ball,
+                ball_note=ball_note,
+            )
         )
     if not nominals and not excluded:
         raise InputError("lists no sensors", file="sensors.csv")
@@ -546,7 +577,7 @@ def _sensor_entry(
         "error_ball": {
             "origin_error_mm": sensor_limits(request, nominal).origin_error_mm,
             "direction_error_deg": sensor_limits(request, nominal).direction_error_deg,
-            "source": "the nominal's stated uncertainty, k = 3"
+            "source": "the nominal's stated uncertainty, k = 3, at most the request's"
             if nominal.error_ball is not None
             else "[plan] origin_error_mm, direction_error_deg (the CAD tolerance)",
         },

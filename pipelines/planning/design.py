@@ -87,7 +87,10 @@ class SensorNominal:
         (range_min_mm, range_max_mm) of sensors.csv [mm].
     error_ball : tuple of float or None
         (origin_error_mm, direction_error_deg) this sensor's plan must be robust to, when it
-        comes from the nominal's own stated uncertainty (k = 3); None = the request's.
+        comes from the nominal's own stated uncertainty (k = 3, each part at most the
+        request's); None = the request's.
+    ball_note : str or None
+        Why the ball is smaller than k × the stated uncertainty (plan.json warns), else None.
     """
 
     sensor_id: str
@@ -96,6 +99,7 @@ class SensorNominal:
     plane0: Plane
     range_mm: tuple[float, float]
     error_ball: tuple[float, float] | None = None
+    ball_note: str | None = None
 
 
 @dataclass(frozen=True)

@@ -127,15 +127,17 @@ RECOMMENDED_METHOD = "robust"
 
 
 def target_warnings(plan: Plan) -> dict[str, list[str]]:
-    """Per sensor, the goals ([plan] target_sd_um, target_t_deg) its prediction misses.
+    """Per sensor, the goals ([plan] target_sd_um, target_t_deg) its prediction misses, after
+    the note of an error ball capped at the request's (SensorNominal.ball_note).
 
     The prediction checked is the worse of the plan at the nominal and at the edge of the
     error ball (``worst_precision``): the goal must hold for any sensor the plan is robust to.
     """
     request = plan.request
+    notes = {n.sensor_id: n.ball_note for n in request.sensors if n.ball_note}
     out: dict[str, list[str]] = {}
     for sid, sp in plan.sensors.items():
-        misses: list[str] = []
+        misses: list[str] = [notes[sid]] if sid in notes else []
         across = max(sp.precision.sd_across_um, sp.worst_precision.sd_across_um)
         t_deg = max(sp.precision.sd_direction_deg, sp.worst_precision.sd_direction_deg)
         if request.target_sd_um is not None and across > request.target_sd_um:

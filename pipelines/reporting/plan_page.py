@@ -100,9 +100,8 @@ def render_plan_html(document: dict[str, Any]) -> str:
     noise = settings["noise"]
     warnings = document.get("warnings") or []
     warnings_html = (
-        '<div class="warning"><p>The prediction misses a stated goal:</p><ul>'
-        + "".join(f"<li>{html.escape(w)}</li>" for w in warnings)
-        + "</ul></div>"
+        '<div class="warning"><p>The prediction misses a stated goal, or its error ball is '
+        "capped:</p><ul>" + "".join(f"<li>{html.escape(w)}</li>" for w in warnings) + "</ul></div>"
         if warnings
         else ""
     )

@@ -70,10 +70,40 @@ def test_plan_with_nominal_is_robust_to_its_stated_uncertainty(
         ball = entry["error_ball"]
         assert ball["origin_error_mm"] == pytest.approx(0.015, abs=BALL_TOL)
         assert ball["direction_error_deg"] == pytest.approx(0.03, abs=BALL_TOL)
-        assert ball["source"] == "the nominal's stated uncertainty, k = 3"
+        assert ball["source"] == "the nominal's stated uncertainty, k = 3, at most the request's"
         low, high = entry["range_mm"]
         span = entry["expected_delta_mm"]
         assert span[1] - span[0] > 0.8 * (high - low - 2 * 0.05 - 2 * 0.015 * 1.1)
+
+
+def test_a_ball_wider_than_the_request_is_capped_at_it_and_warned(
+    request_dir: Path, tmp_path: Path
+) -> None:
+    """A stage-1 result that knows a sensor less well than the CAD tolerance (u of O 0.5 mm,
+    of t 8°: 3 × that is 1.5 mm and 24°) does not widen the ball beyond the request's (here
+    the defaults 1 mm and 2°), and plan.json and plan.html say so."""
+    csv = nominal_csv(request_dir, tmp_path / "c.csv")
+    frame = pl.read_csv(csv).with_columns(
+        pl.lit(300.0).alias("u_o_x_um"),
+        pl.lit(400.0).alias("u_o_y_um"),
+        pl.lit(8.0).alias("u_t_deg"),
+    )
+    frame.write_csv(csv)
+    out = tmp_path / "plan"
+    assert (
+        main(["plan", str(request_dir), "--out", str(out), "--no-curve", "--nominal", str(csv)])
+        == 0
+    )
+    document = json.loads((out / "plan.json").read_text())
+    for sid, entry in document["sensors"].items():
+        assert entry["error_ball"]["origin_error_mm"] == pytest.approx(1.0)
+        assert entry["error_ball"]["direction_error_deg"] == pytest.approx(2.0)
+        assert any(
+            w.startswith(f"sensor {sid}: the nominal's stated uncertainty (k = 3: 1.5 mm, 24°)")
+            for w in entry["warnings"]
+        )
+    assert len(document["warnings"]) == len(document["sensors"])
+    assert "its error ball is capped" in (out / "plan.html").read_text()
 
 
 def test_without_stated_uncertainty_the_fixed_ball_is_used_and_said(
