@@ -339,21 +339,38 @@ def _gcs_settings(sections: _Sections, pivot_axes: str) -> GcsSettings:
 
 
 def _capped_ball(
-    sensor_id: str, ball: tuple[float, float], values: dict[str, Any]
+    sensor_id: str,
+    ball: tuple[float, float],
+    values: dict[str, Any],
+    nominal: NominalCalibration,
+    cad: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
 ) -> tuple[tuple[float, float], str | None]:
-    """A nominal calibration's ball (k × its stated u), each part at most the request's
-    ([plan] origin_error_mm, direction_error_deg or their defaults): an earlier calibration that
-    knows a sensor less well than the CAD tolerance does not widen the ball beyond it (a ball of
-    1.2 mm / 23° collapses the reading window, and the plan with it). A capped ball comes with
-    the warning plan.json carries for that sensor."""
-    cap = (float(values["origin_error_mm"]), float(values["direction_error_deg"]))
+    """A nominal calibration's ball (k × its stated u), each part at most what the request's
+    CAD tolerance already bounds: the sensor lies within `origin_error_mm` /
+    `direction_error_deg` (or their defaults) of its CAD nominal (sensors.csv), so within that
+    plus the calibration's distance from the CAD nominal of the calibration. An earlier
+    calibration that knows a sensor less well than that does not widen the ball beyond it (a
+    1.2 mm / 23° ball collapses the reading window, and the plan with it). Without a CAD
+    nominal the ball stays as stated. A capped ball comes with the warning plan.json carries
+    for that sensor."""
+    if cad is None:
+        return ball, None
+    offset_mm = float(np.linalg.norm(nominal.origin_mm - cad[0]))
+    cosine = float(nominal.direction @ cad[1] / np.linalg.norm(cad[1]))
+    angle_deg = math.degrees(math.acos(min(1.0, max(-1.0, cosine))))
+    cap = (
+        float(values["origin_error_mm"]) + offset_mm,
+        float(values["direction_error_deg"]) + angle_deg,
+    )
     if ball[0] <= cap[0] and ball[1] <= cap[1]:
         return ball, None
     capped = (min(ball[0], cap[0]), min(ball[1], cap[1]))
     note = (
         f"sensor {sensor_id}: the nominal's stated uncertainty (k = {NOMINAL_BALL_K:g}: "
-        f"{ball[0]:.3g} mm, {ball[1]:.3g}°) exceeds the request's tolerance; the plan is robust "
-        f"to {capped[0]:.3g} mm and {capped[1]:.3g}° only (its result may need a further stage)"
+        f"{ball[0]:.3g} mm, {ball[1]:.3g}°) exceeds what the CAD tolerance bounds (the "
+        f"request's tolerance plus the nominal's {offset_mm:.3g} mm and {angle_deg:.3g}° from "
+        f"sensors.csv's); the plan is robust to {capped[0]:.3g} mm and {capped[1]:.3g}° (its "
+        "result may need a further stage)"
     )
     return capped, note
 
@@ -406,7 +423,12 @@ def _sensor_nominals(
                     f"{CALIBRATED_ORIGIN_ERROR_MM} mm and {values['direction_error_deg']}°"
                 )
             else:
-                ball, ball_note = _capped_ball(sensor_id, ball, values)
+                cad = (
+                    None
+                    if spec.nominal_origin_mm is None or spec.nominal_direction is None
+                    else (spec.nominal_origin_mm, spec.nominal_direction)
+                )
+                ball, ball_note = _capped_ball(sensor_id, ball, values, calibrated[sensor_id], cad)
         elif spec.nominal_origin_mm is not None and spec.nominal_direction is not None:
             origin, direction = spec.nominal_origin_mm, spec.nominal_direction
             if calibrated:
@@ -577,7 +599,7 @@ def _sensor_entry(
         "error_ball": {
             "origin_error_mm": sensor_limits(request, nominal).origin_error_mm,
             "direction_error_deg": sensor_limits(request, nominal).direction_error_deg,
-            "source": "the nominal's stated uncertainty, k = 3, at most the request's"
+            "source": "the nominal's stated uncertainty, k = 3, at most the CAD tolerance's bound"
             if nominal.error_ball is not None
             else "[plan] origin_error_mm, direction_error_deg (the CAD tolerance)",
         },

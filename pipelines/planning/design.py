@@ -87,8 +87,8 @@ class SensorNominal:
         (range_min_mm, range_max_mm) of sensors.csv [mm].
     error_ball : tuple of float or None
         (origin_error_mm, direction_error_deg) this sensor's plan must be robust to, when it
-        comes from the nominal's own stated uncertainty (k = 3, each part at most the
-        request's); None = the request's.
+        comes from the nominal's own stated uncertainty (k = 3, each part at most what the
+        CAD tolerance bounds); None = the request's.
     ball_note : str or None
         Why the ball is smaller than k × the stated uncertainty (plan.json warns), else None.
     """

@@ -70,7 +70,9 @@ def test_plan_with_nominal_is_robust_to_its_stated_uncertainty(
         ball = entry["error_ball"]
         assert ball["origin_error_mm"] == pytest.approx(0.015, abs=BALL_TOL)
         assert ball["direction_error_deg"] == pytest.approx(0.03, abs=BALL_TOL)
-        assert ball["source"] == "the nominal's stated uncertainty, k = 3, at most the request's"
+        assert ball["source"] == (
+            "the nominal's stated uncertainty, k = 3, at most the CAD tolerance's bound"
+        )
         low, high = entry["range_mm"]
         span = entry["expected_delta_mm"]
         assert span[1] - span[0] > 0.8 * (high - low - 2 * 0.05 - 2 * 0.015 * 1.1)
@@ -104,6 +106,29 @@ def test_a_ball_wider_than_the_request_is_capped_at_it_and_warned(
         )
     assert len(document["warnings"]) == len(document["sensors"])
     assert "its error ball is capped" in (out / "plan.html").read_text()
+
+
+def test_the_cap_is_the_tolerance_plus_the_nominals_distance_from_cad(
+    request_dir: Path, tmp_path: Path
+) -> None:
+    """The sensor lies within the CAD tolerance of its CAD nominal, so within the tolerance plus
+    the calibration's distance from it of the calibration: 0.3 mm away, the cap of O is 1.3 mm."""
+    csv = nominal_csv(request_dir, tmp_path / "c.csv")
+    frame = pl.read_csv(csv).with_columns(
+        pl.col("o_x_mm") + 0.3,
+        pl.lit(300.0).alias("u_o_x_um"),
+        pl.lit(400.0).alias("u_o_y_um"),
+        pl.lit(8.0).alias("u_t_deg"),
+    )
+    frame.write_csv(csv)
+    out = tmp_path / "plan"
+    assert (
+        main(["plan", str(request_dir), "--out", str(out), "--no-curve", "--nominal", str(csv)])
+        == 0
+    )
+    for entry in json.loads((out / "plan.json").read_text())["sensors"].values():
+        assert entry["error_ball"]["origin_error_mm"] == pytest.approx(1.3)
+        assert entry["error_ball"]["direction_error_deg"] == pytest.approx(2.0)
 
 
 def test_without_stated_uncertainty_the_fixed_ball_is_used_and_said(
