@@ -25,6 +25,12 @@ from pipelines.iotools.files import MANIFEST, resolve_input_files
 from pipelines.iotools.manifest import parse_manifest
 from pipelines.iotools.results import read_table, write_json, write_table
 from pipelines.planning.checks import check_plan_request, excluded_sensors
+from pipelines.planning.criterion import (
+    CRITERIA,
+    DEFAULT_TARGET_SD_UM,
+    DEFAULT_TARGET_T_DEG,
+    DesignCriterion,
+)
 from pipelines.planning.design import PlanSettings, SensorNominal
 from pipelines.planning.gcs import PIVOT_AXES, GcsSettings, check_gcs_settings, gcs_script
 from pipelines.planning.hexapod import HexapodGeometry, check_geometry, h811_geometry
@@ -45,6 +51,7 @@ from pipelines.planning.request import (
     sensor_limits,
     target_warnings,
 )
+from pipelines.settings import DEFAULT_CHARACTERISTIC_MAX_ORDER
 
 POSES_FILE = "poses.csv"
 VALIDATION_FILE = "validation_poses.csv"
@@ -82,6 +89,8 @@ PLAN_KEYS: dict[str, tuple[type, Any]] = {
     "validation_poses": (int, 8),
     "target_sd_um": (float, None),
     "target_t_deg": (float, None),
+    "criterion": (str, "weakest"),
+    "characteristic_order": (int, DEFAULT_CHARACTERISTIC_MAX_ORDER),
 }
 #: k of the error ball made from a nominal calibration's stated standard uncertainties.
 NOMINAL_BALL_K = 3.0
@@ -115,6 +124,10 @@ def _plan_value(section: dict[str, Any], key: str) -> tuple[Any, bool]:
     if key not in section:
         return default, False
     value = section[key]
+    if kind is str:
+        if value not in CRITERIA:
+            raise _fail(f"[plan] {key} must be one of {list(CRITERIA)}, got {value!r}")
+        return value, True
     if kind is int:
         if not isinstance(value, int) or isinstance(value, bool) or value < 0:
             raise _fail(f"[plan] {key} must be an integer ≥ 0, got {value!r}")
@@ -325,6 +338,43 @@ def _gcs_settings(sections: _Sections, pivot_axes: str) -> GcsSettings:
         raise _fail(f"[gcs] {error}") from None
 
 
+def _capped_ball(
+    sensor_id: str,
+    ball: tuple[float, float],
+    values: dict[str, Any],
+    nominal: NominalCalibration,
+    cad: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
+) -> tuple[tuple[float, float], str | None]:
+    """A nominal calibration's ball (k × its stated u), each part at most what the request's
+    CAD tolerance already bounds: the sensor lies within `origin_error_mm` /
+    `direction_error_deg` (or their defaults) of its CAD nominal (sensors.csv), so within that
+    plus the calibration's distance from the CAD nominal of the calibration. An earlier
+    calibration that knows a sensor less well than that does not widen the ball beyond it (a
+    1.2 mm / 23° ball collapses the reading window, and the plan with it). Without a CAD
+    nominal the ball stays as stated. A capped ball comes with the warning plan.json carries
+    for that sensor."""
+    if cad is None:
+        return ball, None
+    offset_mm = float(np.linalg.norm(nominal.origin_mm - cad[0]))
+    cosine = float(nominal.direction @ cad[1] / np.linalg.norm(cad[1]))
+    angle_deg = math.degrees(math.acos(min(1.0, max(-1.0, cosine))))
+    cap = (
+        float(values["origin_error_mm"]) + offset_mm,
+        float(values["direction_error_deg"]) + angle_deg,
+    )
+    if ball[0] <= cap[0] and ball[1] <= cap[1]:
+        return ball, None
+    capped = (min(ball[0], cap[0]), min(ball[1], cap[1]))
+    note = (
+        f"sensor {sensor_id}: the nominal's stated uncertainty (k = {NOMINAL_BALL_K:g}: "
+        f"{ball[0]:.3g} mm, {ball[1]:.3g}°) exceeds what the CAD tolerance bounds (the "
+        f"request's tolerance plus the nominal's {offset_mm:.3g} mm and {angle_deg:.3g}° from "
+        f"sensors.csv's); the plan is robust to {capped[0]:.3g} mm and {capped[1]:.3g}° (its "
+        "result may need a further stage)"
+    )
+    return capped, note
+
+
 def _sensor_nominals(
     reader: _Reader, given: RequestOverrides, values: dict[str, Any], sections: _Sections
 ) -> tuple[list[SensorNominal], str, dict[str, str]]:
@@ -362,6 +412,7 @@ def _sensor_nominals(
                 f"no calibration plane for sensor {sensor_id}", file="calibration/plane.csv"
             )
         ball: tuple[float, float] | None = None
+        ball_note: str | None = None
         if sensor_id in calibrated:
             origin, direction = calibrated[sensor_id].origin_mm, calibrated[sensor_id].direction
             ball = calibrated[sensor_id].error_ball()
@@ -371,6 +422,13 @@ def _sensor_nominals(
                     f"sensor {sensor_id}: {nominal_source} states no uncertainty, robust to "
                     f"{CALIBRATED_ORIGIN_ERROR_MM} mm and {values['direction_error_deg']}°"
                 )
+            else:
+                cad = (
+                    None
+                    if spec.nominal_origin_mm is None or spec.nominal_direction is None
+                    else (spec.nominal_origin_mm, spec.nominal_direction)
+                )
+                ball, ball_note = _capped_ball(sensor_id, ball, values, calibrated[sensor_id], cad)
         elif spec.nominal_origin_mm is not None and spec.nominal_direction is not None:
             origin, direction = spec.nominal_origin_mm, spec.nominal_direction
             if calibrated:
@@ -385,7 +443,15 @@ def _sensor_nominals(
                 line=spec.line,
             )
         nominals.append(
-            SensorNominal(sensor_id, origin, direction, plane, spec.range_mm, error_ball=ball)
+            SensorNominal(
+                sensor_id,
+                origin,
+                direction,
+                plane,
+                spec.range_mm,
+                error_ball=ball,
+                ball_note=ball_note,
+            )
         )
     if not nominals and not excluded:
         raise InputError("lists no sensors", file="sensors.csv")
@@ -439,6 +505,7 @@ def read_plan_request(
         seed=values["seed"],
         noise=NoiseModel(reading_sigma_um=values["reading_sigma_um"]),
         n_validation_poses=values["validation_poses"],
+        criterion=_criterion(values),
     )
     request = PlanRequest(
         dataset_id=sections.manifest.dataset_id,
@@ -454,6 +521,20 @@ def read_plan_request(
         target_t_deg=values["target_t_deg"],
     )
     return request, sections.warnings
+
+
+def _criterion(values: dict[str, Any]) -> DesignCriterion:
+    """[plan] criterion, characteristic_order and the goals → the design criterion; the goals
+    scale it (criterion.py), their defaults where the request states none."""
+    try:
+        return DesignCriterion(
+            kind=values["criterion"],
+            characteristic_order=values["characteristic_order"],
+            target_sd_um=values["target_sd_um"] or DEFAULT_TARGET_SD_UM,
+            target_t_deg=values["target_t_deg"] or DEFAULT_TARGET_T_DEG,
+        )
+    except ValueError as error:
+        raise _fail(f"[plan] {error}") from None
 
 
 def _precision(p: Any) -> dict[str, Any]:
@@ -501,6 +582,9 @@ def _sensor_entry(
             "direction_cpcs": nominal.direction.tolist(),
         },
         "plan": _precision(sp.precision),
+        "plan_paper_model": None
+        if sp.paper_model_precision is None
+        else _precision(sp.paper_model_precision),
         "paper_grid": _precision(sp.grid_precision),
         "worst_nominal": _precision(sp.worst_precision),
         "expected_delta_mm": [
@@ -515,7 +599,7 @@ def _sensor_entry(
         "error_ball": {
             "origin_error_mm": sensor_limits(request, nominal).origin_error_mm,
             "direction_error_deg": sensor_limits(request, nominal).direction_error_deg,
-            "source": "the nominal's stated uncertainty, k = 3"
+            "source": "the nominal's stated uncertainty, k = 3, at most the CAD tolerance's bound"
             if nominal.error_ball is not None
             else "[plan] origin_error_mm, direction_error_deg (the CAD tolerance)",
         },
@@ -576,6 +660,12 @@ def _settings_entry(request: PlanRequest) -> dict[str, Any]:
         "target_sd_um": request.target_sd_um,
         "target_t_deg": request.target_t_deg,
         "validation_readings_per_pose": settings.validation_readings_per_pose,
+        "criterion": settings.criterion.kind,
+        "characteristic_order": settings.criterion.characteristic_order,
+        "criterion_scale": {
+            "sd_o_across_um": settings.criterion.target_sd_um,
+            "sd_t_deg": settings.criterion.target_t_deg,
+        },
         "defaults_used": list(request.defaults_used),
     }
 
