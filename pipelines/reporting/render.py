@@ -124,19 +124,25 @@ BUSY_SAMPLE_S = 0.05
 
 def busy_cores(sample_s: float = BUSY_SAMPLE_S) -> float:
     """Cores the other processes keep busy now: /proc/stat over ``sample_s`` (this process
-    sleeps meanwhile), or the 1-minute load average where there is no /proc/stat.
+    sleeps meanwhile) less what this process's children used in the window, or the 1-minute
+    load average where there is no /proc/stat.
 
     Not the load average alone: it trails by a minute, so it counts this process's own stages
     just run (and a benchmark's previous report) as others' work: measured, it switched the
-    worker off every other report in a loop of reports (7 s instead of 5 s each).
+    worker off every other report in a loop of reports (7 s instead of 5 s each). Not this
+    process's children either: under Prefect the temporary API server, still recording the
+    run's task events, made 0.6–0.9 of 2 cores look busy (measured on the demo), so the report
+    drew every figure here and the run took 20.1 s instead of 17.0 s. This process's own threads
+    (nightly's other datasets) do count.
     """
     try:
-        before = _cpu_jiffies()
+        before, children_before = _cpu_jiffies(), _children_jiffies()
         time.sleep(sample_s)
-        after = _cpu_jiffies()
+        after, children_after = _cpu_jiffies(), _children_jiffies()
     except OSError:
         return os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
     busy, total = (a - b for a, b in zip(after, before, strict=True))
+    busy = max(busy - max(children_after - children_before, 0), 0)
     return (os.cpu_count() or 1) * busy / total if total > 0 else 0.0
 
 
@@ -147,6 +153,27 @@ def _cpu_jiffies() -> tuple[int, int]:
     idle = fields[3] + (fields[4] if len(fields) > 4 else 0)
     total = sum(fields[:8])  # user … steal (guest time is already in user)
     return total - idle, total
+
+
+def _children_jiffies() -> int:
+    """CPU jiffies (user + system, the unit of /proc/stat) of this process's descendants now
+    running (/proc/<pid>/stat)."""
+    parents: dict[int, int] = {}
+    used: dict[int, int] = {}
+    for stat_path in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat_path.read_text(encoding="ascii", errors="replace")
+        except OSError:  # gone meanwhile
+            continue
+        fields = text[text.rfind(")") + 2 :].split()  # after "pid (comm) "
+        pid = int(stat_path.parent.name)
+        parents[pid], used[pid] = int(fields[1]), int(fields[11]) + int(fields[12])
+    tree, grown = {os.getpid()}, True
+    while grown:
+        children = {pid for pid, parent in parents.items() if parent in tree} - tree
+        tree |= children
+        grown = bool(children)
+    return sum(used[pid] for pid in tree - {os.getpid()})
 
 
 def figure_workers() -> int:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -76,24 +77,58 @@ def test_busy_cores_counts_the_window_not_the_past(monkeypatch: pytest.MonkeyPat
     machine is doing (the measurement is controlled, not the machine's load)."""
     readings = iter([(9_000_000, 20_000_000), (9_000_150, 20_000_200)])
     monkeypatch.setattr(render, "_cpu_jiffies", lambda: next(readings))
+    monkeypatch.setattr(render, "_children_jiffies", lambda: 0)
     monkeypatch.setattr(render.os, "cpu_count", lambda: 2)
     assert render.busy_cores(0.0) == pytest.approx(1.5)
 
 
 def test_busy_cores_sees_a_spinning_process_on_a_busy_machine_too() -> None:
-    """On the real /proc/stat, with a spinning child: at least half a core is busy (the child's,
-    or others' if they hold every core), never more than there are cores. Only this holds under
+    """On the real /proc/stat, with a spinning process of someone else's (not this process's
+    child: its shell parent has exited): at least half a core is busy (the spinner's, or
+    others' if they hold every core), never more than there are cores. Only this holds under
     any load; the window arithmetic is tested above."""
     if not Path("/proc/stat").exists():
         pytest.skip("no /proc/stat: the load average is used")
-    spinner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    shell = subprocess.run(
+        ["sh", "-c", f"'{sys.executable}' -c 'while True: pass' >/dev/null 2>&1 & echo $!"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    spinner = int(shell.stdout)
     try:
         time.sleep(0.2)
         spinning = render.busy_cores(0.2)
     finally:
+        os.kill(spinner, signal.SIGKILL)
+    assert 0.5 < spinning <= (os.cpu_count() or 1) + 1e-9
+
+
+def test_busy_cores_leaves_out_this_process_s_children(monkeypatch: pytest.MonkeyPatch) -> None:
+    """This run's own child processes (the temporary Prefect server recording the run's events)
+    are not others' work: scripted readings, 150 of 200 jiffies busy of which a child used 100,
+    give 0.5 of 2 cores."""
+    readings = iter([(9_000_000, 20_000_000), (9_000_150, 20_000_200)])
+    children = iter([5_000, 5_100])
+    monkeypatch.setattr(render, "_cpu_jiffies", lambda: next(readings))
+    monkeypatch.setattr(render, "_children_jiffies", lambda: next(children))
+    monkeypatch.setattr(render.os, "cpu_count", lambda: 2)
+    assert render.busy_cores(0.0) == pytest.approx(0.5)
+
+
+def test_children_jiffies_counts_a_spinning_child() -> None:
+    """The real /proc: a spinning child's CPU time is in this process's children's jiffies."""
+    if not Path("/proc/stat").exists():
+        pytest.skip("no /proc/stat: the load average is used")
+    spinner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        before = render._children_jiffies()
+        time.sleep(0.5)
+        after = render._children_jiffies()
+    finally:
         spinner.kill()
         spinner.wait()
-    assert 0.5 < spinning <= (os.cpu_count() or 1) + 1e-9
+    assert after > before
 
 
 def test_a_daemonic_process_draws_its_figures_itself(monkeypatch: pytest.MonkeyPatch) -> None:
