@@ -13,13 +13,18 @@ from dataclasses import dataclass, field
 import dataframely as dy
 import polars as pl
 
-#: The sensor_id (and hole_id, pose_id) pattern of dataset.md: ASCII letters, digits, ``. _ -``,
-#: not starting with ``-`` (a cell a spreadsheet would read as a formula).
-ID_PATTERN = r"^[A-Za-z0-9._][A-Za-z0-9._-]*$"
-#: The same pattern, as written in messages.
-ID_PATTERN_TEXT = "[A-Za-z0-9._-]+ not starting with '-'"
-#: Longest free text in a table cell (positioner, stage name) [characters].
-MAX_TEXT_LENGTH = 10_000
+from schemas._ids import ID_PATTERN, ID_PATTERN_TEXT, MAX_TEXT_LENGTH
+
+__all__ = [
+    "ID_PATTERN",
+    "ID_PATTERN_TEXT",
+    "MAX_TEXT_LENGTH",
+    "TableSpec",
+    "finite_float",
+    "human_rule_name",
+    "identifier",
+    "normal_is_nonzero",
+]
 
 
 @dataclass(frozen=True)

@@ -67,3 +67,103 @@ def test_runner_options_are_refused_without_prefect(capsys: pytest.CaptureFixtur
     assert "--runner and --dask-address need Prefect" in capsys.readouterr().err
     assert main(["run", "data/demo", "--dask-address", "tcp://127.0.0.1:1"]) == 1
     assert "--dask-address needs --runner dask" in capsys.readouterr().err
+
+
+#: What ``import pipelines.run`` must not pull in: they are imported where they are used (a table
+#: validated, a figure drawn, a flow started, a distribution's tail), not by the import.
+NOT_AT_IMPORT = (
+    "sqlalchemy",
+    "dataframely",
+    "matplotlib",
+    "prefect",
+    "weasyprint",
+    "pyarrow",
+    "scipy",
+    "jinja2",
+    "dask",
+    "distributed",
+    "pydantic",
+    "filelock",
+)
+
+RUN_IMPORT_PROBE = """
+import sys
+import pipelines.run
+print("heavy:" + ",".join(sorted(m for m in {heavy!r} if m in sys.modules)))
+"""
+
+
+def test_importing_the_pipeline_imports_no_validation_drawing_or_flow_library() -> None:
+    completed = subprocess.run(
+        [sys.executable, "-c", RUN_IMPORT_PROBE.format(heavy=NOT_AT_IMPORT)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
+    assert completed.stdout.splitlines()[-1] == "heavy:"
+
+
+def test_the_table_specs_still_load_on_first_use() -> None:
+    import schemas
+
+    assert "calibration/poses" in schemas.TABLES
+    assert schemas.TABLES["calibration/poses"].key == ("sensor_id", "repeat", "sample")
+    assert schemas.TableSpec.__name__ == "TableSpec"
+    with pytest.raises(AttributeError, match="module 'schemas' has no attribute 'NOPE'"):
+        _ = schemas.NOPE  # type: ignore[attr-defined]
+
+
+EXIT_PROBE = """
+import atexit, sys
+atexit.register(lambda: print("atexit hook ran", flush=True))
+sys.argv = ["microdisp", "validate", sys.argv[1]]
+from pipelines.cli import main
+code = main()
+print("not reached: the plain command leaves from main")
+sys.exit(code)
+"""
+
+
+def test_a_plain_command_leaves_at_once_after_its_exit_hooks(tmp_path: Path) -> None:
+    completed = subprocess.run(
+        [sys.executable, "-c", EXIT_PROBE, "data/demo"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert completed.returncode == 0, completed.stderr
+    lines = completed.stdout.splitlines()
+    # Everything the command printed is there (flushed), then the hooks ran, then os._exit.
+    assert lines[-2:] == ["verdict: every sensor can be processed", "atexit hook ran"]
+
+
+def test_a_process_with_prefect_or_threads_takes_the_normal_exit(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import threading
+    import types
+
+    from pipelines import cli
+
+    # The suite's own state (Prefect imported by other tests, their threads) is set aside.
+    for name in cli._NEEDS_NORMAL_SHUTDOWN:
+        monkeypatch.delitem(sys.modules, name, raising=False)
+    alone = [threading.main_thread()]
+    monkeypatch.setattr(threading, "enumerate", lambda: alone)
+    assert cli._plain_process()
+    monkeypatch.setitem(sys.modules, "prefect", types.ModuleType("prefect"))
+    assert not cli._plain_process()
+    monkeypatch.delitem(sys.modules, "prefect")
+    stop = threading.Event()
+    worker = threading.Thread(target=stop.wait, daemon=True)
+    worker.start()
+    alone.append(worker)
+    try:
+        assert not cli._plain_process()
+    finally:
+        stop.set()
+        worker.join()
+    assert not worker.is_alive()
+    alone.pop()
+    assert cli._plain_process()

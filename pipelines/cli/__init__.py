@@ -30,6 +30,7 @@ import sys
 import threading
 from collections.abc import Iterator, Sequence
 from types import FrameType
+from typing import NoReturn
 
 from pipelines.cli.common import (
     EXIT_CODES_TEXT,
@@ -109,6 +110,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return fail(
                 f"internal error: {type(error).__name__}: {error} (run with -v for the traceback)"
             )
+    if argv is None and _plain_process():
+        _exit_now(code)
     return code
 
 
@@ -157,6 +160,46 @@ def _leave(code: int, *, console: bool) -> int:
     for child in multiprocessing.active_children():
         child.join(5.0)
     logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)
+
+
+#: Modules whose presence means the command started a server, a cluster or their threads: the
+#: process then ends through the interpreter's normal shutdown (their own clean-up hooks).
+_NEEDS_NORMAL_SHUTDOWN = ("prefect", "distributed", "dask.distributed", "uvicorn")
+
+
+def _plain_process() -> bool:
+    """Whether the command ran without Prefect, Dask, worker processes or other live threads:
+    then nothing but the interpreter's own tear-down is left once the handler has returned."""
+    if any(name in sys.modules for name in _NEEDS_NORMAL_SHUTDOWN):
+        return False
+    if any(t is not threading.main_thread() and t.is_alive() for t in threading.enumerate()):
+        return False
+    if "multiprocessing" in sys.modules:
+        import multiprocessing
+
+        if multiprocessing.active_children():
+            return False
+    return True
+
+
+def _exit_now(code: int) -> NoReturn:
+    """End a plain command's process once its results are written, without the interpreter's
+    tear-down (0.2-0.5 s of freeing modules and arrays after a run; benchmarks/bench_cli.py).
+
+    What the normal exit would still do is done first: the ``atexit`` hooks run (logging is
+    shut down and its files closed, weakref finalizers such as temporary folders, filelock's
+    release, polars' own hook), stdout and stderr are flushed; then :func:`os._exit`.
+    """
+    import atexit
+
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    atexit._run_exitfuncs()  # the hooks of a normal exit, in their order (logging.shutdown ...)
     for stream in (sys.stdout, sys.stderr):
         with contextlib.suppress(Exception):
             stream.flush()

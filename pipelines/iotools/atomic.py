@@ -26,8 +26,6 @@ from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
 
-from filelock import FileLock, Timeout
-
 
 def _umask() -> int:
     mask = os.umask(0o022)
@@ -98,6 +96,8 @@ def held_folder(out_dir: str | Path, dataset_id: str) -> Iterator[Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sweep_stale(out)
+    from filelock import FileLock  # here, not at import: a command that writes nothing skips it
+
     token = secrets.token_hex(6)
     folder, lock_path, _ = _names(out, dataset_id, token)
     lock = FileLock(str(lock_path), timeout=0)
@@ -153,6 +153,8 @@ def sweep_stale(out_dir: str | Path) -> list[Path]:
         match = _DECORATED.fullmatch(entry.name)
         if match:
             tokens.setdefault((match["id"], match["token"]), set()).add(match["kind"])
+    from filelock import FileLock, Timeout  # here, not at import (as in the writer above)
+
     swept: list[Path] = []
     for (dataset_id, token), kinds in sorted(tokens.items()):
         folder, lock_path, old = _names(out, dataset_id, token)

@@ -397,8 +397,10 @@ def _dedupe(
 
 
 def _sensor_specs(frame: pl.DataFrame) -> dict[str, SensorSpec]:
-    nominal = frame.select(schemas.sensors.NOMINAL_COLUMNS).to_numpy().astype(np.float64)
-    targets = frame.select(schemas.sensors.TARGET_COLUMNS).to_numpy().astype(np.float64)
+    from schemas import sensors as sensors_table
+
+    nominal = frame.select(sensors_table.NOMINAL_COLUMNS).to_numpy().astype(np.float64)
+    targets = frame.select(sensors_table.TARGET_COLUMNS).to_numpy().astype(np.float64)
     specs: dict[str, SensorSpec] = {}
     # One SensorSpec per sensor: the registry is small (a loop per sensor, not per sample).
     for index, row in enumerate(frame.iter_rows(named=True)):

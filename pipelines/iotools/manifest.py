@@ -9,8 +9,7 @@ from typing import Any
 from pipelines.errors import InputError
 from pipelines.iotools.ids import check_dataset_id
 from pipelines.settings import DEFAULT_BINS, bins_problem, epsilon_problem
-from schemas import ID_PATTERN, ID_PATTERN_TEXT
-from schemas._spec import MAX_TEXT_LENGTH
+from schemas._ids import ID_PATTERN, ID_PATTERN_TEXT, MAX_TEXT_LENGTH
 
 FILE = "dataset.toml"
 DEFAULT_PIVOT_MM = (0.0, 0.0, 0.0)

@@ -58,7 +58,14 @@ from pipelines.monitoring.streaming import (
 from pipelines.settings import DEFAULT_SETTLED_FRACTION
 
 STEM = "monitoring/distances"
-SPEC = schemas.TABLES[STEM]
+
+
+def _spec() -> "schemas.TableSpec":
+    """The stream table's spec, looked up where a stream is validated (not at import: the table
+    modules import dataframely)."""
+    return schemas.TABLES[STEM]
+
+
 ROW = "row"
 BATCH_ROWS = 1 << 20
 CSV_BLOCK_BYTES = 32 << 20
@@ -161,7 +168,7 @@ def _encode(series: pl.Series) -> tuple[list[str], NDArray[np.int64]]:
 
 def _batch_from_frame(raw: pl.DataFrame, relpath: str) -> tuple[_Batch, TimeKind | None]:
     """File columns (any types) → a batch, with parse_table's casting and its messages."""
-    missing = [c for c in SPEC.required_file_columns if c not in raw.columns]
+    missing = [c for c in _spec().required_file_columns if c not in raw.columns]
     if missing:
         file_columns = [c for c in raw.columns if c != LINE]
         raise InputError(
@@ -254,7 +261,7 @@ class _Checker:
             self.rejected = True
             keep = ~suspect
             blamed = batch.rows(suspect)
-            rules = blame_rules(blamed, SPEC)
+            rules = blame_rules(blamed, _spec())
             if quarantine is not None:
                 tagged = blamed.with_columns(rules.alias("__rule"))
                 for rule in rules.drop_nulls().unique(maintain_order=True).to_list():
@@ -272,7 +279,9 @@ class _Checker:
             every = np.arange(index.size) if rows is None else rows
             if quarantine is not None:
                 quarantine.add(
-                    relpath, duplicate_rule(SPEC.key), batch.rows(_mask(every[repeat], index.size))
+                    relpath,
+                    duplicate_rule(_spec().key),
+                    batch.rows(_mask(every[repeat], index.size)),
                 )
             rows = every[~repeat]
             entry, time_s, delta = entry[~repeat], time_s[~repeat], delta[~repeat]
@@ -813,10 +822,10 @@ class MonitoringStream:
         if not parts:
             return pl.DataFrame(schema=schema)
         whole = pl.concat(parts, how="diagonal_relaxed")
-        rules = blame_rules(whole, SPEC)
+        rules = blame_rules(whole, _spec())
         self._quarantine_by_file(whole, rules, quarantine)
         valid, duplicates = drop_duplicates(
-            whole.filter(rules.is_null()), SPEC.key, STEM, SPEC.columns
+            whole.filter(rules.is_null()), _spec().key, STEM, _spec().columns
         )
         self.raw_ids = frozenset(whole["sensor_id"].drop_nulls().unique().to_list())
         for entry in duplicates:

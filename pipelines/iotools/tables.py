@@ -15,14 +15,17 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
 from pathlib import PurePosixPath
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
-import dataframely as dy
 import polars as pl
 
 import schemas
 from pipelines.errors import InputError
-from schemas import TableSpec
+
+if TYPE_CHECKING:  # dataframely is imported where a table is validated, not with this module
+    import dataframely as dy
+
+    from schemas import TableSpec
 
 LINE = "line"
 TimeKind = Literal["seconds", "iso"]
@@ -339,8 +342,9 @@ def _parse_iso(text: pl.Series) -> pl.Series:
 
 
 @cache
-def _lined_schema(schema: type[dy.Schema]) -> type[dy.Schema]:
+def _lined_schema(schema: "type[dy.Schema]") -> "type[dy.Schema]":
     """The table's schema plus the ``line`` column, so the rule verdicts keep their line."""
+    import dataframely as dy
 
     class _Line(dy.Schema):
         line = dy.Int64(nullable=False)
@@ -348,7 +352,7 @@ def _lined_schema(schema: type[dy.Schema]) -> type[dy.Schema]:
     return type(f"{schema.__name__}WithLine", (schema, _Line), {})
 
 
-def _rule_order(spec: TableSpec) -> list[str]:
+def _rule_order(spec: "TableSpec") -> list[str]:
     """Rules in the order a row is blamed: per column (missing, NaN, inf, pattern, others), then
     the schema's multi-column rules."""
     rules = [r for r in spec.schema._validation_rules(with_cast=False) if not r.startswith(LINE)]
@@ -366,7 +370,7 @@ def _rule_order(spec: TableSpec) -> list[str]:
     return sorted(rules, key=key)
 
 
-def blame_rules(frame: pl.DataFrame, spec: TableSpec) -> pl.Series:
+def blame_rules(frame: pl.DataFrame, spec: "TableSpec") -> pl.Series:
     """Per row: the human name of the first schema rule it breaks, or null if it is valid.
 
     Parameters
@@ -463,7 +467,7 @@ def drop_duplicates(
 # --------------------------------------------------------------------------- one table
 
 
-def parse_table(data: bytes, relpath: str, spec: TableSpec) -> Table:
+def parse_table(data: bytes, relpath: str, spec: "TableSpec") -> Table:
     """Parse, check and cast one table; split off rows that break its row rules and keys.
 
     Parameters
@@ -486,7 +490,7 @@ def parse_table(data: bytes, relpath: str, spec: TableSpec) -> Table:
 
 
 def table_from_rows(
-    raw: pl.DataFrame, relpath: str, spec: TableSpec, *, text: bool = True
+    raw: pl.DataFrame, relpath: str, spec: "TableSpec", *, text: bool = True
 ) -> Table:
     """Check and cast rows already split into columns (strings, or typed from Parquet) with a
     ``line`` column: what :func:`parse_table` does after reading CSV or Parquet, for readers of

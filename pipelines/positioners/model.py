@@ -37,7 +37,6 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import stats
 
 from pipelines.errors import MicrodispError
 from pipelines.geometry.rigid import readonly_array
@@ -326,7 +325,9 @@ def solve(layout: Layout, offsets_um: ArrayLike, sigma_um: ArrayLike) -> Solutio
         standardised = np.where(scale > 1e-12 * sigma, residuals / scale, np.nan)
     if dof > 0:
         chi2 = np.sum(np.square(residuals / sigma), axis=1)  # (P4)
-        p_value = stats.chi2.sf(chi2, dof)
+        from scipy import special  # here, not at import: scipy.special imports scipy.linalg
+
+        p_value = special.chdtrc(dof, chi2)  # χ²_dof survival function
     else:
         chi2 = np.full(y.shape[0], np.nan)
         p_value = np.full(y.shape[0], np.nan)

@@ -21,7 +21,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import stats
 
 from pipelines.errors import MicrodispError
 from pipelines.geometry.rigid import check_points, fit_rigid
@@ -75,10 +74,12 @@ class HoleCheck:
 def hole_threshold(n_holes: int, dof: int | None = None) -> float:
     """The threshold of the largest T_i (module docstring): χ²₃ at 1 − α with known u, else
     3 F(3, dof) at 1 − α; α = 1 − (1 − FALSE_ALARM)^(1/n)."""
+    from scipy import special  # here, not at import: scipy.special imports scipy.linalg
+
     alpha = 1.0 - (1.0 - FALSE_ALARM) ** (1.0 / n_holes)
     if dof is None:
-        return float(stats.chi2.isf(alpha, 3))
-    return float(3.0 * stats.f.isf(alpha, 3, dof))
+        return float(special.chdtri(3, alpha))  # χ²₃ inverse survival function
+    return float(3.0 * special.fdtri(3, dof, 1.0 - alpha))  # F(3, dof) quantile at 1 − α
 
 
 def check_holes(

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from pipelines import __version__
+import pipelines
 from pipelines.errors import InputError
 from pipelines.iotools import Dataset
 from pipelines.run.conformity import COVERAGE_K, conformity_verdict
@@ -147,7 +147,7 @@ def run_json(
         },
         "software": {
             "name": "microdisp",
-            "version": __version__,
+            "version": pipelines.__version__,  # importlib.metadata: looked up here, not at import
             "python": platform.python_version(),
             **library_versions(),
         },

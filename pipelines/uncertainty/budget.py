@@ -54,10 +54,11 @@ loadings (common-mode terms do not average down) and the covariances (they do, 1
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
+from functools import cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import special  # not scipy.stats: its import is a third of pipelines.run's
 
 from pipelines.calibration.characteristic import powers
 from pipelines.calibration.constraint import expansion, tangent_basis
@@ -89,9 +90,30 @@ def _legendre_bounds(order: int) -> NDArray[np.float64]:
     return np.asarray(0.5 * (2 * np.arange(order + 1) + 1) * integral)
 
 
-#: Bound of each shape's coefficient per unit linearity bound: 1, 1.5, 1.92, 2.2 (a sine of
-#: amplitude a over the window reaches 1.25 a in P_1 and P_2).
-SHAPE_BOUNDS = _legendre_bounds(READING_SHAPE_ORDER)
+@cache
+def shape_bounds() -> NDArray[np.float64]:
+    """Bound of each shape's coefficient per unit linearity bound: 1, 1.5, 1.92, 2.2 (a sine of
+    amplitude a over the window reaches 1.25 a in P_1 and P_2), shape (READING_SHAPE_ORDER + 1,).
+
+    Computed on first use (read-only), not at import: the quadrature is a fixed start-up cost.
+    """
+    bounds = _legendre_bounds(READING_SHAPE_ORDER)
+    bounds.flags.writeable = False
+    return bounds
+
+
+if TYPE_CHECKING:
+    #: :func:`shape_bounds`, as a module attribute (looked up lazily by ``__getattr__``).
+    SHAPE_BOUNDS: NDArray[np.float64]
+
+
+def __getattr__(name: str) -> object:
+    """``SHAPE_BOUNDS`` on first use (PEP 562)."""
+    if name == "SHAPE_BOUNDS":
+        return shape_bounds()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 #: Reading shapes P_0 … P_5 are fitted to the residuals (residual structure): the data can show
 #: orders the linearity bound does not name.
 STRUCTURE_SHAPE_ORDER = 5
@@ -542,7 +564,7 @@ def _linearity_loading(lin: _Linearisation, found: Systematics) -> Array | None:
         return None
     along = lin.normals @ lin.direction  # ∂f_i/∂δ_i
     shapes = reading_shapes(lin.delta, found.window_mm) * along[:, np.newaxis]
-    return lin.loading(shapes * SHAPE_BOUNDS * found.linearity_mm / SQRT3)
+    return lin.loading(shapes * shape_bounds() * found.linearity_mm / SQRT3)
 
 
 def _form_modes(lin: _Linearisation, geometry: RunGeometry, inputs: TypeBInputs) -> Array:
@@ -775,6 +797,8 @@ def repeat_consistency(
     inverse = scaled_inverse(np.asarray(predicted))
     chi2 = float(np.einsum("ri,ij,rj->", theta, inverse, theta))
     dof = 5 * (r - 1)
+    from scipy import special  # here, not at import: scipy.special imports scipy.linalg
+
     return Consistency(chi2=chi2, dof=dof, p_value=float(special.chdtrc(dof, chi2)))
 
 

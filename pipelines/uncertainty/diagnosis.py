@@ -25,7 +25,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import special  # not scipy.stats: its import is a third of pipelines.run's
 
 READING_BINS = 10
 OUTLIER_Z = 5.0
@@ -172,6 +171,8 @@ def _binned_f_test(residuals: NDArray[np.float64], key: NDArray[np.float64]) -> 
     within = float(np.sum((residuals - means[labels]) ** 2)) / (n - bins)
     if within <= 0:
         return 0.0 if between > 0 else 1.0
+    from scipy import special  # here, not at import: scipy.special imports scipy.linalg
+
     return float(special.fdtrc(bins - 1, n - bins, between / within))
 
 
@@ -192,4 +193,6 @@ def _surface_f_test(residuals: NDArray[np.float64], tilt: NDArray[np.float64]) -
     unexplained = float(np.sum((residuals - fitted) ** 2)) / (n - rank)
     if unexplained <= 0:
         return 0.0 if explained > 0 else 1.0
+    from scipy import special  # here, not at import: scipy.special imports scipy.linalg
+
     return float(special.fdtrc(rank - 1, n - rank, explained / unexplained))

@@ -40,11 +40,11 @@ from pipelines.registration.station import Registration
 from pipelines.simulation.forward import exact_readings_mm
 from pipelines.uncertainty.budget import (
     READING_SHAPE_ORDER,
-    SHAPE_BOUNDS,
     STRUCTURE_SHAPE_ORDER,
     RunGeometry,
     TypeBInputs,
     reading_shapes,
+    shape_bounds,
     systematics,
 )
 
@@ -170,7 +170,7 @@ def simulate_trials(
         )
         delta = exact_readings_mm(origin, direction, true_normals, true_offsets)
         along = true_normals @ direction
-        shapes = rng.uniform(-1.0, 1.0, READING_SHAPE_ORDER + 1) * SHAPE_BOUNDS
+        shapes = rng.uniform(-1.0, 1.0, READING_SHAPE_ORDER + 1) * shape_bounds()
         shapes = shapes * found.linearity_mm
         reading = reading_shapes(delta, found.window_mm) @ shapes
         if structure:
