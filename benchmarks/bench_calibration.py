@@ -6,9 +6,10 @@ Beside each time: `/typical`, the product's time over that of a straightforward 
 implementation of the same fit (scipy.optimize.least_squares on (O, polar angles of t) with a
 finite-difference Jacobian, started from numpy.linalg.lstsq of Eq. 15; the weighted one with
 numpy.histogram weights and the dead band of Eq. 19, started from its own unweighted fit), timed
-once per size (up to 10⁵ samples: at 10⁶ it takes tens of seconds); and `/pass`, the product's
+twice per size (up to 10⁵ samples: at 10⁶ it takes tens of seconds); and `/pass`, the product's
 time over one moment pass (ConstraintSystem.build plus its 6 × 6 moment matrix), the floor of
-any fit that reads every sample.
+any fit that reads every sample. Both ratios are taken from the shortest of each side's runs in
+the same loop: on a shared machine other processes only ever add time, to either side alike.
 
 Data: the paper's pose grid (525 poses) sampled with repetition up to n samples, the Table 2
 sensor, 2 µm sensor noise and the hexapod's pose noise. Reported: median wall time of several runs
@@ -82,13 +83,13 @@ def typical_calibration(
 
 
 def moment_pass_s(normals: np.ndarray, offsets: np.ndarray, delta: np.ndarray) -> float:
-    """Median time of one pass building the 6 × 6 moment matrix [s]."""
+    """Shortest of five passes building the 6 × 6 moment matrix [s]."""
     times = []
-    for _ in range(3):
+    for _ in range(5):
         start = time.perf_counter()
         ConstraintSystem.build(normals, offsets, delta).moment_matrix()
         times.append(time.perf_counter() - start)
-    return statistics.median(times)
+    return min(times)
 
 
 def make_run(n_samples: int, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
@@ -137,13 +138,16 @@ def main() -> None:
             median = statistics.median(times)
             typical = "-"
             if exponent <= TYPICAL_MAX_EXPONENT:
-                start = time.perf_counter()
-                typical_calibration(normals, offsets, delta, method)
-                typical = f"{median / (time.perf_counter() - start):.3f}"
+                typical_s = []
+                for _ in range(2):
+                    start = time.perf_counter()
+                    typical_calibration(normals, offsets, delta, method)
+                    typical_s.append(time.perf_counter() - start)
+                typical = f"{min(times) / min(typical_s):.3f}"
             print(
                 f"{n_samples:>9} {method:>10} {median:>9.4f} "
                 f"{min(times):>8.4f} {len(times):>4} {result.iterations:>4} {error_um:>10.3f} "
-                f"{result.residual_rms_um:>7.3f} {typical:>8} {median / one_pass:>6.1f}"
+                f"{result.residual_rms_um:>7.3f} {typical:>8} {min(times) / one_pass:>6.1f}"
             )
     # Arrays the fit holds at 10⁶: normals 3, offsets 1, readings 1, normal products 6, powers 3,
     # residuals and dead-band work ≈ 6 columns of float64.

@@ -82,28 +82,37 @@ def calibrate(
     settings = SolverSettings() if settings is None else settings
     if method not in ("weighted", "unweighted"):
         raise ValueError(f"method must be 'weighted' or 'unweighted', got {method!r}")
-    normal_array, offsets, delta = _check_samples(normals, offsets_mm, delta_mm)
+    normal_array, offsets, delta = _check_samples(normals, offsets_mm, delta_mm, unit=False)
     low_mm, high_mm = _check_options(range_mm, epsilon_mm)
-    inside = (delta >= low_mm) & (delta <= high_mm)  # the paper's filter module, §4.4
-    n_used = int(np.count_nonzero(inside))
+    n_given = delta.size
+    if low_mm == -math.inf and high_mm == math.inf:  # no window: every (finite) sample is inside
+        n_used = n_given
+    else:
+        inside = (delta >= low_mm) & (delta <= high_mm)  # the paper's filter module, §4.4
+        n_used = int(np.count_nonzero(inside))
     if n_used < MIN_SAMPLES:
         raise CalibrationError(
-            f"{n_used} of {delta.size} samples inside the range [{low_mm:g}, {high_mm:g}] mm: "
+            f"{n_used} of {n_given} samples inside the range [{low_mm:g}, {high_mm:g}] mm: "
             f"at least {MIN_SAMPLES} are needed"
         )
-    if n_used < delta.size:
+    if n_used < n_given:
+        _check_unit(np.einsum("ij,ij->i", normal_array, normal_array))  # every given sample
         normal_array, offsets, delta = normal_array[inside], offsets[inside], delta[inside]
     system = ConstraintSystem.build(normal_array, offsets, delta)
+    if n_used == n_given:  # ‖n_i‖² from the cached products n_x², n_y², n_z² (no extra pass)
+        _check_unit(system.squared_norms())
     check_system(system)
     unweighted = _least_squares(system, None if seed is None else _check_seed(seed), settings)
     band: NDArray[np.float64] | None = None
     if method == "unweighted":  # no per-sample weights: only the histogram's counts
-        outcome, epsilon, weights = unweighted, 0.0, np.ones(n_used)
+        outcome, epsilon, weights = unweighted, 0.0, np.ones(n_used)  # also W = 1 (_result)
         edges, counts = histogram_counts(delta, bins)
     else:
         histogram = histogram_weights(delta, bins)
         edges, counts, weights = histogram.edges_mm, histogram.counts, histogram.weights
         if epsilon_mm is None:
+            # f evaluated afresh (not the closed form's f + Δf): ε, and through it the band and
+            # the dead-band optimum, stay bit-identical to the evaluation they were defined on.
             residuals = system.residuals_mm(unweighted.origin_mm, unweighted.direction)
             epsilon = float(np.sqrt(np.mean(residuals**2)))
         else:
@@ -123,7 +132,7 @@ def calibrate(
         weights,
         edges,
         counts,
-        n_samples=inside.size,
+        n_samples=n_given,
         band_mm=band,
     )
 
@@ -139,8 +148,10 @@ def _check_options(range_mm: tuple[float, float], epsilon_mm: float | None) -> t
 
 
 def _check_samples(
-    normals: ArrayLike, offsets_mm: ArrayLike, delta_mm: ArrayLike
+    normals: ArrayLike, offsets_mm: ArrayLike, delta_mm: ArrayLike, *, unit: bool = True
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Shapes and finiteness of the samples (one reduction per array), and with ``unit`` the
+    unit normals (:func:`_check_unit`; calibrate checks them from its cached products)."""
     normal_array = np.asarray(normals, dtype=np.float64)
     offsets = np.asarray(offsets_mm, dtype=np.float64)
     delta = np.asarray(delta_mm, dtype=np.float64)
@@ -156,15 +167,20 @@ def _check_samples(
         bad = int(np.count_nonzero(~np.isfinite(values).reshape(n, -1).all(axis=1)))
         if bad:
             raise ValueError(f"{name} has {bad} samples with NaN or infinite values")
-    squared = np.einsum("ij,ij->i", normal_array, normal_array)  # ‖n_i‖²
+    if unit:
+        _check_unit(np.einsum("ij,ij->i", normal_array, normal_array))
+    return normal_array, offsets, delta
+
+
+def _check_unit(squared: NDArray[np.float64]) -> None:
+    """‖n_i‖², shape (n,): every normal a unit vector within UNIT_TOLERANCE."""
     worst = (  # max |‖n‖ − 1| from the extremes of ‖n‖² (the square root is monotonic)
         max(math.sqrt(float(squared.max())) - 1.0, 1.0 - math.sqrt(float(squared.min())))
-        if n
+        if squared.size
         else 0.0
     )
     if worst > UNIT_TOLERANCE:
         raise ValueError(f"normals must be unit vectors: | ‖n‖ − 1 | reaches {worst:.3g}")
-    return normal_array, offsets, delta
 
 
 def _check_seed(
@@ -258,6 +274,8 @@ def _result(
     n_samples: int,
     band_mm: NDArray[np.float64] | None = None,
 ) -> CalibrationResult:
+    # f evaluated afresh at the solution (f + Δf from the last step differs in the last bits,
+    # which the residual-structure terms of the budget and the dead band's active set see).
     residuals_mm = system.residuals_mm(outcome.origin_mm, outcome.direction)
     jacobian_map = expansion(outcome.direction)
     hessian = jacobian_map.T @ system.moment_matrix() @ jacobian_map  # JᵀJ of f, 5 × 5
@@ -267,23 +285,31 @@ def _result(
             f"the 5-DOF Jacobian at the solution has rank {rank} of 5, condition number "
             f"{condition:.3g} (columns scaled to unit norm; limit {MAX_CONDITION:.0e})"
         )
+    weights = np.asarray(weights, dtype=np.float64)  # the caller's own array: not copied
     covariance, effective, multiplier = _type_a_covariance(
-        system, residuals_mm, jacobian_map, hessian, band_mm, outcome.direction
+        system,
+        residuals_mm,
+        jacobian_map,
+        hessian,
+        band_mm,
+        outcome.direction,
+        weights if method == "unweighted" else None,
     )
     covariance = jacobian_map @ covariance @ jacobian_map.T  # (O, t), 6 × 6
     covariance = 0.5 * (covariance + covariance.T)  # exactly symmetric
     residuals_um = residuals_mm * 1e3
+    sum_squares_um2 = float(residuals_um @ residuals_um)
     return CalibrationResult(
         method=method,
         origin_mm=outcome.origin_mm.copy(),
         direction=outcome.direction.copy(),
         epsilon_mm=float(epsilon_mm),
         delta_mm=system.delta_mm.copy(),
-        weights=np.array(weights, dtype=np.float64),
+        weights=weights,
         bin_edges_mm=edges_mm,
         bin_counts=counts,
         residuals_um=residuals_um,
-        residual_rms_um=float(np.sqrt(np.mean(residuals_um**2))),
+        residual_rms_um=math.sqrt(sum_squares_um2 / residuals_um.size),
         n_samples=n_samples,
         n_filtered=n_samples - system.n_samples,
         iterations=outcome.iterations,
@@ -304,6 +330,7 @@ def _type_a_covariance(
     hessian: NDArray[np.float64],
     band_mm: NDArray[np.float64] | None,
     direction: NDArray[np.float64],
+    ones: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
     """Type A covariance of (O, u), 5 × 5, the effective weights W = ψ′(f_i) and μ.
 
@@ -317,6 +344,7 @@ def _type_a_covariance(
     μ = Σ ψ_i δ_i n_i · t of ‖t‖ = 1 is itself random about zero, and over repeated runs the
     covariance without it is the one that covers. μ is returned for the Type B sensitivities,
     which are exact local derivatives for this data set (A − μ I_u; pipelines.uncertainty.budget).
+    ``ones``, when given, is an all-ones (n,) array to return as W (not another allocation).
     """
     n = system.n_samples
     if band_mm is not None:
@@ -331,4 +359,4 @@ def _type_a_covariance(
             pass
     multiplier = float(system.moment_vector(residuals_mm)[3:] @ direction)
     variance_mm2 = float(residuals_mm @ residuals_mm) / (n - 5)  # σ²
-    return variance_mm2 * scaled_inverse(hessian), np.ones(n), multiplier
+    return variance_mm2 * scaled_inverse(hessian), np.ones(n) if ones is None else ones, multiplier

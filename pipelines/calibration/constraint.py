@@ -74,6 +74,12 @@ class ConstraintSystem:
         np.multiply(delta_mm, delta_mm, out=powers[2])
         return cls(normals, offsets_mm, delta_mm, rows, products, powers)
 
+    def squared_norms(self) -> NDArray[np.float64]:
+        """‖n_i‖² = n_x² + n_y² + n_z² from the cached products, shape (n,) [-]."""
+        squared: NDArray[np.float64] = self.normal_products[0] + self.normal_products[3]
+        squared += self.normal_products[5]
+        return squared
+
     @property
     def n_samples(self) -> int:
         """Number of samples n."""

@@ -63,12 +63,28 @@ def histogram_weights(delta_mm: ArrayLike, bins: int = DEFAULT_BINS) -> Histogra
         raise ValueError("delta_mm contains NaN or infinite readings")
     _check_bins(bins)
     edges = np.histogram_bin_edges(delta, bins=int(bins), range=(delta.min(), delta.max()))
-    # Bin index of every sample; the last edge belongs to the last bin (numpy.histogram rule).
-    index = np.searchsorted(edges, delta, side="right") - 1
-    np.clip(index, 0, int(bins) - 1, out=index)
+    index = bin_index(delta, edges)
     counts = np.bincount(index, minlength=int(bins)).astype(np.int64)
     weights = counts[index] / counts.max()  # Eq. 18: λ_i = c_k / max(c)
     return HistogramWeights(weights=weights, edges_mm=edges, counts=counts)
+
+
+def bin_index(delta_mm: NDArray[np.float64], edges_mm: NDArray[np.float64]) -> NDArray[np.intp]:
+    """The bin of every sample, shape (n,): k with e_k ≤ δ < e_k+1, the last edge in the last
+    bin (the numpy.histogram rule; δ within [e_0, e_K]).
+
+    The equal-width guess ⌊(δ − e_0) K / (e_K − e_0)⌋ is off by at most one bin near an edge
+    (rounding), and is corrected against the edges themselves, so the result is that of a
+    search in the edges (searchsorted) at a fraction of its cost.
+    """
+    last = edges_mm.size - 2
+    scaled = delta_mm - edges_mm[0]
+    scaled *= (last + 1) / (edges_mm[-1] - edges_mm[0]) if edges_mm[-1] > edges_mm[0] else 0.0
+    index: NDArray[np.intp] = scaled.astype(np.intp)
+    np.clip(index, 0, last, out=index)
+    index -= delta_mm < edges_mm[index]
+    index += (delta_mm >= edges_mm[index + 1]) & (index < last)
+    return index
 
 
 def _check_bins(bins: int) -> None:

@@ -108,3 +108,18 @@ def test_weighted_solution_minimises_its_own_objective() -> None:
     assert objective_mm2(weighted.residuals_um) < objective_mm2(unweighted.residuals_um)
     # ... and the unweighted solution has the smaller plain sum of squares (it is the LS optimum).
     assert unweighted.residual_rms_um < weighted.residual_rms_um
+
+
+def test_bin_index_is_the_search_in_the_edges_even_at_the_edges() -> None:
+    from pipelines.calibration.weights import bin_index
+
+    rng = np.random.default_rng(7)
+    delta = rng.normal(0.0, 0.3, 20_000)
+    edges = np.histogram_bin_edges(delta, bins=20, range=(delta.min(), delta.max()))
+    # Every edge, and its neighbours one ulp away, inside [e_0, e_K].
+    probes = np.concatenate(
+        [edges, np.nextafter(edges, -np.inf), np.nextafter(edges, np.inf)]
+    ).clip(edges[0], edges[-1])
+    for values in (delta, probes):
+        expected = np.clip(np.searchsorted(edges, values, side="right") - 1, 0, 19)
+        np.testing.assert_array_equal(bin_index(values, edges), expected)
