@@ -60,6 +60,9 @@ class Table:
         HTML id.
     media : Medium
         Where it appears (both documents unless :mod:`pipelines.reporting.capping` splits it).
+    dense : bool
+        Many columns: smaller type, and numeric cells (vectors) may wrap at their spaces;
+        otherwise a number never breaks.
     """
 
     caption: str
@@ -68,6 +71,58 @@ class Table:
     name: str
     kind: Literal["table"] = "table"
     media: Medium = "all"
+    dense: bool = False
+
+    def column_shares(self) -> tuple[float, ...]:
+        """Each column's share of the table's width [%], from the widths of its texts.
+
+        The PDF lays tables out with ``table-layout: fixed`` on these widths (report.css):
+        WeasyPrint's automatic layout measures every cell's minimum and maximum width before
+        laying it out, most of a many-sensor report's layout time. The shares do what the
+        automatic layout does, from the font's advance widths (:mod:`.textwidth`): every column
+        gets its widest unbreakable text (a number, a row header, the longest word), and what
+        the page has left goes to the columns in proportion to how much wider their unbroken
+        texts are. Empty when the unbreakable texts alone do not fit the page: the table is then
+        laid out automatically (the template sets no widths).
+        """
+        from pipelines.reporting.textwidth import SLACK_EM, longest_word_em, text_em
+
+        n = len(self.columns)
+        # Column headers are bold and wrap at their spaces.
+        need = [longest_word_em(c, bold=True) + SLACK_EM for c in self.columns]
+        want = [text_em(c, bold=True) for c in self.columns]
+        for group in self.groups:
+            for row in group:
+                if len(row) < n:  # the last cell spans the remaining columns: not measured
+                    row = row[:-1]
+                for k, cell in enumerate(row[:n]):
+                    classes = cell.cls.split()
+                    bold = cell.header or "total" in classes
+                    width = text_em(cell.text, bold)
+                    want[k] = max(want[k], width)
+                    if cell.header or ("num" in classes and not self.dense):
+                        need[k] = max(need[k], width + SLACK_EM)
+                    else:
+                        need[k] = max(need[k], longest_word_em(cell.text, bold) + SLACK_EM)
+        want = [max(w, m) for w, m in zip(want, need, strict=True)]
+        type_pt = DENSE_TYPE_PT if self.dense else TABLE_TYPE_PT
+        padding = CELL_PADDING_PT / type_pt
+        room = TABLE_WIDTH_PT / type_pt - padding * n
+        spare, extra = room - sum(need), sum(want) - sum(need)
+        if spare < 0:
+            return ()
+        fill = 1.0 if extra <= 0 or spare >= extra else spare / extra
+        widths = [m + fill * (w - m) + padding for m, w in zip(need, want, strict=True)]
+        total = sum(widths)
+        return tuple(100.0 * w / total for w in widths)
+
+
+#: The scale of :meth:`Table.column_shares` (report.css): the A4 text width (210 − 2 × 14 mm),
+#: one cell's horizontal padding (2 × 5 px), and the tables' type (a dense table's smaller).
+TABLE_WIDTH_PT = 182.0 * 72.0 / 25.4
+CELL_PADDING_PT = 7.5
+TABLE_TYPE_PT = 8.0
+DENSE_TYPE_PT = 7.0
 
 
 @dataclass(frozen=True)

@@ -317,7 +317,9 @@ def repeatability_section(facts: Facts) -> Section:
         "run to run but are not random within a run. Sensors with a single run are omitted."
     )
     return Section(
-        "repeatability", title, (Table(caption, columns, tuple(groups), "table-repeatability"),)
+        "repeatability",
+        title,
+        (Table(caption, columns, tuple(groups), "table-repeatability", dense=True),),
     )
 
 
