@@ -1,6 +1,6 @@
 """Whole-run figures: Prefect overhead, and 6 vs 48 sensors with Prefect and report (a script).
 
-Run:  .venv/bin/python benchmarks/bench_prefect.py [--skip-paper] [--skip-scaling]
+Run:  .venv/bin/python benchmarks/bench_prefect.py [--skip-paper] [--skip-scaling] [--dask N]
 
 Each figure is one fresh ``microdisp run`` process (wall time, start to exit), run once: the
 machine is shared, so read them with the load average printed at the end.
@@ -12,11 +12,17 @@ machine is shared, so read them with the load average printed at the end.
 - Scaling: data/demo (6 sensors) and the same with every sensor copied 8 times (48 sensors,
   ``bench_sensors.replicate``), whole run with Prefect and the report. Target: 48 sensors ≤ 3 ×
   the 6-sensor run.
+- Runners (``--dask N``): data/demo with every sensor copied N times (8: 48 sensors, 34: 204),
+  ``--no-report``, with ``--no-prefect``, the Prefect flow's threads and ``--runner dask`` (a
+  local cluster of ``--dask-workers 2``). Printed: wall and CPU time, the largest process's peak
+  RSS (``ru_maxrss`` of the reaped children), and whether every results file but run.json is
+  byte for byte the plain run's. Target: dask ≤ 2.5 × plain, ≤ 3 GB in any process, same files.
 """
 
 from __future__ import annotations
 
 import argparse
+import filecmp
 import importlib.util
 import json
 import os
@@ -73,6 +79,44 @@ def run(dataset: Path, out: Path, *extra: str) -> tuple[float, dict[str, Any]]:
     return wall, json.loads(record_path.read_text())
 
 
+def same_results(plain: Path, other: Path) -> list[str]:
+    """Results files (all but run.json, which holds times) that differ between two runs."""
+    (a,) = [p for p in plain.iterdir() if p.is_dir()]
+    (b,) = [p for p in other.iterdir() if p.is_dir()]
+    names = {p.relative_to(a) for p in a.rglob("*") if p.is_file()}
+    names |= {p.relative_to(b) for p in b.rglob("*") if p.is_file()}
+    return sorted(
+        str(n)
+        for n in names
+        if n.name != "run.json"
+        and not ((a / n).is_file() and (b / n).is_file() and filecmp.cmp(a / n, b / n, False))
+    )
+
+
+def compare_runners(tmp: Path, copies: int) -> None:
+    """Plain, threads and dask on the demo with every sensor copied ``copies`` times."""
+    dataset = tmp / f"demo-x{copies}"
+    sensors = _replicate()(ROOT / "data" / "demo", dataset, copies)
+    print(f"Runners, {sensors} sensors, no report:")
+    plain_s = 0.0
+    for label, extra in (
+        ("plain", ("--no-prefect",)),
+        ("threads", ()),
+        ("dask", ("--runner", "dask", "--dask-workers", "2")),
+    ):
+        out = tmp / f"o-{label}-{copies}"
+        wall, _ = run(dataset, out, *extra, "--no-report")
+        plain_s = plain_s or wall
+        differ = same_results(tmp / f"o-plain-{copies}", out)
+        peak_gb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1e6
+        verdict = "identical" if not differ else "DIFFER: " + ", ".join(differ[:5])
+        print(
+            f"  {label:<8} {wall:7.1f} s ({wall / plain_s:4.2f} x plain), "
+            f"CPU {CPU_S[out.name]:6.1f} s, largest process so far {peak_gb:4.2f} GB, "
+            f"results {verdict}"
+        )
+
+
 def stages_s(record: dict[str, Any]) -> float:
     """Wall time of the run's own stages (not Prefect's start-up) from run.json."""
     timings = record["timings_s"]
@@ -83,6 +127,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--skip-paper", action="store_true", help="skip the Prefect overhead run")
     parser.add_argument("--skip-scaling", action="store_true", help="skip 6 vs 48 sensors")
+    parser.add_argument(
+        "--dask", type=int, default=0, metavar="N", help="plain vs threads vs dask, demo × N"
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="microdisp-bench-prefect-") as tmp_text:
         tmp = Path(tmp_text)
@@ -123,6 +170,8 @@ def main() -> int:
                 )
             ratio = large_s / small_s
             print(f"  ratio {ratio:5.2f}  (target <= 3; sensor ratio {n_large // n_small})")
+        if args.dask:
+            compare_runners(tmp, args.dask)
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     return 0
 
