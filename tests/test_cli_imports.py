@@ -138,28 +138,35 @@ def test_a_plain_command_leaves_at_once_after_its_exit_hooks(tmp_path: Path) -> 
     assert lines[-2:] == ["verdict: every sensor can be processed", "atexit hook ran"]
 
 
-def test_a_process_with_prefect_or_threads_takes_the_normal_exit(
+def test_a_process_with_dask_or_threads_takes_the_normal_exit(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
+    """Dask, an in-process server or a thread of the command's own keep the normal exit;
+    Prefect's event-loop threads, which its exit hooks stop, do not (only with prefect
+    loaded: a thread of another owner with that name is not taken for one)."""
     import threading
     import types
 
     from pipelines import cli
 
     # The suite's own state (Prefect imported by other tests, their threads) is set aside.
-    for name in cli._NEEDS_NORMAL_SHUTDOWN:
+    for name in (*cli._NEEDS_NORMAL_SHUTDOWN, "prefect"):
         monkeypatch.delitem(sys.modules, name, raising=False)
     alone = [threading.main_thread()]
     monkeypatch.setattr(threading, "enumerate", lambda: alone)
     assert cli._plain_process()
-    monkeypatch.setitem(sys.modules, "prefect", types.ModuleType("prefect"))
+    monkeypatch.setitem(sys.modules, "distributed", types.ModuleType("distributed"))
     assert not cli._plain_process()
-    monkeypatch.delitem(sys.modules, "prefect")
+    monkeypatch.delitem(sys.modules, "distributed")
     stop = threading.Event()
-    worker = threading.Thread(target=stop.wait, daemon=True)
+    worker = threading.Thread(target=stop.wait, daemon=True, name="GlobalEventLoopThread")
     worker.start()
     alone.append(worker)
     try:
+        assert not cli._plain_process()  # prefect not loaded: not Prefect's thread
+        monkeypatch.setitem(sys.modules, "prefect", types.ModuleType("prefect"))
+        assert cli._plain_process()
+        worker.name = "dataset-1"  # a thread of the command's own
         assert not cli._plain_process()
     finally:
         stop.set()
@@ -167,3 +174,31 @@ def test_a_process_with_prefect_or_threads_takes_the_normal_exit(
     assert not worker.is_alive()
     alone.pop()
     assert cli._plain_process()
+
+
+PREFECT_EXIT_PROBE = """
+import atexit, sys
+atexit.register(lambda: print("atexit hook ran", flush=True))
+sys.argv = ["microdisp", "run", sys.argv[1], "--out", sys.argv[2], "--no-report"]
+from pipelines.cli import main
+code = main()
+print("not reached: the command leaves from main")
+sys.exit(code)
+"""
+
+
+@pytest.mark.slow
+def test_a_prefect_run_leaves_at_once_after_its_exit_hooks(tmp_path: Path) -> None:
+    """With the temporary server stopped and Prefect's queues drained, ``run`` leaves from main
+    too: its results and its flow run are complete (the flow state test checks the latter)."""
+    completed = subprocess.run(
+        [sys.executable, "-c", PREFECT_EXIT_PROBE, "data/demo", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert completed.returncode == 0, completed.stderr
+    lines = completed.stdout.splitlines()
+    assert "not reached: the command leaves from main" not in lines
+    assert lines[-1] == "atexit hook ran"
+    assert (tmp_path / "demo" / "run.json").is_file()

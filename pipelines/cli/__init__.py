@@ -166,18 +166,27 @@ def _leave(code: int, *, console: bool) -> int:
     os._exit(code)
 
 
-#: Modules whose presence means the command started a server, a cluster or their threads: the
+#: Modules whose presence means the command started a cluster or an in-process server: the
 #: process then ends through the interpreter's normal shutdown (their own clean-up hooks).
-_NEEDS_NORMAL_SHUTDOWN = ("prefect", "distributed", "dask.distributed", "uvicorn")
+_NEEDS_NORMAL_SHUTDOWN = ("distributed", "dask.distributed", "uvicorn")
+#: Daemon threads whose owner stops them in an ``atexit`` hook, which :func:`_exit_now` runs:
+#: Prefect's event-loop threads (prefect._internal.concurrency), left by every flow run.
+_STOPPED_AT_EXIT = ("GlobalEventLoopThread", "RunSyncEventLoopThread")
 
 
 def _plain_process() -> bool:
-    """Whether the command ran without Prefect, Dask, worker processes or other live threads:
-    then nothing but the interpreter's own tear-down is left once the handler has returned."""
+    """Whether nothing but the interpreter's own tear-down is left once the handler has
+    returned: no Dask or in-process server, no worker processes, no live thread but the main
+    one and Prefect's event loops (which its exit hooks stop; a ``run`` has stopped its
+    temporary API server and drained its queues by then). The tear-down with Prefect loaded is
+    0.9 s of a 16 s demo run (measured)."""
     if any(name in sys.modules for name in _NEEDS_NORMAL_SHUTDOWN):
         return False
-    if any(t is not threading.main_thread() and t.is_alive() for t in threading.enumerate()):
-        return False
+    for thread in threading.enumerate():
+        if thread is threading.main_thread() or not thread.is_alive():
+            continue
+        if not (thread.daemon and thread.name in _STOPPED_AT_EXIT and "prefect" in sys.modules):
+            return False
     if "multiprocessing" in sys.modules:
         import multiprocessing
 
