@@ -16,6 +16,8 @@ O and t).
 Pure numpy.
 """
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -54,28 +56,27 @@ def round_design(weights: NDArray[np.float64], n_units: int) -> NDArray[np.int64
     return counts
 
 
-def fedorov_exchange(
+def _exchange(
     rows: NDArray[np.float64],
     base: NDArray[np.float64],
     counts: NDArray[np.int64],
-    max_swaps: int = 5000,
+    gains: Callable[[NDArray[np.float64], NDArray[np.int64]], NDArray[np.float64]],
+    threshold: Callable[[NDArray[np.float64]], float],
+    max_swaps: int,
 ) -> tuple[NDArray[np.int64], int]:
-    """Improve integer counts by Fedorov's exchange; returns (counts, swaps made)."""
+    """Single-unit exchanges, the best swap each step, while it gains more than
+    ``threshold(M⁻¹)``; ``gains(M⁻¹, support)`` is the (|support|, K) gain of moving one unit
+    from each support point to each candidate. Returns (counts, swaps made)."""
     counts = counts.copy()
     moment = base + (rows.T * counts) @ rows
     swaps = 0
     while swaps < max_swaps:
         inverse = np.linalg.inv(moment)
-        projected = rows @ inverse  # (K, 5)
-        variance = np.einsum("ij,ij->i", projected, rows)  # d_k
         support = np.flatnonzero(counts > 0)
-        cross = projected[support] @ rows.T  # d_ij, (|S|, K)
-        d_i = variance[support][:, np.newaxis]
-        d_j = variance[np.newaxis, :]
-        gain = d_j - d_i - (d_i * d_j - cross**2)
+        gain = gains(inverse, support)
         best = int(np.argmax(gain))
         i_local, j = divmod(best, rows.shape[0])
-        if gain[i_local, j] <= _GAIN_TOLERANCE:
+        if not gain[i_local, j] > threshold(inverse):
             break
         i = int(support[i_local])
         counts[i] -= 1
@@ -83,6 +84,26 @@ def fedorov_exchange(
         moment = moment + np.outer(rows[j], rows[j]) - np.outer(rows[i], rows[i])
         swaps += 1
     return counts, swaps
+
+
+def fedorov_exchange(
+    rows: NDArray[np.float64],
+    base: NDArray[np.float64],
+    counts: NDArray[np.int64],
+    max_swaps: int = 5000,
+) -> tuple[NDArray[np.int64], int]:
+    """Improve integer counts by Fedorov's exchange; returns (counts, swaps made)."""
+
+    def gains(inverse: NDArray[np.float64], support: NDArray[np.int64]) -> NDArray[np.float64]:
+        projected = rows @ inverse  # (K, 5)
+        variance = np.einsum("ij,ij->i", projected, rows)  # d_k
+        cross = projected[support] @ rows.T  # d_ij, (|S|, K)
+        d_i = variance[support][:, np.newaxis]
+        d_j = variance[np.newaxis, :]
+        gain: NDArray[np.float64] = d_j - d_i - (d_i * d_j - cross**2)
+        return gain
+
+    return _exchange(rows, base, counts, gains, lambda _inverse: _GAIN_TOLERANCE, max_swaps)
 
 
 def d_optimal_counts(
@@ -165,24 +186,14 @@ def l_fedorov_exchange(
     max_swaps: int = 5000,
 ) -> tuple[NDArray[np.int64], int]:
     """Improve integer counts for tr(W M⁻¹) by single-unit exchanges (best swap each step)."""
-    counts = counts.copy()
-    moment = base + (rows.T * counts) @ rows
-    swaps = 0
-    while swaps < max_swaps:
-        inverse = np.linalg.inv(moment)
-        support = np.flatnonzero(counts > 0)
-        gain = l_swap_gains(rows, inverse, weights, support)
-        best = int(np.argmax(gain))
-        i_local, j = divmod(best, rows.shape[0])
-        current = float(np.trace(weights @ inverse))
-        if not gain[i_local, j] > _GAIN_TOLERANCE * current:
-            break
-        i = int(support[i_local])
-        counts[i] -= 1
-        counts[j] += 1
-        moment = moment + np.outer(rows[j], rows[j]) - np.outer(rows[i], rows[i])
-        swaps += 1
-    return counts, swaps
+    return _exchange(
+        rows,
+        base,
+        counts,
+        lambda inverse, support: l_swap_gains(rows, inverse, weights, support),
+        lambda inverse: _GAIN_TOLERANCE * float(np.trace(weights @ inverse)),
+        max_swaps,
+    )
 
 
 def l_optimal_counts(
