@@ -10,12 +10,15 @@ Per method m (``weighted``, ``unweighted``, ``robust``), in the units of the tra
 - ``sa/vectors_<m>.txt``: collection ``microdisp-<m>``, group = sensor_id, target ``t``: O as
   the base point and t as the unit vector (I, J, K).
 
-``sa/points.txt`` repeats the paper's weighted method (METHODS[0]) under collection
+``sa/points.txt`` and ``sa/vectors.txt`` repeat each sensor's recommended method (run.json
+``recommended``; the paper's weighted method where none was recommended) under collection
 ``microdisp``. Only registered sensors (WCS) are written; without any, ``sa/`` is not written.
 """
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -31,15 +34,21 @@ from pipelines.iotools.sa_ascii import (
 from pipelines.run.record import METHODS, RunRecord
 
 
+def _same(method: str, _sensor_id: str) -> str:
+    """Every sensor's method is ``method``."""
+    return method
+
+
 def _xyz(values: np.ndarray) -> tuple[float, float, float]:
     return (float(values[0]), float(values[1]), float(values[2]))
 
 
-def sa_points(record: RunRecord, method: str, collection: str) -> list[SaPoint]:
-    """O and, when monitored, P = O + δ_ref t (Eq. 4) of each registered sensor, WCS [mm]."""
+def sa_points(record: RunRecord, method: Callable[[str], str], collection: str) -> list[SaPoint]:
+    """O and, when monitored, P = O + δ_ref t (Eq. 4) of each registered sensor, WCS [mm], from
+    the method ``method(sensor_id)``."""
     out: list[SaPoint] = []
     for (sid, m), params in sorted(record.parameters.items()):
-        if m != method or params.origin_wcs_mm is None or params.direction_wcs is None:
+        if m != method(sid) or params.origin_wcs_mm is None or params.direction_wcs is None:
             continue
         origin = np.asarray(params.origin_wcs_mm, dtype=np.float64)
         out.append(SaPoint(collection, sid, "O", _xyz(origin)))
@@ -51,12 +60,15 @@ def sa_points(record: RunRecord, method: str, collection: str) -> list[SaPoint]:
     return out
 
 
-def sa_vectors(record: RunRecord, method: str, collection: str) -> list[SaVector]:
-    """t of each registered sensor as a vector based at O, WCS."""
+def sa_vectors(record: RunRecord, method: Callable[[str], str], collection: str) -> list[SaVector]:
+    """t of each registered sensor as a vector based at O, WCS, from the method
+    ``method(sensor_id)``."""
     return [
         SaVector(collection, sid, "t", _xyz(params.origin_wcs_mm), _xyz(params.direction_wcs))
         for (sid, m), params in sorted(record.parameters.items())
-        if m == method and params.origin_wcs_mm is not None and params.direction_wcs is not None
+        if m == method(sid)
+        and params.origin_wcs_mm is not None
+        and params.direction_wcs is not None
     ]
 
 
@@ -65,22 +77,23 @@ def sa_exports(record: RunRecord, dataset: Dataset) -> dict[str, str]:
     is registered."""
     units = dataset.manifest.tracker.units
     note = [f"microdisp results of dataset {dataset.manifest.dataset_id}, WCS"]
+
+    def recommended(sid: str) -> str:
+        return record.recommended.get(sid, METHODS[0])
+
+    choices: list[tuple[str, Callable[[str], str], str, str]] = [
+        (f"_{m}", functools.partial(_same, m), f"microdisp-{m}", f"method {m}") for m in METHODS
+    ]
+    choices.append(("", recommended, "microdisp", "each sensor's recommended method"))
     files: dict[str, str] = {}
-    for method in METHODS:
-        points = sa_points(record, method, f"microdisp-{method}")
+    for suffix, method, collection, says in choices:
+        points = sa_points(record, method, collection)
         if not points:
             continue
-        comments = [*note, f"method {method}: O (calibrated) and P = O + delta_ref t"]
-        files[f"sa/points_{method}.txt"] = format_sa_points(points, units, comments=comments)
-        files[f"sa/vectors_{method}.txt"] = format_sa_vectors(
-            sa_vectors(record, method, f"microdisp-{method}"),
-            units,
-            comments=[*note, f"method {method}: t at O"],
-        )
-    main = sa_points(record, METHODS[0], "microdisp")
-    if main:
-        files["sa/points.txt"] = format_sa_points(
-            main, units, comments=[*note, f"method {METHODS[0]} (the paper's)"]
+        comments = [*note, f"{says}: O (calibrated) and P = O + delta_ref t"]
+        files[f"sa/points{suffix}.txt"] = format_sa_points(points, units, comments=comments)
+        files[f"sa/vectors{suffix}.txt"] = format_sa_vectors(
+            sa_vectors(record, method, collection), units, comments=[*note, f"{says}: t at O"]
         )
     return files
 

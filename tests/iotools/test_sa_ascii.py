@@ -128,10 +128,12 @@ def test_sa_export_in_inches_with_per_axis_u_gives_the_csv_results(tmp_path: Pat
         assert error_um.max() <= ATOL_WCS_UM, (axis, error_um.max())
         np.testing.assert_allclose(a[f"t_{axis}"], b[f"t_{axis}"], atol=ATOL_DIRECTION)
 
-    # sa/ holds every sensor's WCS O (mean over the repeats) in the input's units, P and t
+    # sa/ holds every sensor's WCS O (mean over the repeats of its recommended method) in the
+    # input's units, P and t
     exported = parse_sa_ascii((from_sa.results_dir / "sa" / "points.txt").read_text()).frame
+    assert b.filter(pl.col("recommended"))["method"].n_unique() >= 1
     means = (
-        b.filter(pl.col("method") == "weighted")
+        b.filter(pl.col("recommended"))
         .group_by("sensor_id")
         .agg(pl.col("o_x_mm", "o_y_mm", "o_z_mm").mean())
     )
@@ -142,9 +144,9 @@ def test_sa_export_in_inches_with_per_axis_u_gives_the_csv_results(tmp_path: Pat
         error_um = np.abs(origins[axis].to_numpy() * MM_PER_IN - means[f"o_{axis}_mm"].to_numpy())
         assert error_um.max() * 1e3 <= ATOL_WCS_UM, axis
     assert set(exported.filter(pl.col("target") == "P")["group"]) == set(origins["group"])
-    for method in ("weighted", "unweighted", "robust"):
-        vectors = (from_sa.results_dir / "sa" / f"vectors_{method}.txt").read_text()
-        assert vectors.count(",t,") == origins.height, method
+    for name in ("vectors", "vectors_weighted", "vectors_unweighted", "vectors_robust"):
+        vectors = (from_sa.results_dir / "sa" / f"{name}.txt").read_text()
+        assert vectors.count(",t,") == origins.height, name
 
     # the per-axis u weights the registration: isotropic u gives other WCS results
     iso = tmp_path / "iso" / "pivot"
