@@ -71,23 +71,26 @@ def monitoring_sensors(facts: Facts, sensors: list[str], peak_um: Mapping[str, f
 
 def monitoring_note(shown: list[str], sensors: list[str]) -> str:
     """The monitoring caption's sentence saying which sensors it draws ('' when all)."""
-    if len(shown) >= len(sensors):
-        return ""
-    return (
-        f" {len(shown)} of {len(sensors)} sensors drawn (at most {MAX_FIGURE_SENSORS}: those "
-        "with warnings first, then the largest |offset|); the table and monitoring.csv list "
-        "every sensor."
+    return shown_note(
+        shown, sensors, then="the largest |offset|", listed="the table and monitoring.csv list"
     )
 
 
-def shown_note(shown: list[str], sensors: list[str]) -> str:
-    """The caption's sentence saying which sensors a capped figure draws ('' when all)."""
+def shown_note(
+    shown: list[str],
+    sensors: list[str],
+    *,
+    then: str = "the largest ε of the weighted fit",
+    listed: str = "the tables list",
+) -> str:
+    """The caption's sentence saying which sensors a capped figure draws ('' when all): those
+    with warnings first, ``then`` the rest by their ranking; ``listed`` names where every
+    sensor stands."""
     if len(shown) >= len(sensors):
         return ""
     return (
         f" {len(shown)} of {len(sensors)} sensors drawn (at most {MAX_FIGURE_SENSORS}: those "
-        "with warnings first, then the largest ε of the weighted fit); the tables list every "
-        "sensor."
+        f"with warnings first, then {then}); {listed} every sensor."
     )
 
 
