@@ -336,7 +336,7 @@ def _all_positioners(run: Run, record: RunRecord, members: dict[str, list[str]])
             record.positioners[(name, method)] = outcome
             record.positioner_verdicts[(name, method)] = positioner_verdicts(outcome, tolerance)
         # the default solve: each sensor with its recommended method (weighted without one)
-        recommended = {sid: record.recommended.get(sid, METHODS[0]) for sid in sensor_ids}
+        recommended = {sid: record.recommended_method(sid) for sid in sensor_ids}
         outcome = solve_positioner(
             run, record, name, sensor_ids, RECOMMENDED, noise, methods=recommended
         )

@@ -252,6 +252,11 @@ class RunRecord:
     def fail(self, failure: Failure) -> None:
         self.failures.setdefault(failure.sensor_id, []).append(failure)
 
+    def recommended_method(self, sensor_id: str) -> str:
+        """The sensor's recommended method; the paper's weighted method where none was
+        recommended (no uncertainty stage, or no method calibrated)."""
+        return self.recommended.get(sensor_id, METHODS[0])
+
     def results_for(self, sensor_id: str, method: str) -> list[CalibrationResult]:
         """The successful repeats of one sensor and method, in repeat order."""
         return [

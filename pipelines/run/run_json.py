@@ -132,7 +132,7 @@ def run_json(
         acc = record.accuracy.get((sid, METHODS[0]))
         if acc is not None:
             entry["accuracy_source"] = acc.source
-        shown = record.recommended.get(sid, METHODS[0])
+        shown = record.recommended_method(sid)
         if (sid, shown) in record.monitoring:
             entry["monitoring_frame"] = record.monitoring[(sid, shown)].frame
         sensors[sid] = entry
@@ -252,7 +252,7 @@ def verdicts_json(record: RunRecord, tolerance_um: float) -> dict[str, Any]:
     for (sid, method), entry in sorted(record.verdicts.items()):
         out.setdefault(sid, {})[method] = entry
     for (sid, method), u_um in sorted(record.monitoring_u_um.items()):
-        if method != record.recommended.get(sid, METHODS[0]):
+        if method != record.recommended_method(sid):
             continue  # the stage verdicts judge the recommended method (monitoring.csv has all)
         stages = record.monitoring[(sid, method)].result.stages
         out.setdefault(sid, {})["monitoring"] = {

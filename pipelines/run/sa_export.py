@@ -78,13 +78,10 @@ def sa_exports(record: RunRecord, dataset: Dataset) -> dict[str, str]:
     units = dataset.manifest.tracker.units
     note = [f"microdisp results of dataset {dataset.manifest.dataset_id}, WCS"]
 
-    def recommended(sid: str) -> str:
-        return record.recommended.get(sid, METHODS[0])
-
     choices: list[tuple[str, Callable[[str], str], str, str]] = [
         (f"_{m}", functools.partial(_same, m), f"microdisp-{m}", f"method {m}") for m in METHODS
     ]
-    choices.append(("", recommended, "microdisp", "each sensor's recommended method"))
+    choices.append(("", record.recommended_method, "microdisp", "each sensor's recommended method"))
     files: dict[str, str] = {}
     for suffix, method, collection, says in choices:
         points = sa_points(record, method, collection)

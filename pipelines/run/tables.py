@@ -527,7 +527,7 @@ def series_table(record: RunRecord, dataset: Dataset) -> pl.DataFrame:
         )
         for (sensor_id, method), outcome in record.monitoring.items()
         # the series shown in the report: the recommended method's D
-        if method == record.recommended.get(sensor_id, METHODS[0])
+        if method == record.recommended_method(sensor_id)
     ]
     return concat(frames, SERIES_SCHEMA)
 
