@@ -98,17 +98,23 @@ MONITORING_SCHEMA = {
     "u_displacement_um": pl.Float64,
 }
 
-POSITIONERS_SCHEMA = {
-    "positioner": pl.String,
-    "method": pl.String,
-    "stage": pl.String,
-    "model": pl.String,
+#: A positioner's motion: the reference point's translation [µm] and the rotation about it
+#: [µrad] (positioners.csv and details/positioner_series.parquet).
+_MOTION = {
     "dx_um": pl.Float64,
     "dy_um": pl.Float64,
     "dz_um": pl.Float64,
     "rx_urad": pl.Float64,
     "ry_urad": pl.Float64,
     "rz_urad": pl.Float64,
+}
+
+POSITIONERS_SCHEMA = {
+    "positioner": pl.String,
+    "method": pl.String,
+    "stage": pl.String,
+    "model": pl.String,
+    **_MOTION,
     "u_dx_um": pl.Float64,
     "u_dy_um": pl.Float64,
     "u_dz_um": pl.Float64,
@@ -128,12 +134,7 @@ POSITIONER_SERIES_SCHEMA = {
     "method": pl.String,
     "model": pl.String,
     "time_s": pl.Float64,
-    "dx_um": pl.Float64,
-    "dy_um": pl.Float64,
-    "dz_um": pl.Float64,
-    "rx_urad": pl.Float64,
-    "ry_urad": pl.Float64,
-    "rz_urad": pl.Float64,
+    **_MOTION,
     "chi2": pl.Float64,
 }
 
