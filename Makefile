@@ -35,7 +35,7 @@ bench: setup
 	$(PY) benchmarks/bench_uncertainty.py
 	$(PY) benchmarks/bench_cli.py
 	$(PY) benchmarks/bench_report.py --repeats 1
-	$(PY) benchmarks/bench_prefect.py
+	$(PY) benchmarks/bench_prefect.py --large 34
 	$(PY) benchmarks/bench_robust.py
 	$(PY) benchmarks/bench_positioners.py
 

@@ -1,7 +1,7 @@
 """Whole-run figures: Prefect's fixed cost, and 6 vs 48 sensors with Prefect and report (a script).
 
 Run:  .venv/bin/python benchmarks/bench_prefect.py [--skip-demo] [--skip-paper] [--skip-scaling]
-      [--repeats N] [--dask N]
+      [--repeats N] [--large N] [--dask N]
 
 Each figure is a fresh ``microdisp run`` process (wall time, start to exit). The machine is
 shared, so read them with the load average printed at the end; the CPU time (children included:
@@ -15,7 +15,10 @@ the temporary API server) follows the load much less.
   ``timings_s``, stages only), which excludes Prefect's start-up.
 - Scaling: data/demo (6 sensors) and the same with every sensor copied 8 times (48 sensors,
   ``bench_sensors.replicate``), whole run with Prefect and the report. Target: 48 sensors ≤ 3 ×
-  the 6-sensor run.
+  the 6-sensor run. With ``--large N`` (``make bench``: 34, 204 sensors) also the demo × N, whole
+  run with Prefect and the report, against the 48-sensor run, with each run's peak RSS (the
+  largest process of the run: ``ru_maxrss`` of the reaped children, the 48-sensor run measured
+  first). Target: 204 sensors ≤ 5 × 48 sensors, ≤ 3 GB.
 - Runners (``--dask N``): data/demo with every sensor copied N times (8: 48 sensors, 34: 204),
   ``--no-report``, with ``--no-prefect``, the Prefect flow's threads and ``--runner dask`` (a
   local cluster of ``--dask-workers 2``). Printed: wall and CPU time, the largest process's peak
@@ -62,6 +65,11 @@ CPU_S: dict[str, float] = {}
 def _children_cpu_s() -> float:
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
     return usage.ru_utime + usage.ru_stime
+
+
+def _peak_gb() -> float:
+    """Peak RSS of the largest child process reaped so far [GB]."""
+    return resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1e6
 
 
 def run(dataset: Path, out: Path, *extra: str) -> tuple[float, dict[str, Any]]:
@@ -113,7 +121,7 @@ def compare_runners(tmp: Path, copies: int) -> None:
         wall, _ = run(dataset, out, *extra, "--no-report")
         plain_s = plain_s or wall
         differ = same_results(tmp / f"o-plain-{copies}", out)
-        peak_gb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1e6
+        peak_gb = _peak_gb()
         verdict = "identical" if not differ else "DIFFER: " + ", ".join(differ[:5])
         print(
             f"  {label:<8} {wall:7.1f} s ({wall / plain_s:4.2f} x plain), "
@@ -166,6 +174,9 @@ def main() -> int:
     parser.add_argument("--skip-scaling", action="store_true", help="skip 6 vs 48 sensors")
     parser.add_argument("--repeats", type=int, default=3, help="alternated runs per side")
     parser.add_argument(
+        "--large", type=int, default=0, metavar="N", help="also the demo × N, against 48 sensors"
+    )
+    parser.add_argument(
         "--dask", type=int, default=0, metavar="N", help="plain vs threads vs dask, demo × N"
     )
     args = parser.parse_args()
@@ -185,20 +196,28 @@ def main() -> int:
             large = tmp / "forty-eight"
             n_small = replicate(ROOT / "data" / "demo", small, 1)
             n_large = replicate(ROOT / "data" / "demo", large, 8)
-            small_s, small_run = run(small, tmp / "o-six")
-            large_s, large_run = run(large, tmp / "o-48")
-            print(f"Whole run with Prefect and report, {n_small} vs {n_large} sensors:")
-            for label, wall, record in (
-                (f"{n_small} sensors", small_s, small_run),
-                (f"{n_large} sensors", large_s, large_run),
-            ):
-                timings = record["timings_s"]
+            rows = [(n_small, *run(small, tmp / "o-six"), _peak_gb())]
+            rows.append((n_large, *run(large, tmp / "o-48"), _peak_gb()))
+            if args.large:
+                n_huge = replicate(ROOT / "data" / "demo", tmp / "huge", args.large)
+                rows.append((n_huge, *run(tmp / "huge", tmp / "o-huge"), _peak_gb()))
+            print("Whole run with Prefect and report, " + " vs ".join(f"{r[0]}" for r in rows))
+            for sensors, wall, record, peak_gb in rows:
+                stage = record["timings_s"]
                 print(
-                    f"  {label:<11} {wall:7.2f} s  (sensors {timings.get('sensors', 0):6.2f} s, "
-                    f"report {timings.get('report', 0):6.2f} s)"
+                    f"  {sensors:>3} sensors {wall:7.2f} s (sensors {stage.get('sensors', 0):6.2f} "
+                    f"s, report {stage.get('report', 0):6.2f} s), largest process so far "
+                    f"{peak_gb:4.2f} GB"
                 )
-            ratio = large_s / small_s
-            print(f"  ratio {ratio:5.2f}  (target <= 3; sensor ratio {n_large // n_small})")
+            print(
+                f"  {n_large} / {n_small}: {rows[1][1] / rows[0][1]:5.2f}  (target <= 3; sensor "
+                f"ratio {n_large // n_small})"
+            )
+            if args.large:
+                print(
+                    f"  {rows[2][0]} / {n_large}: {rows[2][1] / rows[1][1]:5.2f}  (target <= 5, "
+                    f"<= 3 GB; sensor ratio {rows[2][0] / n_large:.2f})"
+                )
         if args.dask:
             compare_runners(tmp, args.dask)
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
