@@ -19,7 +19,6 @@ from numpy.typing import NDArray
 
 from pipelines import settings as defaults
 from pipelines.calibration import CalibrationResult, calibrate, tangent_basis
-from pipelines.calibration.poses import pose_planes
 from pipelines.calibration.robust import geometry_subset
 from pipelines.iotools import Dataset
 from pipelines.registration import Registration, registration_of
@@ -48,7 +47,6 @@ from pipelines.uncertainty.budget import (
     RunGeometry,
     TypeBInputs,
     mean_budget,
-    pose_groups,
     refit_change,
     refitted_budget,
     repeat_consistency,
@@ -161,6 +159,16 @@ def fitted_samples(dataset: Dataset, sensor_id: str, repeat: int) -> NDArray[np.
     return np.asarray((delta >= spec.range_min_mm) & (delta <= spec.range_max_mm))
 
 
+def _columns(run: pl.DataFrame, names: tuple[str, str, str]) -> NDArray[np.float64]:
+    """Three float columns of a run as an (n, 3) array, column-major as ``run.select(names)
+    .to_numpy()`` gives it, without a query (a select plans and collects a lazy query: 0.3 ms
+    against 0.03 ms)."""
+    out = np.empty((run.height, len(names)), dtype=np.float64, order="F")
+    for k, name in enumerate(names):
+        out[:, k] = run[name].to_numpy()
+    return out
+
+
 def run_geometry(
     dataset: Dataset, sensor_id: str, repeat: int, pivot_mm: Sequence[float]
 ) -> tuple[RunGeometry, NDArray[np.float64]]:
@@ -172,11 +180,9 @@ def run_geometry(
     spec = dataset.sensors[sensor_id]
     run = dataset.pose_runs[(sensor_id, repeat)]
     inside = fitted_samples(dataset, sensor_id, repeat)
-    angles = run.select("alpha_deg", "beta_deg", "gamma_deg").to_numpy()[inside]
-    moves = run.select("l_mm", "m_mm", "n_mm").to_numpy()[inside]
+    angles = _columns(run, ("alpha_deg", "beta_deg", "gamma_deg"))[inside]
+    moves = _columns(run, ("l_mm", "m_mm", "n_mm"))[inside]
     plane = dataset.plane_for(sensor_id)
-    normals, _ = pose_planes(plane, angles, moves, pivot_mm)
-    tilt = normals @ tangent_basis(plane.normal)
     geometry = RunGeometry(
         plane0=plane,
         angles_deg=angles,
@@ -192,6 +198,8 @@ def run_geometry(
             plane_offset_sd_mm=from_points.offset_sd_mm,
             plane_reference_mm=from_points.centroid_mm,
         )
+    # the poses' normals (pose_planes) are the geometry's, shared with every method's budget
+    tilt = geometry.pose_normals @ geometry.plane_basis
     return geometry, tilt
 
 
@@ -255,10 +263,7 @@ def sensor_uncertainty(
         cpcs_of[(repeat, method)] = cpcs
     # what the refits of the design measured holds for every method of the sensor
     change = max(changes) if changes else math.nan
-    poses = {
-        repeat: pose_groups(geometry.angles_deg, geometry.translations_mm)
-        for repeat, (geometry, _) in geometries.items()
-    }
+    poses = {repeat: geometry.pose_ids for repeat, (geometry, _) in geometries.items()}
     for (repeat, method), result in sorted(results.items()):
         geometry, tilt = geometries[repeat]
         cpcs = replace(cpcs_of[(repeat, method)], refit_change=change)

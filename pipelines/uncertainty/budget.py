@@ -62,7 +62,7 @@ loadings (common-mode terms do not average down) and the covariances (they do, 1
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
-from functools import cache
+from functools import cache, cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -70,11 +70,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from pipelines.calibration.characteristic import powers
 from pipelines.calibration.constraint import expansion, tangent_basis
-from pipelines.calibration.poses import pose_planes
 from pipelines.calibration.result import CalibrationResult
 from pipelines.errors import CalibrationError
 from pipelines.geometry.covariance import scaled_inverse
-from pipelines.geometry.planes import Plane
+from pipelines.geometry.planes import Plane, transport_plane
 from pipelines.geometry.rigid import RigidTransform
 from pipelines.geometry.rotation import rotation_matrices
 from pipelines.settings import DEFAULT_PLANE_PATCH_HALF_MM
@@ -263,6 +262,51 @@ class RunGeometry:
     plane_offset_sd_mm: float | None = None
     plane_reference_mm: Array | None = None
 
+    # What depends on the logged poses alone is computed once per run and shared by every
+    # method's budget of it (read-only; the arrays above are not to be changed after this).
+
+    @cached_property
+    def rotations(self) -> Array:
+        """R_i of every logged pose (Eq. 6), shape (n_used, 3, 3)."""
+        angles = np.asarray(self.angles_deg, dtype=np.float64)
+        return _readonly(rotation_matrices(np.radians(angles)))
+
+    @cached_property
+    def pose_normals(self) -> Array:
+        """n_i = R_i n_0 of every logged pose (Eq. 13, as pose_planes), shape (n_used, 3)."""
+        normals, _ = self.pose_planes
+        return normals
+
+    @cached_property
+    def pose_planes(self) -> tuple[Array, Array]:
+        """(normals (n_used, 3), offsets (n_used,) [mm]) of the plane at every logged pose:
+        pipelines.calibration.poses.pose_planes on these poses, from :attr:`rotations`."""
+        moves = np.asarray(self.translations_mm, dtype=np.float64)
+        pivot = np.asarray(self.pivot_mm, dtype=np.float64)
+        normals, offsets = transport_plane(self.plane0, self.rotations, moves, pivot)
+        return _readonly(normals), _readonly(offsets)
+
+    @cached_property
+    def plane_basis(self) -> Array:
+        """tangent_basis(n_0) of the pose-0 plane, shape (3, 2)."""
+        return _readonly(tangent_basis(self.plane0.normal))
+
+    @cached_property
+    def pose_ids(self) -> NDArray[np.intp]:
+        """The logged pose of every sample (:func:`pose_groups`), shape (n_used,)."""
+        ids = pose_groups(
+            np.asarray(self.angles_deg, dtype=np.float64),
+            np.asarray(self.translations_mm, dtype=np.float64),
+        )
+        ids.flags.writeable = False
+        return ids
+
+
+def _readonly(array: Array) -> Array:
+    out = np.asarray(array, dtype=np.float64)
+    out.flags.writeable = False
+    return out
+
 
 @dataclass(frozen=True)
 class Budget:
@@ -401,6 +445,12 @@ class _Linearisation:
         (Jᵀ W J − μ I_u)⁻¹.
     weights : array, shape (n,)
         The effective weights W.
+    along : array, shape (n,)
+        n_i · t, ∂f_i/∂δ_i.
+    information : array, shape (5 + p, 5 + p)
+        Jᵀ W J (without the multiplier's curvature).
+    plane_basis : array, shape (3, 2)
+        tangent_basis(n_0) of the pose-0 plane.
     """
 
     delta: Array
@@ -417,11 +467,31 @@ class _Linearisation:
     jacobian: Array
     bread_inverse: Array
     weights: Array
+    along: Array
+    information: Array
+    plane_basis: Array
+    #: What several budget terms read, computed on first use (:meth:`shapes`, :meth:`centroid`).
+    _memo: dict[object, Array] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def n(self) -> int:
         """Samples fitted."""
         return int(self.delta.shape[0])
+
+    def shapes(self, window_mm: tuple[float, float], order: int) -> Array:
+        """∂f/∂c_k of the reading shapes P_0 … P_order over the window, (n_i · t) P_k(w_i),
+        (n, order + 1) (:func:`reading_shapes`; shared by the terms that read them)."""
+        key = ("shapes", window_mm, order)
+        if key not in self._memo:
+            raw = reading_shapes(self.delta, window_mm, order)
+            self._memo[key] = raw * self.along[:, np.newaxis]
+        return self._memo[key]
+
+    def centroid(self) -> Array:
+        """The mean of the hit points carried back to pose 0, shape (3,) [mm]."""
+        if "centroid" not in self._memo:
+            self._memo["centroid"] = self.back.mean(axis=0)
+        return self._memo["centroid"]
 
     def loading(self, per_sample: Array) -> Array:
         """(6, m) loading of inputs with ∂f/∂p = per_sample (n, m), unit-variance inputs."""
@@ -443,13 +513,13 @@ def _linearise(result: CalibrationResult, geometry: RunGeometry) -> _Linearisati
             f"{moves.shape}"
         )
     pivot = np.asarray(geometry.pivot_mm, dtype=np.float64)
-    normals, _ = pose_planes(geometry.plane0, angles, moves, pivot)
+    normals = geometry.pose_normals  # pose_planes(plane0, angles, moves, pivot), once per run
     origin = np.asarray(result.origin_mm)
     t = np.asarray(result.direction)
     jacobian = point_to_plane_jacobian(normals, delta, t)
     characteristic = result.characteristic
+    along = normals @ t  # ∂f_i/∂δ_i
     if characteristic is not None and characteristic.order > 0:
-        along = normals @ t
         columns = powers(delta, characteristic.centre_mm, characteristic.order)
         jacobian = np.hstack([jacobian, along[:, np.newaxis] * columns])
     w = (
@@ -458,12 +528,13 @@ def _linearise(result: CalibrationResult, geometry: RunGeometry) -> _Linearisati
         else np.asarray(result.effective_weights, dtype=np.float64)
     )
     weighted = jacobian * w[:, np.newaxis]
-    bread = jacobian.T @ weighted
+    information = jacobian.T @ weighted
+    bread = information.copy()
     bread[3:5, 3:5] -= float(result.multiplier_mm2) * np.eye(2)  # curvature of ‖t‖ = 1
     bread_inverse = scaled_inverse(bread)
     solve_map = -expansion(t) @ bread_inverse[:5]  # (6, 5 + p): dθ₆ = solve_map · Jᵀ W df
     hits = origin + delta[:, np.newaxis] * t  # x_i
-    rotations = rotation_matrices(np.radians(angles))
+    rotations = geometry.rotations
     lever = hits - pivot - moves  # x_i − c − T_i
     back = np.einsum("nji,nj->ni", rotations, lever) + pivot  # y_i in pose-0 coordinates
     return _Linearisation(
@@ -481,6 +552,9 @@ def _linearise(result: CalibrationResult, geometry: RunGeometry) -> _Linearisati
         jacobian,
         bread_inverse,
         w,
+        along,
+        information,
+        geometry.plane_basis,
     )
 
 
@@ -500,7 +574,7 @@ def curvature_ratio(
     a reading shape at its bound. Near 0 the estimate is linear in the readings'
     systematics; near 1 a shape at its bound moves t several times as far as dθ/dp predicts.
     """
-    information = (lin.jacobian.T @ lin.weighted)[:5, :5]
+    information = lin.information[:5, :5]
     keep = [0, 1, 2]
     a_uu = information[3:5, 3:5]
     a_un = information[3:5][:, keep]
@@ -512,15 +586,13 @@ def curvature_ratio(
     added = 0.0
     if perturbations is not None and perturbations.shape[1] > 0:
         left = perturbations - lin.jacobian @ (lin.bread_inverse @ (lin.weighted.T @ perturbations))
-        along = lin.normals @ lin.direction
-        added = float(np.max(np.abs((lin.weights * lin.delta * along) @ left)))
+        added = float(np.max(np.abs((lin.weights * lin.delta * lin.along) @ left)))
     return (abs(float(multiplier_mm2)) + added) / weakest
 
 
 def _linearity_perturbations(lin: _Linearisation, found: "Systematics") -> Array:
     """∂f/∂c_k × b_k a of the linearity shapes P_0 … P_3 at their bounds, (n, 4) [mm]."""
-    along = lin.normals @ lin.direction
-    shapes = reading_shapes(lin.delta, found.window_mm) * along[:, np.newaxis]
+    shapes = lin.shapes(found.window_mm, READING_SHAPE_ORDER)
     return np.asarray(shapes * shape_bounds() * found.linearity_mm)
 
 
@@ -528,21 +600,25 @@ def _hexapod_sensitivities(lin: _Linearisation, n0: Array, u_rot: float, u_tr: f
     """(n, 6): ∂f_i/∂(α, β, γ) × u_rot and ∂f_i/∂T × u_tr of every sample."""
     # ∂R/∂α = [e_x]× R, ∂R/∂β = R_x [e_y]× R_xᵀ R, ∂R/∂γ = R [e_z]× (R = Rx Ry Rz, Eq. 6), so
     # (∂R/∂a_j n_0) · lever = (axis_j × n_i) · lever with axis_j = e_x, R_x e_y, and for γ
-    # (R (e_z × n_0)) · lever.
+    # (R (e_z × n_0)) · lever. The cross products with e_x, R_x e_y = (0, cos α, sin α) and
+    # e_z are written out (the terms np.cross would form, its zero terms dropped).
     n, normals, lever = lin.n, lin.normals, lin.lever
     alpha = np.radians(lin.angles[:, 0])
-    axis_beta = np.column_stack([np.zeros(n), np.cos(alpha), np.sin(alpha)])
+    cos_a, sin_a = np.cos(alpha), np.sin(alpha)
+    nx, ny, nz = normals[:, 0], normals[:, 1], normals[:, 2]
+    lx, ly, lz = lever[:, 0], lever[:, 1], lever[:, 2]
     per_pose = np.empty((n, 6))
-    per_pose[:, 0] = np.einsum("ni,ni->n", np.cross([1.0, 0.0, 0.0], normals), lever)
-    per_pose[:, 1] = np.einsum("ni,ni->n", np.cross(axis_beta, normals), lever)
-    per_pose[:, 2] = np.einsum("nij,j,ni->n", lin.rotations, np.cross([0.0, 0.0, 1.0], n0), lever)
+    per_pose[:, 0] = -nz * ly + ny * lz  # (e_x × n_i) · lever
+    per_pose[:, 1] = (cos_a * nz - sin_a * ny) * lx + sin_a * nx * ly - cos_a * nx * lz
+    e_z_cross_n0 = np.array([-n0[1], n0[0], 0.0])
+    per_pose[:, 2] = np.einsum("nij,j,ni->n", lin.rotations, e_z_cross_n0, lever)
     per_pose[:, :3] *= u_rot
     per_pose[:, 3:] = -normals * u_tr
     return per_pose
 
 
 def _hexapod_terms(
-    lin: _Linearisation, n0: Array, inputs: TypeBInputs
+    lin: _Linearisation, geometry: RunGeometry, inputs: TypeBInputs
 ) -> tuple[Array | None, Array | None]:
     """Hexapod pose repeatability: (the part Type A holds, the same-pose correlation added).
 
@@ -552,23 +628,23 @@ def _hexapod_terms(
     u_tr = inputs.hexapod_translation_um * MM_PER_UM
     if not (u_rot > 0 or u_tr > 0):
         return None, None
-    per_pose = _hexapod_sensitivities(lin, n0, u_rot, u_tr)
+    per_pose = _hexapod_sensitivities(lin, geometry.plane0.normal, u_rot, u_tr)
     weighted, solve_map = lin.weighted, lin.solve_map
-    pose_ids = pose_groups(lin.angles, lin.moves)
+    pose_ids = geometry.pose_ids
     independent = np.sum(per_pose**2, axis=1)  # variance of f_i from its own pose
-    held = solve_map @ (weighted.T @ (weighted * independent[:, np.newaxis])) @ solve_map.T
+    own = weighted.T @ (weighted * independent[:, np.newaxis])
+    held = solve_map @ own @ solve_map.T
     if not pose_ids.max() + 1 < lin.n:  # one sample per pose: nothing to add
         return np.asarray(held), None
-    # several samples per pose: add their correlation
+    # several samples per pose: add their correlation. sums[k] = Σ_(i at pose k) (W J)_iᵀ s_i,
+    # (5 + p, 6) per pose, summed over the pose's samples in sample order
     groups = int(pose_ids.max()) + 1
-    sums = np.empty((groups, weighted.shape[1], 6))
-    for a in range(weighted.shape[1]):
-        for b in range(6):
-            sums[:, a, b] = np.bincount(
-                pose_ids, weights=weighted[:, a] * per_pose[:, b], minlength=groups
-            )
+    order = np.argsort(pose_ids, kind="stable")
+    starts = np.flatnonzero(np.r_[True, pose_ids[order][1:] != pose_ids[order][:-1]])
+    products = weighted[order][:, :, np.newaxis] * per_pose[order][:, np.newaxis, :]
+    sums = np.zeros((groups, weighted.shape[1], 6))
+    sums[pose_ids[order][starts]] = np.add.reduceat(products, starts, axis=0)
     full = np.einsum("kab,kcb->ac", sums, sums)
-    own = weighted.T @ (weighted * independent[:, np.newaxis])
     extra = solve_map @ (full - own) @ solve_map.T
     return np.asarray(held), _psd(extra)
 
@@ -587,10 +663,9 @@ def _plane_loading(lin: _Linearisation, geometry: RunGeometry, inputs: TypeBInpu
     reference = (
         geometry.plane_reference_mm
         if geometry.plane_reference_mm is not None
-        else _on_plane(geometry.plane0, lin.back.mean(axis=0))
+        else _on_plane(geometry.plane0, lin.centroid())
     )
-    e = tangent_basis(geometry.plane0.normal)  # (3, 2)
-    arms = (lin.back - reference) @ e  # (n, 2): e_k · (y_i − p_ref)
+    arms = (lin.back - reference) @ lin.plane_basis  # (n, 2): e_k · (y_i − p_ref)
     tilt_root = _sqrt_psd(np.asarray(tilt_cov, dtype=np.float64))
     per_sample = np.column_stack([arms @ tilt_root, np.full(lin.n, offset_sd)])
     return lin.loading(per_sample)
@@ -676,8 +751,7 @@ def _linearity_loading(lin: _Linearisation, found: Systematics) -> Array | None:
     """Sensor linearity (P_0 … P_3 at the bound, rectangular): its (6, 4) loading."""
     if not found.linearity_mm > 0:
         return None
-    along = lin.normals @ lin.direction  # ∂f_i/∂δ_i
-    shapes = reading_shapes(lin.delta, found.window_mm) * along[:, np.newaxis]
+    shapes = lin.shapes(found.window_mm, READING_SHAPE_ORDER)  # × ∂f_i/∂δ_i = n_i · t
     return lin.loading(shapes * shape_bounds() * found.linearity_mm / SQRT3)
 
 
@@ -687,7 +761,7 @@ def _form_modes(lin: _Linearisation, geometry: RunGeometry, inputs: TypeBInputs)
         return np.zeros((lin.n, 0))
     patch = inputs.plane_patch_half_mm or DEFAULT_PLANE_PATCH_HALF_MM
     half_pv = 0.5 * inputs.plane_form_um * MM_PER_UM
-    arms = (lin.back - lin.back.mean(axis=0)) @ tangent_basis(geometry.plane0.normal)  # (n, 2)
+    arms = (lin.back - lin.centroid()) @ lin.plane_basis  # (n, 2)
     spans = np.maximum(np.max(np.abs(arms), axis=0), 1e-9)  # s_1, s_2 [mm]
     unit = arms / spans  # in [−1, 1]
     scale = np.pi * spans / patch  # π s / L per axis
@@ -737,8 +811,8 @@ def _residual_structure(
     residuals = np.asarray(result.residuals_um, dtype=np.float64) * MM_PER_UM
     if residuals.shape[0] != lin.n or lin.n <= lin.jacobian.shape[1] + STRUCTURE_SHAPE_ORDER + 1:
         return (), np.zeros(0), np.zeros(0)
-    along = lin.normals @ lin.direction
-    shapes = reading_shapes(lin.delta, window_mm, STRUCTURE_SHAPE_ORDER) * along[:, np.newaxis]
+    along = lin.along
+    shapes = lin.shapes(window_mm, STRUCTURE_SHAPE_ORDER)
     # Tukey's ψ′ is negative beyond its inflection: those samples carry no evidence here
     w = np.clip(lin.weights, 0.0, None)
     perp = shapes - lin.jacobian @ (lin.bread_inverse @ (lin.weighted.T @ shapes))
@@ -781,11 +855,10 @@ def _structure_loading(lin: _Linearisation, found: Systematics) -> Array | None:
     average column by column)."""
     if not found.structure_orders:
         return None
-    along = lin.normals @ lin.direction
-    shapes = reading_shapes(lin.delta, found.structure_span_mm, STRUCTURE_SHAPE_ORDER)
+    shapes = lin.shapes(found.structure_span_mm, STRUCTURE_SHAPE_ORDER)  # × n_i · t
     u = np.zeros(STRUCTURE_SHAPE_ORDER + 1)
     u[list(found.structure_orders)] = np.sqrt(found.structure_mm**2 + found.structure_sd_mm**2)
-    return lin.loading(shapes * along[:, np.newaxis] * u)
+    return lin.loading(shapes * u)
 
 
 def run_budget(result: CalibrationResult, geometry: RunGeometry, inputs: TypeBInputs) -> Budget:
@@ -804,7 +877,7 @@ def run_budget(result: CalibrationResult, geometry: RunGeometry, inputs: TypeBIn
     random: dict[str, Array] = {}
     common: dict[str, Array] = {}
     in_type_a: dict[str, Array] = {}
-    held, correlated = _hexapod_terms(lin, geometry.plane0.normal, inputs)
+    held, correlated = _hexapod_terms(lin, geometry, inputs)
     if held is not None:
         in_type_a["hexapod"] = held
     if correlated is not None:
@@ -855,7 +928,7 @@ def refitted_budget(
     was (``refitted`` False)."""
     lin = _linearise(result, geometry)
     found = _systematics(lin, result, geometry, inputs)
-    normals, offsets = pose_planes(geometry.plane0, lin.angles, lin.moves, lin.pivot)
+    normals, offsets = geometry.pose_planes
     base = np.hstack([np.asarray(result.origin_mm), lin.direction])
 
     def moved(extra_mm: Array) -> Array:

@@ -202,10 +202,11 @@ def _surface_f_test(residuals: NDArray[np.float64], tilt: NDArray[np.float64]) -
         return math.nan
     a, b = (tilt / scale).T
     design = np.column_stack([np.ones(n), a * a, a * b, b * b, a**3, a * a * b, a * b * b, b**3])
-    rank = int(np.linalg.matrix_rank(design))
+    # lstsq's rank counts the singular values above eps · max(n, 8) · σ_max, matrix_rank's rule
+    coefficients, _, rank, _ = np.linalg.lstsq(design, residuals, rcond=None)
+    rank = int(rank)
     if rank < 2 or n <= rank:
         return math.nan
-    coefficients, *_ = np.linalg.lstsq(design, residuals, rcond=None)
     fitted = design @ coefficients
     explained = float(np.sum((fitted - residuals.mean()) ** 2)) / (rank - 1)
     unexplained = float(np.sum((residuals - fitted) ** 2)) / (n - rank)
