@@ -10,8 +10,9 @@ Run:  PYTHONPATH=. .venv/bin/python benchmarks/bench_diagnosis.py [--repeats 17]
    from the grid dataset's nominal, 525 poses, executed by the twin; measured with 3 repeats,
    18 fits per row: 100 % → 17 % false alarms, 83 % detection). Printed for
    the binning by the measured reading, by the predicted reading, and of the poses' mean
-   residuals by their predicted reading (what the run uses; seeds 5010-5011, 10 repeats:
-   planned 0 % false alarms, 10-13 % detection); the run
+   residuals by their predicted reading (what the run uses: a cubic against a line, p < 1e-3;
+   with the 10-bin ANOVA at 1e-4 before, seeds 5010-5011, 10 repeats: planned 0 % false alarms,
+   10-13 % detection; the cubic, 3-6 repeats: 0 %, 42-56 %); the run
    warns for a sensor when any of its 9 fits (3 methods × 3 repeats) flags, so the per-sensor
    rate is about 9 × the per-fit one.
 2. Datum holes (pipelines.registration.blunder): 5 holes of the twin's end effector, tracker u

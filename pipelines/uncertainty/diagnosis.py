@@ -4,25 +4,30 @@ Three figures per fit, from its residuals f_i (Eq. 15):
 
 - scatter ratio = residual RMS / robust σ, σ = 1.4826 · MAD (about 1 for normal residuals; far
   above 1 when a few samples are far off: outliers, probe glitches);
-- structure along the reading: one-way analysis of variance of the inlier residuals in
-  READING_BINS equal-count bins of the model's PREDICTED reading δ̂_i = δ_i − f_i / (n_i · t)
-  (where the fitted line meets the pose's plane; F-test of the bin means; a smooth reading
-  error such as sensor non-linearity shows as bin means that differ). Binning by the measured
-  δ_i instead would sort the samples of a replicated pose by their own noise (δ_i − δ̂_i =
-  f_i / (n_i · t)) and find structure in pure noise; δ̂_i does not depend on the sample's noise.
-  Where a pose is replicated (``poses`` given), the test runs on the poses' mean residuals:
-  the replicates of a pose share its plane-form error and its pose error, so the samples'
-  own scatter is too small an error term (a planned design of 113 poses × 4.6 samples raised
-  the warning on 33 % of the fits of linear sensors); on a design without replicates the two
-  tests are the same;
+- structure along the reading: F-test of a cubic in the model's PREDICTED reading
+  δ̂_i = δ_i − f_i / (n_i · t) (where the fitted line meets the pose's plane) against a line:
+  the inlier residuals regressed on (1, x, x², x³), x the scaled δ̂, against (1, x); the
+  quadratic and cubic terms' share of the variance, 2 and n − 4 degrees of freedom (a smooth
+  reading error such as sensor non-linearity bends the residuals along the reading beyond the
+  part the fit absorbs). Binning by the measured δ_i instead would sort the samples of a
+  replicated pose by their own noise (δ_i − δ̂_i = f_i / (n_i · t)) and find structure in pure
+  noise; δ̂_i does not depend on the sample's noise. Where a pose is replicated (``poses``
+  given), the test runs on the poses' mean residuals: the replicates of a pose share its
+  plane-form error and its pose error, so the samples' own scatter is too small an error term
+  (a planned design of 113 poses × 4.6 samples raised the warning on 33 % of the fits of
+  linear sensors); on a design without replicates the two tests are the same. Two terms
+  instead of a one-way ANOVA of 10 bins (9 degrees of freedom) put the test's power where a
+  smooth characteristic puts its residual: on planned designs whose readings span about 1 mm,
+  the ANOVA found 11–14 % of ±10 µm sines, the cubic 42–56 % (docs/verdicts.md);
 - structure along the tilt: F-test of a cubic surface in the pose's tilt (the pose normal's
   components in the tangent plane of n_0) without its constant and linear terms (the fit itself
   absorbs those); a plane form error shows here.
 
 Inliers are residuals within OUTLIER_Z robust σ of the median, so glitches do not masquerade as
-structure. The F-tests are judged at STRUCTURE_ALPHA per test: with 2 tests × 2 methods × 3
-repeats × 6 sensors = 72 tests per run, the false-alarm rate of a noise-only run stays below
-72 · 1e-4 ≈ 0.7 %.
+structure. The tilt test is judged at STRUCTURE_ALPHA = 1e-4 per test, the reading test at
+READING_ALPHA = 1e-3: with 2 methods × 3 repeats per sensor, a linear sensor is warned about in
+at most 6 · 1e-3 + 6 · 1e-4 ≈ 0.7 % of runs (its fits share their data, so fewer), a noise-only
+run of 6 sensors in at most 4 %.
 """
 
 import math
@@ -31,9 +36,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-READING_BINS = 10
+READING_DEGREE = 3
 OUTLIER_Z = 5.0
 STRUCTURE_ALPHA = 1e-4
+READING_ALPHA = 1e-3
 SCATTER_RATIO_LIMIT = 1.5
 #: Below this residual RMS [µm] (1 nm) a fit is numerically exact (noise-free data): its residuals
 #: are rounding, and no warning is drawn from them.
@@ -83,7 +89,7 @@ class FitDiagnosis:
             return out
         if self.scatter_ratio > SCATTER_RATIO_LIMIT:
             out.append(scatter_warning(self.scatter_ratio))
-        if self.reading_p < STRUCTURE_ALPHA:
+        if self.reading_p < READING_ALPHA:
             out.append(READING_WARNING)
         if self.tilt_p < STRUCTURE_ALPHA:
             out.append(TILT_WARNING)
@@ -151,14 +157,14 @@ def diagnose_fit(
     ratio = rms / sigma if sigma > 0 else (1.0 if rms == 0 else math.inf)
     inliers = np.abs(r - centre) <= OUTLIER_Z * sigma if sigma > 0 else np.ones(r.size, bool)
     if poses is None:
-        reading_p = _binned_f_test(r[inliers], delta[inliers])
+        reading_p = _reading_f_test(r[inliers], delta[inliers])
     else:
         labels = np.asarray(poses, dtype=np.intp)[inliers]  # 0 … P − 1 (budget.pose_groups)
         counts = np.bincount(labels).astype(np.float64)
         seen = counts > 0
         mean_r = np.bincount(labels, weights=r[inliers])[seen] / counts[seen]
         mean_delta = np.bincount(labels, weights=delta[inliers])[seen] / counts[seen]
-        reading_p = _binned_f_test(mean_r, mean_delta)
+        reading_p = _reading_f_test(mean_r, mean_delta)
     tilt_p = math.nan
     if tilt_rad is not None:
         tilt = np.asarray(tilt_rad, dtype=np.float64)
@@ -173,25 +179,23 @@ def diagnose_fit(
     )
 
 
-def _binned_f_test(residuals: NDArray[np.float64], key: NDArray[np.float64]) -> float:
-    """One-way ANOVA of residuals in READING_BINS equal-count bins of key: p of F."""
+def _reading_f_test(residuals: NDArray[np.float64], key: NDArray[np.float64]) -> float:
+    """F-test of the powers 2 … READING_DEGREE of key beyond a line (module docstring): p of F."""
     n = residuals.size
-    bins = READING_BINS
-    if n < 3 * bins or not np.all(np.isfinite(key)) or np.ptp(key) == 0:
+    if n < 30 or not np.all(np.isfinite(key)) or np.ptp(key) == 0:
         return math.nan
-    order = np.argsort(key, kind="stable")
-    labels = np.empty(n, dtype=np.intp)
-    labels[order] = (np.arange(n) * bins) // n
-    counts = np.bincount(labels, minlength=bins).astype(np.float64)
-    means = np.bincount(labels, weights=residuals, minlength=bins) / counts
-    grand = float(residuals.mean())
-    between = float(np.sum(counts * (means - grand) ** 2)) / (bins - 1)
-    within = float(np.sum((residuals - means[labels]) ** 2)) / (n - bins)
-    if within <= 0:
-        return 0.0 if between > 0 else 1.0
+    x = (key - key.mean()) / np.ptp(key)
+    design = np.vander(x, READING_DEGREE + 1, increasing=True)  # 1, x, x², x³
+    line = design[:, :2] @ np.linalg.lstsq(design[:, :2], residuals, rcond=None)[0]
+    cubic = design @ np.linalg.lstsq(design, residuals, rcond=None)[0]
+    extra = READING_DEGREE - 1
+    explained = float(np.sum((cubic - line) ** 2)) / extra
+    unexplained = float(np.sum((residuals - cubic) ** 2)) / (n - READING_DEGREE - 1)
+    if unexplained <= 0:
+        return 0.0 if explained > 0 else 1.0
     from scipy import special  # here, not at import: scipy.special imports scipy.linalg
 
-    return float(special.fdtrc(bins - 1, n - bins, between / within))
+    return float(special.fdtrc(extra, n - READING_DEGREE - 1, explained / unexplained))
 
 
 def _surface_f_test(residuals: NDArray[np.float64], tilt: NDArray[np.float64]) -> float:

@@ -116,27 +116,28 @@ def test_predicted_reading_binning_raises_no_alarm_on_replicated_poses() -> None
 
 
 def test_pose_means_raise_no_alarm_on_a_pose_level_error() -> None:
-    """113 poses × 5 samples, linear sensor: each pose's samples share a 4 µm pose error
-    (its plane-form and pose errors). Sample-level bins take it for structure (few poses per
-    bin); the poses' means, with the scatter between poses as error term, do not. A ±10 µm
-    curve over the readings is still found."""
-    rng = np.random.default_rng(7)
-    along = -0.999
-    poses = np.repeat(np.arange(113), 5)
-    level = rng.uniform(0.5, 3.5, 113)
-    predicted = level[poses]
-    noise_mm = rng.normal(0.0, 1.9e-3, poses.size)
-    pose_um = rng.normal(0.0, 4.0, 113)[poses]
-    residuals_um = along * noise_mm * 1e3 + pose_um
-    delta = predicted + noise_mm
-    alarms = [
-        READING_WARNING in diagnose_fit(residuals_um, delta, along=along).warnings(),
-        READING_WARNING in diagnose_fit(residuals_um, delta, along=along, poses=poses).warnings(),
-    ]
-    assert alarms == [True, False]
-    curved = residuals_um + 10.0 * np.sin(2 * np.pi * predicted / 3.0)
-    found = diagnose_fit(curved, delta, along=along, poses=poses)
-    assert READING_WARNING in found.warnings()
+    """113 poses × 5 samples, linear sensor, 20 seeds: each pose's samples share a 4 µm pose
+    error (its plane-form and pose errors). With the samples' own scatter as error term the
+    reading test takes it for structure in a tenth of the seeds; on the poses' means, with the
+    scatter between poses as error term, in none. A ±10 µm curve over the readings is found."""
+    alarms = {"samples": 0, "pose means": 0}
+    for seed in range(7, 27):
+        rng = np.random.default_rng(seed)
+        along = -0.999
+        poses = np.repeat(np.arange(113), 5)
+        predicted = rng.uniform(0.5, 3.5, 113)[poses]
+        noise_mm = rng.normal(0.0, 1.9e-3, poses.size)
+        residuals_um = along * noise_mm * 1e3 + rng.normal(0.0, 4.0, 113)[poses]
+        delta = predicted + noise_mm
+        samples = diagnose_fit(residuals_um, delta, along=along)
+        means = diagnose_fit(residuals_um, delta, along=along, poses=poses)
+        alarms["samples"] += READING_WARNING in samples.warnings()
+        alarms["pose means"] += READING_WARNING in means.warnings()
+        curved = residuals_um + 10.0 * np.sin(2 * np.pi * predicted / 3.0)
+        found = diagnose_fit(curved, delta, along=along, poses=poses)
+        assert READING_WARNING in found.warnings()
+    assert alarms["samples"] >= 2  # at α = 1e-3 a sound test flags ≥ 2 of 20 with p ≈ 2e-4
+    assert alarms["pose means"] == 0
 
 
 HOLES = np.array(
