@@ -184,7 +184,11 @@ def tangent_basis(direction: NDArray[np.float64]) -> NDArray[np.float64]:
     axis[int(np.argmin(np.abs(direction)))] = 1.0
     first = axis - (axis @ direction) * direction
     first /= np.linalg.norm(first)
-    return np.column_stack([first, np.cross(direction, first)])
+    t, b = direction, first  # t × b₁ written out: np.cross's own products, without its overhead
+    second = np.array(
+        [t[1] * b[2] - t[2] * b[1], t[2] * b[0] - t[0] * b[2], t[0] * b[1] - t[1] * b[0]]
+    )
+    return np.column_stack([first, second])
 
 
 def expansion(direction: NDArray[np.float64]) -> NDArray[np.float64]:

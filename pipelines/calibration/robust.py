@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pipelines.calibration.characteristic import Characteristic, powers
+from pipelines.calibration.characteristic import Characteristic
 from pipelines.calibration.constraint import (
     ConstraintSystem,
     expansion,
@@ -65,7 +65,7 @@ from pipelines.calibration.start import linear_start
 from pipelines.calibration.surface import PlaneSurface
 from pipelines.calibration.weights import histogram_counts
 from pipelines.errors import CalibrationError, ObservabilityError
-from pipelines.geometry.covariance import sandwich_covariance
+from pipelines.geometry.covariance import sandwich_from_moments
 from pipelines.settings import DEFAULT_BINS, DEFAULT_CHARACTERISTIC_MAX_ORDER
 
 DEFAULT_MAX_ORDER = DEFAULT_CHARACTERISTIC_MAX_ORDER
@@ -74,6 +74,8 @@ GN_MAX_ITERATIONS = 100
 IRLS_MAX_ITERATIONS = 60
 STEP_TOL = 1e-12
 WEIGHT_TOL = 1e-5
+HESSIAN_REFRESH = 1e-3
+"""Largest weight change [-] up to which IRLS keeps the Hessian weights ψ′ of an earlier iterate."""
 MIN_INDEPENDENT_SHARE = 0.01
 MAX_TERM_U_MM = 2e-3
 
@@ -115,10 +117,17 @@ class _State:
     origin: NDArray[np.float64]
     direction: NDArray[np.float64]
     coefficients: NDArray[np.float64]
+    _basis: NDArray[np.float64] | None = None
+
+    @property
+    def basis(self) -> NDArray[np.float64]:
+        """tangent_basis(t), computed once per state."""
+        if self._basis is None:
+            self._basis = tangent_basis(self.direction)
+        return self._basis
 
     def moved(self, step: NDArray[np.float64]) -> "_State":
-        basis = tangent_basis(self.direction)
-        t = self.direction + basis @ step[3:5]
+        t = self.direction + self.basis @ step[3:5]
         return _State(self.origin + step[:3], t / np.linalg.norm(t), self.coefficients + step[5:])
 
     def truncated(self, order: int) -> "_State":
@@ -128,26 +137,29 @@ class _State:
         return _State(self.origin.copy(), self.direction.copy(), c)
 
 
-@dataclass(frozen=True)
-class _Evaluation:
-    """f at one state and the per-sample factors its Jacobian is built from."""
-
-    state: _State
-    f: NDArray[np.float64]  # (n,) [mm]
-    true_delta: NDArray[np.float64]  # δ*_i (n,) [mm]
-    along: NDArray[np.float64]  # n_i · t (n,) [-]
+_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+"""(j, l), j ≤ l: the products n_j n_l whose weighted moments make up every Gram matrix."""
 
 
 class _Problem:
     """The samples and the model of the module docstring.
 
     Everything that does not depend on (O, t, c) is computed once here: the normals as rows, the
-    powers of the reading, and the beam's spot in the surface's own coordinates reduced to
-    ũ_i = ũ⁰_i + (O + δ*_i t) · r_i and ṽ_i likewise, with r_i = R_i e1 / s (since
-    (R_iᵀ x) · e1 = x · R_i e1) and ũ⁰_i = ((−c − T_i) · R_i e1 + (c − q) · e1) / s: an evaluation
-    of f is then a few products over (3, n) rows, with no (n, 3) temporaries. The Jacobian is
-    kept transposed, (5 + p, n) rows, in one buffer reused by every evaluation (its first three
-    rows, the normals, never change).
+    powers e_i^m of e_i = δ_i − δ_c, the products n_j n_l, and the beam's spot in the surface's
+    own coordinates reduced to ũ_i = ũ⁰_i + (O + δ*_i t) · r_i and ṽ_i likewise, with
+    r_i = R_i e1 / s (since (R_iᵀ x) · e1 = x · R_i e1) and
+    ũ⁰_i = ((−c − T_i) · R_i e1 + (c − q) · e1) / s: an evaluation of f is then a few products
+    over (3, n) rows, with no (n, 3) temporaries.
+
+    Features (Eq. M1 of docs/robust.md). With h_i frozen, f_i is linear in
+    z = (a_0, …, a_Q), Q = max(p_max, 1):
+
+        f_i = Σ_{m=0..Q} e_i^m (n_i · a_m) + d_i − h_i,
+        a_0 = O + δ_c t,  a_1 = (1 + c_1) t,  a_m = c_m t (m ≥ 2)
+
+    (δ_i = δ_c + e_i in Eq. 4), so every weighted Gram matrix Σ w_i x_i x_iᵀ of the 3(Q + 1)
+    features x_i = (e_i^m n_i) is assembled from the 6 (2Q + 1) moments Σ w_i n_ij n_il e_i^m,
+    one (6, n) × (n, 2Q + 1) product (:meth:`gram`).
     """
 
     def __init__(
@@ -158,92 +170,149 @@ class _Problem:
         centre_mm: float,
         max_order: int,
         geometry: Geometry | None,
+        inside: NDArray[np.bool_] | None = None,
     ) -> None:
+        """geometry: the poses of every given sample when inside (the samples' mask) is given,
+        else of these samples only."""
+        n = delta.shape[0]
         self.normals = normals
         self.offsets = offsets
         self.delta = delta
-        self.all_powers = powers(delta, centre_mm, max_order)
         self.centre_mm = centre_mm
-        self.geometry = geometry if geometry is not None and geometry.surface is not None else None
-        self.surface = None if self.geometry is None else self.geometry.surface
-        self._normal_rows = np.ascontiguousarray(normals.T)
-        self._power_rows = np.ascontiguousarray(self.all_powers.T)
-        self._jacobian_rows = np.empty((5 + max_order, delta.shape[0]))
-        self._jacobian_rows[:3] = self._normal_rows
-        self._spot: tuple[NDArray[np.float64], ...] | None = None
-        if self.geometry is not None and self.surface is not None:
-            self._spot = _spot_terms(self.geometry, self.surface)
-        self.iterations = 0  # Gauss–Newton steps taken, over every stage
+        self.size = max(max_order, 1)  # Q, the highest power of e among the features
+        self.surface = None if geometry is None else geometry.surface
+        offset = delta - centre_mm
+        self.power_rows = np.empty((2 * self.size + 1, n))  # e^0 … e^{2Q}
+        self.power_rows[0] = 1.0
+        for m in range(1, 2 * self.size + 1):
+            np.multiply(self.power_rows[m - 1], offset, out=self.power_rows[m])
+        self._pair_rows = np.stack([normals[:, j] * normals[:, k] for j, k in _PAIRS])
+        self._weighted_pairs = np.empty_like(self._pair_rows)
+        features = 3 * (self.size + 1)
+        pair_of = {pair: i for i, pair in enumerate(_PAIRS)}
+        self._gram_pair = np.array(
+            [
+                [pair_of[(min(a % 3, b % 3), max(a % 3, b % 3))] for b in range(features)]
+                for a in range(features)
+            ]
+        )
+        index = np.arange(features)
+        self._gram_power = index[:, None] // 3 + index[None, :] // 3
+        # [n_j | r_ij (ũ) | r_ij (ṽ)] side by side, and [d_i | ũ⁰_i | ṽ⁰_i]: f and the spot in one
+        # product with O and one with t (evaluate).
+        k = 1 if self.surface is None or geometry is None else 3
+        self._rows = np.empty((3, k * n))
+        self._bases = np.empty((k, n))
+        self._rows[:, :n] = normals.T
+        self._bases[0] = offsets
+        if self.surface is not None and geometry is not None:
+            _spot_terms(geometry, self.surface, inside, self._rows[:, n:], self._bases[1:])
+        self._normal_rows = self._rows[:, :n]
+        self._products = np.empty((2, k * n))  # buffers reused by every pass
+        self._weighted_normals = np.empty_like(self._normal_rows)
+        self._unit_gram: NDArray[np.float64] | None = None
+        self.iterations = 0  # steps taken with f evaluated over the samples, every stage
+        self.model_steps = 0  # Gauss–Newton steps on the moment model (no pass over samples)
 
-    def evaluate(self, state: _State) -> _Evaluation:
-        """f (n,) [mm] at a state (Eq. 15 with Eq. 4 and the surface h)."""
+    def evaluate(self, state: _State) -> NDArray[np.float64]:
+        """f (n,) [mm] at a state (Eq. 15 with Eq. 4 and the surface h at the beam's spot):
+        rows [n_i · P_i + d_i, ũ_i, ṽ_i] with P_i = O + δ*_i t (class docstring)."""
         order = state.coefficients.shape[0]
         true_delta = (
-            self.delta + state.coefficients @ self._power_rows[:order] if order else self.delta
+            self.delta + state.coefficients @ self.power_rows[1 : order + 1]
+            if order
+            else self.delta
         )
-        along = state.direction @ self._normal_rows
-        f = state.origin @ self._normal_rows
-        f += true_delta * along
-        f += self.offsets
-        if self._spot is not None and self.surface is not None:
-            u0, v0, u_rows, v_rows = self._spot
-            u = u0 + state.origin @ u_rows
-            u += true_delta * (state.direction @ u_rows)
-            v = v0 + state.origin @ v_rows
-            v += true_delta * (state.direction @ v_rows)
-            f -= self.surface.height_local_mm(u, v)
-        return _Evaluation(state, f, true_delta, along)
+        along, at_origin = self._products  # t · rows and O · rows, two matrix–vector products
+        np.matmul(state.direction, self._rows, out=along)
+        np.matmul(state.origin, self._rows, out=at_origin)
+        rows = along.reshape(self._bases.shape)
+        rows *= true_delta
+        rows += at_origin.reshape(self._bases.shape)
+        rows += self._bases
+        if self.surface is not None and rows.shape[0] == 3:
+            return np.asarray(rows[0] - self.surface.height_local_mm(rows[1], rows[2]))
+        return np.array(rows[0])
 
-    def residuals(self, state: _State) -> NDArray[np.float64]:
-        """f (n,) [mm] at a state."""
-        return self.evaluate(state).f
+    def gram(self, w: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Σ w_i x_i x_iᵀ of the features (class docstring), shape (3(Q + 1), 3(Q + 1))."""
+        np.multiply(self._pair_rows, w, out=self._weighted_pairs)
+        moments = self._weighted_pairs @ self.power_rows.T  # (6, 2Q + 1)
+        return np.asarray(moments[self._gram_pair, self._gram_power])
 
-    def jacobian_rows(self, evaluation: _Evaluation) -> NDArray[np.float64]:
-        """(∂f/∂θ)ᵀ, shape (5 + p, n), in the shared buffer (valid until the next call).
+    def unit_gram(self) -> NDArray[np.float64]:
+        """:meth:`gram` with every w_i = 1 (kept: least squares, rank and BIC's start use it)."""
+        if self._unit_gram is None:
+            self._unit_gram = self.gram(np.ones(self.delta.shape[0]))
+        return self._unit_gram
 
-        The surface's slope (∇h ≤ 1e-4 for µm of form over tens of mm) is left out: Gauss–Newton
-        then converges to the same solution, only slightly more slowly.
-        """
-        order = evaluation.state.coefficients.shape[0]
-        rows = self._jacobian_rows[: 5 + order]
-        basis = tangent_basis(evaluation.state.direction)
-        np.matmul(basis.T, self._normal_rows, out=rows[3:5])
-        rows[3:5] *= evaluation.true_delta
-        if order:
-            np.multiply(self._power_rows[:order], evaluation.along, out=rows[5:])
-        return rows
+    def vector(self, wf: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Σ_i (w_i f_i) x_i, shape (3(Q + 1),), in the order of z (a_0, a_1, …)."""
+        np.multiply(self._normal_rows, wf, out=self._weighted_normals)
+        products = self._weighted_normals @ self.power_rows[: self.size + 1].T  # (3, Q + 1)
+        return np.asarray(products.T.ravel())
+
+    def features(self, state: _State) -> NDArray[np.float64]:
+        """z = (a_0, …, a_Q) of a state (class docstring), shape (3(Q + 1),)."""
+        c, t = state.coefficients, state.direction
+        a = np.zeros((self.size + 1, 3))
+        a[0] = state.origin + self.centre_mm * t
+        a[1] = (1.0 + (c[0] if c.shape[0] else 0.0)) * t
+        a[2 : c.shape[0] + 1] = c[1:, None] * t
+        return a.ravel()
+
+    def feature_jacobian(self, state: _State) -> NDArray[np.float64]:
+        """∂z/∂θ, θ = (O, u, c_1 … c_p), shape (3(Q + 1), 5 + p): J = X ∂z/∂θ per sample."""
+        c, t, basis = state.coefficients, state.direction, state.basis
+        out = np.zeros((3 * (self.size + 1), 5 + c.shape[0]))
+        out[:3, :3] = np.eye(3)
+        out[:3, 3:5] = self.centre_mm * basis
+        out[3:6, 3:5] = (1.0 + (c[0] if c.shape[0] else 0.0)) * basis
+        for k in range(1, c.shape[0] + 1):
+            if k >= 2:
+                out[3 * k : 3 * k + 3, 3:5] = c[k - 1] * basis
+            out[3 * k : 3 * k + 3, 4 + k] = t
+        return out
+
+    def normal_matrix(self, state: _State, gram: NDArray[np.float64]) -> NDArray[np.float64]:
+        """JᵀWJ = (∂z/∂θ)ᵀ G (∂z/∂θ) for a feature Gram matrix G, shape (5 + p, 5 + p)."""
+        jacobian = self.feature_jacobian(state)
+        return np.asarray(jacobian.T @ gram @ jacobian)
 
 
-def _spot_terms(geometry: Geometry, surface: PlaneSurface) -> tuple[NDArray[np.float64], ...]:
-    """ũ⁰, ṽ⁰ (n,) and the rows r_i = R_i e / s, (3, n), of the beam's spot (see _Problem)."""
-    out: list[NDArray[np.float64]] = []
-    for axis in surface.axes:
-        rotated = np.einsum("njk,k->jn", geometry.rotations, axis) / surface.scale_mm  # (3, n)
-        start = -(geometry.pivot_mm + geometry.translations_mm)  # −c − T_i, (n, 3)
-        base = np.einsum("nj,jn->n", start, rotated)
-        base += float((geometry.pivot_mm - surface.centre_mm) @ axis) / surface.scale_mm
-        out += [base, np.ascontiguousarray(rotated)]
-    return out[0], out[2], out[1], out[3]
+def _spot_terms(
+    geometry: Geometry,
+    surface: PlaneSurface,
+    inside: NDArray[np.bool_] | None,
+    rows: NDArray[np.float64],
+    bases: NDArray[np.float64],
+) -> None:
+    """The beam's spot terms (see _Problem), written into rows (3, 2n) = [r_i (ũ) | r_i (ṽ)],
+    r_i = R_i e / s, and bases (2, n) = [ũ⁰; ṽ⁰], for the samples of inside (None = all)."""
+    n = bases.shape[1]
+    # R_i e for both in-plane axes at once: one (3 N, 3) × (3, 2) product.
+    rotated = (geometry.rotations.reshape(-1, 3) @ (surface.axes.T / surface.scale_mm)).reshape(
+        -1, 3, 2
+    )
+    start = geometry.pivot_mm + geometry.translations_mm  # c + T_i, (N, 3)
+    if inside is not None:
+        rotated, start = rotated[inside], start[inside]
+    for k, axis in enumerate(surface.axes):
+        block = rows[:, k * n : (k + 1) * n]
+        block[...] = rotated[:, :, k].T
+        bases[k] = -np.einsum("jn,nj->n", block, start)
+        bases[k] += float((geometry.pivot_mm - surface.centre_mm) @ axis) / surface.scale_mm
 
 
-def _weighted_step(
-    f: NDArray[np.float64], rows: NDArray[np.float64], w: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """Gauss–Newton step of Σ w f² for Jᵀ given as rows (k, n), columns scaled to unit norm.
-
-    JᵀWJ and JᵀW f in one product each; the column scaling is applied to the k × k matrix.
-    """
-    weighted = rows * w
-    gram = weighted @ rows.T
-    right = -(weighted @ f)
-    norms = np.sqrt(np.diag(gram))
+def _scaled_solve(matrix: NDArray[np.float64], right: NDArray[np.float64]) -> NDArray[np.float64]:
+    """x of matrix x = right, the matrix's columns scaled to unit diagonal first."""
+    norms = np.sqrt(np.diag(matrix))
     norms = np.where(norms > 0, norms, 1.0)
-    gram /= np.outer(norms, norms)
-    right /= norms
+    scaled = matrix / np.outer(norms, norms)
     try:
-        solution = np.linalg.solve(gram, right)
+        solution = np.linalg.solve(scaled, right / norms)
     except np.linalg.LinAlgError:
-        solution = np.linalg.lstsq(gram, right, rcond=None)[0]
+        solution = np.linalg.lstsq(scaled, right / norms, rcond=None)[0]
     return np.asarray(solution / norms)
 
 
@@ -254,57 +323,143 @@ def _small(step: NDArray[np.float64], state: _State) -> bool:
     )
 
 
-def _least_squares(problem: _Problem, state: _State, w: NDArray[np.float64]) -> _State:
-    """Minimise Σ w_i f_i² by Gauss–Newton with step halving."""
-    current = problem.evaluate(state)
-    cost = float(w @ (current.f * current.f))
+@dataclass(frozen=True)
+class _Model:
+    """Σ w_i f_i² with h frozen at a reference state z₀ whose residuals f⁰ are known (Eq. M2):
+
+        S(z) = Σ w f⁰² + 2 bᵀ (z − z₀) + (z − z₀)ᵀ G (z − z₀),  b = Σ w f⁰ x,  G = Σ w x xᵀ,
+
+    exact for every z because f is linear in z once h is frozen. Built around the reference's
+    own residuals, not around d − h, so that no large terms cancel.
+    """
+
+    gram: NDArray[np.float64]
+    vector: NDArray[np.float64]
+    cost: float
+    reference: NDArray[np.float64]
+
+    def cost_at(self, z: NDArray[np.float64]) -> float:
+        change = z - self.reference
+        return self.cost + float(2.0 * self.vector @ change + change @ self.gram @ change)
+
+    def step(self, problem: _Problem, state: _State) -> NDArray[np.float64]:
+        """The Gauss–Newton step of S at a state: −(JᵀWJ)⁻¹ JᵀW f from moments (Eq. M3)."""
+        jacobian = problem.feature_jacobian(state)
+        gradient = jacobian.T @ (
+            self.vector + self.gram @ (problem.features(state) - self.reference)
+        )
+        return _scaled_solve(jacobian.T @ self.gram @ jacobian, -gradient)
+
+
+def _minimise(problem: _Problem, model: _Model, state: _State) -> tuple[_State, bool]:
+    """Minimise the model S (h frozen) by Gauss–Newton with step halving, as the samples' own
+    Gauss–Newton would, but at the cost of (5 + p)-sized products. Returns the state and whether
+    it moved (False: the first step was already negligible)."""
+    cost = model.cost_at(problem.features(state))
+    moved = False
     for _ in range(GN_MAX_ITERATIONS):
-        step = _weighted_step(current.f, problem.jacobian_rows(current), w)
+        step = model.step(problem, state)
         if _small(step, state):
-            return state
+            break
         for _ in range(30):
-            trial = problem.evaluate(state.moved(step))
-            new_cost = float(w @ (trial.f * trial.f))
+            trial = state.moved(step)
+            new_cost = model.cost_at(problem.features(trial))
             if new_cost <= cost * (1.0 + 1e-12) or new_cost == 0.0:
                 break
             step = 0.5 * step
         else:
-            return state
-        current, state, cost = trial, trial.state, new_cost
-        problem.iterations += 1
+            break
+        state, cost, moved = trial, new_cost, True
+        problem.model_steps += 1
         if _small(step, state):
-            return state
-    return state
+            break
+    return state, moved
+
+
+def _least_squares(
+    problem: _Problem,
+    state: _State,
+    w: NDArray[np.float64],
+    gram: NDArray[np.float64],
+    reference: tuple[_State, NDArray[np.float64]] | None = None,
+) -> tuple[_State, NDArray[np.float64]]:
+    """Minimise Σ w_i f_i² (gram = Σ w x xᵀ): the model S of one weighted Gram matrix solved
+    with h frozen, then h re-evaluated at the new spot and S rebuilt around it, until a fresh
+    evaluation gives a negligible Gauss–Newton step (the fixed point of the samples' own
+    Gauss–Newton, whose Jacobian leaves the surface's slope out too). Returns the state and f
+    at it. reference: a state whose f is known to build the first S around (default: state)."""
+    reference_state, f = reference if reference is not None else (state, problem.evaluate(state))
+    for _ in range(GN_MAX_ITERATIONS):
+        wf = w * f
+        model = _Model(gram, problem.vector(wf), float(wf @ f), problem.features(reference_state))
+        new, moved = _minimise(problem, model, state)
+        if not moved and new is reference_state:
+            return reference_state, f
+        f_new = problem.evaluate(new)
+        if moved:
+            rose = float(w @ (f_new * f_new)) > model.cost * (1.0 + 1e-12)
+            if rose and state is reference_state:
+                return reference_state, f  # the surface's slope outweighs what is left
+            problem.iterations += 1
+        state = reference_state = new
+        f = f_new
+    return reference_state, f
 
 
 def _irls(
-    problem: _Problem, state: _State, loss: Loss, scale_mm: float | None
-) -> tuple[_State, float]:
-    """IRLS for Σ ρ(f/s): one Gauss–Newton step per reweighting (halved until Σ ρ does not
-    grow); s re-estimated by the MAD at each step when scale_mm is None, else fixed."""
-    current = problem.evaluate(state)
-    s = mad_scale_mm(current.f) if scale_mm is None else scale_mm
-    previous = np.full_like(current.f, -1.0)
+    problem: _Problem, state: _State, f: NDArray[np.float64], loss: Loss, scale_mm: float | None
+) -> tuple[_State, float, NDArray[np.float64]]:
+    """Minimise Σ ρ(f/s) from a state whose f is given: Newton steps on the moments
+    (Eq. M4: Σ ψ′ x xᵀ as the Hessian's weights, Σ w f x = s Σ ψ x the gradient; the IRLS
+    weights w = ψ/z where Σ ψ′ JᵀJ is not positive definite), halved until Σ ρ does not grow;
+    s re-estimated by the MAD at each step when scale_mm is None, else fixed. Stops when the
+    step is negligible and no weight changed by more than WEIGHT_TOL. Returns the state, s and
+    f at the state."""
+    s = mad_scale_mm(f) if scale_mm is None else scale_mm
+    previous: NDArray[np.float64] | None = None
+    curvature: NDArray[np.float64] | None = None  # the features' Σ ψ′ x xᵀ, kept while valid
     for _ in range(IRLS_MAX_ITERATIONS):
         if scale_mm is None:
-            s = mad_scale_mm(current.f)
-        z = current.f / s
+            s = mad_scale_mm(f)
+        z = f / s
         w = weights(z, loss)
         objective = float(np.sum(rho(z, loss)))
-        step = _weighted_step(current.f, problem.jacobian_rows(current), w)
-        for _ in range(30):
-            trial = problem.evaluate(state.moved(step))
-            if float(np.sum(rho(trial.f / s, loss))) <= objective * (1.0 + 1e-12):
+        jacobian = problem.feature_jacobian(state)
+        gradient = jacobian.T @ problem.vector(w * f)
+        change = math.inf if previous is None else float(np.max(np.abs(w - previous)))
+        if curvature is None or change > HESSIAN_REFRESH:
+            curvature = problem.gram(psi_prime(z, loss))
+            if not _positive_definite(jacobian.T @ curvature @ jacobian):
+                curvature = problem.gram(w)
+        step = _scaled_solve(jacobian.T @ curvature @ jacobian, -gradient)
+        for halvings in range(30):  # noqa: B007 (read after the loop)
+            trial = state.moved(step)
+            f_trial = problem.evaluate(trial)
+            if float(np.sum(rho(f_trial / s, loss))) <= objective * (1.0 + 1e-12):
                 break
             step = 0.5 * step
         else:
             break
-        current, state = trial, trial.state
+        if halvings:
+            curvature = None  # a poor Hessian: take it afresh at the next iterate
+        state, f = trial, f_trial
         problem.iterations += 1
-        if _small(step, state) and float(np.max(np.abs(w - previous))) <= WEIGHT_TOL:
+        if _small(step, state) and change <= WEIGHT_TOL:
             break
         previous = w
-    return state, s
+    return state, s, f
+
+
+def _positive_definite(matrix: NDArray[np.float64]) -> bool:
+    diagonal = np.diag(matrix)
+    if not np.all(diagonal > 0.0):
+        return False
+    scale = 1.0 / np.sqrt(diagonal)
+    try:
+        np.linalg.cholesky(matrix * np.outer(scale, scale))
+    except np.linalg.LinAlgError:
+        return False
+    return True
 
 
 def identifiable_order(
@@ -329,11 +484,12 @@ def identifiable_order(
     """
     if max_order == 0:
         return 0, ()
-    tilts = np.column_stack([np.ones(problem.delta.shape[0]), problem.normals])
+    # Residual sums of squares of nested least-squares fits are the squared diagonal of one R
+    # factor: Σ (x_k − fit of x_k on x_0 … x_{k−1})² = R_kk² for the QR of [x_0 … x_k].
+    tilted = np.column_stack([np.ones(problem.delta.shape[0]), problem.normals, problem.delta])
     centred = problem.delta - problem.delta.mean()
-    fitted = tilts @ np.linalg.lstsq(tilts, problem.delta, rcond=None)[0]
     total = float(centred @ centred)
-    share = float((problem.delta - fitted) @ (problem.delta - fitted)) / total if total else 0.0
+    share = float(np.linalg.qr(tilted, mode="r")[4, 4] ** 2) / total if total else 0.0
     if share < MIN_INDEPENDENT_SHARE:
         return 0, (
             f"characteristic order 1 refused: only {share:.2g} of the readings' variance is "
@@ -341,9 +497,9 @@ def identifiable_order(
             "gain c_1 is confounded with O across the beam and the scale of t: the plane offsets "
             "must move along its normal independently of the tilts",
         )
-    rows = problem.jacobian_rows(problem.evaluate(state.truncated(max_order)))
-    gram = rows @ rows.T
-    n_distinct = int(np.unique(problem.delta).size)
+    gram = problem.normal_matrix(state.truncated(max_order), problem.unit_gram())
+    n_distinct = _distinct_up_to(problem.delta, max_order + 1)
+    nested = np.linalg.qr(problem.power_rows[: max_order + 1].T, mode="r")  # 1, e, …, e^p
     scale = 1.0 / np.sqrt(np.where(np.diag(gram) > 0, np.diag(gram), 1.0))
     scaled = gram * np.outer(scale, scale)
     half_width = float(np.max(np.abs(problem.delta - problem.centre_mm)))
@@ -365,12 +521,13 @@ def identifiable_order(
                     f"{term_u_mm * 1e3:.3g} µm at the window's edge (limit "
                     f"{MAX_TERM_U_MM * 1e3:g} µm): {why}",
                 )
-        column = problem.all_powers[:, order - 1]
-        lower = np.column_stack([np.ones_like(column), problem.all_powers[:, : order - 1]])
-        rest = column - lower @ np.linalg.lstsq(lower, column, rcond=None)[0]
+        column = problem.power_rows[order]
+        rest = float(nested[order, order] ** 2)  # what 1, e, …, e^{order−1} leave of e^order
         spread = float(np.sum((column - column.mean()) ** 2))
-        inflation = spread / max(float(rest @ rest), 1e-300) if spread else math.inf
+        inflation = spread / max(rest, 1e-300) if spread else math.inf
         if n_distinct <= order or inflation > MAX_CONDITION:
+            if n_distinct > max_order:
+                n_distinct = int(np.unique(problem.delta).size)
             return order - 1, (
                 f"characteristic order {order} refused: (δ − δ_c)^{order} is confounded with "
                 f"the lower powers ({n_distinct} distinct readings, variance inflation "
@@ -383,6 +540,16 @@ def identifiable_order(
                 f"limit {MAX_CONDITION:.0e})",
             )
     return max_order, ()
+
+
+def _distinct_up_to(values: NDArray[np.float64], limit: int) -> int:
+    """The number of distinct values when it is below limit, else limit (no sort)."""
+    rest = values
+    for count in range(limit):
+        if rest.size == 0:
+            return count
+        rest = rest[rest != rest[0]]
+    return limit
 
 
 def calibrate_robust(
@@ -431,10 +598,11 @@ def calibrate_robust(
         samples.delta,
         centre,
         settings.max_order,
-        geometry_subset(geometry, samples.inside),
+        geometry,
+        samples.inside,
     )
-    fit = _fit(problem, system, settings)
-    return _robust_result(problem, fit, samples, settings, bins)
+    fit, f = _fit(problem, system, settings)
+    return _robust_result(problem, fit, f, samples, settings, bins)
 
 
 @dataclass(frozen=True)
@@ -488,60 +656,78 @@ class _Fit:
     refused: tuple[str, ...]
 
 
-def _fit(problem: _Problem, system: ConstraintSystem, settings: RobustSettings) -> _Fit:
+def _fit(
+    problem: _Problem, system: ConstraintSystem, settings: RobustSettings
+) -> tuple[_Fit, NDArray[np.float64]]:
     """The stages of the module docstring: least squares at the largest order, the identifiable
-    order, Huber then Tukey, the order by BIC over the good samples, the final robust fit."""
+    order, Huber then Tukey, the order by BIC over the good samples, the final robust fit.
+    Returns the fit and f at its state."""
     everyone = np.ones(problem.delta.shape[0])
     origin0, direction0 = linear_start(system)
-    start = _State(origin0, direction0, np.zeros(0))
-    richest = _least_squares(problem, start.truncated(settings.max_order), everyone)
-    sigma = mad_scale_mm(problem.residuals(richest))
+    start = _State(origin0, direction0, np.zeros(0)).truncated(settings.max_order)
+    richest, f = _least_squares(problem, start, everyone, problem.unit_gram())
+    sigma = mad_scale_mm(f)
     max_order, refused = identifiable_order(problem, richest, settings.max_order, sigma)
     # 1. Least squares, Huber with the MAD scale, then Tukey with the scale fixed, at max order.
-    state = _least_squares(problem, richest.truncated(max_order), everyone)
-    state, scale = _irls(problem, state, "huber", None)
-    state, scale = _irls(problem, state, "tukey", scale)
-    good = np.abs(problem.residuals(state)) <= settings.outlier_threshold * scale
+    state = richest.truncated(max_order)
+    known = (state, f) if max_order == settings.max_order else None
+    state, f = _least_squares(problem, state, everyone, problem.unit_gram(), known)
+    state, scale, f = _irls(problem, state, f, "huber", None)
+    state, scale, f = _irls(problem, state, f, "tukey", scale)
+    good = np.abs(f) <= settings.outlier_threshold * scale
     # 2. The order by BIC over the good samples.
-    order, bic, fits = _bic_order(problem, state, good, max_order)
+    order, bic, fits = _bic_order(problem, state, f, good, max_order)
     # 3. Final robust fit at that order, from the least-squares fit to the good samples.
-    state = fits[order]
-    state, scale = _irls(problem, state, settings.loss, mad_scale_mm(problem.residuals(state)))
-    return _Fit(state, scale, order, bic, refused)
+    state, f = fits[order]
+    state, scale, f = _irls(problem, state, f, settings.loss, mad_scale_mm(f))
+    return _Fit(state, scale, order, bic, refused), f
 
 
 def _bic_order(
-    problem: _Problem, state: _State, good: NDArray[np.bool_], max_order: int
-) -> tuple[int, dict[int, float], dict[int, _State]]:
+    problem: _Problem,
+    state: _State,
+    f: NDArray[np.float64],
+    good: NDArray[np.bool_],
+    max_order: int,
+) -> tuple[int, dict[int, float], dict[int, tuple[_State, NDArray[np.float64]]]]:
     """The order p ≤ max_order of least BIC = n ln(RSS/n) + (5 + p) ln n over the good samples,
-    the BIC of each and the least-squares fit of each."""
+    the BIC of each and the least-squares fit (state, f) of each. Every order's fit uses the
+    one Gram matrix of the good samples (its leading block is a lower order's), and starts from
+    the model around the robust state, whose f is known."""
     n_good = int(good.sum())
+    w = good.astype(np.float64)
+    gram = problem.gram(w)
     bic: dict[int, float] = {}
-    fits: dict[int, _State] = {}
+    fits: dict[int, tuple[_State, NDArray[np.float64]]] = {}
     for order in range(max_order + 1):
-        fits[order] = _least_squares(problem, state.truncated(order), good.astype(np.float64))
-        residual = problem.residuals(fits[order])[good]
+        fits[order] = _least_squares(problem, state.truncated(order), w, gram, (state, f))
+        residual = fits[order][1][good]
         rss = max(float(residual @ residual), 1e-300)
         bic[order] = n_good * math.log(rss / n_good) + (5 + order) * math.log(n_good)
     return min(bic, key=lambda q: (bic[q], q)), bic, fits
 
 
 def _robust_result(
-    problem: _Problem, fit: _Fit, samples: _Samples, settings: RobustSettings, bins: int
+    problem: _Problem,
+    fit: _Fit,
+    f: NDArray[np.float64],
+    samples: _Samples,
+    settings: RobustSettings,
+    bins: int,
 ) -> CalibrationResult:
-    """The CalibrationResult of a finished fit: outliers, rank, the sandwich covariance."""
+    """The CalibrationResult of a finished fit (f at its state): outliers, rank, the sandwich
+    covariance."""
     state, scale, loss = fit.state, fit.scale_mm, settings.loss
-    evaluation = problem.evaluate(state)
-    rows = problem.jacobian_rows(evaluation)
-    z = evaluation.f / scale
+    z = f / scale
     outliers = np.abs(z) > settings.outlier_threshold
-    rank, condition = scaled_spectrum(rows @ rows.T)
-    if rank < rows.shape[0] or condition > MAX_CONDITION:
+    size = 5 + state.coefficients.shape[0]
+    rank, condition = scaled_spectrum(problem.normal_matrix(state, problem.unit_gram()))
+    if rank < size or condition > MAX_CONDITION:
         raise ObservabilityError(
-            f"the robust fit's Jacobian at the solution has rank {rank} of {rows.shape[0]}, "
+            f"the robust fit's Jacobian at the solution has rank {rank} of {size}, "
             f"condition number {condition:.3g} (limit {MAX_CONDITION:.0e})"
         )
-    covariance, slopes = _sandwich(rows.T, z, scale, loss)
+    covariance, slopes = _sandwich(problem, state, z, scale, loss)
     jacobian_map = expansion(state.direction)
     covariance_ot = jacobian_map @ covariance[:5, :5] @ jacobian_map.T
     characteristic = Characteristic(
@@ -553,7 +739,7 @@ def _robust_result(
         refused=fit.refused,
     )
     edges, counts = histogram_counts(samples.delta, bins)
-    residuals_um = evaluation.f * 1e3
+    residuals_um = f * 1e3
     n_given = int(samples.inside.size)
     return CalibrationResult(
         method="robust",
@@ -583,15 +769,21 @@ def _robust_result(
 
 
 def _sandwich(
-    jacobian: NDArray[np.float64], z: NDArray[np.float64], scale_mm: float, loss: Loss
+    problem: _Problem, state: _State, z: NDArray[np.float64], scale_mm: float, loss: Loss
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The M-estimator sandwich over θ and the ψ′ it used (module docstring)."""
+    """The M-estimator sandwich over θ and the ψ′ it used (module docstring), its bread
+    A = Σ ψ′ JᵀJ and meat B = Σ (s ψ)² JᵀJ from the feature moments (Eq. M3)."""
     slopes = psi_prime(z, loss)
+    scaled_psi = scale_mm * psi(z, loss)
+    meat = problem.normal_matrix(state, problem.gram(scaled_psi * scaled_psi))
+    n = int(z.shape[0])
     try:
-        return sandwich_covariance(jacobian, scale_mm * psi(z, loss), slopes), slopes
+        bread = problem.normal_matrix(state, problem.gram(slopes))
+        return sandwich_from_moments(bread, meat, n), slopes
     except ValueError:  # Tukey's descending part made A indefinite: drop its negative ψ′
         slopes = np.maximum(slopes, 0.0)
-        return sandwich_covariance(jacobian, scale_mm * psi(z, loss), slopes), slopes
+        bread = problem.normal_matrix(state, problem.gram(slopes))
+        return sandwich_from_moments(bread, meat, n), slopes
 
 
 def robust_residuals_mm(
@@ -609,13 +801,15 @@ def robust_residuals_mm(
     problem = _Problem(normals, offsets_mm, delta_mm, centre, order, geometry)
     coefficients = np.zeros(0) if characteristic is None else characteristic.coefficients
     state = _State(result.origin_mm, result.direction, np.asarray(coefficients))
-    return problem.residuals(state)
+    return problem.evaluate(state)
 
 
 def geometry_subset(geometry: Geometry | None, mask: NDArray[np.bool_]) -> Geometry | None:
     """The geometry of the samples selected by mask."""
     if geometry is None:
         return None
+    if bool(np.all(mask)):
+        return geometry
     return Geometry(
         geometry.rotations[mask],
         geometry.translations_mm[mask],

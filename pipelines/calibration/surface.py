@@ -86,14 +86,17 @@ class PlaneSurface:
     ) -> NDArray[np.float64]:
         """h at local coordinates (ũ, ṽ) of equal shape [mm] (Horner in ṽ inside Horner in ũ)."""
         coefficient = dict(zip(monomials(self.order), self.coefficients_mm, strict=True))
-        out: NDArray[np.float64] | None = None
-        for a in range(self.order, -1, -1):
-            inner: NDArray[np.float64] | float = float(coefficient[(a, self.order - a)])
+        u, v = np.asarray(u, dtype=np.float64), np.asarray(v, dtype=np.float64)
+        out = np.full(np.broadcast_shapes(u.shape, v.shape), float(coefficient[(self.order, 0)]))
+        inner = np.empty_like(out)  # two buffers: no temporary per operation
+        for a in range(self.order - 1, -1, -1):
+            inner.fill(float(coefficient[(a, self.order - a)]))
             for b in range(self.order - a - 1, -1, -1):
-                inner = inner * v + coefficient[(a, b)]
-            out = np.asarray(inner) if out is None else out * u + inner
-        assert out is not None  # order ≥ 0: the loop ran at least once
-        return out if out.ndim else np.full(np.shape(u), float(out))
+                inner *= v
+                inner += coefficient[(a, b)]
+            out *= u
+            out += inner
+        return out
 
     def gradient(self, points_mm: NDArray[np.float64]) -> NDArray[np.float64]:
         """∇h at points (..., 3), in the pose-0 frame, shape (..., 3) [-] (in the plane)."""
