@@ -186,8 +186,6 @@ class _Problem:
         self.power_rows[0] = 1.0
         for m in range(1, 2 * self.size + 1):
             np.multiply(self.power_rows[m - 1], offset, out=self.power_rows[m])
-        self._pair_rows = np.stack([normals[:, j] * normals[:, k] for j, k in _PAIRS])
-        self._weighted_pairs = np.empty_like(self._pair_rows)
         features = 3 * (self.size + 1)
         pair_of = {pair: i for i, pair in enumerate(_PAIRS)}
         self._gram_pair = np.array(
@@ -207,9 +205,15 @@ class _Problem:
         self._bases[0] = offsets
         if self.surface is not None and geometry is not None:
             _spot_terms(geometry, self.surface, inside, self._rows[:, n:], self._bases[1:])
-        self._normal_rows = self._rows[:, :n]
-        self._products = np.empty((2, k * n))  # buffers reused by every pass
-        self._weighted_normals = np.empty_like(self._normal_rows)
+        self.normal_rows = self._rows[:, :n]  # n_i as rows (3, n)
+        self._pair_rows = np.empty((len(_PAIRS), n))
+        for i, (a, b) in enumerate(_PAIRS):
+            np.multiply(self.normal_rows[a], self.normal_rows[b], out=self._pair_rows[i])
+        # One scratch buffer, reused by every pass: t · rows and O · rows in evaluate, the
+        # weighted n_j n_l in gram, the weighted n_j in vector.
+        self._products = np.empty((2, max(k, 3) * n))
+        self._weighted_pairs = self._products.reshape(-1)[: 6 * n].reshape(6, n)
+        self._weighted_normals = self._products.reshape(-1)[: 3 * n].reshape(3, n)
         self._unit_gram: NDArray[np.float64] | None = None
         self.iterations = 0  # steps taken with f evaluated over the samples, every stage
         self.model_steps = 0  # Gauss–Newton steps on the moment model (no pass over samples)
@@ -223,7 +227,8 @@ class _Problem:
             if order
             else self.delta
         )
-        along, at_origin = self._products  # t · rows and O · rows, two matrix–vector products
+        size = self._rows.shape[1]  # t · rows and O · rows, two matrix–vector products
+        along, at_origin = self._products[0, :size], self._products[1, :size]
         np.matmul(state.direction, self._rows, out=along)
         np.matmul(state.origin, self._rows, out=at_origin)
         rows = along.reshape(self._bases.shape)
@@ -248,7 +253,7 @@ class _Problem:
 
     def vector(self, wf: NDArray[np.float64]) -> NDArray[np.float64]:
         """Σ_i (w_i f_i) x_i, shape (3(Q + 1),), in the order of z (a_0, a_1, …)."""
-        np.multiply(self._normal_rows, wf, out=self._weighted_normals)
+        np.multiply(self.normal_rows, wf, out=self._weighted_normals)
         products = self._weighted_normals @ self.power_rows[: self.size + 1].T  # (3, Q + 1)
         return np.asarray(products.T.ravel())
 
@@ -290,17 +295,24 @@ def _spot_terms(
     """The beam's spot terms (see _Problem), written into rows (3, 2n) = [r_i (ũ) | r_i (ṽ)],
     r_i = R_i e / s, and bases (2, n) = [ũ⁰; ṽ⁰], for the samples of inside (None = all)."""
     n = bases.shape[1]
-    # R_i e for both in-plane axes at once: one (3 N, 3) × (3, 2) product.
-    rotated = (geometry.rotations.reshape(-1, 3) @ (surface.axes.T / surface.scale_mm)).reshape(
-        -1, 3, 2
-    )
-    start = geometry.pivot_mm + geometry.translations_mm  # c + T_i, (N, 3)
-    if inside is not None:
-        rotated, start = rotated[inside], start[inside]
+    # R_i e for both in-plane axes at once: one (3 N, 3) × (3, 2) product, as rows (2, 3, N).
+    rotated = (geometry.rotations.reshape(-1, 3) @ (surface.axes.T / surface.scale_mm)).T
+    rotated = rotated.reshape(2, -1, 3).transpose(0, 2, 1)
+    translations = geometry.translations_mm
+    if inside is not None and not bool(np.all(inside)):
+        chosen = np.flatnonzero(inside)
+        translations = np.take(translations, chosen, axis=0)
+    else:
+        chosen = None
     for k, axis in enumerate(surface.axes):
         block = rows[:, k * n : (k + 1) * n]
-        block[...] = rotated[:, :, k].T
-        bases[k] = -np.einsum("jn,nj->n", block, start)
+        if chosen is None:
+            block[...] = rotated[k]
+        else:
+            np.take(rotated[k], chosen, axis=1, out=block, mode="clip")
+        # ũ⁰ = (−c − T_i) · r_i + (c − q) · e1 / s
+        bases[k] = -np.einsum("jn,nj->n", block, translations)
+        bases[k] -= geometry.pivot_mm @ block
         bases[k] += float((geometry.pivot_mm - surface.centre_mm) @ axis) / surface.scale_mm
 
 
@@ -484,12 +496,9 @@ def identifiable_order(
     """
     if max_order == 0:
         return 0, ()
-    # Residual sums of squares of nested least-squares fits are the squared diagonal of one R
-    # factor: Σ (x_k − fit of x_k on x_0 … x_{k−1})² = R_kk² for the QR of [x_0 … x_k].
-    tilted = np.column_stack([np.ones(problem.delta.shape[0]), problem.normals, problem.delta])
-    centred = problem.delta - problem.delta.mean()
-    total = float(centred @ centred)
-    share = float(np.linalg.qr(tilted, mode="r")[4, 4] ** 2) / total if total else 0.0
+    tilted = np.concatenate([problem.normal_rows, problem.power_rows[1:2]])  # n_i, e_i
+    tilt_rests, tilt_spreads = _nested_residuals(tilted)
+    share = tilt_rests[3] / tilt_spreads[3] if tilt_spreads[3] else 0.0
     if share < MIN_INDEPENDENT_SHARE:
         return 0, (
             f"characteristic order 1 refused: only {share:.2g} of the readings' variance is "
@@ -499,7 +508,7 @@ def identifiable_order(
         )
     gram = problem.normal_matrix(state.truncated(max_order), problem.unit_gram())
     n_distinct = _distinct_up_to(problem.delta, max_order + 1)
-    nested = np.linalg.qr(problem.power_rows[: max_order + 1].T, mode="r")  # 1, e, …, e^p
+    rests, spreads = _nested_residuals(problem.power_rows[1 : max_order + 1])  # e, …, e^p
     scale = 1.0 / np.sqrt(np.where(np.diag(gram) > 0, np.diag(gram), 1.0))
     scaled = gram * np.outer(scale, scale)
     half_width = float(np.max(np.abs(problem.delta - problem.centre_mm)))
@@ -521,10 +530,8 @@ def identifiable_order(
                     f"{term_u_mm * 1e3:.3g} µm at the window's edge (limit "
                     f"{MAX_TERM_U_MM * 1e3:g} µm): {why}",
                 )
-        column = problem.power_rows[order]
-        rest = float(nested[order, order] ** 2)  # what 1, e, …, e^{order−1} leave of e^order
-        spread = float(np.sum((column - column.mean()) ** 2))
-        inflation = spread / max(rest, 1e-300) if spread else math.inf
+        spread = spreads[order - 1]  # e^order on 1, e, …, e^{order−1}
+        inflation = spread / max(rests[order - 1], 1e-300) if spread else math.inf
         if n_distinct <= order or inflation > MAX_CONDITION:
             if n_distinct > max_order:
                 n_distinct = int(np.unique(problem.delta).size)
@@ -540,6 +547,21 @@ def identifiable_order(
                 f"limit {MAX_CONDITION:.0e})",
             )
     return max_order, ()
+
+
+def _nested_residuals(rows: NDArray[np.float64]) -> tuple[list[float], list[float]]:
+    """For rows x_0 … x_{m−1} (m, n): the residual sum of squares of each x_k fitted by least
+    squares on a constant and x_0 … x_{k−1}, and Σ (x_k − x̄_k)². From the Gram matrix C of the
+    centred rows (the constant eliminated exactly): rest_k = C_kk − C_k,<k C_<k⁻¹ C_<k,k
+    (the Schur complement), the small systems by least squares so that a singular C (too few
+    distinct readings) gives rest ≈ 0 instead of failing."""
+    centred = rows - rows.mean(axis=1, keepdims=True)
+    gram = centred @ centred.T
+    rests = [float(gram[0, 0])]
+    for k in range(1, gram.shape[0]):
+        fit = np.linalg.lstsq(gram[:k, :k], gram[:k, k], rcond=None)[0]
+        rests.append(max(float(gram[k, k] - gram[:k, k] @ fit), 0.0))
+    return rests, [float(v) for v in np.diag(gram)]
 
 
 def _distinct_up_to(values: NDArray[np.float64], limit: int) -> int:
