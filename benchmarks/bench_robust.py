@@ -5,7 +5,7 @@ Run:  .venv/bin/python benchmarks/bench_robust.py [--samples 100000] [--runs 3]
 Data: the twin's error models for one sensor (tests/calibration/robust_twin.py): a design with
 ±3° tilts and the reading window covered, cubic non-linearity ±10 µm, plane form 3 µm (surface
 fitted from 9 × 9 CMM points), 2 µm probe noise and 1 % glitches of 50–300 µm. Printed: median
-wall time of each method, the ratio, robust's Gauss–Newton steps, its outliers, and both
+wall time of each method, the ratio, robust's steps over the samples, its outliers, and both
 methods' errors against the truth, and each method's time over one moment pass over the same
 samples (ConstraintSystem.build and its 6 × 6 moment matrix, bench_calibration's floor).
 OPENBLAS_NUM_THREADS is pinned to 1 (see bench_calibration).
@@ -66,8 +66,13 @@ def main() -> None:
     order = robust.characteristic.order if robust.characteristic else 0
     print(
         f"robust / unweighted time: {median['robust'] / median['unweighted']:.1f}×; "
-        f"robust: {robust.iterations} Gauss–Newton steps, {robust.n_outliers} outliers "
-        f"(true glitches {int(s.glitched.sum())}), characteristic order {order}"
+        f"robust / one moment pass: {median['robust'] / one_pass:.1f}; "
+        f"unweighted / one moment pass: {median['unweighted'] / one_pass:.1f}"
+    )
+    print(
+        f"robust: {robust.iterations} steps with f evaluated over the samples (least squares, "
+        f"IRLS), {robust.n_outliers} outliers (true glitches {int(s.glitched.sum())}), "
+        f"characteristic order {order}"
     )
 
 

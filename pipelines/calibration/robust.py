@@ -6,10 +6,17 @@ Model (Eq. 4 and Eq. 15 with the plane's form and the characteristic, docs/robus
     P_i  = O + δ*_i t                                                (Eq. 4)
     f_i  = n_i · P_i + d_i − h(b_i),  b_i = R_iᵀ (P_i − c − T_i) + c   (Eq. 15, surface.py)
 
-fitted over θ = (O, u, c_1 … c_p) (u the tangent step of t, as in solver.py) by Gauss–Newton
-inside iteratively reweighted least squares (irls.py): an ordinary least-squares start, Huber
-iterations with the MAD scale, then Tukey's biweight with the scale fixed. Samples with
-|f_i| > 4.685 s get zero weight and are flagged as outliers.
+fitted over θ = (O, u, c_1 … c_p) (u the tangent step of t, as in solver.py) by iteratively
+reweighted least squares (irls.py): an ordinary least-squares start, Huber iterations with the
+MAD scale, then Tukey's biweight with the scale fixed. Samples with |f_i| > 4.685 s get zero
+weight and are flagged as outliers.
+
+Algorithm (docs/robust.md, "Algorithm", Eqs. M1–M4). With h frozen at the beam's spot, f is
+linear in the features x_i = (e_i^m n_i), e_i = δ_i − δ_c (M1), so every weighted cost and
+Gauss–Newton step comes from one weighted moment matrix Σ w x xᵀ (M2, M3). A weighted least-
+squares fit solves that model, re-evaluates h at the new spot and repeats until the step is
+negligible: the fixed point of the samples' own Gauss–Newton, whose Jacobian leaves the
+surface's slope out as well. IRLS takes Newton steps with ψ′ (M4) from the same moments.
 
 What the poses can identify (the point-to-plane model). ∂f_i/∂O = m_i (the surface normal at
 the spot, ≈ n_i), ∂f_i/∂u = δ*_i m_iᵀ B, ∂f_i/∂c_k = (δ_i − δ_c)^k m_i · t. Without the
@@ -75,7 +82,7 @@ IRLS_MAX_ITERATIONS = 60
 STEP_TOL = 1e-12
 WEIGHT_TOL = 1e-5
 HESSIAN_REFRESH = 1e-3
-"""Largest weight change [-] up to which IRLS keeps the Hessian weights ψ′ of an earlier iterate."""
+"""Largest weight change [-] since IRLS took its Hessian's weights ψ′ up to which it keeps them."""
 MIN_INDEPENDENT_SHARE = 0.01
 MAX_TERM_U_MM = 2e-3
 
@@ -245,6 +252,13 @@ class _Problem:
         moments = self._weighted_pairs @ self.power_rows.T  # (6, 2Q + 1)
         return np.asarray(moments[self._gram_pair, self._gram_power])
 
+    def unit_gram_without(self, left_out: NDArray[np.bool_]) -> NDArray[np.float64]:
+        """:meth:`gram` of weights 1 except 0 where left_out: the unit Gram matrix less the few
+        samples left out (a pass over those only)."""
+        chosen = np.flatnonzero(left_out)
+        moments = self._pair_rows[:, chosen] @ self.power_rows[:, chosen].T
+        return np.asarray(self.unit_gram() - moments[self._gram_pair, self._gram_power])
+
     def unit_gram(self) -> NDArray[np.float64]:
         """:meth:`gram` with every w_i = 1 (kept: least squares, rank and BIC's start use it)."""
         if self._unit_gram is None:
@@ -277,6 +291,24 @@ class _Problem:
             if k >= 2:
                 out[3 * k : 3 * k + 3, 3:5] = c[k - 1] * basis
             out[3 * k : 3 * k + 3, 4 + k] = t
+        return out
+
+    def curvature_of_features(
+        self, state: _State, vector: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """Σ_j b_j ∂²z_j/∂θ², shape (5 + p, 5 + p): the Hessian's part from z(θ) being nonlinear
+        (b = Σ w f x). With t(u) = (t + B u)/‖t + B u‖, ∂²t/∂u_a∂u_b = −δ_ab t at u = 0, so
+        ∂²a_m/∂u² = −κ_m t I (κ_0 = δ_c, κ_1 = 1 + c_1, κ_m = c_m) and ∂²a_m/∂c_m∂u = B."""
+        c, t, basis = state.coefficients, state.direction, state.basis
+        blocks = vector.reshape(self.size + 1, 3)
+        kappa = np.zeros(self.size + 1)
+        kappa[0] = self.centre_mm
+        kappa[1] = 1.0 + (c[0] if c.shape[0] else 0.0)
+        kappa[2 : c.shape[0] + 1] = c[1:]
+        out = np.zeros((5 + c.shape[0], 5 + c.shape[0]))
+        out[3:5, 3:5] = -float(kappa @ (blocks @ t)) * np.eye(2)
+        for k in range(1, c.shape[0] + 1):
+            out[4 + k, 3:5] = out[3:5, 4 + k] = blocks[k] @ basis
         return out
 
     def normal_matrix(self, state: _State, gram: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -422,39 +454,48 @@ def _irls(
     problem: _Problem, state: _State, f: NDArray[np.float64], loss: Loss, scale_mm: float | None
 ) -> tuple[_State, float, NDArray[np.float64]]:
     """Minimise Σ ρ(f/s) from a state whose f is given: Newton steps on the moments
-    (Eq. M4: Σ ψ′ x xᵀ as the Hessian's weights, Σ w f x = s Σ ψ x the gradient; the IRLS
-    weights w = ψ/z where Σ ψ′ JᵀJ is not positive definite), halved until Σ ρ does not grow;
+    (Eq. M4: Σ ψ′ JᵀJ plus the curvature of z(θ) as the Hessian, Σ w f x = s Σ ψ x the
+    gradient; the IRLS weights' JᵀWJ where that is not positive definite), halved until Σ ρ
+    does not grow;
     s re-estimated by the MAD at each step when scale_mm is None, else fixed. Stops when the
     step is negligible and no weight changed by more than WEIGHT_TOL. Returns the state, s and
     f at the state."""
-    s = mad_scale_mm(f) if scale_mm is None else scale_mm
+    s = math.nan if scale_mm is None else scale_mm
+    z: NDArray[np.float64] | None = None  # f / s, and Σ ρ(z), carried over while s is fixed
+    objective = math.nan
     previous: NDArray[np.float64] | None = None
     curvature: NDArray[np.float64] | None = None  # the features' Σ ψ′ x xᵀ, kept while valid
+    curvature_weights = np.zeros(0)  # the weights w where it was taken
     for _ in range(IRLS_MAX_ITERATIONS):
         if scale_mm is None:
-            s = mad_scale_mm(f)
-        z = f / s
+            s, z = mad_scale_mm(f), None
+        if z is None:
+            z = f / s
+            objective = float(np.sum(rho(z, loss)))
         w = weights(z, loss)
-        objective = float(np.sum(rho(z, loss)))
         jacobian = problem.feature_jacobian(state)
-        gradient = jacobian.T @ problem.vector(w * f)
+        vector = problem.vector(w * f)
+        gradient = jacobian.T @ vector
         change = math.inf if previous is None else float(np.max(np.abs(w - previous)))
-        if curvature is None or change > HESSIAN_REFRESH:
-            curvature = problem.gram(psi_prime(z, loss))
-            if not _positive_definite(jacobian.T @ curvature @ jacobian):
-                curvature = problem.gram(w)
-        step = _scaled_solve(jacobian.T @ curvature @ jacobian, -gradient)
+        if curvature is None or float(np.max(np.abs(w - curvature_weights))) > HESSIAN_REFRESH:
+            curvature, curvature_weights = problem.gram(psi_prime(z, loss)), w
+        hessian = jacobian.T @ curvature @ jacobian + problem.curvature_of_features(state, vector)
+        if not _positive_definite(hessian):  # far from the minimum, or Tukey's descending part
+            hessian = jacobian.T @ problem.gram(w) @ jacobian
+        step = _scaled_solve(hessian, -gradient)
         for halvings in range(30):  # noqa: B007 (read after the loop)
             trial = state.moved(step)
             f_trial = problem.evaluate(trial)
-            if float(np.sum(rho(f_trial / s, loss))) <= objective * (1.0 + 1e-12):
+            z_trial = f_trial / s
+            trial_objective = float(np.sum(rho(z_trial, loss)))
+            if trial_objective <= objective * (1.0 + 1e-12):
                 break
             step = 0.5 * step
         else:
             break
         if halvings:
             curvature = None  # a poor Hessian: take it afresh at the next iterate
-        state, f = trial, f_trial
+        state, f, z, objective = trial, f_trial, z_trial, trial_objective
         problem.iterations += 1
         if _small(step, state) and change <= WEIGHT_TOL:
             break
@@ -718,7 +759,7 @@ def _bic_order(
     the model around the robust state, whose f is known."""
     n_good = int(good.sum())
     w = good.astype(np.float64)
-    gram = problem.gram(w)
+    gram = problem.unit_gram_without(~good)
     bic: dict[int, float] = {}
     fits: dict[int, tuple[_State, NDArray[np.float64]]] = {}
     for order in range(max_order + 1):

@@ -3,7 +3,7 @@
 The moment-matrix fit (docs/robust.md, "Algorithm") solves each weighted least-squares problem
 with h frozen at the beam's spot and refreshes h until it stops moving, and takes Newton steps
 in IRLS; the reference takes one Gauss–Newton step over the samples per reweighting, every trial
-evaluated over the samples. Both stop at the same fixed point (STEP_TOL, WEIGHT_TOL), so they
+evaluated over the samples, to much tighter tolerances. Both have the same fixed point, so they
 must agree to far below any metrological meaning, and make the same discrete choices: the order
 by BIC, the refusals, the outliers.
 """
@@ -20,11 +20,12 @@ sys.path.insert(0, str(Path(__file__).parent))
 from robust_reference import reference_fit
 from robust_twin import WINDOW_MM, large_tilt_samples
 
-FAST_PATH_ATOL_UM = 1e-6  # O [µm]; measured ≤ 5e-10 µm on these twins
-FAST_PATH_ATOL_URAD = 1e-4  # t [µrad]; measured ≤ 2e-7 µrad
-FAST_PATH_ATOL_COEFFICIENT = 1e-10  # c_k [mm^(1−k)]; measured ≤ 6e-14
-FAST_PATH_RTOL_SD = 1e-8  # standard uncertainties of O, t and c_k [-]; measured ≤ 1e-12
-FAST_PATH_ATOL_BIC = 1e-5  # BIC [-]; measured ≤ 1e-9
+FAST_PATH_ATOL_UM = 1e-6  # O [µm]; measured ≤ 8.4e-9 µm on these twins
+FAST_PATH_ATOL_URAD = 1e-4  # t [µrad]; measured ≤ 5.8e-6 µrad
+FAST_PATH_ATOL_COEFFICIENT = 1e-10  # c_k [mm^(1−k)]; measured ≤ 2e-15
+FAST_PATH_RTOL_SD = 1e-8  # standard uncertainties of O, t and c_k [-]; measured ≤ 2.4e-10
+FAST_PATH_ATOL_BIC = 1e-5  # BIC [-]; measured ≤ 1.1e-9
+pytestmark = pytest.mark.slow  # ≈ 10 s: the reference converges linearly, to tight tolerances
 
 
 @pytest.mark.parametrize(
@@ -32,6 +33,7 @@ FAST_PATH_ATOL_BIC = 1e-5  # BIC [-]; measured ≤ 1e-9
     [
         (11, 6000, 3.0, 0.01, False),  # 3 µm form, cubic ±10 µm, 1 % glitches: order 3
         (12, 3000, 0.0, 0.02, True),  # flat plane (no surface), cubic, 2 % glitches: order 3
+        (13, 150, 3.0, 0.02, False),  # a small design (order 0): the curvature of ‖t‖ = 1 matters
     ],
 )
 def test_moment_fit_equals_the_samples_gauss_newton(
