@@ -479,7 +479,9 @@ def _irls(
         change = math.inf if previous is None else float(np.max(np.abs(w - previous)))
         if curvature is None or float(np.max(np.abs(w - curvature_weights))) > HESSIAN_REFRESH:
             curvature, curvature_weights = problem.gram(psi_prime(z, loss)), w
-        hessian = jacobian.T @ curvature @ jacobian + problem.curvature_of_features(state, vector)
+        hessian = jacobian.T @ curvature @ jacobian
+        if previous is not None:  # not at the stage's start, where b is another loss's
+            hessian += problem.curvature_of_features(state, vector)
         if not _positive_definite(hessian):  # far from the minimum, or Tukey's descending part
             hessian = jacobian.T @ problem.gram(w) @ jacobian
         step = _scaled_solve(hessian, -gradient)
