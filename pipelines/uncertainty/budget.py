@@ -62,7 +62,7 @@ loadings (common-mode terms do not average down) and the covariances (they do, 1
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
-from functools import cache, cached_property
+from functools import cache, cached_property, lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -666,7 +666,7 @@ def _plane_loading(lin: _Linearisation, geometry: RunGeometry, inputs: TypeBInpu
         else _on_plane(geometry.plane0, lin.centroid())
     )
     arms = (lin.back - reference) @ lin.plane_basis  # (n, 2): e_k · (y_i − p_ref)
-    tilt_root = _sqrt_psd(np.asarray(tilt_cov, dtype=np.float64))
+    tilt_root = _shared_sqrt_psd(np.asarray(tilt_cov, dtype=np.float64))
     per_sample = np.column_stack([arms @ tilt_root, np.full(lin.n, offset_sd)])
     return lin.loading(per_sample)
 
@@ -816,7 +816,7 @@ def _residual_structure(
     # Tukey's ψ′ is negative beyond its inflection: those samples carry no evidence here
     w = np.clip(lin.weights, 0.0, None)
     perp = shapes - lin.jacobian @ (lin.bread_inverse @ (lin.weighted.T @ shapes))
-    share = np.sqrt(np.sum(w[:, None] * perp**2, 0) / np.sum(w[:, None] * shapes**2, 0))
+    share = np.sqrt((w @ perp**2) / (w @ shapes**2))
     visible = np.flatnonzero(share > VISIBLE_SHARE)
     if visible.size == 0:
         return (), np.zeros(0), np.zeros(0)
@@ -988,6 +988,20 @@ def _sqrt_psd(matrix: Array) -> Array:
     return np.asarray(vectors * np.sqrt(np.clip(values, 0.0, None)))
 
 
+def _shared_sqrt_psd(matrix: Array) -> Array:
+    """:func:`_sqrt_psd` of a small input that many budgets share (a station's registration
+    covariance, the plane's tilt covariance), computed once per distinct matrix (read-only)."""
+    square = np.ascontiguousarray(matrix, dtype=np.float64)
+    return _sqrt_psd_of(square.tobytes(), square.shape[0])
+
+
+@lru_cache(maxsize=256)
+def _sqrt_psd_of(data: bytes, size: int) -> Array:
+    root = _sqrt_psd(np.frombuffer(data, dtype=np.float64).reshape(size, size))
+    root.flags.writeable = False
+    return root
+
+
 def _psd(matrix: Array) -> Array:
     """The nearest positive semi-definite matrix (negative eigenvalues clipped)."""
     root = _sqrt_psd(matrix)
@@ -1120,6 +1134,6 @@ def wcs_budget(
     extra = {}
     if registration_covariance is not None:
         extra["registration"] = np.asarray(
-            by_registration @ _sqrt_psd(np.asarray(registration_covariance))
+            by_registration @ _shared_sqrt_psd(np.asarray(registration_covariance))
         )
     return budget.transformed(carry, extra)
