@@ -44,6 +44,8 @@ class HoleCheck:
         Leave-one-out residual per hole, WCS [µm].
     statistic : array (n,)
         T_i of Eq. B1 [-].
+    loo_covariance_um2 : array (n, 3, 3)
+        C_i of Eq. B1, the covariance of each leave-one-out residual for a good hole [µm²].
     threshold : float
         The quantile the largest T_i is tested against (module docstring) [-].
     blunder : str or None
@@ -53,6 +55,7 @@ class HoleCheck:
     hole_ids: tuple[str, ...]
     loo_residuals_um: NDArray[np.float64]
     statistic: NDArray[np.float64]
+    loo_covariance_um2: NDArray[np.float64]
     threshold: float
     blunder: str | None
 
@@ -107,6 +110,7 @@ def check_holes(
     dof = 3 * (n - 1) - 6
     residuals = np.empty((n, 3))
     statistic = np.empty(n)
+    covariances = np.empty((n, 3, 3))
     for i in range(n):  # n ≤ 8 holes: one small fit each
         keep = np.arange(n) != i
         weights = None if variances is None else 1.0 / variances[keep]
@@ -123,6 +127,7 @@ def check_holes(
         row = np.hstack([-_skew(point), np.eye(3)])
         covariance = own * np.eye(3) + row @ fit @ row.T  # Eq. B1
         statistic[i] = float(residuals[i] @ np.linalg.solve(covariance, residuals[i]))
+        covariances[i] = covariance
     threshold = hole_threshold(n) if variances is not None else hole_threshold(n, max(dof, 1))
     worst = int(np.argmax(statistic))
     ids = tuple(str(h) for h in hole_ids)
@@ -130,6 +135,7 @@ def check_holes(
         hole_ids=ids,
         loo_residuals_um=residuals * UM_PER_MM,
         statistic=statistic,
+        loo_covariance_um2=covariances * UM_PER_MM**2,
         threshold=threshold,
         blunder=ids[worst] if statistic[worst] > threshold else None,
     )

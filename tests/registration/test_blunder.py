@@ -67,3 +67,24 @@ def test_exact_holes_without_u_and_too_few_holes() -> None:
     np.testing.assert_allclose(np.linalg.norm(check.loo_residuals_um[1]), 500.0, rtol=0.5)
     with pytest.raises(MicrodispError, match="needs at least 4 holes, got 3"):
         check_holes(a[:3], b[:3], hole_ids=["H1", "H2", "H3"])
+
+
+def test_the_statistic_is_the_residual_against_its_stated_covariance() -> None:
+    # T_i = r_iᵀ C_i⁻¹ r_i (Eq. B1) with the C_i the check reports; C_i ≥ v I (the other holes'
+    # fit only adds to the hole's own variance)
+    cpcs, tracker = _holes(0.0, 1)
+    rows = tracker.filter(pl.col("sensor_id") == tracker["sensor_id"][0])
+    joined = rows.join(cpcs, on="hole_id", suffix="_cpcs")
+    u_mm = joined["u_mm"].to_numpy()
+    check = check_holes(
+        joined.select("x_mm_cpcs", "y_mm_cpcs", "z_mm_cpcs").to_numpy(),
+        joined.select("x_mm", "y_mm", "z_mm").to_numpy(),
+        hole_ids=list(joined["hole_id"]),
+        u_mm=u_mm,
+    )
+    r, c = check.loo_residuals_um, check.loo_covariance_um2
+    np.testing.assert_allclose(
+        np.einsum("ni,ni->n", r, np.linalg.solve(c, r[..., None])[..., 0]), check.statistic
+    )
+    own = (u_mm * 1e3) ** 2
+    assert np.all(np.linalg.eigvalsh(c - own[:, None, None] * np.eye(3)) > -1e-9 * own.max())
