@@ -193,7 +193,8 @@ def hole_bound(samples: int, seed: int, sizes: tuple[float, ...] = (5.0, 6.0, 7.
     it also names the hole or not. Directions: 600 Fibonacci points on the sphere; L's
     threshold and power by simulation (``samples`` stations each). Beside it: a known hole's
     own leave-one-out χ²₃ at α (no multiplicity), and the oracle that also knows the transform
-    (χ²₃ with non-centrality k²), an upper bound of both."""
+    (χ²₃ with non-centrality k²), an upper bound of both; and the run's own test in the same
+    model: how often it names the hole, and its false-alarm rate (:func:`_run_test_rates`)."""
     from scipy import stats
 
     rng = np.random.default_rng(seed)
@@ -205,7 +206,10 @@ def hole_bound(samples: int, seed: int, sizes: tuple[float, ...] = (5.0, 6.0, 7.
     )
     print(f"\nupper bound of any datum-hole test at {100 * FALSE_ALARM:g} % false alarms")
     print(f"({samples} simulated stations per cell, seed {seed}; u per axis, |b| = k u)")
-    print(f"{'holes':>5} {'k':>5} {'any test':>9} {'known hole':>11} {'oracle':>7}")
+    print(
+        f"{'holes':>5} {'k':>5} {'any test':>9} {'known hole':>11} {'oracle':>7} "
+        f"{'run names':>11} {'run f.a.':>9}"
+    )
     for n in (5, 8):
         holes = np.array([xyz for _, xyz in DATUM_HOLES_CPCS_MM[:n]])
         design = np.vstack([np.hstack([-_skew(x), np.eye(3)]) for x in holes])  # 3n × 6
@@ -238,9 +242,53 @@ def hole_bound(samples: int, seed: int, sizes: tuple[float, ...] = (5.0, 6.0, 7.
                 ]
             )
             oracle = float(stats.ncx2.sf(chi2, 3, k * k))
+            runs = _run_test_rates(design, k, samples, rng)
             print(
-                f"{n:>5} {k:>5.2f} {100 * best:>8.1f}% {100 * known:>10.1f}% {100 * oracle:>6.1f}%"
+                f"{n:>5} {k:>5.2f} {100 * best:>8.1f}% {100 * known:>10.1f}% {100 * oracle:>6.1f}% "
+                f"{100 * runs[1]:>10.1f}% {100 * runs[0]:>8.3f}%"
             )
+
+
+def _run_test_rates(
+    design: np.ndarray, k: float, samples: int, rng: np.random.Generator
+) -> tuple[float, float]:
+    """(false alarms, named rate of a blunder of k u) of the run's test (largest T_i of Eq. B1
+    against the Šidák χ²₃ threshold) in the linearised station of ``design`` (3n × 6, unit
+    variance): r_i = y_i − J_i (J_(i)ᵀ J_(i))⁻¹ J_(i)ᵀ y_(i), C_i = the covariance of r_i."""
+    from scipy import stats
+
+    n = design.shape[0] // 3
+    maps, inverses = [], []
+    for i in range(n):
+        own = np.arange(3 * i, 3 * i + 3)
+        rest = np.delete(np.arange(3 * n), own)
+        fit = np.linalg.solve(design[rest].T @ design[rest], design[rest].T)
+        m = np.zeros((3, 3 * n))
+        m[:, own] = np.eye(3)
+        m[:, rest] = -design[own] @ fit
+        maps.append(m)
+        inverses.append(np.linalg.inv(m @ m.T))
+    threshold = stats.chi2.isf(1.0 - (1.0 - FALSE_ALARM) ** (1.0 / n), 3)
+
+    def statistic(y: np.ndarray) -> np.ndarray:
+        return np.stack(
+            [
+                np.einsum("si,ij,sj->s", y @ m.T, c, y @ m.T)
+                for m, c in zip(maps, inverses, strict=True)
+            ],
+            1,
+        )
+
+    y = rng.normal(size=(samples, 3 * n))
+    false_alarms = float(np.mean(statistic(y).max(axis=1) > threshold))
+    at = rng.integers(n, size=samples)
+    towards = rng.normal(size=(samples, 3))
+    towards /= np.linalg.norm(towards, axis=1, keepdims=True)
+    for i in range(n):
+        y[at == i, 3 * i : 3 * i + 3] += k * towards[at == i]
+    t = statistic(y)
+    named = float(np.mean((t.max(axis=1) > threshold) & (t.argmax(axis=1) == at)))
+    return false_alarms, named
 
 
 def _log_mixture(e: np.ndarray, b: np.ndarray, half: list[np.ndarray]) -> np.ndarray:
