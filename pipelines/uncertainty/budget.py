@@ -824,7 +824,7 @@ def _residual_structure(
     normal_matrix = x.T @ (x * w[:, np.newaxis])
     scale = np.sqrt(np.diag(normal_matrix))
     # shapes that are collinear after the fit share one amplitude (pseudo-inverse)
-    inverse = np.linalg.pinv(normal_matrix / np.outer(scale, scale), rcond=1e-8, hermitian=True)
+    inverse = _hermitian_pinv(normal_matrix / np.outer(scale, scale), 1e-8)
     inverse = inverse / np.outer(scale, scale)
     amplitude = inverse @ (x.T @ (w * residuals))
     dof = max(lin.n - lin.jacobian.shape[1] - visible.size, 1)
@@ -847,6 +847,21 @@ def _residual_structure(
         np.asarray(amplitude[keep]),
         np.asarray(sd[keep]),
     )
+
+
+def _hermitian_pinv(matrix: Array, rcond: float) -> Array:
+    """np.linalg.pinv(matrix, rcond, hermitian=True) of a real symmetric matrix, the same
+    operations in the same order (eigh, singular values |λ| in descending order with their
+    signs moved into v, those above rcond × the largest inverted), without its wrappers."""
+    values, vectors = np.linalg.eigh(matrix)
+    order = np.argsort(np.abs(values))[::-1]
+    s = np.abs(values)[order]
+    u = vectors[:, order]
+    v = u * np.sign(values)[order][np.newaxis, :]
+    large = s > rcond * np.max(s)
+    s = np.divide(1, s, where=large, out=s)
+    s[~large] = 0
+    return np.asarray(np.matmul(v, np.multiply(s[:, np.newaxis], u.T)))
 
 
 def _structure_loading(lin: _Linearisation, found: Systematics) -> Array | None:

@@ -1,6 +1,6 @@
 """A run's pose quantities are computed once on its RunGeometry and shared by every method's
 budget: shared or fresh, the budgets are the same, and the cached arrays are those of
-pose_planes / pose_groups, read-only."""
+pose_planes / pose_groups, read-only. The budget's own pseudo-inverse is numpy's, bit for bit."""
 
 from dataclasses import replace
 
@@ -13,6 +13,7 @@ from pipelines.calibration.constraint import tangent_basis
 from pipelines.calibration.poses import pose_planes
 from pipelines.uncertainty.budget import (
     Budget,
+    _hermitian_pinv,
     _hexapod_sensitivities,
     _linearise,
     pose_groups,
@@ -79,3 +80,16 @@ def test_the_same_pose_correlation_is_the_sum_over_each_pose() -> None:
     single = run_trial(np.random.default_rng(13), "weighted", samples_per_pose=1)
     assert "hexapod" not in single.budget.random  # one sample per pose: nothing to add
     assert "hexapod" in single.budget.in_type_a
+
+
+def test_the_structure_pseudo_inverse_is_numpys_bit_for_bit() -> None:
+    rng = np.random.default_rng(14)
+    for size in range(1, 7):
+        for collinear in (False, True):
+            x = rng.normal(size=(40, size))
+            if collinear and size > 1:  # a shape the fit made collinear with another
+                x[:, -1] = 2.0 * x[:, 0] + 1e-10 * rng.normal(size=40)
+            m = x.T @ x
+            m = m / np.outer(np.sqrt(np.diag(m)), np.sqrt(np.diag(m)))
+            expected = np.linalg.pinv(m, rcond=1e-8, hermitian=True)
+            np.testing.assert_array_equal(_hermitian_pinv(m, 1e-8), expected)
