@@ -187,11 +187,15 @@ def tangent_basis(direction: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.column_stack([first, np.cross(direction, first)])
 
 
-def expansion(direction: NDArray[np.float64]) -> NDArray[np.float64]:
-    """E = blockdiag(I₃, B): maps the 5-DOF step (ΔO, u) to (ΔO, Δt), shape (6, 5)."""
+def expansion(
+    direction: NDArray[np.float64], basis: NDArray[np.float64] | None = None
+) -> NDArray[np.float64]:
+    """E = blockdiag(I₃, B): maps the 5-DOF step (ΔO, u) to (ΔO, Δt), shape (6, 5).
+
+    ``basis``: tangent_basis(direction) when the caller already has it."""
     jacobian_map = np.zeros((6, 5))
     jacobian_map[:3, :3] = np.eye(3)
-    jacobian_map[3:, 3:] = tangent_basis(direction)
+    jacobian_map[3:, 3:] = tangent_basis(direction) if basis is None else basis
     return jacobian_map
 
 

@@ -516,7 +516,11 @@ def _linearise(result: CalibrationResult, geometry: RunGeometry) -> _Linearisati
     normals = geometry.pose_normals  # pose_planes(plane0, angles, moves, pivot), once per run
     origin = np.asarray(result.origin_mm)
     t = np.asarray(result.direction)
-    jacobian = point_to_plane_jacobian(normals, delta, t)
+    basis = tangent_basis(t)  # the solve map's; the Jacobian's is taken at t / ‖t‖
+    unit = t / np.linalg.norm(t)
+    jacobian = point_to_plane_jacobian(
+        normals, delta, t, basis if np.array_equal(unit, t) else tangent_basis(unit)
+    )
     characteristic = result.characteristic
     along = normals @ t  # ∂f_i/∂δ_i
     if characteristic is not None and characteristic.order > 0:
@@ -532,7 +536,7 @@ def _linearise(result: CalibrationResult, geometry: RunGeometry) -> _Linearisati
     bread = information.copy()
     bread[3:5, 3:5] -= float(result.multiplier_mm2) * np.eye(2)  # curvature of ‖t‖ = 1
     bread_inverse = scaled_inverse(bread)
-    solve_map = -expansion(t) @ bread_inverse[:5]  # (6, 5 + p): dθ₆ = solve_map · Jᵀ W df
+    solve_map = -expansion(t, basis) @ bread_inverse[:5]  # (6, 5 + p): dθ₆ = solve_map·JᵀW df
     hits = origin + delta[:, np.newaxis] * t  # x_i
     rotations = geometry.rotations
     lever = hits - pivot - moves  # x_i − c − T_i
@@ -1105,7 +1109,7 @@ def repeat_consistency(
     basis = tangent_basis(mean_t)
     theta = np.hstack([origins - origins.mean(axis=0), (directions_ - mean_t) @ basis])
     theta -= theta.mean(axis=0)
-    jacobian_map = expansion(mean_t)
+    jacobian_map = expansion(mean_t, basis)
     predicted = sum(
         jacobian_map.T
         @ (b.type_a + sum((c for c in b.random.values()), np.zeros((6, 6))))

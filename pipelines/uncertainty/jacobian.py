@@ -12,7 +12,10 @@ from pipelines.calibration.constraint import expansion, tangent_basis
 
 
 def point_to_plane_jacobian(
-    normals: ArrayLike, delta_mm: ArrayLike, direction: ArrayLike
+    normals: ArrayLike,
+    delta_mm: ArrayLike,
+    direction: ArrayLike,
+    basis: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     """J = ∂f/∂(O, u) at t, shape (n, 5) [-, mm].
 
@@ -24,6 +27,8 @@ def point_to_plane_jacobian(
         Readings δ_i [mm].
     direction : array, shape (3,)
         Unit t at which the tangent basis B is taken (``tangent_basis(t)``).
+    basis : array, shape (3, 2), optional
+        ``tangent_basis(t / ‖t‖)`` when the caller already has it.
     """
     n = np.asarray(normals, dtype=np.float64)
     delta = np.asarray(delta_mm, dtype=np.float64)
@@ -33,7 +38,8 @@ def point_to_plane_jacobian(
             f"normals (n, 3), delta_mm (n,) and direction (3,) expected, got {n.shape}, "
             f"{delta.shape}, {t.shape}"
         )
-    basis = tangent_basis(t / np.linalg.norm(t))
+    if basis is None:
+        basis = tangent_basis(t / np.linalg.norm(t))
     return np.hstack([n, delta[:, np.newaxis] * (n @ basis)])
 
 
