@@ -62,7 +62,7 @@ loadings (common-mode terms do not average down) and the covariances (they do, 1
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
-from functools import cache, cached_property
+from functools import cache, cached_property, lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -516,7 +516,11 @@ def _linearise(result: CalibrationResult, geometry: RunGeometry) -> _Linearisati
     normals = geometry.pose_normals  # pose_planes(plane0, angles, moves, pivot), once per run
     origin = np.asarray(result.origin_mm)
     t = np.asarray(result.direction)
-    jacobian = point_to_plane_jacobian(normals, delta, t)
+    basis = tangent_basis(t)  # the solve map's; the Jacobian's is taken at t / ‖t‖
+    unit = t / np.linalg.norm(t)
+    jacobian = point_to_plane_jacobian(
+        normals, delta, t, basis if np.array_equal(unit, t) else tangent_basis(unit)
+    )
     characteristic = result.characteristic
     along = normals @ t  # ∂f_i/∂δ_i
     if characteristic is not None and characteristic.order > 0:
@@ -532,7 +536,7 @@ def _linearise(result: CalibrationResult, geometry: RunGeometry) -> _Linearisati
     bread = information.copy()
     bread[3:5, 3:5] -= float(result.multiplier_mm2) * np.eye(2)  # curvature of ‖t‖ = 1
     bread_inverse = scaled_inverse(bread)
-    solve_map = -expansion(t) @ bread_inverse[:5]  # (6, 5 + p): dθ₆ = solve_map · Jᵀ W df
+    solve_map = -expansion(t, basis) @ bread_inverse[:5]  # (6, 5 + p): dθ₆ = solve_map·JᵀW df
     hits = origin + delta[:, np.newaxis] * t  # x_i
     rotations = geometry.rotations
     lever = hits - pivot - moves  # x_i − c − T_i
@@ -666,7 +670,7 @@ def _plane_loading(lin: _Linearisation, geometry: RunGeometry, inputs: TypeBInpu
         else _on_plane(geometry.plane0, lin.centroid())
     )
     arms = (lin.back - reference) @ lin.plane_basis  # (n, 2): e_k · (y_i − p_ref)
-    tilt_root = _sqrt_psd(np.asarray(tilt_cov, dtype=np.float64))
+    tilt_root = _shared_sqrt_psd(np.asarray(tilt_cov, dtype=np.float64))
     per_sample = np.column_stack([arms @ tilt_root, np.full(lin.n, offset_sd)])
     return lin.loading(per_sample)
 
@@ -816,7 +820,7 @@ def _residual_structure(
     # Tukey's ψ′ is negative beyond its inflection: those samples carry no evidence here
     w = np.clip(lin.weights, 0.0, None)
     perp = shapes - lin.jacobian @ (lin.bread_inverse @ (lin.weighted.T @ shapes))
-    share = np.sqrt(np.sum(w[:, None] * perp**2, 0) / np.sum(w[:, None] * shapes**2, 0))
+    share = np.sqrt((w @ perp**2) / (w @ shapes**2))
     visible = np.flatnonzero(share > VISIBLE_SHARE)
     if visible.size == 0:
         return (), np.zeros(0), np.zeros(0)
@@ -824,7 +828,7 @@ def _residual_structure(
     normal_matrix = x.T @ (x * w[:, np.newaxis])
     scale = np.sqrt(np.diag(normal_matrix))
     # shapes that are collinear after the fit share one amplitude (pseudo-inverse)
-    inverse = np.linalg.pinv(normal_matrix / np.outer(scale, scale), rcond=1e-8, hermitian=True)
+    inverse = _hermitian_pinv(normal_matrix / np.outer(scale, scale), 1e-8)
     inverse = inverse / np.outer(scale, scale)
     amplitude = inverse @ (x.T @ (w * residuals))
     dof = max(lin.n - lin.jacobian.shape[1] - visible.size, 1)
@@ -847,6 +851,21 @@ def _residual_structure(
         np.asarray(amplitude[keep]),
         np.asarray(sd[keep]),
     )
+
+
+def _hermitian_pinv(matrix: Array, rcond: float) -> Array:
+    """np.linalg.pinv(matrix, rcond, hermitian=True) of a real symmetric matrix, the same
+    operations in the same order (eigh, singular values |λ| in descending order with their
+    signs moved into v, those above rcond × the largest inverted), without its wrappers."""
+    values, vectors = np.linalg.eigh(matrix)
+    order = np.argsort(np.abs(values))[::-1]
+    s = np.abs(values)[order]
+    u = vectors[:, order]
+    v = u * np.sign(values)[order][np.newaxis, :]
+    large = s > rcond * np.max(s)
+    s = np.divide(1, s, where=large, out=s)
+    s[~large] = 0
+    return np.asarray(np.matmul(v, np.multiply(s[:, np.newaxis], u.T)))
 
 
 def _structure_loading(lin: _Linearisation, found: Systematics) -> Array | None:
@@ -988,6 +1007,20 @@ def _sqrt_psd(matrix: Array) -> Array:
     return np.asarray(vectors * np.sqrt(np.clip(values, 0.0, None)))
 
 
+def _shared_sqrt_psd(matrix: Array) -> Array:
+    """:func:`_sqrt_psd` of a small input that many budgets share (a station's registration
+    covariance, the plane's tilt covariance), computed once per distinct matrix (read-only)."""
+    square = np.ascontiguousarray(matrix, dtype=np.float64)
+    return _sqrt_psd_of(square.tobytes(), square.shape[0])
+
+
+@lru_cache(maxsize=256)
+def _sqrt_psd_of(data: bytes, size: int) -> Array:
+    root = _sqrt_psd(np.frombuffer(data, dtype=np.float64).reshape(size, size))
+    root.flags.writeable = False
+    return root
+
+
 def _psd(matrix: Array) -> Array:
     """The nearest positive semi-definite matrix (negative eigenvalues clipped)."""
     root = _sqrt_psd(matrix)
@@ -1076,7 +1109,7 @@ def repeat_consistency(
     basis = tangent_basis(mean_t)
     theta = np.hstack([origins - origins.mean(axis=0), (directions_ - mean_t) @ basis])
     theta -= theta.mean(axis=0)
-    jacobian_map = expansion(mean_t)
+    jacobian_map = expansion(mean_t, basis)
     predicted = sum(
         jacobian_map.T
         @ (b.type_a + sum((c for c in b.random.values()), np.zeros((6, 6))))
@@ -1120,6 +1153,6 @@ def wcs_budget(
     extra = {}
     if registration_covariance is not None:
         extra["registration"] = np.asarray(
-            by_registration @ _sqrt_psd(np.asarray(registration_covariance))
+            by_registration @ _shared_sqrt_psd(np.asarray(registration_covariance))
         )
     return budget.transformed(carry, extra)
