@@ -36,6 +36,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from pipelines.calibration.irls import median
+
 READING_DEGREE = 3
 OUTLIER_Z = 5.0
 STRUCTURE_ALPHA = 1e-4
@@ -139,9 +141,9 @@ def diagnose_fit(
     tilt_rad : array, shape (n, 2), optional
         The pose's tilt (tangent components of n_i about n_0) [rad].
     along : float or array, shape (n,), optional
-        n_i · t of each sample (n_0 · t will do): the reading test bins by the predicted reading
-        δ̂_i (:func:`predicted_readings_mm`). Without it, by the measured δ_i, which raises
-        false alarms on designs that replicate poses (module docstring).
+        n_i · t of each sample (n_0 · t will do): the reading test runs along the predicted
+        reading δ̂_i (:func:`predicted_readings_mm`). Without it, along the measured δ_i, which
+        raises false alarms on designs that replicate poses (module docstring).
     poses : array of int, shape (n,), optional
         The logged pose of each sample, labels ≥ 0 (samples at one pose share a label;
         pipelines.uncertainty.budget.pose_groups): the reading test
@@ -152,8 +154,8 @@ def diagnose_fit(
     if along is not None:
         delta = predicted_readings_mm(r, delta, along)
     rms = float(np.sqrt(np.mean(r**2)))
-    centre = float(np.median(r))
-    sigma = MAD_TO_SD * float(np.median(np.abs(r - centre)))
+    centre = median(r)  # np.median bit for bit, one partition each
+    sigma = MAD_TO_SD * median(np.abs(r - centre))
     ratio = rms / sigma if sigma > 0 else (1.0 if rms == 0 else math.inf)
     inliers = np.abs(r - centre) <= OUTLIER_Z * sigma if sigma > 0 else np.ones(r.size, bool)
     if poses is None:
@@ -185,17 +187,28 @@ def _reading_f_test(residuals: NDArray[np.float64], key: NDArray[np.float64]) ->
     if n < 30 or not np.all(np.isfinite(key)) or np.ptp(key) == 0:
         return math.nan
     x = (key - key.mean()) / np.ptp(key)
-    design = np.vander(x, READING_DEGREE + 1, increasing=True)  # 1, x, x², x³
-    line = design[:, :2] @ np.linalg.lstsq(design[:, :2], residuals, rcond=None)[0]
-    cubic = design @ np.linalg.lstsq(design, residuals, rcond=None)[0]
+    design = np.vander(x, READING_DEGREE + 1, increasing=True)  # 1, x, x², x³ (|x| ≤ 1)
+    scale = np.sqrt(np.einsum("ij,ij->j", design, design))
+    design /= scale
+    gram, right = design.T @ design, design.T @ residuals  # one pass; both fits from these
+    fit_line = _explained(gram[:2, :2], right[:2])
+    fit_cubic = _explained(gram, right)
+    rss = max(float(residuals @ residuals) - fit_cubic, 0.0)  # RSS = rᵀr − bᵀG⁻¹b
     extra = READING_DEGREE - 1
-    explained = float(np.sum((cubic - line) ** 2)) / extra
-    unexplained = float(np.sum((residuals - cubic) ** 2)) / (n - READING_DEGREE - 1)
+    explained = max(fit_cubic - fit_line, 0.0) / extra  # RSS(line) − RSS(cubic), nested fits
+    unexplained = rss / (n - READING_DEGREE - 1)
     if unexplained <= 0:
         return 0.0 if explained > 0 else 1.0
     from scipy import special  # here, not at import: scipy.special imports scipy.linalg
 
     return float(special.fdtrc(extra, n - READING_DEGREE - 1, explained / unexplained))
+
+
+def _explained(gram: NDArray[np.float64], right: NDArray[np.float64]) -> float:
+    """bᵀG⁻¹b of the least-squares fit with normal equations G x = b (columns of unit norm),
+    through the pseudo-inverse: fewer distinct keys than columns (a design with readings at two
+    levels) leave the cubic's extra columns nothing to explain."""
+    return float(right @ np.linalg.lstsq(gram, right, rcond=1e-10)[0])
 
 
 def _surface_f_test(residuals: NDArray[np.float64], tilt: NDArray[np.float64]) -> float:
