@@ -67,7 +67,7 @@ from pipelines.flows.plain import (
     using_progress,
     using_read_ahead,
 )
-from pipelines.flows.slices import sliced_work
+from pipelines.flows.slices import sensor_batches, sliced_work
 from pipelines.run import Progress, RunOutcome, run_dataset
 from pipelines.settings import RunSettings
 
@@ -129,14 +129,41 @@ def ingest(work: Callable[[], Any]) -> Any:
 def calibrate_sensor(work: Callable[[str], Any], sensor_id: str) -> Any:
     """Validate, calibrate every repeat and method, register and assess one sensor."""
     result = work(sensor_id)
+    _log_sensor(result, sensor_id)
+    return result
+
+
+@task(
+    name="calibrate-sensors",
+    task_run_name="calibrate-{label}",
+    cache_policy=NO_CACHE,
+    persist_result=False,
+)
+def calibrate_sensors(
+    works: Sequence[Callable[[str], Any]], sensor_ids: Sequence[str], label: str
+) -> list[Any]:
+    """:func:`calibrate_sensor`'s work for a batch of sensors, one after the other, in order.
+
+    The task of ``--runner dask`` (:meth:`PrefectExecutor.map`): each sensor's result is its
+    own (its failures in its own record, logged under its id), as in a task of its own.
+    """
+    out = []
+    for work, sensor_id in zip(works, sensor_ids, strict=True):
+        result = work(sensor_id)
+        _log_sensor(result, sensor_id)
+        out.append(result)
+    return out
+
+
+def _log_sensor(result: Any, sensor_id: str) -> None:
+    """A sensor's failures at WARNING on the task run's log, else "<sensor> calibrated"."""
     failures = getattr(getattr(result, "record", None), "failures", {}).get(sensor_id, [])
-    logger = get_run_logger()
     if failures:
+        logger = get_run_logger()
         for failure in failures:
             logger.warning("%s: %s: %s", sensor_id, failure.stage, failure.message)
     else:
         run_log().info("%s calibrated", sensor_id)
-    return result
 
 
 @task(
@@ -148,6 +175,25 @@ def calibrate_sensor(work: Callable[[str], Any], sensor_id: str) -> Any:
 def monitor_sensor(work: Callable[[Any], Any], item: Any, sensor_id: str) -> Any:
     """One sensor's monitoring displacements per stage."""
     return work(item)
+
+
+@task(
+    name="monitor-sensors", task_run_name="monitoring", cache_policy=NO_CACHE, persist_result=False
+)
+def monitor_sensors(
+    work: Callable[[Any], Any], items: Sequence[Any], advance: Callable[[], None]
+) -> list[Any]:
+    """Every sensor's and method's monitoring displacements, in order, in one task run.
+
+    The monitoring stage of ``--runner dask``, in the command's process: a task run per item
+    (3 per sensor) would cost more than the item (0.6 ms of work each). Each item's failure is
+    its own result (a :class:`~pipelines.run.record.Failure`), as in a task of its own.
+    """
+    out = []
+    for item in items:
+        out.append(work(item))
+        advance()
+    return out
 
 
 @task(
@@ -213,25 +259,27 @@ class PrefectExecutor:
         """One task run per item, its results gathered in item order.
 
         On a task runner of processes (``--runner dask``) a task's arguments are pickled to its
-        worker: the sensors stage then hands each task its own sensor's slice of the dataset
-        (:func:`pipelines.flows.slices.sliced_work`), never the whole dataset, and the
-        monitoring stage's tasks run here in the flow's process, which reads the monitoring
-        stream once for every sensor (and holds the dataset already).
+        worker, and each task run costs its submission here and its states on the worker:
+
+        - the sensors stage hands each task only its own sensors' slices of the dataset
+          (:func:`pipelines.flows.slices.sliced_work`), never the whole dataset, and makes one
+          task run per batch of sensors (``calibrate-<first>..<last>``: a few batches per
+          worker thread, :func:`pipelines.flows.slices.sensor_batches`), whose results are
+          still each sensor's own;
+        - the monitoring stage runs here in the flow's process, which reads the monitoring
+          stream once for every sensor (and holds the dataset already), as one task run
+          (``monitoring``, :func:`monitor_sensors`).
         """
         distributed = _runs_in_other_processes()
         out: list[U] = []
+        if name == "sensors" and distributed:
+            return self._sensor_batches(cast("Callable[[str], U]", fn), items, progress)
         if name == "sensors":
-            ids = [str(item) for item in items]
             sensor_fn = cast("Callable[[str], U]", fn)
-            works = sliced_work(sensor_fn, ids) if distributed else [sensor_fn] * len(ids)
-            futures = [
-                calibrate_sensor.submit(work, sid) for work, sid in zip(works, ids, strict=True)
-            ]
+            futures = [calibrate_sensor.submit(sensor_fn, str(item)) for item in items]
         elif name == "monitoring" and distributed:
-            for item in items:
-                out.append(cast("U", monitor_sensor(fn, item, _sensor_of(item))))
-                progress.advance(name)
-            return out
+            advance = functools.partial(progress.advance, name)
+            return cast("list[U]", monitor_sensors(fn, items, advance))
         elif name == "monitoring":
             futures = [monitor_sensor.submit(fn, item, _sensor_of(item)) for item in items]
         else:
@@ -246,6 +294,25 @@ class PrefectExecutor:
             progress.advance(name)
         return out
 
+    def _sensor_batches(
+        self, fn: Callable[[str], U], items: Sequence[T], progress: Progress
+    ) -> list[U]:
+        """The sensors stage on Dask: sliced work, one task run per batch, results in order."""
+        ids = [str(item) for item in items]
+        works = dict(zip(ids, sliced_work(fn, ids), strict=True))
+        futures = []
+        for batch in sensor_batches(ids, _worker_threads()):
+            label = batch[0] if len(batch) == 1 else f"{batch[0]}..{batch[-1]}"
+            futures.append(
+                (len(batch), calibrate_sensors.submit([works[s] for s in batch], batch, label))
+            )
+        out: list[U] = []
+        for size, future in futures:
+            out.extend(future.result())
+            for _ in range(size):
+                progress.advance("sensors")
+        return out
+
 
 def _runs_in_other_processes() -> bool:
     """Whether the current flow's task runner runs tasks outside this process (not threads)."""
@@ -254,6 +321,19 @@ def _runs_in_other_processes() -> bool:
     context = FlowRunContext.get()
     runner = getattr(context, "task_runner", None)
     return runner is not None and not isinstance(runner, ThreadPoolTaskRunner)
+
+
+def _worker_threads() -> int:
+    """The worker threads of the current flow's Dask cluster (1 when it cannot tell)."""
+    from prefect.context import FlowRunContext
+
+    runner = getattr(FlowRunContext.get(), "task_runner", None)
+    try:
+        threads = sum(runner.client.nthreads().values())  # type: ignore[union-attr]
+    except Exception:  # not a DaskTaskRunner, or a scheduler that does not answer
+        log.debug("could not count the Dask cluster's threads", exc_info=True)
+        return 1
+    return max(1, int(threads))
 
 
 def dataset_id_of(dataset_dir: str | Path) -> str:

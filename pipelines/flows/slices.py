@@ -92,3 +92,33 @@ def sliced_work[T](fn: Callable[[str], T], sensor_ids: Sequence[str]) -> list[Ca
     return [
         functools.partial(fn.func, slices[sid], *fn.args[1:], **fn.keywords) for sid in sensor_ids
     ]
+
+
+#: Per worker thread of a Dask cluster, how many batches of sensors the sensors stage makes
+#: (:func:`sensor_batches`): a few, so a slow batch does not leave the other workers idle at the
+#: end, and not one per sensor: each batch is one Prefect task run, and a task run costs its
+#: submission in the command's process and its states on the worker (about 0.2 s and 0.25 s
+#: each on a loaded 2-core machine, against 0.15–0.3 s of compute per demo sensor).
+BATCHES_PER_WORKER_THREAD = 4
+
+
+def sensor_batches(sensor_ids: Sequence[str], worker_threads: int) -> list[list[str]]:
+    """The sensors cut into contiguous batches, in order, for ``worker_threads`` Dask threads.
+
+    ``min(len(sensor_ids), BATCHES_PER_WORKER_THREAD × worker_threads)`` batches (at least one
+    thread is assumed), their sizes differing by at most one, the larger first; joined in
+    order they give ``sensor_ids`` back. A cluster with as many threads as sensors gets one
+    sensor per batch.
+    """
+    ids = list(sensor_ids)
+    if not ids:
+        return []
+    count = min(len(ids), BATCHES_PER_WORKER_THREAD * max(1, worker_threads))
+    size, extra = divmod(len(ids), count)
+    out: list[list[str]] = []
+    start = 0
+    for index in range(count):
+        stop = start + size + (1 if index < extra else 0)
+        out.append(ids[start:stop])
+        start = stop
+    return out

@@ -73,3 +73,18 @@ def test_slices_hold_one_sensor_each_and_weigh_about_the_dataset() -> None:
     whole = len(pickle.dumps(dataset))
     total = sum(len(pickle.dumps(part)) for part in slices.values())
     assert total <= MAX_SLICES_OVER_DATASET * whole, (total, whole)
+
+
+def test_sensor_batches_are_contiguous_balanced_and_a_few_per_worker_thread() -> None:
+    from pipelines.flows.slices import BATCHES_PER_WORKER_THREAD, sensor_batches
+
+    ids = [f"S{i}" for i in range(48)]
+    batches = sensor_batches(ids, 2)
+    assert len(batches) == 2 * BATCHES_PER_WORKER_THREAD
+    assert [sid for batch in batches for sid in batch] == ids  # in order, each sensor once
+    assert {len(batch) for batch in batches} == {6}
+    uneven = sensor_batches(ids[:11], 1)
+    assert [len(batch) for batch in uneven] == [3, 3, 3, 2]
+    assert sensor_batches(ids[:3], 64) == [["S0"], ["S1"], ["S2"]]  # one sensor per task
+    assert sensor_batches(ids[:5], 0) == sensor_batches(ids[:5], 1)
+    assert sensor_batches([], 2) == []
