@@ -160,37 +160,56 @@ def _run_plain(args: argparse.Namespace) -> int:
 def _run_prefect(args: argparse.Namespace, server: Any) -> int:
     settings = _settings(args)
     render = None if args.no_report else renderer(args.tolerance_um)
-    from pipelines.flows.dataset import (
-        dask_task_runner,
-        drain_prefect,
-        outcome_of_flow,
-        process_dataset,
-        read_ahead,
-        using_progress,
-        using_read_ahead,
-        warm_up,
-    )
+    from pipelines.flows.dataset import dask_task_runner, process_dataset, read_ahead, warm_up
     from pipelines.flows.server import start_ephemeral_server
 
     # Prefect's client drains its event queue at exit and says so at WARNING level.
     logging.getLogger("EventsWorker").setLevel(logging.ERROR)
-    flow = process_dataset
-    if args.runner == "dask":
-        flow = process_dataset.with_options(
-            task_runner=dask_task_runner(args.dask_address, n_workers=args.dask_workers)
-        )
-    if args.timeout_s is not None:
-        flow = flow.with_options(timeout_seconds=args.timeout_s)
-    ahead = None
-    if server is not None:
-        # while the server boots (seconds): the imports the first flow call and the report would
-        # do, and the ingest's read of the dataset folder, which the flow's ingest hands over
-        warm_up(report=render is not None)
-        ahead = read_ahead(args.dataset, settings)
-        server.wait()
-    else:
-        start_ephemeral_server()  # only when no server is named: it then dies with this process
+    cluster = None
+    if args.runner == "dask" and not args.dask_address:
+        from pipelines.flows.cluster import LocalClusterStart
+
+        # started now, in the background: it boots and its workers import the pipeline while
+        # the server boots and the dataset is read (pipelines.flows.cluster)
+        cluster = LocalClusterStart(args.dask_workers)
+    try:
+        ahead = None
+        if server is not None:
+            # while the server boots (seconds): the imports the first flow call and the report
+            # would do, and the ingest's read of the dataset folder, which the flow's ingest
+            # hands over
+            warm_up(report=render is not None)
+            ahead = read_ahead(args.dataset, settings)
+            server.wait()
+        else:
+            start_ephemeral_server()  # only when no server is named: it then dies with us
+        flow = process_dataset
+        if args.runner == "dask":
+            address = cluster.address() if cluster is not None else args.dask_address
+            flow = process_dataset.with_options(task_runner=dask_task_runner(address))
+        if args.timeout_s is not None:
+            flow = flow.with_options(timeout_seconds=args.timeout_s)
+        outcome = _run_flow(flow, args, server, settings, render, ahead)
+    finally:
+        if cluster is not None:
+            cluster.close()
+    print_outcome(outcome)
+    code: int = outcome.exit_code
+    return code
+
+
+def _run_flow(
+    flow: Any, args: argparse.Namespace, server: Any, settings: Any, render: Any, ahead: Any
+) -> Any:
+    """The flow's outcome, run against the command's server (its queued logs sent after)."""
     from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    from pipelines.flows.dataset import (
+        drain_prefect,
+        outcome_of_flow,
+        using_progress,
+        using_read_ahead,
+    )
 
     # The settings in force, not only the environment, name the server: prefect may have been
     # imported before PREFECT_API_URL was set (embedding, tests), and Dask workers get the API
@@ -203,12 +222,9 @@ def _run_prefect(args: argparse.Namespace, server: Any) -> int:
             using_progress(progress, render),
             using_read_ahead(ahead),
         ):
-            outcome = outcome_of_flow(
+            return outcome_of_flow(
                 flow, args.dataset, args.out, settings=settings, report=not args.no_report
             )
     finally:
         if server is not None:
             drain_prefect()  # while the temporary server still listens
-    print_outcome(outcome)
-    code: int = outcome.exit_code
-    return code

@@ -92,3 +92,31 @@ def test_on_dask_a_failed_sensor_fails_alone_and_the_flow_run_is_failed(tmp_path
     assert not any(name.startswith("monitor-") for name in task_runs), task_runs
     calibration = (tmp_path / "reports" / "translation_only_poses" / "calibration.csv").read_text()
     assert "S1" in calibration and "S2" not in calibration
+
+
+@pytest.mark.slow
+def test_the_local_cluster_starts_in_the_background_with_its_workers_warm() -> None:
+    distributed = pytest.importorskip("distributed")
+    from pipelines.flows.cluster import WORKER_MODULES, LocalClusterStart
+
+    with LocalClusterStart(1) as cluster:
+        address = cluster.address()
+        with distributed.Client(address) as client:
+            loaded = client.run(
+                lambda: [name in __import__("sys").modules for name in WORKER_MODULES]
+            )
+    assert list(loaded.values()) == [[True] * len(WORKER_MODULES)]
+
+
+def test_a_local_cluster_that_cannot_start_says_why(monkeypatch: pytest.MonkeyPatch) -> None:
+    distributed = pytest.importorskip("distributed")
+    from pipelines.flows.cluster import LocalClusterStart
+
+    def refuse(**kwargs: object) -> None:
+        raise OSError("no free port")
+
+    monkeypatch.setattr(distributed, "LocalCluster", refuse)
+    cluster = LocalClusterStart(2)
+    with pytest.raises(OSError, match="no free port"):
+        cluster.address()
+    cluster.close()  # nothing to close, no error
