@@ -8,6 +8,10 @@ executor whose items are named tasks, so the flow and the plain run cannot drift
   and method, register and assess one sensor (:func:`pipelines.run.process_sensor`). A fit that
   fails is a result (the sensor's failure), never retried: it would fail the same way again.
 - ``monitor-sensor`` (``monitor-<sensor id>``): one sensor's monitoring displacements.
+- On ``--runner dask`` instead: ``calibrate-sensors`` (``calibrate-<first id>..<last id>``), the
+  work of ``calibrate-sensor`` for a batch of sensors (a few batches per worker thread,
+  :func:`pipelines.flows.slices.sensor_batches`), and ``monitor-sensors`` (one task run
+  ``monitoring`` in the flow's process): a task run costs more than a demo sensor's fit.
 - ``write-results`` (``write-<dataset id>``): the results folder and the report; retried on I/O
   errors (the write is atomic, so a retry starts clean).
 
@@ -297,9 +301,14 @@ class PrefectExecutor:
     def _sensor_batches(
         self, fn: Callable[[str], U], items: Sequence[T], progress: Progress
     ) -> list[U]:
-        """The sensors stage on Dask: sliced work, one task run per batch, results in order."""
+        """The sensors stage on Dask: sliced work, one task run per batch, results in order.
+
+        Each sensor's uncertainty (stage 4b) is computed with its work on the worker
+        (``process_sensor(..., with_uncertainty=True)``), not after the stage in this process:
+        it is about as much work as the sensor's fits.
+        """
         ids = [str(item) for item in items]
-        works = dict(zip(ids, sliced_work(fn, ids), strict=True))
+        works = dict(zip(ids, sliced_work(fn, ids, with_uncertainty=True), strict=True))
         futures = []
         for batch in sensor_batches(ids, _worker_threads()):
             label = batch[0] if len(batch) == 1 else f"{batch[0]}..{batch[-1]}"
@@ -746,6 +755,11 @@ def drain_prefect(timeout_s: float = 10.0) -> None:
 def dask_task_runner(address: str | None = None, *, n_workers: int | None = None) -> Any:
     """prefect-dask's ``DaskTaskRunner`` on the cluster at ``address``, else on a local cluster.
 
+    ``microdisp run --runner dask`` names an address always: without ``--dask-address`` it
+    starts the local cluster itself while Prefect's server boots
+    (:class:`pipelines.flows.cluster.LocalClusterStart`). Without an address the task runner
+    starts one at the flow's first task, and the workers import the pipeline then.
+
     Parameters
     ----------
     address
@@ -755,13 +769,13 @@ def dask_task_runner(address: str | None = None, *, n_workers: int | None = None
     n_workers
         Workers of the local cluster (processes, one thread each); default the CPU count.
     """
-    import os
-
     from prefect_dask.task_runners import DaskTaskRunner
+
+    from pipelines.flows.cluster import default_workers
 
     if address:
         return DaskTaskRunner(address=address)
-    workers = n_workers or max(1, min(os.cpu_count() or 1, 8))
+    workers = n_workers or default_workers()
     return DaskTaskRunner(
         cluster_class="distributed.LocalCluster",
         cluster_kwargs={

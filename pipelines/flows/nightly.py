@@ -55,7 +55,8 @@ def night_cluster(
 
     Yields None for the ``threads`` runner, ``dask_address`` when it names a cluster, else the
     address of a ``distributed.LocalCluster`` started for the whole night (``n_workers``
-    processes, default the CPU count, one thread each) and closed at the end: one cluster for
+    processes, default the CPU count, one thread each, its workers warmed:
+    :class:`pipelines.flows.cluster.LocalClusterStart`) and closed at the end: one cluster for
     all datasets, not one per dataset.
     """
     if runner not in RUNNERS:
@@ -66,15 +67,10 @@ def night_cluster(
     if dask_address:
         yield dask_address
         return
-    import os
+    from pipelines.flows.cluster import LocalClusterStart
 
-    from distributed import LocalCluster
-
-    workers = n_workers or max(1, min(os.cpu_count() or 1, 8))
-    with LocalCluster(  # type: ignore[no-untyped-call]
-        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
-    ) as cluster:
-        yield str(cluster.scheduler_address)
+    with LocalClusterStart(n_workers) as cluster:  # its workers import the pipeline at once
+        yield cluster.address()
 
 
 def without_report(process: Any) -> ProcessFn:

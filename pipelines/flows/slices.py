@@ -8,7 +8,7 @@ the sensor's own stages read (validate, calibrate, register, accuracy:
 validation planes and readings, quarantined rows, linearity table and plane; the shared parts
 (the manifest, CPCS datum holes, stages) are kept. The monitoring stream is left out: the
 monitoring stage runs in the flow's own process, which reads the stream once for every sensor.
-No Prefect here.
+:func:`sensor_batches` cuts the sensors into the batches that are one task each. No Prefect here.
 """
 
 from __future__ import annotations
@@ -79,19 +79,22 @@ def sensor_slices(dataset: Dataset, sensor_ids: Sequence[str]) -> dict[str, Data
     return out
 
 
-def sliced_work[T](fn: Callable[[str], T], sensor_ids: Sequence[str]) -> list[Callable[[str], T]]:
+def sliced_work[T](
+    fn: Callable[[str], T], sensor_ids: Sequence[str], **keywords: object
+) -> list[Callable[[str], T]]:
     """Per sensor, ``fn`` with the whole dataset replaced by that sensor's slice.
 
     ``fn`` is the sensors stage's work, ``functools.partial(process_sensor, dataset, settings,
-    started)`` (pipelines.run.sensors); a callable of another shape is returned unchanged for
-    every sensor (it then carries whatever it closes over).
+    started)`` (pipelines.run.sensors); ``keywords`` are added to it (``with_uncertainty=True``:
+    the sensor's uncertainty is computed with its work). A callable of another shape is
+    returned unchanged for every sensor (it then carries whatever it closes over, and is given
+    no keywords).
     """
     if not (isinstance(fn, functools.partial) and fn.args and isinstance(fn.args[0], Dataset)):
         return [fn for _ in sensor_ids]
     slices = sensor_slices(fn.args[0], sensor_ids)
-    return [
-        functools.partial(fn.func, slices[sid], *fn.args[1:], **fn.keywords) for sid in sensor_ids
-    ]
+    given = {**fn.keywords, **keywords}
+    return [functools.partial(fn.func, slices[sid], *fn.args[1:], **given) for sid in sensor_ids]
 
 
 #: Per worker thread of a Dask cluster, how many batches of sensors the sensors stage makes

@@ -79,6 +79,7 @@ from pipelines.run.tables import (
 )
 from pipelines.run.uncertainty import sensor_uncertainty, type_b_inputs
 from pipelines.settings import RunSettings
+from pipelines.uncertainty.budget import TypeBInputs
 
 log = logging.getLogger("microdisp")
 
@@ -130,8 +131,8 @@ def run_dataset(
         record.fail(Failure(sid, "registry", reason))
     if run.monitoring_error is not None:
         record.warnings.append(f"monitoring failed: {run.monitoring_error}")
-    sensors_stage(run, record)
-    uncertainty_stage(run, record)
+    budgets = sensors_stage(run, record)
+    uncertainty_stage(run, record, budgets)
     recommend(record)
     monitoring_stage(run, record)
     compensate_temperatures(run, record)
@@ -202,15 +203,26 @@ class SensorWork:
     record: RunRecord
     #: Seconds spent in each stage (validate, calibrate, register, accuracy) for this sensor.
     seconds: dict[str, float]
+    #: The sensor's uncertainty (:func:`uncertainty_of`) when its work computed it
+    #: (``with_uncertainty``: a worker of another process), else None (the uncertainty stage
+    #: computes it in the run's own process).
+    uncertainty: SensorUncertainty | Failure | None = None
 
 
 def process_sensor(
-    dataset: Dataset, settings: ResolvedSettings, started: datetime, sensor_id: str
+    dataset: Dataset,
+    settings: ResolvedSettings,
+    started: datetime,
+    sensor_id: str,
+    *,
+    with_uncertainty: bool = False,
 ) -> SensorWork:
     """Validate, calibrate (every repeat and method), register and assess one sensor.
 
     Sequential and self-contained (a plain top-level function of picklable arguments), so it is
     one Prefect task, and can run on a Dask worker. Failures are in the returned record.
+    ``with_uncertainty``: also the sensor's uncertainty (stage 4b), the same the uncertainty
+    stage would compute from this record, so that a Dask worker does that work too.
     """
     timings = Timings()
     run = Run(dataset, settings, PLAIN, _Quiet(), timings, started, only=(sensor_id,))
@@ -219,24 +231,33 @@ def process_sensor(
     calibrated = calibration_stage(run, record, candidates)
     registration_stage(run, record, calibrated)
     accuracy_stage(run, record)
-    return SensorWork(sensor_id, record, dict(timings.seconds))
+    uncertainty = None
+    if with_uncertainty and any(sid == sensor_id for sid, _ in record.parameters):
+        uncertainty = uncertainty_of(run, record, sensor_id, type_b_inputs(dataset))
+    return SensorWork(sensor_id, record, dict(timings.seconds), uncertainty)
 
 
-def sensors_stage(run: Run, record: RunRecord) -> None:
+def sensors_stage(run: Run, record: RunRecord) -> dict[str, SensorUncertainty | Failure]:
     """Stages 2–5 for every sensor, one executor item (one Prefect task) per sensor.
 
     The parts are merged in sensor order; each stage's time in ``timings_s`` is the sum over
     sensors (CPU-seconds of the workers when they run in parallel), ``sensors`` the wall time.
+    Returns the uncertainties the sensors' work computed (``process_sensor(...,
+    with_uncertainty=True)``, which the Dask executor asks for), by sensor.
     """
     ids = [sid for sid in run.sensor_ids if sid not in record.failures]  # e.g. invalid rows
     work = functools.partial(process_sensor, run.dataset, run.settings, run.started)
     with run.stage("sensors", len(ids)):
         parts = run.executor.map("sensors", work, ids, run.progress)
+    budgets: dict[str, SensorUncertainty | Failure] = {}
     for part in parts:
         record.merge(part.record)
         for name, seconds in part.seconds.items():
             run.timings.seconds[name] = round(run.timings.seconds.get(name, 0.0) + seconds, 4)
+        if part.uncertainty is not None:
+            budgets[part.sensor_id] = part.uncertainty
     record.accuracy = dict(sorted(record.accuracy.items()))
+    return budgets
 
 
 def validation_stage(run: Run, record: RunRecord) -> list[str]:
@@ -293,21 +314,33 @@ def derive_parameters(record: RunRecord, calibrated: Sequence[str]) -> None:
                 record.parameters[(sid, method)] = params
 
 
-def uncertainty_stage(run: Run, record: RunRecord) -> None:
+def uncertainty_stage(
+    run: Run, record: RunRecord, computed: dict[str, SensorUncertainty | Failure] | None = None
+) -> None:
     """Stage 4b: budgets (Type A + declared Type B, CPCS and WCS), repeat consistency and the
-    self-diagnosis of every fit (pipelines.run.uncertainty), in this process."""
+    self-diagnosis of every fit (pipelines.run.uncertainty), in this process, for each sensor
+    whose uncertainty is not in ``computed`` already (computed with its sensor's work)."""
     inputs = type_b_inputs(run.dataset)
     sensors = sorted({sid for sid, _ in record.parameters})
+    done = computed or {}
 
     def work(sid: str) -> SensorUncertainty | Failure:
-        results = {(rep, m): r for (s, rep, m), r in record.calibrations.items() if s == sid}
-        registration = record.registrations.get(sid)
-        budget = functools.partial(
-            sensor_uncertainty, run.dataset, sid, results, registration, run.settings.pivot_mm
-        )
-        return guarded(sid, "uncertainty", functools.partial(budget, inputs, run.settings))
+        found = done.get(sid)
+        return found if found is not None else uncertainty_of(run, record, sid, inputs)
 
     run_stage(run, record, "uncertainty", work, sensors, record.uncertainty, executor=PLAIN)
+
+
+def uncertainty_of(
+    run: Run, record: RunRecord, sensor_id: str, inputs: TypeBInputs
+) -> SensorUncertainty | Failure:
+    """One sensor's uncertainty from its calibrations and registration in ``record``."""
+    results = {(rep, m): r for (s, rep, m), r in record.calibrations.items() if s == sensor_id}
+    registration = record.registrations.get(sensor_id)
+    budget = functools.partial(
+        sensor_uncertainty, run.dataset, sensor_id, results, registration, run.settings.pivot_mm
+    )
+    return guarded(sensor_id, "uncertainty", functools.partial(budget, inputs, run.settings))
 
 
 def accuracy_stage(run: Run, record: RunRecord) -> None:

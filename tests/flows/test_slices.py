@@ -4,6 +4,7 @@ files byte for byte, and the slices together weigh about what the dataset weighs
 
 from __future__ import annotations
 
+import json
 import pickle
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -27,10 +28,12 @@ MAX_TASK_BYTES = 2**20
 
 
 class SlicedExecutor:
-    """The sensors stage as the Prefect executor runs it on Dask: a pickled slice per task."""
+    """The sensors stage as the Prefect executor runs it on Dask: a pickled slice per task,
+    each sensor's uncertainty computed with its work."""
 
     def __init__(self) -> None:
         self.pickled_bytes: list[int] = []
+        self.uncertainties = 0
 
     def call(self, name: str, fn: Callable[[], T]) -> T:
         return fn()
@@ -42,11 +45,19 @@ class SlicedExecutor:
             return [fn(item) for item in items]
         ids = [str(item) for item in items]
         out: list[Any] = []
-        for work, sid in zip(sliced_work(fn, ids), ids, strict=True):  # type: ignore[arg-type]
+        works = sliced_work(fn, ids, with_uncertainty=True)  # type: ignore[arg-type]
+        for work, sid in zip(works, ids, strict=True):
             payload = pickle.dumps(work)
             self.pickled_bytes.append(len(payload))
-            out.append(pickle.loads(payload)(sid))
+            result = pickle.loads(pickle.dumps(pickle.loads(payload)(sid)))  # back, pickled
+            self.uncertainties += result.uncertainty is not None
+            out.append(result)
         return out
+
+
+def without_times(record: dict[str, Any]) -> dict[str, Any]:
+    """run.json without what differs between two runs of the same data (times, folders)."""
+    return {k: v for k, v in record.items() if k not in ("timings_s", "started_at", "finished_at")}
 
 
 def test_sliced_sensor_tasks_write_the_plain_runs_files(tmp_path: Path) -> None:
@@ -56,10 +67,16 @@ def test_sliced_sensor_tasks_write_the_plain_runs_files(tmp_path: Path) -> None:
     assert plain.exit_code == sliced.exit_code
     assert len(executor.pickled_bytes) == 6
     assert max(executor.pickled_bytes) <= MAX_TASK_BYTES
+    assert executor.uncertainties == 6  # computed with each sensor's work, not after
     for name in FILES:
         assert (tmp_path / "sliced" / "demo" / name).read_bytes() == (
             tmp_path / "plain" / "demo" / name
         ).read_bytes(), name
+    plain_json, sliced_json = (
+        json.loads((tmp_path / side / "demo" / "run.json").read_text())
+        for side in ("plain", "sliced")
+    )
+    assert without_times(sliced_json) == without_times(plain_json)
 
 
 def test_slices_hold_one_sensor_each_and_weigh_about_the_dataset() -> None:
