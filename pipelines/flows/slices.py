@@ -8,7 +8,7 @@ the sensor's own stages read (validate, calibrate, register, accuracy:
 validation planes and readings, quarantined rows, linearity table and plane; the shared parts
 (the manifest, CPCS datum holes, stages) are kept. The monitoring stream is left out: the
 monitoring stage runs in the flow's own process, which reads the stream once for every sensor.
-No Prefect here.
+:func:`sensor_batches` cuts the sensors into the batches that are one task each. No Prefect here.
 """
 
 from __future__ import annotations
@@ -79,16 +79,49 @@ def sensor_slices(dataset: Dataset, sensor_ids: Sequence[str]) -> dict[str, Data
     return out
 
 
-def sliced_work[T](fn: Callable[[str], T], sensor_ids: Sequence[str]) -> list[Callable[[str], T]]:
+def sliced_work[T](
+    fn: Callable[[str], T], sensor_ids: Sequence[str], **keywords: object
+) -> list[Callable[[str], T]]:
     """Per sensor, ``fn`` with the whole dataset replaced by that sensor's slice.
 
     ``fn`` is the sensors stage's work, ``functools.partial(process_sensor, dataset, settings,
-    started)`` (pipelines.run.sensors); a callable of another shape is returned unchanged for
-    every sensor (it then carries whatever it closes over).
+    started)`` (pipelines.run.sensors); ``keywords`` are added to it (``with_uncertainty=True``:
+    the sensor's uncertainty is computed with its work). A callable of another shape is
+    returned unchanged for every sensor (it then carries whatever it closes over, and is given
+    no keywords).
     """
     if not (isinstance(fn, functools.partial) and fn.args and isinstance(fn.args[0], Dataset)):
         return [fn for _ in sensor_ids]
     slices = sensor_slices(fn.args[0], sensor_ids)
-    return [
-        functools.partial(fn.func, slices[sid], *fn.args[1:], **fn.keywords) for sid in sensor_ids
-    ]
+    given = {**fn.keywords, **keywords}
+    return [functools.partial(fn.func, slices[sid], *fn.args[1:], **given) for sid in sensor_ids]
+
+
+#: Per worker thread of a Dask cluster, how many batches of sensors the sensors stage makes
+#: (:func:`sensor_batches`): a few, so a slow batch does not leave the other workers idle at the
+#: end, and not one per sensor: each batch is one Prefect task run, and a task run costs its
+#: submission in the command's process and its states on the worker (about 0.2 s and 0.25 s
+#: each on a loaded 2-core machine, against 0.15–0.3 s of compute per demo sensor).
+BATCHES_PER_WORKER_THREAD = 4
+
+
+def sensor_batches(sensor_ids: Sequence[str], worker_threads: int) -> list[list[str]]:
+    """The sensors cut into contiguous batches, in order, for ``worker_threads`` Dask threads.
+
+    ``min(len(sensor_ids), BATCHES_PER_WORKER_THREAD × worker_threads)`` batches (at least one
+    thread is assumed), their sizes differing by at most one, the larger first; joined in
+    order they give ``sensor_ids`` back. A cluster with as many threads as sensors gets one
+    sensor per batch.
+    """
+    ids = list(sensor_ids)
+    if not ids:
+        return []
+    count = min(len(ids), BATCHES_PER_WORKER_THREAD * max(1, worker_threads))
+    size, extra = divmod(len(ids), count)
+    out: list[list[str]] = []
+    start = 0
+    for index in range(count):
+        stop = start + size + (1 if index < extra else 0)
+        out.append(ids[start:stop])
+        start = stop
+    return out
