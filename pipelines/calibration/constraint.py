@@ -139,6 +139,14 @@ class ConstraintSystem:
         weighted = np.multiply(self.powers, mask, out=None if work is None else work.weighted)
         return _assemble(self.normal_products @ weighted.T)
 
+    def moment_matrix_of(
+        self, indices: NDArray[np.intp], weights: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """Σ w_i a_i a_iᵀ over the samples ``indices`` only, shape (6, 6): what a change of
+        those samples' weights adds to :meth:`moment_matrix` (a pass over them alone)."""
+        weighted = self.powers[:, indices] * weights
+        return _assemble(self.normal_products[:, indices] @ weighted.T)
+
     def offset_moments(self) -> NDArray[np.float64]:
         """Aᵀd = [Σ d_i n_i, Σ d_i δ_i n_i], shape (6,) [mm, mm²], computed once per system."""
         if "offset_moments" not in self._cache:

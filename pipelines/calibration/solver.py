@@ -92,6 +92,36 @@ def _dead_band_into(
     np.not_equal(signed, 0.0, out=mask)
 
 
+#: Above this share of the samples changing sides of the dead band, AᵀWA is summed afresh.
+MASK_REFRESH_SHARE = 0.25
+
+
+class _ActiveMoments:
+    """AᵀWA of the dead band's active samples (W the 0/1 mask of Eq. 19), kept between
+    iterations and updated by the samples that crossed the band since: near the optimum few do,
+    so an iteration pays a comparison of the masks instead of a moment pass. Summed afresh
+    when more than MASK_REFRESH_SHARE of the samples changed (and at the first call)."""
+
+    def __init__(self, system: ConstraintSystem, work: Workspace) -> None:
+        self.system, self.work = system, work
+        self.mask: NDArray[np.bool_] | None = None
+        self.moments = np.zeros((6, 6))
+
+    def at(self, mask: NDArray[np.bool_]) -> NDArray[np.float64]:
+        """AᵀWA for this mask (a copy)."""
+        if self.mask is not None:
+            changed = np.flatnonzero(mask != self.mask)
+            if changed.size <= MASK_REFRESH_SHARE * mask.size:
+                if changed.size:
+                    signs = np.where(mask[changed], 1.0, -1.0)  # +1 entered, −1 left the band
+                    self.moments += self.system.moment_matrix_of(changed, signs)
+                    self.mask[changed] = mask[changed]
+                return self.moments.copy()
+        self.moments = self.system.moment_matrix(mask, self.work)
+        self.mask = mask.copy()
+        return self.moments.copy()
+
+
 class _Iterate:
     """f, r and the active mask at one point, in reusable buffers."""
 
@@ -137,6 +167,7 @@ def solve(
     t = np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction)
     negative_band = None if band_mm is None else -band_mm
     full_moments = system.moment_matrix() if band_mm is None else None
+    active_moments = _ActiveMoments(system, work)
     current = _Iterate(system.n_samples, band_mm is not None)
     trial = _Iterate(system.n_samples, band_mm is not None)
     system.residuals_mm(origin, t, out=current.residuals, work=work)
@@ -155,9 +186,10 @@ def solve(
                 "every residual is inside its dead band (G = 0)",
             )
         jacobian_map = expansion(t)
-        moments = (
-            full_moments if full_moments is not None else system.moment_matrix(current.mask, work)
-        )
+        if full_moments is not None or current.mask is None:
+            moments = full_moments if full_moments is not None else system.moment_matrix()
+        else:
+            moments = active_moments.at(current.mask)
         gauss_newton = jacobian_map.T @ moments @ jacobian_map  # JᵀJ, 5 × 5
         moment_vector = system.moment_vector(current.signed, work)  # Aᵀr, 6
         gradient = jacobian_map.T @ moment_vector  # Jᵀr, 5

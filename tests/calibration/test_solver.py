@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from calibration_twin import PAPER_BUDGET, SENSORS, simulate
 
-from pipelines.calibration import ConstraintSystem, linear_start, tangent_basis
-from pipelines.calibration.constraint import expansion, scaled_spectrum
-from pipelines.calibration.solver import dead_band, solve
+from pipelines.calibration import ConstraintSystem, calibrate, linear_start, solver, tangent_basis
+from pipelines.calibration.constraint import Workspace, expansion, scaled_spectrum
+from pipelines.calibration.solver import _ActiveMoments, dead_band, solve
 from pipelines.simulation.poses import random_pose_design
 
 
@@ -125,3 +125,34 @@ def test_global_minimum_test_tells_the_two_local_minima_apart() -> None:
         assert (
             is_global_minimum(system, outcome.origin_mm, outcome.direction, residuals) is expected
         )
+
+
+def test_active_moments_follow_the_mask_as_a_fresh_sum_does() -> None:
+    """AᵀWA updated by the samples that crossed the dead band equals the sum taken afresh."""
+    system = _system(3)
+    rng = np.random.default_rng(5)
+    kept = _ActiveMoments(system, Workspace(system.n_samples))
+    mask = rng.random(system.n_samples) < 0.7
+    for share in (0.0, 0.02, 0.1, 0.2, 0.6, 0.05):  # the 0.6 change is summed afresh
+        flip = rng.random(system.n_samples) < share
+        mask = mask ^ flip
+        np.testing.assert_allclose(kept.at(mask), system.moment_matrix(mask), rtol=1e-12)
+
+
+def test_the_weighted_fit_does_not_depend_on_how_its_moments_are_summed(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The weighted (dead-band) fit with AᵀWA updated per crossing sample and summed afresh at
+    every iteration: the same optimum to 1e-9 µm and 1e-9 rad, the same iteration count."""
+    normals, offsets, delta = simulate(
+        SENSORS["tilted"],
+        random_pose_design(2000, np.random.default_rng(8)),
+        np.random.default_rng(9),
+        PAPER_BUDGET,
+    )
+    kept = calibrate(normals, offsets, delta, method="weighted")
+    monkeypatch.setattr(solver, "MASK_REFRESH_SHARE", -1.0)  # always summed afresh
+    fresh = calibrate(normals, offsets, delta, method="weighted")
+    assert np.max(np.abs(kept.origin_mm - fresh.origin_mm)) * 1e3 < 1e-9
+    assert np.max(np.abs(kept.direction - fresh.direction)) < 1e-9
+    assert kept.iterations == fresh.iterations
