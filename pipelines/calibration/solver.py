@@ -107,8 +107,11 @@ class _ActiveMoments:
         self.mask: NDArray[np.bool_] | None = None
         self.moments = np.zeros((6, 6))
 
-    def at(self, mask: NDArray[np.bool_]) -> NDArray[np.float64]:
-        """AᵀWA for this mask (a copy)."""
+    def at(self, mask: NDArray[np.bool_] | None) -> NDArray[np.float64]:
+        """AᵀWA for this mask (a copy); None, no dead band: AᵀA of every sample (the system's
+        cached one)."""
+        if mask is None:
+            return self.system.moment_matrix()
         if self.mask is not None:
             changed = np.flatnonzero(mask != self.mask)
             if changed.size <= MASK_REFRESH_SHARE * mask.size:
@@ -166,7 +169,6 @@ def solve(
     origin = np.asarray(origin_mm, dtype=np.float64).copy()
     t = np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction)
     negative_band = None if band_mm is None else -band_mm
-    full_moments = system.moment_matrix() if band_mm is None else None
     active_moments = _ActiveMoments(system, work)
     current = _Iterate(system.n_samples, band_mm is not None)
     trial = _Iterate(system.n_samples, band_mm is not None)
@@ -186,10 +188,7 @@ def solve(
                 "every residual is inside its dead band (G = 0)",
             )
         jacobian_map = expansion(t)
-        if full_moments is not None or current.mask is None:
-            moments = full_moments if full_moments is not None else system.moment_matrix()
-        else:
-            moments = active_moments.at(current.mask)
+        moments = active_moments.at(current.mask)
         gauss_newton = jacobian_map.T @ moments @ jacobian_map  # JᵀJ, 5 × 5
         moment_vector = system.moment_vector(current.signed, work)  # Aᵀr, 6
         gradient = jacobian_map.T @ moment_vector  # Jᵀr, 5

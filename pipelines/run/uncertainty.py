@@ -277,7 +277,7 @@ def sensor_uncertainty(
             result.residuals_um,
             result.delta_mm,
             tilt,
-            along=float(geometry.plane0.normal @ result.direction),  # binned by δ̂, not δ
+            along=float(geometry.plane0.normal @ result.direction),  # tested along δ̂, not δ
             poses=poses[repeat],
         )
         runs[(repeat, method)] = RunUncertainty(cpcs, wcs, diagnosis)
