@@ -78,14 +78,13 @@ def test_plan_with_nominal_is_robust_to_its_stated_uncertainty(
         assert span[1] - span[0] > 0.8 * (high - low - 2 * 0.05 - 2 * 0.015 * 1.1)
 
 
-def test_a_ball_wider_than_the_request_is_capped_at_it_and_warned(
-    request_dir: Path, tmp_path: Path
-) -> None:
-    """A stage-1 result that knows a sensor less well than the CAD tolerance (u of O 0.5 mm,
-    of t 8°: 3 × that is 1.5 mm and 24°) does not widen the ball beyond the request's (here
-    the defaults 1 mm and 2°), and plan.json and plan.html say so."""
+def _plan_from_a_wide_nominal(request_dir: Path, tmp_path: Path, *moved: pl.Expr) -> Path:
+    """`microdisp plan --nominal` from a stage-1 result that states u of O (300, 400) µm and of
+    t 8° (3 × that exceeds the default ball of 1 mm and 2°), its O changed by ``moved``; the
+    plan's folder."""
     csv = nominal_csv(request_dir, tmp_path / "c.csv")
     frame = pl.read_csv(csv).with_columns(
+        *moved,
         pl.lit(300.0).alias("u_o_x_um"),
         pl.lit(400.0).alias("u_o_y_um"),
         pl.lit(8.0).alias("u_t_deg"),
@@ -96,6 +95,16 @@ def test_a_ball_wider_than_the_request_is_capped_at_it_and_warned(
         main(["plan", str(request_dir), "--out", str(out), "--no-curve", "--nominal", str(csv)])
         == 0
     )
+    return out
+
+
+def test_a_ball_wider_than_the_request_is_capped_at_it_and_warned(
+    request_dir: Path, tmp_path: Path
+) -> None:
+    """A stage-1 result that knows a sensor less well than the CAD tolerance (u of O 0.5 mm,
+    of t 8°: 3 × that is 1.5 mm and 24°) does not widen the ball beyond the request's (here
+    the defaults 1 mm and 2°), and plan.json and plan.html say so."""
+    out = _plan_from_a_wide_nominal(request_dir, tmp_path)
     document = json.loads((out / "plan.json").read_text())
     for sid, entry in document["sensors"].items():
         assert entry["error_ball"]["origin_error_mm"] == pytest.approx(1.0)
@@ -113,19 +122,7 @@ def test_the_cap_is_the_tolerance_plus_the_nominals_distance_from_cad(
 ) -> None:
     """The sensor lies within the CAD tolerance of its CAD nominal, so within the tolerance plus
     the calibration's distance from it of the calibration: 0.3 mm away, the cap of O is 1.3 mm."""
-    csv = nominal_csv(request_dir, tmp_path / "c.csv")
-    frame = pl.read_csv(csv).with_columns(
-        pl.col("o_x_mm") + 0.3,
-        pl.lit(300.0).alias("u_o_x_um"),
-        pl.lit(400.0).alias("u_o_y_um"),
-        pl.lit(8.0).alias("u_t_deg"),
-    )
-    frame.write_csv(csv)
-    out = tmp_path / "plan"
-    assert (
-        main(["plan", str(request_dir), "--out", str(out), "--no-curve", "--nominal", str(csv)])
-        == 0
-    )
+    out = _plan_from_a_wide_nominal(request_dir, tmp_path, pl.col("o_x_mm") + 0.3)
     for entry in json.loads((out / "plan.json").read_text())["sensors"].values():
         assert entry["error_ball"]["origin_error_mm"] == pytest.approx(1.3)
         assert entry["error_ball"]["direction_error_deg"] == pytest.approx(2.0)
